@@ -1,0 +1,1 @@
+"""depthfix.evaluator: measure a capture against its bundle."""

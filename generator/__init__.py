@@ -1,0 +1,1 @@
+"""depthfix.generator: fixture definitions to fabrication bundles."""

@@ -1,0 +1,1 @@
+"""depthfix.simulator: synthetic captures of any bundle, with known ground truth."""
