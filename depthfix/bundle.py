@@ -161,7 +161,7 @@ class Bundle:
 
     @property
     def front_z_mm(self) -> float:
-        """z of the backplate's front face, mm."""
+        """Z of the backplate's front face, mm."""
         return float(self.meta["front_z_mm"])
 
     @functools.cached_property
@@ -251,7 +251,7 @@ def load_bundle(path: str | Path, verify: bool = True) -> Bundle:
         raise DepthfixError(f"{root} is not a bundle: {FIXTURE_FILE} not found",
                             hint="pass the folder written by depthfix generate")
     try:
-        meta = json.loads(meta_path.read_text())
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise DepthfixError(f"cannot read {meta_path}: {exc}", hint="regenerate the bundle") from None
     if not isinstance(meta, dict):

@@ -167,7 +167,7 @@ def load_intrinsics(path: str | Path, *, width: int | None = None, height: int |
     """
     path = Path(path)
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise DepthfixError(f"intrinsics file {path} not found") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:

@@ -95,8 +95,15 @@ def read_image(path: Path) -> np.ndarray:
     return img
 
 
-def read_capture(folder: str | Path) -> Capture:
+def read_capture(folder: str | Path, depth_scale: float | None = None) -> Capture:
     """Read a capture folder (see the module docstring), checking every file.
+
+    Parameters
+    ----------
+    folder : path
+        The capture folder.
+    depth_scale : float, optional
+        Metres per depth unit, overriding ``intrinsics.json``.
 
     Raises
     ------
@@ -111,7 +118,7 @@ def read_capture(folder: str | Path) -> Capture:
     if missing:
         raise DepthfixError(f"capture {folder} lacks {', '.join(missing)}",
                             hint="a capture folder holds color.png, depth.png and intrinsics.json")
-    intr = load_intrinsics(folder / INTRINSICS_FILE)
+    intr = load_intrinsics(folder / INTRINSICS_FILE, depth_scale=depth_scale)
     color = read_image(folder / COLOR_FILE)
     raw = cv2.imread(str(folder / DEPTH_FILE), cv2.IMREAD_UNCHANGED)
     if raw is None:
@@ -138,7 +145,7 @@ def read_capture(folder: str | Path) -> Capture:
     truth = None
     if (folder / TRUTH_FILE).is_file():
         try:
-            truth = json.loads((folder / TRUTH_FILE).read_text())
+            truth = json.loads((folder / TRUTH_FILE).read_text(encoding="utf-8"))
         except (OSError, json.JSONDecodeError) as exc:
             raise DepthfixError(f"cannot read {folder / TRUTH_FILE}: {exc}") from None
     return Capture(color=color, depth_mm=depth_mm, intrinsics=intr, truth=truth, source=folder)
@@ -170,6 +177,6 @@ def write_capture(folder: Path, color: np.ndarray, depth_mm: np.ndarray, intrins
     bgr = color if color.ndim == 2 else cv2.cvtColor(color, cv2.COLOR_RGB2BGR)
     cv2.imwrite(str(folder / COLOR_FILE), bgr)
     cv2.imwrite(str(folder / DEPTH_FILE), depth_u16)
-    (folder / INTRINSICS_FILE).write_text(json.dumps(intrinsics.to_json(), indent=2, sort_keys=True) + "\n")
-    if truth is not None:
-        (folder / TRUTH_FILE).write_text(json.dumps(truth, indent=2, sort_keys=True) + "\n")
+    for name, obj in ((INTRINSICS_FILE, intrinsics.to_json()), (TRUTH_FILE, truth)):
+        if obj is not None:
+            (folder / name).write_text(json.dumps(obj, indent=2, sort_keys=True) + "\n", encoding="utf-8")

@@ -1,0 +1,165 @@
+"""Fixture definitions: parametric cadquery or build123d scripts.
+
+A definition is a Python file that integrators write for their own
+patterns; the built-ins in ``fixtures/`` are simply the first such files.
+It holds:
+
+``DESCRIPTION`` : str
+    One line for ``depthfix list``.
+``PARAMETERS`` : dict
+    The pattern's own parameters and their defaults (units in the names,
+    ``radii_mm``); each can be overridden with ``--set name=value``.
+``FIXTURE`` : dict, optional
+    Changes to the shared :class:`~depthfix.generator.params.FixtureParams`
+    defaults for this fixture (e.g. ``{"marker_size_mm": 30}``).
+``build(ctx: PatternContext) -> list[Feature]``
+    Returns the labelled solids of the test pattern, in the fixture frame.
+    The generator adds the backplate and pattern plate, fuses the features
+    to the plate, validates, meshes and writes the bundle.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import importlib.resources
+import importlib.util
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from depthfix.generator.features import Feature
+from depthfix.generator.params import FixtureParams
+
+from depthfix.errors import DepthfixError
+
+__all__ = ["Definition", "PatternContext", "builtin_names", "load_definition"]
+
+
+@dataclass(frozen=True)
+class PatternContext:
+    """What a definition's ``build`` receives.
+
+    Attributes
+    ----------
+    fixture : FixtureParams
+        The shared parameters after overrides.
+    params : dict
+        The pattern's parameters after overrides.
+    """
+
+    fixture: FixtureParams
+    params: dict[str, Any]
+
+    @property
+    def front_z_mm(self) -> float:
+        """Z of the backplate's front face (= back of the pattern plate), mm."""
+        return self.fixture.front_z_mm
+
+    @property
+    def window_half_mm(self) -> tuple[float, float]:
+        """Half the window's width and height, mm."""
+        return self.fixture.window_half_mm
+
+
+@dataclass(frozen=True)
+class Definition:
+    """A loaded fixture definition.
+
+    Attributes
+    ----------
+    name : str
+        Bundle name (file stem with ``_`` as ``-``).
+    description : str
+        One line.
+    path : Path
+        The script.
+    parameters : dict
+        Pattern parameters and their defaults.
+    fixture_defaults : dict
+        Changes to the shared defaults.
+    build : callable
+        ``build(ctx) -> list[Feature]``.
+    """
+
+    name: str
+    description: str
+    path: Path
+    parameters: dict[str, Any]
+    fixture_defaults: dict[str, Any]
+    build: Callable[[PatternContext], list[Feature]] = field(repr=False)
+
+    @property
+    def sha256(self) -> str:
+        """Hash of the script's bytes."""
+        return hashlib.sha256(self.path.read_bytes()).hexdigest()
+
+    def base_params(self) -> FixtureParams:
+        """The shared parameters with this definition's own defaults."""
+        try:
+            return FixtureParams().replace(dict(self.fixture_defaults))
+        except TypeError as exc:
+            raise DepthfixError(f"{self.path.name}: FIXTURE has an unknown key: {exc}",
+                                hint="known: " + ", ".join(FixtureParams.names())) from None
+
+
+def _builtin_dir() -> Path:
+    return Path(str(importlib.resources.files("depthfix.fixtures")))
+
+
+def builtin_names() -> list[str]:
+    """Names of the built-in definitions, sorted."""
+    return sorted(p.stem.replace("_", "-") for p in _builtin_dir().glob("*.py") if not p.stem.startswith("_"))
+
+
+def load_definition(name_or_path: str | Path) -> Definition:
+    """Load a built-in definition by name, or a definition script by path.
+
+    Raises
+    ------
+    DepthfixError
+        For an unknown name (listing the known ones), a missing file, or a
+        script that lacks ``build``.
+    """
+    text = str(name_or_path)
+    path = Path(text)
+    if path.suffix == ".py" or path.exists():
+        if not path.is_file():
+            raise DepthfixError(f"definition file {path} not found")
+        module = _import_script(path)
+    else:
+        if text not in builtin_names():
+            raise DepthfixError(f"unknown fixture {text!r}",
+                                hint="known fixtures: " + ", ".join(builtin_names()) + "; or pass a .py path")
+        module = importlib.import_module(f"depthfix.fixtures.{text.replace('-', '_')}")
+        path = Path(str(module.__file__))
+    build = getattr(module, "build", None)
+    if not callable(build):
+        raise DepthfixError(f"{path.name} has no build(ctx) function",
+                            hint="a definition defines build(ctx) returning a list of Feature")
+    doc = (module.__doc__ or "").strip().splitlines()
+    description = str(getattr(module, "DESCRIPTION", doc[0] if doc else path.stem))
+    parameters = dict(getattr(module, "PARAMETERS", {}))
+    fixture_defaults = dict(getattr(module, "FIXTURE", {}))
+    return Definition(name=path.stem.replace("_", "-"), description=description, path=path,
+                      parameters=parameters, fixture_defaults=fixture_defaults, build=build)
+
+
+def _import_script(path: Path) -> Any:
+    digest = hashlib.sha256(str(path.resolve()).encode()).hexdigest()[:12]
+    mod_name = f"depthfix_definition_{path.stem}_{digest}"
+    spec = importlib.util.spec_from_file_location(mod_name, path)
+    if spec is None or spec.loader is None:
+        raise DepthfixError(f"cannot load definition {path}")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[mod_name] = module
+    try:
+        spec.loader.exec_module(module)
+    except DepthfixError:
+        raise
+    except Exception as exc:
+        sys.modules.pop(mod_name, None)
+        raise DepthfixError(f"definition {path} failed to load: {type(exc).__name__}: {exc}") from exc
+    return module
