@@ -11,9 +11,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import cadquery as cq
-from depthfix.generator.features import Feature, to_topods
-from depthfix.generator.layout import BackplateLayout
-from depthfix.generator.params import FixtureParams
 from OCP.BRepAlgoAPI import BRepAlgoAPI_Fuse, BRepAlgoAPI_Splitter
 from OCP.BRepGProp import BRepGProp
 from OCP.GProp import GProp_GProps
@@ -23,6 +20,9 @@ from OCP.TopoDS import TopoDS_Shape
 from OCP.TopTools import TopTools_IndexedMapOfShape, TopTools_ListOfShape
 
 from depthfix.errors import DepthfixError
+from depthfix.generator.features import Feature, to_topods
+from depthfix.generator.layout import BackplateLayout
+from depthfix.generator.params import FixtureParams
 
 __all__ = ["LabelledShape", "backplate_solid", "fuse_labelled", "pattern_plate_solid"]
 

@@ -13,6 +13,11 @@ from typing import Any
 
 import numpy as np
 import trimesh
+
+from depthfix import __version__
+from depthfix.atomic import atomic_directory, atomic_write_json
+from depthfix.bundle import FIXTURE_FILE, REFERENCE_FILE, SCHEMA, sha256_file
+from depthfix.errors import DepthfixError
 from depthfix.generator.assembly import backplate_solid, fuse_labelled, pattern_plate_solid
 from depthfix.generator.definition import Definition, PatternContext, load_definition
 from depthfix.generator.features import Feature, transform_feature
@@ -20,11 +25,6 @@ from depthfix.generator.layout import BackplateLayout
 from depthfix.generator.params import FixtureParams, split_overrides
 from depthfix.generator.tessellate import Tessellation, tessellate
 from depthfix.generator.validate import check_fixture, shape_bounds_mm
-
-from depthfix import __version__
-from depthfix.atomic import atomic_directory, atomic_write_json
-from depthfix.bundle import FIXTURE_FILE, REFERENCE_FILE, SCHEMA, sha256_file
-from depthfix.errors import DepthfixError
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
 __all__ = ["BuiltFixture", "build_bundle", "build_fixture", "write_bundle"]

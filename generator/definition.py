@@ -30,10 +30,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from depthfix.errors import DepthfixError
 from depthfix.generator.features import Feature
 from depthfix.generator.params import FixtureParams
-
-from depthfix.errors import DepthfixError
 
 __all__ = ["Definition", "PatternContext", "builtin_names", "load_definition"]
 
@@ -142,6 +141,11 @@ def load_definition(name_or_path: str | Path) -> Definition:
     doc = (module.__doc__ or "").strip().splitlines()
     description = str(getattr(module, "DESCRIPTION", doc[0] if doc else path.stem))
     parameters = dict(getattr(module, "PARAMETERS", {}))
+    clash = sorted(set(parameters) & set(FixtureParams.names()))
+    if clash:
+        raise DepthfixError(f"{path.name}: PARAMETERS {', '.join(clash)} shadow shared fixture parameters",
+                            hint="rename them (e.g. with the pattern's name as a prefix), or set the shared "
+                                 "value through FIXTURE")
     fixture_defaults = dict(getattr(module, "FIXTURE", {}))
     return Definition(name=path.stem.replace("_", "-"), description=description, path=path,
                       parameters=parameters, fixture_defaults=fixture_defaults, build=build)

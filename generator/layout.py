@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from depthfix.generator.params import POSITIONS, FixtureParams
 
 __all__ = ["BackplateLayout", "MarkerPlacement", "rounded_rect_outline"]

@@ -15,7 +15,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import trimesh
-from depthfix.generator.assembly import LabelledShape, _face_map
 from OCP.BRep import BRep_Tool
 from OCP.BRepAdaptor import BRepAdaptor_Surface
 from OCP.BRepMesh import BRepMesh_IncrementalMesh
@@ -28,6 +27,7 @@ from OCP.TopLoc import TopLoc_Location
 from OCP.TopoDS import TopoDS
 
 from depthfix.errors import DepthfixError
+from depthfix.generator.assembly import LabelledShape, _face_map
 
 __all__ = ["Tessellation", "tessellate"]
 

@@ -11,14 +11,14 @@ import math
 from collections import Counter
 
 import numpy as np
-from depthfix.generator.features import Feature, feature_thickness_mm, to_topods
-from depthfix.generator.layout import BackplateLayout
-from depthfix.generator.params import FixtureParams
 from OCP.Bnd import Bnd_Box
 from OCP.BRepBndLib import BRepBndLib
 
 from depthfix import aruco
 from depthfix.errors import DepthfixError
+from depthfix.generator.features import Feature, feature_thickness_mm, to_topods
+from depthfix.generator.layout import BackplateLayout
+from depthfix.generator.params import FixtureParams
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
 __all__ = ["check_features", "check_fixture", "check_params", "shape_bounds_mm"]

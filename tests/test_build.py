@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 import trimesh
-from depthfix.generator import build_bundle, build_fixture
 
 from depthfix.bundle import load_bundle, sha256_file
 from depthfix.errors import DepthfixError
+from depthfix.generator import build_bundle, build_fixture
 from depthfix.tolerances import DEFAULT_TOLERANCES
 
 AGREE_MM = DEFAULT_TOLERANCES.geometry_agreement_mm
@@ -200,3 +200,17 @@ def test_existing_bundle_is_not_replaced_without_force(tmp_path):
     assert sha256_file(path / "fixture.json") == before
     build_bundle("vertical-cylinders", tmp_path, force=True)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["vertical-cylinders"]
+
+
+def test_step_holds_both_parts_with_the_reference_volumes(vertical_cylinders_bundle):
+    import cadquery as cq
+
+    b = load_bundle(vertical_cylinders_bundle)
+    step = cq.importers.importStep(str(b.path("fixture.step")))
+    volumes = sorted(s.Volume() for s in step.solids().vals())
+    labels = b.face_labels
+    back_ids = [b.parts["backplate"], *[b.parts[f"marker-{m.id}"] for m in b.markers]]
+    back = b.reference.submesh([np.flatnonzero(np.isin(labels, back_ids))], append=True)
+    pattern = b.reference.submesh([np.flatnonzero(~np.isin(labels, back_ids))], append=True)
+    np.testing.assert_allclose(volumes, sorted([back.volume, pattern.volume]), rtol=1e-3)
+    assert "FILE_NAME('fixture.step','2000-01-01T00:00:00'" in b.path("fixture.step").read_text(encoding="utf-8")

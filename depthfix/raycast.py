@@ -1,0 +1,223 @@
+"""Ray casting against triangle meshes, with exact hit distances.
+
+Embree (through ``embreex``, the engine of ``trimesh.ray.ray_pyembree``)
+finds which triangle each ray hits first; it works in float32, so the hit distance is then
+recomputed in float64 as the intersection of the ray with that triangle's
+plane. A depth rendered with :func:`render_depth` is therefore the exact z of
+the ray hit at each pixel centre (to float64 rounding), which is what the
+simulator's ``none`` model promises and what occlusion tests need.
+
+Used by the simulator (depth and colour rendering, stereo occlusion), the
+evaluator (occlusion-aware completeness) and the generator (previews).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import trimesh
+from embreex import rtcore_scene
+from embreex.mesh_construction import TriangleMesh
+
+from depthfix.camera import Intrinsics
+
+__all__ = ["RayHits", "cast_rays", "pixel_rays", "render_depth"]
+
+
+@dataclass(frozen=True)
+class RayHits:
+    """The first hit of each of n rays.
+
+    Attributes
+    ----------
+    hit : (n,) bool
+        The ray hits the mesh.
+    t : (n,) float
+        Ray parameter of the hit, in units of the ray's direction vector (for
+        unit directions, the distance in mesh units, mm); ``inf`` where the ray
+        misses.
+    face : (n,) int
+        Index of the face hit, ``-1`` where the ray misses.
+    """
+
+    hit: np.ndarray = field(repr=False)
+    t: np.ndarray = field(repr=False)
+    face: np.ndarray = field(repr=False)
+
+    def points(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
+        """Hit points ``origins + t * directions``.
+
+        Parameters
+        ----------
+        origins : (n, 3) or (3,) float
+            The rays' origins, as cast.
+        directions : (n, 3) float
+            The rays' directions, as cast.
+
+        Returns
+        -------
+        (n, 3) float
+            Hit points in mesh units; NaN where the ray misses.
+        """
+        t = np.where(self.hit, self.t, np.nan)
+        return np.asarray(origins, dtype=float) + t[:, None] * np.asarray(directions, dtype=float)
+
+
+_CACHE_KEY = "depthfix.raycast.embree"
+
+
+def _embree(mesh: trimesh.Trimesh) -> tuple[np.ndarray, rtcore_scene.EmbreeScene]:
+    """Return the mesh's Embree scene and the centre it is shifted by, built once.
+
+    The scene lives in trimesh's per-mesh cache, which trimesh clears when the
+    mesh's vertices or faces change. Vertices are centred before the float32
+    conversion, so Embree's resolution is relative to the mesh's size.
+    """
+    cached = mesh._cache[_CACHE_KEY]
+    if cached is None:
+        centre = np.asarray(mesh.bounds, dtype=np.float64).mean(axis=0)
+        scene = rtcore_scene.EmbreeScene()
+        TriangleMesh(scene=scene, vertices=(np.asarray(mesh.vertices) - centre).astype(np.float32),
+                     indices=np.asarray(mesh.faces).astype(np.int32))
+        cached = (centre, scene)
+        mesh._cache[_CACHE_KEY] = cached
+    return cached
+
+
+def cast_rays(mesh: trimesh.Trimesh, origins: np.ndarray, directions: np.ndarray,
+              *, t_min: float = 0.0) -> RayHits:
+    """Cast rays and return the first hit of each.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The mesh, in any length unit (mm throughout depthfix).
+    origins : (n, 3) or (3,) float
+        Ray origins, mesh units; a single (3,) origin is shared by all rays
+        (a camera), which is faster.
+    directions : (n, 3) float
+        Ray directions; need not be unit length. ``t`` is returned in units of
+        these vectors, so a camera ray scaled to z = 1 gives t = depth z.
+    t_min : float
+        Hits with a ray parameter at or below this are ignored and the ray is
+        continued past them (use a small positive value for shadow rays that
+        start on a surface).
+
+    Returns
+    -------
+    RayHits
+        ``t`` is exact in float64: the ray's intersection with the plane of
+        the face Embree reports.
+    """
+    d = np.ascontiguousarray(directions, dtype=np.float64)
+    o = np.asarray(origins, dtype=np.float64)
+    single = o.shape == (3,)
+    if d.ndim != 2 or d.shape[1] != 3 or not (single or o.shape == d.shape):
+        raise ValueError(f"origins must have shape (n, 3) or (3,) and directions (n, 3); "
+                         f"got {o.shape} and {d.shape}")
+    n = len(d)
+    face = np.full(n, -1, dtype=np.int64)
+    t = np.full(n, np.inf)
+    if n == 0 or len(mesh.faces) == 0:
+        return RayHits(hit=face >= 0, t=t, face=face)
+    centre, scene = _embree(mesh)
+    normals, offsets = _planes(mesh)
+    eps = 1e-6 * max(float(mesh.scale), 1.0)  # above Embree's float32 resolution
+    d32 = d.astype(np.float32)
+    o32 = (np.broadcast_to(o, d.shape) - centre).astype(np.float32)
+    todo: np.ndarray | None = None  # None: all rays, in order
+    # Embree is float32; a shadow ray from a surface may re-hit its own face, so
+    # rays whose hit lies at or below t_min are restarted just past it.
+    for _ in range(8):
+        if todo is None:
+            f = np.asarray(scene.run(o32, d32), dtype=np.int64)
+            rays = np.flatnonzero(f >= 0)
+            faces = f[rays]
+        else:
+            f = np.asarray(scene.run(o32[todo], d32[todo]), dtype=np.int64)
+            got = f >= 0
+            rays, faces = todo[got], f[got]
+        nf = normals[faces]
+        o_dot = nf @ o if single else np.einsum("ij,ij->i", nf, o[rays])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tt = (offsets[faces] - o_dot) / np.einsum("ij,ij->i", nf, d[rays])
+        ok = np.isfinite(tt) & (tt > t_min)
+        face[rays[ok]] = faces[ok]
+        t[rays[ok]] = tt[ok]
+        retry = rays[~ok]
+        if len(retry) == 0:
+            break
+        length = np.linalg.norm(d[retry], axis=1)
+        step = np.where(np.isfinite(tt[~ok]), np.maximum(tt[~ok], t_min), t_min)
+        o_retry = o if single else o[retry]
+        o32[retry] = (o_retry + (step + eps / length)[:, None] * d[retry] - centre).astype(np.float32)
+        todo = retry
+    return RayHits(hit=face >= 0, t=t, face=face)
+
+
+def _planes(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
+    """(m, 3) unit face normals and (m,) plane offsets ``n . v0``, cached on the mesh."""
+    key = _CACHE_KEY + ".planes"
+    cached = mesh._cache[key]
+    if cached is None:
+        normals = np.asarray(mesh.face_normals, dtype=np.float64)
+        v0 = np.asarray(mesh.vertices, dtype=np.float64)[np.asarray(mesh.faces)[:, 0]]
+        cached = (normals, np.einsum("ij,ij->i", normals, v0))
+        mesh._cache[key] = cached
+    return cached
+
+
+def pixel_rays(intrinsics: Intrinsics, uv: np.ndarray | None = None) -> np.ndarray:
+    """Camera-frame ray directions through pixels, scaled to z = 1.
+
+    Parameters
+    ----------
+    intrinsics : Intrinsics
+    uv : (n, 2) float, px, optional
+        Pixel positions (OpenCV centre convention). Default: every pixel
+        centre in row-major order, ``n = width * height``.
+
+    Returns
+    -------
+    (n, 3) float
+        ``((u - ppx) / fx, (v - ppy) / fy, 1)``.
+    """
+    if uv is None:
+        v, u = np.mgrid[0:intrinsics.height, 0:intrinsics.width]
+        uv = np.column_stack((u.ravel(), v.ravel())).astype(float)
+    return intrinsics.rays(uv)
+
+
+def render_depth(mesh: trimesh.Trimesh, intrinsics: Intrinsics, R_camera_from_fixture: np.ndarray,
+                 t_camera_from_fixture_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Render a pinhole depth image of a mesh, one ray per pixel centre.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The scene in the fixture frame, mm.
+    intrinsics : Intrinsics
+        The camera (distortion is ignored).
+    R_camera_from_fixture : (3, 3) float
+        Rotation, ``p_camera = R @ p_fixture + t``.
+    t_camera_from_fixture_mm : (3,) float, mm
+
+    Returns
+    -------
+    depth_mm : (height, width) float, mm
+        z of the first hit at each pixel centre; NaN where the ray misses.
+    face_index : (height, width) int
+        Index of the face hit, ``-1`` where the ray misses.
+    """
+    R = np.asarray(R_camera_from_fixture, dtype=float)
+    t = np.asarray(t_camera_from_fixture_mm, dtype=float).reshape(-1)
+    if R.shape != (3, 3) or t.shape != (3,):
+        raise ValueError(f"R must be (3, 3) and t (3,); got {R.shape} and {t.shape}")
+    d_cam = pixel_rays(intrinsics)
+    d_fix = np.einsum("ij,jk->ik", d_cam, R)  # rows: R.T @ d (einsum: no BLAS threads for a skinny product)
+    origin = -R.T @ t
+    hits = cast_rays(mesh, origin, d_fix)
+    shape = (intrinsics.height, intrinsics.width)
+    depth = np.where(hits.hit, hits.t, np.nan).reshape(shape)
+    return depth, hits.face.reshape(shape)
