@@ -46,6 +46,57 @@ class Tolerances:
     density_tolerance_mm : float
         A point within this distance of the mesh counts toward density, mm
         (published: 2 mm).
+    min_markers : int
+        The evaluator needs at least this many usable markers (three give a
+        rigid pose from non-collinear corners with redundancy), count.
+    corner_plane_min_samples : int
+        A marker is usable for the depth-plane corner method only with at
+        least this many valid depth pixels inside its quadrilateral, count.
+    corner_plane_inlier_mm : float
+        Floor of the RANSAC inlier threshold of the per-marker plane fit, mm;
+        the threshold used is the larger of this and 3 robust sigmas of the
+        residuals, so it follows the camera's noise.
+    registration_outlier_mm : float
+        Floor of the corner outlier threshold in registration, mm; a corner is
+        rejected when its residual exceeds the larger of this and 3 times the
+        median corner residual.
+    pnp_max_reprojection_px : float
+        The evaluator refuses a colour-only (PnP) pose whose corner
+        reprojection RMS exceeds this, px.
+    facing_margin_deg : float
+        In the density's pattern area (paper Eq. 3) a face counts as facing
+        the camera when its normal is more than 90 deg plus this margin from
+        the viewing direction, degrees. The margin keeps faces that are exactly
+        edge-on to a fronto-parallel camera (plate sides, cylinder ends) from
+        flipping in and out of the area with the registration's last 0.01 deg;
+        such faces receive no pixels.
+    max_unsupported_overhang_mm2 : float
+        With ``supports=false``, a feature whose faces steeper than
+        ``max_overhang_deg`` (and not on the bed) add up to more than this
+        area is refused, mm². One square millimetre ignores the odd facet of
+        a tessellated curve that lands just past the angle.
+    visibility_ray_pitch_mm : float
+        Spacing of the orthographic rays cast from +z over the window to find
+        features hidden from a frontal camera, mm. It is well under the
+        printable minimum, so every printable feature that shows at all is
+        hit by several rays.
+    max_definition_bytes : int
+        Largest TOML pattern spec accepted, bytes; a bigger file is refused
+        before it is parsed.
+    max_pattern_features : int
+        Most features a pattern may have (TOML spec or mesh components), count;
+        more is refused before any geometry is made.
+    max_mesh_triangles : int
+        Most triangles an input mesh pattern may have, count.
+    max_thickness_samples : int
+        Most surface samples used when measuring a mesh feature's thickness by
+        casting rays inward along the normals, count.
+    plan_min_marker_px : float
+        Marker side in the colour image below which ``depthfix plan`` warns
+        that detection and subpixel corners become unreliable, px.
+    plan_marker_agreement : float
+        Relative agreement between a plan's predicted marker size and the size
+        detected in a simulated capture, fraction.
     """
 
     chordal_deviation_mm: float = 0.01
@@ -58,6 +109,20 @@ class Tolerances:
     registration_max_rms_mm: float = 2.0
     crop_tolerance_mm: float = 3.0
     density_tolerance_mm: float = 2.0
+    min_markers: int = 3
+    corner_plane_min_samples: int = 30
+    corner_plane_inlier_mm: float = 1.0
+    registration_outlier_mm: float = 1.0
+    pnp_max_reprojection_px: float = 2.0
+    facing_margin_deg: float = 1.0
+    max_unsupported_overhang_mm2: float = 1.0
+    visibility_ray_pitch_mm: float = 0.25
+    max_definition_bytes: int = 1_000_000
+    max_pattern_features: int = 256
+    max_mesh_triangles: int = 2_000_000
+    max_thickness_samples: int = 20_000
+    plan_min_marker_px: float = 20.0
+    plan_marker_agreement: float = 0.05
 
 
 DEFAULT_TOLERANCES = Tolerances()

@@ -1,0 +1,140 @@
+"""Benchmark: the evaluator on one 1280 x 720 simulated capture with background.
+
+Prints the machine, the per-stage and total in-process time (median of several
+runs, bundle and mesh caches warm as in a batch), the CLI's wall time, the
+registration error of the ``paper`` corner method beside the default on the
+same noise-free capture, and the published per-point corner loop for
+reference.
+
+Run: ``.venv/bin/python benchmarks/evaluate.py [--runs 7] [--skip-loop]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def machine() -> str:
+    cpu = platform.processor() or "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import cv2
+    import igl  # noqa: F401
+
+    return (f"{platform.system()} {platform.machine()}, {cpu}, {os.cpu_count()} cores, "
+            f"Python {platform.python_version()}, numpy {np.__version__}, OpenCV {cv2.__version__}")
+
+
+def published_corner_loop(points_m: np.ndarray, fx: float, fy: float, ppx: float, ppy: float,
+                          corner_list: list[tuple[int, int]], pixel_tol: int = 3) -> dict:
+    """The published code's corner search, re-typed: one Python iteration per point."""
+    found: dict[tuple[int, int], list[np.ndarray]] = {c: [] for c in corner_list}
+    for point in points_m:
+        u = np.floor(fx * point[0] / point[2] + ppx)
+        v = np.floor(fy * point[1] / point[2] + ppy)
+        for corner in corner_list:
+            if corner[0] - pixel_tol <= v <= corner[0] + pixel_tol and \
+               corner[1] - pixel_tol <= u <= corner[1] + pixel_tol:
+                found[corner].append(point)
+                break
+    return {k: np.mean(v, axis=0) for k, v in found.items() if v}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=7)
+    ap.add_argument("--skip-loop", action="store_true", help="skip the published per-point loop")
+    args = ap.parse_args()
+
+    from depthfix.bundle import load_bundle
+    from depthfix.capture import read_capture
+    from depthfix.evaluator import EvaluateOptions, evaluate, load, write
+    from depthfix.evaluator.markers import detect_markers
+    from depthfix.generator import build_bundle
+    from depthfix.simulator.simulate import simulate
+
+    print(f"machine: {machine()}")
+    tmp = Path(tempfile.mkdtemp(prefix="depthfix-bench-"))
+    bundle_dir = build_bundle("vertical-cylinders", tmp / "bundles")
+    cap_dir = tmp / "capture"
+    simulate(bundle_dir, cap_dir, noise="none", seed=1)
+    cap = read_capture(cap_dir)
+    valid = int(np.isfinite(cap.depth_mm).sum())
+    print(f"capture: {cap.intrinsics.width}x{cap.intrinsics.height}, {valid} valid depth pixels "
+          f"(vertical-cylinders, 610 mm, wall and table, noise none)")
+
+    # in-process, per stage
+    stages: dict[str, list[float]] = {}
+    totals, totals_io = [], []
+    bundle = load_bundle(bundle_dir)
+    evaluate(cap, bundle)  # warm: reference mesh, BVH
+    for i in range(args.runs):
+        t0 = time.perf_counter()
+        inp = load(cap_dir, bundle_dir)
+        t_load = time.perf_counter() - t0
+        r = evaluate(inp.capture, bundle, files=inp.files)
+        t1 = time.perf_counter()
+        write(r, tmp / f"out{i}")
+        t_write = time.perf_counter() - t1
+        for k, v in r.timings_s.items():
+            stages.setdefault(k, []).append(v)
+        stages.setdefault("load (read + hash)", []).append(t_load)
+        stages.setdefault("write", []).append(t_write)
+        totals.append(r.timings_s["total"])
+        totals_io.append(t_load + r.timings_s["total"] + t_write)
+    print(f"\nin-process stages, median of {args.runs} runs (s):")
+    for k, v in stages.items():
+        if k != "total":
+            print(f"  {k:<20} {statistics.median(v):8.4f}")
+    print(f"  {'total (evaluate)':<20} {statistics.median(totals):8.4f}")
+    print(f"  {'total incl. I/O':<20} {statistics.median(totals_io):8.4f}")
+    print(f"  points in crop: {r.totals['points']}, rmse {r.totals['rmse_mm']:.4f} mm")
+
+    # CLI wall time
+    exe = Path(sys.executable).with_name("depthfix")
+    walls = []
+    for i in range(3):
+        t0 = time.perf_counter()
+        subprocess.run([str(exe), "evaluate", str(cap_dir), "--fixture", str(bundle_dir), "--out",
+                        str(tmp / f"cli{i}")], check=True, stdout=subprocess.DEVNULL)
+        walls.append(time.perf_counter() - t0)
+    print(f"\nCLI wall time (depthfix evaluate ... --out), median of 3: {statistics.median(walls):.2f} s")
+
+    # paper vs default corners on the same noise-free capture
+    print("\nregistration on the same noise-free capture:")
+    print(f"  {'corners':<8} {'pose err mm':>12} {'pose err deg':>13} {'corner rms mm':>14} {'rmse mm':>9}")
+    for method in ("default", "paper"):
+        r = evaluate(cap, bundle, EvaluateOptions(corners=method))
+        print(f"  {method:<8} {r.data['truth']['pose_error_mm']:12.4f} {r.data['truth']['pose_error_deg']:13.5f} "
+              f"{r.data['registration']['rms_mm']:14.4f} {r.totals['rmse_mm']:9.4f}")
+
+    if not args.skip_loop:
+        det = detect_markers(cap.color, bundle)
+        corner_list = [(int(c[1]), int(c[0])) for m in det.markers for c in m.corners_px]
+        pts_m = cap.points() / 1000.0
+        k = cap.intrinsics
+        t0 = time.perf_counter()
+        published_corner_loop(pts_m, k.fx, k.fy, k.ppx, k.ppy, corner_list)
+        loop = time.perf_counter() - t0
+        print(f"\npublished per-point corner loop over {len(pts_m)} points: {loop:.2f} s "
+              f"({loop / statistics.median(totals):.0f}x our whole in-process evaluation)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

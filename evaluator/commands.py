@@ -1,0 +1,151 @@
+"""``depthfix evaluate`` and ``depthfix detect``: thin layers over the library."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+__all__ = ["format_summary", "register"]
+
+
+def register(subparsers: Any) -> None:
+    """Add the evaluator's subcommands to the ``depthfix`` parser."""
+    p = subparsers.add_parser(
+        "evaluate", help="measure a capture against its fixture bundle",
+        description="Register a capture to its fixture with the ArUco markers, crop it to the test pattern "
+                    "and report RMSE, density, completeness and more, in total and per feature.")
+    p.add_argument("capture", metavar="CAPTURE",
+                   help="capture folder (color.png, depth.png, intrinsics.json) or the published layout "
+                        "(a .ply beside an image of the same name and camera_matrix.json)")
+    p.add_argument("--fixture", required=True, metavar="BUNDLE", help="the bundle folder written by depthfix generate")
+    p.add_argument("--out", metavar="DIR", help="write result.json and errors.ply into this new folder")
+    p.add_argument("--json", action="store_true", help="print result.json instead of the summary table")
+    p.add_argument("--corners", choices=("default", "paper"), default="default",
+                   help="3D corners: plane fit per marker (default) or the published +-3 px average")
+    p.add_argument("--register", choices=("umeyama", "pnp"), default="umeyama", dest="register_method",
+                   help="pose from the 3D corners (umeyama, default) or from colour alone (pnp)")
+    p.add_argument("--tolerance", type=float, metavar="MM", help="inlier tolerance t, mm (default 2)")
+    p.add_argument("--crop-tolerance", type=float, metavar="MM", help="growth of the pattern box, mm (default 3)")
+    p.add_argument("--depth-scale", type=float, metavar="S",
+                   help="capture folder: metres per depth unit (overrides intrinsics.json); "
+                        "published layout: PLY units per mm (default 0.001, a cloud in metres)")
+    p.add_argument("--image", metavar="IMAGE", help="published layout: the colour/IR image")
+    p.add_argument("--intrinsics", metavar="JSON", help="published layout: camera_matrix.json")
+    p.add_argument("--seed", type=int, default=0, help="seed of the plane fits' RANSAC (default 0)")
+    p.add_argument("--force", action="store_true", help="replace an existing --out folder")
+    p.set_defaults(func=_evaluate)
+
+    d = subparsers.add_parser(
+        "detect", help="detect a fixture's markers in an image and print a PnP pose as JSON",
+        description="Detect the bundle's ArUco markers and print their corners and a colour-only pose.")
+    d.add_argument("image", metavar="IMAGE", help="colour, grayscale or IR image")
+    d.add_argument("--fixture", required=True, metavar="BUNDLE", help="the bundle folder")
+    d.add_argument("--intrinsics", required=True, metavar="JSON",
+                   help="intrinsics.json or the published camera_matrix.json")
+    d.set_defaults(func=_detect)
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from depthfix.evaluator.pipeline import EvaluateOptions, evaluate, load, write_result
+
+    opts = EvaluateOptions(corners=args.corners, register=args.register_method, tolerance_mm=args.tolerance,
+                           crop_tolerance_mm=args.crop_tolerance, seed=args.seed)
+    if args.out:
+        from pathlib import Path
+
+        from depthfix.errors import DepthfixError
+
+        if Path(args.out).exists() and not args.force:
+            raise DepthfixError(f"{args.out} already exists",
+                                hint="pass --force to replace it, or choose another --out")
+    inputs = load(args.capture, args.fixture, depth_scale=args.depth_scale, image=args.image,
+                  intrinsics=args.intrinsics)
+    result = evaluate(inputs.capture, inputs.bundle, opts, inputs.files)
+    if args.out:
+        write_result(result, args.out, force=args.force)
+    if args.json:
+        print(json.dumps(result.data, indent=2, sort_keys=True))
+    else:
+        print(format_summary(result.data))
+        if args.out:
+            print(f"\nwrote {args.out}/result.json and {args.out}/errors.ply")
+    return 0
+
+
+def _detect(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from depthfix.bundle import load_bundle
+    from depthfix.camera import load_intrinsics
+    from depthfix.capture import read_image
+    from depthfix.evaluator.markers import detect_markers
+    from depthfix.evaluator.register import pnp_pose
+
+    image = read_image(Path(args.image))
+    intr = load_intrinsics(args.intrinsics, width=image.shape[1], height=image.shape[0])
+    if (intr.width, intr.height) != (image.shape[1], image.shape[0]):
+        from depthfix.errors import DepthfixError
+
+        raise DepthfixError(f"intrinsics say {intr.width}x{intr.height} but {args.image} is "
+                            f"{image.shape[1]}x{image.shape[0]}")
+    bundle = load_bundle(args.fixture)
+    det = detect_markers(image, bundle)
+    pose, reproj = pnp_pose(det, bundle, intr)
+    front = [0.0, 0.0, bundle.front_z_mm]
+    out = det.to_json()
+    out.update({
+        "fixture": bundle.name,
+        "R": pose.R_camera_from_fixture.tolist(),
+        "t_mm": pose.t_camera_from_fixture_mm.tolist(),
+        "distance_mm": pose.distance_mm(front),
+        "viewing_angle_deg": pose.viewing_angle_deg(front),
+        "reprojection_rms_px": float((reproj**2).mean() ** 0.5),
+        "reprojection_px": [round(float(r), 4) for r in reproj],
+    })
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+def _fmt(v: Any, spec: str) -> str:
+    width = spec.split(".")[0]
+    return ("-".rjust(int(width)) if width.isdigit() else "-") if v is None else format(v, spec)
+
+
+def format_summary(data: dict[str, Any]) -> str:
+    """A readable summary table of a ``result.json`` dict."""
+    reg = data["registration"]
+    tot = data["metrics"]["totals"]
+    lines = [
+        f"fixture {data['fixture']}: corners {data['parameters']['corners']}, register {reg['method']}, "
+        f"t = {data['parameters']['tolerance_mm']:g} mm",
+        f"markers used {', '.join(map(str, reg['markers_used']))}"
+        + (f"; missing {', '.join(map(str, reg['markers_missing']))}" if reg["markers_missing"] else "")
+        + (f"; ignored stray {', '.join(map(str, reg['stray_ids']))}" if reg["stray_ids"] else ""),
+        f"registration rms {_fmt(reg['rms_mm'], '.3f')} mm, reprojection {_fmt(reg['reprojection_rms_px'], '.2f')} px,"
+        f" camera {_fmt(reg['distance_mm'], '.1f')} mm away at {_fmt(reg['viewing_angle_deg'], '.1f')} deg",
+    ]
+    if "truth" in data:
+        lines.append(f"pose error vs truth: {data['truth']['pose_error_mm']:.4f} mm, "
+                     f"{data['truth']['pose_error_deg']:.4f} deg")
+    for note in data.get("notes", []):
+        lines.append(f"note: {note}")
+    head = f"{'feature':<18} {'kind':<9} {'points':>7} {'rmse':>7} {'bias':>7} {'std':>7} {'p95':>7} " \
+           f"{'density':>8} {'compl':>6}"
+    lines += ["", head, "-" * len(head)]
+
+    def row(label: str, kind: str, m: dict[str, Any]) -> str:
+        return (f"{label:<18} {kind:<9} {m['points']:>7d} {_fmt(m['rmse_mm'], '7.3f')} {_fmt(m['bias_mm'], '7.3f')} "
+                f"{_fmt(m['std_mm'], '7.3f')} {_fmt(m['p95_abs_mm'], '7.3f')} "
+                f"{_fmt(m.get('density_px_per_mm2'), '8.3f')} {_fmt(m.get('completeness'), '6.3f')}")
+
+    for f in data["metrics"]["features"]:
+        lines.append(row(f["label"], f["kind"], f))
+    other = data["metrics"]["other"]
+    if other["points"]:
+        lines.append(row("(other faces)", "", other))
+    lines.append("-" * len(head))
+    lines.append(row("total", "", tot))
+    lines.append("(mm; density in points within t per mm² of camera-facing pattern; completeness = "
+                 "points within t / pixels expected)")
+    return "\n".join(lines)

@@ -1,0 +1,316 @@
+"""Detect a bundle's ArUco markers in a colour, grayscale or IR image.
+
+Detection uses OpenCV's :class:`cv2.aruco.ArucoDetector` with subpixel corner
+refinement and the dictionary named in ``fixture.json``. Markers whose ids are
+not the bundle's are ignored and reported as *stray*; fewer than
+``Tolerances.min_markers`` of the bundle's markers is an error that lists what
+was seen. Corners follow OpenCV's pixel-centre convention and order (the
+marker's own top-left, top-right, bottom-right, bottom-left).
+
+OpenCV's subpixel corners (``cornerSubPix`` on the square's outer corners) are
+biased toward the marker's inside: 0.26 px RMS on an ideal area-sampled
+render, 0.5 px on our simulated captures, which is 0.3 mm at 610 mm. So each
+corner is then refined from the square's four outer edges: along each edge,
+profiles across it give the edge's position (the integral of the normalised
+dark-to-bright transition, which is exact for an area-sampled or symmetrically
+blurred step), a robust line is fitted through them, and adjacent lines are
+intersected. On the same ideal render this leaves 0.006 px.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from depthfix.aruco import dictionary
+from depthfix.bundle import Bundle
+from depthfix.errors import DepthfixError
+from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
+
+__all__ = ["DetectedMarker", "Detection", "detect_markers", "refine_quad", "require_markers"]
+
+
+@dataclass(frozen=True)
+class DetectedMarker:
+    """One of the bundle's markers as found in the image.
+
+    Attributes
+    ----------
+    id : int
+        Dictionary id.
+    corners_px : (4, 2) float, px
+        Subpixel corners in OpenCV order, pixel-centre convention.
+    """
+
+    id: int
+    corners_px: np.ndarray = field(repr=False)
+
+    @property
+    def area_px2(self) -> float:
+        """Area of the corner quadrilateral, px²."""
+        x, y = self.corners_px[:, 0], self.corners_px[:, 1]
+        return float(0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+@dataclass(frozen=True)
+class Detection:
+    """What the detector found.
+
+    Attributes
+    ----------
+    markers : tuple of DetectedMarker
+        The bundle's markers that were found, in ``fixture.json`` order.
+    missing_ids : tuple of int
+        The bundle's markers that were not found.
+    stray_ids : tuple of int
+        Ids found that are not the bundle's (ignored).
+    duplicate_ids : tuple of int
+        Bundle ids found more than once; the largest quadrilateral is kept.
+    image_size : (int, int)
+        Width and height of the image, px.
+    """
+
+    markers: tuple[DetectedMarker, ...]
+    missing_ids: tuple[int, ...]
+    stray_ids: tuple[int, ...]
+    duplicate_ids: tuple[int, ...]
+    image_size: tuple[int, int]
+
+    @property
+    def ids(self) -> tuple[int, ...]:
+        """Ids of the bundle's markers that were found."""
+        return tuple(m.id for m in self.markers)
+
+    def marker(self, marker_id: int) -> DetectedMarker:
+        """The detected marker with id ``marker_id``."""
+        for m in self.markers:
+            if m.id == marker_id:
+                return m
+        raise KeyError(marker_id)
+
+    def notes(self) -> list[str]:
+        """Human-readable remarks: stray, duplicate and missing ids."""
+        out = []
+        if self.missing_ids:
+            out.append("not detected: " + _ids(self.missing_ids))
+        if self.stray_ids:
+            out.append(f"ignored ids that are not this fixture's: {_ids(self.stray_ids)}")
+        if self.duplicate_ids:
+            out.append(f"detected more than once (kept the largest): {_ids(self.duplicate_ids)}")
+        return out
+
+    def to_json(self) -> dict[str, object]:
+        """A JSON-ready summary."""
+        return {
+            "markers": [{"id": m.id, "corners_px": np.round(m.corners_px, 4).tolist()} for m in self.markers],
+            "missing_ids": list(self.missing_ids),
+            "stray_ids": list(self.stray_ids),
+            "duplicate_ids": list(self.duplicate_ids),
+        }
+
+
+def _ids(ids: Iterable[int]) -> str:
+    return ", ".join(str(i) for i in ids) or "none"
+
+
+def _gray(image: np.ndarray) -> np.ndarray:
+    img = np.asarray(image)
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[:, :, 0]
+    if img.ndim == 3 and img.shape[2] in (3, 4):
+        code = cv2.COLOR_RGB2GRAY if img.shape[2] == 3 else cv2.COLOR_RGBA2GRAY
+        img = cv2.cvtColor(np.ascontiguousarray(img), code)
+    if img.ndim != 2:
+        raise DepthfixError(f"image has shape {img.shape}; expected (h, w) gray or (h, w, 3) colour")
+    if img.dtype != np.uint8:
+        raise DepthfixError(f"image is {img.dtype}, not 8-bit", hint="convert the frame to 8-bit")
+    return np.ascontiguousarray(img)
+
+
+_EDGE_MIN_CONTRAST_DN = 10.0
+_EDGE_STEP_PX = 0.25
+_REFINE_MAX_SHIFT_PX = 1.5
+
+
+def _edge_line(img: np.ndarray, a: np.ndarray, b: np.ndarray, centre: np.ndarray,
+               half_px: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """Robust line (point, unit normal) through the dark-to-bright edge from ``a`` to ``b``."""
+    length = float(np.linalg.norm(b - a))
+    d = (b - a) / length
+    n = np.array([d[1], -d[0]])
+    if np.dot(n, (a + b) / 2 - centre) < 0:
+        n = -n  # outward, toward the white quiet zone
+    ts = np.arange(half_px + 1.5, length - half_px - 1.5, 0.5)
+    if len(ts) < 5:
+        return None
+    offs = np.arange(-half_px, half_px + 1e-9, _EDGE_STEP_PX)
+    base = a + ts[:, None] * d
+    mx = (base[:, None, 0] + offs[None, :] * n[0]).astype(np.float32)
+    my = (base[:, None, 1] + offs[None, :] * n[1]).astype(np.float32)
+    prof = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(float)
+    lo, hi = prof[:, :2].mean(axis=1), prof[:, -2:].mean(axis=1)
+    ok = (hi - lo) > _EDGE_MIN_CONTRAST_DN
+    if ok.sum() < 5:
+        return None
+    dark = 1.0 - np.clip((prof[ok] - lo[ok, None]) / (hi - lo)[ok, None], 0.0, 1.0)
+    edge = -half_px + (dark[:, :-1] + dark[:, 1:]).sum(axis=1) * (_EDGE_STEP_PX / 2)
+    pts = base[ok] + edge[:, None] * n
+    for _ in range(3):
+        c = pts.mean(axis=0)
+        normal = np.linalg.svd(pts - c)[2][1]
+        r = (pts - c) @ normal
+        keep = np.abs(r) <= max(3.0 * 1.4826 * float(np.median(np.abs(r))), 0.1)
+        if keep.all() or keep.sum() < 5:
+            break
+        pts = pts[keep]
+    c = pts.mean(axis=0)
+    return c, np.linalg.svd(pts - c)[2][1]
+
+
+def refine_quad(gray: np.ndarray, quad: np.ndarray, cells: int, iterations: int = 2) -> np.ndarray:
+    """Refine a marker's corners from its four outer edges (see the module docstring).
+
+    Parameters
+    ----------
+    gray : (h, w) uint8
+    quad : (4, 2) float, px
+        Initial corners (OpenCV order, pixel-centre convention).
+    cells : int
+        Cells across the black square including its border (marker bits + 2).
+    iterations : int
+        Rounds of re-sampling at the refined corners.
+
+    Returns
+    -------
+    (4, 2) float, px
+        Refined corners, or ``quad`` unchanged when an edge has too little
+        contrast or a corner would move more than 1.5 px.
+    """
+    img = np.asarray(gray, dtype=np.float32)
+    q0 = np.asarray(quad, dtype=float).reshape(4, 2)
+    q = q0.copy()
+    for _ in range(iterations):
+        side = float(np.mean(np.linalg.norm(np.roll(q, -1, axis=0) - q, axis=1)))
+        half = float(np.clip(0.4 * side / cells, 1.0, 4.0))  # stays inside the border cell
+        centre = q.mean(axis=0)
+        lines = [_edge_line(img, q[i], q[(i + 1) % 4], centre, half) for i in range(4)]
+        if any(line is None for line in lines):
+            return q0
+        out = np.empty_like(q)
+        for i in range(4):
+            (c1, n1), (c2, n2) = lines[(i - 1) % 4], lines[i]  # type: ignore[misc]
+            a = np.array([n1, n2])
+            if abs(np.linalg.det(a)) < 1e-6:
+                return q0
+            out[i] = np.linalg.solve(a, [n1 @ c1, n2 @ c2])
+        if np.any(np.linalg.norm(out - q0, axis=1) > _REFINE_MAX_SHIFT_PX):
+            return q0
+        q = out
+    return q
+
+
+def detect_markers(image: np.ndarray, bundle: Bundle, tolerances: Tolerances = DEFAULT_TOLERANCES,
+                   require: bool = True, refine: bool = True) -> Detection:
+    """Detect the bundle's markers with subpixel corners.
+
+    Parameters
+    ----------
+    image : (h, w, 3) uint8 RGB, (h, w, 4) uint8 RGBA or (h, w) uint8
+        Colour, grayscale or IR frame.
+    bundle : Bundle
+        Gives the dictionary and the marker ids.
+    tolerances : Tolerances
+        ``min_markers`` is the least number of bundle markers required.
+    require : bool
+        Raise when fewer than ``tolerances.min_markers`` markers are found.
+    refine : bool
+        Refine the corners from the square's edges (:func:`refine_quad`).
+
+    Returns
+    -------
+    Detection
+
+    Raises
+    ------
+    DepthfixError
+        With ``require``, when too few of the bundle's markers are found; the
+        message names the missing ones and every id seen.
+    """
+    gray = _gray(image)
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    params.cornerRefinementWinSize = 5
+    params.cornerRefinementMaxIterations = 50
+    params.cornerRefinementMinAccuracy = 0.001
+    d = dictionary(bundle.dictionary)
+    detector = cv2.aruco.ArucoDetector(d, params)
+    corners, ids, _ = detector.detectMarkers(gray)
+    wanted = [m.id for m in bundle.markers]
+    found: dict[int, np.ndarray] = {}
+    stray: set[int] = set()
+    dup: set[int] = set()
+    for c, i in zip(corners, [] if ids is None else ids.reshape(-1), strict=False):
+        mid = int(i)
+        quad = np.asarray(c, dtype=float).reshape(4, 2)
+        if mid not in wanted:
+            stray.add(mid)
+            continue
+        if mid in found:
+            dup.add(mid)
+            if DetectedMarker(mid, quad).area_px2 <= DetectedMarker(mid, found[mid]).area_px2:
+                continue
+        found[mid] = refine_quad(gray, quad, d.markerSize + 2) if refine else quad
+    det = Detection(
+        markers=tuple(DetectedMarker(mid, found[mid]) for mid in wanted if mid in found),
+        missing_ids=tuple(mid for mid in wanted if mid not in found),
+        stray_ids=tuple(sorted(stray)),
+        duplicate_ids=tuple(sorted(dup)),
+        image_size=(int(gray.shape[1]), int(gray.shape[0])),
+    )
+    if require:
+        require_markers(det, det.ids, bundle, tolerances)
+    return det
+
+
+def require_markers(detection: Detection, usable_ids: Iterable[int], bundle: Bundle,
+                    tolerances: Tolerances = DEFAULT_TOLERANCES, reason: str = "not detected") -> None:
+    """Raise unless at least ``tolerances.min_markers`` markers are usable.
+
+    Parameters
+    ----------
+    detection : Detection
+    usable_ids : iterable of int
+        The ids that survived the caller's checks (detection, depth, ...).
+    bundle : Bundle
+    tolerances : Tolerances
+    reason : str
+        Why a detected marker can be unusable, for the message.
+
+    Raises
+    ------
+    DepthfixError
+        Listing the missing markers and every id seen, with a hint.
+    """
+    usable = [i for i in usable_ids]
+    need = tolerances.min_markers
+    if len(usable) >= need:
+        return
+    all_ids = [m.id for m in bundle.markers]
+    problems = [f"marker {m.id} ({m.position}) not detected" for m in bundle.markers
+                if m.id in detection.missing_ids]
+    problems += [f"marker {i} detected but {reason}" for i in detection.ids if i not in usable]
+    seen = list(detection.ids) + list(detection.stray_ids)
+    problems.append(f"saw {_ids(seen)}" if seen else "saw no ArUco markers at all")
+    if detection.stray_ids:
+        problems.append(f"ids {_ids(detection.stray_ids)} are not markers of fixture {bundle.name!r} "
+                        f"(which uses {_ids(all_ids)} from {bundle.dictionary})")
+    if detection.stray_ids and not detection.ids:
+        hint = "these are another fixture's markers: is --fixture the right bundle?"
+    else:
+        hint = ("is a sticker covered, out of view, glared or badly lit? is --fixture the right bundle? "
+                "run depthfix detect to see what is found")
+    raise DepthfixError(f"only {len(usable)} of the {len(all_ids)} markers of fixture {bundle.name!r} are "
+                        f"usable; at least {need} are needed", problems=problems, hint=hint)

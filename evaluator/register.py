@@ -1,0 +1,337 @@
+"""Register the fixture to the camera from its marker corners.
+
+``umeyama`` (default)
+    The rigid transform without scale (Umeyama 1991) that best maps the
+    bundle's corner coordinates onto the measured 3D corners, with iterative
+    rejection of outlying corners. The result is refused, with a hint, when
+    the corner RMS exceeds ``Tolerances.registration_max_rms_mm``.
+``pnp``
+    A pose from colour alone (``cv2.solvePnP``, IPPE for the planar marker
+    layout, then Levenberg-Marquardt refinement). Depth does not enter the
+    pose, so a depth bias stays in the result instead of being registered
+    away.
+
+Poses map fixture to camera: ``p_camera = R @ p_fixture + t``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+
+from depthfix.bundle import Bundle
+from depthfix.camera import Intrinsics
+from depthfix.errors import DepthfixError
+from depthfix.evaluator.corners import CornerPoints
+from depthfix.evaluator.markers import Detection, require_markers
+from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
+
+__all__ = ["REGISTER_METHODS", "Pose", "Registration", "pnp_pose", "register", "umeyama"]
+
+REGISTER_METHODS = ("umeyama", "pnp")
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A rigid pose ``p_camera = R_camera_from_fixture @ p_fixture + t_camera_from_fixture_mm``.
+
+    Attributes
+    ----------
+    R_camera_from_fixture : (3, 3) float
+    t_camera_from_fixture_mm : (3,) float, mm
+    """
+
+    R_camera_from_fixture: np.ndarray
+    t_camera_from_fixture_mm: np.ndarray
+
+    def to_camera(self, points_fixture_mm: np.ndarray) -> np.ndarray:
+        """(n, 3) fixture-frame points, mm -> (n, 3) camera-frame points, mm."""
+        return np.asarray(points_fixture_mm, float) @ self.R_camera_from_fixture.T + self.t_camera_from_fixture_mm
+
+    def to_fixture(self, points_camera_mm: np.ndarray) -> np.ndarray:
+        """(n, 3) camera-frame points, mm -> (n, 3) fixture-frame points, mm."""
+        return (np.asarray(points_camera_mm, float) - self.t_camera_from_fixture_mm) @ self.R_camera_from_fixture
+
+    @property
+    def camera_center_mm(self) -> np.ndarray:
+        """(3,) float, mm: the camera centre in the fixture frame."""
+        return -self.R_camera_from_fixture.T @ self.t_camera_from_fixture_mm
+
+    @property
+    def view_direction(self) -> np.ndarray:
+        """(3,) float: the optical axis (camera +z) in the fixture frame."""
+        return self.R_camera_from_fixture.T @ np.array([0.0, 0.0, 1.0])
+
+    def distance_mm(self, target_mm: np.ndarray | None = None) -> float:
+        """Distance from the camera centre to ``target_mm`` (default: the fixture origin), mm."""
+        target = np.zeros(3) if target_mm is None else np.asarray(target_mm, float)
+        return float(np.linalg.norm(self.camera_center_mm - target))
+
+    def viewing_angle_deg(self, target_mm: np.ndarray | None = None) -> float:
+        """Angle between the fixture's +z and the line from ``target_mm`` to the camera, degrees."""
+        target = np.zeros(3) if target_mm is None else np.asarray(target_mm, float)
+        d = self.camera_center_mm - target
+        return float(np.degrees(np.arccos(np.clip(d[2] / np.linalg.norm(d), -1.0, 1.0))))
+
+    def error_to(self, other: Pose) -> tuple[float, float]:
+        """Translation (mm) and rotation (degrees) differences to another pose."""
+        dt = float(np.linalg.norm(self.t_camera_from_fixture_mm - other.t_camera_from_fixture_mm))
+        dr = self.R_camera_from_fixture @ other.R_camera_from_fixture.T
+        ang = math.degrees(math.acos(float(np.clip((np.trace(dr) - 1.0) / 2.0, -1.0, 1.0))))
+        return dt, ang
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON form (the ``truth.json`` key names)."""
+        return {"R_camera_from_fixture": self.R_camera_from_fixture.tolist(),
+                "t_camera_from_fixture_mm": self.t_camera_from_fixture_mm.tolist()}
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> Pose:
+        """Read the ``truth.json`` keys."""
+        return cls(np.asarray(data["R_camera_from_fixture"], float).reshape(3, 3),
+                   np.asarray(data["t_camera_from_fixture_mm"], float).reshape(3))
+
+
+def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = False) -> tuple[np.ndarray, np.ndarray, float]:
+    """Least-squares similarity (or rigid) transform ``dst ≈ s R src + t`` (Umeyama 1991).
+
+    Parameters
+    ----------
+    src, dst : (n, 3) float
+        Corresponding points, n >= 3, not collinear.
+    with_scale : bool
+        Estimate the scale ``s``; otherwise ``s = 1``.
+
+    Returns
+    -------
+    R : (3, 3) float
+    t : (3,) float
+    s : float
+    """
+    src = np.asarray(src, float)
+    dst = np.asarray(dst, float)
+    if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3 or len(src) < 3:
+        raise ValueError(f"need two (n >= 3, 3) arrays, got {src.shape} and {dst.shape}")
+    mu_s, mu_d = src.mean(axis=0), dst.mean(axis=0)
+    xs, xd = src - mu_s, dst - mu_d
+    cov = xd.T @ xs / len(src)
+    u, d, vt = np.linalg.svd(cov)
+    sign = np.ones(3)
+    if np.linalg.det(u) * np.linalg.det(vt) < 0:
+        sign[2] = -1.0
+    r = (u * sign) @ vt
+    s = float((d * sign).sum() / xs.var(axis=0).sum()) if with_scale else 1.0
+    t = mu_d - s * r @ mu_s
+    return r, t, s
+
+
+@dataclass(frozen=True)
+class Registration:
+    """A registered pose with its diagnostics.
+
+    Attributes
+    ----------
+    method : str
+        ``"umeyama"`` or ``"pnp"``.
+    pose : Pose
+    marker_ids, corner_index : (k,) int
+        The corners considered.
+    residuals_mm : (k,) float, mm
+        Distance between each measured 3D corner and the bundle's corner mapped
+        by the pose; NaN without depth.
+    used : (k,) bool
+        Corners that entered the fit.
+    reprojection_px : (k,) float, px
+        Distance between each detected corner and the bundle's corner
+        projected with the pose.
+    scale : float
+        The scale of a similarity fit to the same corners (1 for a perfect
+        depth scale; NaN for PnP without depth).
+    """
+
+    method: str
+    pose: Pose
+    marker_ids: np.ndarray
+    corner_index: np.ndarray
+    residuals_mm: np.ndarray = field(repr=False)
+    used: np.ndarray = field(repr=False)
+    reprojection_px: np.ndarray = field(repr=False)
+    scale: float = float("nan")
+
+    @property
+    def rms_mm(self) -> float:
+        """RMS 3D residual of the corners used (PnP: of all corners with depth), mm."""
+        r = self.residuals_mm[self.used & np.isfinite(self.residuals_mm)]
+        return float(np.sqrt(np.mean(r**2))) if len(r) else float("nan")
+
+    @property
+    def reprojection_rms_px(self) -> float:
+        """RMS reprojection error of the corners used, px."""
+        r = self.reprojection_px[self.used]
+        return float(np.sqrt(np.mean(r**2))) if len(r) else float("nan")
+
+    @property
+    def markers_used(self) -> tuple[int, ...]:
+        """Markers with at least one corner in the fit."""
+        return tuple(int(i) for i in dict.fromkeys(self.marker_ids[self.used].tolist()))
+
+    @property
+    def rejected(self) -> list[dict[str, Any]]:
+        """Corners considered but left out, with their residuals."""
+        out = []
+        for i in np.flatnonzero(~self.used):
+            out.append({"id": int(self.marker_ids[i]), "corner": int(self.corner_index[i]),
+                        "residual_mm": _f(self.residuals_mm[i])})
+        return out
+
+    def per_marker(self) -> dict[int, dict[str, float]]:
+        """``{id: {rms_mm, max_mm, reprojection_rms_px}}`` over each marker's corners."""
+        out: dict[int, dict[str, float]] = {}
+        for mid in dict.fromkeys(self.marker_ids.tolist()):
+            sel = self.marker_ids == mid
+            r = self.residuals_mm[sel]
+            fin = r[np.isfinite(r)]
+            out[int(mid)] = {
+                "rms_mm": float(np.sqrt(np.mean(fin**2))) if len(fin) else float("nan"),
+                "max_mm": float(fin.max()) if len(fin) else float("nan"),
+                "reprojection_rms_px": float(np.sqrt(np.mean(self.reprojection_px[sel] ** 2))),
+                "corners_used": int(self.used[sel].sum()),
+            }
+        return out
+
+
+def _f(x: float) -> float | None:
+    return None if not np.isfinite(x) else float(x)
+
+
+def _model_corners(bundle: Bundle, ids: np.ndarray, cidx: np.ndarray) -> np.ndarray:
+    return np.array([bundle.marker(int(i)).corners_mm[int(c)] for i, c in zip(ids, cidx, strict=True)]).reshape(-1, 3)
+
+
+def _reprojection(pose: Pose, model: np.ndarray, pixels: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    rvec, _ = cv2.Rodrigues(pose.R_camera_from_fixture)
+    proj, _ = cv2.projectPoints(model.reshape(-1, 1, 3), rvec, pose.t_camera_from_fixture_mm.reshape(3, 1),
+                                intrinsics.matrix, intrinsics.distortion)
+    return np.linalg.norm(proj.reshape(-1, 2) - pixels, axis=1)
+
+
+def pnp_pose(detection: Detection, bundle: Bundle, intrinsics: Intrinsics) -> tuple[Pose, np.ndarray]:
+    """Pose from the detected corners alone (colour only).
+
+    Parameters
+    ----------
+    detection : Detection
+        At least one marker (four corners).
+    bundle : Bundle
+    intrinsics : Intrinsics
+
+    Returns
+    -------
+    pose : Pose
+    reprojection_px : (4 m,) float, px
+        Per-corner reprojection errors, in detection order.
+    """
+    if not detection.markers:
+        raise DepthfixError("no markers to compute a pose from")
+    ids = np.repeat(detection.ids, 4)
+    cidx = np.tile(np.arange(4), len(detection.markers))
+    model = _model_corners(bundle, ids, cidx)
+    pix = np.concatenate([m.corners_px for m in detection.markers]).astype(np.float64)
+    k, dist = intrinsics.matrix, intrinsics.distortion
+    ok, rvec, tvec = cv2.solvePnP(model, pix, k, dist, flags=cv2.SOLVEPNP_IPPE)
+    if not ok:
+        ok, rvec, tvec = cv2.solvePnP(model, pix, k, dist, flags=cv2.SOLVEPNP_ITERATIVE)
+    if not ok:
+        raise DepthfixError("solvePnP found no pose for the detected corners",
+                            hint="check the intrinsics and that the markers are this fixture's")
+    rvec, tvec = cv2.solvePnPRefineLM(model, pix, k, dist, rvec, tvec)
+    r, _ = cv2.Rodrigues(rvec)
+    pose = Pose(r, tvec.reshape(3).astype(float))
+    if pose.t_camera_from_fixture_mm[2] <= 0:
+        raise DepthfixError("the PnP pose puts the fixture behind the camera",
+                            hint="check the intrinsics and the marker ids")
+    return pose, _reprojection(pose, model, pix, intrinsics)
+
+
+def _refuse(reg: Registration, bundle: Bundle, limit: float, what: str) -> None:
+    problems = [f"marker {mid}: rms {v['rms_mm']:.2f} mm, max {v['max_mm']:.2f} mm over "
+                f"{v['corners_used']} corners used" for mid, v in reg.per_marker().items()]
+    hint = "wrong fixture? wrong depth scale? a sticker misplaced in its etched square?"
+    if np.isfinite(reg.scale) and abs(reg.scale - 1.0) > 0.01:
+        problems.append(f"the measured corners are {reg.scale:.3f} times as far apart as the fixture's; "
+                        "a depth scale that is off by this factor would explain it")
+        hint = "check --depth-scale (or depth_scale in intrinsics.json); wrong fixture? sticker misplaced?"
+    raise DepthfixError(f"registration to fixture {bundle.name!r} failed: {what} exceeds {limit:g}",
+                        problems=problems, hint=hint)
+
+
+def register(detection: Detection, corners: CornerPoints, bundle: Bundle, intrinsics: Intrinsics,
+             method: str = "umeyama", tolerances: Tolerances = DEFAULT_TOLERANCES) -> Registration:
+    """Register the fixture to the camera.
+
+    Parameters
+    ----------
+    detection : Detection
+    corners : CornerPoints
+        The 3D corners (used by ``umeyama``; diagnostic for ``pnp``).
+    bundle : Bundle
+    intrinsics : Intrinsics
+    method : {"umeyama", "pnp"}
+    tolerances : Tolerances
+        ``min_markers``, ``registration_outlier_mm``,
+        ``registration_max_rms_mm`` and ``pnp_max_reprojection_px``.
+
+    Returns
+    -------
+    Registration
+
+    Raises
+    ------
+    DepthfixError
+        Too few usable markers, or a registration error above the limit.
+    """
+    if method not in REGISTER_METHODS:
+        raise ValueError(f"registration method must be one of {REGISTER_METHODS}, got {method!r}")
+    ids, cidx = corners.marker_ids, corners.corner_index
+    model = _model_corners(bundle, ids, cidx)
+    measured = corners.points_mm
+    valid = corners.valid
+    if method == "pnp":
+        require_markers(detection, detection.ids, bundle, tolerances)
+        pose, reproj = pnp_pose(detection, bundle, intrinsics)
+        res = np.full(len(ids), np.nan)
+        res[valid] = np.linalg.norm(pose.to_camera(model[valid]) - measured[valid], axis=1)
+        scale = umeyama(model[valid], measured[valid], with_scale=True)[2] if valid.sum() >= 3 else float("nan")
+        reg = Registration("pnp", pose, ids, cidx, res, np.ones(len(ids), dtype=bool), reproj, scale)
+        if reg.reprojection_rms_px > tolerances.pnp_max_reprojection_px:
+            _refuse(reg, bundle, tolerances.pnp_max_reprojection_px,
+                    f"the corner reprojection RMS {reg.reprojection_rms_px:.2f} px")
+        return reg
+    usable = set(corners.usable_ids)
+    require_markers(detection, [i for i in detection.ids if i in usable], bundle, tolerances,
+                    reason="; ".join(f"{k} {v}" for k, v in corners.unusable.items()) or "has no depth")
+    used = valid & np.isin(ids, list(usable))
+    max_reject = int(used.sum()) // 4
+    r, t, _ = umeyama(model[used], measured[used])
+    for _ in range(max_reject):
+        res = np.linalg.norm(model @ r.T + t - measured, axis=1)
+        res_used = res[used]
+        threshold = max(tolerances.registration_outlier_mm, 3.0 * float(np.median(res_used)))
+        worst = int(np.flatnonzero(used)[np.argmax(res_used)])
+        if res[worst] <= threshold:
+            break
+        used[worst] = False
+        r, t, _ = umeyama(model[used], measured[used])
+    pose = Pose(r, t)
+    res = np.full(len(ids), np.nan)
+    res[valid] = np.linalg.norm(pose.to_camera(model[valid]) - measured[valid], axis=1)
+    scale = umeyama(model[used], measured[used], with_scale=True)[2]
+    reproj = _reprojection(pose, model, corners.pixels, intrinsics)
+    reg = Registration("umeyama", pose, ids, cidx, res, used, reproj, scale)
+    if not reg.rms_mm <= tolerances.registration_max_rms_mm:
+        _refuse(reg, bundle, tolerances.registration_max_rms_mm, f"the corner RMS {reg.rms_mm:.2f} mm")
+    return reg

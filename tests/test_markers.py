@@ -1,0 +1,111 @@
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from depthfix import load_bundle
+from depthfix.aruco import dictionary
+from depthfix.capture import read_image
+from depthfix.cli import main
+from depthfix.errors import DepthfixError
+from depthfix.evaluator.markers import detect_markers
+
+ROOTAI_CAPTURES = Path(__file__).resolve().parents[2] / "shared" / "data" / "rootai-captures"
+CORNER_PX = 0.05  # detected vs drawn corner, px (edge-refined, on a clean axis-aligned image)
+
+
+def _sheet(ids, size_px=120, gap_px=60):
+    """A white image with markers drawn at known places; returns image and corners (OpenCV order)."""
+    d = dictionary("DICT_4X4_1000")
+    img = np.full((480, 200 + len(ids) * (size_px + gap_px)), 255, np.uint8)
+    corners = {}
+    for k, mid in enumerate(ids):
+        x0, y0 = 100 + k * (size_px + gap_px), 150
+        img[y0:y0 + size_px, x0:x0 + size_px] = cv2.aruco.generateImageMarker(d, mid, size_px)
+        e = -0.5  # pixel-centre convention: the square's outer edge
+        corners[mid] = np.array([[x0 + e, y0 + e], [x0 + size_px + e, y0 + e],
+                                 [x0 + size_px + e, y0 + size_px + e], [x0 + e, y0 + size_px + e]])
+    return img, corners
+
+
+def test_detects_bundle_markers_and_ignores_strays(vertical_cylinders_bundle):
+    b = load_bundle(vertical_cylinders_bundle)
+    ids = [m.id for m in b.markers]
+    img, corners = _sheet([*ids[:3], 7])
+    det = detect_markers(img, b)
+    assert det.ids == tuple(ids[:3])
+    assert det.stray_ids == (7,)
+    assert det.missing_ids == (ids[3],)
+    for m in det.markers:
+        np.testing.assert_allclose(m.corners_px, corners[m.id], atol=CORNER_PX)
+    assert any("7" in n for n in det.notes())
+    # grayscale and RGB give the same corners
+    det_rgb = detect_markers(np.dstack([img] * 3), b)
+    np.testing.assert_allclose(det_rgb.markers[0].corners_px, det.markers[0].corners_px, atol=1e-9)
+
+
+def test_too_few_markers_lists_what_was_seen(vertical_cylinders_bundle):
+    b = load_bundle(vertical_cylinders_bundle)
+    ids = [m.id for m in b.markers]
+    img, _ = _sheet(ids[:2])
+    with pytest.raises(DepthfixError) as exc:
+        detect_markers(img, b)
+    text = str(exc.value)
+    assert f"marker {ids[2]}" in text and f"marker {ids[3]}" in text
+    assert f"saw {ids[0]}, {ids[1]}" in text
+    assert "covered" in text
+
+
+def test_another_fixtures_markers_and_no_markers(vertical_cylinders_bundle):
+    b = load_bundle(vertical_cylinders_bundle)
+    img, _ = _sheet([1, 2, 3, 4])
+    with pytest.raises(DepthfixError, match="another fixture's markers"):
+        detect_markers(img, b)
+    with pytest.raises(DepthfixError, match="saw no ArUco markers"):
+        detect_markers(np.full((480, 640), 200, np.uint8), b)
+
+
+@pytest.mark.parametrize(("folder", "name"), [("vert_cylinders", "vertical-cylinders"),
+                                              ("angled_plates", "angled-plates")])
+def test_detect_cli_on_real_frames(folder, name, bundle_dir, capsys):
+    image = ROOTAI_CAPTURES / folder / "1.png"
+    before = image.read_bytes()
+    rc = main(["detect", str(image), "--fixture", str(bundle_dir(name)),
+               "--intrinsics", str(ROOTAI_CAPTURES / folder / "camera_matrix.json")])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert sorted(m["id"] for m in out["markers"]) == [114, 123, 141, 231]
+    assert out["reprojection_rms_px"] < 1.0
+    assert 550.0 <= out["distance_mm"] <= 700.0
+    assert np.asarray(out["R"]).shape == (3, 3)
+    np.testing.assert_allclose(np.asarray(out["R"]) @ np.asarray(out["R"]).T, np.eye(3), atol=1e-9)
+    assert image.read_bytes() == before
+    # the same frame as grayscale detects the same markers
+    gray = cv2.cvtColor(read_image(image), cv2.COLOR_RGB2GRAY)
+    det = detect_markers(gray, load_bundle(bundle_dir(name)))
+    assert sorted(det.ids) == [114, 123, 141, 231]
+
+
+REFINED_PX = 0.03  # edge-line corners on an ideal area-sampled render (measured 0.006 px)
+
+
+def test_edge_refinement_removes_the_subpixel_bias(vertical_cylinders_bundle):
+    """A marker warped by a known homography at 8x and area-averaged: exact corners are known."""
+    b = load_bundle(vertical_cylinders_bundle)
+    mid, scale = b.markers[0].id, 8
+    src = np.full((1000, 1000), 255, np.uint8)
+    src[200:800, 200:800] = cv2.aruco.generateImageMarker(dictionary(b.dictionary), mid, 600)
+    src_c = np.array([[199.5, 199.5], [799.5, 199.5], [799.5, 799.5], [199.5, 799.5]], np.float32)
+    truth = np.array([[300.2, 100.7], [331.9, 101.3], [331.1, 133.4], [299.6, 132.8]])
+    hmat = cv2.getPerspectiveTransform(src_c, ((truth + 0.5) * scale - 0.5).astype(np.float32))
+    big = cv2.warpPerspective(src, hmat, (640 * scale, 360 * scale), flags=cv2.INTER_LINEAR, borderValue=255)
+    img = cv2.resize(big, (640, 360), interpolation=cv2.INTER_AREA)
+    plain = detect_markers(img, b, require=False, refine=False).marker(mid).corners_px
+    refined = detect_markers(img, b, require=False).marker(mid).corners_px
+    err_plain = np.sqrt(((plain - truth) ** 2).sum(axis=1).mean())
+    err_refined = np.sqrt(((refined - truth) ** 2).sum(axis=1).mean())
+    assert err_plain > 0.1  # OpenCV's corners are biased inward
+    np.testing.assert_allclose(refined, truth, atol=REFINED_PX)
+    assert err_refined < err_plain / 5
