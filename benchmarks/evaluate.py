@@ -66,7 +66,7 @@ def main() -> int:
     from depthfix.evaluator import EvaluateOptions, evaluate, load, write
     from depthfix.evaluator.markers import detect_markers
     from depthfix.generator import build_bundle
-    from depthfix.simulator.simulate import simulate
+    from depthfix.simulator.pipeline import simulate
 
     print(f"machine: {machine()}")
     tmp = Path(tempfile.mkdtemp(prefix="depthfix-bench-"))

@@ -88,7 +88,7 @@ def capture_dir(captures_root: Path, bundle_dir):
     table), depth_scale 0.0001; rendered once per session.
     """
     def get(name: str, noise: str = "none", seed: int = 1) -> Path:
-        from depthfix.simulator.simulate import simulate
+        from depthfix.simulator.pipeline import simulate
 
         path = captures_root / f"{name}-{noise.replace(':', '_')}-{seed}"
         if not path.exists():

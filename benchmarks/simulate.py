@@ -1,0 +1,64 @@
+"""Seconds per 1280 x 720 simulated capture, for each noise model.
+
+Run: .venv/bin/python benchmarks/simulate.py [--runs N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--runs", type=int, default=5, help="timed runs per model (default: 5)")
+    parser.add_argument("--bundle", help="a bundle folder (default: build vertical-cylinders)")
+    args = parser.parse_args()
+
+    from depthfix.bundle import load_bundle
+    from depthfix.simulator import render_capture
+
+    with tempfile.TemporaryDirectory() as tmp:
+        if args.bundle:
+            bundle_dir = Path(args.bundle)
+        else:
+            from depthfix.generator import build_bundle
+
+            bundle_dir = Path(build_bundle("vertical-cylinders", tmp))
+        bundle = load_bundle(bundle_dir)
+        print(f"machine: {_cpu_model()}, {os.cpu_count()} logical cores, {platform.system()} "
+              f"{platform.release()}, Python {platform.python_version()}")
+        try:
+            print(f"load average: {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
+        except OSError:
+            pass
+        render_capture(bundle, noise="none")  # warm-up: builds the scene and its Embree BVH once
+        print(f"bundle {bundle.name}, D415 at 610 mm, 1280 x 720; median of {args.runs} runs")
+        for noise, aim_s in (("none", 1.0), ("gaussian:0.5", 1.0), ("stereo", 1.0), ("sgbm", 5.0)):
+            times = []
+            for i in range(args.runs):
+                t0 = time.perf_counter()
+                render_capture(bundle, noise=noise, seed=i)
+                times.append(time.perf_counter() - t0)
+            med = statistics.median(times)
+            print(f"  {noise:14s} {med:6.3f} s/capture (min {min(times):.3f}, max {max(times):.3f}; "
+                  f"aim <= {aim_s:g} s)")
+
+
+if __name__ == "__main__":
+    main()
