@@ -91,6 +91,8 @@ class Tolerances:
     max_thickness_samples : int
         Most surface samples used when measuring a mesh feature's thickness by
         casting rays inward along the normals, count.
+    max_sweep_values : int
+        Most bundles one ``--sweep`` may produce, count.
     plan_min_marker_px : float
         Marker side in the colour image below which ``depthfix plan`` warns
         that detection and subpixel corners become unreliable, px.
@@ -121,6 +123,7 @@ class Tolerances:
     max_pattern_features: int = 256
     max_mesh_triangles: int = 2_000_000
     max_thickness_samples: int = 20_000
+    max_sweep_values: int = 100
     plan_min_marker_px: float = 20.0
     plan_marker_agreement: float = 0.05
 

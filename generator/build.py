@@ -18,22 +18,36 @@ from depthfix import __version__
 from depthfix.atomic import atomic_directory, atomic_write_json
 from depthfix.bundle import FIXTURE_FILE, REFERENCE_FILE, SCHEMA, sha256_file
 from depthfix.errors import DepthfixError
-from depthfix.generator.assembly import backplate_solid, fuse_labelled, pattern_plate_solid
+from depthfix.generator.assembly import (
+    LabelledShape,
+    _face_map,
+    backplate_solid,
+    fuse_labelled,
+    pattern_plate_solid,
+)
+from depthfix.generator.checks import (
+    hidden_problems,
+    loose_problems,
+    overhang_faces,
+    overhang_problems,
+    thickness_problems,
+)
 from depthfix.generator.definition import Definition, PatternContext, load_definition
-from depthfix.generator.features import Feature, transform_feature
+from depthfix.generator.features import Feature, is_mesh_feature, transform_feature
 from depthfix.generator.layout import BackplateLayout
 from depthfix.generator.params import FixtureParams, split_overrides
 from depthfix.generator.tessellate import Tessellation, tessellate
-from depthfix.generator.validate import check_fixture, shape_bounds_mm
+from depthfix.generator.validate import check_params, feature_report, shape_bounds_mm
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
-__all__ = ["BuiltFixture", "build_bundle", "build_fixture", "write_bundle"]
+__all__ = ["BuiltFixture", "build_bundle", "build_fixture", "check_summary", "write_bundle"]
 
 FRAME = ("origin at the centre of the backplate's back face; +x right, +y up, +z out of the front face "
          "toward the camera (as seen from the camera); millimetres")
 
-# Overhangs steeper than this from vertical need support when printed, degrees.
-SUPPORT_ANGLE_DEG = 45.0
+# Overhangs steeper than this from vertical need support when printed, degrees (the
+# default of FixtureParams.max_overhang_deg, which is what the metadata uses).
+SUPPORT_ANGLE_DEG = FixtureParams().max_overhang_deg
 
 
 @dataclass(frozen=True)
@@ -57,7 +71,10 @@ class BuiltFixture:
     roi_min_mm, roi_max_mm : (3,) float, mm
         Exact box of the test pattern alone (without the plate).
     variant : dict
-        Turn and mirror applied to the definition's features.
+        Turn and mirror applied to the definition's features (and a sweep's value).
+    shapes : dict
+        ``backplate`` and ``pattern`` solids for STEP; ``pattern`` is None for a
+        pattern joined as a mesh (see :meth:`step_parts`).
     """
 
     name: str
@@ -80,6 +97,24 @@ class BuiltFixture:
         faces = np.concatenate((b.faces, p.faces + len(b.vertices)))
         return trimesh.Trimesh(verts, faces, process=False), np.concatenate((b.labels, p.labels))
 
+    @property
+    def pattern_is_mesh(self) -> bool:
+        """The printed body was joined by manifold3d from meshes (a mesh pattern)."""
+        return self.shapes.get("pattern") is None
+
+    def step_parts(self) -> list[tuple[str, Any]]:
+        """``[(name, TopoDS_Shape)]`` for ``fixture.step``.
+
+        A mesh pattern's body has no BRep; it is written as a faceted solid
+        (one planar face per triangle of the printed body).
+        """
+        pattern = self.shapes.get("pattern")
+        if pattern is None:
+            from depthfix.generator.meshpattern import faceted_solid
+
+            pattern = faceted_solid(self.pattern)
+        return [("backplate", self.shapes["backplate"]), ("pattern", pattern)]
+
     def print_mesh(self) -> tuple[trimesh.Trimesh, np.ndarray]:
         """The printed body placed flat for printing (lowest point at z = 0) and its (3,) offset, mm."""
         offset = np.array([0.0, 0.0, -float(self.pattern.vertices[:, 2].min())])
@@ -92,15 +127,20 @@ def _labels(p: FixtureParams, features: list[Feature]) -> dict[str, int]:
     return {n: i for i, n in enumerate(names)}
 
 
+def _cannot(problems: list[str]) -> DepthfixError:
+    return DepthfixError(f"the fixture cannot be built ({len(problems)} problem{'s' if len(problems) > 1 else ''})",
+                         problems=problems, hint="fix the parameters named above (--set name=value) or the definition")
+
+
 def build_fixture(definition: Definition | str | Path, overrides: list[str] | dict[str, Any] | None = None,
                   *, rotate_z_deg: float = 0.0, mirror_x: bool = False, name: str | None = None,
-                  tol: Tolerances = DEFAULT_TOLERANCES) -> BuiltFixture:
-    """Make a fixture's geometry: validate, fuse, label and mesh it.
+                  variant: dict[str, Any] | None = None, tol: Tolerances = DEFAULT_TOLERANCES) -> BuiltFixture:
+    """Make a fixture's geometry: validate, fuse, label, mesh and check it.
 
     Parameters
     ----------
     definition : Definition, name or path
-        A built-in name (``"vertical-cylinders"``) or a definition script.
+        A built-in name (``"vertical-cylinders"``), a script, a TOML spec or a mesh.
     overrides : list of "name=value" or dict, optional
         Shared and pattern parameters to change.
     rotate_z_deg : float
@@ -109,29 +149,40 @@ def build_fixture(definition: Definition | str | Path, overrides: list[str] | di
         Mirror the pattern in x.
     name : str, optional
         Bundle name; default: the definition's, with a variant suffix.
+    variant : dict, optional
+        More to record under ``variant`` in ``fixture.json`` (a sweep's parameter and value).
     tol : Tolerances
 
     Raises
     ------
     DepthfixError
-        Listing every problem with the parameters or the pattern.
+        Listing every problem with the parameters, the features, and the
+        meshed body (loose pieces, unsupported overhangs, hidden features,
+        thin mesh walls) at once.
     """
     d = definition if isinstance(definition, Definition) else load_definition(definition)
     params, pattern_params = split_overrides(overrides or [], d.parameters, d.base_params())
+    problems = check_params(params, tol)
+    if problems:
+        raise _cannot(problems)
     features = list(d.build(PatternContext(fixture=params, params=pattern_params)))
     if not all(isinstance(f, Feature) for f in features):
         raise DepthfixError(f"{d.path.name}: build() must return a list of Feature")
     if rotate_z_deg or mirror_x:
         features = [transform_feature(f, rotate_z_deg=rotate_z_deg, mirror_x=mirror_x) for f in features]
-    check_fixture(params, features)
-    labels = _labels(params, features)
-    back = backplate_solid(params, labels)
-    plate = pattern_plate_solid(params)
-    body = fuse_labelled(plate, labels["pattern-plate"], [(f, labels[f.label]) for f in features])
-    sag = min(params.chordal_deviation_mm, tol.chordal_deviation_mm)
-    backplate = tessellate(back, sag, tol.mesher_deflection_mm, tol.mesher_angular_deflection_rad)
-    pattern = tessellate(body, sag, tol.mesher_deflection_mm, tol.mesher_angular_deflection_rad)
-    _check_printable(pattern, features, labels)
+    problems, flagged, buildable = feature_report(features, params, tol)
+    if not buildable:
+        raise _cannot(problems)
+    problems += thickness_problems(features, params, tol)
+    try:
+        labels, back, body, backplate, pattern = _geometry(params, features, tol)
+    except DepthfixError as exc:
+        raise _cannot([*problems, exc.message, *exc.problems]) from None
+    problems += loose_problems(pattern, labels, flagged)
+    problems += overhang_problems(pattern, labels, params, tol, flagged)
+    problems += hidden_problems(pattern, labels, features, params, tol, flagged)
+    if problems:
+        raise _cannot(problems)
     lows, highs = zip(*(shape_bounds_mm(f.shape) for f in features), strict=True)
     suffix = ""
     if rotate_z_deg:
@@ -142,41 +193,60 @@ def build_fixture(definition: Definition | str | Path, overrides: list[str] | di
         name=name or d.name + suffix, definition=d, params=params, pattern_params=pattern_params,
         features=features, labels=labels, backplate=backplate, pattern=pattern,
         roi_min_mm=np.min(lows, axis=0), roi_max_mm=np.max(highs, axis=0),
-        shapes={"backplate": back.shape, "pattern": body.shape},
-        variant={"rotate_z_deg": rotate_z_deg, "mirror_x": mirror_x},
+        shapes={"backplate": back.shape, "pattern": body},
+        variant={"rotate_z_deg": rotate_z_deg, "mirror_x": mirror_x, **(variant or {})},
     )
 
 
-def _check_printable(pattern: Tessellation, features: list[Feature], labels: dict[str, int]) -> None:
-    import manifold3d
+def _geometry(params: FixtureParams, features: list[Feature], tol: Tolerances
+              ) -> tuple[dict[str, int], LabelledShape, Any, Tessellation, Tessellation]:
+    """Labels, backplate solid, pattern solid (None for a mesh pattern) and both meshes."""
+    labels = _labels(params, features)
+    back = backplate_solid(params, labels)
+    plate = pattern_plate_solid(params)
+    breps = [(f, labels[f.label]) for f in features if not is_mesh_feature(f)]
+    meshes = [(f, labels[f.label]) for f in features if is_mesh_feature(f)]
+    if breps:
+        body = fuse_labelled(plate, labels["pattern-plate"], breps)
+    else:
+        body = LabelledShape(shape=plate, face_labels=(labels["pattern-plate"],) * _face_map(plate).Extent())
+    sag = min(params.chordal_deviation_mm, tol.chordal_deviation_mm)
+    backplate = tessellate(back, sag, tol.mesher_deflection_mm, tol.mesher_angular_deflection_rad)
+    pattern = tessellate(body, sag, tol.mesher_deflection_mm, tol.mesher_angular_deflection_rad)
+    if meshes:
+        from depthfix.generator.meshpattern import union_with_meshes
 
-    mesh = manifold3d.Mesh(vert_properties=np.asarray(pattern.vertices, dtype=np.float32),
-                           tri_verts=np.asarray(pattern.faces, dtype=np.uint32))
-    solid = manifold3d.Manifold(mesh)
-    if solid.status() != manifold3d.Error.NoError:
-        raise DepthfixError(f"the printed body is not a valid solid ({solid.status().name})",
-                            hint="features must be closed solids")
-    parts = solid.decompose()
-    if len(parts) > 1:
-        # Name the features that ended up in a loose piece.
-        tm = trimesh.Trimesh(pattern.vertices, pattern.faces, process=False)
-        comp = trimesh.graph.connected_component_labels(tm.face_adjacency, node_count=len(tm.faces))
-        plate_comp = np.bincount(comp[pattern.labels == labels["pattern-plate"]]).argmax()
-        loose = sorted({lab for lab, i in labels.items()
-                        if np.any((pattern.labels == i) & (comp != plate_comp))})
-        raise DepthfixError(f"the printed body falls apart into {len(parts)} pieces; loose: {', '.join(loose)}",
-                            hint="every feature must touch the pattern plate or a feature that does")
+        pattern = union_with_meshes(pattern, meshes)
+    return labels, back, (None if meshes else body.shape), backplate, pattern
+
+
+def check_summary(b: BuiltFixture) -> dict[str, Any]:
+    """What ``depthfix check`` reports for a fixture that passed every check.
+
+    Returns
+    -------
+    dict
+        ``features`` (count), ``labels``, ``roi_min_mm`` / ``roi_max_mm`` (3 each, mm),
+        ``print_height_mm``, ``overhang_area_mm2`` (beyond ``max_overhang_deg``),
+        ``supports``, ``reference_faces``.
+    """
+    pm, _ = b.print_mesh()
+    return {"name": b.name, "features": len(b.features), "labels": [f.label for f in b.features],
+            "roi_min_mm": [round(float(v), 3) for v in b.roi_min_mm],
+            "roi_max_mm": [round(float(v), 3) for v in b.roi_max_mm],
+            "print_height_mm": round(float(pm.extents[2]), 3),
+            "overhang_area_mm2": round(_overhang_area_mm2(pm, b.params.max_overhang_deg), 1),
+            "max_overhang_deg": b.params.max_overhang_deg, "supports": b.params.supports,
+            "reference_faces": int(len(b.backplate.faces) + len(b.pattern.faces))}
 
 
 def _files_and_hashes(folder: Path) -> dict[str, str]:
     return {p.name: sha256_file(p) for p in sorted(folder.iterdir()) if p.name != FIXTURE_FILE}
 
 
-def _overhang_area_mm2(mesh: trimesh.Trimesh) -> float:
-    n = mesh.face_normals
-    down = n[:, 2] < -np.cos(np.radians(SUPPORT_ANGLE_DEG))
-    on_bed = np.all(mesh.vertices[mesh.faces][:, :, 2] < DEFAULT_TOLERANCES.geometry_agreement_mm, axis=1)
-    return float(mesh.area_faces[down & ~on_bed].sum())
+def _overhang_area_mm2(mesh: trimesh.Trimesh, max_overhang_deg: float = SUPPORT_ANGLE_DEG) -> float:
+    mask = overhang_faces(mesh, max_overhang_deg, DEFAULT_TOLERANCES.geometry_agreement_mm)
+    return float(mesh.area_faces[mask].sum())
 
 
 def fixture_metadata(b: BuiltFixture) -> dict[str, Any]:
@@ -185,6 +255,7 @@ def fixture_metadata(b: BuiltFixture) -> dict[str, Any]:
     layout = BackplateLayout.from_params(p)
     corners = p.marker_corners_mm()
     print_mesh, offset = b.print_mesh()
+    overhang = _overhang_area_mm2(print_mesh, p.max_overhang_deg)
     return {
         "schema": SCHEMA,
         "name": b.name,
@@ -214,10 +285,11 @@ def fixture_metadata(b: BuiltFixture) -> dict[str, Any]:
         "print": {"file": "pattern.stl", "translation_mm": offset.tolist(),
                   "height_mm": round(float(print_mesh.extents[2]), 4),
                   "volume_mm3": round(float(print_mesh.volume), 3),
-                  "overhang_area_mm2": round(_overhang_area_mm2(print_mesh), 1),
-                  "supports_needed": _overhang_area_mm2(print_mesh) > 0.0},
+                  "overhang_area_mm2": round(overhang, 1), "max_overhang_deg": p.max_overhang_deg,
+                  "supports_needed": overhang > 0.0},
         "generator": {"name": "depthfix", "version": __version__, "definition": b.definition.path.name,
-                      "definition_sha256": b.definition.sha256},
+                      "definition_format": b.definition.format, "definition_sha256": b.definition.sha256,
+                      "pattern_body": "mesh (manifold3d union)" if b.pattern_is_mesh else "brep (OCCT fusion)"},
     }
 
 
@@ -239,8 +311,7 @@ def write_bundle(b: BuiltFixture, out_root: str | Path = "out", *, force: bool =
         pmesh, _ = b.print_mesh()
         export.write_stl(pmesh, tmp / "pattern.stl")
         export.write_3mf(pmesh, tmp / "pattern.3mf", name=f"{b.name} pattern")
-        export.write_step([("backplate", b.shapes["backplate"]), ("pattern", b.shapes["pattern"])],
-                          tmp / "fixture.step")
+        export.write_step(b.step_parts(), tmp / "fixture.step")
         _write_fabrication(b, tmp, ref, ref_labels)
         (tmp / "BUILD.md").write_text(instructions.build_instructions(meta), encoding="utf-8")
         meta["files"] = _files_and_hashes(tmp)
@@ -261,7 +332,8 @@ def _write_fabrication(b: BuiltFixture, folder: Path, ref: trimesh.Trimesh, labe
 
 def build_bundle(definition: Definition | str | Path, out_root: str | Path = "out",
                  overrides: list[str] | dict[str, Any] | None = None, *, force: bool = False,
-                 rotate_z_deg: float = 0.0, mirror_x: bool = False, name: str | None = None) -> Path:
+                 rotate_z_deg: float = 0.0, mirror_x: bool = False, name: str | None = None,
+                 variant: dict[str, Any] | None = None) -> Path:
     """Build a definition and write its bundle to ``out_root/<name>/``.
 
     Parameters
@@ -272,7 +344,7 @@ def build_bundle(definition: Definition | str | Path, out_root: str | Path = "ou
     overrides : list of "name=value" or dict, optional
     force : bool
         Replace an existing bundle.
-    rotate_z_deg, mirror_x, name
+    rotate_z_deg, mirror_x, name, variant
         See :func:`build_fixture`.
 
     Returns
@@ -280,5 +352,6 @@ def build_bundle(definition: Definition | str | Path, out_root: str | Path = "ou
     Path
         The bundle folder.
     """
-    built = build_fixture(definition, overrides, rotate_z_deg=rotate_z_deg, mirror_x=mirror_x, name=name)
+    built = build_fixture(definition, overrides, rotate_z_deg=rotate_z_deg, mirror_x=mirror_x, name=name,
+                          variant=variant)
     return write_bundle(built, out_root, force=force)

@@ -1,4 +1,4 @@
-"""``depthfix list`` and ``depthfix generate``."""
+"""``depthfix list``, ``generate``, ``new``, ``check`` and ``plan``."""
 
 from __future__ import annotations
 
@@ -6,6 +6,19 @@ import argparse
 from typing import Any
 
 __all__ = ["register"]
+
+
+def _add_set(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
+                   help="change a parameter, e.g. --set marker_size=30 (repeatable)")
+
+
+def _add_variant(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rotate", dest="rotate_z_deg", type=float, default=0.0, metavar="DEG",
+                   help="turn the pattern about z (counter-clockwise seen by the camera): a new reference mesh "
+                        "and bundle <name>-rot<DEG>")
+    p.add_argument("--mirror", dest="mirror_x", action="store_true",
+                   help="mirror the pattern in x (bundle <name>-mirror)")
 
 
 def register(sub: Any) -> None:
@@ -17,12 +30,46 @@ def register(sub: Any) -> None:
     g = sub.add_parser("generate", help="build a fixture bundle (cut, print and sticker files, reference mesh)",
                        description="Build a fixture definition into a complete bundle folder out/<name>/.")
     g.add_argument("definitions", nargs="+", metavar="NAME|PATH",
-                   help="built-in name (see `depthfix list`), a definition .py, or 'all'")
+                   help="built-in name (see `depthfix list`), a definition .py or .toml, a mesh .stl/.obj/.3mf, "
+                        "or 'all'")
     g.add_argument("--out", default="out", help="parent folder of the bundle (default: out)")
-    g.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
-                   help="change a parameter, e.g. --set marker_size=30 (repeatable)")
+    _add_set(g)
+    _add_variant(g)
+    g.add_argument("--sweep", metavar="NAME=START:STOP:STEP",
+                   help="one bundle per value of a scalar parameter (STOP included; or NAME=V1,V2,...), "
+                        "named <name>-<NAME><value>; all values are checked before any is written")
     g.add_argument("--force", action="store_true", help="replace an existing bundle")
     g.set_defaults(func=_generate)
+
+    n = sub.add_parser("new", help="start a fixture definition from a template, with comments",
+                       description="Write NAME.py or NAME.toml from a template (blank, a built-in or an example), "
+                                   "ready to edit.")
+    n.add_argument("name", metavar="NAME", help="definition name (file NAME.py / NAME.toml, '-' as '_')")
+    n.add_argument("--from", dest="template", default="blank", metavar="TEMPLATE",
+                   help="blank (default), a built-in, or an example (cable-bundle, fruit)")
+    n.add_argument("--format", dest="fmt", choices=("py", "toml"), default="py",
+                   help="a cadquery script (py, default) or a data-only spec (toml)")
+    n.add_argument("--dir", default=".", help="folder to write into (default: the current one)")
+    n.add_argument("--force", action="store_true", help="replace an existing file")
+    n.set_defaults(func=_new)
+
+    c = sub.add_parser("check", help="validate a definition without writing anything",
+                       description="Build a definition in memory and run every printability and measurability "
+                                   "check; list every problem at once (exit 2) or print a short summary.")
+    c.add_argument("definition", metavar="NAME|PATH")
+    _add_set(c)
+    _add_variant(c)
+    c.set_defaults(func=_check)
+
+    pl = sub.add_parser("plan", help="predict marker size and pixel density before printing",
+                        description="Render a bundle with the simulator's camera at a distance and report each "
+                                    "marker's size in pixels, the pixel density on each feature, whether the "
+                                    "fixture fits the view, and a marker size or distance that would work.")
+    pl.add_argument("bundle", metavar="BUNDLE", help="a bundle folder written by depthfix generate")
+    pl.add_argument("--camera", default="D415", help="camera preset (D415, D435, ZEDM) or camera JSON")
+    pl.add_argument("--distance", dest="distance_mm", type=float, default=610.0, metavar="MM",
+                    help="camera to the backplate's front face, mm (default 610)")
+    pl.set_defaults(func=_plan)
 
 
 def _list(args: argparse.Namespace) -> int:
@@ -38,11 +85,43 @@ def _list(args: argparse.Namespace) -> int:
 def _generate(args: argparse.Namespace) -> int:
     import time
 
-    from depthfix.generator import build_bundle, builtin_names
+    from depthfix.generator import builtin_names
+    from depthfix.generator.variants import build_variants, write_variants
 
     names = builtin_names() if args.definitions == ["all"] else args.definitions
     for name in names:
         t0 = time.perf_counter()
-        path = build_bundle(name, args.out, args.overrides, force=args.force)
-        print(f"{path}  ({time.perf_counter() - t0:.1f} s)")
+        built = build_variants(name, args.overrides, rotate_z_deg=args.rotate_z_deg, mirror_x=args.mirror_x,
+                               sweep=args.sweep)
+        for path in write_variants(built, args.out, force=args.force):
+            print(f"{path}  ({time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+def _new(args: argparse.Namespace) -> int:
+    from depthfix.generator.scaffold import new_definition
+
+    path = new_definition(args.name, args.template, args.fmt, args.dir, force=args.force)
+    print(f"{path}  (from {args.template}; edit it, then: depthfix check {path})")
+    return 0
+
+
+def _check(args: argparse.Namespace) -> int:
+    from depthfix.generator.build import build_fixture, check_summary
+
+    b = build_fixture(args.definition, args.overrides, rotate_z_deg=args.rotate_z_deg, mirror_x=args.mirror_x)
+    s = check_summary(b)
+    lo, hi = s["roi_min_mm"], s["roi_max_mm"]
+    print(f"ok: {s['name']}: {s['features']} features ({', '.join(s['labels'])})")
+    print(f"  bounding box x {lo[0]:g} to {hi[0]:g}, y {lo[1]:g} to {hi[1]:g}, z {lo[2]:g} to {hi[2]:g} mm")
+    print(f"  print height {s['print_height_mm']:g} mm; overhang beyond {s['max_overhang_deg']:g} deg "
+          f"{s['overhang_area_mm2']:g} mm² ({'supports allowed' if s['supports'] else 'no supports'})")
+    print(f"  reference mesh {s['reference_faces']} triangles; nothing was written")
+    return 0
+
+
+def _plan(args: argparse.Namespace) -> int:
+    from depthfix.generator.plan import format_plan, plan_bundle
+
+    print(format_plan(plan_bundle(args.bundle, camera=args.camera, distance_mm=args.distance_mm)))
     return 0

@@ -1,6 +1,13 @@
-"""Fixture definitions: parametric cadquery or build123d scripts.
+"""Fixture definitions: parametric scripts, TOML specs and mesh files.
 
-A definition is a Python file that integrators write for their own
+A definition comes in one of three formats, all loaded by
+:func:`load_definition` into the same :class:`Definition`:
+
+- a Python script (``.py``, below), the built-ins' own format;
+- a data-only TOML spec of primitives (``.toml``, :mod:`~depthfix.generator.spec`);
+- a mesh (``.stl``, ``.obj``, ``.3mf``, :mod:`~depthfix.generator.meshpattern`).
+
+A script is a Python file that integrators write for their own
 patterns; the built-ins in ``fixtures/`` are simply the first such files.
 It holds:
 
@@ -81,6 +88,10 @@ class Definition:
         Changes to the shared defaults.
     build : callable
         ``build(ctx) -> list[Feature]``.
+    sources : tuple of Path
+        Further files the definition reads (a TOML spec's mesh).
+    format : str
+        ``"script"``, ``"toml"`` or ``"mesh"``.
     """
 
     name: str
@@ -89,11 +100,16 @@ class Definition:
     parameters: dict[str, Any]
     fixture_defaults: dict[str, Any]
     build: Callable[[PatternContext], list[Feature]] = field(repr=False)
+    sources: tuple[Path, ...] = ()
+    format: str = "script"
 
     @property
     def sha256(self) -> str:
-        """Hash of the script's bytes."""
-        return hashlib.sha256(self.path.read_bytes()).hexdigest()
+        """Hash of the definition's bytes (and of every file it reads, in order)."""
+        h = hashlib.sha256(self.path.read_bytes())
+        for extra in self.sources:
+            h.update(hashlib.sha256(extra.read_bytes()).digest())
+        return h.hexdigest()
 
     def base_params(self) -> FixtureParams:
         """The shared parameters with this definition's own defaults."""
@@ -114,16 +130,30 @@ def builtin_names() -> list[str]:
 
 
 def load_definition(name_or_path: str | Path) -> Definition:
-    """Load a built-in definition by name, or a definition script by path.
+    """Load a built-in definition by name, or a definition by path.
+
+    A path ending in ``.py`` is a script, ``.toml`` a pattern spec, and
+    ``.stl``, ``.obj`` or ``.3mf`` a mesh pattern.
 
     Raises
     ------
     DepthfixError
-        For an unknown name (listing the known ones), a missing file, or a
-        script that lacks ``build``.
+        For an unknown name (listing the known ones), a missing file, a
+        script that lacks ``build``, or a spec or mesh that does not validate.
     """
     text = str(name_or_path)
     path = Path(text)
+    suffix = path.suffix.lower()
+    if suffix == ".toml":
+        from depthfix.generator.spec import spec_definition
+
+        return spec_definition(path)
+    if suffix in (".stl", ".obj", ".3mf"):
+        from depthfix.generator.meshpattern import mesh_definition
+
+        if not path.is_file():
+            raise DepthfixError(f"mesh file {path} not found")
+        return mesh_definition(path)
     if path.suffix == ".py" or path.exists():
         if not path.is_file():
             raise DepthfixError(f"definition file {path} not found")
@@ -131,7 +161,8 @@ def load_definition(name_or_path: str | Path) -> Definition:
     else:
         if text not in builtin_names():
             raise DepthfixError(f"unknown fixture {text!r}",
-                                hint="known fixtures: " + ", ".join(builtin_names()) + "; or pass a .py path")
+                                hint="known fixtures: " + ", ".join(builtin_names())
+                            + "; or pass a .py, .toml, .stl, .obj or .3mf path")
         module = importlib.import_module(f"depthfix.fixtures.{text.replace('-', '_')}")
         path = Path(str(module.__file__))
     build = getattr(module, "build", None)

@@ -26,7 +26,10 @@ Parameters by kind (all in the fixture frame, mm):
     ``center_mm`` (3), ``axis`` (3, unit), ``major_radius_mm``,
     ``minor_radius_mm``.
 ``mesh``
-    ``source`` (file name) and any other descriptive keys.
+    ``source`` (file name), ``component`` (index in the file), ``centroid_mm``
+    (3, area-weighted surface centroid), ``bbox_min_mm`` and ``bbox_max_mm``
+    (3 each), ``area_mm2`` and ``volume_mm3``. Its ``shape`` is a closed
+    :class:`trimesh.Trimesh` in the fixture frame, mm, not a BRep.
 """
 
 from __future__ import annotations
@@ -40,7 +43,8 @@ import numpy as np
 
 from depthfix.errors import DepthfixError
 
-__all__ = ["KINDS", "Feature", "feature_thickness_mm", "to_topods", "transform_feature"]
+__all__ = ["KINDS", "Feature", "feature_thickness_mm", "is_mesh_feature", "mesh_params", "to_topods",
+           "transform_feature"]
 
 # For each kind: which params are points (move with translation and rotation),
 # which are directions (rotate only), which are frames (rows rotate), and which
@@ -118,6 +122,33 @@ def _jsonable(v: Any) -> Any:
     return v
 
 
+def is_mesh_feature(f: Feature) -> bool:
+    """True for a feature given as a triangle mesh (kind ``mesh``) rather than a BRep solid."""
+    import trimesh
+
+    return isinstance(f.shape, trimesh.Trimesh)
+
+
+def mesh_params(mesh: Any, source: str, component: int) -> dict[str, Any]:
+    """The descriptive ``params`` of a ``mesh`` feature, from its triangles.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The component, closed, in the fixture frame, mm.
+    source : str
+        File name it came from.
+    component : int
+        Its index among the file's connected components.
+    """
+    areas = np.asarray(mesh.area_faces)
+    centroid = (np.asarray(mesh.triangles_center) * areas[:, None]).sum(axis=0) / max(areas.sum(), 1e-300)
+    lo, hi = np.asarray(mesh.bounds)
+    return {"source": source, "component": int(component), "centroid_mm": _jsonable(centroid),
+            "bbox_min_mm": _jsonable(lo), "bbox_max_mm": _jsonable(hi),
+            "area_mm2": round(float(areas.sum()), 6), "volume_mm3": round(float(mesh.volume), 6)}
+
+
 def to_topods(shape: Any) -> Any:
     """The OCP ``TopoDS_Shape`` behind a cadquery, build123d or OCP shape."""
     from OCP.TopoDS import TopoDS_Shape
@@ -167,6 +198,9 @@ def transform_feature(f: Feature, rotate_z_deg: float = 0.0, mirror_x: bool = Fa
         Counter-clockwise as seen by the camera (right-handed about +z), degrees.
     mirror_x : bool
         Mirror x -> -x first.
+
+    A mesh feature's triangles move the same way and its params are
+    recomputed from them.
     """
     from OCP.BRepBuilderAPI import BRepBuilderAPI_Transform
     from OCP.gp import gp_Ax1, gp_Ax2, gp_Dir, gp_Pnt, gp_Trsf
@@ -176,6 +210,14 @@ def transform_feature(f: Feature, rotate_z_deg: float = 0.0, mirror_x: bool = Fa
     rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
     if mirror_x:
         rot = rot @ np.diag([-1.0, 1.0, 1.0])
+    if is_mesh_feature(f):
+        mesh = f.shape.copy()
+        m4 = np.eye(4)
+        m4[:3, :3] = rot
+        mesh.apply_transform(m4)  # trimesh reverses the winding of a mirror image
+        params = {**dict(f.params), **mesh_params(mesh, str(f.params.get("source", "")),
+                                                 int(f.params.get("component", 0)))}
+        return Feature(label=f.label, kind=f.kind, params=params, shape=mesh)
     shape = to_topods(f.shape)
     if mirror_x:
         t = gp_Trsf()

@@ -32,13 +32,14 @@ def build_instructions(meta: dict[str, Any]) -> str:
     features = "\n".join(f"| `{f['label']}` | {f['kind']} | "
                          + ", ".join(f"{k} = {v}" for k, v in f["params"].items() if not isinstance(v, list))
                          + " |" for f in meta["features"])
+    angle = pr.get("max_overhang_deg", 45.0)
     if pr["supports_needed"]:
         supports = (f"Supports are needed: {pr['overhang_area_mm2']:g} mm² of the body overhangs more than "
-                    f"45°. Use soluble support (PVA/BVOH on a dual-extruder printer, as the published "
+                    f"{angle:g}°. Use soluble support (PVA/BVOH on a dual-extruder printer, as the published "
                     f"fixtures were made) or a breakaway support that leaves no marks on the pattern's front; "
                     f"a scarred surface is measured as camera error.")
     else:
-        supports = "No supports are needed: nothing overhangs more than 45°."
+        supports = f"No supports are needed: nothing overhangs more than {angle:g}°."
     kerf = p["kerf_mm"]
     kerf_text = (f"The cut paths are already offset by half the kerf ({kerf:g} mm): cut on the lines."
                  if kerf else "The cut paths are nominal (kerf 0). If your laser's kerf matters at this scale, "

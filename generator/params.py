@@ -69,6 +69,14 @@ class FixtureParams:
         Tallest part the printer builds, mm.
     chordal_deviation_mm : float
         Largest gap between the exact surface and the reference mesh, mm.
+    supports : bool
+        The printer may add support material (the published fixtures were
+        printed with soluble support). With ``false`` every feature that
+        overhangs more than ``max_overhang_deg`` is refused.
+    max_overhang_deg : float
+        Steepest overhang the printer bridges without support, degrees from
+        vertical (a face whose normal points more than this below the
+        horizontal needs support). Default 45.
     """
 
     plate_width_mm: float = 173.6
@@ -93,6 +101,8 @@ class FixtureParams:
     min_feature_thickness_mm: float = DEFAULT_TOLERANCES.min_feature_thickness_mm
     max_print_height_mm: float = 200.0
     chordal_deviation_mm: float = DEFAULT_TOLERANCES.chordal_deviation_mm
+    supports: bool = True
+    max_overhang_deg: float = 45.0
 
     # ------------------------------------------------------------------ derived
     @property
@@ -162,6 +172,8 @@ class FixtureParams:
                 problems.append(f"{f.name} = {v} is not a finite number")
             elif f.name.endswith("_mm") and isinstance(v, float) and v <= 0 and f.name != "kerf_mm":
                 problems.append(f"{f.name} = {v:g} must be positive")
+        if not (math.isfinite(self.max_overhang_deg) and 0 < self.max_overhang_deg < 90):
+            problems.append(f"max_overhang_deg = {self.max_overhang_deg:g} must be between 0 and 90 degrees")
         if self.kerf_mm < 0:
             problems.append(f"kerf_mm = {self.kerf_mm:g} must not be negative")
         if len(self.marker_ids) != 4:

@@ -21,11 +21,16 @@ from depthfix.generator.layout import BackplateLayout
 from depthfix.generator.params import FixtureParams
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
-__all__ = ["check_features", "check_fixture", "check_params", "shape_bounds_mm"]
+__all__ = ["check_features", "check_fixture", "check_params", "feature_report", "shape_bounds_mm"]
 
 
 def shape_bounds_mm(shape: object) -> tuple[np.ndarray, np.ndarray]:
-    """Exact (3,) min and (3,) max of a solid's bounding box, mm."""
+    """Exact (3,) min and (3,) max of a solid's (or a triangle mesh's) bounding box, mm."""
+    import trimesh
+
+    if isinstance(shape, trimesh.Trimesh):
+        lo, hi = np.asarray(shape.bounds, dtype=float)
+        return lo, hi
     box = Bnd_Box()
     BRepBndLib.AddOptimal_s(to_topods(shape), box, False, False)
     x0, y0, z0, x1, y1, z1 = box.Get()
@@ -104,18 +109,42 @@ def _marker_problems(p: FixtureParams, tol: Tolerances) -> list[str]:
 
 def check_features(features: list[Feature], p: FixtureParams) -> list[str]:
     """Problems with the test pattern's features."""
+    return feature_report(features, p)[0]
+
+
+def feature_report(features: list[Feature], p: FixtureParams, tol: Tolerances = DEFAULT_TOLERANCES
+                   ) -> tuple[list[str], set[str], bool]:
+    """Problems with the features, which features they concern, and whether geometry can still be made.
+
+    Returns
+    -------
+    problems : list of str
+    flagged : set of str
+        Labels of features placed outside the window (later checks leave them out,
+        since a feature off the plate also falls off and is hidden).
+    buildable : bool
+        False when a feature's kind, parameters or solid are unusable.
+    """
     out = []
+    flagged: set[str] = set()
+    buildable = True
     for label, count in Counter(f.label for f in features).items():
         if count > 1:
             out.append(f"feature label {label!r} is used {count} times; labels must be unique")
+            buildable = False
     if not features:
         out.append("the pattern has no features; build() must return at least one Feature")
+        buildable = False
+    if len(features) > tol.max_pattern_features:
+        out.append(f"the pattern has {len(features)} features; at most {tol.max_pattern_features}")
+        return out, flagged, False
     hw, hh = p.window_half_mm
-    slack = DEFAULT_TOLERANCES.geometry_agreement_mm
+    slack = tol.geometry_agreement_mm
     for f in features:
         own = f.problems()
         out += own
         if own:
+            buildable = False
             continue
         thick = feature_thickness_mm(f)
         if thick is not None and thick < p.min_feature_thickness_mm:
@@ -125,10 +154,12 @@ def check_features(features: list[Feature], p: FixtureParams) -> list[str]:
             lo, hi = shape_bounds_mm(f.shape)
         except DepthfixError as exc:
             out.append(f"feature {f.label}: {exc.message}")
+            buildable = False
             continue
         sides = [name for name, bad in (("left", lo[0] < -hw - slack), ("right", hi[0] > hw + slack),
                                         ("bottom", lo[1] < -hh - slack), ("top", hi[1] > hh + slack)) if bad]
         if sides:
+            flagged.add(f.label)
             out.append(f"feature {f.label} leaves the window on the {'/'.join(sides)} side "
                        f"(x {lo[0]:.2f} to {hi[0]:.2f}, y {lo[1]:.2f} to {hi[1]:.2f} mm; window is "
                        f"+-{hw:g} x +-{hh:g} mm)")
@@ -136,7 +167,7 @@ def check_features(features: list[Feature], p: FixtureParams) -> list[str]:
         if height > p.max_print_height_mm:
             out.append(f"feature {f.label} makes the print {height:.1f} mm tall, above "
                        f"max_print_height_mm = {p.max_print_height_mm:g}")
-    return out
+    return out, flagged, buildable
 
 
 def check_fixture(p: FixtureParams, features: list[Feature]) -> None:

@@ -1,0 +1,303 @@
+"""``depthfix plan``: how a bundle will look to a camera, before anything is printed.
+
+The numbers come from the simulator's own camera model and placement
+(:func:`depthfix.simulator.load_camera`, :func:`~depthfix.simulator.camera_pose`,
+:func:`~depthfix.simulator.pipeline.check_view`) and from the ray caster it
+renders with (:func:`depthfix.raycast.render_depth`), so they are what a
+noise-free simulated capture at that distance shows and what the evaluator
+then measures:
+
+- each marker's side in colour-image pixels (the mean of its four projected
+  sides, as the detector's corners give it), with a warning below
+  ``Tolerances.plan_min_marker_px``;
+- per feature, the pixels whose ray first hits it and the pixel density on
+  its camera-facing area (paper Eq. 2-3, the evaluator's rule for "facing");
+- whether markers and pattern fit in the image and the pattern lies in the
+  camera's depth range (the simulator's own check, as for ``--noise stereo``);
+- a marker size that would reach the limit at this distance, and the range
+  of distances at which both the limit and the field of view hold.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from depthfix.bundle import Bundle, load_bundle
+from depthfix.errors import DepthfixError
+from depthfix.raycast import render_depth
+from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
+
+__all__ = ["FeaturePlan", "MarkerPlan", "Plan", "format_plan", "marker_sides_px", "plan_bundle"]
+
+# Distances searched for the working range, mm, and the bisection's resolution, mm.
+_SEARCH_MAX_MM = 20_000.0
+_SEARCH_STEP_MM = 1.0
+# The far end of the search, as a fraction of the camera's maximum depth (the pattern's
+# depth must stay below it).
+_FAR_FRACTION = 0.99
+
+
+@dataclass(frozen=True)
+class MarkerPlan:
+    """One marker as the camera will see it.
+
+    Attributes
+    ----------
+    id : int
+    position : str
+    size_mm : float
+    side_px : float
+        Mean of the four projected sides, px.
+    min_side_px : float
+        Shortest projected side, px.
+    ok : bool
+        ``min_side_px`` reaches the detection limit.
+    """
+
+    id: int
+    position: str
+    size_mm: float
+    side_px: float
+    min_side_px: float
+    ok: bool
+
+
+@dataclass(frozen=True)
+class FeaturePlan:
+    """One feature's expected sampling.
+
+    Attributes
+    ----------
+    label : str
+    pixels : int
+        Pixels whose ray first hits the feature, count.
+    facing_area_mm2 : float
+        Its area facing the camera, mm².
+    density_px_per_mm2 : float
+        ``pixels / facing_area_mm2``, px/mm² (0 with no facing area).
+    spacing_mm : float
+        Typical distance between neighbouring samples, ``1 / sqrt(density)``, mm.
+    """
+
+    label: str
+    pixels: int
+    facing_area_mm2: float
+    density_px_per_mm2: float
+    spacing_mm: float
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A bundle seen by a camera at a distance.
+
+    Attributes
+    ----------
+    bundle, camera : str
+        Names.
+    distance_mm : float
+        Camera to the backplate's front face, mm.
+    min_marker_px : float
+        The detection limit used, px.
+    markers : tuple of MarkerPlan
+    features : tuple of FeaturePlan
+    fits : bool
+        Markers and pattern are inside the image, and the pattern within the
+        camera's stereo depth range.
+    fit_problem : str or None
+        Why not, as the simulator says it.
+    suggested_marker_size_mm : float or None
+        Marker size that reaches the limit at this distance (None if the markers are fine).
+    working_range_mm : (float, float) or None
+        Nearest and farthest distance at which everything fits and the markers reach the
+        limit with their current size; None if no distance does.
+    warnings : tuple of str
+    """
+
+    bundle: str
+    camera: str
+    distance_mm: float
+    min_marker_px: float
+    markers: tuple[MarkerPlan, ...]
+    features: tuple[FeaturePlan, ...]
+    fits: bool
+    fit_problem: str | None
+    suggested_marker_size_mm: float | None
+    working_range_mm: tuple[float, float] | None
+    warnings: tuple[str, ...] = field(default=())
+
+    def to_json(self) -> dict[str, Any]:
+        """The plan as plain JSON values."""
+        return {"bundle": self.bundle, "camera": self.camera, "distance_mm": self.distance_mm,
+                "min_marker_px": self.min_marker_px,
+                "markers": [m.__dict__ for m in self.markers], "features": [f.__dict__ for f in self.features],
+                "fits": self.fits, "fit_problem": self.fit_problem,
+                "suggested_marker_size_mm": self.suggested_marker_size_mm,
+                "working_range_mm": None if self.working_range_mm is None else list(self.working_range_mm),
+                "warnings": list(self.warnings)}
+
+
+def marker_sides_px(bundle: Bundle, intrinsics: Any, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(k, 4) float, px: each marker's projected side lengths (top, right, bottom, left).
+
+    Parameters
+    ----------
+    bundle : Bundle
+    intrinsics : Intrinsics
+    R : (3, 3) float
+        ``R_camera_from_fixture``.
+    t : (3,) float, mm
+        ``t_camera_from_fixture_mm``.
+    """
+    out = []
+    for m in bundle.markers:
+        uv = intrinsics.project(m.corners_mm @ np.asarray(R).T + t)
+        out.append(np.linalg.norm(uv - np.roll(uv, -1, axis=0), axis=1))
+    return np.asarray(out)
+
+
+def _pose(camera: Any, distance_mm: float, front_z_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    from depthfix.simulator import Placement, camera_pose
+
+    return camera_pose(Placement(distance_mm=float(distance_mm)), front_z_mm)
+
+
+def _fit_problem(bundle: Bundle, camera: Any, distance_mm: float) -> str | None:
+    """The simulator's objection to this placement (field of view, and the stereo depth range), or None."""
+    from depthfix.simulator import parse_noise
+    from depthfix.simulator.pipeline import check_view
+
+    R, t = _pose(camera, distance_mm, bundle.front_z_mm)
+    try:
+        check_view(bundle, camera, R, t, noise=parse_noise("stereo"))
+    except DepthfixError as exc:
+        return exc.message
+    return None
+
+
+def _smallest_px(bundle: Bundle, camera: Any, distance_mm: float) -> float:
+    R, t = _pose(camera, distance_mm, bundle.front_z_mm)
+    return float(marker_sides_px(bundle, camera.intrinsics(), R, t).min())
+
+
+def _bisect(ok: Any, good: float, bad: float) -> float:
+    """The boundary between a distance where ``ok`` holds and one where it fails, to 1 mm."""
+    while abs(bad - good) > _SEARCH_STEP_MM:
+        mid = (good + bad) / 2
+        good, bad = (mid, bad) if ok(mid) else (good, mid)
+    return good
+
+
+def _working_range(bundle: Bundle, camera: Any, limit_px: float) -> tuple[float, float] | None:
+    """Nearest distance that fits and farthest at which the markers reach the limit, mm.
+
+    Up to the camera's maximum depth, fitting only gets easier with distance
+    and marker pixels only fewer, so each boundary is found by bisection.
+    """
+    def fits(d: float) -> bool:
+        return _fit_problem(bundle, camera, d) is None
+
+    def big(d: float) -> bool:
+        return _smallest_px(bundle, camera, d) >= limit_px
+
+    lo = float(bundle.reference.bounds[1, 2] - bundle.front_z_mm) + 1.0
+    hi = min(_SEARCH_MAX_MM, _FAR_FRACTION * camera.max_depth_mm)  # fitting fails again past the depth range
+    if not fits(hi) or not big(lo):
+        return None
+    near = lo if fits(lo) else _bisect(fits, hi, lo)
+    far = hi if big(hi) else _bisect(big, lo, hi)
+    return (float(round(near)), float(round(far))) if near <= far else None
+
+
+def plan_bundle(bundle: str | Path | Bundle, *, camera: str | Path | Any = "D415", distance_mm: float = 610.0,
+                tol: Tolerances = DEFAULT_TOLERANCES) -> Plan:
+    """Predict what a camera at ``distance_mm`` sees of a bundle.
+
+    Parameters
+    ----------
+    bundle : path or Bundle
+    camera : str, path or CameraModel
+        A simulator preset (``D415``, ``D435``, ``ZEDM``) or camera JSON.
+    distance_mm : float
+        Camera centre to the backplate's front face along the optical axis, mm (frontal, no tilt).
+    tol : Tolerances
+        ``plan_min_marker_px`` and ``facing_margin_deg``.
+
+    Raises
+    ------
+    DepthfixError
+        For an unreadable bundle, an unknown camera or a bad distance.
+    """
+    from depthfix.simulator import load_camera
+
+    b = bundle if isinstance(bundle, Bundle) else load_bundle(bundle)
+    cam = load_camera(camera)
+    if not (math.isfinite(distance_mm) and distance_mm > 0):
+        raise DepthfixError(f"--distance {distance_mm:g} must be a positive number of mm")
+    R, t = _pose(cam, distance_mm, b.front_z_mm)
+    intr = cam.intrinsics()
+    limit = tol.plan_min_marker_px
+    sides = marker_sides_px(b, intr, R, t)
+    markers = tuple(MarkerPlan(id=m.id, position=m.position, size_mm=m.size_mm, side_px=round(float(s.mean()), 3),
+                               min_side_px=round(float(s.min()), 3), ok=bool(s.min() >= limit))
+                    for m, s in zip(b.markers, sides, strict=True))
+    problem = _fit_problem(b, cam, distance_mm)
+    _, faces = render_depth(b.reference, intr, R, t)
+    hit = faces[faces >= 0]
+    counts = np.bincount(b.face_labels[hit], minlength=int(b.face_labels.max()) + 1)
+    view = R.T @ np.array([0.0, 0.0, 1.0])
+    mesh = b.reference
+    facing = (np.asarray(mesh.face_normals) @ view) < -math.sin(math.radians(tol.facing_margin_deg))
+    area = np.bincount(b.face_labels, weights=np.asarray(mesh.area_faces) * facing,
+                       minlength=int(b.face_labels.max()) + 1)
+    features = []
+    for f in b.features:
+        px, a = int(counts[f.face_label]), float(area[f.face_label])
+        density = px / a if a > 0 else 0.0
+        features.append(FeaturePlan(label=f.label, pixels=px, facing_area_mm2=round(a, 3),
+                                    density_px_per_mm2=round(density, 4),
+                                    spacing_mm=round(1 / math.sqrt(density), 4) if density > 0 else math.inf))
+    smallest = float(sides.min())
+    suggestion = None
+    warnings = []
+    if smallest < limit:
+        size = max(m.size_mm for m in b.markers)
+        suggestion = math.ceil(size * limit / smallest * 2) / 2
+        warnings.append(f"markers are {smallest:.1f} px across at {distance_mm:g} mm, below the {limit:g} px "
+                        f"that reliable subpixel corners need; use --set marker_size_mm={suggestion:g} "
+                        f"(check that it still fits the backplate) or come closer")
+    for f in features:
+        if f.pixels == 0:
+            warnings.append(f"feature {f.label} receives no pixels from {cam.name} at {distance_mm:g} mm")
+    if problem:
+        warnings.append(problem)
+    return Plan(bundle=b.name, camera=cam.name, distance_mm=float(distance_mm), min_marker_px=limit,
+                markers=markers, features=tuple(features), fits=problem is None, fit_problem=problem,
+                suggested_marker_size_mm=suggestion,
+                working_range_mm=_working_range(b, cam, limit), warnings=tuple(warnings))
+
+
+def format_plan(p: Plan) -> str:
+    """The plan as the text ``depthfix plan`` prints."""
+    lines = [f"{p.bundle} seen by {p.camera} at {p.distance_mm:g} mm (frontal)",
+             f"fits the field of view: {'yes' if p.fits else 'no: ' + str(p.fit_problem)}",
+             "", "marker  position      size mm  side px  min px", *(
+                 f"{m.id:<7} {m.position:<13} {m.size_mm:>7g}  {m.side_px:>7.1f}  {m.min_side_px:>6.1f}"
+                 + ("" if m.ok else f"  < {p.min_marker_px:g} px") for m in p.markers),
+             "", "feature               pixels   facing mm²   px/mm²   spacing mm", *(
+                 f"{f.label:<20} {f.pixels:>7}   {f.facing_area_mm2:>10.1f}   {f.density_px_per_mm2:>6.3f}   "
+                 f"{f.spacing_mm:>10.3f}" for f in p.features), ""]
+    if p.working_range_mm:
+        near, far = p.working_range_mm
+        lines.append(f"works (fits, in depth range, markers >= {p.min_marker_px:g} px) from {near:g} to {far:g} mm "
+                     f"with these markers")
+    else:
+        lines.append(f"no distance both fits and keeps these markers >= {p.min_marker_px:g} px")
+    if p.suggested_marker_size_mm:
+        lines.append(f"suggested marker size at {p.distance_mm:g} mm: {p.suggested_marker_size_mm:g} mm")
+    lines += [f"warning: {w}" for w in p.warnings]
+    return "\n".join(lines)
