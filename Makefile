@@ -34,7 +34,7 @@ system-deps:
 	fi
 
 demo: venv
-	$(VENV)/bin/depthfix generate all --out out --force
+	$(VENV)/bin/depthfix demo
 
 test: venv-test system-deps
 	$(VENV)/bin/ruff check .

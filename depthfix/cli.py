@@ -22,6 +22,7 @@ _COMMAND_MODULES = (
     "depthfix.generator.commands",
     "depthfix.simulator.commands",
     "depthfix.evaluator.commands",
+    "depthfix.campaign.commands",
 )
 
 

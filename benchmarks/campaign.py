@@ -1,0 +1,62 @@
+"""Benchmark: evaluate-batch throughput, captures per second, for 1, 2 and 4 workers.
+
+Simulates 36 captures once (D415, D435, ZEDM x the four built-ins x 3 samples,
+``stereo`` at 610 mm, as the demo does), then runs ``evaluate_batch`` with
+``--force`` over them for each worker count, several times, and prints the
+median wall time and captures per second. Workers are spawned processes, so
+each run includes their start-up (importing the evaluator, loading each
+bundle once per worker); 1 worker runs in this process, with its imports
+and bundle cache warm after the first run.
+
+Run: ``.venv/bin/python benchmarks/campaign.py [--runs 3] [--workers 1,2,4]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from machine import describe_machine
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--workers", default="1,2,4")
+    ap.add_argument("--keep", metavar="DIR", help="reuse or keep the simulated campaign in DIR")
+    args = ap.parse_args()
+    from depthfix.campaign.batch import BatchOptions, evaluate_batch
+    from depthfix.campaign.demo import DemoOptions, run_demo
+
+    print(describe_machine())
+    base = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="depthfix-bench-"))
+    t0 = time.perf_counter()
+    run_demo(base / "demo", DemoOptions(progress=False), echo=lambda s: None)
+    print(f"campaign: 36 captures in {base / 'demo' / 'captures'} (prepared in {time.perf_counter() - t0:.0f} s)")
+    root, fixtures = base / "demo" / "captures", base / "demo" / "fixtures"
+    print(f"{'workers':>7} {'median s':>9} {'captures/s':>11} {'speed-up':>9}   runs (s)")
+    base_rate = None
+    for w in (int(x) for x in args.workers.split(",")):
+        times = []
+        for _ in range(args.runs):
+            t = time.perf_counter()
+            s = evaluate_batch(root, fixtures, base / f"results-{w}", BatchOptions(workers=w, force=True,
+                                                                                  progress=False))
+            times.append(time.perf_counter() - t)
+            assert s.count("ok") == 36, s.text()
+        med = statistics.median(times)
+        rate = 36 / med
+        base_rate = base_rate or rate
+        print(f"{w:>7} {med:>9.2f} {rate:>11.1f} {rate / base_rate:>8.2f}x   " + ", ".join(f"{x:.2f}" for x in times))
+    print(f"(the machine has {os.cpu_count()} cores: more workers than cores only add start-up and contention)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

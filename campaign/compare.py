@@ -1,0 +1,576 @@
+"""Comparison tables: fixtures x metrics x groups, the median over samples, the best marked.
+
+The paper's Table I is one of these: rows are a fixture and a metric, columns
+the values of one group field (``--by camera``), each cell the median of the
+metric over the cell's samples. Per row the best cell is marked; which is best
+depends on the metric's direction (:data:`METRICS`): lowest ``rmse_mm``,
+highest ``density_px_per_mm2``, smallest ``|bias_mm|``; neutral metrics
+(counts, areas) mark nothing.
+
+Rules, all visible in the tables:
+
+- The median is taken over the samples whose evaluation succeeded and whose
+  metric is not null (an even count takes the mean of the middle two).
+- A row's expected samples are every sample name seen in that row under any
+  column (succeeded or failed). A cell with fewer shows ``(k/n)``, and
+  ``f failed`` when some of its samples failed; a cell with no value shows
+  ``failed`` or ``-``.
+- Cells whose medians agree to the displayed precision (``digits``
+  significant digits) tie and are all marked. Nothing is marked in a row with
+  fewer than two values.
+- Group fields other than ``--by``, ``fixture`` and ``sample`` (e.g. a
+  distance level in ``campaign.toml``) become part of the row key.
+
+``--features`` adds per-feature rows: the same metrics of each feature of each
+fixture (cylinder radius, sphere diameter, plate angle).
+"""
+
+from __future__ import annotations
+
+import csv
+import html
+import io
+import math
+import re
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from depthfix.campaign.results import Record
+from depthfix.errors import DepthfixError
+
+__all__ = [
+    "DEFAULT_METRICS",
+    "METRICS",
+    "TABLE_CSS",
+    "Cell",
+    "CompareOptions",
+    "Comparison",
+    "Row",
+    "compare",
+    "feature_size",
+    "format_value",
+    "html_tables",
+    "orientation_records",
+    "parse_metrics",
+    "to_csv",
+    "to_html",
+    "to_markdown",
+]
+
+METRICS: dict[str, str] = {
+    "rmse_mm": "min",
+    "density_px_per_mm2": "max",
+    "bias_mm": "absmin",
+    "std_mm": "min",
+    "p50_abs_mm": "min",
+    "p95_abs_mm": "min",
+    "max_abs_mm": "min",
+    "inlier_fraction": "max",
+    "completeness": "max",
+    "points": "none",
+    "within_tolerance": "none",
+    "expected_pixels": "none",
+    "facing_area_mm2": "none",
+    "points_in_roi": "none",
+    "registration_rms_mm": "min",
+    "pose_error_mm": "min",
+    "pose_error_deg": "min",
+}
+"""Known metrics and their direction: ``min`` (lower is better), ``max``,
+``absmin`` (closer to zero is better) or ``none`` (no best). The last three are
+capture-level (registration RMS, pose error against ``truth.json``) and have no
+per-feature value."""
+
+_CAPTURE_LEVEL = {"registration_rms_mm": ("registration", "rms_mm"), "pose_error_mm": ("truth", "pose_error_mm"),
+                  "pose_error_deg": ("truth", "pose_error_deg")}
+DEFAULT_METRICS = ("rmse_mm", "density_px_per_mm2")
+_ARROWS = {"min": "↓", "max": "↑", "absmin": "→0", "none": ""}
+
+
+def parse_metrics(spec: str | Sequence[str] | None) -> tuple[str, ...]:
+    """Metric names from ``"a,b"`` or a sequence, checked against :data:`METRICS`.
+
+    Raises
+    ------
+    DepthfixError
+        For an unknown or empty metric list.
+    """
+    if spec is None:
+        return DEFAULT_METRICS
+    names = [s.strip() for s in (spec.split(",") if isinstance(spec, str) else spec) if s.strip()]
+    if not names:
+        raise DepthfixError("--metrics is empty", hint="e.g. --metrics rmse_mm,density_px_per_mm2")
+    unknown = [n for n in names if n not in METRICS]
+    if unknown:
+        raise DepthfixError(f"unknown metric{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))}",
+                            hint="known metrics: " + ", ".join(METRICS))
+    return tuple(dict.fromkeys(names))
+
+
+@dataclass(frozen=True)
+class CompareOptions:
+    """What to compare.
+
+    Attributes
+    ----------
+    by : str or None
+        Group field whose values form the columns; default ``camera`` if
+        present, else the first group field other than fixture and sample.
+    metrics : tuple of str
+        Metric names (see :data:`METRICS`).
+    features : bool
+        Add per-feature rows.
+    digits : int
+        Significant digits shown, and the precision at which medians tie.
+    """
+
+    by: str | None = None
+    metrics: tuple[str, ...] = DEFAULT_METRICS
+    features: bool = False
+    digits: int = 4
+
+    def __post_init__(self) -> None:
+        parse_metrics(self.metrics)
+        if not (isinstance(self.digits, int) and 1 <= self.digits <= 15):
+            raise DepthfixError(f"--digits {self.digits!r} must be 1 to 15")
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One column of one row.
+
+    Attributes
+    ----------
+    median : float or None
+        Median over ``values``; ``None`` when there is none.
+    values : tuple of float
+        The metric of each succeeded sample with a value, in sample order.
+    samples : tuple of str
+        Those samples' names.
+    failed : tuple of str
+        Samples whose evaluation failed.
+    missing : tuple of str
+        Expected samples (seen elsewhere in the row) absent from this column.
+    expected : int
+        Samples expected in the row.
+    best : bool
+        The median is the row's best (ties included).
+    """
+
+    median: float | None
+    values: tuple[float, ...] = ()
+    samples: tuple[str, ...] = ()
+    failed: tuple[str, ...] = ()
+    missing: tuple[str, ...] = ()
+    expected: int = 0
+    best: bool = False
+
+
+@dataclass(frozen=True)
+class Row:
+    """A fixture and a metric (and, for feature rows, a feature).
+
+    Attributes
+    ----------
+    fixture : str
+    metric : str
+    direction : str
+        ``min``, ``max``, ``absmin`` or ``none``.
+    extra : tuple of (str, str)
+        Other group fields that are part of the row key.
+    feature : str or None
+        Feature label for per-feature rows.
+    size_name : str or None
+        ``radius_mm``, ``diameter_mm`` or ``angle_deg``.
+    size_value : float or None
+    cells : mapping
+        ``{column value: Cell}`` for every column.
+    """
+
+    fixture: str
+    metric: str
+    direction: str
+    extra: tuple[tuple[str, str], ...] = ()
+    feature: str | None = None
+    size_name: str | None = None
+    size_value: float | None = None
+    cells: Mapping[str, Cell] = field(default_factory=dict)
+
+    @property
+    def label(self) -> str:
+        """The row's fixture, extra fields and feature as one string."""
+        parts = [self.fixture] + [f"{k}={v}" for k, v in self.extra]
+        return " ".join(parts)
+
+    @property
+    def feature_text(self) -> str:
+        """The feature and its size, e.g. ``cyl-r3 (r = 3 mm)``."""
+        if self.feature is None:
+            return ""
+        return f"{self.feature} ({_size_text(self.size_name, self.size_value)})" if self.size_name else self.feature
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """The comparison of a result set.
+
+    Attributes
+    ----------
+    by : str
+        The column field.
+    columns : tuple of str
+    metrics : tuple of str
+    rows : tuple of Row
+        Fixture rows.
+    feature_rows : tuple of Row
+        Per-feature rows (empty unless requested).
+    digits : int
+    failures : tuple of (str, str)
+        ``(capture folder, error message)`` of every failed capture.
+    """
+
+    by: str
+    columns: tuple[str, ...]
+    metrics: tuple[str, ...]
+    rows: tuple[Row, ...]
+    feature_rows: tuple[Row, ...] = ()
+    digits: int = 4
+    failures: tuple[tuple[str, str], ...] = ()
+
+    def row(self, fixture: str, metric: str, feature: str | None = None) -> Row:
+        """The row of ``fixture`` and ``metric`` (and ``feature``)."""
+        for r in self.feature_rows if feature is not None else self.rows:
+            if r.fixture == fixture and r.metric == metric and r.feature == feature:
+                return r
+        raise KeyError((fixture, metric, feature))
+
+
+def _natural_key(text: str) -> tuple[Any, ...]:
+    return tuple(int(p) if p.isdigit() else p.lower() for p in re.split(r"(\d+)", text))
+
+
+def feature_size(feature: Mapping[str, Any]) -> tuple[str | None, float | None]:
+    """The size a feature is plotted against: ``(name, value)``.
+
+    Cylinders give ``radius_mm``, spheres ``diameter_mm``, plates
+    ``angle_deg``; other kinds ``(None, None)``.
+    """
+    kind, params = feature.get("kind"), feature.get("params") or {}
+    try:
+        if kind == "cylinder" and "radius_mm" in params:
+            return "radius_mm", float(params["radius_mm"])
+        if kind == "sphere" and "radius_mm" in params:
+            return "diameter_mm", 2.0 * float(params["radius_mm"])
+        if kind == "plate" and "angle_deg" in params:
+            return "angle_deg", float(params["angle_deg"])
+    except (TypeError, ValueError):
+        pass
+    return None, None
+
+
+def _size_text(name: str | None, value: float | None) -> str:
+    if name is None or value is None:
+        return ""
+    if name == "radius_mm":
+        return f"r = {value:g} mm"
+    if name == "diameter_mm":
+        return f"d = {value:g} mm"
+    return f"{value:+g}°"
+
+
+def format_value(value: float | None, digits: int = 4) -> str:
+    """A median as shown in the tables (``digits`` significant digits)."""
+    if value is None:
+        return "-"
+    return f"{value:.{digits}g}"
+
+
+def _rounded(value: float, digits: int) -> float:
+    return float(f"{value:.{digits}g}")
+
+
+def _metric_value(record: Record, metric: str, feature: Mapping[str, Any] | None) -> float | None:
+    if feature is not None:
+        v = feature.get(metric)
+    elif metric in _CAPTURE_LEVEL:
+        section, key = _CAPTURE_LEVEL[metric]
+        v = (record.data.get(section) or {}).get(key)
+    else:
+        v = record.totals.get(metric)
+    if v is None or isinstance(v, bool):
+        return None
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None
+
+
+def _mark_best(cells: dict[str, Cell], direction: str, digits: int) -> dict[str, Cell]:
+    scored = {c: cell.median for c, cell in cells.items() if cell.median is not None}
+    if direction == "none" or len(scored) < 2:
+        return cells
+    key = {c: _rounded(abs(v) if direction == "absmin" else v, digits) for c, v in scored.items()}
+    best = min(key.values()) if direction in ("min", "absmin") else max(key.values())
+    return {c: (replace(cell, best=True) if key.get(c) == best else cell) for c, cell in cells.items()}
+
+
+def _build_row(fixture: str, metric: str, extra: tuple[tuple[str, str], ...], columns: Sequence[str],
+               members: Mapping[str, list[tuple[Record, Mapping[str, Any] | None]]], digits: int,
+               feature: str | None = None, size: tuple[str | None, float | None] = (None, None)) -> Row:
+    expected = sorted({rec.sample for pairs in members.values() for rec, _ in pairs}, key=_natural_key)
+    direction = METRICS[metric]
+    cells: dict[str, Cell] = {}
+    for col in columns:
+        pairs = sorted(members.get(col, []), key=lambda p: _natural_key(p[0].sample))
+        seen = {rec.sample for rec, _ in pairs}
+        values, samples = [], []
+        for rec, feat in pairs:
+            if not rec.ok:
+                continue
+            v = _metric_value(rec, metric, feat)
+            if v is not None:
+                values.append(v)
+                samples.append(rec.sample)
+        cells[col] = Cell(median=float(np.median(values)) if values else None, values=tuple(values),
+                          samples=tuple(samples), failed=tuple(r.sample for r, _ in pairs if not r.ok),
+                          missing=tuple(s for s in expected if s not in seen), expected=len(expected))
+    return Row(fixture=fixture, metric=metric, direction=direction, extra=extra, feature=feature,
+               size_name=size[0], size_value=size[1], cells=_mark_best(cells, direction, digits))
+
+
+def compare(records: Iterable[Record], options: CompareOptions | None = None) -> Comparison:
+    """Build the comparison of a result set.
+
+    Parameters
+    ----------
+    records : iterable of Record
+        From :func:`depthfix.campaign.results.load_records`.
+    options : CompareOptions, optional
+
+    Returns
+    -------
+    Comparison
+
+    Raises
+    ------
+    DepthfixError
+        If there are no records, or ``by`` is not a group field of them.
+    """
+    opt = options or CompareOptions()
+    recs = list(records)
+    if not recs:
+        raise DepthfixError("there are no results to compare", hint="run depthfix evaluate-batch first")
+    fields = list(dict.fromkeys(k for r in recs for k in r.groups if k not in ("fixture", "sample")))
+    by = opt.by or ("camera" if "camera" in fields else (fields[0] if fields else None))
+    if by is None:
+        by = "fixture_group"
+        recs = [Record(folder=r.folder, groups={**r.groups, by: "all"}, status=r.status, data=r.data) for r in recs]
+        fields = [by]
+    if by not in fields:
+        raise DepthfixError(f"--by {by!r} is not a group field of these results",
+                            hint="group fields: " + (", ".join(fields) or "(none)"))
+    extra_fields = [f for f in fields if f != by]
+    columns = tuple(sorted({r.groups.get(by, "") for r in recs}, key=_natural_key))
+    keyed: dict[tuple[str, tuple[tuple[str, str], ...]], list[Record]] = {}
+    for r in recs:
+        extra = tuple((f, r.groups.get(f, "")) for f in extra_fields)
+        keyed.setdefault((r.fixture, extra), []).append(r)
+    rows: list[Row] = []
+    frows: list[Row] = []
+    for (fixture, extra) in sorted(keyed, key=lambda k: (_natural_key(k[0]), [_natural_key(v) for _, v in k[1]])):
+        group = keyed[(fixture, extra)]
+        members: dict[str, list[tuple[Record, Mapping[str, Any] | None]]] = {}
+        for r in group:
+            members.setdefault(r.groups.get(by, ""), []).append((r, None))
+        for metric in opt.metrics:
+            rows.append(_build_row(fixture, metric, extra, columns, members, opt.digits))
+        if not opt.features:
+            continue
+        catalogue: dict[str, Mapping[str, Any]] = {}
+        for r in group:
+            for f in r.features:
+                catalogue.setdefault(str(f.get("label")), f)
+        ordered = sorted(catalogue, key=lambda lab: (feature_size(catalogue[lab])[0] or "~",
+                                                     feature_size(catalogue[lab])[1] or 0.0, _natural_key(lab)))
+        for label in ordered:
+            fmembers: dict[str, list[tuple[Record, Mapping[str, Any] | None]]] = {}
+            for r in group:
+                feat = next((f for f in r.features if str(f.get("label")) == label), None)
+                if r.ok and feat is None:
+                    continue
+                fmembers.setdefault(r.groups.get(by, ""), []).append((r, feat))
+            for metric in opt.metrics:
+                if metric in _CAPTURE_LEVEL:
+                    continue
+                frows.append(_build_row(fixture, metric, extra, columns, fmembers, opt.digits, feature=label,
+                                        size=feature_size(catalogue[label])))
+    failures = tuple((str(r.folder), r.error_message) for r in recs if not r.ok)
+    return Comparison(by=by, columns=columns, metrics=opt.metrics, rows=tuple(rows), feature_rows=tuple(frows),
+                      digits=opt.digits, failures=failures)
+
+
+def _cell_text(cell: Cell, digits: int) -> tuple[str, str]:
+    """(value text, annotation) of a cell."""
+    if cell.median is None:
+        value = "failed" if cell.failed else "-"
+    else:
+        value = format_value(cell.median, digits)
+    notes = []
+    if cell.median is not None and len(cell.values) < cell.expected:
+        notes.append(f"{len(cell.values)}/{cell.expected}")
+    if cell.failed:
+        notes.append(f"{len(cell.failed)} failed")
+    return value, ", ".join(notes)
+
+
+def _metric_head(row: Row) -> str:
+    arrow = _ARROWS[row.direction]
+    return f"{row.metric} {arrow}".rstrip()
+
+
+def _legend(c: Comparison) -> str:
+    return (f"Median over samples; best per row in bold (↓ lower is better, ↑ higher, →0 closest to zero; "
+            f"ties at {c.digits} significant digits all marked); (k/n): k of the row's n samples have a value.")
+
+
+def to_markdown(c: Comparison) -> str:
+    """The comparison as GitHub Markdown tables (fixture rows, then feature rows)."""
+    def table(rows: Sequence[Row], with_feature: bool) -> list[str]:
+        head = ["fixture"] + (["feature"] if with_feature else []) + ["metric"] + list(c.columns)
+        out = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * (len(head) - len(c.columns))
+                                                            + ["---:"] * len(c.columns)) + "|"]
+        for r in rows:
+            cells = []
+            for col in c.columns:
+                value, note = _cell_text(r.cells[col], c.digits)
+                text = f"**{value}**" if r.cells[col].best else value
+                cells.append(f"{text} ({note})" if note else text)
+            lead = [r.label] + ([r.feature_text] if with_feature else []) + [_metric_head(r)]
+            out.append("| " + " | ".join(lead + cells) + " |")
+        return out
+
+    lines = [f"Comparison by {c.by}", "", *table(c.rows, False)]
+    if c.feature_rows:
+        lines += ["", "Per feature", "", *table(c.feature_rows, True)]
+    lines += ["", _legend(c)]
+    if c.failures:
+        lines += ["", f"Failed captures ({len(c.failures)}):"]
+        lines += [f"- {folder}: {msg}" for folder, msg in c.failures]
+    return "\n".join(lines) + "\n"
+
+
+def to_csv(c: Comparison) -> str:
+    """The comparison in long form: one CSV line per row and column, full precision."""
+    extra_fields = list(dict.fromkeys(k for r in c.rows for k, _ in r.extra))
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["fixture", *extra_fields, "feature", "size_name", "size_value", "metric", "direction", c.by,
+                "median", "best", "n_values", "n_failed", "n_missing", "n_expected", "samples", "values"])
+    for r in (*c.rows, *c.feature_rows):
+        extra = dict(r.extra)
+        for col in c.columns:
+            cell = r.cells[col]
+            w.writerow([r.fixture, *[extra.get(f, "") for f in extra_fields], r.feature or "", r.size_name or "",
+                        "" if r.size_value is None else repr(r.size_value), r.metric, r.direction, col,
+                        "" if cell.median is None else repr(cell.median), int(cell.best), len(cell.values),
+                        len(cell.failed), len(cell.missing), cell.expected, ";".join(cell.samples),
+                        ";".join(repr(v) for v in cell.values)])
+    return buf.getvalue()
+
+
+def html_tables(c: Comparison) -> str:
+    """The comparison as HTML ``<table>`` elements (no page around them)."""
+    def table(rows: Sequence[Row], with_feature: bool, caption: str) -> str:
+        e = html.escape
+        head = ["fixture"] + (["feature"] if with_feature else []) + ["metric"] + list(c.columns)
+        out = [f'<table class="compare"><caption>{e(caption)}</caption><thead><tr>'
+               + "".join(f"<th>{e(h)}</th>" for h in head) + "</tr></thead><tbody>"]
+        for r in rows:
+            tds = [f"<td>{e(r.label)}</td>"] + ([f"<td>{e(r.feature_text)}</td>"] if with_feature else [])
+            tds.append(f"<td>{e(_metric_head(r))}</td>")
+            for col in c.columns:
+                cell = r.cells[col]
+                value, note = _cell_text(cell, c.digits)
+                cls = ' class="best"' if cell.best else ""
+                data = "" if cell.median is None else f' data-median="{cell.median!r}"'
+                body = f"<strong>{e(value)}</strong>" if cell.best else e(value)
+                if note:
+                    body += f' <span class="note">({e(note)})</span>'
+                tds.append(f'<td{cls}{data} data-column="{e(col)}">{body}</td>')
+            out.append("<tr>" + "".join(tds) + "</tr>")
+        out.append("</tbody></table>")
+        return "".join(out)
+
+    parts = [table(c.rows, False, f"Median over samples by {c.by}")]
+    if c.feature_rows:
+        parts.append(table(c.feature_rows, True, f"Per feature, median over samples by {c.by}"))
+    parts.append(f'<p class="legend">{html.escape(_legend(c))}</p>')
+    if c.failures:
+        parts.append("<p>Failed captures:</p><ul>" + "".join(
+            f"<li><code>{html.escape(f)}</code>: {html.escape(m)}</li>" for f, m in c.failures) + "</ul>")
+    return "\n".join(parts)
+
+
+TABLE_CSS = """
+body { font-family: system-ui, sans-serif; margin: 2em; color: #222; }
+table.compare, table.metrics { border-collapse: collapse; margin: 1em 0; }
+table.compare caption, table.metrics caption { text-align: left; font-weight: 600; padding-bottom: .4em; }
+table.compare th, table.compare td, table.metrics th, table.metrics td {
+  border: 1px solid #ccc; padding: .25em .6em; }
+table.compare td[data-column], table.metrics td.num { text-align: right; font-variant-numeric: tabular-nums; }
+td.best { background: #e4f4e4; }
+span.note { color: #777; font-size: 85%; }
+p.legend { color: #555; font-size: 90%; }
+"""
+
+
+def to_html(c: Comparison, title: str = "depthfix comparison") -> str:
+    """The comparison as a complete, self-contained HTML page."""
+    return (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>'
+            f"<style>{TABLE_CSS}</style></head><body><h1>{html.escape(title)}</h1>\n{html_tables(c)}\n"
+            "</body></html>\n")
+
+
+def _orientation(features: Sequence[Mapping[str, Any]]) -> str | None:
+    """``"horizontal"`` or ``"vertical"`` for a pattern of cylinders only, all along x or all along y."""
+    if not features or any(f.get("kind") != "cylinder" for f in features):
+        return None
+    axes = []
+    for f in features:
+        try:
+            axes.append(np.abs(np.asarray((f.get("params") or {}).get("axis"), float).reshape(3)))
+        except (TypeError, ValueError):
+            return None
+    a = np.array(axes)
+    if np.all(a[:, 0] > 0.99):
+        return "horizontal"
+    if np.all(a[:, 1] > 0.99):
+        return "vertical"
+    return None
+
+
+def orientation_records(records: Iterable[Record]) -> list[Record]:
+    """The records of cylinder fixtures, regrouped by cylinder orientation (the paper's Table II).
+
+    A fixture whose features are all cylinders with axes along x is
+    ``horizontal``, along y ``vertical``; its records get that as their
+    ``fixture`` group and ``<fixture>/<sample>`` as their sample (failed
+    records follow their fixture's orientation).
+    Returns an empty list unless both orientations are present.
+    """
+    recs = list(records)
+    kind: dict[str, str] = {}
+    for r in recs:
+        if r.ok and r.fixture not in kind:
+            o = _orientation(r.features)
+            if o is not None:
+                kind[r.fixture] = o
+    if set(kind.values()) != {"horizontal", "vertical"}:
+        return []
+    return [Record(folder=r.folder, status=r.status, data=r.data,
+                   groups={**r.groups, "fixture": kind[r.fixture], "sample": f"{r.fixture}/{r.sample}"})
+            for r in recs if r.fixture in kind]

@@ -1,0 +1,330 @@
+"""The report's pictures, as PNG bytes: overlays drawn with OpenCV, plots with matplotlib (Agg).
+
+Nothing here reads files; :mod:`depthfix.campaign.report` gathers the inputs.
+Pixel coordinates follow OpenCV (integer pixels are pixel centres).
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from depthfix.bundle import Bundle
+from depthfix.camera import Intrinsics
+
+__all__ = [
+    "View",
+    "error_map_png",
+    "error_raster",
+    "feature_bars_png",
+    "histogram_png",
+    "metric_vs_group_png",
+    "metric_vs_size_png",
+    "nice_limit",
+    "overlay_png",
+    "project",
+    "view_for",
+]
+
+_MARKER_BGR = (40, 200, 40)
+_REPROJ_BGR = (255, 0, 255)
+_OUTLINE_BGR = (0, 200, 255)
+_FEATURE_BGR = (255, 160, 0)
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
+    _pyplot().close(fig)
+    return buf.getvalue()
+
+
+def project(points_fixture_mm: np.ndarray, R: np.ndarray, t: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """Project fixture-frame points into the image, with the camera's distortion.
+
+    Parameters
+    ----------
+    points_fixture_mm : (n, 3) float, mm
+    R : (3, 3) float
+        ``R_camera_from_fixture``.
+    t : (3,) float, mm
+        ``t_camera_from_fixture_mm``.
+    intrinsics : Intrinsics
+
+    Returns
+    -------
+    (n, 2) float, px
+    """
+    p = np.asarray(points_fixture_mm, dtype=np.float64).reshape(-1, 3)
+    if len(p) == 0:
+        return np.zeros((0, 2))
+    rvec, _ = cv2.Rodrigues(np.asarray(R, dtype=np.float64))
+    uv, _ = cv2.projectPoints(p, rvec, np.asarray(t, dtype=np.float64).reshape(3, 1), intrinsics.matrix,
+                              intrinsics.distortion)
+    return uv.reshape(-1, 2)
+
+
+@dataclass(frozen=True)
+class View:
+    """A crop of the image, magnified: ``view = (pixel - (x0, y0)) * scale``.
+
+    Attributes
+    ----------
+    x0, y0, x1, y1 : int
+        The crop in image pixels (x1, y1 exclusive).
+    scale : float
+        Magnification.
+    """
+
+    x0: int
+    y0: int
+    x1: int
+    y1: int
+    scale: float
+
+    def to_view(self, uv: np.ndarray) -> np.ndarray:
+        """(n, 2) image pixels -> (n, 2) view pixels (pixel centres map to centres)."""
+        return (np.asarray(uv, float) - np.array([self.x0, self.y0], float) + 0.5) * self.scale - 0.5
+
+    def crop(self, image: np.ndarray) -> np.ndarray:
+        """The magnified crop of ``image`` (nearest neighbour, so pixels stay pixels)."""
+        part = image[self.y0:self.y1, self.x0:self.x1]
+        size = (round((self.x1 - self.x0) * self.scale), round((self.y1 - self.y0) * self.scale))
+        return cv2.resize(part, size, interpolation=cv2.INTER_NEAREST)
+
+
+def view_for(bundle: Bundle, R: np.ndarray, t: np.ndarray, intrinsics: Intrinsics, width_px: int = 900) -> View:
+    """The crop around the backplate's projection, magnified to about ``width_px`` wide."""
+    w = float(bundle.meta.get("parameters", {}).get("plate_width_mm", 0.0)) / 2 or 80.0
+    h = float(bundle.meta.get("parameters", {}).get("plate_height_mm", 0.0)) / 2 or 80.0
+    z = bundle.front_z_mm
+    uv = project(np.array([[-w, -h, z], [w, -h, z], [w, h, z], [-w, h, z]]), R, t, intrinsics)
+    margin = 0.06 * float(np.ptp(uv[:, 0]))
+    x0 = int(max(0, math.floor(uv[:, 0].min() - margin)))
+    y0 = int(max(0, math.floor(uv[:, 1].min() - margin)))
+    x1 = int(min(intrinsics.width, math.ceil(uv[:, 0].max() + margin) + 1))
+    y1 = int(min(intrinsics.height, math.ceil(uv[:, 1].max() + margin) + 1))
+    if x1 - x0 < 8 or y1 - y0 < 8:
+        x0, y0, x1, y1 = 0, 0, intrinsics.width, intrinsics.height
+    scale = max(1.0, min(8.0, width_px / (x1 - x0)))
+    return View(x0, y0, x1, y1, scale)
+
+
+def _polyline(img: np.ndarray, view: View, uv: np.ndarray, color: tuple[int, int, int], closed: bool = True,
+              thickness: int = 2) -> None:
+    pts = np.rint(view.to_view(uv) * 16).astype(np.int32).reshape(-1, 1, 2)
+    cv2.polylines(img, [pts], closed, color, thickness, cv2.LINE_AA, shift=4)
+
+
+def overlay_png(color: np.ndarray, bundle: Bundle, R: np.ndarray, t: np.ndarray, intrinsics: Intrinsics,
+                detected: Mapping[int, np.ndarray], view: View) -> bytes:
+    """The colour image with the detected markers and the reprojected fixture drawn on it.
+
+    Parameters
+    ----------
+    color : (h, w, 3) uint8 RGB or (h, w) uint8
+    bundle : Bundle
+    R, t : pose ``R_camera_from_fixture``, ``t_camera_from_fixture_mm`` (mm)
+    intrinsics : Intrinsics
+    detected : mapping
+        ``{marker id: (4, 2) float px}``: detected corners in OpenCV order.
+    view : View
+
+    Returns
+    -------
+    bytes
+        PNG. Green: detected markers (id at corner 0); magenta: the bundle's
+        marker squares reprojected with the pose; orange: backplate and
+        window; blue: the outline of each pattern feature as the pose sees it.
+    """
+    from depthfix.raycast import render_depth
+
+    rgb = color if color.ndim == 3 else cv2.cvtColor(color, cv2.COLOR_GRAY2RGB)
+    img = cv2.cvtColor(view.crop(rgb), cv2.COLOR_RGB2BGR)
+    z = bundle.front_z_mm
+    params = bundle.meta.get("parameters", {})
+    w, h = float(params.get("plate_width_mm", 0)) / 2, float(params.get("plate_height_mm", 0)) / 2
+    if w > 0 and h > 0:
+        _polyline(img, view, project(np.array([[-w, -h, z], [w, -h, z], [w, h, z], [-w, h, z]]), R, t, intrinsics),
+                  _OUTLINE_BGR)
+    (wx0, wy0), (wx1, wy1) = bundle.window_mm
+    _polyline(img, view, project(np.array([[wx0, wy0, z], [wx1, wy0, z], [wx1, wy1, z], [wx0, wy1, z]]), R, t,
+                                 intrinsics), _OUTLINE_BGR)
+    _, face = render_depth(bundle.reference, intrinsics, R, t)
+    labels = np.where(face >= 0, bundle.face_labels[np.maximum(face, 0)], -1)
+    for spec in bundle.features:
+        mask = (labels[view.y0:view.y1, view.x0:view.x1] == spec.face_label).astype(np.uint8)
+        if not mask.any():
+            continue
+        contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        for cnt in contours:
+            uv = cnt.reshape(-1, 2).astype(float) + np.array([view.x0, view.y0], float)
+            _polyline(img, view, uv, _FEATURE_BGR, thickness=1)
+    for m in bundle.markers:
+        _polyline(img, view, project(m.corners_mm, R, t, intrinsics), _REPROJ_BGR, thickness=1)
+    font_scale = max(0.4, 0.25 * view.scale)
+    for marker_id, corners in sorted(detected.items()):
+        c = np.asarray(corners, float).reshape(-1, 2)
+        _polyline(img, view, c, _MARKER_BGR)
+        p = view.to_view(c[:1])[0]
+        cv2.circle(img, (round(p[0]), round(p[1])), max(3, round(view.scale)), _MARKER_BGR, -1, cv2.LINE_AA)
+        cv2.putText(img, str(marker_id), (round(p[0]) + 6, round(p[1]) - 6), cv2.FONT_HERSHEY_SIMPLEX, font_scale,
+                    _MARKER_BGR, 2, cv2.LINE_AA)
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def error_raster(points_fixture_mm: np.ndarray, signed_mm: np.ndarray, R: np.ndarray, t: np.ndarray,
+                 intrinsics: Intrinsics) -> np.ndarray:
+    """Each point's signed error at the pixel it was measured at.
+
+    The points are the evaluator's cropped cloud in the fixture frame; mapped
+    back with the registered pose and projected, each lands on the pixel its
+    depth came from.
+
+    Parameters
+    ----------
+    points_fixture_mm : (n, 3) float, mm
+    signed_mm : (n,) float, mm
+    R, t : the registered pose (mm)
+    intrinsics : Intrinsics
+
+    Returns
+    -------
+    (height, width) float, mm
+        NaN where no cropped point lies.
+    """
+    uv = np.rint(project(points_fixture_mm, R, t, intrinsics)).astype(np.int64)
+    raster = np.full((intrinsics.height, intrinsics.width), np.nan)
+    ok = (uv[:, 0] >= 0) & (uv[:, 0] < intrinsics.width) & (uv[:, 1] >= 0) & (uv[:, 1] < intrinsics.height)
+    raster[uv[ok, 1], uv[ok, 0]] = np.asarray(signed_mm, float)[ok]
+    return raster
+
+
+def nice_limit(values: np.ndarray) -> float:
+    """A round colour-map limit (1, 2 or 5 times a power of ten) at or above the 95th |value|, mm."""
+    a = np.abs(np.asarray(values, float))
+    a = a[np.isfinite(a)]
+    top = float(np.percentile(a, 95)) if len(a) else 1.0
+    top = max(top, 1e-3)
+    exp = math.floor(math.log10(top))
+    for m in (1, 2, 5, 10):
+        if m * 10.0**exp >= top:
+            return m * 10.0**exp
+    return 10.0 ** (exp + 1)
+
+
+def error_map_png(color: np.ndarray, raster_mm: np.ndarray, view: View, limit_mm: float) -> bytes:
+    """The signed-error map laid over the (grey) image, with a colour bar in mm."""
+    plt = _pyplot()
+    gray = color if color.ndim == 2 else cv2.cvtColor(color, cv2.COLOR_RGB2GRAY)
+    part = gray[view.y0:view.y1, view.x0:view.x1]
+    err = raster_mm[view.y0:view.y1, view.x0:view.x1]
+    extent = (view.x0 - 0.5, view.x1 - 0.5, view.y1 - 0.5, view.y0 - 0.5)
+    aspect = (view.y1 - view.y0) / max(1, view.x1 - view.x0)
+    fig, ax = plt.subplots(figsize=(9, 9 * aspect + 0.4))
+    ax.imshow(part, cmap="gray", vmin=0, vmax=255, extent=extent, interpolation="nearest", alpha=0.6)
+    im = ax.imshow(np.ma.masked_invalid(err), cmap="RdBu_r", vmin=-limit_mm, vmax=limit_mm, extent=extent,
+                   interpolation="nearest")
+    cb = fig.colorbar(im, ax=ax, fraction=0.04, pad=0.02, extend="both")
+    cb.set_label("signed error, mm (+ in front of the surface)")
+    ax.set_xlabel("u, px")
+    ax.set_ylabel("v, px")
+    return _png(fig)
+
+
+def histogram_png(signed_mm: np.ndarray, rmse_mm: float | None, bias_mm: float | None) -> bytes:
+    """Histogram of the signed errors, with the bias and +-RMSE marked."""
+    plt = _pyplot()
+    e = np.asarray(signed_mm, float)
+    e = e[np.isfinite(e)]
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    if len(e):
+        lim = max(float(np.percentile(np.abs(e), 99.5)), 1e-3)
+        ax.hist(np.clip(e, -lim, lim), bins=81, range=(-lim, lim), color="#4a7ab5")
+    if bias_mm is not None:
+        ax.axvline(bias_mm, color="k", lw=1.2, label=f"bias {bias_mm:.3f} mm")
+    if rmse_mm is not None:
+        for s in (-1, 1):
+            ax.axvline(s * rmse_mm, color="#c0392b", lw=1, ls="--", label=f"±RMSE {rmse_mm:.3f} mm" if s > 0 else None)
+    ax.set_xlabel("signed error, mm (+ in front of the surface)")
+    ax.set_ylabel("points")
+    ax.legend(loc="upper right", fontsize=8)
+    return _png(fig)
+
+
+def feature_bars_png(labels: Sequence[str], rmse_mm: Sequence[float | None],
+                     density: Sequence[float | None]) -> bytes:
+    """Per-feature bars of RMSE (mm) and density (points per mm²)."""
+    plt = _pyplot()
+    x = np.arange(len(labels))
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for ax, values, title, color in ((axes[0], rmse_mm, "RMSE, mm", "#c0392b"),
+                                     (axes[1], density, "density, points / mm²", "#2e86c1")):
+        v = np.array([np.nan if a is None else a for a in values], float)
+        ax.bar(x, np.nan_to_num(v), color=color)
+        ax.set_xticks(x, labels, rotation=30, ha="right", fontsize=8)
+        ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def metric_vs_group_png(metric: str, fixtures: Sequence[str], columns: Sequence[str],
+                        medians: Mapping[tuple[str, str], float | None],
+                        spreads: Mapping[tuple[str, str], tuple[float, float]]) -> bytes:
+    """Grouped bars: one group of bars per fixture, one bar per column, whiskers from min to max sample."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(max(6, 1.6 * len(fixtures) + 2), 3.8))
+    width = 0.8 / max(1, len(columns))
+    x = np.arange(len(fixtures))
+    for j, col in enumerate(columns):
+        med = np.array([np.nan if medians.get((f, col)) is None else medians[(f, col)] for f in fixtures], float)
+        lo = np.array([spreads.get((f, col), (np.nan, np.nan))[0] for f in fixtures], float)
+        hi = np.array([spreads.get((f, col), (np.nan, np.nan))[1] for f in fixtures], float)
+        err = np.vstack((np.nan_to_num(med - lo), np.nan_to_num(hi - med)))
+        ax.bar(x + (j - (len(columns) - 1) / 2) * width, np.nan_to_num(med), width, yerr=err, capsize=3, label=col)
+    ax.set_xticks(x, fixtures, fontsize=9)
+    ax.set_ylabel(metric)
+    ax.set_title(f"{metric}: median over samples (whiskers: min to max)", fontsize=10)
+    ax.legend(fontsize=8)
+    return _png(fig)
+
+
+def metric_vs_size_png(metric: str, panels: Sequence[tuple[str, str, Mapping[str, tuple[list[float], list[float]]]]]
+                       ) -> bytes:
+    """One panel per fixture: the metric's median against feature size or angle, one line per column.
+
+    Parameters
+    ----------
+    metric : str
+    panels : sequence of (fixture, size name, {column: (sizes, medians)})
+    """
+    plt = _pyplot()
+    n = max(1, len(panels))
+    fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.6), squeeze=False)
+    for ax, (fixture, size_name, lines) in zip(axes[0], panels, strict=False):
+        for col, (xs, ys) in lines.items():
+            ax.plot(xs, ys, marker="o", label=col)
+        ax.set_xlabel({"radius_mm": "cylinder radius, mm", "diameter_mm": "sphere diameter, mm",
+                       "angle_deg": "plate angle, degrees"}.get(size_name, size_name))
+        ax.set_ylabel(metric)
+        ax.set_title(fixture, fontsize=10)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _png(fig)

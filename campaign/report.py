@@ -1,0 +1,425 @@
+"""Self-contained HTML reports: one capture's result, or a whole campaign.
+
+The file embeds every image as a base64 PNG and its style inline; it has no
+script and loads nothing, so it opens from disk offline and can be mailed.
+
+One capture (a folder with ``result.json`` and ``errors.ply``):
+
+- the colour image with the detected markers (green, id at corner 0), the
+  bundle's marker squares reprojected with the registered pose (magenta), the
+  backplate and window (orange) and each pattern feature's outline (blue);
+- the signed-error map over the image: every cropped point, mapped back with
+  the registered pose and projected with the intrinsics, lands on the pixel
+  its depth came from; colour bar in mm;
+- the error histogram, per-feature bars, and the metrics in total and per
+  feature, with pass/fail against ``max_rmse_mm`` and ``min_density_px_per_mm2``.
+
+A campaign (a results folder of ``depthfix evaluate-batch``): the comparison
+tables, each metric against the group and against feature size or angle, the
+horizontal-versus-vertical cylinder study when both orientations are present,
+and every capture with its status.
+
+Numbers in tables carry their full value in ``data-value`` and show
+``digits`` significant digits.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from depthfix.atomic import atomic_write_bytes
+from depthfix.campaign.compare import (
+    DEFAULT_METRICS,
+    TABLE_CSS,
+    CompareOptions,
+    Comparison,
+    compare,
+    feature_size,
+    format_value,
+    html_tables,
+    orientation_records,
+    parse_metrics,
+)
+from depthfix.campaign.results import ERRORS_FILE, RESULT_FILE, RESULT_SCHEMA, Record, load_records, read_json
+from depthfix.errors import DepthfixError
+
+__all__ = ["REPORT_FILE", "ReportOptions", "campaign_report_html", "capture_report_html", "write_report"]
+
+REPORT_FILE = "report.html"
+_TOTAL_KEYS = ("rmse_mm", "bias_mm", "std_mm", "p50_abs_mm", "p95_abs_mm", "max_abs_mm", "density_px_per_mm2",
+               "completeness", "inlier_fraction", "points")
+_CSS = TABLE_CSS + """
+h2 { margin-top: 1.6em; border-bottom: 1px solid #ddd; }
+img { max-width: 100%; height: auto; display: block; margin: .6em 0; }
+.pass { color: #1e7b34; font-weight: 600; } .fail { color: #b3261e; font-weight: 600; }
+.verdict { font-size: 120%; padding: .4em .8em; display: inline-block; border-radius: 4px; background: #f3f3f3; }
+.key span { display: inline-block; width: 1.4em; height: .4em; margin: 0 .3em 0 1em; vertical-align: middle; }
+"""
+
+
+@dataclass(frozen=True)
+class ReportOptions:
+    """What a report checks and shows.
+
+    Attributes
+    ----------
+    max_rmse_mm : float or None, mm
+        A capture passes only with ``rmse_mm`` at most this.
+    min_density_px_per_mm2 : float or None, points per mm²
+        A capture passes only with ``density_px_per_mm2`` at least this.
+    by : str or None
+        Campaign: the column field (see :class:`~depthfix.campaign.compare.CompareOptions`).
+    metrics : tuple of str
+        Campaign: the metrics compared and plotted.
+    digits : int
+        Significant digits shown.
+    """
+
+    max_rmse_mm: float | None = None
+    min_density_px_per_mm2: float | None = None
+    by: str | None = None
+    metrics: tuple[str, ...] = DEFAULT_METRICS
+    digits: int = 4
+
+    def __post_init__(self) -> None:
+        for name in ("max_rmse_mm", "min_density_px_per_mm2"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v >= 0):
+                flag = "--max-rmse" if name == "max_rmse_mm" else "--min-density"
+                raise DepthfixError(f"{flag} {v!r} must be a non-negative number")
+        parse_metrics(self.metrics)
+
+    def checks(self, totals: Mapping[str, Any]) -> dict[str, bool | None]:
+        """``{metric: passed}`` for each tolerance given; ``None`` when the metric is missing."""
+        out: dict[str, bool | None] = {}
+        if self.max_rmse_mm is not None:
+            v = totals.get("rmse_mm")
+            out["rmse_mm"] = None if v is None else bool(v <= self.max_rmse_mm)
+        if self.min_density_px_per_mm2 is not None:
+            v = totals.get("density_px_per_mm2")
+            out["density_px_per_mm2"] = None if v is None else bool(v >= self.min_density_px_per_mm2)
+        return out
+
+    def limit_text(self, metric: str) -> str:
+        """The tolerance of ``metric`` as text, or ``""``."""
+        if metric == "rmse_mm" and self.max_rmse_mm is not None:
+            return f"≤ {self.max_rmse_mm:g}"
+        if metric == "density_px_per_mm2" and self.min_density_px_per_mm2 is not None:
+            return f"≥ {self.min_density_px_per_mm2:g}"
+        return ""
+
+
+def _img(png: bytes, alt: str) -> str:
+    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{base64.b64encode(png).decode("ascii")}">'
+
+
+def _num(key: str, value: Any, digits: int) -> str:
+    if value is None:
+        return f'<td class="num" data-key="{key}">-</td>'
+    if isinstance(value, int) and not isinstance(value, bool):
+        return f'<td class="num" data-key="{key}" data-value="{value}">{value}</td>'
+    return f'<td class="num" data-key="{key}" data-value="{float(value)!r}">{format_value(float(value), digits)}</td>'
+
+
+def _verdict_cell(ok: bool | None) -> str:
+    if ok is None:
+        return "<td>-</td>"
+    return '<td class="pass">pass</td>' if ok else '<td class="fail">fail</td>'
+
+
+def _page(title: str, body: Sequence[str]) -> str:
+    return ('<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+            f"<title>{html.escape(title)}</title><style>{_CSS}</style></head><body>\n"
+            f"<h1>{html.escape(title)}</h1>\n" + "\n".join(body) + "\n</body></html>\n")
+
+
+def _metrics_table(data: Mapping[str, Any], opt: ReportOptions) -> str:
+    totals = data["metrics"]["totals"]
+    checks = opt.checks(totals)
+    rows = []
+    for key in _TOTAL_KEYS:
+        if key not in totals:
+            continue
+        limit = opt.limit_text(key)
+        rows.append(f"<tr><th>{key}</th>{_num(key, totals[key], opt.digits)}<td>{html.escape(limit)}</td>"
+                    + (_verdict_cell(checks[key]) if key in checks else "<td></td>") + "</tr>")
+    return ('<table class="metrics" id="totals"><caption>Metrics over every cropped point (mm; density in points '
+            "within t per mm² of camera-facing pattern)</caption><thead><tr><th>metric</th><th>value</th>"
+            "<th>tolerance</th><th>verdict</th></tr></thead><tbody>" + "".join(rows) + "</tbody></table>")
+
+
+def _feature_table(data: Mapping[str, Any], digits: int) -> str:
+    keys = ("points", "rmse_mm", "bias_mm", "std_mm", "p95_abs_mm", "density_px_per_mm2", "completeness")
+    rows = []
+    for f in data["metrics"].get("features", []):
+        name, value = feature_size(f)
+        size = "" if name is None else (f"{value:g} mm" if name != "angle_deg" else f"{value:+g}°")
+        rows.append(f'<tr data-feature="{html.escape(str(f["label"]))}"><td>{html.escape(str(f["label"]))}</td>'
+                    f"<td>{html.escape(str(f.get('kind', '')))}</td><td>{html.escape(size)}</td>"
+                    + "".join(_num(k, f.get(k), digits) for k in keys) + "</tr>")
+    return ('<table class="metrics" id="features"><caption>Per feature</caption><thead><tr><th>feature</th>'
+            "<th>kind</th><th>size</th>" + "".join(f"<th>{k}</th>" for k in keys) + "</tr></thead><tbody>"
+            + "".join(rows) + "</tbody></table>")
+
+
+def _input_path(data: Mapping[str, Any], *roles: str) -> Path | None:
+    for role in roles:
+        entry = data.get("inputs", {}).get(role)
+        if isinstance(entry, dict) and entry.get("path"):
+            return Path(entry["path"])
+    return None
+
+
+def capture_report_html(result_dir: str | Path, options: ReportOptions | None = None, *,
+                        capture: str | Path | None = None, fixture: str | Path | None = None) -> str:
+    """The HTML report of one evaluated capture.
+
+    Parameters
+    ----------
+    result_dir : path
+        A folder with ``result.json`` and ``errors.ply``.
+    options : ReportOptions, optional
+    capture : path, optional
+        The capture folder (default: where ``result.json`` says it was).
+    fixture : path, optional
+        The bundle folder (default: where ``result.json`` says it was).
+
+    Raises
+    ------
+    DepthfixError
+        For an unreadable result, or a capture or bundle that cannot be found.
+    """
+    from depthfix.bundle import load_bundle
+    from depthfix.camera import load_intrinsics
+    from depthfix.campaign import figures
+    from depthfix.capture import COLOR_FILE, INTRINSICS_FILE, read_image
+    from depthfix.evaluator.errorsply import read_errors_ply
+
+    opt = options or ReportOptions()
+    folder = Path(result_dir)
+    data = read_json(folder / RESULT_FILE)
+    if data.get("schema") != RESULT_SCHEMA:
+        raise DepthfixError(f"{folder / RESULT_FILE} has schema {data.get('schema')!r}, expected {RESULT_SCHEMA!r}")
+    if capture is not None:
+        cap = Path(capture)
+        image_path, intr_path = cap / COLOR_FILE, cap / INTRINSICS_FILE
+        if not image_path.is_file():
+            image_path, intr_path = _published_files(cap)
+    else:
+        image_path = _input_path(data, COLOR_FILE, "image")
+        intr_path = _input_path(data, INTRINSICS_FILE, "intrinsics")
+    if image_path is None or intr_path is None or not image_path.is_file() or not intr_path.is_file():
+        raise DepthfixError(f"the capture of {folder} is not where result.json says ({image_path})",
+                            hint="pass --capture DIR, the capture folder")
+    color = read_image(image_path)
+    intr = load_intrinsics(intr_path, width=color.shape[1], height=color.shape[0])
+    bundle_root = Path(fixture) if fixture is not None else (_input_path(data, "fixture.json") or Path()).parent
+    bundle = load_bundle(bundle_root)
+    pose = data["registration"]["pose"]
+    R = np.asarray(pose["R_camera_from_fixture"], float).reshape(3, 3)
+    t = np.asarray(pose["t_camera_from_fixture_mm"], float).reshape(3)
+    ply = read_errors_ply(folder / ERRORS_FILE)
+    points_mm = np.column_stack((ply["x"], ply["y"], ply["z"])).astype(float) * 1000.0
+    signed = np.asarray(ply["scalar_signed_error_mm"], float)
+    detected: dict[int, np.ndarray] = {}
+    for c in data["registration"].get("corners", []):
+        detected.setdefault(int(c["id"]), np.full((4, 2), np.nan))[int(c["corner"])] = c["pixel"]
+    detected = {k: v for k, v in detected.items() if np.isfinite(v).all()}
+    view = figures.view_for(bundle, R, t, intr)
+    totals = data["metrics"]["totals"]
+    limit = figures.nice_limit(signed)
+    raster = figures.error_raster(points_mm, signed, R, t, intr)
+    feats = data["metrics"].get("features", [])
+    reg = data["registration"]
+    checks = opt.checks(totals)
+    verdict = ""
+    if checks:
+        passed = all(v is True for v in checks.values())
+        verdict = (f'<p class="verdict" id="verdict">verdict: <span class="{"pass" if passed else "fail"}">'
+                   f'{"pass" if passed else "fail"}</span></p>')
+    truth = data.get("truth")
+    facts = [
+        f"fixture <b>{html.escape(str(data.get('fixture')))}</b>; capture <code>{html.escape(str(image_path.parent))}"
+        "</code>",
+        f"markers used {', '.join(map(str, reg.get('markers_used', [])))}"
+        + (f"; missing {', '.join(map(str, reg['markers_missing']))}" if reg.get("markers_missing") else ""),
+        f"registration ({html.escape(str(reg.get('method')))}) corner RMS {format_value(reg.get('rms_mm'))} mm, "
+        f"reprojection {format_value(reg.get('reprojection_rms_px'))} px; camera "
+        f"{format_value(reg.get('distance_mm'))} mm away at {format_value(reg.get('viewing_angle_deg'))}°",
+        f"inlier tolerance t = {data['parameters'].get('tolerance_mm')} mm; {totals.get('points')} cropped points",
+    ]
+    if truth:
+        facts.append(f"pose error against truth.json: {format_value(truth.get('pose_error_mm'))} mm, "
+                     f"{format_value(truth.get('pose_error_deg'))}°")
+    facts += [f"note: {html.escape(str(n))}" for n in data.get("notes", [])]
+    body = [
+        verdict,
+        "<ul>" + "".join(f"<li>{f}</li>" for f in facts) + "</ul>",
+        _metrics_table(data, opt),
+        "<h2>Markers and the reprojected fixture</h2>",
+        '<p class="key"><span style="background:#28c828"></span>detected markers (id at corner 0)'
+        '<span style="background:#ff00ff"></span>bundle markers, reprojected'
+        '<span style="background:#ffc800"></span>backplate and window'
+        '<span style="background:#00a0ff"></span>pattern features, reprojected</p>',
+        _img(figures.overlay_png(color, bundle, R, t, intr, detected, view), "colour image with markers and outline"),
+        "<h2>Signed error over the image</h2>",
+        f"<p>Each cropped point at the pixel it was measured at; red: in front of the reference surface, blue: "
+        f"behind it; the colour scale saturates at ±{limit:g} mm.</p>",
+        _img(figures.error_map_png(color, raster, view, limit), "signed error map"),
+        "<h2>Error histogram</h2>",
+        _img(figures.histogram_png(signed, totals.get("rmse_mm"), totals.get("bias_mm")), "error histogram"),
+    ]
+    if feats:
+        labels = [str(f["label"]) for f in feats]
+        body += ["<h2>Per feature</h2>",
+                 _img(figures.feature_bars_png(labels, [f.get("rmse_mm") for f in feats],
+                                               [f.get("density_px_per_mm2") for f in feats]), "per-feature bars"),
+                 _feature_table(data, opt.digits)]
+    return _page(f"depthfix report: {data.get('fixture')}", body)
+
+
+def _published_files(folder: Path) -> tuple[Path, Path]:
+    from depthfix.evaluator.published import find_published
+
+    img, _, intr = find_published(folder)
+    return img, intr
+
+
+def _spread(cell_values: Sequence[float]) -> tuple[float, float]:
+    return (min(cell_values), max(cell_values)) if cell_values else (math.nan, math.nan)
+
+
+def _group_plots(c: Comparison) -> list[str]:
+    out = []
+    fixtures = list(dict.fromkeys(r.label for r in c.rows))
+    for metric in c.metrics:
+        rows = [r for r in c.rows if r.metric == metric]
+        med = {(r.label, col): r.cells[col].median for r in rows for col in c.columns}
+        spr = {(r.label, col): _spread(r.cells[col].values) for r in rows for col in c.columns}
+        from depthfix.campaign import figures
+
+        out.append(_img(figures.metric_vs_group_png(metric, fixtures, c.columns, med, spr), f"{metric} by {c.by}"))
+    return out
+
+
+def _size_plots(c: Comparison) -> list[str]:
+    from depthfix.campaign import figures
+
+    out = []
+    for metric in c.metrics:
+        panels = []
+        for fixture in dict.fromkeys(r.label for r in c.feature_rows):
+            rows = [r for r in c.feature_rows if r.label == fixture and r.metric == metric and r.size_name]
+            names = {r.size_name for r in rows}
+            if len(names) != 1 or len(rows) < 2:
+                continue
+            lines = {}
+            for col in c.columns:
+                pts = sorted((r.size_value, r.cells[col].median) for r in rows
+                             if r.cells[col].median is not None and r.size_value is not None)
+                if pts:
+                    lines[col] = ([p[0] for p in pts], [p[1] for p in pts])
+            panels.append((fixture, names.pop(), lines))
+        if panels:
+            out.append(_img(figures.metric_vs_size_png(metric, panels), f"{metric} against feature size"))
+    return out
+
+
+def _captures_table(records: Sequence[Record], opt: ReportOptions, fields: Sequence[str]) -> str:
+    heads = [*fields, "status", "rmse_mm", "density_px_per_mm2", "verdict", "error"]
+    rows = []
+    for r in records:
+        cells = "".join(f"<td>{html.escape(r.groups.get(f, ''))}</td>" for f in fields)
+        checks = opt.checks(r.totals) if r.ok else {}
+        verdict = ("pass" if all(v is True for v in checks.values()) else "fail") if checks else ""
+        cls = f' class="{verdict}"' if verdict else ""
+        rows.append(f"<tr>{cells}<td>{r.status}</td>{_num('rmse_mm', r.totals.get('rmse_mm'), opt.digits)}"
+                    f"{_num('density_px_per_mm2', r.totals.get('density_px_per_mm2'), opt.digits)}"
+                    f"<td{cls}>{verdict}</td><td>{html.escape(r.error_message)}</td></tr>")
+    return ('<table class="metrics" id="captures"><caption>Every capture</caption><thead><tr>'
+            + "".join(f"<th>{h}</th>" for h in heads) + "</tr></thead><tbody>" + "".join(rows) + "</tbody></table>")
+
+
+def campaign_report_html(results: str | Path, options: ReportOptions | None = None, *,
+                         records: Sequence[Record] | None = None, intro: str = "",
+                         orientation_from: Sequence[Record] | None = None) -> str:
+    """The HTML report of a campaign's results folder.
+
+    Parameters
+    ----------
+    results : path
+        The results folder of ``depthfix evaluate-batch``.
+    options : ReportOptions, optional
+    records : sequence of Record, optional
+        Already loaded records (default: :func:`load_records` ``results``).
+    intro : str
+        HTML placed under the title (the demo's description).
+    orientation_from : sequence of Record, optional
+        Records for the horizontal-versus-vertical section (default: the
+        campaign's own), e.g. a study with another noise model.
+    """
+    opt = options or ReportOptions()
+    recs = list(records) if records is not None else load_records(results)
+    c = compare(recs, CompareOptions(by=opt.by, metrics=opt.metrics, features=True, digits=opt.digits))
+    fields = list(dict.fromkeys(k for r in recs for k in r.groups))
+    ok = sum(r.ok for r in recs)
+    body = [intro, f"<p>{len(recs)} captures: {ok} evaluated, {len(recs) - ok} failed; results in "
+                   f"<code>{html.escape(str(results))}</code>.</p>",
+            "<h2>Comparison</h2>", html_tables(c), "<h2>Metric by group</h2>", *_group_plots(c)]
+    sizes = _size_plots(c)
+    if sizes:
+        body += ["<h2>Metric against feature size and angle</h2>", *sizes]
+    orient = orientation_records(recs if orientation_from is None else orientation_from)
+    if orient:
+        oc = compare(orient, CompareOptions(by=c.by, metrics=opt.metrics, digits=opt.digits))
+        body += ["<h2>Horizontal versus vertical cylinders</h2>",
+                 "<p>The cylinder fixtures grouped by the direction of their cylinder axes (stereo matching runs "
+                 "along horizontal epipolar lines, so horizontal edges are harder).</p>", html_tables(oc)]
+    body += ["<h2>Captures</h2>", _captures_table(recs, opt, fields)]
+    return _page("depthfix campaign report", body)
+
+
+def write_report(path: str | Path, out: str | Path | None = None, options: ReportOptions | None = None, *,
+                 capture: str | Path | None = None, fixture: str | Path | None = None, force: bool = False,
+                 intro: str = "") -> Path:
+    """Write the report of a result folder or of a results folder.
+
+    Parameters
+    ----------
+    path : path
+        A folder with ``result.json`` (one capture) or a results folder.
+    out : path, optional
+        The HTML file; default ``path/report.html``.
+    options : ReportOptions, optional
+    capture, fixture : path, optional
+        One capture: where its capture and bundle are now, if they moved.
+    force : bool
+        Replace an existing file.
+    intro : str
+        Campaign: HTML under the title.
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
+    src = Path(path)
+    if not src.is_dir():
+        raise DepthfixError(f"{src} not found", hint="pass a result folder or the --out of depthfix evaluate-batch")
+    target = Path(out) if out is not None else src / REPORT_FILE
+    if target.exists() and not force:
+        raise DepthfixError(f"{target} already exists", hint="pass --force to replace it, or choose another --out")
+    if (src / RESULT_FILE).is_file():
+        text = capture_report_html(src, options, capture=capture, fixture=fixture)
+    else:
+        text = campaign_report_html(src, options, intro=intro)
+    atomic_write_bytes(target, text.encode("utf-8"))
+    return target

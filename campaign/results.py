@@ -1,0 +1,197 @@
+"""Read a results folder: every ``result.json`` and ``error.json`` under it.
+
+``depthfix evaluate-batch`` writes one folder per capture, at the capture's
+path relative to the campaign root. The folder holds either
+
+``result.json`` and ``errors.ply``
+    a finished evaluation (schema ``depthfix.result/1``); the batch adds the
+    key ``campaign``: ``{groups, capture, layout}``, where ``groups`` names
+    the capture's camera (or other group fields), fixture and sample;
+``error.json``
+    a failed one (schema ``depthfix.campaign-error/1``): the same
+    ``campaign`` key, the input hashes and parameters, and ``error``:
+    ``{kind, type, message, hint, problems}``.
+
+A ``result.json`` written by ``depthfix evaluate --out`` has no ``campaign``
+key; its groups are then read from its folder's path with the layout (default
+``camera/fixture/sample``) and its fixture from the result itself.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from depthfix.errors import DepthfixError
+
+__all__ = [
+    "CAMPAIGN_KEY",
+    "ERRORS_FILE",
+    "ERROR_FILE",
+    "ERROR_SCHEMA",
+    "INDEX_FILE",
+    "RESULT_FILE",
+    "RESULT_SCHEMA",
+    "Record",
+    "load_records",
+    "read_json",
+]
+
+RESULT_FILE = "result.json"
+RESULT_SCHEMA = "depthfix.result/1"
+ERROR_FILE = "error.json"
+ERRORS_FILE = "errors.ply"
+ERROR_SCHEMA = "depthfix.campaign-error/1"
+INDEX_FILE = "campaign.json"
+CAMPAIGN_KEY = "campaign"
+DEFAULT_LAYOUT = ("camera", "fixture", "sample")
+
+
+@dataclass(frozen=True)
+class Record:
+    """One capture's outcome in a results folder.
+
+    Attributes
+    ----------
+    folder : Path
+        The capture's result folder.
+    groups : mapping
+        ``{field: value}``, always with ``fixture`` and ``sample`` (``""`` when
+        the layout has no sample level) and the other group fields (``camera``...).
+    status : str
+        ``"ok"`` (``result.json``) or ``"failed"`` (``error.json``).
+    data : dict
+        The file's content.
+    """
+
+    folder: Path
+    groups: Mapping[str, str]
+    status: str
+    data: dict[str, Any] = field(repr=False)
+
+    @property
+    def fixture(self) -> str:
+        """The fixture's name."""
+        return self.groups["fixture"]
+
+    @property
+    def sample(self) -> str:
+        """The sample's name within its group."""
+        return self.groups["sample"]
+
+    @property
+    def ok(self) -> bool:
+        """The evaluation succeeded."""
+        return self.status == "ok"
+
+    @property
+    def error_message(self) -> str:
+        """The recorded error (failed records), one line."""
+        err = self.data.get("error", {}) if not self.ok else {}
+        return str(err.get("message", "")).splitlines()[0] if err.get("message") else ""
+
+    @property
+    def totals(self) -> dict[str, Any]:
+        """``metrics.totals`` of a result (empty for a failure)."""
+        return dict(self.data.get("metrics", {}).get("totals", {})) if self.ok else {}
+
+    @property
+    def features(self) -> list[dict[str, Any]]:
+        """``metrics.features`` of a result (empty for a failure)."""
+        return list(self.data.get("metrics", {}).get("features", [])) if self.ok else []
+
+
+def read_json(path: Path) -> dict[str, Any]:
+    """Read a JSON object, raising :class:`DepthfixError` if it is unreadable."""
+    try:
+        obj = json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise DepthfixError(f"{path} not found") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DepthfixError(f"cannot read {path}: {exc}",
+                            hint="it is not a result written by depthfix; delete it or re-run evaluate-batch") from None
+    if not isinstance(obj, dict):
+        raise DepthfixError(f"{path} must hold a JSON object", hint="it is not a result written by depthfix")
+    return obj
+
+
+def _walk(root: Path) -> Iterator[Path]:
+    """Folders under ``root`` holding a result or an error, skipping hidden (temporary) folders."""
+    for dirpath, dirnames, filenames in os.walk(root):
+        dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
+        if RESULT_FILE in filenames or ERROR_FILE in filenames:
+            yield Path(dirpath)
+
+
+def _groups_from_path(root: Path, folder: Path, data: Mapping[str, Any], layout: Sequence[str]) -> dict[str, str]:
+    rel = folder.relative_to(root).parts
+    groups: dict[str, str] = {}
+    if len(rel) == len(layout):
+        groups = dict(zip(layout, rel, strict=True))
+    elif rel:
+        groups = {"sample": "/".join(rel)}
+    if "fixture" in data:
+        groups["fixture"] = str(data["fixture"])
+    return groups
+
+
+def load_records(root: str | Path, layout: Sequence[str] | None = None) -> list[Record]:
+    """Every result and failure under ``root``, in path order.
+
+    Parameters
+    ----------
+    root : path
+        A results folder written by ``depthfix evaluate-batch``, or a single
+        result folder.
+    layout : sequence of str, optional
+        Group fields of the folder levels, for results without a ``campaign``
+        key. Default: the ``layout`` of ``root/campaign.json`` if present,
+        else ``camera, fixture, sample``.
+
+    Returns
+    -------
+    list of Record
+
+    Raises
+    ------
+    DepthfixError
+        If ``root`` does not exist, holds no results, or holds an unreadable
+        or foreign ``result.json`` / ``error.json``.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise DepthfixError(f"results folder {root} not found",
+                            hint="pass the --out folder of depthfix evaluate-batch")
+    if layout is None:
+        index = root / INDEX_FILE
+        layout = tuple(read_json(index).get("layout", DEFAULT_LAYOUT)) if index.is_file() else DEFAULT_LAYOUT
+    records = []
+    for folder in _walk(root):
+        is_result = (folder / RESULT_FILE).is_file()
+        path = folder / (RESULT_FILE if is_result else ERROR_FILE)
+        data = read_json(path)
+        schema = data.get("schema")
+        expected = RESULT_SCHEMA if is_result else ERROR_SCHEMA
+        if schema != expected:
+            raise DepthfixError(f"{path} has schema {schema!r}, expected {expected!r}",
+                                hint="it was not written by this depthfix; re-run evaluate-batch")
+        if is_result and not isinstance(data.get("metrics", {}).get("totals"), dict):
+            raise DepthfixError(f"{path} lacks metrics.totals", hint="re-run evaluate-batch with --force")
+        camp = data.get(CAMPAIGN_KEY)
+        if isinstance(camp, dict) and isinstance(camp.get("groups"), dict):
+            groups = {str(k): str(v) for k, v in camp["groups"].items()}
+        else:
+            groups = _groups_from_path(root, folder, data, layout)
+        groups.setdefault("fixture", str(data.get("fixture", "")))
+        groups.setdefault("sample", "")
+        if not groups["fixture"]:
+            raise DepthfixError(f"{path} names no fixture", hint="re-run evaluate-batch")
+        records.append(Record(folder=folder, groups=groups, status="ok" if is_result else "failed", data=data))
+    if not records:
+        raise DepthfixError(f"no results found under {root}",
+                            hint="run depthfix evaluate-batch ROOT --fixtures BUNDLES --out " + str(root))
+    return records

@@ -1,0 +1,172 @@
+"""Comparison tables on hand-made result sets: medians, best-marking, ties, missing and failed samples."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from depthfix.campaign.compare import CompareOptions, compare, orientation_records, parse_metrics, to_csv, to_markdown
+from depthfix.campaign.results import load_records
+from depthfix.errors import DepthfixError
+
+EXACT = 1e-12
+
+
+def _result(root: Path, camera: str, fixture: str, sample: str, rmse: float, density: float, bias: float,
+            features: list[dict] | None = None) -> None:
+    folder = root / camera / fixture / sample
+    folder.mkdir(parents=True)
+    data = {
+        "schema": "depthfix.result/1",
+        "fixture": fixture,
+        "campaign": {"groups": {"camera": camera, "fixture": fixture, "sample": sample},
+                     "capture": f"{camera}/{fixture}/{sample}", "layout": ["camera", "fixture", "sample"]},
+        "metrics": {"totals": {"rmse_mm": rmse, "density_px_per_mm2": density, "bias_mm": bias, "points": 100},
+                    "features": features or [], "other": {}},
+        "registration": {"rms_mm": 0.1},
+    }
+    (folder / "result.json").write_text(json.dumps(data), encoding="utf-8")
+
+
+def _failure(root: Path, camera: str, fixture: str, sample: str, message: str) -> None:
+    folder = root / camera / fixture / sample
+    folder.mkdir(parents=True)
+    data = {"schema": "depthfix.campaign-error/1", "fixture": fixture,
+            "campaign": {"groups": {"camera": camera, "fixture": fixture, "sample": sample}},
+            "error": {"kind": "depthfix", "message": message}}
+    (folder / "error.json").write_text(json.dumps(data), encoding="utf-8")
+
+
+def _cyl(label: str, r: float, rmse: float, density: float) -> dict:
+    return {"label": label, "kind": "cylinder", "params": {"radius_mm": r, "axis": [0, 1, 0]},
+            "rmse_mm": rmse, "density_px_per_mm2": density, "bias_mm": 0.0}
+
+
+@pytest.fixture
+def results(tmp_path: Path) -> Path:
+    root = tmp_path / "results"
+    # fixture "fx": A and B tie on rmse (0.4) and density (2.0); C has 001 failed
+    for s, (rm, de, bi) in zip(("000", "001", "002"), ((0.5, 1.0, -0.1), (0.3, 2.0, -0.3), (0.4, 3.0, 0.2)),
+                               strict=True):
+        _result(root, "A", "fx", s, rm, de, bi, [_cyl("cyl-r2", 2, rm + 0.1, de), _cyl("cyl-r1", 1, rm, de)])
+    for s, (rm, de, bi) in zip(("000", "001", "002"), ((0.4, 2.5, 0.05), (0.4, 2.0, 0.1), (0.9, 1.5, 0.3)),
+                               strict=True):
+        _result(root, "B", "fx", s, rm, de, bi, [_cyl("cyl-r2", 2, rm, de), _cyl("cyl-r1", 1, rm, de)])
+    _result(root, "C", "fx", "000", 0.3, 2.6, -0.2, [_cyl("cyl-r2", 2, 0.3, 2.6), _cyl("cyl-r1", 1, 0.3, 2.6)])
+    _failure(root, "C", "fx", "001", "registration failed: 2 markers seen")
+    _result(root, "C", "fx", "002", 0.7, 2.2, 0.4, [_cyl("cyl-r2", 2, 0.7, 2.2), _cyl("cyl-r1", 1, 0.7, 2.2)])
+    # fixture "fy": B failed entirely, C has only sample 000 (001 missing)
+    _result(root, "A", "fy", "000", 1.0, 1.0, 0.0)
+    _result(root, "A", "fy", "001", 1.2, 1.0, 0.0)
+    _failure(root, "B", "fy", "000", "too few markers")
+    _failure(root, "B", "fy", "001", "too few markers")
+    _result(root, "C", "fy", "000", 2.0, 0.5, 0.0)
+    return root
+
+
+def test_medians_best_ties_missing_failed(results: Path) -> None:
+    c = compare(load_records(results), CompareOptions(metrics=("rmse_mm", "density_px_per_mm2", "bias_mm")))
+    assert c.by == "camera" and c.columns == ("A", "B", "C")
+    rm = c.row("fx", "rmse_mm").cells
+    np.testing.assert_allclose([rm["A"].median, rm["B"].median, rm["C"].median], [0.4, 0.4, 0.5], atol=EXACT)
+    assert [rm[k].best for k in "ABC"] == [True, True, False]  # tie: both marked
+    assert rm["C"].samples == ("000", "002") and rm["C"].failed == ("001",) and rm["C"].missing == ()
+    assert rm["C"].expected == 3 and rm["C"].values == (0.3, 0.7)
+    de = c.row("fx", "density_px_per_mm2").cells
+    np.testing.assert_allclose([de["A"].median, de["B"].median, de["C"].median], [2.0, 2.0, 2.4], atol=EXACT)
+    assert [de[k].best for k in "ABC"] == [False, False, True]  # highest wins
+    bi = c.row("fx", "bias_mm").cells
+    np.testing.assert_allclose([bi["A"].median, bi["B"].median, bi["C"].median], [-0.1, 0.1, 0.1], atol=EXACT)
+    assert [bi[k].best for k in "ABC"] == [True, True, True]  # |bias| ties at 0.1
+    fy = c.row("fy", "rmse_mm").cells
+    np.testing.assert_allclose(fy["A"].median, 1.1, atol=EXACT)  # even count: mean of the middle two
+    assert fy["B"].median is None and fy["B"].failed == ("000", "001") and not fy["B"].best
+    assert fy["C"].median == 2.0 and fy["C"].missing == ("001",) and fy["C"].expected == 2
+    assert [fy[k].best for k in "ABC"] == [True, False, False]
+    assert len(c.failures) == 3
+
+
+def test_markdown_and_csv(results: Path) -> None:
+    c = compare(load_records(results), CompareOptions())
+    md = to_markdown(c)
+    assert "| fx | rmse_mm ↓ | **0.4** | **0.4** | 0.5 (2/3, 1 failed) |" in md
+    assert "| fx | density_px_per_mm2 ↑ | 2 | 2 | **2.4** (2/3, 1 failed) |" in md
+    assert "| fy | rmse_mm ↓ | **1.1** | failed (2 failed) | 2 (1/2) |" in md
+    assert "registration failed: 2 markers seen" in md
+    rows = list(csv.DictReader(io.StringIO(to_csv(c))))
+    assert len(rows) == 2 * 2 * 3  # fixtures x metrics x cameras
+    got = {(r["fixture"], r["metric"], r["camera"]): r for r in rows}
+    np.testing.assert_allclose(float(got["fx", "density_px_per_mm2", "C"]["median"]), 2.4, atol=EXACT)
+    assert got["fx", "density_px_per_mm2", "C"]["best"] == "1" and got["fx", "rmse_mm", "C"]["best"] == "0"
+    assert got["fx", "rmse_mm", "C"]["n_failed"] == "1" and got["fy", "rmse_mm", "C"]["n_missing"] == "1"
+    assert got["fy", "rmse_mm", "B"]["median"] == ""
+
+
+def test_feature_rows_sorted_by_size(results: Path) -> None:
+    c = compare(load_records(results), CompareOptions(metrics=("rmse_mm",), features=True))
+    fx = [r for r in c.feature_rows if r.fixture == "fx"]
+    assert [r.feature for r in fx] == ["cyl-r1", "cyl-r2"]
+    assert [r.size_value for r in fx] == [1.0, 2.0] and fx[0].size_name == "radius_mm"
+    r2 = c.row("fx", "rmse_mm", feature="cyl-r2").cells
+    np.testing.assert_allclose([r2["A"].median, r2["B"].median, r2["C"].median], [0.5, 0.4, 0.5], atol=EXACT)
+    assert [r2[k].best for k in "ABC"] == [False, True, False]
+    assert r2["C"].failed == ("001",)
+    assert "cyl-r1 (r = 1 mm)" in to_markdown(c)
+
+
+def test_ties_at_display_precision(tmp_path: Path) -> None:
+    for cam, v in (("A", 0.40001), ("B", 0.4), ("C", 0.4006)):
+        _result(tmp_path, cam, "fx", "000", v, 1.0, 0.0)
+    c = compare(load_records(tmp_path), CompareOptions(metrics=("rmse_mm",), digits=4))
+    assert [c.row("fx", "rmse_mm").cells[k].best for k in "ABC"] == [True, True, False]
+    c6 = compare(load_records(tmp_path), CompareOptions(metrics=("rmse_mm",), digits=6))
+    assert [c6.row("fx", "rmse_mm").cells[k].best for k in "ABC"] == [False, True, False]
+
+
+def test_orientation_study(tmp_path: Path) -> None:
+    h = [{"label": "cyl-r1", "kind": "cylinder", "params": {"radius_mm": 1, "axis": [-1, 0, 0]}}]
+    v = [{"label": "cyl-r1", "kind": "cylinder", "params": {"radius_mm": 1, "axis": [0, 1, 0]}}]
+    _result(tmp_path, "D415", "horizontal-cylinders", "000", 0.9, 0.7, 0.0, h)
+    _result(tmp_path, "D415", "horizontal-cylinders", "001", 0.7, 0.6, 0.0, h)
+    _result(tmp_path, "D415", "vertical-cylinders", "000", 0.4, 1.4, 0.0, v)
+    _result(tmp_path, "D415", "spheres", "000", 0.4, 1.4, 0.0, [{"label": "s", "kind": "sphere", "params": {}}])
+    recs = orientation_records(load_records(tmp_path))
+    assert sorted(r.fixture for r in recs) == ["horizontal", "horizontal", "vertical"]
+    c = compare(recs, CompareOptions())
+    np.testing.assert_allclose(c.row("horizontal", "rmse_mm").cells["D415"].median, 0.8, atol=EXACT)
+    assert orientation_records([r for r in load_records(tmp_path) if r.fixture != "vertical-cylinders"]) == []
+
+
+def test_bad_input(tmp_path: Path, results: Path) -> None:
+    with pytest.raises(DepthfixError, match="unknown metric 'rmse'"):
+        parse_metrics("rmse,density_px_per_mm2")
+    with pytest.raises(DepthfixError, match="no results found"):
+        (tmp_path / "empty").mkdir()
+        load_records(tmp_path / "empty")
+    with pytest.raises(DepthfixError, match="not a group field"):
+        compare(load_records(results), CompareOptions(by="distance"))
+    bad = tmp_path / "bad" / "A" / "fx" / "000"
+    bad.mkdir(parents=True)
+    (bad / "result.json").write_text("{not json", encoding="utf-8")
+    with pytest.raises(DepthfixError, match="cannot read"):
+        load_records(tmp_path / "bad")
+
+
+def test_cli_compare(results: Path, tmp_path: Path) -> None:
+    out = tmp_path / "tables"
+    p = subprocess.run([sys.executable, "-m", "depthfix.cli", "compare", str(results), "--out", str(out)],
+                       capture_output=True, encoding="utf-8", check=False)
+    assert p.returncode == 0, p.stderr
+    assert "| fx | rmse_mm ↓ | **0.4** | **0.4** | 0.5 (2/3, 1 failed) |" in p.stdout
+    assert (out / "compare.md").read_text(encoding="utf-8").startswith("Comparison by camera")
+    assert 'data-median="2.4' in (out / "compare.html").read_text(encoding="utf-8")
+    p = subprocess.run([sys.executable, "-m", "depthfix.cli", "compare", str(results), "--metrics", "nope"],
+                       capture_output=True, encoding="utf-8", check=False)
+    assert p.returncode == 2 and "error: unknown metric 'nope'" in p.stderr and "Traceback" not in p.stderr
