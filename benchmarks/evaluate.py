@@ -12,8 +12,6 @@ Run: ``.venv/bin/python benchmarks/evaluate.py [--runs 7] [--skip-loop]``
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -21,23 +19,9 @@ import tempfile
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np
-
-
-def machine() -> str:
-    cpu = platform.processor() or "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    import cv2
-    import igl  # noqa: F401
-
-    return (f"{platform.system()} {platform.machine()}, {cpu}, {os.cpu_count()} cores, "
-            f"Python {platform.python_version()}, numpy {np.__version__}, OpenCV {cv2.__version__}")
+from machine import describe_machine
 
 
 def published_corner_loop(points_m: np.ndarray, fx: float, fy: float, ppx: float, ppy: float,
@@ -61,6 +45,8 @@ def main() -> int:
     ap.add_argument("--skip-loop", action="store_true", help="skip the published per-point loop")
     args = ap.parse_args()
 
+    import cv2
+
     from depthfix.bundle import load_bundle
     from depthfix.capture import read_capture
     from depthfix.evaluator import EvaluateOptions, evaluate, load, write
@@ -68,7 +54,7 @@ def main() -> int:
     from depthfix.generator import build_bundle
     from depthfix.simulator.pipeline import simulate
 
-    print(f"machine: {machine()}")
+    print(describe_machine() + f"; numpy {np.__version__}, OpenCV {cv2.__version__}")
     tmp = Path(tempfile.mkdtemp(prefix="depthfix-bench-"))
     bundle_dir = build_bundle("vertical-cylinders", tmp / "bundles")
     cap_dir = tmp / "capture"

@@ -7,21 +7,14 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from machine import describe_machine
 
 
 def main() -> None:
@@ -41,8 +34,7 @@ def main() -> None:
 
             bundle_dir = Path(build_bundle("vertical-cylinders", tmp))
         bundle = load_bundle(bundle_dir)
-        print(f"machine: {_cpu_model()}, {os.cpu_count()} logical cores, {platform.system()} "
-              f"{platform.release()}, Python {platform.python_version()}")
+        print(describe_machine())
         try:
             print(f"load average: {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
         except OSError:

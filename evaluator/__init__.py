@@ -21,11 +21,11 @@ if TYPE_CHECKING:
     from depthfix.evaluator.corners import CornerPoints, corner_points
     from depthfix.evaluator.crop import Crop, CropBox, crop, crop_box
     from depthfix.evaluator.distance import Distances, signed_distances
-    from depthfix.evaluator.pipeline import EvaluateOptions, Inputs, Result, evaluate, load
-    from depthfix.evaluator.pipeline import write_result as write
     from depthfix.evaluator.markers import DetectedMarker, Detection
     from depthfix.evaluator.markers import detect_markers as detect
     from depthfix.evaluator.metrics import expected_pixels, measure
+    from depthfix.evaluator.pipeline import EvaluateOptions, Inputs, Result, evaluate, load
+    from depthfix.evaluator.pipeline import write_result as write
     from depthfix.evaluator.published import read_published
     from depthfix.evaluator.register import Pose, Registration, pnp_pose, register
 

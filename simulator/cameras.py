@@ -217,7 +217,7 @@ def load_camera(spec: str | Path | CameraModel) -> CameraModel:
         raise DepthfixError(f"unknown camera preset {text!r}",
                             hint=f"known presets: {', '.join(PRESETS)}; or pass a camera .json file")
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise DepthfixError(f"camera file {path} not found",
                             hint=f"known presets: {', '.join(PRESETS)}") from None

@@ -218,7 +218,10 @@ def _render(p: _Prepared, seed: int, lighting: Lighting) -> Capture:
         depth[ok] = apply_stereo(p.scene, p.camera, model, z, points, hits.face[ok], p.R, p.t, rng)
     else:
         depth = sgbm_depth(p.scene, p.stickers, p.camera, model, intr, p.R, p.t, lighting, rng)[0].ravel()
-    depth = np.where(depth > 0, depth, np.nan).reshape(intr.height, intr.width)
+    # A real camera reports no data beyond what its 16-bit depth format holds (a stereo matcher's
+    # near-zero disparities land there); keep such pixels empty rather than fail to write them.
+    representable_mm = np.iinfo(np.uint16).max * p.depth_scale * 1000.0
+    depth = np.where((depth > 0) & (depth <= representable_mm), depth, np.nan).reshape(intr.height, intr.width)
     truth = {
         "R_camera_from_fixture": p.R.tolist(),
         "t_camera_from_fixture_mm": p.t.tolist(),

@@ -96,3 +96,41 @@ def capture_dir(captures_root: Path, bundle_dir):
         return path
 
     return get
+
+
+@pytest.fixture(scope="session")
+def small_campaign(tmp_path_factory: pytest.TempPathFactory, bundle_dir) -> tuple[Path, Path]:
+    """``(campaign root, fixtures folder)``: a small simulated campaign, rendered once per session.
+
+    Layout ``<camera>/<fixture>/<sample>/``: D415 x (vertical-cylinders,
+    angled-plates) x 2 samples, ``stereo`` noise at 610 mm, seeds 11 to 14.
+    Tests that change captures copy it first.
+    """
+    from depthfix.simulator import simulate
+
+    root = tmp_path_factory.mktemp("campaign")
+    seed = 11
+    for name in ("vertical-cylinders", "angled-plates"):
+        for i in range(2):
+            simulate(bundle_dir(name), root / "D415" / name / f"{i:03d}", camera="D415", noise="stereo", seed=seed)
+            seed += 1
+    return root, bundle_dir("vertical-cylinders").parent
+
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "fixtures" / "examples"
+
+
+@pytest.fixture(scope="session")
+def example_bundle(tmp_path_factory: pytest.TempPathFactory):
+    """``example_bundle(file name) -> Path``: a bundle of ``fixtures/examples/<file>``, built once per session."""
+    root = tmp_path_factory.mktemp("examples")
+    cache: dict[str, Path] = {}
+
+    def get(file: str) -> Path:
+        if file not in cache:
+            from depthfix.generator import build_bundle
+
+            cache[file] = build_bundle(EXAMPLES / file, root)
+        return cache[file]
+
+    return get

@@ -17,7 +17,8 @@ def test_help_lists_the_subcommands(capsys):
     except SystemExit as exc:
         assert exc.code == 0
     out = capsys.readouterr().out
-    for cmd in ("list", "generate", "simulate", "evaluate", "detect"):
+    for cmd in ("list", "generate", "new", "check", "plan", "simulate", "evaluate", "detect", "evaluate-batch",
+                "compare", "report", "demo"):
         assert cmd in out
 
 
@@ -44,3 +45,12 @@ def test_generate_writes_the_bundle(tmp_path, capsys):
     from depthfix.bundle import load_bundle
 
     assert load_bundle(tmp_path / "vertical-cylinders").markers[0].size_mm == 18.0
+
+
+def test_help_loads_no_heavy_library():
+    # The CLI collects every package's subcommands; the package exports are lazy, so listing them
+    # must not pull in cadquery, OpenCV, libigl, trimesh or matplotlib.
+    code = ("import sys; from depthfix.cli import build_parser; build_parser(); "
+            "print(','.join(m for m in ('cadquery', 'OCP', 'cv2', 'igl', 'trimesh', 'matplotlib') if m in sys.modules))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert proc.stdout.strip() == ""
