@@ -20,6 +20,13 @@ def _screw_length(total_mm: float) -> int:
     return next((n for n in _STANDARD_SCREW_LENGTHS_MM if n >= need), int(need + 1))
 
 
+def _value(v: object) -> str:
+    """A parameter for the feature table: numbers with :g, vectors as (x, y, z)."""
+    if isinstance(v, list):
+        return "(" + ", ".join(_value(x) for x in v) + ")"
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
 def build_instructions(meta: dict[str, Any]) -> str:
     """The Markdown text of ``BUILD.md`` for a bundle's metadata (``fixture.json`` contents)."""
     p = meta["parameters"]
@@ -30,7 +37,7 @@ def build_instructions(meta: dict[str, Any]) -> str:
         f"| {m['id']} | {m['position']} | ({m['center_mm'][0]:g}, {m['center_mm'][1]:g}) | {m['size_mm']:g} |"
         for m in meta["markers"])
     features = "\n".join(f"| `{f['label']}` | {f['kind']} | "
-                         + ", ".join(f"{k} = {v}" for k, v in f["params"].items() if not isinstance(v, list))
+                         + ", ".join(f"{k} = {_value(v)}" for k, v in f["params"].items())
                          + " |" for f in meta["features"])
     angle = pr.get("max_overhang_deg", 45.0)
     if pr["supports_needed"]:

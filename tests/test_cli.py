@@ -50,7 +50,8 @@ def test_generate_writes_the_bundle(tmp_path, capsys):
 def test_help_loads_no_heavy_library():
     # The CLI collects every package's subcommands; the package exports are lazy, so listing them
     # must not pull in cadquery, OpenCV, libigl, trimesh or matplotlib.
+    heavy = ("cadquery", "OCP", "cv2", "igl", "trimesh", "matplotlib")
     code = ("import sys; from depthfix.cli import build_parser; build_parser(); "
-            "print(','.join(m for m in ('cadquery', 'OCP', 'cv2', 'igl', 'trimesh', 'matplotlib') if m in sys.modules))")
+            f"print(','.join(m for m in {heavy!r} if m in sys.modules))")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert proc.stdout.strip() == ""
