@@ -6,6 +6,8 @@ import argparse
 import sys
 from typing import Any
 
+from depthfix.evaluator.commands import add_evaluation_options
+
 __all__ = ["register"]
 
 
@@ -31,7 +33,7 @@ def register(subparsers: Any) -> None:
     b.add_argument("--retry-failed", action="store_true", help="re-run captures whose recorded failure is up to date")
     b.add_argument("--force", action="store_true", help="re-evaluate every capture, even those up to date")
     b.add_argument("--no-progress", action="store_true", help="no progress bar")
-    _evaluate_options(b)
+    add_evaluation_options(b)
     b.set_defaults(func=_evaluate_batch)
 
     c = subparsers.add_parser(
@@ -93,16 +95,6 @@ def register(subparsers: Any) -> None:
     d.add_argument("--no-progress", action="store_true", help="no progress bars")
     d.add_argument("--force", action="store_true", help="rebuild everything, and use an --out not made by demo")
     d.set_defaults(func=_demo)
-
-
-def _evaluate_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--corners", choices=("default", "paper"), default="default",
-                   help="3D corners: plane fit per marker (default) or the published +-3 px average")
-    p.add_argument("--register", choices=("umeyama", "pnp"), default="umeyama", dest="register_method",
-                   help="pose from the 3D corners (umeyama, default) or from colour alone (pnp)")
-    p.add_argument("--tolerance", type=float, metavar="MM", help="inlier tolerance t, mm (default 2)")
-    p.add_argument("--crop-tolerance", type=float, metavar="MM", help="growth of the pattern box, mm (default 3)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the plane fits' RANSAC (default 0)")
 
 
 def _evaluate_batch(args: argparse.Namespace) -> int:

@@ -6,7 +6,18 @@ import argparse
 import json
 from typing import Any
 
-__all__ = ["format_summary", "register"]
+__all__ = ["add_evaluation_options", "format_summary", "register"]
+
+
+def add_evaluation_options(p: argparse.ArgumentParser) -> None:
+    """The options of an evaluation (``evaluate`` and ``evaluate-batch`` share them)."""
+    p.add_argument("--corners", choices=("default", "paper"), default="default",
+                   help="3D corners: plane fit per marker (default) or the published +-3 px average")
+    p.add_argument("--register", choices=("umeyama", "pnp"), default="umeyama", dest="register_method",
+                   help="pose from the 3D corners (umeyama, default) or from colour alone (pnp)")
+    p.add_argument("--tolerance", type=float, metavar="MM", help="inlier tolerance t, mm (default 2)")
+    p.add_argument("--crop-tolerance", type=float, metavar="MM", help="growth of the pattern box, mm (default 3)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the plane fits' RANSAC (default 0)")
 
 
 def register(subparsers: Any) -> None:
@@ -21,18 +32,12 @@ def register(subparsers: Any) -> None:
     p.add_argument("--fixture", required=True, metavar="BUNDLE", help="the bundle folder written by depthfix generate")
     p.add_argument("--out", metavar="DIR", help="write result.json and errors.ply into this new folder")
     p.add_argument("--json", action="store_true", help="print result.json instead of the summary table")
-    p.add_argument("--corners", choices=("default", "paper"), default="default",
-                   help="3D corners: plane fit per marker (default) or the published +-3 px average")
-    p.add_argument("--register", choices=("umeyama", "pnp"), default="umeyama", dest="register_method",
-                   help="pose from the 3D corners (umeyama, default) or from colour alone (pnp)")
-    p.add_argument("--tolerance", type=float, metavar="MM", help="inlier tolerance t, mm (default 2)")
-    p.add_argument("--crop-tolerance", type=float, metavar="MM", help="growth of the pattern box, mm (default 3)")
+    add_evaluation_options(p)
     p.add_argument("--depth-scale", type=float, metavar="S",
                    help="capture folder: metres per depth unit (overrides intrinsics.json); "
                         "published layout: PLY units per mm (default 0.001, a cloud in metres)")
     p.add_argument("--image", metavar="IMAGE", help="published layout: the colour/IR image")
     p.add_argument("--intrinsics", metavar="JSON", help="published layout: camera_matrix.json")
-    p.add_argument("--seed", type=int, default=0, help="seed of the plane fits' RANSAC (default 0)")
     p.add_argument("--force", action="store_true", help="replace an existing --out folder")
     p.set_defaults(func=_evaluate)
 
