@@ -11,8 +11,9 @@ __all__ = ["add_evaluation_options", "format_summary", "register"]
 
 def add_evaluation_options(p: argparse.ArgumentParser) -> None:
     """The options of an evaluation (``evaluate`` and ``evaluate-batch`` share them)."""
-    p.add_argument("--corners", choices=("default", "paper"), default="default",
-                   help="3D corners: plane fit per marker (default) or the published +-3 px average")
+    p.add_argument("--corners", choices=("default", "joint", "paper"), default="default",
+                   help="3D corners: a plane fit per marker (default), one plane through all the markers "
+                        "(joint: better with noisy stereo depth), or the published +-3 px average (paper)")
     p.add_argument("--register", choices=("umeyama", "pnp"), default="umeyama", dest="register_method",
                    help="pose from the 3D corners (umeyama, default) or from colour alone (pnp)")
     p.add_argument("--tolerance", type=float, metavar="MM", help="inlier tolerance t, mm (default 2)")

@@ -9,6 +9,13 @@ Two methods:
     Each subpixel corner's ray is then intersected with its marker's plane, so
     the corner keeps its subpixel position and the depth noise is averaged
     over the whole sticker.
+``joint``
+    As ``default``, but one plane through the depth pixels of all the
+    markers together: the markers all sit on the backplate's front face, so
+    the plane's tilt is fixed over the whole plate (about 140 mm) instead of
+    one 20 mm sticker. It is far better conditioned when the depth noise is
+    large or correlated (stereo matching at range), and assumes a flat
+    backplate.
 ``paper``
     The published method, for comparison: truncate each corner to integer
     pixels and average the camera-frame points whose pixels lie within
@@ -31,7 +38,7 @@ from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 __all__ = ["CORNER_METHODS", "PAPER_WINDOW_PX", "CornerPoints", "PlaneFit", "corner_points",
            "fit_plane", "undistorted_rays"]
 
-CORNER_METHODS = ("default", "paper")
+CORNER_METHODS = ("default", "joint", "paper")
 PAPER_WINDOW_PX = 3
 """Half-width of the published method's averaging window, px."""
 
@@ -217,12 +224,14 @@ def _quad_mask(quad: np.ndarray, u0: int, v0: int, shape: tuple[int, int], margi
 
 
 def _default(detection: Detection, cloud: PixelCloud, rng: np.random.Generator,
-             tolerances: Tolerances) -> tuple[np.ndarray, dict[int, PlaneFit], dict[int, str]]:
+             tolerances: Tolerances, joint: bool = False
+             ) -> tuple[np.ndarray, dict[int, PlaneFit], dict[int, str]]:
     k = cloud.intrinsics
     pts = np.full((4 * len(detection.markers), 3), np.nan)
     planes: dict[int, PlaneFit] = {}
     unusable: dict[int, str] = {}
-    for j, m in enumerate(detection.markers):
+    samples_by_marker: dict[int, np.ndarray] = {}
+    for m in detection.markers:
         q = m.corners_px
         u0, v0 = (int(np.floor(q.min(axis=0)[i])) for i in (0, 1))
         u1, v1 = (int(np.ceil(q.max(axis=0)[i])) + 1 for i in (0, 1))
@@ -237,12 +246,21 @@ def _default(detection: Detection, cloud: PixelCloud, rng: np.random.Generator,
             unusable[m.id] = (f"has only {len(samples)} valid depth pixels inside its outline "
                               f"(need {tolerances.corner_plane_min_samples})")
             continue
-        plane = fit_plane(samples, rng, tolerances)
-        planes[m.id] = plane
-        rays = undistorted_rays(q, k)
+        samples_by_marker[m.id] = samples
+    if joint and samples_by_marker:
+        shared = fit_plane(np.concatenate(list(samples_by_marker.values())), rng, tolerances)
+        planes = dict.fromkeys(samples_by_marker, shared)
+    else:
+        planes = {mid: fit_plane(smp, rng, tolerances) for mid, smp in samples_by_marker.items()}
+    for j, m in enumerate(detection.markers):
+        plane = planes.get(m.id)
+        if plane is None:
+            continue
+        rays = undistorted_rays(m.corners_px, k)
         denom = rays @ plane.normal
         if np.any(np.abs(denom) < 1e-6):
             unusable[m.id] = "is seen edge-on"
+            del planes[m.id]
             continue
         pts[4 * j:4 * j + 4] = rays * (plane.offset_mm / denom)[:, None]
     return pts, planes, unusable
@@ -274,7 +292,7 @@ def corner_points(detection: Detection, cloud: PixelCloud, method: str = "defaul
     detection : Detection
     cloud : PixelCloud
         The observed depth, pixel-aligned with the image the markers came from.
-    method : {"default", "paper"}
+    method : {"default", "joint", "paper"}
         See the module docstring.
     seed : int
         Seed of the RANSAC samples (default method).
@@ -291,8 +309,9 @@ def corner_points(detection: Detection, cloud: PixelCloud, method: str = "defaul
     pix = (np.concatenate([m.corners_px for m in detection.markers]) if detection.markers
            else np.zeros((0, 2)))
     planes: dict[int, PlaneFit] = {}
-    if method == "default":
-        pts, planes, unusable = _default(detection, cloud, np.random.default_rng(seed), tolerances)
+    if method in ("default", "joint"):
+        pts, planes, unusable = _default(detection, cloud, np.random.default_rng(seed), tolerances,
+                                         joint=method == "joint")
     else:
         pts, unusable = _paper(detection, cloud)
     return CornerPoints(method=method, marker_ids=ids, corner_index=cidx, pixels=pix, points_mm=pts,

@@ -257,10 +257,18 @@ def pnp_pose(detection: Detection, bundle: Bundle, intrinsics: Intrinsics) -> tu
     return pose, _reprojection(pose, model, pix, intrinsics)
 
 
-def _refuse(reg: Registration, bundle: Bundle, limit: float, what: str) -> None:
+def _refuse(reg: Registration, bundle: Bundle, limit: float, what: str, corners: CornerPoints | None = None,
+            tolerances: Tolerances = DEFAULT_TOLERANCES) -> None:
     problems = [f"marker {mid}: rms {v['rms_mm']:.2f} mm, max {v['max_mm']:.2f} mm over "
                 f"{v['corners_used']} corners used" for mid, v in reg.per_marker().items()]
     hint = "wrong fixture? wrong depth scale? a sticker misplaced in its etched square?"
+    noisy = (corners is not None and corners.method == "default" and corners.planes
+             and min(pl.rms_mm for pl in corners.planes.values()) > tolerances.corner_plane_inlier_mm)
+    if noisy:
+        rms = sorted(pl.rms_mm for pl in corners.planes.values())
+        problems.append(f"the depth on every sticker is noisy (plane fit RMS {rms[0]:.1f} to {rms[-1]:.1f} mm), "
+                        f"so each {bundle.markers[0].size_mm:g} mm sticker's own plane is poorly tilted")
+        hint = ("with noisy depth, --corners joint fits one plane through all the markers; " + hint)
     if np.isfinite(reg.scale) and abs(reg.scale - 1.0) > 0.01:
         problems.append(f"the measured corners are {reg.scale:.3f} times as far apart as the fixture's; "
                         "a depth scale that is off by this factor would explain it")
@@ -333,5 +341,6 @@ def register(detection: Detection, corners: CornerPoints, bundle: Bundle, intrin
     reproj = _reprojection(pose, model, corners.pixels, intrinsics)
     reg = Registration("umeyama", pose, ids, cidx, res, used, reproj, scale)
     if not reg.rms_mm <= tolerances.registration_max_rms_mm:
-        _refuse(reg, bundle, tolerances.registration_max_rms_mm, f"the corner RMS {reg.rms_mm:.2f} mm")
+        _refuse(reg, bundle, tolerances.registration_max_rms_mm, f"the corner RMS {reg.rms_mm:.2f} mm",
+                corners, tolerances)
     return reg

@@ -211,3 +211,33 @@ def test_bad_input_is_a_clear_error_and_writes_nothing(case, capture_dir, vertic
     if case == "depth-scale":
         with pytest.raises(DepthfixError, match="implausible"):
             load(cap, bundle, depth_scale=0.000001)
+
+
+JOINT_REG_RMS_MM = 1.0  # one plane through all four stickers: well inside the 2 mm refusal limit
+
+
+@pytest.mark.slow
+def test_joint_plane_registers_where_noisy_stereo_defeats_per_marker_planes(tmp_path, vertical_cylinders_bundle):
+    # D435 (fx 640) at 610 mm with real stereo matching: the stickers are ~21 px wide and their depth is
+    # noisy and correlated over the matching block, so a plane per sticker tilts by millimetres.
+    from depthfix.simulator import simulate
+
+    cap = tmp_path / "d435-sgbm"
+    simulate(vertical_cylinders_bundle, cap, camera="D435", noise="sgbm", seed=3)
+    inp = load(cap, vertical_cylinders_bundle)
+    with pytest.raises(DepthfixError) as info:
+        evaluate(inp.capture, inp.bundle, files=inp.files)
+    assert "--corners joint" in str(info.value) and "noisy" in str(info.value)
+    joint = evaluate(inp.capture, inp.bundle, EvaluateOptions(corners="joint"), files=inp.files)
+    print(f"joint: registration rms {joint.data['registration']['rms_mm']:.3f} mm, pose error "
+          f"{joint.data['truth']['pose_error_mm']:.3f} mm / {joint.data['truth']['pose_error_deg']:.3f} deg")
+    assert joint.data["registration"]["rms_mm"] < JOINT_REG_RMS_MM
+
+
+@pytest.mark.slow
+def test_joint_plane_is_exact_without_noise(capture_dir, vertical_cylinders_bundle):
+    inp = load(capture_dir("vertical-cylinders"), vertical_cylinders_bundle)
+    joint = evaluate(inp.capture, inp.bundle, EvaluateOptions(corners="joint"), files=inp.files)
+    assert joint.data["truth"]["pose_error_mm"] <= POSE_MM
+    assert joint.data["truth"]["pose_error_deg"] <= POSE_DEG
+    assert joint.totals["rmse_mm"] <= RMSE_NOISE_FREE_MM
