@@ -48,6 +48,42 @@ def test_rotate_90_of_vertical_reproduces_horizontal(built_fixture):
         assert d <= MESH_MATCH_MM, f.label
 
 
+# The published horizontal fixture, typed in from rootai-fixture-geometry.md and built directly along x,
+# so that the rotated vertical pattern is compared with an independent construction and tessellation.
+_DIRECT_HORIZONTAL = """
+import cadquery as cq
+from depthfix.generator import Feature
+
+PARAMETERS = {}
+AXIS_Y_MM = [-36.275, -25.765, -13.255, -0.745, 13.765, 30.275]
+
+def build(ctx):
+    length = ctx.fixture.window_width_mm
+    out = []
+    for r, y in zip([1.0, 2.0, 3.0, 4.0, 5.0, 6.0], AXIS_Y_MM):
+        z = ctx.front_z_mm + r
+        solid = cq.Solid.makeCylinder(r, length, cq.Vector(-length / 2, y, z), cq.Vector(1, 0, 0))
+        out.append(Feature(label=f"cyl-r{r:g}", kind="cylinder", shape=solid,
+                           params={"center_mm": [0.0, y, z], "axis": [1.0, 0.0, 0.0], "radius_mm": r,
+                                   "length_mm": length}))
+    return out
+"""
+
+
+def test_rotate_90_matches_an_independent_horizontal_construction(tmp_path):
+    script = tmp_path / "direct_horizontal.py"
+    script.write_text(_DIRECT_HORIZONTAL, encoding="utf-8")
+    direct = build_fixture(script)
+    r = build_fixture("vertical-cylinders", rotate_z_deg=90)
+    d = _symmetric_distance(r.pattern.vertices, r.pattern.faces, direct.pattern.vertices, direct.pattern.faces)
+    print(f"rotate-90 vs directly built horizontal cylinders: max symmetric distance {d:.4f} mm")
+    assert d <= MESH_MATCH_MM
+    for f in r.features:
+        ra, db = r.pattern.labels == r.labels[f.label], direct.pattern.labels == direct.labels[f.label]
+        assert _symmetric_distance(r.pattern.vertices, r.pattern.faces[ra], direct.pattern.vertices,
+                                   direct.pattern.faces[db]) <= MESH_MATCH_MM, f.label
+
+
 def test_mirror_flips_the_plates_and_their_angles(built_fixture):
     a = built_fixture("angled-plates")
     m = build_fixture("angled-plates", mirror_x=True)
