@@ -326,7 +326,7 @@ def _write_fabrication(b: BuiltFixture, folder: Path, ref: trimesh.Trimesh, labe
     dxf.write_backplate_dxf(layout, folder / "backplate.dxf")
     svg.write_backplate_svg(layout, folder / "backplate.svg")
     stickers.write_sticker_sheets(layout, b.params.marker_dictionary, folder / "stickers.pdf",
-                                  folder / "stickers.svg")
+                                  folder / "stickers.svg", page=b.params.sticker_page)
     preview.write_preview(b, ref, labels, folder / "preview.png")
 
 

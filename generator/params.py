@@ -77,6 +77,8 @@ class FixtureParams:
         Steepest overhang the printer bridges without support, degrees from
         vertical (a face whose normal points more than this below the
         horizontal needs support). Default 45.
+    sticker_page : str
+        Paper of the sticker sheet: ``"A4"`` or ``"Letter"``.
     """
 
     plate_width_mm: float = 173.6
@@ -103,6 +105,7 @@ class FixtureParams:
     chordal_deviation_mm: float = DEFAULT_TOLERANCES.chordal_deviation_mm
     supports: bool = True
     max_overhang_deg: float = 45.0
+    sticker_page: str = "A4"
 
     # ------------------------------------------------------------------ derived
     @property
@@ -172,6 +175,8 @@ class FixtureParams:
                 problems.append(f"{f.name} = {v} is not a finite number")
             elif f.name.endswith("_mm") and isinstance(v, float) and v <= 0 and f.name != "kerf_mm":
                 problems.append(f"{f.name} = {v:g} must be positive")
+        if self.sticker_page not in ("A4", "Letter"):
+            problems.append(f"sticker_page = {self.sticker_page!r} must be A4 or Letter")
         if not (math.isfinite(self.max_overhang_deg) and 0 < self.max_overhang_deg < 90):
             problems.append(f"max_overhang_deg = {self.max_overhang_deg:g} must be between 0 and 90 degrees")
         if self.kerf_mm < 0:

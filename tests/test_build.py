@@ -214,3 +214,11 @@ def test_step_holds_both_parts_with_the_reference_volumes(vertical_cylinders_bun
     pattern = b.reference.submesh([np.flatnonzero(~np.isin(labels, back_ids))], append=True)
     np.testing.assert_allclose(volumes, sorted([back.volume, pattern.volume]), rtol=1e-3)
     assert "FILE_NAME('fixture.step','2000-01-01T00:00:00'" in b.path("fixture.step").read_text(encoding="utf-8")
+
+
+def test_sticker_page_can_be_letter(tmp_path):
+    path = build_bundle("vertical-cylinders", tmp_path, ["sticker_page=Letter"])
+    head = (path / "stickers.svg").read_text(encoding="utf-8")[:400]
+    assert 'width="215.9mm"' in head and 'height="279.4mm"' in head
+    with pytest.raises(DepthfixError, match="sticker_page = 'B5' must be A4 or Letter"):
+        build_bundle("vertical-cylinders", tmp_path / "x", ["sticker_page=B5"])
