@@ -304,7 +304,8 @@ def _write_error(task: Task, kind: str, exc: BaseException | None, message: str)
         err["traceback"] = "".join(traceback.format_exception(exc))
     data = {"schema": ERROR_SCHEMA, "fixture": task.capture.groups["fixture"], CAMPAIGN_KEY: task.campaign_json(),
             "inputs": task.inputs, "parameters": task.options.to_json(), "error": err}
-    with atomic_directory(task.out, force=True) as tmp:
+    inputs = [v["path"] for v in task.inputs.values() if isinstance(v, dict) and "path" in v]
+    with atomic_directory(task.out, force=True, inputs=inputs) as tmp:
         atomic_write_json(tmp / ERROR_FILE, data)
 
 
@@ -505,6 +506,10 @@ def evaluate_batch(root: str | Path, fixtures: str | Path, out: str | Path, opti
     opt = options or BatchOptions()
     out = Path(out)
     t0 = time.perf_counter()
+    for inp, what in ((Path(root), "campaign root"), (Path(fixtures), "fixtures folder")):
+        if out.resolve() == inp.resolve() or out.resolve() in inp.resolve().parents:
+            raise DepthfixError(f"--out {out} holds the {what} {inp}; results written there would replace inputs",
+                                hint="write the results to a folder of their own, e.g. --out results/")
     camp = campaign or discover(root, fixtures, exclude=out)
     out.mkdir(parents=True, exist_ok=True)
     outcomes: dict[str, Outcome] = {}

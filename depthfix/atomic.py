@@ -12,7 +12,7 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -21,8 +21,18 @@ from depthfix.errors import DepthfixError
 __all__ = ["atomic_directory", "atomic_write_bytes", "atomic_write_json"]
 
 
+def _refuse_inputs(target: Path, inputs: Iterable[str | os.PathLike[str]]) -> None:
+    out = target.resolve()
+    for p in inputs:
+        src = Path(p).resolve()
+        if src == out or out in src.parents:
+            raise DepthfixError(f"the output folder {target} holds the input {p}; writing it would destroy the input",
+                                hint="choose an --out outside the capture and bundle folders")
+
+
 @contextlib.contextmanager
-def atomic_directory(target: str | os.PathLike[str], force: bool = False) -> Iterator[Path]:
+def atomic_directory(target: str | os.PathLike[str], force: bool = False,
+                     inputs: Iterable[str | os.PathLike[str]] = ()) -> Iterator[Path]:
     """Yield a temporary folder that replaces ``target`` when the block succeeds.
 
     Parameters
@@ -32,6 +42,10 @@ def atomic_directory(target: str | os.PathLike[str], force: bool = False) -> Ite
     force : bool
         Replace an existing ``target``. Without it an existing folder is an
         error and is left untouched.
+    inputs : iterable of path
+        Files or folders the output is made from; a ``target`` that is one of
+        them or holds one is refused, even with ``force``, so inputs are
+        never replaced.
 
     Yields
     ------
@@ -39,6 +53,7 @@ def atomic_directory(target: str | os.PathLike[str], force: bool = False) -> Ite
         An empty temporary folder next to ``target``; write everything there.
     """
     target = Path(target)
+    _refuse_inputs(target, inputs)
     if target.exists() and not force:
         raise DepthfixError(
             f"{target} already exists", hint="pass --force to replace it, or choose another --out"

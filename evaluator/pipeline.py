@@ -370,7 +370,8 @@ def write_result(result: Result, out_dir: str | Path, force: bool = False) -> Pa
         ``out_dir``.
     """
     out = Path(out_dir)
-    with atomic_directory(out, force=force) as tmp:
+    inputs = [v["path"] for v in result.data.get("inputs", {}).values() if isinstance(v, dict) and "path" in v]
+    with atomic_directory(out, force=force, inputs=inputs) as tmp:
         write_errors_ply(tmp / ERRORS_FILE, result.points_mm, result.signed_mm, result.labels,
                          float(result.data["parameters"]["tolerance_mm"]))
         atomic_write_json(tmp / RESULT_FILE, result.data)

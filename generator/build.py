@@ -305,7 +305,7 @@ def write_bundle(b: BuiltFixture, out_root: str | Path = "out", *, force: bool =
 
     target = Path(out_root) / b.name
     meta = fixture_metadata(b)
-    with atomic_directory(target, force=force) as tmp:
+    with atomic_directory(target, force=force, inputs=[b.definition.path]) as tmp:
         ref, ref_labels = b.reference_mesh()
         export.write_reference_ply(ref, ref_labels, tmp / REFERENCE_FILE)
         pmesh, _ = b.print_mesh()

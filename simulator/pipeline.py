@@ -326,7 +326,7 @@ def simulate(bundle: Bundle | str | Path, out_dir: str | Path, *, camera: str | 
                  SceneLayout())
     lighting = Lighting()
     folders = [out] if n == 1 else [out / f"{i:03d}" for i in range(n)]
-    with atomic_directory(out, force=force) as tmp:
+    with atomic_directory(out, force=force, inputs=[p.bundle.root]) as tmp:
         for i in range(n):
             cap = _render(p, int(seed) + i, lighting)
             dest = tmp if n == 1 else tmp / f"{i:03d}"

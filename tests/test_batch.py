@@ -201,3 +201,11 @@ def test_worker_killed_mid_run(small_campaign: tuple[Path, Path], tmp_path: Path
     assert proc.returncode == 0, stderr
     assert f"{total} ok, 0 skipped, 0 failed" in stdout
     _check_results(out, total)
+
+
+def test_results_into_the_campaign_root_are_refused(small_campaign):
+    from depthfix.campaign.batch import BatchOptions, evaluate_batch
+
+    root, fixtures = small_campaign
+    with pytest.raises(DepthfixError, match="results written there would replace inputs"):
+        evaluate_batch(root, fixtures, root, BatchOptions(workers=1, progress=False))

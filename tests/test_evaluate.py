@@ -241,3 +241,12 @@ def test_joint_plane_is_exact_without_noise(capture_dir, vertical_cylinders_bund
     assert joint.data["truth"]["pose_error_mm"] <= POSE_MM
     assert joint.data["truth"]["pose_error_deg"] <= POSE_DEG
     assert joint.totals["rmse_mm"] <= RMSE_NOISE_FREE_MM
+
+
+def test_out_that_holds_an_input_is_refused_even_with_force(capture_dir, vertical_cylinders_bundle):
+    cap = capture_dir("vertical-cylinders")
+    before = _tree_hash(cap)
+    for out in (cap, cap.parent):
+        code = main(["evaluate", str(cap), "--fixture", str(vertical_cylinders_bundle), "--out", str(out), "--force"])
+        assert code == 2
+    assert _tree_hash(cap) == before

@@ -162,3 +162,14 @@ def test_cli_simulate(vertical_cylinders_bundle, tmp_path, capsys):
     assert "already exists" in capsys.readouterr().err
     assert main(["simulate", str(vertical_cylinders_bundle), "--out", str(tmp_path / "x"), "--camera", "K4A"]) == 2
     assert "known presets: D415, D435, ZEDM" in capsys.readouterr().err
+
+
+def test_simulating_over_the_bundle_is_refused_even_with_force(vertical_cylinders_bundle):
+    from depthfix.bundle import sha256_file
+    from depthfix.errors import DepthfixError
+    from depthfix.simulator import simulate
+
+    before = sha256_file(vertical_cylinders_bundle / "fixture.json")
+    with pytest.raises(DepthfixError, match="holds the input"):
+        simulate(vertical_cylinders_bundle, vertical_cylinders_bundle, force=True)
+    assert sha256_file(vertical_cylinders_bundle / "fixture.json") == before
