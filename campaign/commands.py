@@ -77,7 +77,8 @@ def register(subparsers: Any) -> None:
         "demo", help="the whole method end to end: generate, simulate, evaluate, compare, report",
         description="Generate the four built-in fixtures, simulate 3 camera presets x 4 fixtures x 3 samples at "
                     "610 mm, evaluate them all, print the Table I analogue (camera selection) and the Table II "
-                    "analogue (horizontal versus vertical cylinders), and write OUT/report.html. Re-running reuses "
+                    "analogue (horizontal versus vertical cylinders, from a study of its own: --study-camera with "
+                    "--study-noise), and write OUT/report.html. Re-running reuses "
                     "what is up to date.")
     d.add_argument("--out", default="out/demo", metavar="DIR", help="output folder (default: out/demo)")
     d.add_argument("--cameras", default="D415,D435,ZEDM", metavar="LIST", help="camera presets (default: all three)")
