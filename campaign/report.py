@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from depthfix.atomic import atomic_write_bytes
+from depthfix.atomic import atomic_write_bytes, check_target
 from depthfix.campaign.compare import (
     DEFAULT_METRICS,
     TABLE_CSS,
@@ -415,8 +415,7 @@ def write_report(path: str | Path, out: str | Path | None = None, options: Repor
     if not src.is_dir():
         raise DepthfixError(f"{src} not found", hint="pass a result folder or the --out of depthfix evaluate-batch")
     target = Path(out) if out is not None else src / REPORT_FILE
-    if target.exists() and not force:
-        raise DepthfixError(f"{target} already exists", hint="pass --force to replace it, or choose another --out")
+    check_target(target, force, [src / RESULT_FILE])
     if (src / RESULT_FILE).is_file():
         text = capture_report_html(src, options, capture=capture, fixture=fixture)
     else:

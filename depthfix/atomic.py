@@ -18,16 +18,27 @@ from typing import Any
 
 from depthfix.errors import DepthfixError
 
-__all__ = ["atomic_directory", "atomic_write_bytes", "atomic_write_json"]
+__all__ = ["atomic_directory", "atomic_write_bytes", "atomic_write_json", "check_target"]
 
 
-def _refuse_inputs(target: Path, inputs: Iterable[str | os.PathLike[str]]) -> None:
+def check_target(target: str | os.PathLike[str], force: bool = False,
+                 inputs: Iterable[str | os.PathLike[str]] = ()) -> None:
+    """Refuse an output path before any work is done.
+
+    Raises :class:`DepthfixError` when ``target`` is or holds one of ``inputs``
+    (even with ``force``), or exists and ``force`` is not set. Commands call it
+    early so a long computation is not wasted; :func:`atomic_directory` calls
+    it again at write time.
+    """
+    target = Path(target)
     out = target.resolve()
     for p in inputs:
         src = Path(p).resolve()
         if src == out or out in src.parents:
             raise DepthfixError(f"the output folder {target} holds the input {p}; writing it would destroy the input",
                                 hint="choose an --out outside the capture and bundle folders")
+    if target.exists() and not force:
+        raise DepthfixError(f"{target} already exists", hint="pass --force to replace it, or choose another --out")
 
 
 @contextlib.contextmanager
@@ -53,11 +64,7 @@ def atomic_directory(target: str | os.PathLike[str], force: bool = False,
         An empty temporary folder next to ``target``; write everything there.
     """
     target = Path(target)
-    _refuse_inputs(target, inputs)
-    if target.exists() and not force:
-        raise DepthfixError(
-            f"{target} already exists", hint="pass --force to replace it, or choose another --out"
-        )
+    check_target(target, force, inputs)
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
     tmp.chmod(0o777 & ~_umask())

@@ -58,13 +58,9 @@ def _evaluate(args: argparse.Namespace) -> int:
     opts = EvaluateOptions(corners=args.corners, register=args.register_method, tolerance_mm=args.tolerance,
                            crop_tolerance_mm=args.crop_tolerance, seed=args.seed)
     if args.out:
-        from pathlib import Path
+        from depthfix.atomic import check_target
 
-        from depthfix.errors import DepthfixError
-
-        if Path(args.out).exists() and not args.force:
-            raise DepthfixError(f"{args.out} already exists",
-                                hint="pass --force to replace it, or choose another --out")
+        check_target(args.out, args.force)
     inputs = load(args.capture, args.fixture, depth_scale=args.depth_scale, image=args.image,
                   intrinsics=args.intrinsics)
     result = evaluate(inputs.capture, inputs.bundle, opts, inputs.files)

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from depthfix import __version__
-from depthfix.atomic import atomic_directory
+from depthfix.atomic import atomic_directory, check_target
 from depthfix.bundle import FIXTURE_FILE, Bundle, load_bundle, sha256_file
 from depthfix.capture import Capture, write_capture
 from depthfix.errors import DepthfixError
@@ -320,8 +320,7 @@ def simulate(bundle: Bundle | str | Path, out_dir: str | Path, *, camera: str | 
     if not isinstance(seed, int | np.integer) or isinstance(seed, bool) or seed < 0:
         raise DepthfixError(f"--seed {seed!r} must be a non-negative whole number")
     out = Path(out_dir)
-    if out.exists() and not force:
-        raise DepthfixError(f"{out} already exists", hint="pass --force to replace it, or choose another --out")
+    check_target(out, force)
     p = _prepare(bundle, camera, distance_mm, tilt_x_deg, tilt_y_deg, shift_mm, noise, depth_scale,
                  SceneLayout())
     lighting = Lighting()
