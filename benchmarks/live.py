@@ -1,65 +1,82 @@
-"""Benchmark: live evaluation of a recorded 1280 x 720 sequence, against the full evaluation and the paper.
+"""Benchmark: ``depthfix live`` on a recorded 1280 x 720 sequence, against the full evaluation and the paper.
 
-Records a sequence (vertical-cylinders, D415 at 610 mm, ``stereo`` noise,
-seeds 0..N-1, written with :class:`depthfix.sequence.SequenceWriter`), then
-times, in process:
+Records a 90-frame sequence (vertical-cylinders, D415 at 610 mm, ``stereo``
+noise, seeds 0..N-1, 30 frames/s) twice, holding the same frames:
 
-- the live path: :class:`depthfix.evaluator.session.FrameEvaluator` on the
-  frames of :class:`depthfix.sources.folder.FolderSource` (PNG decoding
-  included), one after the other, and with decoding overlapped in a second
-  thread as a live loop would;
-- the baseline: the full :func:`depthfix.evaluator.evaluate` of each frame,
-  with ``load`` (reading, bundle verification and input hashing) and without;
+- as a **ROS 2 bag** (``.mcap``) in realsense-ros's layout: raw ``rgb8`` colour
+  and raw ``16UC1`` depth aligned to colour, in millimetres (realsense-ros's
+  default depth units), with their ``camera_info``. This is what a robotics
+  team records (``ros2 bag record`` of the camera driver), and reading a raw
+  frame costs a copy, not a decoding, so it is the format the live figures are
+  quoted for;
+- as a **depthfix sequence folder** (PNG colour and depth, what ``depthfix
+  import`` and ``live --record`` write), whose frames cost two PNG decodings.
+
+Then it times, in process, with the machine described (and its load, and CPU
+time beside wall time, as the machine is shared):
+
+- the live loop, :func:`depthfix.live.run_live` with no sinks, on each format:
+  frames/s in steady state (after the first frame) and its inverse, the time a
+  frame, reading or decoding included (in the feed thread, overlapped with
+  the evaluation); the read and evaluation times and the per-stage profile;
+- the baseline: ``depthfix evaluate`` without the fast path, the full
+  :func:`depthfix.evaluator.evaluate` of each frame with its loading (reading,
+  bundle verification, input hashing) and without;
 - the paper's per-frame algorithm, re-implemented faithfully (whole-frame
   deprojection, the published per-point corner loop, Umeyama, the crop of
   the whole registered cloud, libigl over the whole mesh, Eq. 1 to 3), on a
-  few frames.
+  few frames;
+- how far each live frame's RMSE is from the full evaluation's.
 
-It prints the machine (and its load), the median of several runs of each,
-the per-stage profile, and how far each live frame's RMSE is from the full
-evaluation's.
-
-Run: ``.venv/bin/python benchmarks/live.py [--frames 90] [--runs 3] [--paper-frames 3] [--sequence DIR]``
+Run: ``.venv/bin/python benchmarks/live.py [--frames 90] [--runs 3] [--paper-frames 3] [--data DIR]``
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import queue
 import statistics
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # ros_recordings writes genuine bags
 import numpy as np
 from evaluate import published_corner_loop
 from machine import describe_machine
 
+FPS = 30.0
+DEPTH_SCALE_M = 0.001  # realsense-ros publishes 16UC1 depth in the camera's units, 1 mm by default
 
-def record(bundle_dir: Path, folder: Path, frames: int) -> None:
-    """Write the benchmark's sequence: ``frames`` stereo-noise renders, seeds 0..frames-1."""
+
+def record(bundle_dir: Path, folder: Path, bag: Path, frames: int) -> None:
+    """Write the benchmark's frames, stereo-noise renders (seeds 0..frames-1), as a sequence and a ROS 2 bag."""
+    from ros_recordings import write_bag
+
     from depthfix.atomic import atomic_directory
     from depthfix.bundle import load_bundle
     from depthfix.sequence import CaptureInfo, Frame, SequenceWriter
     from depthfix.simulator import render_capture
 
     bundle = load_bundle(bundle_dir)
+    colors, depths = [], []
     with atomic_directory(folder, force=False, inputs=[bundle_dir]) as tmp:
         writer = None
         for k in range(frames):
-            cap = render_capture(bundle, noise="stereo", seed=k)
-            scale = cap.intrinsics.depth_scale * 1000.0
-            raw = np.rint(np.nan_to_num(cap.depth_mm, nan=0.0) / scale).astype(np.uint16)
+            cap = render_capture(bundle, noise="stereo", seed=k, depth_scale=DEPTH_SCALE_M)
+            raw = np.rint(np.nan_to_num(cap.depth_mm, nan=0.0) / (DEPTH_SCALE_M * 1000.0)).astype(np.uint16)
             if writer is None:
                 info = CaptureInfo(source={"kind": "simulator", "noise": "stereo"})
                 writer = SequenceWriter(tmp, cap.intrinsics, info)
-            writer.add(Frame(cap.color, raw, timestamp_s=k / 30, index=k, truth=cap.truth))
+            writer.add(Frame(cap.color, raw, timestamp_s=k / FPS, index=k, truth=cap.truth))
+            colors.append(cap.color)
+            depths.append(raw)
         assert writer is not None
         writer.close()
+        intrinsics = writer.intrinsics
+    write_bag(bag, colors, depths, intrinsics, storage="mcap", layout="realsense", fps=FPS)
 
 
 def paper_frame(color: np.ndarray, raw: np.ndarray, intrinsics, bundle, tolerance_mm: float = 2.0,
@@ -108,52 +125,33 @@ def paper_frame(color: np.ndarray, raw: np.ndarray, intrinsics, bundle, toleranc
             "points": len(d)}
 
 
-def live_run(session, folder: Path) -> tuple[list[float], list[float], list[float], list[dict], list]:
-    """One pass: per-frame decode and evaluation seconds, CPU seconds of both, stage timings and results."""
-    from depthfix.sources.folder import FolderSource
+def live_runs(path: Path, bundle, runs: int) -> dict:
+    """``runs`` passes of the live loop over a recording: per-pass frames/s and per-frame figures (first excluded)."""
+    from depthfix.live import run_live
+    from depthfix.sources.registry import open_recording
 
-    decode, evaluate, cpu, stages, results = [], [], [], [], []
-    with FolderSource(folder) as src:
-        frames = src.frames()
-        while True:
-            t0, c0 = time.perf_counter(), time.process_time()
-            frame = next(frames, None)
-            t1 = time.perf_counter()
-            if frame is None:
-                break
-            r = session.evaluate(frame)
-            t2, c2 = time.perf_counter(), time.process_time()
-            decode.append(t1 - t0)
-            evaluate.append(t2 - t1)
-            cpu.append(c2 - c0)
-            stages.append((r.timings_s, r.cpu_s))
-            results.append(r)
-    return decode, evaluate, cpu, stages, results
-
-
-def overlapped_run(session, folder: Path) -> float:
-    """Frames/s with decoding in a second thread (OpenCV's decoder releases the GIL), as a live loop reads."""
-    from depthfix.sources.folder import FolderSource
-
-    q: queue.Queue = queue.Queue(maxsize=2)
-
-    def produce() -> None:
-        with FolderSource(folder) as src:
-            for f in src.frames():
-                q.put(f)
-        q.put(None)
-
-    worker = threading.Thread(target=produce, daemon=True)
-    worker.start()
-    first = q.get()
-    session.evaluate(first)
-    n, t0 = 0, time.perf_counter()
-    while (frame := q.get()) is not None:
-        session.evaluate(frame)
-        n += 1
-    elapsed = time.perf_counter() - t0
-    worker.join()
-    return n / elapsed
+    fps, cpu_per_frame, read, read_cpu, evaluate, stages, stages_cpu, results = [], [], [], [], [], {}, {}, []
+    for _ in range(runs):
+        with open_recording(path) as source:
+            c0 = time.process_time()
+            run = run_live(source, bundle)
+            frames = list(run)
+            cpu = time.process_time() - c0
+        fps.append(run.summary.frames_per_s)
+        cpu_per_frame.append(cpu / len(frames))
+        steady = [f for f in frames[1:] if f.ok]
+        read.append(statistics.median(f.read.wall_s for f in steady))
+        read_cpu.append(statistics.median(f.read.cpu_s for f in steady))
+        evaluate.append(statistics.median(f.evaluate_s for f in steady))
+        for key in steady[0].result.timings_s:
+            stages.setdefault(key, []).append(statistics.median(f.result.timings_s[key] for f in steady))
+            stages_cpu.setdefault(key, []).append(statistics.median(f.result.cpu_s[key] for f in steady))
+        results = frames
+    med = statistics.median
+    return {"fps": med(fps), "fps_runs": fps, "cpu": med(cpu_per_frame), "read": med(read), "read_cpu": med(read_cpu),
+            "evaluate": med(evaluate), "stages": {k: med(v) for k, v in stages.items()},
+            "stages_cpu": {k: med(v) for k, v in stages_cpu.items()}, "frames": results,
+            "refused": sum(not f.ok for f in results)}
 
 
 def _ms(x: float) -> str:
@@ -165,90 +163,76 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=90)
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--paper-frames", type=int, default=3)
-    ap.add_argument("--sequence", type=Path, help="reuse (or write once) the recorded sequence here")
+    ap.add_argument("--data", type=Path, help="reuse (or write once) the bundle and recordings here")
     args = ap.parse_args()
 
     import cv2
 
     from depthfix.bundle import load_bundle
     from depthfix.evaluator import evaluate, load
-    from depthfix.evaluator.session import FrameEvaluator
     from depthfix.generator import build_bundle
+    from depthfix.sequence import read_sequence
     from depthfix.sources.folder import FolderSource
 
     load1, load5, _ = os.getloadavg()
     print(describe_machine() + f"; numpy {np.__version__}, OpenCV {cv2.__version__}; "
           f"load average {load1:.1f} (1 min), {load5:.1f} (5 min) at the start")
-    tmp = Path(tempfile.mkdtemp(prefix="depthfix-live-"))
-    bundle_dir = build_bundle("vertical-cylinders", tmp / "bundles")
-    seq = args.sequence or tmp / "sequence"
+    data = args.data or Path(tempfile.mkdtemp(prefix="depthfix-live-"))
+    bundle_dir = data / "bundles" / "vertical-cylinders"
+    if not (bundle_dir / "fixture.json").is_file():
+        build_bundle("vertical-cylinders", data / "bundles")
+    seq, bag = data / "sequence", data / "bag"
     if not (seq / "capture.json").is_file():
         t0 = time.perf_counter()
-        record(bundle_dir, seq, args.frames)
-        print(f"recorded {args.frames} frames into {seq} in {time.perf_counter() - t0:.0f} s")
-    with FolderSource(seq) as src:
-        intr = src.intrinsics
-        n_frames = len(src._dirs)
-    print(f"sequence: {n_frames} frames, {intr.width}x{intr.height}, vertical-cylinders, stereo noise")
+        record(bundle_dir, seq, bag, args.frames)
+        print(f"recorded {args.frames} frames into {seq} and {bag} in {time.perf_counter() - t0:.0f} s")
+    bundle = load_bundle(bundle_dir)
+    recorded = read_sequence(seq)
+    intr, n_frames = recorded.intrinsics, len(recorded)
+    print(f"recording: {n_frames} frames, {intr.width}x{intr.height}, vertical-cylinders, D415 at 610 mm, "
+          f"stereo noise, depth in 1 mm units")
 
-    # the live path
-    per_frame, per_run_fps, decodes, evals, cpus, stages, starts = [], [], [], [], [], [], []
-    results = []
-    for _ in range(args.runs):
-        t0 = time.perf_counter()
-        session = FrameEvaluator(bundle_dir, intr)
-        starts.append(time.perf_counter() - t0)
-        d, e, c, s, results = live_run(session, seq)
-        steady = [a + b for a, b in zip(d[1:], e[1:], strict=True)]
-        per_frame.append(statistics.median(steady))
-        per_run_fps.append(len(steady) / sum(steady))
-        decodes.append(statistics.median(d[1:]))
-        evals.append(statistics.median(e[1:]))
-        cpus.append(statistics.median(c[1:]))
-        stages.extend(s[1:])
-    overlapped = [overlapped_run(FrameEvaluator(bundle_dir, intr), seq) for _ in range(args.runs)]
-    live_ms = statistics.median(per_frame)
-    print(f"\nlive path (FrameEvaluator), median of {args.runs} runs of {n_frames} frames, first frame excluded:")
-    print(f"  session start (load + verify the bundle, prepare the surfaces): {statistics.median(starts):.3f} s")
-    print(f"  per frame, decoding included: {_ms(live_ms)} ms  ({1 / live_ms:5.1f} frames/s; "
-          f"{statistics.median(per_run_fps):5.1f} frames/s over the whole run)")
-    print(f"    CPU time of the process per frame:           {_ms(statistics.median(cpus))} ms "
-          "(what an idle machine would take)")
-    print(f"    decode (FolderSource: two PNGs + truth.json): {_ms(statistics.median(decodes))} ms")
-    print(f"    evaluate:                                    {_ms(statistics.median(evals))} ms")
-    for key in stages[0][0]:
-        if key != "total":
-            print(f"      {key:<10} {_ms(statistics.median([x[0][key] for x in stages]))} ms wall, "
-                  f"{_ms(statistics.median([x[1][key] for x in stages]))} ms CPU")
-    print(f"  decoding overlapped in a second thread: {statistics.median(overlapped):5.1f} frames/s")
-    tracked = sum(not r.tracking.full_frame for r in results)
-    print(f"  markers: {tracked} of {len(results)} frames tracked in windows, {len(results) - tracked} searched whole")
+    live = {}
+    for name, path, what in (("ros2-mcap", bag, "ROS 2 bag (mcap), raw rgb8 + 16UC1: a copy per frame"),
+                             ("sequence", seq, "depthfix sequence folder: two PNG decodings per frame")):
+        r = live[name] = live_runs(path, bundle, args.runs)
+        print(f"\nlive loop (run_live, no sinks) on the {what}; median of {args.runs} runs of {n_frames} frames, "
+              f"first frame excluded:")
+        print(f"  {r['fps']:5.1f} frames/s = {_ms(1 / r['fps'])} ms a frame, reading included "
+              f"(runs: {', '.join(f'{x:.1f}' for x in r['fps_runs'])} frames/s); {r['refused']} frames refused")
+        print(f"  CPU time of the process per frame: {_ms(r['cpu'])} ms (both threads)")
+        print(f"  read (feed thread):      {_ms(r['read'])} ms wall, {_ms(r['read_cpu'])} ms CPU")
+        print(f"  evaluate (main thread):  {_ms(r['evaluate'])} ms wall")
+        for key, v in r["stages"].items():
+            if key != "total":
+                print(f"    {key:<10} {_ms(v)} ms wall, {_ms(r['stages_cpu'][key])} ms CPU")
 
     # the baseline: the full evaluation of each frame
-    bundle = load_bundle(bundle_dir)
     full_io, full_cpu, full_only, full_stages, agreement = [], [], [], [], []
+    frames = live["ros2-mcap"]["frames"]
     for k in range(n_frames):
         t0, c0 = time.perf_counter(), time.process_time()
         inp = load(seq, bundle_dir, frame=k)
-        r = evaluate(inp.capture, inp.bundle, files=inp.files)
+        r = evaluate(inp)
         full_io.append(time.perf_counter() - t0)
         full_cpu.append(time.process_time() - c0)
         t0 = time.perf_counter()
         r = evaluate(inp.capture, bundle)
         full_only.append(time.perf_counter() - t0)
         full_stages.append(r.timings_s)
-        agreement.append(abs(results[k].totals["rmse_mm"] / r.totals["rmse_mm"] - 1))
+        if frames[k].ok:
+            live_rmse = frames[k].result.totals["rmse_mm"]
+            agreement.append(abs(live_rmse / r.measurements.totals.errors.rmse_mm - 1))
     full_ms = statistics.median(full_io)
-    print(f"\nbaseline: full evaluate of each of the {n_frames} frames (median):")
+    print(f"\nbaseline: depthfix evaluate without the fast path, each of the {n_frames} frames (median):")
     print(f"  load (read, verify the bundle, hash the inputs) + evaluate: {_ms(full_ms)} ms "
-          f"({1 / full_ms:5.1f} frames/s)")
-    print(f"    CPU time of the process per frame:                       {_ms(statistics.median(full_cpu))} ms")
+          f"({1 / full_ms:5.1f} frames/s), {_ms(statistics.median(full_cpu))} ms CPU")
     print(f"  evaluate alone (decoded capture, bundle loaded once):      {_ms(statistics.median(full_only))} ms")
     for key in full_stages[0]:
         if key != "total":
             print(f"      {key:<10} {_ms(statistics.median([x[key] for x in full_stages]))} ms")
-    print(f"  live vs full rmse_mm: largest relative difference {max(agreement):.2e} "
-          f"(median {statistics.median(agreement):.2e})")
+    print(f"  live (ROS 2 bag) vs full rmse_mm: largest relative difference {max(agreement):.2e} "
+          f"(median {statistics.median(agreement):.2e}) over {len(agreement)} frames")
 
     # the paper's algorithm
     paper, paper_cpu = [], []
@@ -260,15 +244,15 @@ def main() -> int:
             p = paper_frame(frame.color, frame.depth, intr, bundle)
             paper.append(time.perf_counter() - t0)
             paper_cpu.append(time.process_time() - c0)
-    paper_s = statistics.median(paper)
+    paper_s, paper_c = statistics.median(paper), statistics.median(paper_cpu)
     print(f"\npaper's algorithm (re-implemented), median of {len(paper)} frames: {paper_s:.2f} s a frame "
-          f"({statistics.median(paper_cpu):.2f} s CPU; rmse {p['rmse_mm']:.3f} mm over {p['points']} points, "
+          f"({paper_c:.2f} s CPU; rmse {p['rmse_mm']:.3f} mm over {p['points']} points, "
           f"density {p['density_px_per_mm2']:.2f} px/mm2)")
-    print(f"\nratio to the paper per frame: live {paper_s / live_ms:5.0f}x (decoding included), "
-          f"live with decoding overlapped {paper_s * statistics.median(overlapped):5.0f}x, "
-          f"full evaluate {paper_s / full_ms:5.0f}x")
-    print(f"  in CPU time: live {statistics.median(paper_cpu) / statistics.median(cpus):5.0f}x, "
-          f"full evaluate {statistics.median(paper_cpu) / statistics.median(full_cpu):5.0f}x")
+    for name, r in live.items():
+        print(f"ratio to the paper per frame, live on the {name}: {paper_s * r['fps']:5.0f}x wall, "
+              f"{paper_c / r['cpu']:5.0f}x CPU")
+    print(f"ratio to the paper per frame, full evaluate: {paper_s / full_ms:5.0f}x wall, "
+          f"{paper_c / statistics.median(full_cpu):5.0f}x CPU")
     load1, load5, _ = os.getloadavg()
     print(f"load average at the end: {load1:.1f} (1 min), {load5:.1f} (5 min)")
     return 0

@@ -142,9 +142,15 @@ def undistorted_rays(uv: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
 
 
 def _plane_lsq(p: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares plane: the normal is the scatter matrix's eigenvector of the smallest eigenvalue.
+
+    (What the SVD of the centred points gives, ``vt[2]``, from a 3 x 3
+    eigenproblem instead of an n x 3 decomposition.)
+    """
     c = p.mean(axis=0)
-    _, _, vt = np.linalg.svd(p - c, full_matrices=False)
-    n = vt[2]
+    x = p - c
+    _, vectors = np.linalg.eigh(x.T @ x)
+    n = vectors[:, 0]
     if n[2] > 0:
         n = -n
     return n, float(n @ c)
@@ -193,7 +199,7 @@ def fit_plane(points_mm: np.ndarray, rng: np.random.Generator,
     if ok.any():
         nrm = nrm[ok] / length[ok, None]
         off = np.einsum("ij,ij->i", nrm, a[ok])
-        res = np.abs(p @ nrm.T - off[None, :])
+        res = np.abs((nrm @ np.ascontiguousarray(p.T)).T - off[None, :])  # (m, 3) @ (3, n): numpy's fast layout
         counts = (res < floor).sum(axis=0)
         best_mask = res[:, int(np.argmax(counts))] < floor
         if best_mask.sum() < 3:

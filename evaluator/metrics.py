@@ -346,10 +346,11 @@ def expected_pixels(bundle: Bundle, pose: Pose, intrinsics: Intrinsics, box: Cro
     vv, uu = np.mgrid[v0:v1, u0:u1]
     uv = np.column_stack((uu.ravel(), vv.ravel()))
     d = pixel_rays(intrinsics, uv.astype(float)) @ pose.R_camera_from_fixture
-    origin = np.broadcast_to(pose.camera_center_mm, d.shape)
+    origin = pose.camera_center_mm  # one origin for every ray: cast_rays's camera path
     hits = cast_rays(bundle.reference, origin, d)
-    pts = hits.points(origin, d)
-    ok = hits.hit & box.contains(np.nan_to_num(pts, nan=np.inf))
+    rays = np.flatnonzero(hits.hit)  # hit points and the box test only where a ray hits
+    ok = np.zeros(len(uv), dtype=bool)
+    ok[rays[box.contains(origin + hits.t[rays, None] * d[rays])]] = True
     labels = bundle.face_labels[hits.face[ok]]
     uniq, counts = np.unique(labels, return_counts=True)
     return int(ok.sum()), {int(k): int(v) for k, v in zip(uniq, counts, strict=True)}, uv[ok]

@@ -15,7 +15,12 @@ frames:
   searched near the last frame's, the whole frame only when one is lost;
 - a raw 16-bit depth frame is turned into millimetres only where it is read:
   inside the markers for the 3D corners and inside the crop's pixel
-  rectangle, never the whole frame.
+  rectangle, never the whole frame;
+- the pattern check (:func:`~depthfix.evaluator.matching.check_pattern`: does
+  the capture show this bundle's pattern, or is it the wrong ``--fixture``?)
+  runs on the first frame evaluated, as :func:`~depthfix.evaluator.pipeline.evaluate`
+  runs it on every capture: the camera and the fixture do not change within a
+  session.
 
 >>> from depthfix.capture import read_capture
 >>> session = FrameEvaluator(bundle_path)
@@ -38,12 +43,13 @@ import numpy as np
 
 from depthfix.bundle import Bundle, load_bundle
 from depthfix.camera import Intrinsics
-from depthfix.capture import Capture
+from depthfix.capture import Capture, depth_to_mm
 from depthfix.errors import DepthfixError
 from depthfix.evaluator.cloud import PixelCloud, Rect
 from depthfix.evaluator.corners import PAPER_WINDOW_PX, corner_points
 from depthfix.evaluator.cropping import crop, crop_box, projected_rect
 from depthfix.evaluator.distance import DISTANCE_METHODS, reference_surfaces, signed_distances
+from depthfix.evaluator.matching import PatternCheck, PatternMismatchError, check_pattern
 from depthfix.evaluator.metrics import expected_pixels, measure
 from depthfix.evaluator.options import EvaluateOptions
 from depthfix.evaluator.registration import register
@@ -215,6 +221,7 @@ class FrameEvaluator:
         self.track = track
         self._depth = _DepthBuffer()
         self.frames = 0
+        self.pattern_check: PatternCheck | None = None
 
     def _cloud(self, frame: Frame | Capture, intr: Intrinsics) -> tuple[PixelCloud, bool]:
         """The frame's cloud, and whether it is a raw frame converted rectangle by rectangle."""
@@ -229,6 +236,19 @@ class FrameEvaluator:
         if frame.points_mm is not None:
             return PixelCloud.from_points(frame.points_mm, intr), False
         raise DepthfixError("the capture has neither a depth image nor a point cloud")
+
+    def _check(self, frame: Frame | Capture, cloud: PixelCloud, lazy: bool, pose: Pose, abs_mm: np.ndarray,
+               intr: Intrinsics) -> PatternCheck:
+        """The pattern check on the whole frame (the backplate lies outside the rectangles converted)."""
+        if lazy:
+            assert isinstance(frame, Frame)
+            cloud = PixelCloud.from_depth(depth_to_mm(frame.depth, intr.depth_scale), intr)
+        check = check_pattern(self.bundle, pose, cloud, abs_mm, self.options.match_limits)
+        if check.mismatch:
+            if not self.options.allow_mismatch:
+                raise PatternMismatchError(check, self.bundle.name)
+            check = check.allow()
+        return check
 
     def evaluate(self, frame: Frame | Capture) -> FrameResult:
         """Evaluate one frame.
@@ -249,6 +269,9 @@ class FrameEvaluator:
             Too few markers, a refused registration or an empty crop, as
             :func:`~depthfix.evaluator.pipeline.evaluate` raises them, or a
             frame of the wrong size; ``stage`` says which.
+        PatternMismatchError
+            The first frame evaluated does not show the bundle's pattern (the
+            wrong bundle), unless ``options.allow_mismatch``.
         DepthfixError
             A raw frame without intrinsics.
         """
@@ -258,7 +281,7 @@ class FrameEvaluator:
         stage = ["input"]
         try:
             return self._evaluate(frame, intr, stage)
-        except FrameRefused:
+        except (FrameRefused, PatternMismatchError):
             raise
         except DepthfixError as exc:
             raise FrameRefused(stage[0], exc) from exc
@@ -296,10 +319,13 @@ class FrameEvaluator:
         stage[0] = "distance"
         dist = signed_distances(cropped.points_mm, self.surfaces, box=self.box, method=self.distance)
         lap("distance")
+        if self.pattern_check is None:
+            self.pattern_check = self._check(frame, cloud, lazy, pose, dist.abs_mm, intr)
+            lap("check")
         stage[0] = "metrics"
         _, per_label, expected_uv = expected_pixels(self.bundle, pose, intr, self.box, cropped.rect)
         lap("raycast")
-        metrics = plain(measure(dist, self.bundle, pose, per_label, opt.t_mm, tol).to_json(), _DIGITS)
+        metrics = measure(dist, self.bundle, pose, per_label, opt.t_mm, tol).to_json()  # rounded as result.json
         registration = {"method": reg.method, "rms_mm": reg.rms_mm, "reprojection_rms_px": reg.reprojection_rms_px,
                         "markers_used": list(reg.markers_used), "markers_missing": list(detection.missing_ids)}
         truth = frame.truth

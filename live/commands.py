@@ -43,16 +43,14 @@ def register(subparsers: Any) -> None:
 
 def _live(args: argparse.Namespace) -> int:
     from depthfix.errors import DepthfixError
-    from depthfix.evaluator.pipeline import EvaluateOptions
+    from depthfix.evaluator.commands import evaluation_options
     from depthfix.live.loop import LiveOptions, run_live
     from depthfix.live.opening import is_camera, open_source
     from depthfix.live.records import OutSink, RecordSink
     from depthfix.live.terminal import TerminalView
 
     options = LiveOptions(frames=args.frames, realtime=args.realtime, window=args.window, distance=args.distance,
-                          evaluation=EvaluateOptions(corners=args.corners, register=args.register_method,
-                                                     tolerance_mm=args.tolerance,
-                                                     crop_tolerance_mm=args.crop_tolerance, seed=args.seed))
+                          evaluation=evaluation_options(args))
     inputs = (args.fixture,) if is_camera(args.source) else (args.source, args.fixture)
     sinks: list[Any] = [TerminalView()]
     outputs = []

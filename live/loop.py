@@ -212,6 +212,9 @@ class LiveSummary:
         Why the loop stopped.
     error : str or None
         The source's error, when it ended in one.
+    pattern_check : str or None
+        The first evaluated frame's pattern check (the capture shows the
+        bundle's pattern), as ``result.json`` notes describe it.
     """
 
     frames: int
@@ -226,6 +229,7 @@ class LiveSummary:
     temporal: dict[str, Any] | None
     ended: str
     error: str | None = None
+    pattern_check: str | None = None
 
     @property
     def dropped_total(self) -> int:
@@ -239,7 +243,8 @@ class LiveSummary:
                       "refused_reasons": self.refused_reasons, "dropped": self.dropped_total,
                       "dropped_reasons": self.dropped, "elapsed_s": self.elapsed_s,
                       "frames_per_s": self.frames_per_s, "medians": self.medians, "features": self.features,
-                      "temporal": self.temporal, "ended": self.ended, "error": self.error}, _DIGITS)
+                      "temporal": self.temporal, "ended": self.ended, "error": self.error,
+                      "pattern_check": self.pattern_check}, _DIGITS)
 
 
 class Sink:
@@ -439,7 +444,8 @@ class LiveRun:
             elapsed_s=(self.taken[-1] - self.started) if self.taken else 0.0,
             frames_per_s=self.frames_per_s(), medians=summarize_frames(self.rows), features=features,
             temporal=self.temporal.to_json() if self.temporal is not None else None,
-            ended=self.ended or "running", error=error)
+            ended=self.ended or "running", error=error,
+            pattern_check=self.evaluator.pattern_check.describe() if self.evaluator.pattern_check else None)
 
 
 def run_live(source: Source, bundle: Bundle | str | Path, options: LiveOptions | None = None,

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from depthfix.atomic import atomic_directory, check_target
+from depthfix.errors import DepthfixError
 from depthfix.jsonio import dumps, plain
 from depthfix.live.loop import LiveContext, LiveFrame, LiveRun, LiveSummary, Sink
 from depthfix.sequence import Frame, SequenceWriter
@@ -81,6 +82,10 @@ class OutSink(Sink):
     def close(self, summary: LiveSummary, interrupted: bool) -> None:
         """Write ``summary.json`` and move the folder into place."""
         if self._tmp is None:
+            return
+        if summary.frames == 0:  # nothing was measured (a wrong bundle, an empty source): nothing is written
+            self._stack.__exit__(DepthfixError, DepthfixError("no frames"), None)
+            self._tmp = None
             return
         ctx = self._context
         assert ctx is not None
@@ -160,6 +165,9 @@ class RecordSink(Sink):
         self._thread.join()
         self._thread = None
         assert self._writer is not None
+        if summary.frames == 0:  # nothing to record: no sequence is written
+            self._stack.__exit__(DepthfixError, DepthfixError("no frames"), None)
+            return
         try:
             if self._error is not None:
                 raise self._error

@@ -120,3 +120,81 @@ def test_unknown_method_names_the_parameter():
         with pytest.raises(ParameterError) as exc:
             corner_points(_detection({3: quad}), cloud, method=bad)
         assert exc.value.param == "method" and "default, joint, paper" in str(exc.value)
+
+
+def _fit_plane_with_svd(points_mm, rng, floor_mm=None):
+    """fit_plane as it was before the 3 x 3 eigenproblem and the (m, 3) @ (3, n) RANSAC product: the oracle."""
+    from depthfix.tolerances import DEFAULT_TOLERANCES
+
+    def lsq(q):
+        c = q.mean(axis=0)
+        n = np.linalg.svd(q - c, full_matrices=False)[2][2]
+        n = -n if n[2] > 0 else n
+        return n, float(n @ c)
+
+    p = np.asarray(points_mm, dtype=float)
+    floor = DEFAULT_TOLERANCES.corner_plane_inlier_mm if floor_mm is None else floor_mm
+    idx = rng.integers(0, len(p), size=(64, 3))
+    a, b, c = p[idx[:, 0]], p[idx[:, 1]], p[idx[:, 2]]
+    nrm = np.cross(b - a, c - a)
+    length = np.linalg.norm(nrm, axis=1)
+    ok = length > 1e-9
+    mask = np.ones(len(p), dtype=bool)
+    if ok.any():
+        nrm = nrm[ok] / length[ok, None]
+        res = np.abs(p @ nrm.T - np.einsum("ij,ij->i", nrm, a[ok])[None, :])
+        mask = res[:, int(np.argmax((res < floor).sum(axis=0)))] < floor
+        if mask.sum() < 3:
+            mask = np.ones(len(p), dtype=bool)
+    normal, offset = lsq(p[mask])
+    for _ in range(3):
+        r = p @ normal - offset
+        new = np.abs(r) < max(floor, 3.0 * 1.4826 * float(np.median(np.abs(r - np.median(r)))))
+        if new.sum() < 3:
+            break
+        same = np.array_equal(new, mask)
+        mask = new
+        normal, offset = lsq(p[mask])
+        if same:
+            break
+    return normal, offset, int(mask.sum())
+
+
+SAME_PLANE = 1e-12  # unit normal and offset (mm) of the eigenproblem against the SVD: the same to round-off
+
+
+@pytest.mark.parametrize("noise", ["none", "stereo", "gaussian:1"])
+def test_fit_plane_equals_the_svd_fit_it_replaced(noise, capture_dir, vertical_cylinders_bundle, monkeypatch):
+    """The plane of every marker's depth pixels, and the full evaluation's result.json, as before."""
+    import depthfix.evaluator.corners as corners
+    from depthfix import load_bundle
+    from depthfix.capture import read_capture
+    from depthfix.evaluator import evaluate
+    from depthfix.evaluator.markers import detect_markers
+
+    b = load_bundle(vertical_cylinders_bundle)
+    cap = read_capture(capture_dir("vertical-cylinders", noise))
+    cloud = PixelCloud.from_depth(cap.depth_mm, cap.intrinsics)
+    for m in detect_markers(cap.color, b).markers:
+        u0, v0 = np.floor(m.corners_px.min(axis=0)).astype(int)
+        u1, v1 = np.ceil(m.corners_px.max(axis=0)).astype(int)
+        pts = cloud.patch((u0 + 3, v0 + 3, u1 - 2, v1 - 2)).reshape(-1, 3)
+        pts = pts[np.isfinite(pts[:, 2])]
+        fit = fit_plane(pts, np.random.default_rng(7))
+        normal, offset, inliers = _fit_plane_with_svd(pts, np.random.default_rng(7))
+        np.testing.assert_allclose(fit.normal, normal, rtol=0, atol=SAME_PLANE)
+        np.testing.assert_allclose(fit.offset_mm, offset, rtol=0, atol=SAME_PLANE * abs(offset))
+        assert fit.inliers == inliers and fit.samples == len(pts) > 300
+    now = evaluate(cap, b).to_json()
+
+    def old_fit_plane(points_mm, rng, tolerances=None):
+        n, off, k = _fit_plane_with_svd(points_mm, rng)
+        return corners.PlaneFit(normal=n, offset_mm=off, samples=len(points_mm), inliers=k,
+                                rms_mm=float("nan"), threshold_mm=float("nan"))
+
+    monkeypatch.setattr(corners, "fit_plane", old_fit_plane)
+    before = evaluate(cap, b).to_json()
+    assert now["metrics"] == before["metrics"]
+    for key in now["registration"]["pose"]:
+        np.testing.assert_allclose(now["registration"]["pose"][key], before["registration"]["pose"][key],
+                                   rtol=0, atol=1e-12)

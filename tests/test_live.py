@@ -118,6 +118,7 @@ def test_summary_holds_the_medians_of_the_lines_and_the_counts(steady, vertical_
     np.testing.assert_allclose(summary["features"][label]["rmse_mm"]["median"],
                                np.median([x["features"][0]["rmse_mm"] for x in lines]), atol=JSON_ATOL)
     assert summary["frames_per_s"] > 0 and summary["options"]["window"] == 3
+    assert "farther than" in summary["pattern_check"]  # checked on the first frame, and passed
     # fill rate: pattern pixels with depth over pattern pixels; noise-free frames leave none empty
     assert lines[0]["fill_rate"] == 1.0 and lines[0]["totals"]["completeness"] > 0.99
     printed = capsys.readouterr().out
@@ -239,6 +240,20 @@ def test_existing_outputs_are_refused_before_anything_runs(steady, vertical_cyli
     assert main(["live", str(steady), "--fixture", str(vertical_cylinders_bundle),
                  "--record", str(steady / "frames")]) == 2
     assert "input" in capsys.readouterr().err
+
+
+def test_the_wrong_bundle_is_refused_and_nothing_is_written(steady, horizontal_cylinders_bundle, tmp_path, capsys):
+    """The same markers on another pattern: the pattern check of the first frame stops the run, as evaluate does."""
+    out, rec = tmp_path / "out", tmp_path / "rec"
+    assert main(["live", str(steady), "--fixture", str(horizontal_cylinders_bundle), "--out", str(out),
+                 "--record", str(rec)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "horizontal-cylinders" in err and "Traceback" not in err
+    assert not out.exists() and not rec.exists() and not list(tmp_path.glob(".*"))
+    assert main(["live", str(steady), "--fixture", str(horizontal_cylinders_bundle), "--out", str(out),
+                 "--frames", "2", "--allow-mismatch"]) == 0
+    summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    assert summary["evaluated"] == 2 and "farther than" in summary["pattern_check"]
 
 
 def test_frames_per_s_counts_frames_after_the_first():

@@ -72,3 +72,39 @@ def test_measure_on_planted_errors_counts_every_group(angled_plates_bundle):
     assert set(j) == {"totals", "features", "other"} and j["totals"]["points_in_roi"] == 8
     assert [x["label"] for x in j["features"]] == [x.label for x in b.features]
     assert j["totals"]["completeness"] == 0.4 and j["other"]["face_labels"] == [plate]
+
+
+def _expected_pixels_cast_everywhere(bundle, pose, intrinsics, box, rect):
+    """expected_pixels as it was (a broadcast origin per ray, hit points and the box test for every ray): the oracle."""
+    from depthfix.raycast import cast_rays, pixel_rays
+
+    u0, v0, u1, v1 = rect
+    vv, uu = np.mgrid[v0:v1, u0:u1]
+    uv = np.column_stack((uu.ravel(), vv.ravel()))
+    d = pixel_rays(intrinsics, uv.astype(float)) @ pose.R_camera_from_fixture
+    origin = np.broadcast_to(pose.camera_center_mm, d.shape)
+    hits = cast_rays(bundle.reference, origin, d)
+    ok = hits.hit & box.contains(np.nan_to_num(hits.points(origin, d), nan=np.inf))
+    uniq, counts = np.unique(bundle.face_labels[hits.face[ok]], return_counts=True)
+    return int(ok.sum()), {int(k): int(v) for k, v in zip(uniq, counts, strict=True)}, uv[ok]
+
+
+def test_expected_pixels_are_those_of_the_cast_of_every_ray(vertical_cylinders_bundle, angled_plates_bundle):
+    """The same pixels, bit for bit, from frontal, tilted and shifted cameras."""
+    from depthfix.evaluator.cropping import crop_box, projected_rect
+    from depthfix.evaluator.metrics import expected_pixels
+    from depthfix.simulator.cameras import PRESETS
+    from depthfix.simulator.pose import Placement, camera_pose
+
+    k = PRESETS["D415"].intrinsics()
+    for path in (vertical_cylinders_bundle, angled_plates_bundle):
+        b = load_bundle(path)
+        box = crop_box(b, 3.0)
+        for placement in (Placement(), Placement(distance_mm=450.0, tilt_x_deg=20.0, tilt_y_deg=-15.0),
+                          Placement(distance_mm=800.0, shift_mm=(25.0, -10.0), tilt_y_deg=35.0)):
+            pose = camera_pose(placement, b.front_z_mm)
+            rect = projected_rect(box, pose, k)
+            total, per_label, pixels = expected_pixels(b, pose, k, box, rect)
+            t0, p0, px0 = _expected_pixels_cast_everywhere(b, pose, k, box, rect)
+            assert total == t0 > 1000 and per_label == p0
+            np.testing.assert_array_equal(pixels, px0)
