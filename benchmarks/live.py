@@ -154,6 +154,20 @@ def live_runs(path: Path, bundle, runs: int) -> dict:
             "refused": sum(not f.ok for f in results)}
 
 
+def with_sinks(path: Path, bundle, out: Path) -> float:
+    """Frames/s of the loop as ``depthfix live PATH --out DIR`` runs it: the terminal view (plain lines) and --out."""
+    import io
+
+    from depthfix.live import OutSink, TerminalView, run_live
+    from depthfix.sources.registry import open_recording
+
+    with open_recording(path) as source:
+        run = run_live(source, bundle, sinks=[TerminalView(io.StringIO()), OutSink(out, force=True)])
+        for _ in run:
+            pass
+    return run.summary.frames_per_s
+
+
 def _ms(x: float) -> str:
     return f"{1000 * x:7.1f}"
 
@@ -206,6 +220,9 @@ def main() -> int:
         for key, v in r["stages"].items():
             if key != "total":
                 print(f"    {key:<10} {_ms(v)} ms wall, {_ms(r['stages_cpu'][key])} ms CPU")
+
+    fps = with_sinks(bag, bundle, data / "out")
+    print(f"\nwith the terminal view and --out (live.jsonl, summary.json), on the ROS 2 bag: {fps:5.1f} frames/s")
 
     # the baseline: the full evaluation of each frame
     full_io, full_cpu, full_only, full_stages, agreement = [], [], [], [], []

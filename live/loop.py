@@ -74,7 +74,9 @@ class LiveOptions:
     window : int
         Frames of the sliding window of the temporal noise (at least 2).
     temporal_every : int
-        Compute the temporal noise every this many evaluated frames.
+        Compute the temporal noise every this many evaluated frames (30:
+        once a second at 30 frames/s; one computation over a 30-frame window
+        of a 1280 x 720 D415 frame's 8,000 pattern pixels takes about 20 ms).
     evaluation : EvaluateOptions
         As ``depthfix evaluate`` takes them.
     distance : {"analytic", "mesh"}
@@ -84,7 +86,7 @@ class LiveOptions:
     frames: int | None = None
     realtime: bool = False
     window: int = 30
-    temporal_every: int = 15
+    temporal_every: int = 30
     evaluation: EvaluateOptions = field(default_factory=EvaluateOptions)
     distance: str = "analytic"
 

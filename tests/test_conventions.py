@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ["depthfix", "generator", "simulator", "evaluator", "campaign", "sources"]
+PACKAGES = ["depthfix", "generator", "simulator", "evaluator", "campaign", "sources", "live"]
 MAX_LINES = 600  # "no 3,000-line files": a module past this wants splitting by role
 MODULES = sorted(p for pkg in PACKAGES for p in (ROOT / pkg).glob("*.py"))
 

@@ -17,7 +17,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = {"depthfix": "depthfix", "generator": "depthfix.generator", "simulator": "depthfix.simulator",
-            "evaluator": "depthfix.evaluator", "campaign": "depthfix.campaign", "sources": "depthfix.sources"}
+            "evaluator": "depthfix.evaluator", "campaign": "depthfix.campaign", "sources": "depthfix.sources",
+            "live": "depthfix.live"}
 MODULES = sorted(f"{full}.{p.stem}" if p.stem != "__init__" else full
                  for folder, full in PACKAGES.items() for p in (ROOT / folder).glob("*.py")
                  if ">>>" in p.read_text(encoding="utf-8"))

@@ -13,7 +13,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = {"depthfix": "depthfix", "generator": "depthfix.generator", "simulator": "depthfix.simulator",
             "evaluator": "depthfix.evaluator", "campaign": "depthfix.campaign", "fixtures": "depthfix.fixtures",
-            "sources": "depthfix.sources"}
+            "sources": "depthfix.sources", "live": "depthfix.live"}
 
 
 def _stub_exports(folder: str) -> dict[str, str]:
@@ -49,7 +49,8 @@ def test_naming_a_package_does_not_import_its_heavy_modules():
     assert out.stdout.strip() == "[]"
 
 
-@pytest.mark.parametrize("folder", ["evaluator", "generator", "simulator", "campaign", "fixtures", "sources"])
+@pytest.mark.parametrize("folder", ["evaluator", "generator", "simulator", "campaign", "fixtures", "sources",
+                                    "live"])
 def test_a_bare_import_from_the_repository_root_is_refused_with_the_right_name(folder):
     proc = subprocess.run([sys.executable, "-c", f"import {folder}"], capture_output=True, encoding="utf-8", cwd=ROOT)
     assert proc.returncode == 1
