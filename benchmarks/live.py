@@ -125,21 +125,21 @@ def paper_frame(color: np.ndarray, raw: np.ndarray, intrinsics, bundle, toleranc
             "points": len(d)}
 
 
-def live_runs(path: Path, bundle, runs: int) -> dict:
+def live_runs(path: Path, bundle, runs: int, workers: int = 1) -> dict:
     """``runs`` passes of the live loop over a recording: per-pass frames/s and per-frame figures (first excluded)."""
-    from depthfix.live import run_live
+    from depthfix.live import LiveOptions, run_live
     from depthfix.sources.registry import open_recording
 
     fps, cpu_per_frame, read, read_cpu, evaluate, stages, stages_cpu, results = [], [], [], [], [], {}, {}, []
     for _ in range(runs):
         with open_recording(path) as source:
-            c0 = time.process_time()
-            run = run_live(source, bundle)
+            c0 = _cpu()
+            run = run_live(source, bundle, LiveOptions(workers=workers))
             frames = list(run)
-            cpu = time.process_time() - c0
+            cpu = _cpu() - c0
         fps.append(run.summary.frames_per_s)
         cpu_per_frame.append(cpu / len(frames))
-        steady = [f for f in frames[1:] if f.ok]
+        steady = [f for f in frames[workers:] if f.ok]  # each worker's first frame is searched whole
         read.append(statistics.median(f.read.wall_s for f in steady))
         read_cpu.append(statistics.median(f.read.cpu_s for f in steady))
         evaluate.append(statistics.median(f.evaluate_s for f in steady))
@@ -166,6 +166,12 @@ def with_sinks(path: Path, bundle, out: Path) -> float:
         for _ in run:
             pass
     return run.summary.frames_per_s
+
+
+def _cpu() -> float:
+    """CPU seconds of this process and of its finished children (the worker processes)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
 
 
 def _ms(x: float) -> str:
@@ -220,6 +226,11 @@ def main() -> int:
         for key, v in r["stages"].items():
             if key != "total":
                 print(f"    {key:<10} {_ms(v)} ms wall, {_ms(r['stages_cpu'][key])} ms CPU")
+
+    r = live["ros2-mcap, 2 workers"] = live_runs(bag, bundle, args.runs, workers=2)
+    print(f"\nlive loop with two worker processes (--workers 2), on the ROS 2 bag: {r['fps']:5.1f} frames/s = "
+          f"{_ms(1 / r['fps'])} ms a frame (runs: {', '.join(f'{x:.1f}' for x in r['fps_runs'])} frames/s); "
+          f"CPU per frame {_ms(r['cpu'])} ms (all processes); evaluation {_ms(r['evaluate'])} ms wall in a worker")
 
     fps = with_sinks(bag, bundle, data / "out")
     print(f"\nwith the terminal view and --out (live.jsonl, summary.json), on the ROS 2 bag: {fps:5.1f} frames/s")

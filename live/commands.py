@@ -34,6 +34,8 @@ def register(subparsers: Any) -> None:
     view = p.add_mutually_exclusive_group()
     view.add_argument("--rerun", action="store_true", help="stream to a Rerun viewer (needs depthfix[live])")
     view.add_argument("--rerun-save", metavar="FILE.rrd", help="write a Rerun .rrd file instead of streaming")
+    p.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="evaluate in N processes at once, one a core (default 1: in this process)")
     p.add_argument("--distance", choices=("analytic", "mesh"), default="analytic",
                    help="distances to the closed-form features (analytic, default) or to the reference mesh only")
     add_evaluation_options(p)
@@ -50,7 +52,7 @@ def _live(args: argparse.Namespace) -> int:
     from depthfix.live.terminal import TerminalView
 
     options = LiveOptions(frames=args.frames, realtime=args.realtime, window=args.window, distance=args.distance,
-                          evaluation=evaluation_options(args))
+                          workers=args.workers, evaluation=evaluation_options(args))
     inputs = (args.fixture,) if is_camera(args.source) else (args.source, args.fixture)
     sinks: list[Any] = [TerminalView()]
     outputs = []

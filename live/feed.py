@@ -223,6 +223,12 @@ class FrameFeed:
             self._cond.notify_all()
             return frame
 
+    @property
+    def exhausted(self) -> bool:
+        """The producer has stopped and every frame it read has been taken."""
+        with self._cond:
+            return self._done and self._slot is None
+
     def stop(self) -> None:
         """Ask the producer to stop and wait for it (at most 10 s: a camera's read returns sooner)."""
         self._stop.set()

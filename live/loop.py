@@ -81,6 +81,9 @@ class LiveOptions:
         As ``depthfix evaluate`` takes them.
     distance : {"analytic", "mesh"}
         See :func:`~depthfix.evaluator.distance.signed_distances`.
+    workers : int
+        Evaluate in this many worker processes at once
+        (:class:`~depthfix.live.pool.EvaluatorPool`); 1: in this process.
     """
 
     frames: int | None = None
@@ -89,10 +92,12 @@ class LiveOptions:
     temporal_every: int = 30
     evaluation: EvaluateOptions = field(default_factory=EvaluateOptions)
     distance: str = "analytic"
+    workers: int = 1
 
     def __post_init__(self) -> None:
         if self.frames is not None:
             check_int("frames", self.frames, low=1)
+        check_int("workers", self.workers, low=1, high=64)
         check_int("window", self.window, low=2, high=10_000)
         check_int("temporal_every", self.temporal_every, low=1)
 
@@ -100,7 +105,7 @@ class LiveOptions:
         """The options as ``summary.json`` records them."""
         return {"frames": self.frames, "realtime": self.realtime, "window": self.window,
                 "temporal_every": self.temporal_every, "evaluation": self.evaluation.to_json(),
-                "distance": self.distance}
+                "distance": self.distance, "workers": self.workers}
 
 
 @dataclass(frozen=True)
@@ -316,6 +321,7 @@ class LiveRun:
         self.temporal: TemporalNoise | None = None
         self.last: LiveFrame | None = None
         self.feed: FrameFeed | None = None
+        self.pool: Any = None
         self.started = 0.0
         self.ended: str | None = None
         self.error: BaseException | None = None
@@ -336,10 +342,16 @@ class LiveRun:
         for sink in self.sinks:
             sink.start(self.context)
         self.started = time.monotonic()
-        self.feed.start()
         try:
-            while (frame := self.feed.get()) is not None:
-                item = self._evaluate(frame, len(self.taken))
+            if self.options.workers > 1:
+                from depthfix.live.pool import EvaluatorPool
+
+                self.pool = EvaluatorPool(self.context.bundle.root, self.source.intrinsics, self.options.evaluation,
+                                          self.options.distance, self.options.workers)
+            self.feed.start()
+            outcomes = self.pool.outcomes(self.feed) if self.pool is not None else self._inline()
+            for frame, read, result, refused, seconds in outcomes:
+                item = self._account(frame, len(self.taken), read, result, refused, seconds)
                 self.last = item
                 for sink in self.sinks:
                     sink.frame(item, self)
@@ -361,19 +373,29 @@ class LiveRun:
                                 f"{type(self.error).__name__}: {self.error}",
                                 hint="check the cable or the file; the frames before it were kept") from self.error
 
-    def _evaluate(self, frame: Frame, position: int) -> LiveFrame:
+    def _inline(self) -> Iterator[tuple[Frame, FeedTimes | None, FrameResult | None, FrameRefused | None, float]]:
+        """The feed's frames evaluated in this process, one after the other."""
         assert self.feed is not None
-        t0 = time.perf_counter()
-        read = self.feed.last_times
-        try:
-            result = self.evaluator.evaluate(frame)
-        except FrameRefused as exc:
-            self.refused[exc.stage] += 1
-            self.refused_reasons[exc.reason] += 1
-            lost = tuple(m.id for m in self.context.bundle.markers) if exc.stage == "markers" else ()
-            self.taken.append(time.monotonic())
-            return LiveFrame(position, frame, refused=exc, read=read, evaluate_s=time.perf_counter() - t0,
-                             lost_markers=self._lost_from(exc, lost))
+        while (frame := self.feed.get()) is not None:
+            read = self.feed.last_times
+            t0 = time.perf_counter()
+            try:
+                result, refused = self.evaluator.evaluate(frame), None
+            except FrameRefused as exc:
+                result, refused = None, exc
+            yield frame, read, result, refused, time.perf_counter() - t0
+
+    def _account(self, frame: Frame, position: int, read: FeedTimes | None, result: FrameResult | None,
+                 refused: FrameRefused | None, seconds: float) -> LiveFrame:
+        """Count an outcome in the run's statistics and make its :class:`LiveFrame`."""
+        self.taken.append(time.monotonic())
+        if result is None:
+            assert refused is not None
+            self.refused[refused.stage] += 1
+            self.refused_reasons[refused.reason] += 1
+            lost = tuple(m.id for m in self.context.bundle.markers) if refused.stage == "markers" else ()
+            return LiveFrame(position, frame, refused=refused, read=read, evaluate_s=seconds,
+                             lost_markers=self._lost_from(refused, lost))
         fill = _fill_rate(frame.depth, result.expected_uv)
         self.window.add(frame.depth, result.expected_uv)
         self.rows.append({**result.totals, "fill_rate": fill, "registration_rms_mm": result.registration["rms_mm"]})
@@ -382,10 +404,8 @@ class LiveRun:
         temporal = None
         if len(self.rows) % self.options.temporal_every == 0:
             temporal = self.temporal = self.window.noise()
-        self.taken.append(time.monotonic())
-        return LiveFrame(position, frame, result=result, read=read, evaluate_s=time.perf_counter() - t0,
-                         fill_rate=fill, lost_markers=tuple(result.registration["markers_missing"]),
-                         temporal=temporal)
+        return LiveFrame(position, frame, result=result, read=read, evaluate_s=seconds, fill_rate=fill,
+                         lost_markers=tuple(result.registration["markers_missing"]), temporal=temporal)
 
     def _lost_from(self, exc: FrameRefused, default: tuple[int, ...]) -> tuple[int, ...]:
         """The markers a refusal at the markers stage names as not detected."""
@@ -398,6 +418,8 @@ class LiveRun:
         try:
             self.feed.stop()
         finally:
+            if self.pool is not None:
+                self.pool.close()
             self.error = self.feed.error
             if self.ended is None:
                 self.ended = self.feed.ended or "stopped"
@@ -447,7 +469,12 @@ class LiveRun:
             frames_per_s=self.frames_per_s(), medians=summarize_frames(self.rows), features=features,
             temporal=self.temporal.to_json() if self.temporal is not None else None,
             ended=self.ended or "running", error=error,
-            pattern_check=self.evaluator.pattern_check.describe() if self.evaluator.pattern_check else None)
+            pattern_check=self._pattern_check())
+
+    def _pattern_check(self) -> str | None:
+        if self.pool is not None:
+            return self.pool.pattern_check
+        return self.evaluator.pattern_check.describe() if self.evaluator.pattern_check else None
 
 
 def run_live(source: Source, bundle: Bundle | str | Path, options: LiveOptions | None = None,

@@ -119,11 +119,13 @@ def slow_recording(tmp_path_factory, vertical_cylinders_bundle):
     return write_sequence(folder, bundle, [caps[k % 2] for k in range(20)], timestamps_s=[0.25 * k for k in range(20)])
 
 
-def test_ctrl_c_stops_cleanly_and_saves_everything(slow_recording, vertical_cylinders_bundle, tmp_path):
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_ctrl_c_stops_cleanly_and_saves_everything(slow_recording, vertical_cylinders_bundle, tmp_path, workers):
     out, rec = tmp_path / "out", tmp_path / "rec"
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "CI": "1"}
     proc = subprocess.Popen([sys.executable, "-m", "depthfix.cli", "live", str(slow_recording), "--fixture",
-                             str(vertical_cylinders_bundle), "--realtime", "--out", str(out), "--record", str(rec)],
+                             str(vertical_cylinders_bundle), "--realtime", "--out", str(out), "--record", str(rec),
+                             "--workers", workers],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, encoding="utf-8", env=env)
     lines = []
     reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)

@@ -1,0 +1,205 @@
+"""Frames evaluated in worker processes, several at once, results handed back in frame order.
+
+One evaluation runs on one core (NumPy, libigl and Embree here are single
+threaded, and the GIL serialises the rest), so on a machine with two cores
+:class:`EvaluatorPool` runs ``workers`` processes, each with its own
+:class:`~depthfix.evaluator.session.FrameEvaluator` (bundle loaded and
+verified once per worker), and gives each frame to the next idle one. Frames
+travel through one shared-memory slot per worker (a copy, no pickling of the
+images); results come back pickled, and are yielded in the order the frames
+were taken, whichever worker finished first.
+
+The numbers are those of one evaluator: each worker tracks the markers from
+the last frame it saw (two frames back with two workers, a few pixels), and a
+windowed search finds the full-frame search's corners (see
+:mod:`depthfix.evaluator.tracking`). Workers ignore Ctrl-C, which the parent
+handles: it stops them and releases the shared memory however the run ends.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import signal
+import time
+from collections.abc import Iterator
+from multiprocessing.connection import Connection, wait
+from multiprocessing.shared_memory import SharedMemory
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from depthfix.camera import Intrinsics
+from depthfix.errors import DepthfixError
+from depthfix.evaluator.options import EvaluateOptions
+from depthfix.evaluator.session import FrameEvaluator, FrameRefused, FrameResult
+from depthfix.live.feed import FeedTimes, FrameFeed
+from depthfix.sequence import Frame
+
+__all__ = ["EvaluatorPool", "Outcome"]
+
+Outcome = tuple[Frame, FeedTimes | None, FrameResult | None, FrameRefused | None, float]
+"""A frame, how it was read, its result or refusal, and the evaluation's wall time (s)."""
+
+_START_TIMEOUT_S = 120.0
+_STOP_TIMEOUT_S = 10.0
+
+
+def _worker(conn: Connection, shm_name: str, bundle_root: str, intrinsics: Intrinsics, options: EvaluateOptions,
+            distance: str) -> None:
+    """A worker process: evaluate the frames put in its slot until told to stop."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops the workers
+    try:
+        shm = SharedMemory(shm_name)
+        evaluator = FrameEvaluator(Path(bundle_root), intrinsics, options, distance=distance)
+    except BaseException as exc:
+        conn.send(("failed", str(exc)))
+        return
+    conn.send(("ready", None))
+    try:
+        while (msg := conn.recv())[0] == "frame":
+            _, seq, cshape, ts, index, truth = msg
+            color = np.ndarray(cshape, np.uint8, shm.buf, 0)
+            depth = np.ndarray((intrinsics.height, intrinsics.width), np.uint16, shm.buf, color.nbytes)
+            first = evaluator.pattern_check is None
+            try:
+                result = evaluator.evaluate(Frame(color, depth, ts, index, truth=truth))
+                check = evaluator.pattern_check.describe() if first and evaluator.pattern_check else None
+                out: tuple[Any, ...] = ("ok", seq, result, check)
+            except FrameRefused as exc:
+                out = ("refused", seq, exc.stage, exc.message, exc.hint, exc.problems)
+            except DepthfixError as exc:
+                out = ("error", seq, exc.message, exc.hint, exc.problems)
+            except Exception as exc:
+                out = ("error", seq, f"the evaluation failed: {type(exc).__name__}: {exc}", None, [])
+            del color, depth
+            conn.send(out)
+    except (EOFError, OSError):  # the parent went away
+        pass
+    finally:
+        shm.close()
+
+
+class EvaluatorPool:
+    """Worker processes evaluating frames in parallel (see the module docstring).
+
+    Parameters
+    ----------
+    bundle_root : path
+        The bundle folder (each worker loads and verifies it).
+    intrinsics : Intrinsics
+        The source's, with the raw depth's scale.
+    options : EvaluateOptions
+    distance : {"analytic", "mesh"}
+    workers : int
+        Processes (2 or more).
+
+    Attributes
+    ----------
+    pattern_check : str or None
+        The first worker's pattern check on its first frame, described.
+    """
+
+    def __init__(self, bundle_root: str | Path, intrinsics: Intrinsics, options: EvaluateOptions, distance: str,
+                 workers: int) -> None:
+        self.intrinsics = intrinsics
+        self.pattern_check: str | None = None
+        ctx = multiprocessing.get_context("spawn")  # never fork a process that holds OpenCV's or a feed's threads
+        k = intrinsics
+        self._slot_bytes = k.width * k.height * (3 + 2)
+        self._shms: list[SharedMemory] = []
+        self._conns: list[Connection] = []
+        self._procs: list[Any] = []
+        try:
+            for _ in range(workers):
+                shm = SharedMemory(create=True, size=self._slot_bytes)
+                self._shms.append(shm)
+                parent, child = ctx.Pipe()
+                proc = ctx.Process(target=_worker, args=(child, shm.name, str(bundle_root), intrinsics, options,
+                                                         distance), daemon=True, name="depthfix-live-worker")
+                proc.start()
+                child.close()
+                self._conns.append(parent)
+                self._procs.append(proc)
+            for conn in self._conns:
+                if not conn.poll(_START_TIMEOUT_S):
+                    raise DepthfixError("a worker process did not start", hint="use --workers 1")
+                status, text = conn.recv()
+                if status != "ready":
+                    raise DepthfixError(f"a worker process could not start: {text}", hint="use --workers 1")
+        except BaseException:
+            self.close()
+            raise
+
+    def _send(self, w: int, seq: int, frame: Frame) -> None:
+        color, depth = np.ascontiguousarray(frame.color), np.ascontiguousarray(frame.depth)
+        buf = self._shms[w].buf
+        np.ndarray(color.shape, np.uint8, buf, 0)[...] = color
+        np.ndarray(depth.shape, np.uint16, buf, color.nbytes)[...] = depth
+        self._conns[w].send(("frame", seq, color.shape, frame.timestamp_s, frame.index, frame.truth))
+
+    def outcomes(self, feed: FrameFeed) -> Iterator[Outcome]:
+        """Evaluate the feed's frames; yield each frame's outcome in the order the frames were taken."""
+        idle = list(range(len(self._conns)))
+        inflight: dict[int, tuple[int, Frame, FeedTimes | None, float]] = {}
+        done: dict[int, Outcome] = {}
+        taken = emitted = 0
+        exhausted = False
+        while True:
+            while idle and not exhausted:
+                frame = feed.get(timeout=None if not inflight else 0.002)
+                if frame is None:
+                    exhausted = feed.exhausted
+                    break
+                w = idle.pop(0)
+                self._send(w, taken, frame)
+                inflight[w] = (taken, frame, feed.last_times, time.perf_counter())
+                taken += 1
+            if not inflight:
+                if exhausted:
+                    return
+                continue
+            ready = wait([self._conns[w] for w in inflight], timeout=0.002 if idle and not exhausted else 0.1)
+            for conn in ready:
+                w = self._conns.index(conn)  # type: ignore[arg-type]
+                try:
+                    msg = conn.recv()  # type: ignore[union-attr]
+                except EOFError:
+                    raise DepthfixError("a worker process stopped unexpectedly", hint="use --workers 1") from None
+                seq, frame, read, t0 = inflight.pop(w)
+                idle.append(w)
+                done[seq] = self._outcome(msg, frame, read, time.perf_counter() - t0)
+            while emitted in done:
+                yield done.pop(emitted)
+                emitted += 1
+
+    def _outcome(self, msg: tuple[Any, ...], frame: Frame, read: FeedTimes | None, seconds: float) -> Outcome:
+        if msg[0] == "ok":
+            if msg[3] is not None and self.pattern_check is None:
+                self.pattern_check = msg[3]
+            return frame, read, msg[2], None, seconds
+        if msg[0] == "refused":
+            _, _, stage, message, hint, problems = msg
+            return frame, read, None, FrameRefused(stage, DepthfixError(message, hint, problems)), seconds
+        _, _, message, hint, problems = msg
+        raise DepthfixError(message, hint=hint, problems=problems)
+
+    def close(self) -> None:
+        """Stop the workers and release the shared memory."""
+        for conn in self._conns:
+            try:
+                conn.send(("stop",))
+            except (OSError, ValueError):
+                pass
+        deadline = time.monotonic() + _STOP_TIMEOUT_S
+        for proc in self._procs:
+            proc.join(max(0.0, deadline - time.monotonic()))
+            if proc.is_alive():
+                proc.terminate()
+                proc.join(1.0)
+        for conn in self._conns:
+            conn.close()
+        for shm in self._shms:
+            shm.close()
+            shm.unlink()
+        self._conns, self._procs, self._shms = [], [], []
