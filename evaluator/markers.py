@@ -30,7 +30,7 @@ from depthfix.bundle import Bundle
 from depthfix.errors import DepthfixError
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
-__all__ = ["DetectedMarker", "Detection", "detect_markers", "refine_quad", "require_markers"]
+__all__ = ["DetectedMarker", "Detection", "detect_markers", "refine_quad", "refine_quads", "require_markers"]
 
 
 @dataclass(frozen=True)
@@ -159,48 +159,65 @@ def _medians(values: np.ndarray, w: np.ndarray) -> np.ndarray:
     return np.where(n % 2 == 1, hi, (lo + hi) / 2.0)
 
 
-def _edge_lines(img: np.ndarray, quad: np.ndarray, half_px: float) -> tuple[np.ndarray, np.ndarray] | None:
-    """Robust lines (points (4, 2), unit normals (4, 2)) through the quad's four dark-to-bright edges.
+def _edge_lines(images: list[np.ndarray], quads: np.ndarray,
+                half_px: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Robust lines through the four dark-to-bright edges of each of M quads, all fitted together.
 
     Edge ``i`` runs from corner ``i`` to corner ``i + 1``. Along each, profiles
     across the edge (``half_px`` either side, every 0.25 px, every 0.5 px along
     it) locate the transition; a line is fitted through the positions, and
     points beyond 3 robust sigmas (at least 0.1 px) are dropped, up to three
-    times. All four edges are sampled with one ``cv2.remap`` and fitted
-    together. ``None`` when an edge has fewer than 5 usable profiles.
+    times. Each quad's edges are sampled with one ``cv2.remap`` of its image.
+
+    Returns
+    -------
+    points, normals : (M, 4, 2) float
+        A point on each edge's line and its unit normal.
+    ok : (M,) bool
+        False for a quad with an edge of fewer than 5 usable profiles.
     """
-    a, b = quad, np.roll(quad, -1, axis=0)
-    length = np.linalg.norm(b - a, axis=1)
-    d = (b - a) / length[:, None]
-    n = np.column_stack((d[:, 1], -d[:, 0]))
-    outward = np.einsum("ij,ij->i", n, (a + b) / 2 - quad.mean(axis=0)) >= 0
-    n = np.where(outward[:, None], n, -n)  # toward the white quiet zone
-    ts = [np.arange(half_px + 1.5, float(ln) - half_px - 1.5, 0.5) for ln in length]
+    m = len(quads)
+    a, b = quads, np.roll(quads, -1, axis=1)
+    length = np.linalg.norm(b - a, axis=2)
+    d = (b - a) / length[..., None]
+    n = np.stack((d[..., 1], -d[..., 0]), axis=-1)
+    outward = np.einsum("mij,mij->mi", n, (a + b) / 2 - quads.mean(axis=1)[:, None, :]) >= 0
+    n = np.where(outward[..., None], n, -n).reshape(-1, 2)  # toward the white quiet zone; edges flattened
+    a, d = a.reshape(-1, 2), d.reshape(-1, 2)
+    half = np.repeat(half_px, 4)
+    ts = [np.arange(h + 1.5, float(ln) - h - 1.5, 0.5) for h, ln in zip(half, length.ravel(), strict=True)]
     counts = np.array([len(t) for t in ts])
-    if counts.min() < 5:
-        return None
-    valid = np.arange(counts.max())[None, :] < counts[:, None]  # (4, T)
+    ok = counts.reshape(m, 4).min(axis=1) >= 5
+    valid = np.arange(max(counts.max(), 1))[None, :] < counts[:, None]  # (E, T)
     t = np.zeros(valid.shape)
     t[valid] = np.concatenate(ts)
-    offs = np.arange(-half_px, half_px + 1e-9, _EDGE_STEP_PX)
-    base = a[:, None, :] + t[..., None] * d[:, None, :]  # (4, T, 2)
-    mx = (base[..., None, 0] + offs * n[:, None, None, 0]).astype(np.float32)
-    my = (base[..., None, 1] + offs * n[:, None, None, 1]).astype(np.float32)
+    offs = [np.arange(-h, h + 1e-9, _EDGE_STEP_PX) for h in half_px]
+    width = np.repeat([len(o) for o in offs], 4)  # samples across each edge
+    grid = np.array([np.pad(o, (0, max(map(len, offs)) - len(o)), mode="edge") for o in offs])
+    grid = np.repeat(grid, 4, axis=0)  # (E, O), padded with each quad's last offset
+    base = a[:, None, :] + t[..., None] * d[:, None, :]  # (E, T, 2)
+    mx = (base[..., None, 0] + grid[:, None, :] * n[:, None, None, 0]).astype(np.float32)
+    my = (base[..., None, 1] + grid[:, None, :] * n[:, None, None, 1]).astype(np.float32)
     e, tt, oo = mx.shape
-    prof = cv2.remap(img, mx.reshape(e * tt, oo), my.reshape(e * tt, oo), cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REPLICATE).astype(float).reshape(e, tt, oo)
-    lo, hi = prof[..., :2].mean(axis=2), prof[..., -2:].mean(axis=2)
+    prof = np.empty((e, tt, oo))
+    for k, img in enumerate(images):
+        rows = slice(4 * k, 4 * k + 4)
+        prof[rows] = cv2.remap(img, mx[rows].reshape(4 * tt, oo), my[rows].reshape(4 * tt, oo), cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_REPLICATE).reshape(4, tt, oo)
+    edges = np.arange(e)
+    lo = prof[..., :2].mean(axis=2)
+    hi = (prof[edges, :, width - 2] + prof[edges, :, width - 1]) / 2.0
     contrast = hi - lo
     w = valid & (contrast > _EDGE_MIN_CONTRAST_DN)
-    if w.sum(axis=1).min() < 5:
-        return None
+    ok &= w.sum(axis=1).reshape(m, 4).min(axis=1) >= 5
     span = np.where(w, contrast, 1.0)
     dark = 1.0 - np.clip((prof - lo[..., None]) / span[..., None], 0.0, 1.0)
-    edge = -half_px + (dark[..., :-1] + dark[..., 1:]).sum(axis=2) * (_EDGE_STEP_PX / 2)
-    pts = base + edge[..., None] * n[:, None, :]  # (4, T, 2); meaningful where w
+    pairs = (dark[..., :-1] + dark[..., 1:]) * (np.arange(oo - 1)[None, :] < (width - 1)[:, None])[:, None, :]
+    edge = -half[:, None] + pairs.sum(axis=2) * (_EDGE_STEP_PX / 2)
+    pts = base + edge[..., None] * n[:, None, :]  # (E, T, 2); meaningful where w
     active = np.ones(e, dtype=bool)
     for _ in range(3):
-        c = (pts * w[..., None]).sum(axis=1) / w.sum(axis=1)[:, None]
+        c = (pts * w[..., None]).sum(axis=1) / np.maximum(w.sum(axis=1), 1)[:, None]
         x = pts - c[:, None, :]
         normal = _normals(x, w)
         r = np.abs(np.einsum("etk,ek->et", x, normal))
@@ -212,8 +229,55 @@ def _edge_lines(img: np.ndarray, quad: np.ndarray, half_px: float) -> tuple[np.n
             break
         w = np.where(change[:, None], keep, w)
         active = change
-    c = (pts * w[..., None]).sum(axis=1) / w.sum(axis=1)[:, None]
-    return c, _normals(pts - c[:, None, :], w)
+    c = (pts * w[..., None]).sum(axis=1) / np.maximum(w.sum(axis=1), 1)[:, None]
+    return c.reshape(m, 4, 2), _normals(pts - c[:, None, :], w).reshape(m, 4, 2), ok
+
+
+def refine_quads(images: list[np.ndarray], quads: list[np.ndarray], cells: int, iterations: int = 2) -> np.ndarray:
+    """Refine several markers' corners at once (see :func:`refine_quad`).
+
+    Parameters
+    ----------
+    images : list of (h, w) uint8 or float32
+        The image each quad was found in (the same image, or a window per
+        quad); a float32 image is used as it is.
+    quads : list of (4, 2) float, px
+    cells : int
+    iterations : int
+
+    Returns
+    -------
+    (M, 4, 2) float, px
+        Each quad refined, or unchanged when one of its edges has too little
+        contrast or a corner would move more than 1.5 px.
+    """
+    floats: dict[int, np.ndarray] = {}
+    imgs = [floats.setdefault(id(g), g if g.dtype == np.float32 else np.asarray(g, dtype=np.float32))
+            for g in images]
+    q0 = np.asarray(quads, dtype=float).reshape(-1, 4, 2)
+    q = q0.copy()
+    alive = np.ones(len(q0), dtype=bool)
+    for _ in range(iterations):
+        idx = np.flatnonzero(alive)
+        if not len(idx):
+            break
+        qi = q[idx]
+        side = np.mean(np.linalg.norm(np.roll(qi, -1, axis=1) - qi, axis=2), axis=1)
+        half = np.clip(0.4 * side / cells, 1.0, 4.0)  # stays inside the border cell
+        c, nrm, ok = _edge_lines([imgs[i] for i in idx], qi, half)
+        # corner i is where edge i - 1 (into it) meets edge i (out of it)
+        n1, n2 = np.roll(nrm, 1, axis=1), nrm
+        det = n1[..., 0] * n2[..., 1] - n1[..., 1] * n2[..., 0]
+        ok &= np.all(np.abs(det) >= 1e-6, axis=1)
+        det = np.where(np.abs(det) >= 1e-6, det, 1.0)
+        r1 = np.einsum("mij,mij->mi", n1, np.roll(c, 1, axis=1))
+        r2 = np.einsum("mij,mij->mi", n2, c)
+        out = np.stack(((r1 * n2[..., 1] - r2 * n1[..., 1]) / det, (n1[..., 0] * r2 - n2[..., 0] * r1) / det), axis=-1)
+        ok &= np.all(np.linalg.norm(out - q0[idx], axis=2) <= _REFINE_MAX_SHIFT_PX, axis=1)
+        q[idx[ok]] = out[ok]
+        q[idx[~ok]] = q0[idx[~ok]]
+        alive[idx[~ok]] = False
+    return q
 
 
 def refine_quad(gray: np.ndarray, quad: np.ndarray, cells: int, iterations: int = 2) -> np.ndarray:
@@ -237,28 +301,7 @@ def refine_quad(gray: np.ndarray, quad: np.ndarray, cells: int, iterations: int 
         Refined corners, or ``quad`` unchanged when an edge has too little
         contrast or a corner would move more than 1.5 px.
     """
-    img = gray if gray.dtype == np.float32 else np.asarray(gray, dtype=np.float32)
-    q0 = np.asarray(quad, dtype=float).reshape(4, 2)
-    q = q0.copy()
-    for _ in range(iterations):
-        side = float(np.mean(np.linalg.norm(np.roll(q, -1, axis=0) - q, axis=1)))
-        half = float(np.clip(0.4 * side / cells, 1.0, 4.0))  # stays inside the border cell
-        lines = _edge_lines(img, q, half)
-        if lines is None:
-            return q0
-        c, nrm = lines
-        # corner i is where edge i - 1 (into it) meets edge i (out of it)
-        n1, n2 = np.roll(nrm, 1, axis=0), nrm
-        det = n1[:, 0] * n2[:, 1] - n1[:, 1] * n2[:, 0]
-        if np.any(np.abs(det) < 1e-6):
-            return q0
-        r1 = np.einsum("ij,ij->i", n1, np.roll(c, 1, axis=0))
-        r2 = np.einsum("ij,ij->i", n2, c)
-        out = np.column_stack(((r1 * n2[:, 1] - r2 * n1[:, 1]) / det, (n1[:, 0] * r2 - n2[:, 0] * r1) / det))
-        if np.any(np.linalg.norm(out - q0, axis=1) > _REFINE_MAX_SHIFT_PX):
-            return q0
-        q = out
-    return q
+    return refine_quads([gray], [quad], cells, iterations)[0]
 
 
 def detect_markers(image: np.ndarray, bundle: Bundle, tolerances: Tolerances = DEFAULT_TOLERANCES,
@@ -329,7 +372,8 @@ def detect_markers(image: np.ndarray, bundle: Bundle, tolerances: Tolerances = D
         found[mid] = quad
     if refine and found:
         img = gray.astype(np.float32)  # once for every marker
-        found = {mid: refine_quad(img, quad, d.markerSize + 2) for mid, quad in found.items()}
+        refined = refine_quads([img] * len(found), list(found.values()), d.markerSize + 2)
+        found = dict(zip(found, refined, strict=True))
     det = Detection(
         markers=tuple(DetectedMarker(mid, found[mid]) for mid in wanted if mid in found),
         missing_ids=tuple(mid for mid in wanted if mid not in found),

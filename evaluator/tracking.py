@@ -11,7 +11,7 @@ its window (occluded, out of view, or moved further than the margin).
 The windowed detection gives the same corners as the full-frame one: each
 window is detected with the same detector (:func:`detect_markers`, without
 refinement), and its corners are refined from the square's edges
-(:func:`refine_quad`) exactly as the full frame's. ArUco's thresholding,
+(:func:`refine_quads`, all windows in one pass) exactly as the full frame's. ArUco's thresholding,
 contours and subpixel corners only look a few pixels around the marker, and
 every window keeps at least ``MIN_MARGIN_PX`` of image around it, so they see
 the same pixels. What a window cannot see is reported differently: stray ids
@@ -38,7 +38,7 @@ import numpy as np
 from depthfix.aruco import dictionary
 from depthfix.bundle import Bundle
 from depthfix.errors import DepthfixError
-from depthfix.evaluator.markers import DetectedMarker, Detection, detect_markers, refine_quad, require_markers
+from depthfix.evaluator.markers import DetectedMarker, Detection, detect_markers, refine_quads, require_markers
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
 __all__ = ["MIN_MARGIN_PX", "MOTION_FRACTION", "MarkerTracker", "TrackingStep"]
@@ -125,18 +125,22 @@ class MarkerTracker:
 
     def _windowed(self, image: np.ndarray, previous: Detection) -> tuple[dict[int, np.ndarray], list[int]]:
         h, w = image.shape[:2]
-        found: dict[int, np.ndarray] = {}
-        lost = []
+        windows, grays, quads, lost = [], [], [], []
         for m in previous.markers:
             u0, v0, u1, v1 = self._window(m.corners_px, w, h)
             gray = np.ascontiguousarray(_gray(image[v0:v1, u0:u1]))
             det = detect_markers(gray, self.bundle, self.tolerances, require=False, refine=False)
-            quads = [d.corners_px for d in det.markers if d.id == m.id]
-            if not quads or m.id in det.duplicate_ids:
+            found = [d.corners_px for d in det.markers if d.id == m.id]
+            if not found or m.id in det.duplicate_ids:
                 lost.append(m.id)
                 continue
-            found[m.id] = refine_quad(gray, quads[0], self.cells) + np.array([u0, v0], dtype=float)
-        return found, lost
+            windows.append((m.id, u0, v0))
+            grays.append(gray)
+            quads.append(found[0])
+        # every window's corners refined from its own pixels, in one pass (refine_quads)
+        refined = refine_quads(grays, quads, self.cells) if quads else []
+        return {mid: q + np.array([u0, v0], dtype=float) for (mid, u0, v0), q in zip(windows, refined, strict=True)}, \
+            lost
 
     def track(self, image: np.ndarray, require: bool = True) -> TrackingStep:
         """The markers of the next frame.
