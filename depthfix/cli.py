@@ -36,6 +36,7 @@ _COMMAND_MODULES = (
     "depthfix.evaluator.commands",
     "depthfix.campaign.commands",
     "depthfix.sources.commands",
+    "depthfix.live.commands",
 )
 
 
