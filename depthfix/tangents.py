@@ -24,7 +24,7 @@ The per-pixel passes are compiled with numba (single-threaded); the 5 x 5
 least-squares slopes are OpenCV's ``sepFilter2D``.
 
 >>> import numpy as np
->>> median32(np.array([3.0, 1.0, 2.0, 5.0], np.float32)) == np.median([3.0, 1.0, 2.0, 5.0])
+>>> bool(median32(np.array([3.0, 1.0, 2.0, 5.0], np.float32)) == np.median([3.0, 1.0, 2.0, 5.0]))
 True
 """
 

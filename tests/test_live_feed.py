@@ -57,8 +57,8 @@ def test_paced_frames_are_never_handed_over_before_their_recorded_time():
         assert times.handed_s >= times.due_s  # never early: the recording plays as the camera recorded it
     handed = [times.handed_s for _, times in taken]
     assert handed == sorted(handed)
-    # the wall-clock order of hand-over is the order of the recorded times, and the gap is kept
-    assert handed[8] - handed[7] >= 0.6 - 0.35 - 1e-6
+    # the gap is kept: frame 8 is not handed over before 0.25 s after frame 7 was due, however late 7 was
+    assert handed[8] - taken[7][1].due_s >= (stamps[8] - stamps[7]) - 1e-6
 
 
 def test_frames_arriving_while_one_is_evaluated_are_dropped_and_counted():
