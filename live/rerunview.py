@@ -120,18 +120,19 @@ class RerunSink(Sink):
 
     def _outlines(self, result: Any) -> None:
         """Backplate, window and marker squares reprojected with the pose (cheap: a few projected points)."""
-        from depthfix.campaign.figures import project
+        rr, b, k, pose = self.rr, self.context.bundle, self.context.intrinsics, result.pose
 
-        rr, b, k = self.rr, self.context.bundle, self.context.intrinsics
-        R, t = result.pose.R_camera_from_fixture, result.pose.t_camera_from_fixture_mm
+        def project(points_fixture_mm: np.ndarray) -> np.ndarray:
+            return k.project(pose.to_camera(points_fixture_mm))  # through the lens model
+
         z = b.front_z_mm
         params = b.meta.get("parameters", {})
         w, h = float(params.get("plate_width_mm", 0)) / 2, float(params.get("plate_height_mm", 0)) / 2
         (wx0, wy0), (wx1, wy1) = b.window_mm
-        outline = [_square(project(np.array([[wx0, wy0, z], [wx1, wy0, z], [wx1, wy1, z], [wx0, wy1, z]]), R, t, k))]
+        outline = [_square(project(np.array([[wx0, wy0, z], [wx1, wy0, z], [wx1, wy1, z], [wx0, wy1, z]])))]
         if w > 0 and h > 0:
-            outline.append(_square(project(np.array([[-w, -h, z], [w, -h, z], [w, h, z], [-w, h, z]]), R, t, k)))
-        squares = [_square(project(m.corners_mm, R, t, k)) for m in b.markers]
+            outline.append(_square(project(np.array([[-w, -h, z], [w, -h, z], [w, h, z], [-w, h, z]]))))
+        squares = [_square(project(m.corners_mm)) for m in b.markers]
         self.rec.log("camera/image/fixture", rr.LineStrips2D(
             outline + squares, colors=[_OUTLINE_RGB] * len(outline) + [_REPROJ_RGB] * len(squares)))
 

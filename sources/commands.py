@@ -36,6 +36,10 @@ def register(subparsers: Any) -> None:
     add_selection_options(p)
     p.add_argument("--topics", type=_topics, metavar="COLOR,DEPTH",
                    help="ROS bags: the colour and depth topics (default: chosen automatically)")
+    p.add_argument("--align", choices=("rs.align", "rs_align", "nearest"), metavar="METHOD",
+                   help="how unaligned depth is aligned to colour: rs.align (librealsense, needs pyrealsense2), "
+                        "rs_align (librealsense's rule, bit for bit, without it) or nearest (each colour pixel's "
+                        "nearest surface); default: rs.align for RealSense files, nearest for ROS and Kinect")
     p.add_argument("--list", action="store_true", help="print the streams or topics found and what would be picked")
     p.add_argument("--force", action="store_true", help="replace an existing --out folder written by depthfix")
     p.set_defaults(func=_import)
@@ -109,7 +113,8 @@ def _import(args: argparse.Namespace) -> int:
     if not args.out:
         raise DepthfixError("depthfix import needs --out DIR (or --list to see the streams)")
     sel = Selection(frames=args.frames, start=args.start, every=args.every)
-    s = import_recording(args.recording, args.out, sel, topics=args.topics, force=args.force, progress=True)
+    s = import_recording(args.recording, args.out, sel, topics=args.topics, alignment=args.align, force=args.force,
+                         progress=True)
     print(f"wrote {s.frames} frames of {s.kind} to {s.out}" + (f" ({s.dropped} dropped; see capture.json)"
                                                                 if s.dropped else ""))
     return 0

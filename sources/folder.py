@@ -67,10 +67,14 @@ class FolderSource(Source):
             yield Frame(np.ascontiguousarray(color), depth, timestamp_s=t, index=i, truth=truth)
 
 
-def open_recording(path: Path, *, topics: tuple[str, str] | None = None) -> FolderSource:
-    """Open a capture folder (``topics`` does not apply and is refused)."""
+def open_recording(path: Path, *, topics: tuple[str, str] | None = None,
+                   alignment: str | None = None) -> FolderSource:
+    """Open a capture folder (``topics`` and ``alignment`` do not apply and are refused)."""
     if topics is not None:
         raise DepthfixError("--topics applies to ROS bags, not to a depthfix capture folder")
+    if alignment is not None:
+        raise DepthfixError("a depthfix capture folder holds depth already aligned to colour",
+                            hint="leave out --align")
     return FolderSource(path)
 
 

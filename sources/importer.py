@@ -133,7 +133,7 @@ def save_source(source: Source, out: str | Path, selection: Selection | None = N
 
 
 def import_recording(recording: str | Path, out: str | Path, selection: Selection | None = None, *,
-                     topics: tuple[str, str] | None = None, force: bool = False,
+                     topics: tuple[str, str] | None = None, alignment: str | None = None, force: bool = False,
                      progress: bool = False) -> ImportSummary:
     """Read a recording of any registered format and save it as a sequence capture.
 
@@ -148,11 +148,14 @@ def import_recording(recording: str | Path, out: str | Path, selection: Selectio
     selection : Selection, optional
     topics : (color, depth), optional
         ROS bags: the topics to read instead of the automatic choice.
+    alignment : str, optional
+        How unaligned depth is aligned to colour (see
+        :func:`depthfix.sources.registry.open_recording`); None: the format's default.
     force : bool
         Replace an existing depthfix output at ``out``.
     progress : bool
         Show a progress bar.
     """
     check_target(out, force, inputs=(recording,))
-    with open_recording(recording, topics=topics) as source:
+    with open_recording(recording, topics=topics, alignment=alignment) as source:
         return save_source(source, out, selection, force=force, inputs=(recording,), progress=progress)

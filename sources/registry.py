@@ -110,7 +110,8 @@ def find_format(path: Path) -> SourceFormat:
     raise DepthfixError(f"{path} is no recording depthfix can read", hint=hint)
 
 
-def open_recording(path: str | Path, *, topics: tuple[str, str] | None = None) -> Source:
+def open_recording(path: str | Path, *, topics: tuple[str, str] | None = None,
+                   alignment: str | None = None) -> Source:
     """Open a recording of any registered format.
 
     Parameters
@@ -119,9 +120,15 @@ def open_recording(path: str | Path, *, topics: tuple[str, str] | None = None) -
         A file, or a folder (a ROS 2 bag, a depthfix sequence).
     topics : (color, depth), optional
         Override the automatic choice of streams or topics.
+    alignment : str, optional
+        How depth is aligned to colour when the recording holds it unaligned: ``nearest``, ``rs_align``
+        (librealsense's rule) or, through pyrealsense2, ``rs.align``. None: the format's default
+        (``rs.align`` for RealSense files read with pyrealsense2, ``rs_align`` without it, ``nearest``
+        for ROS bags and Kinect recordings).
     """
     path = Path(path)
-    return find_format(path).load().open_recording(path, topics=topics)
+    extra = {} if alignment is None else {"alignment": alignment}
+    return find_format(path).load().open_recording(path, topics=topics, **extra)
 
 
 def list_recording(path: str | Path) -> Listing:

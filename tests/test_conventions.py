@@ -51,3 +51,42 @@ def test_the_lazy_packages_are_the_ones_checked_here():
     mapping = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["tool"]["setuptools"]["package-dir"]
     folders = {v for k, v in mapping.items() if k.count(".") <= 1 and v not in ("fixtures", "fixtures/examples")}
     assert folders == set(PACKAGES)
+
+
+# docs/conventions.md's layers, lowest first: a module imports only from its own layer or below.
+LAYERS = {"depthfix": 0, "generator": 1, "fixtures": 1, "simulator": 2, "evaluator": 3, "sources": 4, "live": 5,
+          "campaign": 6}
+
+
+def _imported(tree: ast.AST) -> list[tuple[int, str]]:
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            found.append((node.lineno, node.module))
+        elif isinstance(node, ast.Import):
+            found.extend((node.lineno, a.name) for a in node.names)
+    return found
+
+
+def _upward(pkg: str, source: str) -> list[str]:
+    """The imports in ``source`` (a module of ``pkg``) of a layer above ``pkg``'s."""
+    found = []
+    for line, name in _imported(ast.parse(source)):
+        parts = name.split(".")
+        if parts[0] == "depthfix":
+            target = parts[1] if len(parts) > 1 and parts[1] in LAYERS else "depthfix"
+            if LAYERS[target] > LAYERS[pkg]:
+                found.append(f"{line}: {name}")
+    return found
+
+
+def test_no_module_imports_from_a_higher_layer():
+    upward = [f"{path.relative_to(ROOT)}:{hit}" for pkg in LAYERS for path in sorted((ROOT / pkg).rglob("*.py"))
+              for hit in _upward(pkg, path.read_text(encoding="utf-8"))]
+    assert upward == []
+
+
+def test_the_layer_check_sees_imports_inside_functions():
+    source = "import depthfix.pose\ndef f():\n    from depthfix.campaign.figures import project\n"
+    assert _upward("live", source) == ["3: depthfix.campaign.figures"]
+    assert _upward("campaign", source) == []

@@ -281,3 +281,25 @@ def test_end_to_end_rmse(tmp_path, simulated, vertical_cylinders_bundle):
     bag = write_bag(tmp_path / "unaligned", [color.color], [raw_depth(depth)], color.intrinsics,
                     depth_k=depth.intrinsics, color_from_depth=pose, storage="sqlite3")
     np.testing.assert_allclose(import_and_evaluate(bag, tmp_path / "seq-unaligned", bundle), own, rtol=RMSE_REL)
+
+
+def test_the_alignment_method_is_chosen_with_align(tmp_path):
+    """``import --align``: the rule that fills colour pixels is the one asked for, recorded in capture.json."""
+    bag, truth = _plane_bag(tmp_path, "mcap", False, tilt(15, 25))
+    # the rs_align rule writes each sample over its footprint: off by up to the depth change across one and a
+    # half pixels of the slope; the nearest rule is exact on a plane but for both images' depth rounding
+    step_mm = max(np.abs(np.diff(truth, axis=0)).max(), np.abs(np.diff(truth, axis=1)).max())
+    bounds = {"nearest": 0.55 + 0.25, "rs_align": 1.5 * step_mm + 0.55}
+    for method, bound in bounds.items():
+        out = tmp_path / method
+        p = _cli("import", str(bag), "--out", str(out), "--align", method)
+        assert p.returncode == 0, p.stderr
+        assert json.loads((out / "capture.json").read_text(encoding="utf-8"))["alignment"]["method"] == method
+        got = read_sequence(out).frame(0).depth_mm
+        valid = got > 0
+        assert valid.mean() > 0.8 and np.abs(got[valid] - truth[valid]).max() <= bound
+    err = _one_error(_cli("import", str(bag), "--out", str(tmp_path / "o1"), "--align", "rs.align"))
+    assert "rs.align" in err and "nearest" in err
+    err = _one_error(_cli("import", str(tmp_path / "nearest"), "--out", str(tmp_path / "o2"), "--align", "nearest"))
+    assert "already aligned" in err and "--align" in err
+    assert not (tmp_path / "o1").exists() and not (tmp_path / "o2").exists()
