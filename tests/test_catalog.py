@@ -22,8 +22,6 @@ _README_MARKERS = re.compile(r"<!-- metric-table:start -->\n(.*?)<!-- metric-tab
 _README = (ROOT / "README.md").read_text(encoding="utf-8")
 
 
-@pytest.mark.xfail(not _README_MARKERS.search(_README), strict=True,
-                   reason="README.md does not hold the registry's metric table yet (the integrator adds it)")
 def test_readme_holds_the_generated_metric_table():
     m = _README_MARKERS.search(_README)
     assert m, "README.md lacks the <!-- metric-table:start --> ... <!-- metric-table:end --> markers"
