@@ -124,3 +124,17 @@ def test_evaluate_a_file_of_a_capture_names_its_folder(name, capture_dir, vertic
     assert code == 2
     assert lines[0] == f"error: {cap / name} is a file of the capture {cap}"
     assert lines[1] == f"  hint: pass the capture folder {cap}, not one of its files"
+
+
+def test_the_readmes_command_table_lists_every_command():
+    import argparse
+    import re
+    from pathlib import Path
+
+    from depthfix.cli import build_parser
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    table = readme.split("## The command line", 1)[1].split("\n## ", 1)[0]
+    documented = set(re.findall(r"^\| `depthfix ([a-z-]+)", table, re.M))
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    assert documented == set(sub.choices) and len(documented) >= 15
