@@ -13,8 +13,19 @@ knows by how much, everywhere.
     on the samples). The ICP is point-to-plane with libigl (an ``igl.AABB``
     tree for the closest points, ``igl.rigid_alignment`` for each step) on a
     fixed, seeded sample of the scan's surface, until a step moves no sample
-    by more than 1e-6 mm (at most 50 steps). The residual (signed distances
-    of the samples to the nominal part) is reported; above
+    by more than 1e-6 mm (at most 50 steps). A scan differs from the drawing
+    by what the print got wrong (a sphere 0.2 mm large, a feature 0.5 mm
+    out), and ICP on the whole part spreads those errors into the pose (the
+    spheres 0.2 mm large of issue 10's acceptance moved their part 0.06 mm
+    sideways and 0.03 mm back). So the pose is then refined on the **datum**
+    alone, as a CMM aligns a part to its datum features (point to plane with
+    a free uniform offset, so a plate printed uniformly fat is not taken for
+    a move): the samples whose nearest nominal face is the
+    pattern plate's (the flat plate every feature stands on) and whose
+    normal agrees with that face's within ``_DATUM_DEG`` (which leaves out
+    the foot of a feature next to the plate). A bundle without a pattern
+    plate is registered on every sample. The residual (signed distances of
+    all samples to the nominal part) is reported, with the datum's; above
     ``scan_max_residual_mm`` the scan is refused with its residual.
     :meth:`ScanReference.reference_mesh` is then the nominal backplate with
     the scan in place of the printed part, each scan face labelled with the
@@ -45,6 +56,7 @@ __all__ = ["ScanReference", "printed_part_labels", "read_scan", "register_scan"]
 
 _ICP_STEPS = 50
 _ICP_STOP_MM = 1e-6  # ICP stops when a step moves no sample by more than this
+_DATUM_DEG = 30.0  # a datum sample's normal is within this of its nominal face's
 
 
 def read_scan(path: str | Path, limits: Limits = DEFAULT_LIMITS) -> trimesh.Trimesh:
@@ -111,7 +123,11 @@ class ScanReference:
         Scan frame to fixture frame.
     residual_rms_mm, residual_mean_mm, residual_p95_abs_mm : float, mm
         Signed distances of the surface samples to the nominal part (+ outside).
+    datum_rms_mm : float, mm
+        The RMS of those distances over the datum samples (the pattern
+        plate's), which the pose was refined on.
     samples : int
+    datum_samples : int
     iterations : int
         Point-to-plane ICP steps.
     coarse : str
@@ -126,7 +142,9 @@ class ScanReference:
     residual_rms_mm: float
     residual_mean_mm: float
     residual_p95_abs_mm: float
+    datum_rms_mm: float
     samples: int
+    datum_samples: int
     iterations: int
     coarse: str
     source: str = ""
@@ -137,8 +155,10 @@ class ScanReference:
         return {"source": self.source, "sha256": self.sha256, "triangles": len(self.mesh.faces),
                 "transform": np.round(self.transform, 10).tolist(), "residual_rms_mm": self.residual_rms_mm,
                 "residual_mean_mm": self.residual_mean_mm, "residual_p95_abs_mm": self.residual_p95_abs_mm,
-                "samples": self.samples, "iterations": self.iterations, "coarse": self.coarse,
-                "method": "point-to-plane ICP (libigl), coarse: principal axes + trimesh.registration.icp"}
+                "datum_rms_mm": self.datum_rms_mm, "datum_samples": self.datum_samples, "samples": self.samples,
+                "iterations": self.iterations, "coarse": self.coarse,
+                "method": "point-to-plane ICP (libigl) on the whole part, then on the datum (the pattern plate); "
+                          "coarse: principal axes + trimesh.registration.icp"}
 
     def reference_mesh(self, bundle: Bundle) -> tuple[trimesh.Trimesh, np.ndarray]:
         """The nominal backplate and markers with the scan in place of the printed part.
@@ -190,6 +210,25 @@ def _coarse(scan_pts: np.ndarray, part_pts: np.ndarray) -> np.ndarray:
     return best
 
 
+def _offset_step(x: np.ndarray, closest: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """One point-to-plane step with a free uniform normal offset (4 x 4, the offset discarded).
+
+    Minimises ``sum((n . (x + w x x + t - c) - delta)^2)`` over the small
+    rotation ``w``, the translation ``t`` and the offset ``delta``: a part
+    printed uniformly fat or thin (``delta``) is then not taken for a move.
+    """
+    a = np.column_stack([np.cross(x, normals), normals, -np.ones(len(x))])
+    b = -np.einsum("ij,ij->i", x - closest, normals)
+    sol, *_ = np.linalg.lstsq(a, b, rcond=None)
+    w, t = sol[:3], sol[3:6]
+    angle = float(np.linalg.norm(w))
+    k = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    rot = np.eye(3) + (k if angle == 0.0 else (math.sin(angle) * k + (1 - math.cos(angle)) * k @ k / angle) / angle)
+    step = np.eye(4)
+    step[:3, :3], step[:3, 3] = rot, t
+    return step
+
+
 def register_scan(scan: trimesh.Trimesh, bundle: Bundle, *, initial: np.ndarray | None = None,
                   samples: int = 3000, seed: int = 0, source: str | Path | None = None,
                   tolerances: Tolerances = DEFAULT_TOLERANCES) -> ScanReference:
@@ -225,22 +264,39 @@ def register_scan(scan: trimesh.Trimesh, bundle: Bundle, *, initial: np.ndarray 
     normals_y = np.asarray(part.face_normals, dtype=np.float64)
     tree = igl.AABB()
     tree.init(vy, fy)
-    pts = np.asarray(trimesh.sample.sample_surface(scan, samples, seed=seed)[0], dtype=np.float64)
+    sampled, sample_face = trimesh.sample.sample_surface(scan, samples, seed=seed)
+    pts = np.asarray(sampled, dtype=np.float64)
+    pts_normals = np.asarray(scan.face_normals, dtype=np.float64)[sample_face]
     limit = tolerances.scan_max_residual_mm
+    plate = bundle.parts.get("pattern-plate")
+    cos_datum = math.cos(math.radians(_DATUM_DEG))
 
     def query(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         sq, face, closest = tree.squared_distance(vy, fy, np.ascontiguousarray(x))
         return np.asarray(sq), np.asarray(face, dtype=np.int64), np.asarray(closest)
 
-    def icp(m: np.ndarray) -> tuple[np.ndarray, int]:
+    def datum(m: np.ndarray, face: np.ndarray) -> np.ndarray:
+        """(n,) bool: the samples on the datum (all when the bundle has no pattern plate)."""
+        if plate is None:
+            return np.ones(len(pts), dtype=bool)
+        agree = np.einsum("ij,ij->i", pts_normals @ m[:3, :3].T, normals_y[face]) >= cos_datum
+        return (part_labels[face] == plate) & agree
+
+    def icp(m: np.ndarray, on_datum: bool = False) -> tuple[np.ndarray, int]:
         steps = 0
         for _ in range(_ICP_STEPS):
             steps += 1
             x = _apply(m, pts)
             _, face, closest = query(x)
-            r, t = igl.rigid_alignment(x, closest, normals_y[face])
             step = np.eye(4)
-            step[:3, :3], step[:3, 3] = r.T, np.asarray(t).reshape(3)  # igl: x R + t
+            if on_datum:
+                use = datum(m, face)
+                if int(np.count_nonzero(use)) < 7:
+                    break
+                step = _offset_step(x[use], closest[use], normals_y[face][use])
+            else:
+                r, t = igl.rigid_alignment(x, closest, normals_y[face])
+                step[:3, :3], step[:3, 3] = r.T, np.asarray(t).reshape(3)  # igl: x R + t
             m = step @ m
             if float(np.abs(_apply(step, x) - x).max()) < _ICP_STOP_MM:
                 break
@@ -262,6 +318,11 @@ def register_scan(scan: trimesh.Trimesh, bundle: Bundle, *, initial: np.ndarray 
         if np.mean(res2**2) < np.mean(res**2):
             m, steps, res, coarse = m2, steps2, res2, "principal axes"
     rms = math.sqrt(float(np.mean(res**2)))
+    if rms <= limit:
+        m, more = icp(m, on_datum=True)
+        steps += more
+        res = residual(m)
+        rms = math.sqrt(float(np.mean(res**2)))
     if not rms <= limit:
         raise DepthfixError(f"the reference scan does not register to fixture {bundle.name!r}: residual RMS "
                             f"{rms:.3f} mm after ICP exceeds {limit:g} mm",
@@ -270,7 +331,10 @@ def register_scan(scan: trimesh.Trimesh, bundle: Bundle, *, initial: np.ndarray 
     moved.apply_transform(m)
     _, nearest, _ = query(np.asarray(moved.triangles_center, dtype=np.float64))
     moved.face_attributes["feature"] = part_labels[nearest]
+    on = datum(m, query(_apply(m, pts))[1])
     return ScanReference(mesh=moved, transform=m, residual_rms_mm=rms, residual_mean_mm=float(np.mean(res)),
-                         residual_p95_abs_mm=float(np.percentile(np.abs(res), 95)), samples=len(pts),
+                         residual_p95_abs_mm=float(np.percentile(np.abs(res), 95)),
+                         datum_rms_mm=math.sqrt(float(np.mean(res[on] ** 2))) if on.any() else math.nan,
+                         datum_samples=int(np.count_nonzero(on)), samples=len(pts),
                          iterations=steps, coarse=coarse, source="" if source is None else str(source),
                          sha256=None if source is None else sha256_file(Path(source)))
