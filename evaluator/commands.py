@@ -105,7 +105,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     check_reference_options(opts, [inputs.bundle.name])
     if args.out:  # before the work: never an input, inside an input's folder, or an existing folder
         refs = reference_files(opts, inputs.bundle.name).values()
-        check_target(args.out, args.force, input_paths([*inputs.files.values(), *refs]))
+        check_target(args.out, args.force, input_paths(inputs.files.values(), refs))
     result = evaluate(inputs, options=opts)
     if args.out:
         write_result(result, args.out, force=args.force)

@@ -237,9 +237,13 @@ def write_result(result: Result, out_dir: str | Path, force: bool = False) -> Pa
     Path
         ``out_dir``.
     """
+    from depthfix.evaluator.references import AS_BUILT_ROLE, SCAN_ROLE
+
     out = Path(out_dir)
-    recorded = [v["path"] for v in result.inputs.values() if isinstance(v, Mapping) and "path" in v]
-    with atomic_directory(out, force=force, inputs=input_paths(recorded), kind="result") as tmp:
+    recorded = {role: v["path"] for role, v in result.inputs.items() if isinstance(v, Mapping) and "path" in v}
+    alone = [path for role, path in recorded.items() if role in (AS_BUILT_ROLE, SCAN_ROLE)]
+    held = [path for role, path in recorded.items() if role not in (AS_BUILT_ROLE, SCAN_ROLE)]
+    with atomic_directory(out, force=force, inputs=input_paths(held, alone), kind="result") as tmp:
         write_errors_ply(tmp / ERRORS_FILE, result.points_mm, result.signed_mm, result.labels)
         sigma = result.sequence.sigma_png() if result.sequence is not None else None
         if sigma is not None:
@@ -250,13 +254,24 @@ def write_result(result: Result, out_dir: str | Path, force: bool = False) -> Pa
     return out
 
 
-def input_paths(files: Iterable[str | os.PathLike[str]]) -> list[Path]:
+def input_paths(files: Iterable[str | os.PathLike[str]],
+                alone: Iterable[str | os.PathLike[str]] = ()) -> list[Path]:
     """The input files and the folders that hold them: what no output may be, hold or lie inside.
+
+    Parameters
+    ----------
+    files : paths
+        Files of a folder input (a capture's, a bundle's): the folder is an
+        input too.
+    alone : paths
+        Files that are inputs by themselves (an as-built file, a reference
+        scan): the folder a user keeps one in is not an input, so a result
+        may be written beside it.
 
     Examples
     --------
-    >>> [str(p) for p in input_paths(["cap/color.png", "cap/depth.png", "bundle/fixture.json"])]
-    ['cap/color.png', 'cap/depth.png', 'bundle/fixture.json', 'cap', 'bundle']
+    >>> [str(p) for p in input_paths(["cap/color.png", "cap/depth.png", "bundle/fixture.json"], ["caliper.toml"])]
+    ['cap/color.png', 'cap/depth.png', 'bundle/fixture.json', 'caliper.toml', 'cap', 'bundle']
     """
     paths = [Path(p) for p in files]
-    return [*paths, *dict.fromkeys(p.parent for p in paths)]
+    return [*paths, *(Path(p) for p in alone), *dict.fromkeys(p.parent for p in paths)]

@@ -90,8 +90,7 @@ def test_a_scan_that_does_not_register_is_refused_with_its_residual(vertical_cyl
     sel = np.isin(b.face_labels, printed_part_labels(b))
     part = b.reference.submesh([np.flatnonzero(sel)], append=True, repair=False)
     part.merge_vertices()
-    (tmp_path / "in").mkdir()
-    wrong = tmp_path / "in" / "cylinders.stl"  # inputs beside, not around, the output
+    wrong = tmp_path / "cylinders.stl"
     part.export(wrong)  # the cylinders' plate, given as a scan of the spheres
     from depthfix.simulator.pipeline import render_capture
 
@@ -100,7 +99,7 @@ def test_a_scan_that_does_not_register_is_refused_with_its_residual(vertical_cyl
                  EvaluateOptions(reference=(str(wrong),)))
     cap = capture_dir("vertical-cylinders")
     rc = main(["evaluate", str(cap), "--fixture", str(vertical_cylinders_bundle), "--reference",
-               str(tmp_path / "in" / "missing.stl"), "--out", str(tmp_path / "out")])
+               str(tmp_path / "missing.stl"), "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err
     assert rc == 2 and err.startswith("error: reference scan") and "not found" in err
     assert not (tmp_path / "out").exists()
@@ -108,8 +107,7 @@ def test_a_scan_that_does_not_register_is_refused_with_its_residual(vertical_cyl
 
 def test_an_as_built_file_naming_features_the_bundle_lacks_is_one_error_line(capture_dir, vertical_cylinders_bundle,
                                                                               tmp_path, capsys):
-    (tmp_path / "in").mkdir()
-    bad = tmp_path / "in" / "bad.toml"  # inputs beside, not around, the output
+    bad = tmp_path / "bad.toml"
     bad.write_text("[features.sphere-d38]\ndiameter_mm = 38.1\n", encoding="utf-8")
     rc = main(["evaluate", str(capture_dir("vertical-cylinders")), "--fixture", str(vertical_cylinders_bundle),
                "--as-built", str(bad), "--out", str(tmp_path / "out")])
