@@ -12,7 +12,9 @@ cylinder
     Minimise ``sum (|(p_i - p0) x a| - r)^2`` over the axis (a point p0 and
     a unit direction a, 4 parameters) and r. Start: the axis along the points'
     first principal direction, then the algebraic (Kasa) circle fit of the
-    points projected onto the plane across it. Then Levenberg-Marquardt.
+    points projected onto the plane across it. Then Levenberg-Marquardt
+    (analytic Jacobian: a finite-difference one left the fit's answer
+    uncertain by 1e-5 mm, and chaotic in the last digits of its input).
 plane
     Total least squares: the normal is the right singular vector of the
     centred points with the smallest singular value (closed form).
@@ -302,7 +304,19 @@ def fit_cylinder(points_mm: Any, start: tuple[np.ndarray, np.ndarray, float] | N
         q0, a = geometry(x)
         return np.linalg.norm(_radial(p, q0, a), axis=1) - x[4]
 
-    res = least_squares(fun, np.array([0.0, 0.0, 0.0, 0.0, r0]), jac="2-point", diff_step=1e-9, **_LSQ)
+    def jac(x: np.ndarray) -> np.ndarray:
+        # rho = |w|, w = d - (d . a) a, d = p - q0: d rho = w^ . dd - (d . a) (w^ . da), as w^ is across a;
+        # d a / d x0 = (I - a a^T) e1 / |u| and w^ . (I - a a^T) = w^, so the axis columns are -(d . a) w^ . e / |u|
+        q0, a = geometry(x)
+        u_norm = float(np.linalg.norm(a0 + x[0] * e1 + x[1] * e2))
+        d = p - q0
+        w = d - np.outer(d @ a, a)
+        w_hat = w / np.maximum(np.linalg.norm(w, axis=1, keepdims=True), 1e-300)
+        along = (d @ a) / u_norm
+        return np.column_stack((-along * (w_hat @ e1), -along * (w_hat @ e2), -(w_hat @ e1), -(w_hat @ e2),
+                                -np.ones(len(p))))
+
+    res = least_squares(fun, np.array([0.0, 0.0, 0.0, 0.0, r0]), jac=jac, **_LSQ)
     q0, a = geometry(res.x)
     r = abs(float(res.x[4]))
     q0 = q0 + ((centroid - q0) @ a) * a  # the axis point nearest the centroid
