@@ -17,7 +17,8 @@ from depthfix.evaluator.references import check_reference_options, reference_pat
 from depthfix.evaluator.referencescan import printed_part_labels
 
 SIZE_MM = 0.03  # issue 10's size acceptance, here against the caliper values
-FLOOR_MM = 0.03  # the RMSE of a noise-free capture against its own geometry (0.1 mm depth steps)
+FLOOR_MM = 0.03  # the RMSE of a noise-free capture against its own geometry: 0.1 mm depth steps, 0.1 / sqrt(12)
+POSE_MM = 1e-3  # the scan registered where the print is: its datum (the plate) is nominal
 
 
 def _feature(data, label):
@@ -75,6 +76,10 @@ def test_a_scan_of_the_print_becomes_the_reference(built_spheres, spheres_bundle
           f"{scanned.totals['rmse_mm']:.4f} mm; scan residual {refs['scan']['residual_rms_mm']:.4f} mm RMS")
     assert refs["distances"].startswith("the reference scan") and refs["scan"]["sha256"]
     assert scanned.data["inputs"]["reference-scan"]["sha256"] == refs["scan"]["sha256"]
+    # the scan is the print's mesh in the fixture frame: registered on its plate, it stays there, however far
+    # its spheres are from the drawing (the whole part's ICP moved it 0.06 mm and the RMSE to 0.049 mm)
+    np.testing.assert_allclose(refs["scan"]["transform"], np.eye(4), atol=POSE_MM)
+    assert refs["scan"]["datum_rms_mm"] < 1e-3 < refs["scan"]["residual_rms_mm"]
     assert scanned.totals["rmse_mm"] < FLOOR_MM < nominal.totals["rmse_mm"]
     # the spheres' 0.1 mm of radius is the print's, which the scan holds: their points sit on it
     for d in (38, 28):
@@ -84,8 +89,9 @@ def test_a_scan_of_the_print_becomes_the_reference(built_spheres, spheres_bundle
     np.testing.assert_allclose(_feature(scanned.data, "sphere-d38")["fit"]["size_error_mm"], 0.2, atol=SIZE_MM)
 
 
+@pytest.mark.slow
 def test_a_scan_that_does_not_register_is_refused_with_its_residual(vertical_cylinders_bundle, spheres_bundle,
-                                                                    tmp_path, capsys, capture_dir):
+                                                                    tmp_path):
     b = load_bundle(vertical_cylinders_bundle)
     sel = np.isin(b.face_labels, printed_part_labels(b))
     part = b.reference.submesh([np.flatnonzero(sel)], append=True, repair=False)
@@ -97,6 +103,10 @@ def test_a_scan_that_does_not_register_is_refused_with_its_residual(vertical_cyl
     with pytest.raises(DepthfixError, match=r"does not register to fixture 'spheres': residual RMS [0-9.]+ mm"):
         evaluate(render_capture(load_bundle(spheres_bundle), noise="none", seed=1), spheres_bundle,
                  EvaluateOptions(reference=(str(wrong),)))
+
+
+def test_a_missing_scan_is_one_error_line_and_writes_nothing(vertical_cylinders_bundle, tmp_path, capsys,
+                                                              capture_dir):
     cap = capture_dir("vertical-cylinders")
     rc = main(["evaluate", str(cap), "--fixture", str(vertical_cylinders_bundle), "--reference",
                str(tmp_path / "missing.stl"), "--out", str(tmp_path / "out")])

@@ -92,6 +92,24 @@ def test_a_scan_0_1_mm_proud_gives_a_0_1_mm_residual_and_becomes_the_reference(t
     assert d.label[0] == f.face_label
 
 
+def test_features_printed_off_nominal_do_not_move_the_pose(cylinders):
+    """A print's features 0.3 mm proud and 0.2 mm to the side: the pose comes from the datum (the plate) alone."""
+    sel = np.isin(cylinders.face_labels, printed_part_labels(cylinders))
+    scan = cylinders.reference.submesh([np.flatnonzero(sel)], append=True, repair=False)  # split at label seams
+    labels = cylinders.face_labels[sel]
+    on_feature = np.unique(scan.faces[labels != cylinders.parts["pattern-plate"]])
+    v = scan.vertices.copy()
+    v[on_feature] += [0.2, 0.0, 0.3]
+    scan.vertices = v
+    s = register_scan(scan, cylinders)
+    dt, dr = _pose_error(s.transform)
+    print(f"features moved: pose {dt:.1e} mm {dr:.1e} deg; residual rms {s.residual_rms_mm:.4f} mm, datum "
+          f"{s.datum_rms_mm:.1e} mm over {s.datum_samples} of {s.samples} samples")
+    assert dt < 1e-6 and dr < 1e-6 and s.datum_rms_mm < 1e-6
+    assert s.residual_rms_mm > 0.05 and s.datum_samples > s.samples / 4
+    assert s.to_json()["datum_samples"] == s.datum_samples
+
+
 @pytest.mark.slow
 def test_a_scan_of_another_part_does_not_register(spheres_bundle, cylinders):
     with pytest.raises(DepthfixError, match=r"does not register to fixture 'vertical-cylinders': residual RMS "
