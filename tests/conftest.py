@@ -184,3 +184,20 @@ def gaussian_sequence(tmp_path_factory: pytest.TempPathFactory, vertical_cylinde
                  "--distance", "350", "--sequence", "10", "--noise", "gaussian:1", "--seed", "3"]) == 0
     assert main(["evaluate", str(seq), "--fixture", str(vertical_cylinders_bundle), "--out", str(out)]) == 0
     return seq, out
+
+
+def _json_leaves(tree, key=""):
+    if isinstance(tree, dict):
+        for k, v in tree.items():
+            yield from _json_leaves(v, f"{key}/{k}")
+    elif isinstance(tree, list):
+        for i, v in enumerate(tree):
+            yield from _json_leaves(v, f"{key}/{i}")
+    else:
+        yield key, tree
+
+
+@pytest.fixture(scope="session")
+def json_leaves():
+    """``json_leaves(tree) -> {"/a/0/b": leaf}``: every leaf of a JSON tree by its path, to compare two results."""
+    return lambda tree: dict(_json_leaves(tree))

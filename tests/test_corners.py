@@ -164,20 +164,9 @@ SAME_PLANE = 1e-12  # unit normal and offset (mm) of the eigenproblem against th
 RESULT_ROUND_OFF = 2e-9  # result.json rounds to 9 decimals: a 1e-15 change of the pose may flip the last one
 
 
-def _leaves(tree, key=""):
-    """``(path, value)`` of every leaf of a JSON tree."""
-    if isinstance(tree, dict):
-        for k, v in tree.items():
-            yield from _leaves(v, f"{key}.{k}")
-    elif isinstance(tree, list):
-        for i, v in enumerate(tree):
-            yield from _leaves(v, f"{key}[{i}]")
-    else:
-        yield key, tree
-
-
 @pytest.mark.parametrize("noise", ["none", "stereo", "gaussian:1"])
-def test_fit_plane_equals_the_svd_fit_it_replaced(noise, capture_dir, vertical_cylinders_bundle, monkeypatch):
+def test_fit_plane_equals_the_svd_fit_it_replaced(noise, capture_dir, vertical_cylinders_bundle, monkeypatch,
+                                                  json_leaves):
     """The plane of every marker's depth pixels, and the full evaluation's result.json, as before."""
     import depthfix.evaluator.corners as corners
     from depthfix import load_bundle
@@ -207,12 +196,12 @@ def test_fit_plane_equals_the_svd_fit_it_replaced(noise, capture_dir, vertical_c
 
     monkeypatch.setattr(corners, "fit_plane", old_fit_plane)
     before = evaluate(cap, b).to_json()
-    leaves_now, leaves_before = dict(_leaves(now["metrics"])), dict(_leaves(before["metrics"]))
+    leaves_now, leaves_before = json_leaves(now["metrics"]), json_leaves(before["metrics"])
     assert leaves_now.keys() == leaves_before.keys()
     numbers = [k for k, v in leaves_now.items() if isinstance(v, float | int) and not isinstance(v, bool)]
     assert {k: v for k, v in leaves_now.items() if k not in numbers} == \
         {k: v for k, v in leaves_before.items() if k not in numbers}
-    steps = [k for k in numbers if k.endswith(".evaluations")]  # the fits' solver steps: a round-off may cost one
+    steps = [k for k in numbers if k.endswith("/evaluations")]  # the fits' solver steps: a round-off may cost one
     np.testing.assert_allclose([leaves_now[k] for k in steps], [leaves_before[k] for k in steps], rtol=0, atol=1)
     values = [k for k in numbers if k not in steps]
     np.testing.assert_allclose([leaves_now[k] for k in values], [leaves_before[k] for k in values], rtol=0,

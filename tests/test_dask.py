@@ -16,19 +16,8 @@ from depthfix.errors import DepthfixError
 SAME = 1e-12  # the same computation on the same inputs: equal to rounding
 
 
-def _flat(obj, prefix=""):
-    if isinstance(obj, dict):
-        for k, v in obj.items():
-            yield from _flat(v, f"{prefix}/{k}")
-    elif isinstance(obj, list):
-        for i, v in enumerate(obj):
-            yield from _flat(v, f"{prefix}/{i}")
-    else:
-        yield prefix, obj
-
-
 @pytest.mark.slow
-def test_dask_matches_local(small_campaign: tuple[Path, Path], tmp_path: Path) -> None:
+def test_dask_matches_local(small_campaign: tuple[Path, Path], tmp_path: Path, json_leaves) -> None:
     root, fixtures = small_campaign
     local = evaluate_batch(root, fixtures, tmp_path / "local", BatchOptions(workers=2, progress=False))
     dask = evaluate_batch(root, fixtures, tmp_path / "dask", BatchOptions(workers=2, executor="dask",
@@ -38,7 +27,7 @@ def test_dask_matches_local(small_campaign: tuple[Path, Path], tmp_path: Path) -
         a = json.loads((tmp_path / "local" / o.rel / "result.json").read_text(encoding="utf-8"))
         b = json.loads((tmp_path / "dask" / o.rel / "result.json").read_text(encoding="utf-8"))
         for section in ("metrics", "registration", "crop", "inputs", "parameters", "campaign"):
-            fa, fb = dict(_flat(a[section])), dict(_flat(b[section]))
+            fa, fb = json_leaves(a[section]), json_leaves(b[section])
             assert fa.keys() == fb.keys()
             for key, va in fa.items():
                 if isinstance(va, float):
