@@ -136,7 +136,7 @@ def _detect(args: argparse.Namespace) -> int:
         raise DepthfixError(f"intrinsics say {intr.width}x{intr.height} but {args.image} is "
                             f"{image.shape[1]}x{image.shape[0]}")
     bundle = load_bundle(args.fixture)
-    det = detect_markers(image, bundle)
+    det = detect_markers(image, bundle, intrinsics=intr)
     pose, reproj = pnp_pose(det, bundle, intr)
     front = [0.0, 0.0, bundle.front_z_mm]
     out = det.to_json()

@@ -15,6 +15,17 @@ profiles across it give the edge's position (the integral of the normalised
 dark-to-bright transition, which is exact for an area-sampled or symmetrically
 blurred step), a robust line is fitted through them, and adjacent lines are
 intersected. On the same ideal render this leaves 0.006 px.
+
+Through a distorting lens the square's edges are straight only in ideal
+(undistorted) image coordinates. Given the camera's
+:class:`~depthfix.camera.Intrinsics` with a lens that moves pixels, the edges
+are located and fitted there: the quad is undistorted
+(:meth:`~depthfix.camera.Intrinsics.undistort`, pixels of the pinhole camera
+with the same K), every profile sample is mapped back through the lens
+(:meth:`~depthfix.camera.Intrinsics.project_normalized`) so the image is read
+along the curve the straight edge becomes, and the intersections are projected
+back: the corners stay observed (distorted) pixels, as every caller expects.
+Without a lens model the refinement is the pinhole one, bit for bit.
 """
 
 from __future__ import annotations
@@ -27,6 +38,7 @@ import numpy as np
 
 from depthfix.aruco import dictionary
 from depthfix.bundle import Bundle
+from depthfix.camera import Intrinsics
 from depthfix.errors import DepthfixError
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
@@ -159,8 +171,64 @@ def _medians(values: np.ndarray, w: np.ndarray) -> np.ndarray:
     return np.where(n % 2 == 1, hi, (lo + hi) / 2.0)
 
 
-def _edge_lines(images: list[np.ndarray], quads: np.ndarray,
-                half_px: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+@dataclass(frozen=True)
+class _Lens:
+    """The map between the pixels of M images (frames or windows of one) and the ideal pixels of their camera.
+
+    ``origins`` (M, 2) px is where each image's pixel (0, 0) is in the frame
+    the intrinsics describe. Ideal pixels are those of the pinhole camera with
+    the same K (:meth:`Intrinsics.undistort`).
+    """
+
+    intrinsics: Intrinsics
+    origins: np.ndarray
+
+    def to_ideal(self, quads: np.ndarray) -> np.ndarray:
+        """(M, 4, 2) image px to ideal px (NaN where the lens has no inverse)."""
+        uv = (quads + self.origins[:, None, :]).reshape(-1, 2)
+        return self.intrinsics.undistort(uv).reshape(quads.shape)
+
+    def to_image(self, u: np.ndarray, v: np.ndarray, quad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Ideal px ``u, v`` (first axis: rows ``quad`` of the M quads) to image px (NaN past the lens's fold)."""
+        k = self.intrinsics
+        xy = np.column_stack((((u - k.ppx) / k.fx).ravel(), ((v - k.ppy) / k.fy).ravel()))
+        uv = k.project_normalized(xy)
+        o = np.broadcast_to(self.origins[quad].reshape(len(quad), *([1] * (u.ndim - 1)), 2), (*u.shape, 2))
+        return uv[:, 0].reshape(u.shape) - o[..., 0], uv[:, 1].reshape(u.shape) - o[..., 1]
+
+
+def _profiles_through(lens: _Lens, base: np.ndarray, n: np.ndarray, half: np.ndarray, grid: np.ndarray,
+                      m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Image px of the profile samples ``base + grid * n`` (ideal px), and which profiles the lens maps.
+
+    Each profile is a straight segment of ``2 half`` ideal px; its image is
+    interpolated by the parabola through the images of its ends and its middle:
+    for the lenses of real cameras it differs from mapping every sample by less
+    than the float32 resolution of the sample map (6e-5 px at 1000 px), at a
+    fifth of the cost.
+
+    Returns
+    -------
+    mx, my : (E, T, O) float32, px
+    inside : (E, T) bool
+        Every point of the profile has an image (the lens does not fold there).
+    """
+    ends = (half[:, None, None] * n[:, None, :]) * np.array([-1.0, 0.0, 1.0])[:, None, None, None]  # (3, E, 1, 2)
+    pts = base[None] + ends  # (3, E, T, 2)
+    u, v = lens.to_image(pts[..., 0].transpose(1, 0, 2), pts[..., 1].transpose(1, 0, 2),
+                         np.repeat(np.arange(m), 4))  # (E, 3, T)
+    inside = np.isfinite(u).all(axis=1) & np.isfinite(v).all(axis=1)
+    s = (grid / half[:, None])[:, None, :]  # (E, 1, O), -1 to 1
+
+    def curve(w: np.ndarray) -> np.ndarray:
+        w0, w1, w2 = (np.where(inside, w[:, k], -1e6)[..., None] for k in range(3))
+        return (w1 + s * (w2 - w0) / 2 + s * s * (w2 - 2 * w1 + w0) / 2).astype(np.float32)
+
+    return curve(u), curve(v), inside
+
+
+def _edge_lines(images: list[np.ndarray], quads: np.ndarray, half_px: np.ndarray,
+                lens: _Lens | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Robust lines through the four dark-to-bright edges of each of M quads, all fitted together.
 
     Edge ``i`` runs from corner ``i`` to corner ``i + 1``. Along each, profiles
@@ -168,6 +236,9 @@ def _edge_lines(images: list[np.ndarray], quads: np.ndarray,
     it) locate the transition; a line is fitted through the positions, and
     points beyond 3 robust sigmas (at least 0.1 px) are dropped, up to three
     times. Each quad's edges are sampled with one ``cv2.remap`` of its image.
+    With ``lens``, ``quads`` and the lines are in ideal pixels and each sample
+    is read where the lens puts it (profiles with a sample past the lens's
+    fold are not used).
 
     Returns
     -------
@@ -196,8 +267,12 @@ def _edge_lines(images: list[np.ndarray], quads: np.ndarray,
     grid = np.array([np.pad(o, (0, max(map(len, offs)) - len(o)), mode="edge") for o in offs])
     grid = np.repeat(grid, 4, axis=0)  # (E, O), padded with each quad's last offset
     base = a[:, None, :] + t[..., None] * d[:, None, :]  # (E, T, 2)
-    mx = (base[..., None, 0] + grid[:, None, :] * n[:, None, None, 0]).astype(np.float32)
-    my = (base[..., None, 1] + grid[:, None, :] * n[:, None, None, 1]).astype(np.float32)
+    if lens is None:
+        mx = (base[..., None, 0] + grid[:, None, :] * n[:, None, None, 0]).astype(np.float32)
+        my = (base[..., None, 1] + grid[:, None, :] * n[:, None, None, 1]).astype(np.float32)
+    else:
+        mx, my, inside = _profiles_through(lens, base, n, half, grid, m)
+        valid &= inside
     e, tt, oo = mx.shape
     prof = np.empty((e, tt, oo))
     for k, img in enumerate(images):
@@ -233,7 +308,8 @@ def _edge_lines(images: list[np.ndarray], quads: np.ndarray,
     return c.reshape(m, 4, 2), _normals(pts - c[:, None, :], w).reshape(m, 4, 2), ok
 
 
-def refine_quads(images: list[np.ndarray], quads: list[np.ndarray], cells: int, iterations: int = 2) -> np.ndarray:
+def refine_quads(images: list[np.ndarray], quads: list[np.ndarray], cells: int, iterations: int = 2, *,
+                 intrinsics: Intrinsics | None = None, origins: np.ndarray | None = None) -> np.ndarray:
     """Refine several markers' corners at once (see :func:`refine_quad`).
 
     Parameters
@@ -244,6 +320,12 @@ def refine_quads(images: list[np.ndarray], quads: list[np.ndarray], cells: int, 
     quads : list of (4, 2) float, px
     cells : int
     iterations : int
+    intrinsics : Intrinsics, optional
+        The camera of the frame; with a lens that moves pixels the edges are
+        fitted in ideal (undistorted) coordinates (see the module docstring).
+    origins : (M, 2) float, px, optional
+        Where each image's pixel (0, 0) is in that frame (a window's top-left
+        corner); zeros by default.
 
     Returns
     -------
@@ -255,8 +337,14 @@ def refine_quads(images: list[np.ndarray], quads: list[np.ndarray], cells: int, 
     imgs = [floats.setdefault(id(g), g if g.dtype == np.float32 else np.asarray(g, dtype=np.float32))
             for g in images]
     q0 = np.asarray(quads, dtype=float).reshape(-1, 4, 2)
-    q = q0.copy()
-    alive = np.ones(len(q0), dtype=bool)
+    lens = None
+    if intrinsics is not None and intrinsics.distorted:
+        at = np.zeros((len(q0), 2)) if origins is None else np.asarray(origins, dtype=float).reshape(len(q0), 2)
+        lens = _Lens(intrinsics, at)
+    start = q0 if lens is None else lens.to_ideal(q0)  # where the lines are fitted
+    q = start.copy()
+    alive = np.isfinite(start).all(axis=(1, 2))
+    done = np.zeros(len(q0), dtype=bool)
     for _ in range(iterations):
         idx = np.flatnonzero(alive)
         if not len(idx):
@@ -264,7 +352,8 @@ def refine_quads(images: list[np.ndarray], quads: list[np.ndarray], cells: int, 
         qi = q[idx]
         side = np.mean(np.linalg.norm(np.roll(qi, -1, axis=1) - qi, axis=2), axis=1)
         half = np.clip(0.4 * side / cells, 1.0, 4.0)  # stays inside the border cell
-        c, nrm, ok = _edge_lines([imgs[i] for i in idx], qi, half)
+        c, nrm, ok = _edge_lines([imgs[i] for i in idx], qi, half,
+                                 None if lens is None else _Lens(lens.intrinsics, lens.origins[idx]))
         # corner i is where edge i - 1 (into it) meets edge i (out of it)
         n1, n2 = np.roll(nrm, 1, axis=1), nrm
         det = n1[..., 0] * n2[..., 1] - n1[..., 1] * n2[..., 0]
@@ -273,14 +362,25 @@ def refine_quads(images: list[np.ndarray], quads: list[np.ndarray], cells: int, 
         r1 = np.einsum("mij,mij->mi", n1, np.roll(c, 1, axis=1))
         r2 = np.einsum("mij,mij->mi", n2, c)
         out = np.stack(((r1 * n2[..., 1] - r2 * n1[..., 1]) / det, (n1[..., 0] * r2 - n2[..., 0] * r1) / det), axis=-1)
-        ok &= np.all(np.linalg.norm(out - q0[idx], axis=2) <= _REFINE_MAX_SHIFT_PX, axis=1)
+        ok &= np.all(np.linalg.norm(out - start[idx], axis=2) <= _REFINE_MAX_SHIFT_PX, axis=1)
         q[idx[ok]] = out[ok]
-        q[idx[~ok]] = q0[idx[~ok]]
+        q[idx[~ok]] = start[idx[~ok]]
         alive[idx[~ok]] = False
-    return q
+        done[idx] = ok
+    if lens is None:
+        return q
+    refined = q0.copy()
+    if done.any():
+        k = np.flatnonzero(done)
+        u, v = lens.to_image(q[k, :, 0], q[k, :, 1], k)
+        back = np.stack((u, v), axis=-1)
+        good = np.isfinite(back).all(axis=(1, 2))
+        refined[k[good]] = back[good]
+    return refined
 
 
-def refine_quad(gray: np.ndarray, quad: np.ndarray, cells: int, iterations: int = 2) -> np.ndarray:
+def refine_quad(gray: np.ndarray, quad: np.ndarray, cells: int, iterations: int = 2, *,
+                intrinsics: Intrinsics | None = None, origin: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
     """Refine a marker's corners from its four outer edges (see the module docstring).
 
     Parameters
@@ -294,6 +394,11 @@ def refine_quad(gray: np.ndarray, quad: np.ndarray, cells: int, iterations: int 
         Cells across the black square including its border (marker bits + 2).
     iterations : int
         Rounds of re-sampling at the refined corners.
+    intrinsics : Intrinsics, optional
+        The camera; with a lens that moves pixels the edges are fitted in
+        ideal coordinates and the corners mapped back through the lens.
+    origin : (float, float), px
+        Where ``gray``'s pixel (0, 0) is in the camera's frame.
 
     Returns
     -------
@@ -301,11 +406,11 @@ def refine_quad(gray: np.ndarray, quad: np.ndarray, cells: int, iterations: int 
         Refined corners, or ``quad`` unchanged when an edge has too little
         contrast or a corner would move more than 1.5 px.
     """
-    return refine_quads([gray], [quad], cells, iterations)[0]
+    return refine_quads([gray], [quad], cells, iterations, intrinsics=intrinsics, origins=np.array([origin]))[0]
 
 
 def detect_markers(image: np.ndarray, bundle: Bundle, tolerances: Tolerances = DEFAULT_TOLERANCES,
-                   require: bool = True, refine: bool = True) -> Detection:
+                   require: bool = True, refine: bool = True, *, intrinsics: Intrinsics | None = None) -> Detection:
     """Detect the bundle's markers with subpixel corners.
 
     Parameters
@@ -320,6 +425,11 @@ def detect_markers(image: np.ndarray, bundle: Bundle, tolerances: Tolerances = D
         Raise when fewer than ``tolerances.min_markers`` markers are found.
     refine : bool
         Refine the corners from the square's edges (:func:`refine_quad`).
+    intrinsics : Intrinsics, optional
+        The image's camera. With a lens model that moves pixels the edges are
+        fitted where they are straight, in ideal coordinates; without it they
+        are fitted in the image's pixels (biased by the edges' curvature
+        under distortion). The corners are observed pixels either way.
 
     Returns
     -------
@@ -329,7 +439,8 @@ def detect_markers(image: np.ndarray, bundle: Bundle, tolerances: Tolerances = D
     ------
     DepthfixError
         With ``require``, when too few of the bundle's markers are found; the
-        message names the missing ones and every id seen.
+        message names the missing ones and every id seen. Intrinsics of
+        another image size.
 
     Examples
     --------
@@ -347,6 +458,9 @@ def detect_markers(image: np.ndarray, bundle: Bundle, tolerances: Tolerances = D
     depthfix.errors.DepthfixError: only 0 of the 4 markers of fixture 'vertical-cylinders' are usable; ...
     """
     gray = _gray(image)
+    if intrinsics is not None and (intrinsics.width, intrinsics.height) != (gray.shape[1], gray.shape[0]):
+        raise DepthfixError(f"the image is {gray.shape[1]}x{gray.shape[0]} but the intrinsics say "
+                            f"{intrinsics.width}x{intrinsics.height}", hint="give the intrinsics of this image")
     params = cv2.aruco.DetectorParameters()
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
     params.cornerRefinementWinSize = 5
@@ -372,7 +486,7 @@ def detect_markers(image: np.ndarray, bundle: Bundle, tolerances: Tolerances = D
         found[mid] = quad
     if refine and found:
         img = gray.astype(np.float32)  # once for every marker
-        refined = refine_quads([img] * len(found), list(found.values()), d.markerSize + 2)
+        refined = refine_quads([img] * len(found), list(found.values()), d.markerSize + 2, intrinsics=intrinsics)
         found = dict(zip(found, refined, strict=True))
     det = Detection(
         markers=tuple(DetectedMarker(mid, found[mid]) for mid in wanted if mid in found),

@@ -295,7 +295,7 @@ class FrameEvaluator:
             self.tracker.reset()
         cloud, lazy = self._cloud(frame, intr)
         stage[0] = "markers"
-        step = self.tracker.track(frame.color)
+        step = self.tracker.track(frame.color, intrinsics=intr)
         detection = step.detection
         lap("detect")
         if lazy:  # the pixels the corner methods read: inside each marker, and +-3 px around its corners

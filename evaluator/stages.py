@@ -116,7 +116,7 @@ def shape_stages(capture: Capture, bundle: Bundle, refs: References, options: Ev
         See :func:`~depthfix.evaluator.pipeline.evaluate`.
     """
     tol = options.tolerances
-    detection = detect_markers(capture.color, bundle, tol)
+    detection = detect_markers(capture.color, bundle, tol, intrinsics=capture.intrinsics)
     clock.lap("detect")
     cloud = _cloud(capture)
     corners = corner_points(detection, cloud, options.corners, options.seed, tol)

@@ -11,7 +11,8 @@ its window (occluded, out of view, or moved further than the margin).
 The windowed detection gives the same corners as the full-frame one: each
 window is detected with the same detector (:func:`detect_markers`, without
 refinement), and its corners are refined from the square's edges
-(:func:`refine_quads`, all windows in one pass) exactly as the full frame's. ArUco's thresholding,
+(:func:`refine_quads`, all windows in one pass, through the lens at each window's place in the
+frame) exactly as the full frame's. ArUco's thresholding,
 contours and subpixel corners only look a few pixels around the marker, and
 every window keeps at least ``MIN_MARGIN_PX`` of image around it, so they see
 the same pixels. What a window cannot see is reported differently: stray ids
@@ -37,6 +38,7 @@ import numpy as np
 
 from depthfix.aruco import dictionary
 from depthfix.bundle import Bundle
+from depthfix.camera import Intrinsics
 from depthfix.errors import DepthfixError
 from depthfix.evaluator.markers import DetectedMarker, Detection, detect_markers, refine_quads, require_markers
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
@@ -123,7 +125,8 @@ class MarkerTracker:
         hi = np.ceil(quad.max(axis=0) + margin).astype(int) + 1
         return max(0, lo[0]), max(0, lo[1]), min(width, hi[0]), min(height, hi[1])
 
-    def _windowed(self, image: np.ndarray, previous: Detection) -> tuple[dict[int, np.ndarray], list[int]]:
+    def _windowed(self, image: np.ndarray, previous: Detection,
+                  intrinsics: Intrinsics | None) -> tuple[dict[int, np.ndarray], list[int]]:
         h, w = image.shape[:2]
         windows, grays, quads, lost = [], [], [], []
         for m in previous.markers:
@@ -138,11 +141,12 @@ class MarkerTracker:
             grays.append(gray)
             quads.append(found[0])
         # every window's corners refined from its own pixels, in one pass (refine_quads)
-        refined = refine_quads(grays, quads, self.cells) if quads else []
+        refined = refine_quads(grays, quads, self.cells, intrinsics=intrinsics,
+                               origins=np.array([(u0, v0) for _, u0, v0 in windows], dtype=float)) if quads else []
         return {mid: q + np.array([u0, v0], dtype=float) for (mid, u0, v0), q in zip(windows, refined, strict=True)}, \
             lost
 
-    def track(self, image: np.ndarray, require: bool = True) -> TrackingStep:
+    def track(self, image: np.ndarray, require: bool = True, *, intrinsics: Intrinsics | None = None) -> TrackingStep:
         """The markers of the next frame.
 
         Parameters
@@ -151,6 +155,10 @@ class MarkerTracker:
         require : bool
             Raise, as :func:`detect_markers` does, when fewer than
             ``tolerances.min_markers`` markers are found.
+        intrinsics : Intrinsics, optional
+            The image's camera: with a lens that moves pixels the corners are
+            refined in ideal coordinates, windows as the full frame
+            (:func:`detect_markers`).
 
         Returns
         -------
@@ -164,6 +172,9 @@ class MarkerTracker:
         img = np.asarray(image)
         if img.ndim not in (2, 3) or img.dtype != np.uint8:
             raise DepthfixError(f"image has shape {img.shape} and type {img.dtype}; expected an 8-bit image")
+        if intrinsics is not None and (intrinsics.width, intrinsics.height) != (img.shape[1], img.shape[0]):
+            raise DepthfixError(f"the image is {img.shape[1]}x{img.shape[0]} but the intrinsics say "
+                                f"{intrinsics.width}x{intrinsics.height}", hint="give the intrinsics of this image")
         prev = self.previous
         reason = None
         if prev is None:
@@ -173,7 +184,7 @@ class MarkerTracker:
         elif prev.image_size != (img.shape[1], img.shape[0]):
             reason = "the image size changed"
         else:
-            found, lost = self._windowed(img, prev)
+            found, lost = self._windowed(img, prev, intrinsics)
             if not lost:
                 det = Detection(markers=tuple(DetectedMarker(i, found[i]) for i in self.wanted),
                                 missing_ids=(), stray_ids=(), duplicate_ids=(),
@@ -184,7 +195,7 @@ class MarkerTracker:
             reason = "lost marker " + ", ".join(str(i) for i in lost) + " near its last position"
         self.full_frames += 1
         try:
-            det = detect_markers(img, self.bundle, self.tolerances, require=False)
+            det = detect_markers(img, self.bundle, self.tolerances, require=False, intrinsics=intrinsics)
         finally:
             self.previous = None
         self.previous = det
