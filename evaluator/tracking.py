@@ -12,7 +12,8 @@ The windowed detection gives the same corners as the full-frame one: each
 window is detected with the same detector (:func:`detect_markers`, without
 refinement), and its corners are refined from the square's edges
 (:func:`refine_quads`, all windows in one pass, through the lens at each window's place in the
-frame) exactly as the full frame's. ArUco's thresholding,
+frame) exactly as the full frame's (through a lens, to 1e-5 px: a window's ideal quad differs from the
+frame's by round-off, which can move a sample across one of ``cv2.remap``'s 1/32 px steps). ArUco's thresholding,
 contours and subpixel corners only look a few pixels around the marker, and
 every window keeps at least ``MIN_MARGIN_PX`` of image around it, so they see
 the same pixels. What a window cannot see is reported differently: stray ids

@@ -204,3 +204,105 @@ def test_vectorised_refinement_equals_the_per_edge_loop(source, bundle_dir, capt
     assert now["registration"] == before["registration"]
     for key in pose:  # the pose is written unrounded: the same to round-off
         np.testing.assert_allclose(pose[key], pose_before[key], rtol=0, atol=1e-12)
+
+
+# A marker of 100 px rendered through a lens at 6x and area-averaged (an ideal camera through each lens). The
+# truth is OpenCV's projection of the marker's ideal corners; the image is built with OpenCV's inverse
+# (cv2.undistortPoints, cv2.fisheye.undistortPoints), so neither depends on depthfix.lens.
+LENS_CASES = {
+    "brown_conrady": ((0.08, -0.1, 0.0, 0.0, 0.0), 930.0),  # a mildly barrel colour camera
+    "kannala_brandt4": ((0.05, -0.02, 0.003, -0.001), 640.0),  # a wide lens, equidistant fisheye
+}
+LENS_REFINED_PX = 0.005  # lens-aware edge-line corners against the projected truth, RMS (measured 0.0004, 0.0019 px)
+LENS_BIAS_PX = 0.02  # lines fitted in distorted pixels are off by more, RMS (measured 0.027 and 0.33 px)
+LENS_GAIN = 10  # and at least this many times the lens-aware error
+WINDOW_SAME_PX = 1e-5  # a window with its origin against the whole frame: the ideal quad differs by round-off,
+# which moves a few samples across cv2.remap's 1/32 px interpolation steps (measured 2e-6 px)
+
+
+def _ideal_of(model, coeffs, k, uv):
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14)
+    uv = uv.reshape(-1, 1, 2).astype(np.float64)
+    if model == "kannala_brandt4":
+        return cv2.fisheye.undistortPoints(uv, k, np.array(coeffs), criteria=crit).reshape(-1, 2)
+    return cv2.undistortPoints(uv, k, np.array(coeffs), None, None, None, crit).reshape(-1, 2)
+
+
+def _project(model, coeffs, k, xy):
+    p = np.column_stack((xy, np.ones(len(xy)))).reshape(-1, 1, 3)
+    if model == "kannala_brandt4":
+        out, _ = cv2.fisheye.projectPoints(p, np.zeros(3), np.zeros(3), k, np.array(coeffs))
+    else:
+        out, _ = cv2.projectPoints(p, np.zeros(3), np.zeros(3), k, np.array(coeffs))
+    return out.reshape(-1, 2)
+
+
+def _lens_marker_image(bundle, model, coeffs, focal, scale=6):
+    """A 1280 x 720 frame, white, with marker 0 of ``bundle`` (100 ideal px, off-centre) seen through the lens."""
+    from depthfix.camera import Intrinsics
+
+    intr = Intrinsics(1280, 720, focal, focal, 639.5, 359.5, model=model, coeffs=coeffs)
+    k = intr.matrix
+    mid = bundle.markers[0].id
+    ideal = np.array([[880.0, 470.0], [981.0, 474.0], [977.0, 575.0], [876.0, 571.0]])  # ideal (pinhole) px
+    xy = (ideal - [639.5, 359.5]) / focal
+    truth = _project(model, coeffs, k, xy)
+    lo = np.floor(truth.min(axis=0)).astype(int) - 20
+    hi = np.ceil(truth.max(axis=0)).astype(int) + 20
+    # hi-res pixel centres of the window, in frame px (pixel-centre convention)
+    hx = lo[0] - 0.5 + (np.arange((hi[0] - lo[0]) * scale) + 0.5) / scale
+    hy = lo[1] - 0.5 + (np.arange((hi[1] - lo[1]) * scale) + 0.5) / scale
+    gu, gv = np.meshgrid(hx, hy)
+    ideal_px = _ideal_of(model, coeffs, k, np.column_stack((gu.ravel(), gv.ravel()))) * focal + [639.5, 359.5]
+    side = 600
+    src = np.full((side + 200, side + 200), 255, np.uint8)
+    src[100:100 + side, 100:100 + side] = cv2.aruco.generateImageMarker(dictionary(bundle.dictionary), mid, side)
+    src_c = np.array([[99.5, 99.5], [699.5, 99.5], [699.5, 699.5], [99.5, 699.5]])
+    hmat = cv2.getPerspectiveTransform(ideal.astype(np.float32), src_c.astype(np.float32))
+    s = cv2.perspectiveTransform(ideal_px.reshape(-1, 1, 2), hmat).reshape(gu.shape + (2,)).astype(np.float32)
+    big = cv2.remap(src, s[..., 0], s[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=255)
+    frame = np.full((720, 1280), 255, np.uint8)
+    frame[lo[1]:hi[1], lo[0]:hi[0]] = cv2.resize(big, (hi[0] - lo[0], hi[1] - lo[1]), interpolation=cv2.INTER_AREA)
+    return frame, intr, mid, truth
+
+
+@pytest.mark.parametrize("model", list(LENS_CASES))
+def test_edge_refinement_through_the_lens_removes_the_curvature_bias(vertical_cylinders_bundle, model):
+    """Under distortion the square's edges are curves: fitted in ideal coordinates, the corners are the truth."""
+    from depthfix.evaluator.markers import refine_quad
+
+    b = load_bundle(vertical_cylinders_bundle)
+    coeffs, focal = LENS_CASES[model]
+    frame, intr, mid, truth = _lens_marker_image(b, model, coeffs, focal)
+    through = detect_markers(frame, b, require=False, intrinsics=intr).marker(mid).corners_px
+    flat = detect_markers(frame, b, require=False).marker(mid).corners_px
+    err_through = float(np.sqrt(((through - truth) ** 2).sum(axis=1).mean()))
+    err_flat = float(np.sqrt(((flat - truth) ** 2).sum(axis=1).mean()))
+    print(f"\n{model}: corners through the lens {err_through:.4f} px, in distorted pixels {err_flat:.4f} px")
+    assert err_through < LENS_REFINED_PX
+    np.testing.assert_allclose(through, truth, atol=2 * LENS_REFINED_PX, rtol=0)
+    assert err_flat > max(LENS_BIAS_PX, LENS_GAIN * err_through)
+    # a window of the frame refined at its place (what MarkerTracker does) gives the frame's corners
+    plain = detect_markers(frame, b, require=False, refine=False).marker(mid).corners_px
+    u0, v0 = (np.floor(plain.min(axis=0)) - 40).astype(int)
+    window = frame[v0:v0 + 200, u0:u0 + 200]
+    cells = dictionary(b.dictionary).markerSize + 2
+    whole = refine_quad(frame, plain, cells, intrinsics=intr)
+    part = refine_quad(window, plain - [u0, v0], cells, intrinsics=intr, origin=(u0, v0)) + [u0, v0]
+    np.testing.assert_allclose(part, whole, atol=WINDOW_SAME_PX, rtol=0)
+    np.testing.assert_allclose(whole, through, atol=WINDOW_SAME_PX, rtol=0)
+
+
+def test_refinement_without_a_lens_is_the_pinhole_one(vertical_cylinders_bundle, capture_dir):
+    """Intrinsics without distortion take the pinhole path: the same corners bit for bit."""
+    from depthfix.capture import read_capture
+
+    b = load_bundle(vertical_cylinders_bundle)
+    cap = read_capture(capture_dir("vertical-cylinders"))
+    assert not cap.intrinsics.distorted
+    with_k = detect_markers(cap.color, b, intrinsics=cap.intrinsics)
+    without = detect_markers(cap.color, b)
+    for m in with_k.markers:
+        np.testing.assert_array_equal(m.corners_px, without.marker(m.id).corners_px)
+    with pytest.raises(DepthfixError, match="intrinsics say 640x360"):
+        detect_markers(cap.color, b, intrinsics=cap.intrinsics.__class__(640, 360, 465.0, 465.0, 320.0, 180.0))
