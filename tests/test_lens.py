@@ -172,3 +172,57 @@ def test_ros_names_are_read_under_their_canonical_name(tmp_path):
     k = load_intrinsics(path)
     assert k.model == "brown_conrady" and k.to_json()["model"] == "brown_conrady"
     assert load_intrinsics(path) == k
+
+
+# End to end: noise-free simulated captures through each lens model, evaluated, against truth.json.
+E2E_LENSES = {
+    "inverse_brown_conrady": (-0.055, 0.065, 0.0005, 0.0009, -0.021),  # D415-colour-like (librealsense order)
+    "brown_conrady": (0.08, -0.1, 0.0, 0.0, 0.0),
+    "kannala_brandt4": (0.05, -0.02, 0.003, -0.001),
+}
+E2E_POSE_MM = 0.01  # registered pose against truth (measured 0.00003 to 0.0064 mm)
+E2E_POSE_DEG = 0.01  # (measured 0.0002 to 0.0051 deg)
+E2E_CORNER_PX = 0.15  # detected corners against truth projected through the lens, max (measured 0.055 to 0.11 px:
+# the renderer's 3 x 3 supersampling, as without a lens: 0.05 px)
+E2E_CORNER_RMS_PX = 0.07  # and RMS (measured 0.050 to 0.057 px; 0.040 without a lens)
+E2E_RMSE_MARGIN_MM = 0.0015  # noise-free rmse_mm against the same scene without a lens (0.0233 mm; measured +0.0006)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("model", [
+    "inverse_brown_conrady", "brown_conrady",
+    pytest.param("kannala_brandt4", marks=pytest.mark.xfail(
+        strict=True, reason="rmse_mm 0.028 against 0.023 at 610 mm (0.11 at 250 mm): the simulated depth through "
+                            "a Kannala-Brandt lens is off with the field angle; corners and pose are right")),
+])
+def test_simulated_capture_through_each_lens_registers_at_the_floor(model, tmp_path, vertical_cylinders_bundle,
+                                                                    capture_dir):
+    from depthfix.bundle import load_bundle
+    from depthfix.capture import read_capture
+    from depthfix.evaluator import evaluate
+    from depthfix.evaluator.markers import detect_markers
+    from depthfix.simulator.cameras import PRESETS
+    from depthfix.simulator.pipeline import simulate
+
+    bundle = load_bundle(vertical_cylinders_bundle)
+    camera = tmp_path / "camera.json"
+    camera.write_text(json.dumps(PRESETS["D415"].to_json() | {"name": f"D415-{model}", "lens_model": model,
+                                                              "lens_coeffs": list(E2E_LENSES[model])}),
+                      encoding="utf-8")
+    path = simulate(vertical_cylinders_bundle, tmp_path / "capture", camera=camera, noise="none", seed=1)[0]
+    cap = read_capture(path)
+    assert cap.intrinsics.model == model and cap.intrinsics.distorted
+    det = detect_markers(cap.color, bundle, intrinsics=cap.intrinsics)
+    pose = cap.truth.pose
+    err = np.concatenate([m.corners_px - cap.intrinsics.project(pose.to_camera(bundle.marker(m.id).corners_mm))
+                          for m in det.markers])
+    assert len(det.markers) == len(bundle.markers)
+    assert np.abs(err).max() < E2E_CORNER_PX
+    assert np.sqrt((err ** 2).sum(axis=1).mean()) < E2E_CORNER_RMS_PX
+    r = evaluate(path, bundle).to_json()
+    floor = evaluate(capture_dir("vertical-cylinders"), bundle).to_json()["metrics"]["totals"]["rmse_mm"]
+    print(f"\n{model}: pose {r['truth']['pose_error_mm']:.5f} mm {r['truth']['pose_error_deg']:.5f} deg, rmse "
+          f"{r['metrics']['totals']['rmse_mm']:.5f} mm (no lens {floor:.5f}), corners {np.abs(err).max():.3f} px")
+    assert r["truth"]["pose_error_mm"] < E2E_POSE_MM
+    assert r["truth"]["pose_error_deg"] < E2E_POSE_DEG
+    np.testing.assert_allclose(r["metrics"]["totals"]["rmse_mm"], floor, atol=E2E_RMSE_MARGIN_MM, rtol=0)

@@ -259,7 +259,7 @@ def _lens_marker_image(bundle, model, coeffs, focal, scale=6):
     src[100:100 + side, 100:100 + side] = cv2.aruco.generateImageMarker(dictionary(bundle.dictionary), mid, side)
     src_c = np.array([[99.5, 99.5], [699.5, 99.5], [699.5, 699.5], [99.5, 699.5]])
     hmat = cv2.getPerspectiveTransform(ideal.astype(np.float32), src_c.astype(np.float32))
-    s = cv2.perspectiveTransform(ideal_px.reshape(-1, 1, 2), hmat).reshape(gu.shape + (2,)).astype(np.float32)
+    s = cv2.perspectiveTransform(ideal_px.reshape(-1, 1, 2), hmat).reshape((*gu.shape, 2)).astype(np.float32)
     big = cv2.remap(src, s[..., 0], s[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=255)
     frame = np.full((720, 1280), 255, np.uint8)
     frame[lo[1]:hi[1], lo[0]:hi[0]] = cv2.resize(big, (hi[0] - lo[0], hi[1] - lo[1]), interpolation=cv2.INTER_AREA)
@@ -288,7 +288,8 @@ def test_edge_refinement_through_the_lens_removes_the_curvature_bias(vertical_cy
     window = frame[v0:v0 + 200, u0:u0 + 200]
     cells = dictionary(b.dictionary).markerSize + 2
     whole = refine_quad(frame, plain, cells, intrinsics=intr)
-    part = refine_quad(window, plain - [u0, v0], cells, intrinsics=intr, origin=(u0, v0)) + [u0, v0]
+    at = np.array([u0, v0], dtype=float)
+    part = np.add(refine_quad(window, plain - at, cells, intrinsics=intr, origin=(u0, v0)), at)
     np.testing.assert_allclose(part, whole, atol=WINDOW_SAME_PX, rtol=0)
     np.testing.assert_allclose(whole, through, atol=WINDOW_SAME_PX, rtol=0)
 
