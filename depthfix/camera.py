@@ -167,8 +167,12 @@ class Intrinsics:
 
     @property
     def distorted(self) -> bool:
-        """The lens moves some pixel (a model other than ``none`` with a non-zero coefficient)."""
-        return not self.lens.is_identity and any(self.coeffs)
+        """Whether the lens moves some pixel.
+
+        True for a model other than ``none`` with a non-zero coefficient, or one that is not a pinhole even
+        with all-zero coefficients (Kannala-Brandt's equidistant projection, r = f θ).
+        """
+        return not self.lens.is_identity and (any(self.coeffs) or not self.lens.pinhole_at_zero)
 
     @property
     def matrix(self) -> np.ndarray:

@@ -201,6 +201,9 @@ class LensModel:
     opencv_pinhole : bool
         Its coefficients are an OpenCV pinhole distortion vector
         (``cv2.projectPoints``, ``cv2.solvePnP``).
+    pinhole_at_zero : bool
+        All-zero coefficients make it a pinhole (False for Kannala-Brandt,
+        whose zero-coefficient projection is equidistant).
     """
 
     name: str
@@ -210,6 +213,7 @@ class LensModel:
     opencv_pinhole: bool
     _forward: Map
     _inverse: Map | None = None
+    pinhole_at_zero: bool = True
 
     @property
     def is_identity(self) -> bool:
@@ -273,7 +277,7 @@ LENS_MODELS: dict[str, LensModel] = {m.name: m for m in (
               "librealsense's modified Brown-Conrady: k1, k2, p1, p2, k3", False, _realsense_brown_conrady),
     LensModel("kannala_brandt4", ("equidistant", "fisheye"), (4, 5),
               "Kannala-Brandt equidistant fisheye (cv2.fisheye): k1, k2, k3, k4", False, _kannala_brandt,
-              _kannala_brandt_inverse),
+              _kannala_brandt_inverse, pinhole_at_zero=False),
 )}
 _BY_ALIAS = {alias: m for m in LENS_MODELS.values() for alias in (m.name, *m.aliases)}
 

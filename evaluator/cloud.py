@@ -136,6 +136,8 @@ class PixelCloud:
         assert self.depth_mm is not None
         k = self.intrinsics
         d = self.depth_mm[v0:v1, u0:u1]
+        if k.distorted:  # through the lens: the cached rays of the pixel centres
+            return d[:, :, None] * k.ray_map()[v0:v1, u0:u1]
         x = (np.arange(u0, u1) - k.ppx) / k.fx
         y = (np.arange(v0, v1) - k.ppy) / k.fy
         return np.stack((d * x[None, :], d * y[:, None], d), axis=-1)
@@ -169,9 +171,7 @@ class PixelCloud:
         if self.raster_mm is not None:
             return self.raster_mm[v, u]
         assert self.depth_mm is not None
-        k = self.intrinsics
-        z = self.depth_mm[v, u]
-        return np.column_stack(((u - k.ppx) / k.fx * z, (v - k.ppy) / k.fy * z, z))
+        return _deproject(self.intrinsics, u, v, self.depth_mm[v, u])
 
     def points_in_rect(self, rect: Rect | None) -> tuple[np.ndarray, np.ndarray]:
         """Every valid point whose pixel lies in ``rect`` (``None``: all points).
@@ -194,9 +194,7 @@ class PixelCloud:
             z = d[vv, uu]
             u = uu + u0
             v = vv + v0
-            k = self.intrinsics
-            pts = np.column_stack(((u - k.ppx) / k.fx * z, (v - k.ppy) / k.fy * z, z))
-            return pts, np.column_stack((u, v)).astype(np.int64)
+            return _deproject(self.intrinsics, u, v, z), np.column_stack((u, v)).astype(np.int64)
         assert self.points_mm is not None and self.pixels is not None
         if rect is None:
             return self.points_mm, self.pixels
@@ -204,3 +202,10 @@ class PixelCloud:
         pu, pv = self.pixels[:, 0], self.pixels[:, 1]
         m = (pu >= u0) & (pu < u1) & (pv >= v0) & (pv < v1)
         return self.points_mm[m], self.pixels[m]
+
+
+def _deproject(k: Intrinsics, u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """(n, 3) camera-frame points of pixel centres ``u, v`` at depth ``z`` (mm), through the lens."""
+    if k.distorted:
+        return k.ray_map()[v, u] * z[:, None]
+    return np.column_stack(((u - k.ppx) / k.fx * z, (v - k.ppy) / k.fy * z, z))

@@ -190,11 +190,7 @@ E2E_RMSE_MARGIN_MM = 0.0015  # noise-free rmse_mm against the same scene without
 
 @pytest.mark.slow
 @pytest.mark.parametrize("model", [
-    "inverse_brown_conrady", "brown_conrady",
-    pytest.param("kannala_brandt4", marks=pytest.mark.xfail(
-        strict=True, reason="rmse_mm 0.028 against 0.023 at 610 mm (0.11 at 250 mm): the simulated depth through "
-                            "a Kannala-Brandt lens is off with the field angle; corners and pose are right")),
-])
+    "inverse_brown_conrady", "brown_conrady", "kannala_brandt4"])
 def test_simulated_capture_through_each_lens_registers_at_the_floor(model, tmp_path, vertical_cylinders_bundle,
                                                                     capture_dir):
     from depthfix.bundle import load_bundle
