@@ -34,6 +34,8 @@ from depthfix.pose import Pose
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
 __all__ = ["MarkerCorners", "RegistrationResult", "diagnose_markers", "pnp_pose", "register", "umeyama"]
+_PNP_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14)  # LM: up to 100 steps, to a 1e-14 step
+
 
 def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = False) -> tuple[np.ndarray, np.ndarray, float]:
     """Least-squares similarity (or rigid) transform ``dst ≈ s R src + t`` (Umeyama 1991).
@@ -273,7 +275,9 @@ def pnp_pose(detection: Detection, bundle: Bundle, intrinsics: Intrinsics, *,
     if not ok:
         raise DepthfixError("solvePnP found no pose for the detected corners",
                             hint="check the intrinsics and that the markers are this fixture's")
-    rvec, tvec = cv2.solvePnPRefineLM(model, pix_pinhole, k, dist, rvec, tvec)
+    # refined to convergence (OpenCV's default stops at a step of FLT_EPSILON, 1e-5 mm at 600 mm, so the pose's
+    # last digits would follow round-off in the corners)
+    rvec, tvec = cv2.solvePnPRefineLM(model, pix_pinhole, k, dist, rvec, tvec, criteria=_PNP_CRITERIA)
     r, _ = cv2.Rodrigues(rvec)
     pose = Pose(r, tvec.reshape(3).astype(float))
     if pose.t_camera_from_fixture_mm[2] <= 0:

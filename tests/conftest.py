@@ -201,3 +201,36 @@ def _json_leaves(tree, key=""):
 def json_leaves():
     """``json_leaves(tree) -> {"/a/0/b": leaf}``: every leaf of a JSON tree by its path, to compare two results."""
     return lambda tree: dict(_json_leaves(tree))
+
+
+RESULT_ROUND_OFF = 2e-9  # result.json rounds to 9 decimals: a 1e-15 change of the pose may flip the last one
+PNP_ROUND_OFF = 2e-6  # what the colour-only pose's metrics follow of a round-off in the corners (see below)
+
+
+def _assert_same_results(now: dict, before: dict) -> None:
+    """Two result.json trees equal: their texts exactly, their numbers to result.json's rounding.
+
+    A fit's solver may take one step more or fewer (``.../evaluations``) after a round-off; the pose, written
+    unrounded, agrees to 1e-12.
+    """
+    a, b = dict(_json_leaves(now["metrics"])), dict(_json_leaves(before["metrics"]))
+    assert a.keys() == b.keys()
+    numbers = [k for k, v in a.items() if isinstance(v, float | int) and not isinstance(v, bool)]
+    assert {k: v for k, v in a.items() if k not in numbers} == {k: v for k, v in b.items() if k not in numbers}
+    steps = [k for k in numbers if k.endswith("/evaluations")]
+    np.testing.assert_allclose([a[k] for k in steps], [b[k] for k in steps], rtol=0, atol=1)
+    colour = [k for k in numbers if k.startswith(("/absolute/", "/dqt/")) and k not in steps]
+    values = [k for k in numbers if k not in steps and k not in colour]
+    np.testing.assert_allclose([a[k] for k in values], [b[k] for k in values], rtol=0, atol=RESULT_ROUND_OFF)
+    # the colour-only pose is solved iteratively: a 1e-13 px change of the corners moves it by up to 1e-8, and the
+    # range fit over a 16 mm span at 600 mm amplifies that about 40 times in its intercept
+    np.testing.assert_allclose([a[k] for k in colour], [b[k] for k in colour], rtol=0, atol=PNP_ROUND_OFF)
+    for key in now["registration"]["pose"]:
+        np.testing.assert_allclose(now["registration"]["pose"][key], before["registration"]["pose"][key],
+                                   rtol=0, atol=1e-12)
+
+
+@pytest.fixture(scope="session")
+def same_results():
+    """``same_results(now, before)``: assert two evaluations' result.json agree (see :func:`_assert_same_results`)."""
+    return _assert_same_results

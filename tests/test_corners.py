@@ -161,12 +161,11 @@ def _fit_plane_with_svd(points_mm, rng, floor_mm=None):
 
 
 SAME_PLANE = 1e-12  # unit normal and offset (mm) of the eigenproblem against the SVD: the same to round-off
-RESULT_ROUND_OFF = 2e-9  # result.json rounds to 9 decimals: a 1e-15 change of the pose may flip the last one
 
 
 @pytest.mark.parametrize("noise", ["none", "stereo", "gaussian:1"])
 def test_fit_plane_equals_the_svd_fit_it_replaced(noise, capture_dir, vertical_cylinders_bundle, monkeypatch,
-                                                  json_leaves):
+                                                  same_results):
     """The plane of every marker's depth pixels, and the full evaluation's result.json, as before."""
     import depthfix.evaluator.corners as corners
     from depthfix import load_bundle
@@ -196,16 +195,4 @@ def test_fit_plane_equals_the_svd_fit_it_replaced(noise, capture_dir, vertical_c
 
     monkeypatch.setattr(corners, "fit_plane", old_fit_plane)
     before = evaluate(cap, b).to_json()
-    leaves_now, leaves_before = json_leaves(now["metrics"]), json_leaves(before["metrics"])
-    assert leaves_now.keys() == leaves_before.keys()
-    numbers = [k for k, v in leaves_now.items() if isinstance(v, float | int) and not isinstance(v, bool)]
-    assert {k: v for k, v in leaves_now.items() if k not in numbers} == \
-        {k: v for k, v in leaves_before.items() if k not in numbers}
-    steps = [k for k in numbers if k.endswith("/evaluations")]  # the fits' solver steps: a round-off may cost one
-    np.testing.assert_allclose([leaves_now[k] for k in steps], [leaves_before[k] for k in steps], rtol=0, atol=1)
-    values = [k for k in numbers if k not in steps]
-    np.testing.assert_allclose([leaves_now[k] for k in values], [leaves_before[k] for k in values], rtol=0,
-                               atol=RESULT_ROUND_OFF)
-    for key in now["registration"]["pose"]:
-        np.testing.assert_allclose(now["registration"]["pose"][key], before["registration"]["pose"][key],
-                                   rtol=0, atol=1e-12)
+    same_results(now, before)

@@ -171,7 +171,7 @@ SAME_REFINED_PX = 1e-9  # the vectorised refinement against the per-edge loop: t
 
 
 @pytest.mark.parametrize("source", ["real-vert_cylinders", "real-angled_plates", "stereo", "gaussian:1"])
-def test_vectorised_refinement_equals_the_per_edge_loop(source, bundle_dir, capture_dir, monkeypatch):
+def test_vectorised_refinement_equals_the_per_edge_loop(source, bundle_dir, capture_dir, monkeypatch, same_results):
     """The four edges fitted together (closed-form line normals) give the per-edge SVD fits' corners, and
     the full evaluation gives the same result.json."""
     import depthfix.evaluator.markers as markers
@@ -197,13 +197,17 @@ def test_vectorised_refinement_equals_the_per_edge_loop(source, bundle_dir, capt
     if source.startswith("real-"):
         return
     now = evaluate(capture_dir(name, source), b).to_json()
-    monkeypatch.setattr(markers, "refine_quad", _refine_quad_per_edge)
+    calls = []
+
+    def per_edge_quads(images, quads, cells, iterations=2, *, intrinsics=None, origins=None):
+        calls.append(len(quads))  # the pinhole captures here: no lens, whole-frame images
+        return np.array([_refine_quad_per_edge(np.asarray(g, np.float32), q, cells, iterations)
+                         for g, q in zip(images, quads, strict=True)])
+
+    monkeypatch.setattr(markers, "refine_quads", per_edge_quads)  # what detect_markers calls
     before = evaluate(capture_dir(name, source), b).to_json()
-    assert now["metrics"] == before["metrics"]  # every metric the same to result.json's 9 digits
-    pose, pose_before = now["registration"].pop("pose"), before["registration"].pop("pose")
-    assert now["registration"] == before["registration"]
-    for key in pose:  # the pose is written unrounded: the same to round-off
-        np.testing.assert_allclose(pose[key], pose_before[key], rtol=0, atol=1e-12)
+    assert calls and sum(calls) >= 3  # the evaluation went through the per-edge loop
+    same_results(now, before)
 
 
 # A marker of 100 px rendered through a lens at 6x and area-averaged (an ideal camera through each lens). The
