@@ -126,29 +126,44 @@ def paper_frame(color: np.ndarray, raw: np.ndarray, intrinsics, bundle, toleranc
 
 
 def live_runs(path: Path, bundle, runs: int, workers: int = 1) -> dict:
-    """``runs`` passes of the live loop over a recording: per-pass frames/s and per-frame figures (first excluded)."""
+    """``runs`` passes of the live loop over a recording: per-pass frames/s and per-frame figures (steady state).
+
+    Steady state starts after each worker's first frame (searched whole, with
+    the pattern check): frames/s is the loop's own (frames after the first, over
+    the time since it), the CPU of this process is counted from that frame on,
+    and a worker's CPU is its evaluation's thread time (``cpu_s``).
+    """
     from depthfix.live import LiveOptions, run_live
     from depthfix.sources.registry import open_recording
 
-    fps, cpu_per_frame, read, read_cpu, evaluate, stages, stages_cpu, results = [], [], [], [], [], {}, {}, []
+    fps, parent_cpu, start_s, read, read_cpu, evaluate, worker_cpu, results = [], [], [], [], [], [], [], []
+    stages, stages_cpu = {}, {}
     for _ in range(runs):
         with open_recording(path) as source:
-            c0 = _cpu()
+            t0 = time.perf_counter()
             run = run_live(source, bundle, LiveOptions(workers=workers))
-            frames = list(run)
-            cpu = _cpu() - c0
+            frames, c0 = [], 0.0
+            for f in run:
+                frames.append(f)
+                if len(frames) == 1:
+                    start_s.append(time.perf_counter() - t0)
+                if len(frames) == workers:
+                    c0 = time.process_time()
+            parent_cpu.append((time.process_time() - c0) / (len(frames) - workers))
         fps.append(run.summary.frames_per_s)
-        cpu_per_frame.append(cpu / len(frames))
         steady = [f for f in frames[workers:] if f.ok]  # each worker's first frame is searched whole
         read.append(statistics.median(f.read.wall_s for f in steady))
         read_cpu.append(statistics.median(f.read.cpu_s for f in steady))
         evaluate.append(statistics.median(f.evaluate_s for f in steady))
+        worker_cpu.append(statistics.median(f.result.cpu_s["total"] for f in steady))
         for key in steady[0].result.timings_s:
             stages.setdefault(key, []).append(statistics.median(f.result.timings_s[key] for f in steady))
             stages_cpu.setdefault(key, []).append(statistics.median(f.result.cpu_s[key] for f in steady))
         results = frames
     med = statistics.median
-    return {"fps": med(fps), "fps_runs": fps, "cpu": med(cpu_per_frame), "read": med(read), "read_cpu": med(read_cpu),
+    cpu = med(parent_cpu) if workers == 1 else med(parent_cpu) + med(worker_cpu)
+    return {"fps": med(fps), "fps_runs": fps, "cpu": cpu, "parent_cpu": med(parent_cpu),
+            "worker_cpu": med(worker_cpu), "start": med(start_s), "read": med(read), "read_cpu": med(read_cpu),
             "evaluate": med(evaluate), "stages": {k: med(v) for k, v in stages.items()},
             "stages_cpu": {k: med(v) for k, v in stages_cpu.items()}, "frames": results,
             "refused": sum(not f.ok for f in results)}
@@ -168,12 +183,6 @@ def with_sinks(path: Path, bundle, out: Path) -> float:
     return run.summary.frames_per_s
 
 
-def _cpu() -> float:
-    """CPU seconds of this process and of its finished children (the worker processes)."""
-    t = os.times()
-    return t.user + t.system + t.children_user + t.children_system
-
-
 def _ms(x: float) -> str:
     return f"{1000 * x:7.1f}"
 
@@ -181,7 +190,7 @@ def _ms(x: float) -> str:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=90)
-    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--paper-frames", type=int, default=3)
     ap.add_argument("--data", type=Path, help="reuse (or write once) the bundle and recordings here")
     args = ap.parse_args()
@@ -213,24 +222,29 @@ def main() -> int:
           f"stereo noise, depth in 1 mm units")
 
     live = {}
-    for name, path, what in (("ros2-mcap", bag, "ROS 2 bag (mcap), raw rgb8 + 16UC1: a copy per frame"),
-                             ("sequence", seq, "depthfix sequence folder: two PNG decodings per frame")):
-        r = live[name] = live_runs(path, bundle, args.runs)
-        print(f"\nlive loop (run_live, no sinks) on the {what}; median of {args.runs} runs of {n_frames} frames, "
-              f"first frame excluded:")
-        print(f"  {r['fps']:5.1f} frames/s = {_ms(1 / r['fps'])} ms a frame, reading included "
-              f"(runs: {', '.join(f'{x:.1f}' for x in r['fps_runs'])} frames/s); {r['refused']} frames refused")
-        print(f"  CPU time of the process per frame: {_ms(r['cpu'])} ms (both threads)")
-        print(f"  read (feed thread):      {_ms(r['read'])} ms wall, {_ms(r['read_cpu'])} ms CPU")
-        print(f"  evaluate (main thread):  {_ms(r['evaluate'])} ms wall")
-        for key, v in r["stages"].items():
-            if key != "total":
-                print(f"    {key:<10} {_ms(v)} ms wall, {_ms(r['stages_cpu'][key])} ms CPU")
-
-    r = live["ros2-mcap, 2 workers"] = live_runs(bag, bundle, args.runs, workers=2)
-    print(f"\nlive loop with two worker processes (--workers 2), on the ROS 2 bag: {r['fps']:5.1f} frames/s = "
-          f"{_ms(1 / r['fps'])} ms a frame (runs: {', '.join(f'{x:.1f}' for x in r['fps_runs'])} frames/s); "
-          f"CPU per frame {_ms(r['cpu'])} ms (all processes); evaluation {_ms(r['evaluate'])} ms wall in a worker")
+    formats = (("ros2-mcap", bag, "the ROS 2 bag (mcap), raw rgb8 + 16UC1: a copy per frame"),
+               ("sequence", seq, "the depthfix sequence folder: two PNG decodings per frame"))
+    for name, path, what in formats:
+        for workers in (1, 2):
+            key = name if workers == 1 else f"{name}, --workers 2"
+            r = live[key] = live_runs(path, bundle, args.runs, workers=workers)
+            how = "in this process" if workers == 1 else "in two worker processes (--workers 2)"
+            print(f"\nlive loop (run_live, no sinks) {how}, on {what}; median of {args.runs} runs of {n_frames} "
+                  f"frames, steady state:")
+            print(f"  {r['fps']:5.1f} frames/s = {_ms(1 / r['fps'])} ms a frame, reading included "
+                  f"(runs: {', '.join(f'{x:.1f}' for x in r['fps_runs'])} frames/s); {r['refused']} frames refused; "
+                  f"first frame after {r['start']:.2f} s")
+            if workers == 1:
+                print(f"  CPU per frame: {_ms(r['cpu'])} ms (both threads of the process)")
+            else:
+                print(f"  CPU per frame: {_ms(r['cpu'])} ms = {_ms(r['parent_cpu'])} ms in the parent (reading, "
+                      f"hand-over, statistics) + {_ms(r['worker_cpu'])} ms evaluating in a worker")
+            print(f"  read (feed thread):  {_ms(r['read'])} ms wall, {_ms(r['read_cpu'])} ms CPU")
+            print(f"  evaluate:            {_ms(r['evaluate'])} ms wall, {_ms(r['worker_cpu'])} ms CPU"
+                  f"{' (in a worker, hand-over included in the wall time)' if workers > 1 else ''}")
+            for stage, v in r["stages"].items():
+                if stage != "total":
+                    print(f"    {stage:<10} {_ms(v)} ms wall, {_ms(r['stages_cpu'][stage])} ms CPU")
 
     fps = with_sinks(bag, bundle, data / "out")
     print(f"\nwith the terminal view and --out (live.jsonl, summary.json), on the ROS 2 bag: {fps:5.1f} frames/s")
@@ -251,10 +265,10 @@ def main() -> int:
         if frames[k].ok:
             live_rmse = frames[k].result.totals["rmse_mm"]
             agreement.append(abs(live_rmse / r.measurements.totals.errors.rmse_mm - 1))
-    full_ms = statistics.median(full_io)
+    full_s, full_c = statistics.median(full_io), statistics.median(full_cpu)
     print(f"\nbaseline: depthfix evaluate without the fast path, each of the {n_frames} frames (median):")
-    print(f"  load (read, verify the bundle, hash the inputs) + evaluate: {_ms(full_ms)} ms "
-          f"({1 / full_ms:5.1f} frames/s), {_ms(statistics.median(full_cpu))} ms CPU")
+    print(f"  load (read, verify the bundle, hash the inputs) + evaluate: {_ms(full_s)} ms "
+          f"({1 / full_s:5.1f} frames/s), {_ms(full_c)} ms CPU")
     print(f"  evaluate alone (decoded capture, bundle loaded once):      {_ms(statistics.median(full_only))} ms")
     for key in full_stages[0]:
         if key != "total":
@@ -276,13 +290,18 @@ def main() -> int:
     print(f"\npaper's algorithm (re-implemented), median of {len(paper)} frames: {paper_s:.2f} s a frame "
           f"({paper_c:.2f} s CPU; rmse {p['rmse_mm']:.3f} mm over {p['points']} points, "
           f"density {p['density_px_per_mm2']:.2f} px/mm2)")
-    for name, r in live.items():
-        print(f"ratio to the paper per frame, live on the {name}: {paper_s * r['fps']:5.0f}x wall, "
-              f"{paper_c / r['cpu']:5.0f}x CPU")
-    print(f"ratio to the paper per frame, full evaluate: {paper_s / full_ms:5.0f}x wall, "
-          f"{paper_c / statistics.median(full_cpu):5.0f}x CPU")
     load1, load5, _ = os.getloadavg()
     print(f"load average at the end: {load1:.1f} (1 min), {load5:.1f} (5 min)")
+
+    print(f"\nthe figures (the README quotes these), 1280x720, {n_frames} frames, medians of {args.runs} runs; "
+          f"ratio = the paper's time a frame over this one (wall; CPU in brackets):")
+    for name, r in live.items():
+        print(f"  depthfix live, {name + ':':<28} {r['fps']:5.1f} frames/s = {_ms(1 / r['fps'])} ms a frame, "
+              f"{paper_s * r['fps']:4.0f}x the paper ({paper_c / r['cpu']:3.0f}x CPU)")
+    print(f"  {'depthfix evaluate (baseline):':<43} {1 / full_s:5.1f} frames/s = {_ms(full_s)} ms a frame, "
+          f"{paper_s / full_s:4.0f}x the paper ({paper_c / full_c:3.0f}x CPU)")
+    print(f"  {'the paper (re-implemented):':<43} {1 / paper_s:5.2f} frames/s = {_ms(paper_s)} ms a frame "
+          f"({_ms(paper_c)} ms CPU)")
     return 0
 
 

@@ -131,7 +131,9 @@ def cast_rays(mesh: trimesh.Trimesh, origins: np.ndarray, directions: np.ndarray
     n = len(d)
     face = np.full(n, -1, dtype=np.int64)
     t = np.full(n, np.inf)
-    finite = np.isfinite(d).all(axis=1) & (np.isfinite(o).all() if single else np.isfinite(o).all(axis=1))
+    fd = np.isfinite(d)
+    finite = fd[:, 0] & fd[:, 1] & fd[:, 2]  # np.all(axis=1), faster on three columns
+    finite &= np.isfinite(o).all() if single else np.isfinite(o).all(axis=1)
     if not finite.all():  # a pixel the lens model cannot map: a miss, never a ray Embree is handed
         sub = cast_rays(mesh, o if single else o[finite], d[finite], t_min=t_min)
         face[finite], t[finite] = sub.face, sub.t

@@ -71,7 +71,8 @@ class CellGrid:
         inside : (n,) bool
         """
         rel = (np.asarray(points_mm, dtype=float) - self.lo) / self.cell_mm
-        inside = np.all((rel >= 0) & (rel <= self.dims), axis=1)
+        within = (rel >= 0) & (rel <= self.dims)
+        inside = within[:, 0] & within[:, 1] & within[:, 2]  # np.all(axis=1), faster on three columns
         idx = np.clip(np.floor(rel).astype(np.int64), 0, self.dims - 1)
         return np.ravel_multi_index(idx.T, tuple(self.dims)), inside
 

@@ -47,7 +47,8 @@ class CropBox:
     def contains(self, points_mm: np.ndarray) -> np.ndarray:
         """(n, 3) fixture-frame points, mm -> (n,) bool."""
         p = np.asarray(points_mm, float)
-        return np.all((p >= self.min_mm) & (p <= self.max_mm), axis=1)
+        inside = (p >= self.min_mm) & (p <= self.max_mm)
+        return inside[:, 0] & inside[:, 1] & inside[:, 2]  # np.all(axis=1), without its slow short-axis reduction
 
     def corners(self) -> np.ndarray:
         """(8, 3) float, mm: the box's corners."""

@@ -75,7 +75,8 @@ class WindowFrame:
         """(n,) bool: points inside the frame or within ``slack_mm`` of it."""
         p = np.asarray(points_mm, dtype=float)
         lo, hi = self.window_min_mm + slack_mm, self.window_max_mm - slack_mm
-        in_opening = np.all((p[:, :2] > lo) & (p[:, :2] < hi), axis=1)
+        xy = (p[:, :2] > lo) & (p[:, :2] < hi)
+        in_opening = xy[:, 0] & xy[:, 1]
         in_z = (p[:, 2] >= self.z_min_mm - slack_mm) & (p[:, 2] <= self.z_max_mm + slack_mm)
         return in_z & ~in_opening
 
