@@ -136,20 +136,22 @@ def live_runs(path: Path, bundle, runs: int, workers: int = 1) -> dict:
     from depthfix.live import LiveOptions, run_live
     from depthfix.sources.registry import open_recording
 
-    fps, parent_cpu, start_s, read, read_cpu, evaluate, worker_cpu, results = [], [], [], [], [], [], [], []
+    fps, parent_cpu, main_cpu, start_s, read, read_cpu, evaluate, worker_cpu = [], [], [], [], [], [], [], []
+    results = []
     stages, stages_cpu = {}, {}
     for _ in range(runs):
         with open_recording(path) as source:
             t0 = time.perf_counter()
             run = run_live(source, bundle, LiveOptions(workers=workers))
-            frames, c0 = [], 0.0
+            frames, c0, m0 = [], 0.0, 0.0
             for f in run:
                 frames.append(f)
                 if len(frames) == 1:
                     start_s.append(time.perf_counter() - t0)
                 if len(frames) == workers:
-                    c0 = time.process_time()
+                    c0, m0 = time.process_time(), time.thread_time()
             parent_cpu.append((time.process_time() - c0) / (len(frames) - workers))
+            main_cpu.append((time.thread_time() - m0) / (len(frames) - workers))
         fps.append(run.summary.frames_per_s)
         steady = [f for f in frames[workers:] if f.ok]  # each worker's first frame is searched whole
         read.append(statistics.median(f.read.wall_s for f in steady))
@@ -162,7 +164,11 @@ def live_runs(path: Path, bundle, runs: int, workers: int = 1) -> dict:
         results = frames
     med = statistics.median
     cpu = med(parent_cpu) if workers == 1 else med(parent_cpu) + med(worker_cpu)
-    return {"fps": med(fps), "fps_runs": fps, "cpu": cpu, "parent_cpu": med(parent_cpu),
+    # what two idle cores would sustain, from CPU time alone: in one process the main thread (evaluation and
+    # statistics) is the bottleneck, the feed thread reading on the other core; with workers, all the CPU a
+    # frame costs spread over both cores, and never faster than the parent's main thread
+    bound = 1 / med(main_cpu) if workers == 1 else min(2 / cpu, 1 / med(main_cpu))
+    return {"fps": med(fps), "fps_runs": fps, "cpu": cpu, "parent_cpu": med(parent_cpu), "bound": bound,
             "worker_cpu": med(worker_cpu), "start": med(start_s), "read": med(read), "read_cpu": med(read_cpu),
             "evaluate": med(evaluate), "stages": {k: med(v) for k, v in stages.items()},
             "stages_cpu": {k: med(v) for k, v in stages_cpu.items()}, "frames": results,
@@ -239,6 +245,8 @@ def main() -> int:
             else:
                 print(f"  CPU per frame: {_ms(r['cpu'])} ms = {_ms(r['parent_cpu'])} ms in the parent (reading, "
                       f"hand-over, statistics) + {_ms(r['worker_cpu'])} ms evaluating in a worker")
+            print(f"  two idle cores would sustain {r['bound']:5.1f} frames/s by CPU time alone (an estimate, "
+                  f"not a measurement)")
             print(f"  read (feed thread):  {_ms(r['read'])} ms wall, {_ms(r['read_cpu'])} ms CPU")
             print(f"  evaluate:            {_ms(r['evaluate'])} ms wall, {_ms(r['worker_cpu'])} ms CPU"
                   f"{' (in a worker, hand-over included in the wall time)' if workers > 1 else ''}")

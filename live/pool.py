@@ -124,7 +124,12 @@ class EvaluatorPool:
             for conn in self._conns:
                 if not conn.poll(_START_TIMEOUT_S):
                     raise DepthfixError("a worker process did not start", hint="use --workers 1")
-                status, text = conn.recv()
+                try:
+                    status, text = conn.recv()
+                except EOFError:  # it exited first: typically a script without a __main__ guard, re-run by spawn
+                    raise DepthfixError("a worker process exited while starting",
+                                        hint="call run_live with workers > 1 under `if __name__ == \"__main__\":` "
+                                             "in a script, or use --workers 1") from None
                 if status != "ready":
                     raise DepthfixError(f"a worker process could not start: {text}", hint="use --workers 1")
         except BaseException:

@@ -50,3 +50,25 @@ def test_a_worker_s_wrong_bundle_stops_the_run(recording, horizontal_cylinders_b
         with pytest.raises(DepthfixError, match="horizontal-cylinders"):
             list(run)
     assert run.summary.ended in ("stopped", "--frames reached", "end of the recording")
+
+
+def test_a_script_without_a_main_guard_gets_one_error_not_a_hang(recording, tmp_path):
+    # spawned workers re-run the caller's script; without the guard each exits while starting
+    import subprocess
+    import sys
+
+    bundle, folder = recording
+    script = tmp_path / "no_guard.py"
+    script.write_text(
+        "from depthfix.errors import DepthfixError\n"
+        "from depthfix.live.loop import LiveOptions, run_live\n"
+        "from depthfix.sources.registry import open_recording\n"
+        "try:\n"
+        f"    with open_recording({str(folder)!r}) as source:\n"
+        f"        list(run_live(source, {str(bundle.root)!r}, LiveOptions(workers=2, frames=2)))\n"
+        "except DepthfixError as exc:\n"
+        "    print('error:', exc.message, '|', exc.hint)\n", encoding="utf-8")
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("error: a worker process exited while starting"), out.stdout
+    assert "__main__" in out.stdout
