@@ -28,7 +28,40 @@ time beside wall time, as the machine is shared):
   few frames;
 - how far each live frame's RMSE is from the full evaluation's.
 
-Run: ``.venv/bin/python benchmarks/live.py [--frames 90] [--runs 3] [--paper-frames 3] [--data DIR]``
+Frames/s is the loop's own steady-state figure (frames after each worker's
+first, over the time since it), so start-up (about 1.7 s for two workers to
+import, load and verify the bundle) is not in it. Beside it the benchmark
+prints the CPU a frame costs (with workers: the parent's reading and
+hand-over plus a worker's evaluation) and what two idle cores would sustain
+by CPU time alone, an estimate labelled as such. The last block holds the
+figures the README quotes.
+
+Measured 2026-12-15 on an Intel Xeon, 2 cores, 24 GiB, Python 3.11.7, numpy
+2.4.6, OpenCV 5.1.0, shared with other jobs (load average 6.1 at the start,
+4.2 at the end), medians of 5 runs of 90 frames:
+
+=======================================  =========  ===========  ===============
+run                                      frames/s   ms a frame   x the paper
+=======================================  =========  ===========  ===============
+live, ROS 2 bag (raw), one process       42.8       23.4         44 (48 by CPU)
+live, ROS 2 bag (raw), ``--workers 2``   47.3       21.2         48 (46 by CPU)
+live, sequence folder (PNG)              20.6       48.5         21
+live, sequence folder, ``--workers 2``   20.6       48.6         21
+``depthfix evaluate``, with loading      4.8        209.8        5
+the paper's algorithm (re-implemented)   0.98       1022         1
+=======================================  =========  ===========  ===============
+
+Per frame in one process (CPU): detect 3.8 ms (tracked windows and the
+edge refinement), corners 3.7, register 0.5, crop 0.9, distance 4.0,
+raycast (expected pixels) 3.5, metrics 1.7: 18.1 ms evaluating, 3.1 ms
+reading the bag in the feed thread; two idle cores would sustain 52
+frames/s (83 with two workers). A sequence folder's two PNG decodings cost
+27 ms of CPU a frame in the feed thread, more than the evaluation, so
+workers do not help there. Each live frame's rmse_mm is within 8.1e-8
+(relative) of the full evaluation's. Under a load average of about 7 the
+same runs gave 20.5 and 23.3 frames/s on the bag.
+
+Run: ``.venv/bin/python benchmarks/live.py [--frames 90] [--runs 5] [--paper-frames 3] [--data DIR]``
 """
 
 from __future__ import annotations
