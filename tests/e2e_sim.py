@@ -61,3 +61,17 @@ def camera_like(base: str, **changes):
     from depthfix.simulator import load_camera
 
     return dataclasses.replace(load_camera(base), **changes)
+
+
+def distance_method_of(result, bundle) -> str:
+    """Which distance method (analytic or mesh) a full evaluation used: the pipeline picks it, and a fast path
+    must use the same one to agree with it."""
+    from depthfix.evaluator.cropping import crop_box
+    from depthfix.evaluator.distance import signed_distances
+
+    box = crop_box(bundle, 3.0)
+    for method in ("analytic", "mesh"):
+        d = signed_distances(result.points_mm, bundle, box=box, method=method)
+        if np.allclose(d.signed_mm, result.signed_mm, rtol=0, atol=1e-12):
+            return method
+    raise AssertionError("the full evaluation's distances are neither method's")

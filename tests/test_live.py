@@ -5,13 +5,12 @@ import math
 
 import numpy as np
 import pytest
+from e2e_sim import distance_method_of
 from live_recordings import render_frames, write_sequence
 
 from depthfix import load_bundle
 from depthfix.cli import main
 from depthfix.evaluator import evaluate, load
-from depthfix.evaluator.cropping import crop_box
-from depthfix.evaluator.distance import signed_distances
 from depthfix.live.loop import LiveOptions, run_live
 from depthfix.sequence import read_sequence
 from depthfix.sources.registry import open_recording
@@ -44,16 +43,6 @@ def occluded(tmp_path_factory, bundle):
     return write_sequence(folder, bundle, render_frames(bundle, 8), hidden=hidden), hidden
 
 
-def _pipeline_distance(result, bundle):
-    """The distance method the full evaluation used (the pipeline chooses; live must match it to agree)."""
-    box = crop_box(bundle, 3.0)
-    for method in ("analytic", "mesh"):
-        d = signed_distances(result.points_mm, bundle, box=box, method=method)
-        if np.allclose(d.signed_mm, result.signed_mm, rtol=0, atol=1e-12):
-            return method
-    raise AssertionError("the full evaluation's distances are neither method's")
-
-
 def _lines(path):
     return [json.loads(x) for x in path.read_text(encoding="utf-8").splitlines()]
 
@@ -66,7 +55,7 @@ def _full(folder, bundle_dir, k):
 def test_each_live_frame_equals_a_full_evaluation_of_the_recorded_frame(steady, bundle, vertical_cylinders_bundle,
                                                                         tmp_path, capsys):
     fulls = [_full(steady, vertical_cylinders_bundle, k) for k in range(len(NOISES))]
-    method = _pipeline_distance(fulls[0], bundle)
+    method = distance_method_of(fulls[0], bundle)
     out, rec = tmp_path / "out", tmp_path / "rec"
     assert main(["live", str(steady), "--fixture", str(vertical_cylinders_bundle), "--out", str(out),
                  "--record", str(rec), "--distance", method]) == 0

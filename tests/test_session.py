@@ -2,13 +2,12 @@
 
 import numpy as np
 import pytest
+from e2e_sim import distance_method_of
 
 from depthfix import load_bundle
 from depthfix.atomic import atomic_directory
 from depthfix.errors import DepthfixError
 from depthfix.evaluator import evaluate, load
-from depthfix.evaluator.cropping import crop_box
-from depthfix.evaluator.distance import signed_distances
 from depthfix.evaluator.session import FrameEvaluator
 from depthfix.sequence import CaptureInfo, Frame, SequenceWriter
 from depthfix.sources.folder import FolderSource
@@ -42,16 +41,6 @@ def recorded(tmp_path_factory, vertical_cylinders_bundle):
     return folder, noises
 
 
-def _method_of(result, bundle):
-    """Which distance method the full evaluation used: the pipeline picks it, this branch does not."""
-    box = crop_box(bundle, 3.0)
-    for method in ("analytic", "mesh"):
-        d = signed_distances(result.points_mm, bundle, box=box, method=method)
-        if np.allclose(d.signed_mm, result.signed_mm, rtol=0, atol=1e-12):
-            return method
-    raise AssertionError("the full evaluation's distances are neither method's")
-
-
 @pytest.mark.slow
 def test_each_frame_equals_a_full_evaluation_of_it(recorded, vertical_cylinders_bundle):
     folder, noises = recorded
@@ -61,7 +50,7 @@ def test_each_frame_equals_a_full_evaluation_of_it(recorded, vertical_cylinders_
         intrinsics = src.intrinsics
     fulls = [evaluate(*(lambda i: (i.capture, i.bundle))(load(folder, vertical_cylinders_bundle, frame=k)))
              for k in range(len(frames))]
-    method = _method_of(fulls[0], bundle)
+    method = distance_method_of(fulls[0], bundle)
     session = FrameEvaluator(vertical_cylinders_bundle, intrinsics, distance=method)
     results = [session.evaluate(f) for f in frames]
     assert [r.tracking.full_frame for r in results] == [True] + [False] * 3  # tracked after the first
