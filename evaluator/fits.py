@@ -6,22 +6,30 @@ residuals. Orthogonal (geometric) least squares, as VDI/VDE 2634-2 uses:
 sphere
     Minimise ``sum (|p_i - c| - r)^2`` over the centre c and a free radius
     r. Start: the algebraic fit ``|p|^2 = 2 c . p + (r^2 - |c|^2)`` (linear
-    least squares). Then ``scipy.optimize.least_squares`` (Levenberg-Marquardt,
-    analytic Jacobian).
+    least squares).
 cylinder
     Minimise ``sum (|(p_i - p0) x a| - r)^2`` over the axis (a point p0 and
     a unit direction a, 4 parameters) and r. Start: the axis along the points'
     first principal direction, then the algebraic (Kasa) circle fit of the
-    points projected onto the plane across it. Then Levenberg-Marquardt.
+    points projected onto the plane across it.
 plane
     Total least squares: the normal is the right singular vector of the
     centred points with the smallest singular value (closed form).
 
-Convergence: ``least_squares`` stops when the relative change of the cost
-or of the parameters falls under 1e-12 (``ftol``, ``xtol``) or the gradient
-under 1e-12 (``gtol``), within 200 evaluations; a fit counts as converged
-when it stopped by one of those tests (``status > 0``) with finite
-parameters. Residuals are signed, + outside the sphere or cylinder (or in
+Solver (sphere and cylinder): Newton's method on the analytic residuals,
+vectorised over the points. Each step solves ``(J^T J + S) dx = -J^T f``
+with the analytic Jacobian J and the second-order term
+``S = sum f_i Hess(f_i)``; the cylinder is re-parameterised about the
+current axis at every step (two turns of the axis across it, two shifts of
+its point, the radius). Where ``J^T J + S`` is not positive definite, or a
+step raises the cost, a Levenberg-Marquardt step ``(J^T J + lambda
+diag(J^T J)) dx = -J^T f`` is taken instead, lambda growing tenfold until
+the cost falls. The fit converged when a step's length falls under
+``1e-12 (1e-12 + |x|)`` (x: the centre and radius, or the radius) within
+200 evaluations, with finite parameters. Newton converges quadratically
+where Gauss-Newton crawls (a thin cylinder in noise of its own size), so
+the fit ends at the least-squares minimum, to round-off.
+Residuals are signed, + outside the sphere or cylinder (or in
 front of the plane, along its normal).
 
 Form and flatness (:func:`form_range`): up to ``floor(0.003 n)`` points with
@@ -51,16 +59,17 @@ figures VDI/VDE 2634-2 defines live in :mod:`depthfix.evaluator.featurefits`.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.optimize import least_squares
 
 __all__ = ["CylinderFit", "PlaneFit", "RadialFit", "SphereFit", "arc_half_angle_deg", "fit_cylinder", "fit_plane",
            "fit_sphere", "form_range", "orthonormal_basis"]
 
-_LSQ = {"method": "lm", "xtol": 1e-12, "ftol": 1e-12, "gtol": 1e-12, "max_nfev": 200}
+_XTOL = 1e-12
+_MAX_EVALUATIONS = 200
 
 
 def _points(points_mm: Any, minimum: int) -> np.ndarray:
@@ -74,13 +83,18 @@ def _points(points_mm: Any, minimum: int) -> np.ndarray:
     return p
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``numpy.cross`` of two 3-vectors, without its per-call overhead (the same arithmetic)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def orthonormal_basis(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit vectors that complete unit ``a`` to a right-handed orthonormal basis ``(e1, e2, a)``."""
     a = np.asarray(a, dtype=float)
     helper = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(a, helper)
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(a, e1)
+    e1 = _cross(a, helper)
+    e1 /= math.sqrt(float(e1 @ e1))
+    return e1, _cross(a, e1)
 
 
 def arc_half_angle_deg(radial: np.ndarray) -> float:
@@ -140,6 +154,7 @@ class RadialFit:
     message : str
         The optimiser's stopping reason.
     evaluations : int
+        Evaluations of the residuals and their derivatives by the solver.
     radius_se_mm : float, mm
         Standard error of the radius from the Jacobian and the residual RMS
         (NaN without redundancy).
@@ -185,6 +200,92 @@ def _se(jac: np.ndarray, residuals: np.ndarray, index: int) -> float:
     return math.sqrt(v) if v >= 0 else float("nan")
 
 
+@dataclass(frozen=True, eq=False)
+class _Solution:
+    """Where :func:`_newton` stopped: the state, its residuals and Jacobian, and why."""
+
+    state: Any
+    residuals: np.ndarray
+    jac: np.ndarray
+    evaluations: int
+    converged: bool
+    message: str
+
+
+_Model = Callable[[Any], tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+def _newton(model: _Model, state: Any, retract: Callable[[Any, np.ndarray], Any],
+            size: Callable[[Any], float]) -> _Solution:
+    """Minimise ``|f|^2`` by Newton steps, Levenberg-Marquardt where they fail (see the module docstring).
+
+    Parameters
+    ----------
+    model : callable
+        ``state -> (f (n,), J (n, k), S (k, k))``: residuals, their Jacobian
+        and the second-order term ``sum f_i Hess(f_i)`` about ``state``.
+    state : object
+        The start.
+    retract : callable
+        ``(state, dx (k,)) -> state``: the state moved by a step.
+    size : callable
+        ``state -> |x|``, the scale of the step tolerance.
+    """
+    f, j, s2 = model(state)
+    evaluations, lam = 1, 0.0
+    cost = float(f @ f)
+    if not math.isfinite(cost):
+        return _Solution(state, f, j, evaluations, False, "the start gives non-finite residuals")
+    while evaluations < _MAX_EVALUATIONS:
+        jtj, g = j.T @ j, j.T @ f
+        step = None
+        if lam == 0.0:
+            try:
+                np.linalg.cholesky(jtj + s2)  # Newton only where its model has a minimum
+                step = np.linalg.solve(jtj + s2, -g)
+            except np.linalg.LinAlgError:
+                lam = 1e-6
+        if step is None:
+            d = np.diag(jtj).copy()
+            d[d <= 0] = 1.0
+            try:
+                step = np.linalg.solve(jtj + lam * np.diag(d), -g)
+            except np.linalg.LinAlgError:
+                return _Solution(state, f, j, evaluations, False, "a singular Jacobian")
+        small = float(np.linalg.norm(step)) <= _XTOL * (_XTOL + size(state))
+        new = retract(state, step)
+        fn, jn, sn = model(new)
+        evaluations += 1
+        cn = float(fn @ fn)
+        if math.isfinite(cn) and cn <= cost:
+            state, f, j, s2, cost = new, fn, jn, sn, cn
+            lam = 0.0 if lam <= 1e-5 else lam / 10.0
+            if small:
+                return _Solution(state, f, j, evaluations, True, "the step fell under xtol")
+            continue
+        if small:  # a step this small that does not lower the cost is round-off: the minimum
+            return _Solution(state, f, j, evaluations, True, "the step fell under xtol")
+        lam = 1e-6 if lam == 0.0 else lam * 10.0
+    return _Solution(state, f, j, evaluations, False, f"no convergence within {_MAX_EVALUATIONS} evaluations")
+
+
+def _sphere_model(p: np.ndarray) -> _Model:
+    """Residuals ``|p - c| - r``, their Jacobian in ``(c, r)`` and ``sum f Hess(f)``, of a state ``(c, r)``."""
+    def model(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        d = p - x[:3]
+        rho = np.sqrt(np.einsum("ij,ij->i", d, d))
+        f = rho - x[3]
+        u = d / np.maximum(rho, 1e-300)[:, None]
+        j = np.empty((len(p), 4))
+        j[:, :3] = -u
+        j[:, 3] = -1.0
+        w = f / np.maximum(rho, 1e-300)  # Hess |p - c| = (I - u u^T) / rho
+        s2 = np.zeros((4, 4))
+        s2[:3, :3] = float(w.sum()) * np.eye(3) - (u * w[:, None]).T @ u
+        return f, j, s2
+    return model
+
+
 def fit_sphere(points_mm: Any, start: tuple[np.ndarray, float] | None = None) -> SphereFit:
     """Least-squares sphere with free centre and radius (see the module docstring).
 
@@ -208,22 +309,14 @@ def fit_sphere(points_mm: Any, start: tuple[np.ndarray, float] | None = None) ->
     else:
         c0, r0 = np.asarray(start[0], dtype=float), float(start[1])
 
-    def fun(x: np.ndarray) -> np.ndarray:
-        return np.linalg.norm(p - x[:3], axis=1) - x[3]
-
-    def jac(x: np.ndarray) -> np.ndarray:
-        d = p - x[:3]
-        u = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
-        return np.column_stack((-u, -np.ones(len(p))))
-
-    res = least_squares(fun, np.r_[c0, r0], jac=jac, **_LSQ)
-    c, r = res.x[:3], float(res.x[3])
+    sol = _newton(_sphere_model(p), np.r_[c0, r0], lambda x, dx: x + dx, lambda x: float(np.linalg.norm(x)))
+    c, r = sol.state[:3], float(sol.state[3])
     if r < 0:  # the same sphere; keep the radius positive
         r = -r
-    ok = bool(res.status > 0 and np.isfinite(res.x).all())
+    ok = bool(sol.converged and np.isfinite(sol.state).all())
     resid = np.linalg.norm(p - c, axis=1) - r
-    return SphereFit(center_mm=c, radius_mm=r, residuals_mm=resid, converged=ok, message=str(res.message),
-                     evaluations=int(res.nfev), radius_se_mm=_se(res.jac, res.fun, 3),
+    return SphereFit(center_mm=c, radius_mm=r, residuals_mm=resid, converged=ok, message=sol.message,
+                     evaluations=sol.evaluations, radius_se_mm=_se(sol.jac, sol.residuals, 3),
                      arc_half_angle_deg=arc_half_angle_deg(p - c))
 
 
@@ -254,6 +347,57 @@ def _circle_fit(xy: np.ndarray) -> tuple[np.ndarray, float]:
 def _radial(p: np.ndarray, p0: np.ndarray, a: np.ndarray) -> np.ndarray:
     d = p - p0
     return d - np.outer(d @ a, a)
+
+
+def _axis_frame(a: np.ndarray) -> np.ndarray:
+    """``(3, 3)``: columns e1, e2, a (:func:`orthonormal_basis`)."""
+    e1, e2 = orthonormal_basis(a)
+    return np.column_stack((e1, e2, a))
+
+
+def _cylinder_model(p: np.ndarray) -> _Model:
+    """The cylinder's residuals about a state ``(p0, a, r)``, in its local parameters.
+
+    The parameters are ``(alpha, beta, s, t, r)``: the axis turned to
+    ``a + alpha e1 + beta e2`` (normalised), its point moved to
+    ``p0 + s e1 + t e2``. In the frame ``(e1, e2, a)`` at p0 a point has
+    coordinates ``(X, Y, Z)``, and at zero parameters the distance to the axis
+    is ``rho = hypot(X, Y)`` with gradient ``-(Z X, Z Y, X, Y) / rho`` and
+    ``Hess(rho^2) / 2`` of entries ``Z^2 - X^2, Z^2 - Y^2, -X Y`` (turns),
+    ``Z`` (turn with its shift) and ``1`` (shifts).
+    """
+    def model(state: tuple[np.ndarray, np.ndarray, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        p0, a, r = state
+        xyz = (p - p0) @ _axis_frame(a)
+        x, y, z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+        rho = np.hypot(x, y)
+        inv = 1.0 / np.maximum(rho, 1e-300)
+        f = rho - r
+        j = np.empty((len(p), 5))
+        j[:, 0] = -z * x * inv
+        j[:, 1] = -z * y * inv
+        j[:, 2] = -x * inv
+        j[:, 3] = -y * inv
+        j[:, 4] = -1.0
+        w = f * inv  # sum f Hess(rho) = sum w (Hess(rho^2) / 2 - grad rho grad rho^T)
+        zz, wz, ws = float(w @ (z * z)), float(w @ z), float(w.sum())
+        half = np.array([[zz - float(w @ (x * x)), -float(w @ (x * y)), wz, 0.0],
+                         [-float(w @ (x * y)), zz - float(w @ (y * y)), 0.0, wz],
+                         [wz, 0.0, ws, 0.0],
+                         [0.0, wz, 0.0, ws]])
+        j4 = j[:, :4]
+        s2 = np.zeros((5, 5))
+        s2[:4, :4] = half - (j4 * w[:, None]).T @ j4
+        return f, j, s2
+    return model
+
+
+def _cylinder_retract(state: tuple[np.ndarray, np.ndarray, float], dx: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, float]:
+    p0, a, r = state
+    e = _axis_frame(a)
+    m = a + dx[0] * e[:, 0] + dx[1] * e[:, 1]
+    return p0 + dx[2] * e[:, 0] + dx[3] * e[:, 1], m / math.sqrt(float(m @ m)), r + float(dx[4])
 
 
 def fit_cylinder(points_mm: Any, start: tuple[np.ndarray, np.ndarray, float] | None = None) -> CylinderFit:
@@ -291,28 +435,17 @@ def fit_cylinder(points_mm: Any, start: tuple[np.ndarray, np.ndarray, float] | N
     else:
         p0, a0, r0 = np.asarray(start[0], float), np.asarray(start[1], float), float(start[2])
         a0 = a0 / np.linalg.norm(a0)
-        e1, e2 = orthonormal_basis(a0)
-
-    def geometry(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        a = a0 + x[0] * e1 + x[1] * e2
-        a = a / np.linalg.norm(a)
-        return p0 + x[2] * e1 + x[3] * e2, a
-
-    def fun(x: np.ndarray) -> np.ndarray:
-        q0, a = geometry(x)
-        return np.linalg.norm(_radial(p, q0, a), axis=1) - x[4]
-
-    res = least_squares(fun, np.array([0.0, 0.0, 0.0, 0.0, r0]), jac="2-point", diff_step=1e-9, **_LSQ)
-    q0, a = geometry(res.x)
-    r = abs(float(res.x[4]))
+    sol = _newton(_cylinder_model(p), (p0, a0, r0), _cylinder_retract, lambda st: abs(st[2]))
+    q0, a, r = sol.state
+    r = abs(r)
     q0 = q0 + ((centroid - q0) @ a) * a  # the axis point nearest the centroid
     if a @ a0 < 0:
         a = -a
-    ok = bool(res.status > 0 and np.isfinite(res.x).all())
+    ok = bool(sol.converged and np.isfinite(q0).all() and np.isfinite(a).all() and math.isfinite(r))
     radial = _radial(p, q0, a)
     resid = np.linalg.norm(radial, axis=1) - r
     return CylinderFit(point_mm=q0, axis=a, radius_mm=r, residuals_mm=resid, converged=ok,
-                       message=str(res.message), evaluations=int(res.nfev), radius_se_mm=_se(res.jac, res.fun, 4),
+                       message=sol.message, evaluations=sol.evaluations, radius_se_mm=_se(sol.jac, sol.residuals, 4),
                        arc_half_angle_deg=arc_half_angle_deg(radial))
 
 
