@@ -14,7 +14,8 @@ feature fits (:mod:`depthfix.evaluator.metrology`); a sequence capture is
 evaluated frame by frame and through its temporal-median frame
 (:mod:`depthfix.evaluator.sequences`). It takes paths, an :class:`Inputs` or
 loaded objects, and always records the input files (and the as-built and
-scan files of :mod:`depthfix.evaluator.references`). Computing ends with a
+scan files of :mod:`depthfix.evaluator.references`). It computes on one
+BLAS thread (:mod:`depthfix.blas`). Computing ends with a
 :class:`~depthfix.evaluator.result.Result`; serialising is the result's
 (:meth:`~depthfix.evaluator.result.Result.to_json`,
 :func:`~depthfix.evaluator.result.write_result`).
@@ -27,6 +28,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+from depthfix.blas import one_blas_thread
 from depthfix.bundle import FIXTURE_FILE, Bundle, load_bundle
 from depthfix.capture import FRAMES_DIR, Capture, capture_files, capture_kind, hash_inputs, read_capture
 from depthfix.errors import DepthfixError, ParameterError
@@ -205,10 +207,11 @@ def evaluate(capture: Inputs | Capture | str | os.PathLike[str], bundle: Bundle 
     """
     inp = as_inputs(capture, bundle, files)
     opt = options or EvaluateOptions()
-    clock = Clock()
-    refs = load_references(inp.bundle, opt)
-    inputs = hash_inputs({**inp.files, **refs.files()})
-    clock.lap("inputs")
-    if inp.sequence is not None:
-        return evaluate_sequence(inp.sequence, inp.bundle, refs, opt, inputs, inp.notes)
-    return evaluate_frame(inp.capture, inp.bundle, refs, opt, inputs, inp.notes, clock)
+    with one_blas_thread():  # small products: a BLAS thread pool costs more than it saves
+        clock = Clock()
+        refs = load_references(inp.bundle, opt)
+        inputs = hash_inputs({**inp.files, **refs.files()})
+        clock.lap("inputs")
+        if inp.sequence is not None:
+            return evaluate_sequence(inp.sequence, inp.bundle, refs, opt, inputs, inp.notes)
+        return evaluate_frame(inp.capture, inp.bundle, refs, opt, inputs, inp.notes, clock)

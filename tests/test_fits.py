@@ -137,3 +137,89 @@ def test_bad_input_is_refused_with_the_reason():
         fit_plane([[0, 0, 0], [1, 1, 1], [2, 2, 2]])
     with pytest.raises(ValueError, match="finite"):
         fit_cylinder(np.full((10, 3), np.nan))
+
+
+# The fits against a naive oracle: scipy's Levenberg-Marquardt (MINPACK) with a central-difference
+# Jacobian on the residual written directly (|(p - p0) x a| - r, |p - c| - r), tolerances at 1e-15.
+ORACLE_MM = 1e-7  # the fast fit and the oracle reach the same least-squares minimum, to round-off
+ORACLE_COST_REL = 1e-12  # the oracle, started at the fast fit, finds no lower cost
+
+
+def _oracle_cylinder(pts, point, axis, radius):
+    from scipy.optimize import least_squares
+
+    a0 = np.asarray(axis, float) / np.linalg.norm(axis)
+    e1, e2 = orthonormal_basis(a0)
+
+    def geometry(x):
+        a = a0 + x[0] * e1 + x[1] * e2
+        return np.asarray(point, float) + x[2] * e1 + x[3] * e2, a / np.linalg.norm(a)
+
+    def fun(x):
+        p0, a = geometry(x)
+        return np.linalg.norm(np.cross(pts - p0, a), axis=1) - x[4]
+
+    res = least_squares(fun, np.array([0.0, 0.0, 0.0, 0.0, radius]), method="lm", jac="3-point",
+                        ftol=1e-15, xtol=1e-15, gtol=1e-15, max_nfev=20000)
+    p0, a = geometry(res.x)
+    return p0, a, abs(res.x[4]), fun(res.x)
+
+
+def _oracle_sphere(pts, center, radius):
+    from scipy.optimize import least_squares
+
+    def fun(x):
+        return np.linalg.norm(pts - x[:3], axis=1) - x[3]
+
+    res = least_squares(fun, np.r_[center, radius], method="lm", jac="3-point", ftol=1e-15, xtol=1e-15,
+                        gtol=1e-15, max_nfev=20000)
+    return res.x[:3], abs(res.x[3]), fun(res.x)
+
+
+def _same_axis(p_a, a_a, p_b, a_b, atol_mm):
+    np.testing.assert_allclose(abs(a_a @ a_b), 1.0, atol=atol_mm * 1e-3)
+    d = p_b - p_a
+    np.testing.assert_allclose(np.linalg.norm(d - (d @ a_a) * a_a), 0.0, atol=atol_mm)
+
+
+@pytest.mark.parametrize(("radius", "half_angle", "sigma", "n"),
+                         [(1.0, 70.0, 0.1, 380), (2.0, 80.0, 0.05, 760), (6.0, 60.0, 0.3, 2400),
+                          (3.0, 20.0, 0.02, 900)])
+def test_cylinder_is_the_oracles_least_squares_minimum(rng, radius, half_angle, sigma, n):
+    axis = np.array([0.05, 1.0, -0.02])
+    axis /= np.linalg.norm(axis)
+    pts = _arc(rng, [4.0, 1.0, 9.0], axis, radius, half_angle, 40.0, n) + rng.normal(0.0, sigma, (n, 3))
+    c = fit_cylinder(pts)
+    assert c.converged
+    # from the same start the oracle lands where the fit did
+    start = (c.point_mm + np.array([0.02, 0.0, -0.03]), c.axis + np.array([0.002, 0.0, 0.001]), c.radius_mm * 1.01)
+    p0, a, r, f = _oracle_cylinder(pts, *start)
+    np.testing.assert_allclose(c.radius_mm, r, atol=ORACLE_MM)
+    _same_axis(c.point_mm, c.axis, p0, a, ORACLE_MM)
+    np.testing.assert_allclose(c.residuals_mm, np.abs(f) * np.sign(c.residuals_mm), atol=ORACLE_MM)
+    # polished from the fit, the oracle finds nothing lower: the fit is a minimum, not a stop short of one
+    _, _, _, g = _oracle_cylinder(pts, c.point_mm, c.axis, c.radius_mm)
+    assert g @ g >= (c.residuals_mm @ c.residuals_mm) * (1 - ORACLE_COST_REL)
+
+
+@pytest.mark.parametrize(("radius", "half_angle", "sigma", "n"),
+                         [(5.0, 80.0, 0.3, 600), (10.0, 40.0, 0.05, 1500), (3.0, 25.0, 0.02, 400)])
+def test_sphere_is_the_oracles_least_squares_minimum(rng, radius, half_angle, sigma, n):
+    pts = _cap(rng, [2.0, -1.0, 30.0], radius, half_angle, n) + rng.normal(0.0, sigma, (n, 3))
+    s = fit_sphere(pts)
+    assert s.converged
+    c, r, f = _oracle_sphere(pts, s.center_mm + np.array([0.05, -0.02, 0.1]), s.radius_mm * 1.02)
+    np.testing.assert_allclose(s.radius_mm, r, atol=ORACLE_MM)
+    np.testing.assert_allclose(s.center_mm, c, atol=ORACLE_MM)
+    np.testing.assert_allclose(s.residuals_mm, f, atol=ORACLE_MM)
+
+
+def test_a_thin_cylinder_in_noise_of_its_own_size_converges(rng):
+    # 1 mm radius, 0.5 mm noise: scipy's LM with a finite-difference Jacobian ran out of its 200
+    # evaluations here (the horizontal-cylinders capture under gaussian:0.5); Newton's steps converge
+    pts = _arc(rng, [0.0, 0.0, 8.0], [1.0, 0.0, 0.0], 1.0, 75.0, 40.0, 380) + rng.normal(0.0, 0.5, (380, 3))
+    c = fit_cylinder(pts)
+    assert c.converged and c.evaluations < 50
+    p0, a, r, _ = _oracle_cylinder(pts, c.point_mm, c.axis, c.radius_mm)
+    np.testing.assert_allclose(c.radius_mm, r, atol=ORACLE_MM)
+    _same_axis(c.point_mm, c.axis, p0, a, ORACLE_MM)
