@@ -55,7 +55,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy import stats
+from scipy import special
 
 from depthfix.capture import Capture
 from depthfix.errors import DepthfixError
@@ -68,14 +68,17 @@ __all__ = ["TemporalNoise", "median_capture", "median_sd_factor", "min_valid_fra
 def median_sd_factor(n: int) -> float:
     """Median of the sample standard deviation (ddof = 1) of n Gaussian values, in units of sigma.
 
-    ``sqrt(chi2.ppf(0.5, n - 1) / (n - 1))``.
+    ``sqrt(chi2.ppf(0.5, n - 1) / (n - 1))``, with the chi-squared median
+    as scipy.stats computes it, ``2 gammaincinv((n - 1) / 2, 0.5)`` (from
+    scipy.special, which the mesh library loads anyway; scipy.stats would
+    add a quarter of a second to every start-up).
 
     >>> round(median_sd_factor(10), 4)
     0.9628
     """
     if n < 2:
         raise ValueError("a standard deviation needs n >= 2")
-    return math.sqrt(float(stats.chi2.ppf(0.5, n - 1)) / (n - 1))
+    return math.sqrt(2.0 * float(special.gammaincinv((n - 1) / 2, 0.5)) / (n - 1))
 
 
 def min_valid_frames(frames: int, tolerances: Tolerances = DEFAULT_TOLERANCES) -> int:
