@@ -34,7 +34,7 @@ from embreex.mesh_construction import TriangleMesh
 from depthfix.camera import Intrinsics
 from depthfix.pose import Pose
 
-__all__ = ["PixelCast", "RayHits", "cast_pixels", "cast_rays", "pixel_rays", "render_depth"]
+__all__ = ["PixelCast", "RayHits", "cast_pixels", "cast_rays", "hit_window", "pixel_rays", "render_depth"]
 
 
 @dataclass(frozen=True)
@@ -273,6 +273,32 @@ def cast_pixels(mesh: trimesh.Trimesh, intrinsics: Intrinsics, pose: Pose) -> Pi
     d_fix = np.einsum("ij,jk->ik", d_cam, pose.R_camera_from_fixture)  # rows R.T @ d; einsum: no BLAS threads
     hits = cast_rays(mesh, pose.camera_center_mm, d_fix)
     return PixelCast(intrinsics=intrinsics, pose=pose, rays_camera=d_cam, rays_fixture=d_fix, hits=hits)
+
+
+def hit_window(face: np.ndarray) -> tuple[int, int, int, int]:
+    """The smallest rectangle of a rendering that holds every hit.
+
+    Parameters
+    ----------
+    face : (h, w) int
+        The face per pixel, -1 where the ray misses (:func:`render_depth`).
+
+    Returns
+    -------
+    v0, v1, u0, u1 : int
+        Rows ``v0:v1`` and columns ``u0:u1``; all zero when nothing is hit.
+
+    >>> face = np.full((4, 6), -1)
+    >>> face[1, 2] = face[2, 4] = 7
+    >>> hit_window(face), hit_window(np.full((2, 2), -1))
+    ((1, 3, 2, 5), (0, 0, 0, 0))
+    """
+    hit = np.asarray(face) >= 0
+    rows = np.flatnonzero(hit.any(axis=1))
+    if not len(rows):
+        return 0, 0, 0, 0
+    cols = np.flatnonzero(hit[rows[0]:rows[-1] + 1].any(axis=0))
+    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
 
 
 def render_depth(mesh: trimesh.Trimesh, intrinsics: Intrinsics, pose: Pose | np.ndarray,

@@ -59,7 +59,7 @@ from depthfix.errors import DepthfixError
 from depthfix.evaluator.markers import Detection
 from depthfix.evaluator.registration import pnp_pose
 from depthfix.pose import Pose
-from depthfix.raycast import render_depth
+from depthfix.raycast import hit_window, render_depth
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
 __all__ = ["AbsoluteAccuracy", "absolute_accuracy", "absolute_from_detection", "range_fit"]
@@ -223,6 +223,9 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
         raise ValueError(f"depth_mm must have shape {(intrinsics.height, intrinsics.width)}, got {d.shape}")
     true_z, face = rendered if rendered is not None else render_depth(
         bundle.reference, intrinsics, pose.R_camera_from_fixture, pose.t_camera_from_fixture_mm)
+    # only the rectangle that holds every hit can hold a candidate (row-major order, as over the image)
+    v0, v1, u0, u1 = hit_window(face)
+    face, true_z, d = face[v0:v1, u0:u1], true_z[v0:v1, u0:u1], d[v0:v1, u0:u1]
     hit = face >= 0
     labels = np.full(face.shape, -1, dtype=np.int64)
     labels[hit] = bundle.face_labels[face[hit]]
@@ -231,7 +234,8 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
     on_sticker = np.isin(labels, stickers)
     sel = (on_pattern | on_sticker) & np.isfinite(d) & (d > 0)
     vv, uu = np.nonzero(sel)
-    length = np.linalg.norm(intrinsics.rays(np.column_stack((uu, vv)).astype(float)), axis=1)
+    rays_uv = np.column_stack((uu + u0, vv + v0)).astype(float)
+    length = np.linalg.norm(intrinsics.rays(rays_uv), axis=1)
     r_true = true_z[vv, uu] * length
     r_meas = d[vv, uu] * length
     need = max(int(tolerances.fit_min_points), 3)

@@ -58,7 +58,7 @@ from scipy import ndimage
 from depthfix.bundle import Bundle
 from depthfix.camera import Intrinsics
 from depthfix.pose import Pose
-from depthfix.raycast import render_depth
+from depthfix.raycast import hit_window, render_depth
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
 __all__ = ["DqtPlane", "DqtRegion", "dqt_metrics", "dqt_plane_metrics", "dqt_regions", "plane_from_points"]
@@ -288,6 +288,9 @@ class DqtRegion:
         The true plane's normal, fixture frame (toward the camera side).
     point_mm : (3,) float, mm
         A point of the true plane, fixture frame.
+    window : (slice, slice)
+        Rows and columns outside which the mask is empty (the rendering's
+        hits), so its pixels are found without reading the whole image.
     """
 
     name: str
@@ -295,6 +298,13 @@ class DqtRegion:
     mask: np.ndarray = field(repr=False)
     normal_mm: np.ndarray = field(repr=False)
     point_mm: np.ndarray = field(repr=False)
+    window: tuple[slice, slice] = (slice(None), slice(None))
+
+    def pixels(self) -> tuple[np.ndarray, np.ndarray]:
+        """Rows and columns of the mask's pixels, as ``np.nonzero(mask)`` gives them (read in ``window`` only)."""
+        rows, cols = self.window
+        vv, uu = np.nonzero(self.mask[rows, cols])
+        return vv + (rows.start or 0), uu + (cols.start or 0)
 
     def ground_truth_mm(self, pose: Pose, intrinsics: Intrinsics) -> float | None:
         """Z of the true plane on the ray through the image centre, camera frame, mm."""
@@ -333,9 +343,9 @@ def dqt_regions(bundle: Bundle, pose: Pose, intrinsics: Intrinsics, *,
     true_z, face = rendered if rendered is not None else render_depth(
         bundle.reference, intrinsics, pose.R_camera_from_fixture, pose.t_camera_from_fixture_mm)
     shape = face.shape
-    rows, cols = np.flatnonzero((face >= 0).any(axis=1)), np.flatnonzero((face >= 0).any(axis=0))
     # everything below works on the rectangle that holds every hit (the rest of the image is no region)
-    sub = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1)) if len(rows) else (slice(0, 0), slice(0, 0))
+    v0, v1, u0, u1 = hit_window(face)
+    sub = (slice(v0, v1), slice(u0, u1))
     true_z, face = true_z[sub], face[sub]
     hit = face >= 0
     labels = np.full(face.shape, -1, dtype=np.int64)
@@ -381,7 +391,7 @@ def dqt_regions(bundle: Bundle, pose: Pose, intrinsics: Intrinsics, *,
                 on = ndimage.binary_erosion(on, structure=(xx**2 + yy**2) <= r * r)
         mask = np.zeros(shape, dtype=bool)
         mask[sub] = on
-        out.append(DqtRegion(name=name, feature=feature, mask=mask, normal_mm=nrm, point_mm=point))
+        out.append(DqtRegion(name=name, feature=feature, mask=mask, normal_mm=nrm, point_mm=point, window=sub))
     return out
 
 
@@ -416,7 +426,7 @@ def dqt_metrics(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bundle, po
         raise ValueError(f"depth_mm must have shape {(intrinsics.height, intrinsics.width)}, got {d.shape}")
     out = {}
     for reg in dqt_regions(bundle, pose, intrinsics, rendered=rendered, tolerances=tolerances):
-        vv, uu = np.nonzero(reg.mask)
+        vv, uu = reg.pixels()
         out[reg.name] = dqt_plane_metrics(np.column_stack((uu, vv)), d[vv, uu], intrinsics, region=reg.name,
                                           ground_truth_mm=reg.ground_truth_mm(pose, intrinsics),
                                           baseline_mm=baseline_mm, focal_px=focal_px, tolerances=tolerances)

@@ -313,7 +313,7 @@ def _per_frame_planes(stack: _Stack, outcomes: list[FrameOutcome], result: Resul
     regions = dqt_regions(bundle, pose, intr, rendered=met.rendered, tolerances=tol)
     pixels = {}
     for reg in regions:
-        vv, uu = np.nonzero(reg.mask)
+        vv, uu = reg.pixels()
         pixels[reg.name] = (np.column_stack((uu, vv)), vv, uu, reg.ground_truth_mm(pose, intr))
     out = []
     for o in outcomes:
