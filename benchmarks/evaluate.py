@@ -1,10 +1,13 @@
 """Benchmark: the evaluator on one 1280 x 720 simulated capture with background.
 
-Prints the machine, the per-stage and total in-process time (median of several
-runs, bundle and mesh caches warm as in a batch), the CLI's wall time, the
-registration error of the ``paper`` corner method beside the default on the
-same noise-free capture, and the published per-point corner loop for
-reference.
+Prints the machine (with its load average: on a shared machine wall times
+grow with the load, CPU times much less), the per-stage and total in-process
+time (median of several runs, bundle and mesh caches warm as in a batch; the
+metrology stages ``fits``, ``pnp``, ``render``, ``absolute`` and ``dqt``
+included) with the CPU time of an evaluation, the CLI's wall and CPU time
+and its start-up (importing the evaluator), the registration error of the
+``paper`` corner method beside the default on the same noise-free capture,
+and the published per-point corner loop for reference.
 
 Run: ``.venv/bin/python benchmarks/evaluate.py [--runs 7] [--skip-loop]``
 """
@@ -12,6 +15,7 @@ Run: ``.venv/bin/python benchmarks/evaluate.py [--runs 7] [--skip-loop]``
 from __future__ import annotations
 
 import argparse
+import resource
 import statistics
 import subprocess
 import sys
@@ -69,11 +73,14 @@ def main() -> int:
     totals, totals_io = [], []
     bundle = load_bundle(bundle_dir)
     evaluate(cap, bundle)  # warm: reference mesh, BVH
+    cpus = []
     for i in range(args.runs):
         t0 = time.perf_counter()
         inp = load(cap_dir, bundle_dir)
         t_load = time.perf_counter() - t0
+        c0 = time.process_time()
         r = evaluate(inp.capture, bundle, files=inp.files)
+        cpus.append(time.process_time() - c0)
         t1 = time.perf_counter()
         write_result(r, tmp / f"out{i}")
         t_write = time.perf_counter() - t1
@@ -89,17 +96,27 @@ def main() -> int:
             print(f"  {k:<20} {statistics.median(v):8.4f}")
     print(f"  {'total (evaluate)':<20} {statistics.median(totals):8.4f}")
     print(f"  {'total incl. I/O':<20} {statistics.median(totals_io):8.4f}")
+    print(f"  {'CPU (evaluate)':<20} {statistics.median(cpus):8.4f}   (one BLAS thread: depthfix.blas)")
     print(f"  points in crop: {r.totals['points']}, rmse {r.totals['rmse_mm']:.4f} mm")
 
-    # CLI wall time
+    # CLI wall and CPU time, and its start-up
     exe = Path(sys.executable).with_name("depthfix")
-    walls = []
-    for i in range(3):
+
+    def run(cmd: list[str]) -> tuple[float, float]:
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
-        subprocess.run([str(exe), "evaluate", str(cap_dir), "--fixture", str(bundle_dir), "--out",
-                        str(tmp / f"cli{i}")], check=True, stdout=subprocess.DEVNULL)
-        walls.append(time.perf_counter() - t0)
-    print(f"\nCLI wall time (depthfix evaluate ... --out), median of 3: {statistics.median(walls):.2f} s")
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+        wall = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+    cli = [run([str(exe), "evaluate", str(cap_dir), "--fixture", str(bundle_dir), "--out", str(tmp / f"cli{i}")])
+           for i in range(args.runs)]
+    start = [run([sys.executable, "-c", "import depthfix.evaluator.pipeline"]) for _ in range(args.runs)]
+    med = statistics.median
+    print(f"\nCLI (depthfix evaluate ... --out), median of {args.runs}: wall {med(w for w, _ in cli):.2f} s, "
+          f"CPU {med(c for _, c in cli):.2f} s; of which start-up (python -c 'import depthfix.evaluator.pipeline'): "
+          f"wall {med(w for w, _ in start):.2f} s, CPU {med(c for _, c in start):.2f} s")
 
     # paper vs default corners on the same noise-free capture
     print("\nregistration on the same noise-free capture:")

@@ -9,7 +9,7 @@ __all__ = ["describe_machine"]
 
 
 def describe_machine() -> str:
-    """One line: CPU model, cores, memory, Python and OS."""
+    """One line: CPU model, cores, memory, Python, OS and the load average (1, 5, 15 min)."""
     cpu = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo", encoding="utf-8") as fh:
@@ -25,5 +25,10 @@ def describe_machine() -> str:
         mem = f", {pages * size / 2**30:.0f} GiB"
     except (ValueError, OSError):
         pass
+    load = ""
+    try:
+        load = "; load average {:.1f} {:.1f} {:.1f}".format(*os.getloadavg())  # wall times grow with it
+    except (AttributeError, OSError):
+        pass
     return (f"machine: {cpu}, {os.cpu_count()} cores{mem}; Python {platform.python_version()}; "
-            f"{platform.system()} {platform.release()}")
+            f"{platform.system()} {platform.release()}{load}")
