@@ -133,3 +133,24 @@ def test_a_point_cloud_capture_is_refused(scene):
     bundle, cap, det = scene
     with pytest.raises(DepthfixError, match="needs a depth image"):
         absolute_from_detection(replace(cap, depth_mm=None, points_mm=np.zeros((10, 3))), det, bundle)
+
+
+def test_the_hit_window_selects_what_the_whole_image_does(scene):
+    """Candidates are read in the rendering's hit window; a naive pass over every pixel gives the same bits."""
+    from depthfix.evaluator.registration import pnp_pose
+    from depthfix.raycast import render_depth
+
+    bundle, cap, det = scene
+    pose, _ = pnp_pose(det, bundle, cap.intrinsics)
+    true_z, face = render_depth(bundle.reference, cap.intrinsics, pose)
+    a = absolute_accuracy(cap.depth_mm, cap.intrinsics, bundle, pose, rendered=(true_z, face))
+    labels = np.where(face >= 0, bundle.face_labels[np.maximum(face, 0)], -1)
+    stickers = [v for k, v in bundle.parts.items() if k.startswith("marker-")]
+    d = cap.depth_mm
+    vv, uu = np.nonzero(np.isin(labels, [*bundle.feature_face_labels, *stickers]) & np.isfinite(d) & (d > 0))
+    length = np.linalg.norm(cap.intrinsics.rays(np.column_stack((uu, vv)).astype(float)), axis=1)
+    r_true, r_meas = true_z[vv, uu] * length, d[vv, uu] * length
+    _, _, _, kept = range_fit(r_true, r_meas)
+    assert a.candidates == len(r_true) > 5000
+    np.testing.assert_array_equal(a.true_range_mm, r_true[kept])
+    np.testing.assert_array_equal(a.error_mm, (r_meas - r_true)[kept])
