@@ -25,10 +25,13 @@ its point, the radius). Where ``J^T J + S`` is not positive definite, or a
 step raises the cost, a Levenberg-Marquardt step ``(J^T J + lambda
 diag(J^T J)) dx = -J^T f`` is taken instead, lambda growing tenfold until
 the cost falls. The fit converged when a step's length falls under
-``1e-12 (1e-12 + |x|)`` (x: the centre and radius, or the radius) within
+``1e-10 (1e-10 + |x|)`` (x: the centre and radius, or the radius) within
 200 evaluations, with finite parameters. Newton converges quadratically
-where Gauss-Newton crawls (a thin cylinder in noise of its own size), so
-the fit ends at the least-squares minimum, to round-off.
+where Gauss-Newton crawls (a thin cylinder in noise of its own size): the
+step after one of 1e-10 would be of order 1e-20, so the fit ends at the
+least-squares minimum to round-off, and the threshold lies far from the
+round-off floor (about 1e-13), so the evaluation count does not change
+with round-off either.
 Residuals are signed, + outside the sphere or cylinder (or in
 front of the plane, along its normal).
 
@@ -68,8 +71,9 @@ import numpy as np
 __all__ = ["CylinderFit", "PlaneFit", "RadialFit", "SphereFit", "arc_half_angle_deg", "fit_cylinder", "fit_plane",
            "fit_sphere", "form_range", "orthonormal_basis"]
 
-_XTOL = 1e-12
+_XTOL = 1e-10  # with quadratic convergence the next step would be ~1e-20: the state is exact to round-off
 _MAX_EVALUATIONS = 200
+_COST_ROUNDOFF = 1e-14  # relative: a sum of squares of n residuals, each to 1e-16
 
 
 def _points(points_mm: Any, minimum: int) -> np.ndarray:
@@ -257,7 +261,9 @@ def _newton(model: _Model, state: Any, retract: Callable[[Any, np.ndarray], Any]
         fn, jn, sn = model(new)
         evaluations += 1
         cn = float(fn @ fn)
-        if math.isfinite(cn) and cn <= cost:
+        # near the minimum the decrease a step makes is below the cost's round-off: a cost equal to
+        # round-off is no rise (else the wandering that follows would depend on the last bits)
+        if math.isfinite(cn) and cn <= cost * (1.0 + _COST_ROUNDOFF):
             state, f, j, s2, cost = new, fn, jn, sn, cn
             lam = 0.0 if lam <= 1e-5 else lam / 10.0
             if small:
