@@ -223,3 +223,24 @@ def test_a_thin_cylinder_in_noise_of_its_own_size_converges(rng):
     p0, a, r, _ = _oracle_cylinder(pts, c.point_mm, c.axis, c.radius_mm)
     np.testing.assert_allclose(c.radius_mm, r, atol=ORACLE_MM)
     _same_axis(c.point_mm, c.axis, p0, a, ORACLE_MM)
+
+
+ROUNDOFF_MM = 1e-10  # points moved by 1e-13 of themselves move the fit by round-off only
+
+
+def test_a_round_off_perturbation_changes_neither_the_fit_nor_its_evaluation_count(rng):
+    # at the minimum a step's decrease is below the cost's round-off; the fit must not wander there
+    # (result.json records measured.evaluations, and a pose changed in its last bits must give the same file)
+    for radius, sigma in ((1.7, 0.3), (3.0, 0.05), (6.0, 0.5)):
+        pts = _arc(rng, [-25.0, 0.0, 9.0], [0.0, 1.0, 0.0], radius, 80.0, 80.0, 800) + rng.normal(0.0, sigma, (800, 3))
+        a = fit_cylinder(pts)
+        for _ in range(5):
+            b = fit_cylinder(pts * (1 + 1e-13 * rng.standard_normal(pts.shape)))
+            assert b.evaluations == a.evaluations
+            np.testing.assert_allclose(b.radius_mm, a.radius_mm, atol=ROUNDOFF_MM)
+        pts = _cap(rng, [0.0, 0.0, 20.0], radius * 2, 60.0, 800) + rng.normal(0.0, sigma, (800, 3))
+        s = fit_sphere(pts)
+        for _ in range(5):
+            t = fit_sphere(pts * (1 + 1e-13 * rng.standard_normal(pts.shape)))
+            assert t.evaluations == s.evaluations
+            np.testing.assert_allclose(t.radius_mm, s.radius_mm, atol=ROUNDOFF_MM)
