@@ -37,29 +37,28 @@ by CPU time alone, an estimate labelled as such. The last block holds the
 figures the README quotes.
 
 Measured 2026-12-15 on an Intel Xeon, 2 cores, 24 GiB, Python 3.11.7, numpy
-2.4.6, OpenCV 5.1.0, shared with other jobs (load average 6.1 at the start,
-4.2 at the end), medians of 5 runs of 90 frames:
+2.4.6, OpenCV 5.1.0, otherwise idle (load average 2 to 3 from the benchmark
+itself), medians of 5 runs of 90 frames:
 
 =======================================  =========  ===========  ===============
 run                                      frames/s   ms a frame   x the paper
 =======================================  =========  ===========  ===============
-live, ROS 2 bag (raw), one process       42.8       23.4         44 (48 by CPU)
-live, ROS 2 bag (raw), ``--workers 2``   47.3       21.2         48 (46 by CPU)
-live, sequence folder (PNG)              20.6       48.5         21
-live, sequence folder, ``--workers 2``   20.6       48.6         21
-``depthfix evaluate``, with loading      4.8        209.8        5
-the paper's algorithm (re-implemented)   0.98       1022         1
+live, ROS 2 bag (raw), one process       44.1       22.7         44 (42 by CPU)
+live, ROS 2 bag (raw), ``--workers 2``   71.9       13.9         71 (44 by CPU)
+live, sequence folder (PNG)              34.7       28.8         34
+live, sequence folder, ``--workers 2``   35.0       28.6         35
+``depthfix evaluate``, with loading      7.3        137.2        7
+the paper's algorithm (re-implemented)   1.01       991.5        1
 =======================================  =========  ===========  ===============
 
-Per frame in one process (CPU): detect 3.8 ms (tracked windows and the
-edge refinement), corners 3.7, register 0.5, crop 0.9, distance 4.0,
-raycast (expected pixels) 3.5, metrics 1.7: 18.1 ms evaluating, 3.1 ms
-reading the bag in the feed thread; two idle cores would sustain 52
-frames/s (83 with two workers). A sequence folder's two PNG decodings cost
-27 ms of CPU a frame in the feed thread, more than the evaluation, so
-workers do not help there. Each live frame's rmse_mm is within 8.1e-8
-(relative) of the full evaluation's. Under a load average of about 7 the
-same runs gave 20.5 and 23.3 frames/s on the bag.
+Per frame (CPU, in a worker): detect 4.1 ms (tracked windows and the edge
+refinement), corners 3.9, register 0.5, crop 1.0, distance 4.5, raycast
+(expected pixels) 3.5, metrics 1.8; reading a raw bag frame costs 3.1 ms in
+the feed thread. A sequence folder's two PNG decodings cost 27 ms of CPU a
+frame in the feed thread, more than the evaluation, so workers do not help
+there. Each live frame's rmse_mm is within 8.1e-8 (relative) of the full
+evaluation's. Under a load average of about 7 the same runs gave 20.5 and
+23.3 frames/s on the bag.
 
 Run: ``.venv/bin/python benchmarks/live.py [--frames 90] [--runs 5] [--paper-frames 3] [--data DIR]``
 """
