@@ -53,7 +53,7 @@ the paper's algorithm (re-implemented)   1.01       991.5        1
 
 Per frame (CPU, in a worker): detect 4.1 ms (tracked windows and the edge
 refinement), corners 3.9, register 0.5, crop 1.0, distance 4.5, raycast
-(expected pixels) 3.5, metrics 1.8; reading a raw bag frame costs 3.1 ms in
+(expected pixels) 3.5, metrics 1.8; reading a raw bag frame costs 3 to 4 ms in
 the feed thread. A sequence folder's two PNG decodings cost 27 ms of CPU a
 frame in the feed thread, more than the evaluation, so workers do not help
 there. Each live frame's rmse_mm is within 8.1e-8 (relative) of the full
