@@ -227,23 +227,29 @@ def error_raster(points_fixture_mm: np.ndarray, signed_mm: np.ndarray, R: np.nda
     return raster
 
 
-def error_map_png(color: np.ndarray, raster_mm: np.ndarray, view: View, limit_mm: float) -> bytes:
-    """The signed-error map laid over the (grey) image, with a colour bar in mm."""
+def _overlay_png(color: np.ndarray, values: np.ndarray, view: View, *, cmap: str, vmin: float, vmax: float,
+                 extend: str, label: str) -> bytes:
+    """A per-pixel map laid over the (grey) image, cropped to ``view``, with a colour bar."""
     plt = _pyplot()
     gray = color if color.ndim == 2 else cv2.cvtColor(color, cv2.COLOR_RGB2GRAY)
     part = gray[view.y0:view.y1, view.x0:view.x1]
-    err = raster_mm[view.y0:view.y1, view.x0:view.x1]
     extent = (view.x0 - 0.5, view.x1 - 0.5, view.y1 - 0.5, view.y0 - 0.5)
     aspect = (view.y1 - view.y0) / max(1, view.x1 - view.x0)
     fig, ax = plt.subplots(figsize=(9, 9 * aspect + 0.4))
     ax.imshow(part, cmap="gray", vmin=0, vmax=255, extent=extent, interpolation="nearest", alpha=0.6)
-    im = ax.imshow(np.ma.masked_invalid(err), cmap="RdBu_r", vmin=-limit_mm, vmax=limit_mm, extent=extent,
+    im = ax.imshow(np.ma.masked_invalid(values), cmap=cmap, vmin=vmin, vmax=vmax, extent=extent,
                    interpolation="nearest")
-    cb = fig.colorbar(im, ax=ax, fraction=0.04, pad=0.02, extend="both")
-    cb.set_label("signed error, mm (+ in front of the surface)")
+    cb = fig.colorbar(im, ax=ax, fraction=0.04, pad=0.02, extend=extend)
+    cb.set_label(label)
     ax.set_xlabel("u, px")
     ax.set_ylabel("v, px")
     return _png(fig)
+
+
+def error_map_png(color: np.ndarray, raster_mm: np.ndarray, view: View, limit_mm: float) -> bytes:
+    """The signed-error map laid over the (grey) image, with a colour bar in mm."""
+    return _overlay_png(color, raster_mm[view.y0:view.y1, view.x0:view.x1], view, cmap="RdBu_r", vmin=-limit_mm,
+                        vmax=limit_mm, extend="both", label="signed error, mm (+ in front of the surface)")
 
 
 @dataclass(frozen=True)
@@ -400,23 +406,11 @@ def sigma_map_png(color: np.ndarray, sigma_mm: np.ndarray, view: View) -> bytes:
 
     The colours run from 0 to the 99th percentile of the finite values (at least 0.01 mm), saturating above.
     """
-    plt = _pyplot()
-    gray = color if color.ndim == 2 else cv2.cvtColor(color, cv2.COLOR_RGB2GRAY)
-    part = gray[view.y0:view.y1, view.x0:view.x1]
     sig = sigma_mm[view.y0:view.y1, view.x0:view.x1]
     finite = sig[np.isfinite(sig)]
     top = max(float(np.percentile(finite, 99)) if len(finite) else 0.0, 0.01)
-    extent = (view.x0 - 0.5, view.x1 - 0.5, view.y1 - 0.5, view.y0 - 0.5)
-    aspect = (view.y1 - view.y0) / max(1, view.x1 - view.x0)
-    fig, ax = plt.subplots(figsize=(9, 9 * aspect + 0.4))
-    ax.imshow(part, cmap="gray", vmin=0, vmax=255, extent=extent, interpolation="nearest", alpha=0.6)
-    im = ax.imshow(np.ma.masked_invalid(sig), cmap="viridis", vmin=0.0, vmax=top, extent=extent,
-                   interpolation="nearest")
-    cb = fig.colorbar(im, ax=ax, fraction=0.04, pad=0.02, extend="max")
-    cb.set_label("temporal sigma, mm (per pixel, over the frames)")
-    ax.set_xlabel("u, px")
-    ax.set_ylabel("v, px")
-    return _png(fig)
+    return _overlay_png(color, sig, view, cmap="viridis", vmin=0.0, vmax=top, extend="max",
+                        label="temporal sigma, mm (per pixel, over the frames)")
 
 
 def frame_strip_png(index: Sequence[int], rmse_mm: Sequence[float | None], failed: Sequence[int],
