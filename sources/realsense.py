@@ -303,7 +303,8 @@ class RealSenseSource(Source):
                    option_meanings=meanings, recommended_filters=recommended, warmup_s=self.warmup_s)
         if kind == "realsense-db3":
             rec["depth_units"] = rsfile.depth_units_record(scale, _db3_depth_units_text(rec.get("file")))
-        super().__init__(replace(color_k, depth_scale=self._reprojector.output_depth_scale), CaptureInfo(
+        stereo = rsfile.stereo_fields(options, self._depth_k.fx)  # the baseline, for the DQT's subpixel RMS
+        super().__init__(replace(color_k, depth_scale=self._reprojector.output_depth_scale, **stereo), CaptureInfo(
             source=rec,
             device={"name": info.get("name"), "serial": info.get("serial_number"),
                     "firmware": info.get("firmware_version"),

@@ -142,7 +142,8 @@ class RosbagRealSenseSource(Source):
                                   "extrinsics_from": rec.extrinsics_source}
         if rec.container == "db3":
             source["depth_units"] = rsfile.depth_units_record(scale, text)
-        super().__init__(replace(color_k, depth_scale=self._reprojector.output_depth_scale), CaptureInfo(
+        stereo = rsfile.stereo_fields(rec.options, self._depth_k.fx)
+        super().__init__(replace(color_k, depth_scale=self._reprojector.output_depth_scale, **stereo), CaptureInfo(
             source=source, device=rec.device_record(),
             streams=(stream_record(self._depth, rec.sensors.get(self._depth.sensor, "")),
                      stream_record(self._color, rec.sensors.get(self._color.sensor, ""))),

@@ -29,6 +29,7 @@ False
 
 from __future__ import annotations
 
+import math
 import sqlite3
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
@@ -42,7 +43,7 @@ from depthfix.images import decode_image
 from depthfix.limits import DEFAULT_LIMITS, Limits
 
 __all__ = ["RawFrame", "RsRecording", "RsStream", "depth_units_record", "float32", "iter_frames",
-           "read_recording", "rs_name", "sniff"]
+           "read_recording", "rs_name", "sniff", "stereo_fields"]
 
 BAG_MAGIC = b"#ROSBAG V2.0\n"
 SQLITE_MAGIC = b"SQLite format 3\x00"
@@ -526,3 +527,31 @@ def _raw_image(st: RsStream, msg: Any, limits: Limits) -> np.ndarray:
     elif enc == "rgba8":
         img = img[..., :3]
     return np.ascontiguousarray(img)
+
+
+def stereo_fields(options: Mapping[str, Mapping[str, float]], depth_focal_px: float) -> dict[str, float]:
+    """The intrinsics.json stereo fields of a RealSense depth sensor, for the DQT's subpixel RMS.
+
+    Parameters
+    ----------
+    options : mapping
+        ``{sensor name: {option: value}}`` as recorded (pyrealsense2 or the file).
+    depth_focal_px : float, px
+        The depth stream's fx (the DQT's focal length: depth aligned to colour carries the colour fx).
+
+    Returns
+    -------
+    dict
+        ``{"baseline_mm", "stereo_focal_px"}`` from the read-only ``stereo_baseline`` option (mm, D400
+        cameras), or empty when no sensor records a positive, finite one.
+
+    >>> stereo_fields({"Stereo Module": {"stereo_baseline": 55.0, "laser_power": 150.0}}, 640.0)
+    {'baseline_mm': 55.0, 'stereo_focal_px': 640.0}
+    >>> stereo_fields({"RGB Camera": {"exposure": 156.0}}, 640.0)
+    {}
+    """
+    for opts in options.values():
+        b = opts.get("stereo_baseline")
+        if isinstance(b, int | float) and math.isfinite(b) and b > 0:
+            return {"baseline_mm": float(b), "stereo_focal_px": float(depth_focal_px)}
+    return {}

@@ -86,7 +86,7 @@ def write_recording(path: str | Path, *, depths: Sequence[np.ndarray] | None, co
                     timestamps_ms: Sequence[float] | None = None, frame_numbers: Sequence[int] | None = None,
                     color_frame_numbers: Sequence[int] | None = None,
                     depth_options: Mapping[str, float] | None = None, device: Mapping[str, str] | None = None,
-                    skip_color: Sequence[int] = (), extrinsic: bool = True) -> Path:
+                    skip_color: Sequence[int] = (), extrinsic: bool = True, baseline_mm: float | None = None) -> Path:
     """Record frames through a software camera with ``rs.recorder``.
 
     Parameters
@@ -98,6 +98,8 @@ def write_recording(path: str | Path, *, depths: Sequence[np.ndarray] | None, co
     depth_spec, color_spec : StreamSpec
     depth_units : float
         The depth sensor's read-only ``depth_units`` option, metres per unit.
+    baseline_mm : float, optional
+        The depth sensor's read-only ``stereo_baseline`` option, mm (a D400 reports its imagers' distance).
     rotation : (3, 3) row-major, optional
         Depth-to-colour rotation (``p_color = R @ p_depth + t``); identity by default.
     translation_m : (3,) float, m
@@ -137,6 +139,8 @@ def write_recording(path: str | Path, *, depths: Sequence[np.ndarray] | None, co
         ds = sd.add_sensor("Stereo Module")
         dprof = ds.add_video_stream(_video_stream(rs, spec_d, "depth", "z16", 0)).as_video_stream_profile()
         ds.add_read_only_option(rs.option.depth_units, float(depth_units))
+        if baseline_mm is not None:
+            ds.add_read_only_option(rs.option.stereo_baseline, float(baseline_mm))
         _add_options(rs, ds, depth_options or {})
         plan.append(("depth", ds, dprof, depths, "z16", numbers))
     if colors is not None:
@@ -186,6 +190,7 @@ def write_recording(path: str | Path, *, depths: Sequence[np.ndarray] | None, co
 RAW_SPEC = StreamSpec(64, 48, 60.123456, 60.5, 31.7, 24.2)
 RAW_UNITS = 0.00012345
 RAW_OPTIONS = {"laser_power": 210.0, "visual_preset": 3.0}
+RAW_BASELINE_MM = 55.0  # a D415's (the committed 2.57 .bag was recorded without it)
 PLANE_DEPTH = StreamSpec(64, 48, 58.0, 58.0, 31.6, 23.4)
 PLANE_COLOR = StreamSpec(64, 48, 62.0, 62.5, 32.2, 24.1)
 PLANE_UNITS = 0.0001
@@ -241,7 +246,8 @@ def write_raw(path: str | Path, n: int = 5, zero_timestamp: int | None = 4) -> P
     if zero_timestamp is not None:
         stamps[zero_timestamp] = 0.0
     return write_recording(path, depths=depths, colors=colors, depth_spec=RAW_SPEC, color_spec=RAW_SPEC,
-                           depth_units=RAW_UNITS, timestamps_ms=stamps, depth_options=RAW_OPTIONS)
+                           depth_units=RAW_UNITS, timestamps_ms=stamps, depth_options=RAW_OPTIONS,
+                           baseline_mm=RAW_BASELINE_MM)
 
 
 def write_plane(path: str | Path) -> Path:

@@ -71,6 +71,11 @@ def test_raw_frames_intrinsics_and_depth_scale_through_pyrealsense2_and_rosbags(
     assert [d.reason.split(":")[0] for d in da] == ["timestamp 0", "timestamp 0"]
     for key in ("device", "streams", "options"):
         assert ia.to_json()[key] == ib.to_json()[key], key
+    if name == "db3":  # the stereo baseline the DQT's subpixel RMS needs, with the depth stream's focal length
+        assert ka.baseline_mm == kb.baseline_mm == rsr.RAW_BASELINE_MM
+        assert ka.stereo_focal_px == kb.stereo_focal_px == ka.fx  # one camera here: depth and colour share fx
+    else:
+        assert ka.baseline_mm is kb.baseline_mm is None  # not recorded: no subpixel RMS, never a guessed one
     if name == "db3":
         # librealsense 2.59 writes depth units as text with 6 decimals: 0.00012345 is kept as 0.000123, flagged
         assert ka.depth_scale == 0.000123
