@@ -61,7 +61,8 @@ from depthfix.pose import Pose
 from depthfix.raycast import hit_window, render_depth
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
-__all__ = ["DqtPlane", "DqtRegion", "dqt_metrics", "dqt_plane_metrics", "dqt_regions", "plane_from_points"]
+__all__ = ["DqtPlane", "DqtRegion", "dqt_metrics", "dqt_plane_metrics", "dqt_regions", "plane_from_points",
+           "temporal_noise_pct"]
 
 _PLANE_COS = math.cos(math.radians(1.0))  # a face belongs to a region's plane within 1 degree
 _ON_PLANE_MM = 0.05  # and within this of it
@@ -270,6 +271,39 @@ def dqt_plane_metrics(pixels: np.ndarray, depth_mm: np.ndarray, intrinsics: Intr
                     distance_mm=distance, angle_deg=angle, plane_fit_rms_mm=rms,
                     plane_fit_rms_pct=100.0 * rms / distance, ground_truth_mm=gt, z_accuracy_pct=z_acc,
                     subpixel_rms_px=sub, notes=tuple(notes))
+
+
+def temporal_noise_pct(depth_mm: np.ndarray) -> float | None:
+    """The DQT's temporal noise of a ROI over a sequence, exactly.
+
+    Per pixel, the population standard deviation of its readings over their
+    median; the median of that over the pixels with at least two readings;
+    times 100. The tool (:func:`depthfix.evaluator.dqttool.tool_temporal_noise_pct`)
+    uses only its last 39 frames and counts pixels without readings as zero
+    noise, which pulls its median down as the fill rate drops.
+
+    Parameters
+    ----------
+    depth_mm : (k, n) float, mm
+        The ROI's n pixels in each of k frames; 0 or NaN for no data.
+
+    Returns
+    -------
+    float or None, %
+        ``None`` when no pixel has two readings.
+
+    >>> round(temporal_noise_pct(np.array([[600.0, 0.0], [606.0, 500.0]])), 6)
+    0.497512
+    """
+    z = np.asarray(depth_mm, dtype=float)
+    if z.ndim != 2:
+        raise ValueError(f"depth_mm must have shape (k, n), got {z.shape}")
+    z = np.where(np.isfinite(z) & (z > 0), z, np.nan)
+    enough = np.sum(np.isfinite(z), axis=0) >= 2
+    if not enough.any():
+        return None
+    z = z[:, enough]
+    return 100.0 * float(np.median(np.nanstd(z, axis=0) / np.nanmedian(z, axis=0)))
 
 
 @dataclass(frozen=True, eq=False)
