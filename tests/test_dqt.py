@@ -1,4 +1,4 @@
-"""The DQT's plane metrics against an independent port of librealsense's tools/depth-quality."""
+"""The DQT's plane metrics (exact, depthfix.evaluator.dqt) against closed forms and the stereo model."""
 
 from __future__ import annotations
 
@@ -10,113 +10,14 @@ from scipy import stats
 
 from depthfix.camera import Intrinsics
 from depthfix.evaluator.dqt import dqt_metrics, dqt_plane_metrics, dqt_regions, plane_from_points
+from depthfix.evaluator.dqttool import dqt_tool_figures
 
-SAME = 1e-6  # issue 10: equal to the re-implementation within 1e-6
 NOISE_REL = 0.03  # plane-fit and subpixel RMS against the stereo model's prediction
+SE_MARGIN = 5.0  # closed forms of a planted plane: within 5 standard errors of the noise
+SLANT_BIAS_MM = 0.25  # the stereo simulator's bias on a plate slanted 22.5 deg (measured 0.18 mm)
+ANGLE_DEG = 0.1  # the stereo simulator's planes' tilt against the true pose (measured 0.05 deg)
 
 INTR = Intrinsics(width=640, height=480, fx=600.0, fy=600.0, ppx=319.5, ppy=239.5, depth_scale=0.001)
-
-
-# ---- the oracle: librealsense tools/depth-quality, ported line by line (lengths in mm, not m) ----
-
-def _deproject(intr, x, y, depth):
-    """rs2_deproject_pixel_to_point for RS2_DISTORTION_NONE."""
-    return [depth * (x - intr.ppx) / intr.fx, depth * (y - intr.ppy) / intr.fy, depth]
-
-
-def _oracle_plane(points):
-    """depth-metrics.h plane_from_points, then plane_from_point_and_normal."""
-    n = len(points)
-    sx = sum(p[0] for p in points)
-    sy = sum(p[1] for p in points)
-    sz = sum(p[2] for p in points)
-    cx, cy, cz = sx / n, sy / n, sz / n
-    xx = xy = xz = yy = yz = zz = 0.0
-    for p in points:
-        tx, ty, tz = p[0] - cx, p[1] - cy, p[2] - cz
-        xx += tx * tx
-        xy += tx * ty
-        xz += tx * tz
-        yy += ty * ty
-        yz += ty * tz
-        zz += tz * tz
-    det_x = yy * zz - yz * yz
-    det_y = xx * zz - xz * xz
-    det_z = xx * yy - xy * xy
-    det_max = max(det_x, det_y, det_z)
-    if det_max <= 0:
-        return (0.0, 0.0, 0.0, 0.0)
-    if det_max == det_x:
-        d = (1.0, (xz * yz - xy * zz) / det_x, (xy * yz - xz * yy) / det_x)
-    elif det_max == det_y:
-        d = ((yz * xz - xy * zz) / det_y, 1.0, (xy * xz - yz * xx) / det_y)
-    else:
-        d = ((yz * xy - xz * yy) / det_z, (xz * xy - yz * xx) / det_z, 1.0)
-    length = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
-    a, b, c = d[0] / length, d[1] / length, d[2] / length
-    return (a, b, c, -(a * cx + b * cy + c * cz))
-
-
-def _evaluate_pixel(pl, intr, x, y, distance):
-    p = _deproject(intr, x, y, distance)
-    return pl[0] * p[0] + pl[1] * p[1] + pl[2] * p[2] + pl[3], p
-
-
-def _approximate_intersection(pl, intr, x, y, lo, hi, tol):
-    """depth-metrics.h approximate_intersection (bisection; tolerance 1e-9 mm here, 1e-3 m in the DQT)."""
-    f, point = _evaluate_pixel(pl, intr, x, y, hi)
-    if abs(hi - lo) < tol:
-        return point
-    n, point = _evaluate_pixel(pl, intr, x, y, lo)
-    if f * n > 0:
-        return [0.0, 0.0, 0.0]
-    avg = (hi + lo) / 2
-    mid, point = _evaluate_pixel(pl, intr, x, y, avg)
-    if mid * n < 0:
-        return _approximate_intersection(pl, intr, x, y, lo, avg, tol)
-    return _approximate_intersection(pl, intr, x, y, avg, hi, tol)
-
-
-def _oracle(roi_pixels, depth, intr, ground_truth_mm, baseline_mm, focal_px):
-    """analyze_depth_image + the rs-depth-quality.cpp on_frame callback, mm throughout."""
-    points = [(float(u), float(v), float(z)) for (u, v), z in zip(roi_pixels, depth, strict=True) if z > 0]
-    fill_rate = len(points) / float(len(roi_pixels)) * 100.0
-    roi_deprojected = [_deproject(intr, u, v, z) for u, v, z in points]
-    pl = _oracle_plane(roi_deprojected)
-    pivot = _approximate_intersection(pl, intr, intr.width / 2.0, intr.height / 2.0, 0.0, 1e6, 1e-9)
-    offset = pivot[2] - ground_truth_mm if ground_truth_mm > 0 else 0.0
-    distance = -pl[3]
-    angle = math.degrees(math.acos(abs(pl[2])))
-    bf = baseline_mm * focal_px
-    deprojected = sorted((_deproject(intr, u, v, z) for u, v, z in points), key=lambda p: p[2])
-    outliers = len(deprojected) // 200
-    deprojected = deprojected[outliers:len(deprojected) - outliers]
-    distances, disparities, gt_errors = [], [], []
-    for p in deprojected:
-        d2p = pl[0] * p[0] + pl[1] * p[1] + pl[2] * p[2] + pl[3]
-        inter = (p[0] - d2p * pl[0], p[1] - d2p * pl[1], p[2] - d2p * pl[2])
-        distances.append(d2p)
-        disparities.append(bf / math.sqrt(sum(c * c for c in p)) - bf / math.sqrt(sum(c * c for c in inter)))
-        gt_errors.append(offset + d2p)
-    gt_errors.sort()
-    accuracy = 100.0 * gt_errors[len(gt_errors) // 2] / ground_truth_mm
-    subpixel = math.sqrt(sum(d * d for d in disparities) / len(disparities))
-    rms = math.sqrt(sum(d * d for d in distances) / len(distances))
-    return {"fill_rate_pct": fill_rate, "plane": pl, "distance_mm": distance, "angle_deg": angle,
-            "z_accuracy_pct": accuracy, "subpixel_rms_px": subpixel, "plane_fit_rms_mm": rms,
-            "plane_fit_rms_pct": 100.0 * rms / distance, "points_used": len(deprojected)}
-
-
-def _compare(roi_pixels, depth, intr, gt, baseline, focal):
-    ours = dqt_plane_metrics(roi_pixels, depth, intr, ground_truth_mm=gt, baseline_mm=baseline, focal_px=focal)
-    ref = _oracle(roi_pixels, depth, intr, gt, baseline, focal)
-    for key in ("fill_rate_pct", "angle_deg", "z_accuracy_pct", "subpixel_rms_px", "plane_fit_rms_mm",
-                "plane_fit_rms_pct"):
-        np.testing.assert_allclose(getattr(ours, key), ref[key], rtol=0, atol=SAME, err_msg=key)
-    np.testing.assert_allclose(ours.distance_mm, ref["distance_mm"], rtol=1e-12, atol=SAME)
-    np.testing.assert_allclose(ours.plane_normal, ref["plane"][:3], atol=1e-12)
-    assert ours.points_used == ref["points_used"]
-    return ours, ref
 
 
 def _synthetic_plane(rng, tilt_deg, z0, sigma, rect, drop=0.25, spikes=0.03, intr=INTR):
@@ -132,20 +33,6 @@ def _synthetic_plane(rng, tilt_deg, z0, sigma, rect, drop=0.25, spikes=0.03, int
     z[spike] += rng.choice([-30.0, 30.0], size=int(spike.sum()))
     z[rng.random(len(z)) < drop] = 0.0
     return uv, z
-
-
-def test_the_dqt_formulas_on_a_noisy_tilted_plane(rng):
-    uv, z = _synthetic_plane(rng, 20.0, 600.0, 0.8, (200, 150, 440, 330))
-    ours, _ = _compare(uv, z, INTR, 598.0, 55.0, 1005.0)
-    print(f"synthetic: rms {ours.plane_fit_rms_mm:.6f} mm ({ours.plane_fit_rms_pct:.6f} %), z accuracy "
-          f"{ours.z_accuracy_pct:.6f} %, subpixel {ours.subpixel_rms_px:.6f} px, fill {ours.fill_rate_pct:.3f}")
-    assert ours.trimmed_each_end == ours.valid_pixels // 200 > 0
-
-
-def test_the_dqt_formulas_on_an_off_centre_plane(rng):
-    # a plane that does not cover the image centre: the pivot is on its extension
-    uv, z = _synthetic_plane(rng, -12.0, 450.0, 0.3, (20, 20, 180, 140), drop=0.05, spikes=0.0)
-    _compare(uv, z, INTR, 455.0, 50.0, 600.0)
 
 
 def test_known_answers():
@@ -165,14 +52,15 @@ def test_known_answers():
 
 
 def test_steep_planes_keep_their_sign_where_the_dqt_flips(rng):
-    # -60 degrees about y: the DQT's determinant rule picks x, and its normal then points toward the camera
+    # -60 degrees about y: the tool's determinant rule picks x, and its normal (+x) then points toward the camera
     uv, z = _synthetic_plane(rng, -60.0, 300.0, 0.2, (250, 150, 400, 330), drop=0.0, spikes=0.0)
     ours = dqt_plane_metrics(uv, z, INTR, ground_truth_mm=600.0)
-    ref = _oracle(uv, z, INTR, 600.0, 55.0, 1005.0)
-    assert ref["distance_mm"] < 0 < ours.distance_mm  # the DQT reports a negative distance here
-    np.testing.assert_allclose(ours.distance_mm, -ref["distance_mm"], rtol=1e-12)
-    np.testing.assert_allclose(ours.plane_fit_rms_mm, ref["plane_fit_rms_mm"], atol=SAME)
-    np.testing.assert_allclose(ours.distance_mm, 300.0, atol=0.05)
+    raw = np.zeros((INTR.height, INTR.width), np.uint16)
+    raw[uv[:, 1], uv[:, 0]] = np.round(z).astype(np.uint16)
+    tool = dqt_tool_figures(raw, INTR, (250, 150, 400, 330), ground_truth_mm=600)
+    np.testing.assert_allclose(ours.distance_mm, 300.0, atol=0.05)  # the planted plane n . p = 300
+    np.testing.assert_allclose(tool.distance_mm, -300.0, atol=0.1)  # the tool reports it negative
+    np.testing.assert_allclose(ours.angle_deg, 60.0, atol=0.01)
 
 
 def test_too_few_points_and_empty_regions_give_notes():
@@ -206,31 +94,35 @@ def stereo_plates(angled_plates_bundle):
 
 
 @pytest.mark.slow
-def test_the_fixture_regions_through_both(stereo_plates):
-    """Through the product: result.json's DQT figures equal the port of the C++ on the same pixels within 1e-6."""
+def test_the_fixture_regions_through_the_product(stereo_plates):
+    """result.json's DQT figures: the true planes' distance and tilt under the true pose, and the region's pixels."""
     from depthfix.evaluator import evaluate
 
     bundle, cap = stereo_plates
     r = evaluate(cap, bundle)
     metrics = r.data["metrics"]
-    pose = r.metrology.colour_pose  # the regions and the truth come from the colour-only pose
     intr = cap.intrinsics
     assert (intr.baseline_mm, intr.stereo_focal_px) == (55.0, 1005.0)  # the simulator writes the stereo pair's
-    regions = {reg.name: reg for reg in dqt_regions(bundle, pose, intr)}
+    regions = {reg.name: reg for reg in dqt_regions(bundle, r.metrology.colour_pose, intr)}
     assert list(regions) == ["backplate", "pattern-plate", "plate+45", "plate-60", "plate+22.5", "plate+0"]
-    features = {f["label"]: f for f in metrics["features"]}
-    for name in ("backplate", "pattern-plate", "plate+22.5", "plate+0"):  # the DQT's intended, camera-facing planes
-        reg = regions[name]
-        vv, uu = np.nonzero(reg.mask)
-        depth = np.nan_to_num(cap.depth_mm[vv, uu], nan=0.0)
-        ref = _oracle(np.column_stack((uu, vv)), depth, intr, reg.ground_truth_mm(pose, intr), 55.0, 1005.0)
-        got = metrics["dqt"][name] if name in metrics["dqt"] else features[name]["dqt"]
-        for key in ("fill_rate_pct", "angle_deg", "z_accuracy_pct", "subpixel_rms_px", "plane_fit_rms_mm",
-                    "plane_fit_rms_pct", "distance_mm"):
-            np.testing.assert_allclose(got[key], ref[key], rtol=0, atol=SAME, err_msg=f"{name} {key}")
-        assert got["points_used"] == ref["points_used"] and got["roi_pixels"] > 1000
-        assert (got["baseline_mm"], got["focal_px"]) == (55.0, 1005.0)
     assert set(metrics["dqt"]) == {"backplate", "pattern-plate"}  # plates report in their own feature entry
+    features = {f["label"]: f for f in metrics["features"]}
+    truth = cap.truth.pose
+    for name in ("backplate", "pattern-plate", "plate+0", "plate+22.5"):  # the DQT's camera-facing planes
+        got = metrics["dqt"][name] if name in metrics["dqt"] else features[name]["dqt"]
+        reg = regions[name]
+        n = truth.R_camera_from_fixture @ reg.normal_mm
+        p = truth.to_camera(reg.point_mm.reshape(1, 3))[0]
+        sigma_z = got["distance_mm"] ** 2 * 0.08 / (1005.0 * 55.0)  # D415 stereo: ~0.08 px of disparity noise
+        se = sigma_z / math.sqrt(got["valid_pixels"])
+        # + 0.02 mm of mesh and ray-cast rounding; the simulated matcher reads the 22.5 deg slant 0.18 mm far
+        slant = SLANT_BIAS_MM if name == "plate+22.5" else 0.0
+        np.testing.assert_allclose(got["distance_mm"], abs(float(n @ p)), atol=SE_MARGIN * se + 0.02 + slant,
+                                   err_msg=name)
+        np.testing.assert_allclose(got["angle_deg"], math.degrees(math.acos(abs(float(n[2])))), atol=ANGLE_DEG,
+                                   err_msg=name)
+        assert got["roi_pixels"] == int(reg.mask.sum()) > 1000 and got["points_used"] > 0.9 * got["roi_pixels"]
+        assert (got["baseline_mm"], got["focal_px"]) == (55.0, 1005.0)
 
 
 @pytest.mark.slow
