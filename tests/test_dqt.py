@@ -157,3 +157,55 @@ def test_stereo_noise_gives_the_model_figures(stereo_plates):
     again = dqt_metrics(cap.depth_mm, cap.intrinsics, bundle, pose, baseline_mm=cam.baseline_mm,
                         focal_px=cam.ir_focal_px, rendered=shared)
     assert again["backplate"].to_json() == back.to_json()
+
+
+@pytest.fixture(scope="module")
+def facing_regions(vertical_cylinders_bundle):
+    """The backplate region seen from 600 mm, turned 5 deg about y, with the rendering's face labels."""
+    from depthfix.bundle import load_bundle
+    from depthfix.pose import Pose
+    from depthfix.raycast import render_depth
+
+    bundle = load_bundle(vertical_cylinders_bundle)
+    a = math.radians(5.0)
+    turn = np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])
+    R = turn @ np.diag([1.0, -1.0, -1.0])  # fixture +z toward the camera, +y up
+    pose = Pose(R, np.array([0.0, 0.0, 600.0 + bundle.front_z_mm]))
+    intr = Intrinsics(width=848, height=480, fx=900.0, fy=900.0, ppx=423.5, ppy=239.5, depth_scale=0.001)
+    z, face = render_depth(bundle.reference, intr, pose.R_camera_from_fixture, pose.t_camera_from_fixture_mm)
+    back = next(r for r in dqt_regions(bundle, pose, intr) if r.name == "backplate")
+    assert back.mask.sum() > 2000
+    return bundle, pose, intr, back, z, face
+
+
+def test_the_backplate_region_leaves_out_the_stickers(facing_regions):
+    """Every pixel of the region sees the front face at least dqt_sticker_margin_mm from every sticker."""
+    from depthfix.tolerances import DEFAULT_TOLERANCES
+
+    bundle, pose, intr, back, _, _ = facing_regions
+    vv, uu = np.nonzero(back.mask)
+    rays = pose.R_camera_from_fixture.T @ intr.rays(np.column_stack((uu, vv)).astype(float)).T  # fixture frame
+    centre = pose.camera_center_mm
+    s = (bundle.front_z_mm - centre[2]) / rays[2]
+    hit = centre[:2, None] + s * rays[:2]  # where each ray meets the front plane z = front_z
+    margin = DEFAULT_TOLERANCES.dqt_sticker_margin_mm
+    assert bundle.markers
+    for m in bundle.markers:
+        lo, hi = m.corners_mm[:, :2].min(axis=0) - margin, m.corners_mm[:, :2].max(axis=0) + margin
+        inside = np.all((hit >= lo[:, None]) & (hit <= hi[:, None]), axis=0)
+        assert not inside.any(), f"marker {m.id}: {int(inside.sum())} region pixels on or beside its sticker"
+
+
+def test_the_backplate_region_keeps_clear_of_its_edges(facing_regions):
+    """The region is eroded: every pixel is dqt_edge_margin_mm (in pixels at its depth) from any other face."""
+    from scipy import ndimage
+
+    from depthfix.tolerances import DEFAULT_TOLERANCES
+
+    bundle, _, intr, back, z, face = facing_regions
+    on_face = face >= 0
+    on_face[on_face] = bundle.face_labels[face[on_face]] == bundle.parts["backplate"]
+    clear_px = ndimage.distance_transform_edt(np.pad(on_face, 1))[1:-1, 1:-1]  # to the nearest pixel off the face
+    need = DEFAULT_TOLERANCES.dqt_edge_margin_mm * intr.fx / float(np.max(z[back.mask]))
+    assert need > 2.5
+    assert float(clear_px[back.mask].min()) > need
