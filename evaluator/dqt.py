@@ -33,8 +33,10 @@ what the DQT's determinant rule gives for the planes facing the camera that
 it is used on, but not for steep ones, where the DQT's distance turns
 negative and its Z accuracy flips sign; and GT is a float computed from the
 fixture's true plane under a pose, not an integer typed in. The DQT's
-``bf_factor`` multiplies by the depth scale to turn metres into the
-baseline's millimetres; here everything is in mm already.
+``bf_factor`` (``baseline_mm * fx * depth_scale``) is right only for 1 mm
+depth units; here everything is in mm already, so the figure is right for
+any unit. What the tool itself prints is :mod:`depthfix.evaluator.dqttool`'s
+(``depthfix plane`` reports both).
 
 The regions (:func:`dqt_regions`): ``backplate`` (the backplate's front
 face, the stickers excluded with ``Tolerances.dqt_sticker_margin_mm``),
