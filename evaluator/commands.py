@@ -92,10 +92,6 @@ def register(subparsers: Any) -> None:
                    help="intrinsics.json or the published camera_matrix.json")
     d.set_defaults(func=_detect)
 
-    from depthfix.evaluator.planecommand import register as register_plane
-
-    register_plane(subparsers)
-
 
 def _evaluate(args: argparse.Namespace) -> int:
     from depthfix.atomic import check_target

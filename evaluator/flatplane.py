@@ -4,8 +4,9 @@ The RealSense Depth Quality Tool measures a wall in front of a camera: live,
 on RealSense only, in its GUI. :func:`measure_plane` measures the same ROI of
 a depthfix capture (colour optional: a folder with ``depth.png`` and
 ``intrinsics.json`` is enough), a sequence (``intrinsics.json`` and
-``frames/NNNNNN/depth.png``) or any recording depthfix reads, and reports
-each figure twice:
+``frames/NNNNNN/depth.png``) or, through
+:func:`depthfix.sources.planes.measure_source_plane`, any recording depthfix
+reads, and reports each figure twice:
 
 - ``metrics.dqt``: the DQT's figures computed exactly
   (:func:`depthfix.evaluator.dqt.dqt_plane_metrics`, the code the fixture
@@ -24,8 +25,7 @@ centred 40 % of each side (:func:`depthfix.evaluator.dqttool.tool_roi`).
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import ExitStack
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,7 +41,7 @@ from depthfix.evaluator.dqttool import dqt_tool_figures, tool_roi, tool_temporal
 from depthfix.images import read_image_file
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
-__all__ = ["DQT_FIGURES", "PLANE_SCHEMA", "PlaneMeasurement", "measure_plane", "plane_roi"]
+__all__ = ["DQT_FIGURES", "PLANE_SCHEMA", "PlaneMeasurement", "measure_plane", "measure_plane_frames", "plane_roi"]
 
 PLANE_SCHEMA = "depthfix.plane/1"
 DQT_FIGURES = ("fill_rate_pct", "distance_mm", "angle_deg", "plane_fit_rms_mm", "plane_fit_rms_pct",
@@ -166,13 +166,6 @@ def _folder_frames(path: Path) -> tuple[str, Intrinsics, Iterator[tuple[str, np.
                               for n in names)
 
 
-def _recording_frames(path: Path, stack: ExitStack) -> tuple[Intrinsics, Iterator[tuple[str, np.ndarray]]]:
-    from depthfix.sources.registry import open_recording
-
-    source = stack.enter_context(open_recording(path))
-    return source.intrinsics, ((f"{path} frame {i}", f.depth) for i, f in enumerate(source.frames()))
-
-
 def _summary(values: list[float | None]) -> dict[str, float | None]:
     v = np.array([x for x in values if x is not None], dtype=float)
     if not len(v):
@@ -192,15 +185,56 @@ def measure_plane(path: str | Path, *, roi: tuple[int, int, int, int] | None = N
                   roi_percent: float | None = None, ground_truth_mm: float | None = None,
                   baseline_mm: float | None = None,
                   tolerances: Tolerances = DEFAULT_TOLERANCES) -> PlaneMeasurement:
-    """The DQT's figures of a flat target in a capture, sequence or recording (see the module docstring).
+    """The DQT's figures of a flat target in a capture or sequence folder (see the module docstring).
+
+    Recordings are read by :func:`depthfix.sources.planes.measure_source_plane`, which hands
+    their frames to :func:`measure_plane_frames`.
 
     Parameters
     ----------
     path : path
-        A folder with ``depth.png`` and ``intrinsics.json``; a sequence folder
-        (``intrinsics.json``, ``frames/NNNNNN/depth.png``); or a recording
-        (:func:`depthfix.sources.registry.open_recording`: depth aligned to
-        colour, with the depth stream's focal length for the subpixel RMS).
+        A folder with ``depth.png`` and ``intrinsics.json``, or a sequence
+        folder (``intrinsics.json``, ``frames/NNNNNN/depth.png``); colour is
+        not needed.
+    roi, roi_percent, ground_truth_mm, baseline_mm, tolerances
+        See :func:`measure_plane_frames`.
+
+    Raises
+    ------
+    DepthfixError
+        No such folder, a missing ``intrinsics.json``, or what
+        :func:`measure_plane_frames` refuses.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise DepthfixError(f"capture {path} not found")
+    found = _folder_frames(path)
+    if found is None:
+        raise DepthfixError(f"{path} is no capture folder: it holds neither {DEPTH_FILE} nor {FRAMES_DIR}/",
+                            hint="give a folder with depth.png and intrinsics.json, a sequence folder, or (with "
+                                 "depthfix plane) a recording")
+    kind, intr, frames = found
+    return measure_plane_frames(str(path), kind, intr, frames, roi=roi, roi_percent=roi_percent,
+                                ground_truth_mm=ground_truth_mm, baseline_mm=baseline_mm, tolerances=tolerances)
+
+
+def measure_plane_frames(source: str, kind: str, intrinsics: Intrinsics, frames: Iterable[tuple[str, np.ndarray]],
+                         *, roi: tuple[int, int, int, int] | None = None, roi_percent: float | None = None,
+                         ground_truth_mm: float | None = None, baseline_mm: float | None = None,
+                         tolerances: Tolerances = DEFAULT_TOLERANCES) -> PlaneMeasurement:
+    """The DQT's figures of a flat target in depth frames from anywhere (see the module docstring).
+
+    Parameters
+    ----------
+    source : str
+        Names the input in the result and in errors.
+    kind : str
+        ``frame``, ``sequence`` or ``recording`` (a recording's depth is
+        aligned to colour, which is noted).
+    intrinsics : Intrinsics
+        Of the depth images; ``depth_scale`` is m per unit.
+    frames : iterable of (str, (h, w) uint16)
+        Each frame's name (for errors and notes) and raw depth (0 = no data).
     roi, roi_percent
         See :func:`plane_roi`.
     ground_truth_mm : float, optional, mm
@@ -208,31 +242,20 @@ def measure_plane(path: str | Path, *, roi: tuple[int, int, int, int] | None = N
         accuracy (the tool's figure uses it rounded to whole mm, as the tool
         takes it).
     baseline_mm : float, optional, mm
-        Stereo baseline (default: ``intrinsics.json``'s ``baseline_mm``);
-        enables the subpixel RMS, which uses ``stereo_focal_px`` (else ``fx``).
+        Stereo baseline (default: the intrinsics' ``baseline_mm``); enables
+        the subpixel RMS, which uses ``stereo_focal_px`` (else ``fx``).
     tolerances : Tolerances
         ``fit_min_points`` for the exact figures.
 
     Raises
     ------
     DepthfixError
-        No capture or recording, a missing ``intrinsics.json``, a depth image
-        whose size disagrees with it, a ROI outside the image, or no frame
-        whose ROI holds a plane.
+        A depth image whose size disagrees with the intrinsics, a ROI outside
+        the image, bad numbers, or no frame whose ROI holds a plane.
     """
-    path = Path(path)
-    if not path.exists():
-        raise DepthfixError(f"capture {path} not found")
     gt, base = _check_inputs(ground_truth_mm, baseline_mm)
-    with ExitStack() as stack:
-        found = _folder_frames(path)
-        if found is not None:
-            kind, intr, frames = found
-        else:
-            kind, (intr, frames) = "recording", _recording_frames(path, stack)
-        box = plane_roi(intr, roi, roi_percent)
-        return _measure(str(path), kind, intr, frames, box, roi is not None, gt, base, tolerances)
-    raise AssertionError("unreachable")  # pragma: no cover
+    box = plane_roi(intrinsics, roi, roi_percent)
+    return _measure(source, kind, intrinsics, iter(frames), box, roi is not None, gt, base, tolerances)
 
 
 def _measure(source: str, kind: str, intr: Intrinsics, frames: Iterator[tuple[str, np.ndarray]],

@@ -45,6 +45,10 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=_import)
     _register_capture(subparsers)
 
+    from depthfix.sources.planecommand import register as register_plane
+
+    register_plane(subparsers)
+
 
 def _resolution(text: str) -> tuple[int, int]:
     w, sep, h = text.lower().partition("x")

@@ -1,6 +1,6 @@
 """``depthfix plane``: the Depth Quality Tool's measurement of a flat target.
 
-A thin layer over :func:`depthfix.evaluator.flatplane.measure_plane`.
+A thin layer over :func:`depthfix.sources.planes.measure_source_plane`.
 """
 
 from __future__ import annotations
@@ -69,13 +69,13 @@ def format_plane(data: dict[str, Any]) -> str:
 
 def _plane(args: argparse.Namespace) -> int:
     from depthfix.atomic import atomic_directory, check_target
-    from depthfix.evaluator.flatplane import measure_plane
     from depthfix.jsonio import dumps
+    from depthfix.sources.planes import measure_source_plane
 
     if args.out:  # before the work: never into an input
         check_target(args.out, args.force, [args.capture])
-    m = measure_plane(args.capture, roi=args.roi, roi_percent=args.roi_percent,
-                      ground_truth_mm=args.ground_truth_mm, baseline_mm=args.baseline_mm)
+    m = measure_source_plane(args.capture, roi=args.roi, roi_percent=args.roi_percent,
+                             ground_truth_mm=args.ground_truth_mm, baseline_mm=args.baseline_mm)
     data = m.to_json()
     if args.out:
         with atomic_directory(args.out, force=args.force, inputs=[args.capture], kind="plane") as tmp:
