@@ -27,6 +27,7 @@ TOOL_Z_PTS = 0.002  # ... and its Z accuracy, in points of percent
 SE_MARGIN = 5.0  # exact figures against the planted plane: within 5 standard errors of its noise
 FLOAT_MM = 0.02  # the tool's single-precision plane (its centroid is a float sum): up to 0.012 mm seen
 TRIM_REL = 5e-3  # the tool's unstable sort and a stable one trim different points of equal depth: 3e-3 seen
+ALIGNED_MM, ALIGNED_DEG = 1.5, 0.1  # the recording's tilted plane after alignment to colour (1.35 mm, 0.07 deg)
 BISECT_MM = 1e6 / 2**20  # the tool's bisection of [0, 1000] m stops under 1 mm: at 0.954 mm
 
 
@@ -221,3 +222,24 @@ def test_a_capture_without_intrinsics_is_refused(tmp_path, capsys):
     assert "has no intrinsics.json" in capsys.readouterr().err
     assert main(["plane", str(tmp_path / "nothing")]) == 2
     assert "not found" in capsys.readouterr().err
+
+
+def test_a_realsense_recording(capsys):
+    """The committed .bag: two planted planes, depth aligned to colour; the medians are their means."""
+    import rs_recordings as rsr
+
+    assert main(["plane", str(Path(__file__).parent / "data" / "rs-2.57.7-plane.bag"), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert (data["kind"], data["frames_used"]) == ("recording", 2)
+    distances, angles = [], []
+    for plane in rsr.PLANES:  # n . p = d |n| in the depth camera, m; p_colour = R p_depth + t
+        n = np.asarray(plane[:3], dtype=float)
+        nc = rsr.plane_rotation() @ n
+        dc = plane[3] * np.linalg.norm(n) + nc @ np.asarray(rsr.PLANE_TRANSLATION_M)
+        distances.append(1000.0 * dc / np.linalg.norm(nc))
+        angles.append(math.degrees(math.acos(abs(nc[2]) / np.linalg.norm(nc))))
+    # aligning the 10 deg plane to colour pixel by pixel at 64 x 48 px (one pixel: 1.7 mm of its depth) moves it
+    # 1.4 mm; the facing one stays within 0.001 mm
+    np.testing.assert_allclose(data["metrics"]["dqt"]["distance_mm"], np.mean(distances), atol=ALIGNED_MM / 2)
+    np.testing.assert_allclose(data["metrics"]["dqt"]["angle_deg"], np.mean(angles), atol=ALIGNED_DEG / 2)
+    assert any("aligned to colour" in n for n in data["notes"])
