@@ -13,6 +13,9 @@ from .distance import reference_surfaces as reference_surfaces
 from .distance import signed_distances as signed_distances
 from .errorsply import ERROR_COLOUR_LIMIT_MM as ERROR_COLOUR_LIMIT_MM
 from .errorsply import read_errors_ply as read_errors_ply
+from .flatplane import PlaneMeasurement as PlaneMeasurement
+from .flatplane import measure_plane as measure_plane
+from .flatplane import measure_plane_frames as measure_plane_frames
 from .markers import DetectedMarker as DetectedMarker
 from .markers import Detection as Detection
 from .markers import detect_markers as detect_markers

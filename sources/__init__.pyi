@@ -7,6 +7,7 @@ from .importer import ImportSummary as ImportSummary
 from .importer import Selection as Selection
 from .importer import import_recording as import_recording
 from .importer import save_source as save_source
+from .planes import measure_source_plane as measure_source_plane
 from .registry import FORMATS as FORMATS
 from .registry import SourceFormat as SourceFormat
 from .registry import list_recording as list_recording
