@@ -28,6 +28,7 @@ SE_MARGIN = 5.0  # exact figures against the planted plane: within 5 standard er
 FLOAT_MM = 0.02  # the tool's single-precision plane (its centroid is a float sum): up to 0.012 mm seen
 TRIM_REL = 5e-3  # the tool's unstable sort and a stable one trim different points of equal depth: 3e-3 seen
 ALIGNED_MM, ALIGNED_DEG = 1.5, 0.1  # the recording's tilted plane after alignment to colour (1.35 mm, 0.07 deg)
+Z_SHIFT_PTS = (0.035, 0.155)  # the tool's Z accuracy above the exact one on these six images (README)
 BISECT_MM = 1e6 / 2**20  # the tool's bisection of [0, 1000] m stops under 1 mm: at 0.954 mm
 
 
@@ -123,6 +124,7 @@ def test_the_tool_differs_where_the_reference_readme_says(tmp_path, name):
     # Z accuracy: the tool keeps the far end of its last bisection interval, up to 0.954 mm beyond the plane
     diff = m.dqt_tool["z_accuracy_pct"] - m.dqt["z_accuracy_pct"]
     assert -100 * FLOAT_MM / gt <= diff <= 100 * (BISECT_MM + FLOAT_MM) / gt, diff
+    assert Z_SHIFT_PTS[0] <= diff <= Z_SHIFT_PTS[1], diff  # the README's "0.04-0.15 points"
     # subpixel: the tool's B fx depth_scale is B f / 1000 only for 1 mm units
     units_mm = c["intrinsics"]["depth_scale"] * 1000.0
     np.testing.assert_allclose(m.dqt_tool["subpixel_rms_px"] / m.dqt["subpixel_rms_px"], units_mm, rtol=TRIM_REL)
