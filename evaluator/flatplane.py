@@ -271,6 +271,8 @@ def _measure(source: str, kind: str, intr: Intrinsics, frames: Iterator[tuple[st
         notes.append("no baseline: subpixel RMS needs --baseline-mm or intrinsics.json's baseline_mm")
     if kind == "recording":
         notes.append("depth aligned to colour: the DQT measures the depth stream itself")
+    if intr.distorted:
+        notes.append(f"{intr.model} lens: dqt_tool deprojects through depthfix's lens model, not the tool's loops")
     x0, y0, x1, y1 = box
     vv, uu = np.mgrid[y0:y1, x0:x1]
     pixels = np.column_stack((uu.ravel(), vv.ravel()))

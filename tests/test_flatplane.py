@@ -245,3 +245,13 @@ def test_a_realsense_recording(capsys):
     np.testing.assert_allclose(data["metrics"]["dqt"]["distance_mm"], np.mean(distances), atol=ALIGNED_MM / 2)
     np.testing.assert_allclose(data["metrics"]["dqt"]["angle_deg"], np.mean(angles), atol=ALIGNED_DEG / 2)
     assert any("aligned to colour" in n for n in data["notes"])
+
+
+def test_refused_outputs_and_sizes(tmp_path, capsys):
+    cap = _capture(tmp_path, "d415-848-flat")
+    assert main(["plane", str(cap), "--out", str(cap / "out")]) == 2  # never into an input
+    assert capsys.readouterr().err.startswith("error: ") and not (cap / "out").exists()
+    k = _case("d415-848-flat")["intrinsics"]
+    (cap / "intrinsics.json").write_text(json.dumps({**k, "width": 640, "ppx": 319.5}), encoding="utf-8")
+    assert main(["plane", str(cap)]) == 2
+    assert "depth is 848x480 but the intrinsics say 640x480" in capsys.readouterr().err
