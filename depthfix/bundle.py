@@ -59,6 +59,7 @@ from typing import Any
 import numpy as np
 import trimesh
 
+from depthfix import bundlecache
 from depthfix.errors import DepthfixError
 from depthfix.hashing import sha256_file
 from depthfix.jsonio import dumps, read_object
@@ -428,6 +429,12 @@ def load_bundle(path: str | Path, verify: bool = True, limits: Limits = DEFAULT_
         missing or of the wrong kind), one edited since it was generated, an
         unsafe file name, or a file whose hash does not match.
 
+    Notes
+    -----
+    A verified bundle is kept (:mod:`depthfix.bundlecache`): loading the same
+    folder again, unchanged, returns the same object, with the reference mesh
+    and distance structures it has built.
+
     Examples
     --------
     >>> b = load_bundle(bundle_path)
@@ -440,6 +447,10 @@ def load_bundle(path: str | Path, verify: bool = True, limits: Limits = DEFAULT_
     if not meta_path.is_file():
         raise DepthfixError(f"{root} is not a bundle: {FIXTURE_FILE} not found",
                             hint="pass the folder written by depthfix generate")
+    meta_digest = sha256_file(meta_path) if verify else ""
+    cached = bundlecache.lookup(root, limits, meta_digest) if verify else None
+    if cached is not None:
+        return cached
     meta = read_object(meta_path, "bundle file", hint=_REGENERATE)
     schema = meta.get("schema")
     if "schema" in meta and schema != SCHEMA:
@@ -467,4 +478,5 @@ def load_bundle(path: str | Path, verify: bool = True, limits: Limits = DEFAULT_
             raise DepthfixError(f"bundle file {name} does not match fixture.json (sha256 {actual[:12]}..., "
                                 f"expected {digest[:12]}...)",
                                 hint="the file was edited or corrupted; regenerate the bundle")
+    bundlecache.remember(root, limits, meta_digest, {FIXTURE_FILE: meta_path, **paths}, bundle)
     return bundle

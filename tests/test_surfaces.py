@@ -1,8 +1,11 @@
 """The analytic features as fused: closed forms checked against the mesh, exposure, nearest candidates."""
 
+import copy
+
 import numpy as np
 
 from depthfix import load_bundle
+from depthfix.bundle import Bundle
 from depthfix.evaluator.cells import CellGrid
 from depthfix.evaluator.cropping import crop_box
 from depthfix.evaluator.surfaces import NearestCandidates, WindowFrame, analytic_surfaces
@@ -27,9 +30,9 @@ def test_builtin_params_reproduce_their_faces(vertical_cylinders_bundle, angled_
 
 
 def test_wrong_params_fall_back_to_the_mesh(vertical_cylinders_bundle):
-    b = load_bundle(vertical_cylinders_bundle)
+    loaded = load_bundle(vertical_cylinders_bundle)  # shared by the bundle cache: edit a copy
+    b = Bundle(root=loaded.root, meta=copy.deepcopy(loaded.meta))
     b.meta["features"][2]["params"]["radius_mm"] = 3.1  # the mesh says 3
-    b.__dict__.pop("features", None)
     s = analytic_surfaces(b)
     assert list(s.mesh_labels) == [b.features[2].face_label]
     assert "do not reproduce" in s.mesh_labels[b.features[2].face_label]
