@@ -49,9 +49,8 @@ from typing import Any
 
 from depthfix.atomic import atomic_write_bytes, atomic_write_json
 from depthfix.bounds import check_int, check_number
-from depthfix.bundle import FIXTURE_FILE
+from depthfix.campaign.uptodate import bundle_fresh, capture_fresh, remember_report, report_fresh, report_key
 from depthfix.errors import DepthfixError
-from depthfix.hashing import sha256_file
 from depthfix.simulator.cameras import paper_presets
 
 __all__ = ["BUILTIN_FIXTURES", "DEMO_CAMERAS", "STUDY_FIXTURES", "DemoOptions", "DemoPlan", "DemoResult",
@@ -137,6 +136,8 @@ class DemoResult:
         Captures rendered (not reused).
     batch : BatchSummary
         The evaluation's summary.
+    report_drawn : bool
+        The report was drawn now (False: it was up to date, its inputs unchanged).
     """
 
     out: Path
@@ -147,24 +148,15 @@ class DemoResult:
     built: tuple[str, ...]
     simulated: int
     batch: Any
+    report_drawn: bool = True
 
 
-def _build(name: str, root: str, force: bool) -> tuple[str, bool]:
-    """Build (or reuse) one bundle; ``(name, built)``. Runs in a worker."""
-    from depthfix import __version__
-    from depthfix.bundle import load_bundle
+def _build(name: str, root: str) -> str:
+    """Build one bundle; its name. Runs in a worker."""
     from depthfix.generator import build_bundle
 
-    path = Path(root) / name
-    if not force and (path / FIXTURE_FILE).is_file():
-        try:
-            b = load_bundle(path)
-            if b.meta.get("generator", {}).get("version") == __version__:
-                return name, False
-        except DepthfixError:
-            pass
     build_bundle(name, root, force=True)
-    return name, True
+    return name
 
 
 STUDY_FIXTURES = ("horizontal-cylinders", "vertical-cylinders")
@@ -285,22 +277,6 @@ def demo_plan(out: str | Path, options: DemoOptions | None = None) -> DemoPlan:
     return DemoPlan(out=out, cameras=cameras, study_camera=study_camera, study=study, captures=captures)
 
 
-def _capture_fresh(plan: PlannedCapture, fixtures_root: Path, distance_mm: float) -> bool:
-    """Whether the capture folder holds this capture: its truth.json records the same camera, seed, bundle, noise."""
-    from depthfix.capture import TRUTH_FILE, capture_kind
-
-    try:
-        if capture_kind(plan.folder) != "frame":
-            return False
-        truth = json.loads((plan.folder / TRUTH_FILE).read_text(encoding="utf-8"))
-        return (truth["camera"]["name"] == plan.camera and truth["seed"] == plan.seed
-                and truth["bundle"]["fixture_sha256"] == sha256_file(fixtures_root / plan.fixture / FIXTURE_FILE)
-                and json.dumps(truth["noise"], sort_keys=True) == plan.noise_json
-                and abs(float(truth["placement"]["distance_mm"]) - distance_mm) < 1e-9)
-    except (OSError, ValueError, KeyError, TypeError):
-        return False
-
-
 _SIM_BUNDLES: dict[str, Any] = {}
 
 
@@ -366,23 +342,42 @@ def _claim(plan: DemoPlan, opt: DemoOptions) -> None:
 
 def _prepare(plan: DemoPlan, opt: DemoOptions, force: bool, workers: int,
              seconds: dict[str, float]) -> tuple[tuple[str, ...], int]:
-    """Build the bundles and simulate the captures that are not up to date; ``(bundles built, captures made)``."""
-    t0 = time.perf_counter()
-    from depthfix.campaign.workers import die_with_parent
+    """Build the bundles and simulate the captures that are not up to date; ``(bundles built, captures made)``.
 
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                             initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
-        order = sorted(opt.fixtures, key=lambda n: n != "spheres")  # the slowest first
-        built = tuple(sorted(n for n, new in _run(pool, [(_build, (n, str(plan.fixtures_root), force))
-                                                         for n in order], "generate", opt.progress) if new))
+    Freshness is checked here, before any worker starts: a re-run with nothing to do starts none (a worker
+    that imports the generator costs seconds of CPU).
+    """
+    t0 = time.perf_counter()
+    order = sorted(opt.fixtures, key=lambda n: n != "spheres")  # the slowest first
+    stale = [n for n in order if force or not bundle_fresh(plan.fixtures_root / n)]
+    pool: ProcessPoolExecutor | None = None
+    try:
+        if stale:
+            pool = _pool(workers)
+            built = tuple(sorted(_run(pool, [(_build, (n, str(plan.fixtures_root))) for n in stale], "generate",
+                                      opt.progress)))
+        else:
+            built = ()
         seconds["generate"] = time.perf_counter() - t0
         t1 = time.perf_counter()
         jobs = [(_simulate, (str(plan.fixtures_root / c.fixture), str(c.folder), c.camera, c.noise, opt.distance_mm,
                              c.seed))
-                for c in plan.captures if force or not _capture_fresh(c, plan.fixtures_root, opt.distance_mm)]
-        _run(pool, jobs, "simulate", opt.progress)
+                for c in plan.captures if force or not capture_fresh(c, plan.fixtures_root, opt.distance_mm)]
+        if jobs:
+            pool = pool or _pool(workers)
+            _run(pool, jobs, "simulate", opt.progress)
         seconds["simulate"] = time.perf_counter() - t1
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
     return built, len(jobs)
+
+
+def _pool(workers: int) -> ProcessPoolExecutor:
+    from depthfix.campaign.workers import die_with_parent
+
+    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=die_with_parent, initargs=(os.getpid(),))
 
 
 def _intro(plan: DemoPlan, opt: DemoOptions) -> str:
@@ -430,10 +425,10 @@ def _closing(plan: DemoPlan, opt: DemoOptions, result: DemoResult, study_summary
     lines.append(result.batch.text())
     if study_summary is not None:
         lines.append(study_summary.text())
-    lines.append(f"wrote {result.report} and {plan.out}/table1.md" + (f", {plan.out}/table2.md" if result.table2
-                                                                         else "")
-                 + f" in {s['total']:.0f} s (generate {s['generate']:.0f} s, simulate {s['simulate']:.0f} s,"
-                 f" evaluate {s['evaluate']:.0f} s, report {s['report']:.0f} s)")
+    fresh = "" if result.report_drawn else " (up to date)"
+    tables = f"{plan.out}/table1.md" + (f", {plan.out}/table2.md" if result.table2 else "")
+    lines.append(f"wrote {result.report}{fresh} and {tables} in {s['total']:.0f} s (generate {s['generate']:.0f} s, "
+                 f"simulate {s['simulate']:.0f} s, evaluate {s['evaluate']:.0f} s, report {s['report']:.0f} s)")
     return lines
 
 
@@ -482,13 +477,17 @@ def run_demo(out: str | Path = "out/demo", options: DemoOptions | None = None, *
     t3 = time.perf_counter()
     md1, md2, records, study_records = _tables(plan, opt)
     report = plan.out / REPORT_FILE
-    html_text = campaign_report_html(plan.results_root, ReportOptions(), records=records, intro=_intro(plan, opt),
-                                     orientation_from=study_records)
-    atomic_write_bytes(report, html_text.encode("utf-8", "backslashreplace"))
+    key = report_key((plan.results_root, plan.study_results), _intro(plan, opt))
+    drawn = force or not report_fresh(report, key)
+    if drawn:
+        html_text = campaign_report_html(plan.results_root, ReportOptions(), records=records, intro=_intro(plan, opt),
+                                         orientation_from=study_records)
+        atomic_write_bytes(report, html_text.encode("utf-8", "backslashreplace"))
+        remember_report(report, key)
     seconds["report"] = time.perf_counter() - t3
     seconds["total"] = time.perf_counter() - t0
     result = DemoResult(out=plan.out, table1=md1, table2=md2, report=report, seconds=seconds, built=built,
-                        simulated=simulated, batch=summary)
+                        simulated=simulated, batch=summary, report_drawn=drawn)
     for line in _closing(plan, opt, result, study_summary):
         echo(line)
     return result

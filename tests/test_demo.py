@@ -49,7 +49,7 @@ def _rmse_from_errors_ply(folder: Path) -> float:
 
 
 @pytest.mark.slow
-def test_demo_reproduces_the_readme(bundle_dir, tmp_path: Path) -> None:
+def test_demo_reproduces_the_readme(bundle_dir, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     out = tmp_path / "demo"
     for n in CYLINDERS:  # the session's bundles are up to date, so the demo reuses them
         shutil.copytree(bundle_dir(n), out / "fixtures" / n)
@@ -88,8 +88,13 @@ def test_demo_reproduces_the_readme(bundle_dir, tmp_path: Path) -> None:
     html = first.report.read_text(encoding="utf-8")
     assert "Horizontal versus vertical cylinders" in html and html.count("data:image/png;base64,") >= 4
     assert (out / "table1.md").read_text(encoding="utf-8") == first.table1
+    def no_worker(workers: int) -> None:
+        raise AssertionError("a re-run with nothing to do started a worker pool")
+
+    monkeypatch.setattr("depthfix.campaign.demo._pool", no_worker)
     again = run_demo(out, opts, echo=lines.append)
     assert again.built == () and again.simulated == 0 and again.batch.count("skipped") == 18
+    assert not again.report_drawn and again.report.read_text(encoding="utf-8") == html  # nothing changed
     assert again.table1 == first.table1 and again.table2 == first.table2
 
 
