@@ -124,6 +124,16 @@ class Tolerances:
         absolute range fit (edges, mixed pixels), count of MADs.
     absolute_outlier_floor_mm : float
         Floor of that outlier gate, so noise-free captures keep their points, mm.
+    pnp_corner_floor_px : float
+        Floor on the corner error per image coordinate that the colour-only
+        pose's covariance is computed with, px: the residuals cannot see a
+        corner error that looks like a pose, and corner detection on real
+        images is not better than this (:mod:`depthfix.evaluator.poseuncertainty`).
+    absolute_max_se_pct : float
+        ``depth_scale_error_pct``, ``z_accuracy_pct`` and ``bias_mm`` are
+        withheld (null, with a note) when their standard error, the colour
+        pose's included, exceeds this, % (of the range for ``bias_mm``): a
+        quarter of the 1 % errors these figures are read for.
     dqt_edge_margin_mm : float
         A DQT plane region is eroded by this much at every edge (window,
         plate rims, pattern plate), so mixed pixels stay out, mm.
@@ -170,6 +180,8 @@ class Tolerances:
     resolved_size_error_fraction: float = 0.2
     absolute_outlier_mads: float = 4.0
     absolute_outlier_floor_mm: float = 1.0
+    pnp_corner_floor_px: float = 0.1
+    absolute_max_se_pct: float = 0.25
     dqt_edge_margin_mm: float = 2.0
     dqt_sticker_margin_mm: float = 5.0
     scan_max_residual_mm: float = 0.5

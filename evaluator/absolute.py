@@ -57,15 +57,17 @@ from depthfix.camera import Intrinsics
 from depthfix.capture import Capture
 from depthfix.errors import DepthfixError
 from depthfix.evaluator.markers import Detection
+from depthfix.evaluator.poseuncertainty import PoseCovariance, pnp_covariance, range_jacobian
 from depthfix.evaluator.registration import pnp_pose
 from depthfix.pose import Pose
 from depthfix.raycast import hit_window, render_depth
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
-__all__ = ["AbsoluteAccuracy", "absolute_accuracy", "absolute_from_detection", "range_fit"]
+__all__ = ["AbsoluteAccuracy", "absolute_accuracy", "absolute_from_detection", "line_fit", "range_fit"]
 
 _MAD_SCALE = 1.4826
 _MAX_ROUNDS = 10
+_MEDIAN_EFFICIENCY = math.sqrt(math.pi / 2.0)  # a median's standard error over the mean's, normal errors
 
 
 @dataclass(frozen=True, eq=False)
@@ -88,14 +90,25 @@ class AbsoluteAccuracy:
     z_accuracy_pct : float or None, %
     depth_scale_error_pct : float or None, %
     depth_scale_error_se_pct : float or None, %
-        Standard error of ``depth_scale_error_pct``.
+        Standard error of ``depth_scale_error_pct``, the pose's included
+        (given also when the figure is withheld).
     offset_mm : float or None, mm
+        Null when the scale is withheld (the two are one fit).
     range_span_mm : float or None, mm
         5th to 95th percentile of the kept points' true range.
     error_mm : (points,) float, mm
         Range errors of the kept points.
     true_range_mm : (points,) float, mm
     notes : tuple of str
+    pose_covariance : PoseCovariance or None
+        The colour pose's covariance the standard errors include.
+    bias_se_mm : float or None, mm
+        Standard error of ``bias_mm``, the pose's included.
+    z_accuracy_se_pct : float or None, %
+        Standard error of ``z_accuracy_pct``, the pose's included.
+    range_mm : float or None, mm
+        Median true range of the kept points (the campaign's depth-scale fit
+        reads it with ``bias_mm``, :mod:`depthfix.campaign.depthscale`).
     """
 
     pose: Pose
@@ -113,6 +126,10 @@ class AbsoluteAccuracy:
     error_mm: np.ndarray = field(repr=False)
     true_range_mm: np.ndarray = field(repr=False)
     notes: tuple[str, ...] = ()
+    pose_covariance: PoseCovariance | None = None
+    bias_se_mm: float | None = None
+    z_accuracy_se_pct: float | None = None
+    range_mm: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The ``metrics.absolute`` object."""
@@ -121,7 +138,10 @@ class AbsoluteAccuracy:
                 "sticker_points": self.sticker_points, "bias_mm": self.bias_mm,
                 "z_accuracy_pct": self.z_accuracy_pct, "depth_scale_error_pct": self.depth_scale_error_pct,
                 "depth_scale_error_se_pct": self.depth_scale_error_se_pct, "offset_mm": self.offset_mm,
-                "range_span_mm": self.range_span_mm, "notes": list(self.notes)}
+                "range_span_mm": self.range_span_mm, "bias_se_mm": self.bias_se_mm,
+                "z_accuracy_se_pct": self.z_accuracy_se_pct, "range_mm": self.range_mm,
+                "pose_uncertainty": None if self.pose_covariance is None else self.pose_covariance.to_json(),
+                "notes": list(self.notes)}
 
 
 def range_fit(true_mm: np.ndarray, measured_mm: np.ndarray, tolerances: Tolerances = DEFAULT_TOLERANCES
@@ -177,19 +197,90 @@ def range_fit(true_mm: np.ndarray, measured_mm: np.ndarray, tolerances: Toleranc
             kept = new
             break
         kept = new
-    tt, mm = t[kept], m[kept]
-    dt = tt - tt.mean()
-    sxx = float(dt @ dt)
-    dof = len(tt) - 2
-    if dof > 0 and sxx > 0:
-        s2 = float(np.sum((mm - (a * tt + b)) ** 2)) / dof
-        se = math.sqrt(s2 / sxx)
+    if kept.sum() >= 3 and np.ptp(t[kept]) > 0:
+        a, b, se, _ = line_fit(t[kept], m[kept])
     else:
         se = float("nan")
     return a, b, se, kept
 
 
+def line_fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float, float]:
+    """Ordinary least squares ``y ~ a x + b`` with the standard errors of ``a`` and ``b``.
+
+    The residual variance is ``s^2 = sum (y - a x - b)^2 / (n - 2)`` (two
+    parameters fitted), ``se_a = s / sqrt(Sxx)`` and
+    ``se_b = s sqrt(1 / n + mean(x)^2 / Sxx)``, ``Sxx = sum (x - mean x)^2``.
+
+    Parameters
+    ----------
+    x, y : (n,) float
+        n >= 2, ``x`` not constant.
+
+    Returns
+    -------
+    a, b, se_a, se_b : float
+        The standard errors are NaN for n = 2 (no degree of freedom left).
+
+    >>> import numpy as np
+    >>> a, b, se_a, se_b = line_fit(np.array([0.0, 1.0, 2.0, 3.0]), np.array([1.0, 3.1, 4.9, 7.0]))
+    >>> round(a, 6), round(b, 6), round(se_a, 6)
+    (1.98, 1.03, 0.042426)
+    """
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    dx = x - x.mean()
+    sxx = float(dx @ dx)
+    if x.shape != y.shape or x.ndim != 1 or len(x) < 2 or not sxx > 0:
+        raise ValueError("x and y must be (n >= 2,) arrays of the same length, x not constant")
+    a = float(dx @ (y - y.mean()) / sxx)
+    b = float(y.mean() - a * x.mean())
+    dof = len(x) - 2
+    if dof == 0:
+        return a, b, float("nan"), float("nan")
+    s2 = float(np.sum((y - (a * x + b)) ** 2)) / dof
+    return a, b, math.sqrt(s2 / sxx), math.sqrt(s2 * (1.0 / len(x) + x.mean() ** 2 / sxx))
+
+
+def _figures(r_true: np.ndarray, r_meas: np.ndarray, tolerances: Tolerances
+             ) -> tuple[np.ndarray, float, float, float, float, float]:
+    """``(kept, bias_mm, z_accuracy_pct, depth_scale_error_pct, offset_mm, fit_se_pct)`` of one set of ranges."""
+    a, b, se, kept = range_fit(r_true, r_meas, tolerances)
+    err, rt = (r_meas - r_true)[kept], r_true[kept]
+    return (kept, float(np.median(err)), 100.0 * float(np.median(err / rt)), 100.0 * (a - 1.0), b,
+            100.0 * se)
+
+
+def _median_se(values: np.ndarray) -> float:
+    """Standard error of a median: ``1.2533 * 1.4826 MAD / sqrt(n)`` (normal efficiency)."""
+    mad = float(np.median(np.abs(values - np.median(values))))
+    return _MEDIAN_EFFICIENCY * _MAD_SCALE * mad / math.sqrt(len(values))
+
+
+def _pose_se(r_true: np.ndarray, r_meas: np.ndarray, jac: np.ndarray, cov: PoseCovariance,
+             tolerances: Tolerances) -> np.ndarray:
+    """(3,) float: the pose's standard errors of bias_mm, z_accuracy_pct and depth_scale_error_pct.
+
+    Central differences one standard deviation along each principal axis of
+    the pose covariance, with the true ranges moved by the range Jacobian
+    ``jac`` (n, 6); the figures are recomputed as they are (gate, median, fit).
+    """
+    var = np.zeros(3)
+    for step in cov.steps().T:
+        dr = jac @ step
+        hi = np.array(_figures(r_true + dr, r_meas, tolerances)[1:4])
+        lo = np.array(_figures(r_true - dr, r_meas, tolerances)[1:4])
+        var += ((hi - lo) / 2.0) ** 2
+    return np.sqrt(var)
+
+
+def _withheld(value: float, se: float, bound: float, name: str, unit: str) -> tuple[float | None, list[str]]:
+    if se <= bound:
+        return value, []
+    return None, [f"{name} withheld: its standard error, the colour pose's included, is {se:.3g}{unit}, above "
+                  f"{bound:g}{unit} (it would read {value:+.3g}{unit})"]
+
+
 def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bundle, pose: Pose, *,
+                      pose_covariance: PoseCovariance | None,
                       reprojection_rms_px: float | None = None,
                       rendered: tuple[np.ndarray, np.ndarray] | None = None,
                       tolerances: Tolerances = DEFAULT_TOLERANCES) -> AbsoluteAccuracy:
@@ -204,6 +295,10 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
     bundle : Bundle
     pose : Pose
         The colour-only pose (:func:`~depthfix.evaluator.registration.pnp_pose`).
+    pose_covariance : PoseCovariance or None
+        Its covariance (:func:`~depthfix.evaluator.poseuncertainty.pnp_covariance`),
+        carried into every standard error; ``None`` only for a pose known
+        exactly (a simulation's truth), and then a note says so.
     reprojection_rms_px : float, optional, px
         The pose's corner reprojection RMS, recorded.
     rendered : ((h, w) float, (h, w) int), optional
@@ -211,12 +306,13 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
         under ``pose``, when the caller has it already (the DQT regions use
         the same rendering); rendered here otherwise.
     tolerances : Tolerances
-        ``fit_min_points`` and the outlier gate.
+        ``fit_min_points``, the outlier gate and ``absolute_max_se_pct``.
 
     Returns
     -------
     AbsoluteAccuracy
-        Figures are ``None``, with a note, when too few points remain.
+        Figures are ``None``, with a note, when too few points remain or
+        when their standard error exceeds ``absolute_max_se_pct``.
     """
     d = np.asarray(depth_mm, dtype=float)
     if d.shape != (intrinsics.height, intrinsics.width):
@@ -234,32 +330,49 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
     on_sticker = np.isin(labels, stickers)
     sel = (on_pattern | on_sticker) & np.isfinite(d) & (d > 0)
     vv, uu = np.nonzero(sel)
-    rays_uv = np.column_stack((uu + u0, vv + v0)).astype(float)
-    length = np.linalg.norm(intrinsics.rays(rays_uv), axis=1)
+    rays = intrinsics.rays(np.column_stack((uu + u0, vv + v0)).astype(float))
+    length = np.linalg.norm(rays, axis=1)
     r_true = true_z[vv, uu] * length
     r_meas = d[vv, uu] * length
     need = max(int(tolerances.fit_min_points), 3)
     empty = np.zeros(0)
+    none6 = (None,) * 6
     if len(r_true) < need:
-        return AbsoluteAccuracy(pose, reprojection_rms_px, len(r_true), 0, 0, 0, None, None, None, None, None,
-                                None, empty, empty,
+        return AbsoluteAccuracy(pose, reprojection_rms_px, len(r_true), 0, 0, 0, *none6, empty, empty,
                                 (f"too few pattern and sticker pixels with depth under the colour-only pose: "
-                                 f"{len(r_true)}, need {need}",))
-    a, b, se, kept = range_fit(r_true, r_meas, tolerances)
-    err = (r_meas - r_true)[kept]
-    rt = r_true[kept]
-    notes = []
+                                 f"{len(r_true)}, need {need}",), pose_covariance)
+    kept, bias, z_acc, scale, offset, fit_se = _figures(r_true, r_meas, tolerances)
+    err, rt = (r_meas - r_true)[kept], r_true[kept]
     if kept.sum() < need:
-        notes.append(f"only {int(kept.sum())} points survive the outlier gate; need {need}")
-        return AbsoluteAccuracy(pose, reprojection_rms_px, len(r_true), int(kept.sum()), 0, 0, None, None, None,
-                                None, None, None, err, rt, tuple(notes))
+        return AbsoluteAccuracy(pose, reprojection_rms_px, len(r_true), int(kept.sum()), 0, 0, *none6, err, rt,
+                                (f"only {int(kept.sum())} points survive the outlier gate; need {need}",),
+                                pose_covariance)
+    notes: list[str] = []
+    se = np.array([_median_se(err), 100.0 * _median_se(err / rt), fit_se if math.isfinite(fit_se) else np.inf])
+    if pose_covariance is None:
+        notes.append("the standard errors leave out the pose's own uncertainty: the pose was given as exact")
+    else:
+        normals = np.asarray(bundle.reference.face_normals)[face[vv, uu]] @ pose.R_camera_from_fixture.T
+        jac = range_jacobian(rays / length[:, None] * r_true[:, None], normals)
+        se = np.hypot(se, _pose_se(r_true, r_meas, jac, pose_covariance, tolerances))
+    range_mm = float(np.median(rt))
+    bound = float(tolerances.absolute_max_se_pct)
+    scale_out, why_scale = _withheld(scale, float(se[2]), bound, "depth_scale_error_pct", " %")
+    z_out, why_z = _withheld(z_acc, float(se[1]), bound, "z_accuracy_pct", " %")
+    bias_out, why_bias = _withheld(bias, float(se[0]), bound * range_mm / 100.0, "bias_mm", " mm")
     p5, p95 = np.percentile(rt, [5, 95])
     return AbsoluteAccuracy(
         pose=pose, reprojection_rms_px=reprojection_rms_px, candidates=len(r_true), points=int(kept.sum()),
         pattern_points=int((on_pattern[vv, uu] & kept).sum()), sticker_points=int((on_sticker[vv, uu] & kept).sum()),
-        bias_mm=float(np.median(err)), z_accuracy_pct=100.0 * float(np.median(err / rt)),
-        depth_scale_error_pct=100.0 * (a - 1.0), depth_scale_error_se_pct=100.0 * se if math.isfinite(se) else None,
-        offset_mm=b, range_span_mm=float(p95 - p5), error_mm=err, true_range_mm=rt, notes=tuple(notes))
+        bias_mm=bias_out, z_accuracy_pct=z_out, depth_scale_error_pct=scale_out,
+        depth_scale_error_se_pct=_finite(se[2]), offset_mm=offset if scale_out is not None else None,
+        range_span_mm=float(p95 - p5), error_mm=err, true_range_mm=rt,
+        notes=tuple(notes + why_scale + why_z + why_bias), pose_covariance=pose_covariance,
+        bias_se_mm=_finite(se[0]), z_accuracy_se_pct=_finite(se[1]), range_mm=range_mm)
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
 
 
 def absolute_from_detection(capture: Capture, detection: Detection, bundle: Bundle,
@@ -285,5 +398,6 @@ def absolute_from_detection(capture: Capture, detection: Detection, bundle: Bund
                             hint="a published point cloud has no pixel grid to compare along")
     pose, reproj = pnp_pose(detection, bundle, capture.intrinsics)
     rms = float(np.sqrt(np.mean(reproj**2))) if len(reproj) else None
-    return absolute_accuracy(capture.depth_mm, capture.intrinsics, bundle, pose, reprojection_rms_px=rms,
-                             tolerances=tolerances)
+    cov = pnp_covariance(detection, bundle, capture.intrinsics, pose, tolerances=tolerances)
+    return absolute_accuracy(capture.depth_mm, capture.intrinsics, bundle, pose, pose_covariance=cov,
+                             reprojection_rms_px=rms, tolerances=tolerances)

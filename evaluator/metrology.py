@@ -41,6 +41,7 @@ from depthfix.evaluator.distance import Distances
 from depthfix.evaluator.dqt import DqtPlane, dqt_metrics
 from depthfix.evaluator.featurefits import FeatureFits, fit_features
 from depthfix.evaluator.options import EvaluateOptions
+from depthfix.evaluator.poseuncertainty import pnp_covariance
 from depthfix.evaluator.references import References
 from depthfix.evaluator.registration import RegistrationResult, pnp_pose
 from depthfix.pose import Pose
@@ -234,8 +235,9 @@ def measure_metrology(capture: Capture, bundle: Bundle, reg: RegistrationResult,
     intr = capture.intrinsics
     rendered = render_fixture(bundle, intr, pose)
     lap("render")
-    absolute = absolute_accuracy(capture.depth_mm, intr, bundle, pose, reprojection_rms_px=rms, rendered=rendered,
-                                 tolerances=tol)
+    cov = pnp_covariance(reg.detection, bundle, intr, pose, marker_corners=refs.marker_corners, tolerances=tol)
+    absolute = absolute_accuracy(capture.depth_mm, intr, bundle, pose, pose_covariance=cov, reprojection_rms_px=rms,
+                                 rendered=rendered, tolerances=tol)
     notes += [f"absolute accuracy: {n}" for n in absolute.notes]
     lap("absolute")
     planes = dqt_metrics(capture.depth_mm, intr, bundle, pose, baseline_mm=intr.baseline_mm,

@@ -33,7 +33,8 @@ from depthfix.evaluator.options import REGISTER_METHODS
 from depthfix.pose import Pose
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
-__all__ = ["MarkerCorners", "RegistrationResult", "diagnose_markers", "pnp_pose", "register", "umeyama"]
+__all__ = ["MarkerCorners", "RegistrationResult", "diagnose_markers", "pnp_correspondences", "pnp_pose", "register",
+           "umeyama"]
 _PNP_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14)  # LM: up to 100 steps, to a 1e-14 step
 
 
@@ -240,6 +241,32 @@ def _reprojection(pose: Pose, model: np.ndarray, pixels: np.ndarray, intrinsics:
     return np.linalg.norm(proj - pixels, axis=1)
 
 
+def pnp_correspondences(detection: Detection, bundle: Bundle, *, marker_corners: MarkerCorners | None = None
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """The corners PnP fits: fixture-frame model points and their detected pixels.
+
+    Parameters
+    ----------
+    detection : Detection
+    bundle : Bundle
+    marker_corners : mapping, optional
+        As :func:`pnp_pose`.
+
+    Returns
+    -------
+    model_mm : (4 m, 3) float, mm
+        Fixture frame, detection order, OpenCV corner order within a marker.
+    pixels_px : (4 m, 2) float, px
+        The detected (distorted) corners.
+    """
+    ids = np.repeat(detection.ids, 4)
+    cidx = np.tile(np.arange(4), len(detection.markers))
+    model = _model_corners(bundle, ids, cidx, marker_corners)
+    pix = np.concatenate([m.corners_px for m in detection.markers]).astype(np.float64) if detection.markers \
+        else np.zeros((0, 2))
+    return model, pix
+
+
 def pnp_pose(detection: Detection, bundle: Bundle, intrinsics: Intrinsics, *,
              marker_corners: MarkerCorners | None = None) -> tuple[Pose, np.ndarray]:
     """Pose from the detected corners alone (colour only).
@@ -262,10 +289,7 @@ def pnp_pose(detection: Detection, bundle: Bundle, intrinsics: Intrinsics, *,
     """
     if not detection.markers:
         raise DepthfixError("no markers to compute a pose from")
-    ids = np.repeat(detection.ids, 4)
-    cidx = np.tile(np.arange(4), len(detection.markers))
-    model = _model_corners(bundle, ids, cidx, marker_corners)
-    pix = np.concatenate([m.corners_px for m in detection.markers]).astype(np.float64)
+    model, pix = pnp_correspondences(detection, bundle, marker_corners=marker_corners)
     # the lens is removed first (every model depthfix.lens knows), so PnP works on pinhole pixels
     pix_pinhole = intrinsics.undistort(pix)
     k, dist = intrinsics.matrix, None

@@ -326,7 +326,9 @@ def _per_frame_planes(stack: _Stack, outcomes: list[FrameOutcome], result: Resul
             plane = dqt_plane_metrics(uv, depth[vv, uu], intr, region=name, ground_truth_mm=gt,
                                       baseline_mm=intr.baseline_mm, focal_px=intr.stereo_focal_px, tolerances=tol)
             dqt[name] = {k: v for k, v in plane.to_json().items() if isinstance(v, int | float) or v is None}
-        a = absolute_accuracy(depth, intr, bundle, pose, rendered=met.rendered, tolerances=tol).to_json()
+        cov = met.absolute.pose_covariance if met.absolute is not None else None
+        a = absolute_accuracy(depth, intr, bundle, pose, pose_covariance=cov, rendered=met.rendered,
+                              tolerances=tol).to_json()
         absolute = {k: v for k, v in a.items() if k != "pose" and (isinstance(v, int | float) or v is None)}
         out.append(replace(o, metrics={**o.metrics, "dqt": dqt, "absolute": absolute}))
     return out

@@ -11,13 +11,16 @@ import pytest
 from depthfix.bundle import load_bundle
 from depthfix.errors import DepthfixError
 from depthfix.evaluator import evaluate, signed_distances
-from depthfix.evaluator.absolute import absolute_accuracy, absolute_from_detection, range_fit
+from depthfix.evaluator.absolute import absolute_accuracy, absolute_from_detection, line_fit, range_fit
 from depthfix.evaluator.markers import detect_markers
+from depthfix.tolerances import DEFAULT_TOLERANCES
 
 SCALE_PCT = 0.15  # issue 10: depth_scale_error_pct +1.00 +- 0.15
 Z_ACC_PCT = 0.2  # issue 10: z_accuracy_pct +1.0 +- 0.2
 PNP_MM = 0.2  # the colour-only pose's own range error at 610 mm (measured 0.10 mm)
 SHAPE_REL = 0.1  # shape RMSE against the first-order similarity prediction
+MAX_SE_PCT = DEFAULT_TOLERANCES.absolute_max_se_pct  # issue 17: a slope with a larger standard error is withheld
+UNBOUNDED = replace(DEFAULT_TOLERANCES, absolute_max_se_pct=math.inf)  # every figure reported, to test the fit
 
 
 @pytest.fixture(scope="module")
@@ -38,18 +41,21 @@ def test_a_depth_one_percent_long_is_seen_and_the_shape_hides_it(scene):
     r1 = evaluate(long, bundle)
     base, a = r0.data["metrics"]["absolute"], r1.data["metrics"]["absolute"]
     print(f"x1.00: bias {base['bias_mm']:+.4f} mm, z accuracy {base['z_accuracy_pct']:+.4f} %, scale "
-          f"{base['depth_scale_error_pct']:+.4f} %; x1.01: bias {a['bias_mm']:+.4f} mm, z accuracy "
-          f"{a['z_accuracy_pct']:+.4f} %, scale {a['depth_scale_error_pct']:+.4f} % (se "
-          f"{a['depth_scale_error_se_pct']:.4f}), offset {a['offset_mm']:+.4f} mm over a {a['range_span_mm']:.1f} mm "
+          f"{base['depth_scale_error_pct']} (se {base['depth_scale_error_se_pct']:.4f}) %; x1.01: bias "
+          f"{a['bias_mm']:+.4f} +- {a['bias_se_mm']:.4f} mm, z accuracy {a['z_accuracy_pct']:+.4f} +- "
+          f"{a['z_accuracy_se_pct']:.4f} %, scale {a['depth_scale_error_pct']} % (se "
+          f"{a['depth_scale_error_se_pct']:.4f}) over a {a['range_span_mm']:.1f} mm "
           f"span, {a['points']} points ({a['pattern_points']} pattern, {a['sticker_points']} sticker)")
-    np.testing.assert_allclose(a["depth_scale_error_pct"], 1.0, atol=SCALE_PCT)
+    # the single frame's slope is withheld: the colour pose's 0.1 px floor makes its standard error 0.6 %
+    assert a["depth_scale_error_pct"] is None and a["depth_scale_error_se_pct"] > MAX_SE_PCT
+    assert any("depth_scale_error_pct withheld" in n for n in r1.data["notes"])
     np.testing.assert_allclose(a["z_accuracy_pct"], 1.0, atol=Z_ACC_PCT)
     module = absolute_from_detection(long, det, bundle)  # the module on its own gives the same figures
     np.testing.assert_allclose(a["bias_mm"], 0.01 * np.median(module.true_range_mm) + base["bias_mm"], atol=0.05)
-    np.testing.assert_allclose([a["bias_mm"], a["depth_scale_error_pct"]],
-                               [module.bias_mm, module.depth_scale_error_pct], atol=1e-8)
+    np.testing.assert_allclose([a["bias_mm"], a["depth_scale_error_se_pct"]],
+                               [module.bias_mm, module.depth_scale_error_se_pct], atol=1e-8)
     # the unscaled capture: only the colour pose's own error remains
-    assert abs(base["bias_mm"]) < PNP_MM and abs(base["depth_scale_error_pct"]) < SCALE_PCT / 3
+    assert abs(base["bias_mm"]) < PNP_MM and base["depth_scale_error_pct"] is None
     np.testing.assert_allclose(base["z_accuracy_pct"], 100 * base["bias_mm"] / np.median(module.true_range_mm),
                                atol=0.01)
     assert a["sticker_points"] > 1000 and a["pattern_points"] > 1000
@@ -76,12 +82,12 @@ def test_a_depth_one_percent_long_is_seen_and_the_shape_hides_it(scene):
 @pytest.mark.slow
 def test_a_range_offset_is_not_a_scale_error(scene):
     bundle, cap, det = scene
-    base = absolute_from_detection(cap, det, bundle)
+    base = absolute_from_detection(cap, det, bundle, UNBOUNDED)
     from depthfix.raycast import pixel_rays
 
     length = np.linalg.norm(pixel_rays(cap.intrinsics), axis=1).reshape(cap.depth_mm.shape)
     shifted = replace(cap, depth_mm=cap.depth_mm + 1.0 / length)  # every range 1 mm longer
-    a = absolute_from_detection(shifted, det, bundle)
+    a = absolute_from_detection(shifted, det, bundle, UNBOUNDED)
     np.testing.assert_allclose(a.offset_mm - base.offset_mm, 1.0, atol=0.05)
     np.testing.assert_allclose(a.depth_scale_error_pct - base.depth_scale_error_pct, 0.0, atol=0.02)
     np.testing.assert_allclose(a.bias_mm - base.bias_mm, 1.0, atol=0.01)
@@ -92,9 +98,12 @@ def test_stereo_noise_leaves_the_medians_unbiased(vertical_cylinders_bundle, sce
     from depthfix.simulator.pipeline import render_capture
 
     bundle, cap, det = scene
-    base = absolute_from_detection(cap, det, bundle)
+    from depthfix.evaluator.registration import pnp_pose
+
+    pose, _ = pnp_pose(det, bundle, cap.intrinsics)  # one pose for both, so its error cancels: the fit's SE alone
+    base = absolute_accuracy(cap.depth_mm, cap.intrinsics, bundle, pose, pose_covariance=None, tolerances=UNBOUNDED)
     noisy = render_capture(bundle, noise="stereo", seed=1)  # same pose and colour, stereo depth
-    a = absolute_from_detection(noisy, detect_markers(noisy.color, bundle), bundle)
+    a = absolute_accuracy(noisy.depth_mm, noisy.intrinsics, bundle, pose, pose_covariance=None, tolerances=UNBOUNDED)
     print(f"stereo: bias {a.bias_mm:+.4f} (noise-free {base.bias_mm:+.4f}) mm, scale {a.depth_scale_error_pct:+.4f} "
           f"+- {a.depth_scale_error_se_pct:.4f} %, {a.points} of {a.candidates} points kept")
     # median of z = f B / d with d symmetric about the truth is unbiased; sigma_z / sqrt(n) ~ 0.005 mm
@@ -124,7 +133,7 @@ def test_too_few_points_give_a_note_not_a_number(scene):
     from depthfix.evaluator.registration import pnp_pose
 
     pose, _ = pnp_pose(det, bundle, cap.intrinsics)
-    a = absolute_accuracy(np.zeros_like(cap.depth_mm), cap.intrinsics, bundle, pose)
+    a = absolute_accuracy(np.zeros_like(cap.depth_mm), cap.intrinsics, bundle, pose, pose_covariance=None)
     assert a.bias_mm is None and a.z_accuracy_pct is None and "too few" in a.notes[0]
     assert a.to_json()["depth_scale_error_pct"] is None
 
@@ -143,7 +152,7 @@ def test_the_hit_window_selects_what_the_whole_image_does(scene):
     bundle, cap, det = scene
     pose, _ = pnp_pose(det, bundle, cap.intrinsics)
     true_z, face = render_depth(bundle.reference, cap.intrinsics, pose)
-    a = absolute_accuracy(cap.depth_mm, cap.intrinsics, bundle, pose, rendered=(true_z, face))
+    a = absolute_accuracy(cap.depth_mm, cap.intrinsics, bundle, pose, pose_covariance=None, rendered=(true_z, face))
     labels = np.where(face >= 0, bundle.face_labels[np.maximum(face, 0)], -1)
     stickers = [v for k, v in bundle.parts.items() if k.startswith("marker-")]
     d = cap.depth_mm
@@ -154,3 +163,26 @@ def test_the_hit_window_selects_what_the_whole_image_does(scene):
     assert a.candidates == len(r_true) > 5000
     np.testing.assert_array_equal(a.true_range_mm, r_true[kept])
     np.testing.assert_array_equal(a.error_mm, (r_meas - r_true)[kept])
+
+
+FEW = 6  # points: n - 2 = 4 and n - 1 = 5 degrees of freedom give standard errors 11 % apart
+OLS_REL = 1e-9  # the closed form is a few sums of squares: agreement to round-off
+
+
+def test_the_fit_standard_error_has_n_minus_2_degrees_of_freedom(rng):
+    """Oracle: scipy.stats.linregress (slope and intercept standard errors with n - 2 dof) on planted data."""
+    from scipy.stats import linregress
+
+    t = np.sort(rng.uniform(400.0, 800.0, FEW))
+    m = 1.01 * t - 2.0 + rng.normal(0.0, 0.3, FEW)  # scatter well inside the outlier gate's 1 mm floor
+    ref = linregress(t, m)
+    a, b, se_a, se_b = line_fit(t, m)
+    np.testing.assert_allclose([a, b, se_a, se_b], [ref.slope, ref.intercept, ref.stderr, ref.intercept_stderr],
+                               rtol=OLS_REL)
+    a, b, se, kept = range_fit(t, m)
+    assert kept.all()
+    np.testing.assert_allclose([a, b, se], [ref.slope, ref.intercept, ref.stderr], rtol=OLS_REL)
+    # the closed form written out: s^2 = RSS / (n - 2), se = s / sqrt(Sxx)
+    rss = float(np.sum((m - ref.slope * t - ref.intercept) ** 2))
+    np.testing.assert_allclose(se, math.sqrt(rss / (FEW - 2) / np.sum((t - t.mean()) ** 2)), rtol=OLS_REL)
+    assert math.isnan(line_fit(t[:2], m[:2])[2])  # two points: a line, and no error left to estimate
