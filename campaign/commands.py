@@ -58,7 +58,8 @@ def _register_compare(subparsers: Any) -> None:
     c = subparsers.add_parser(
         "compare", help="compare a campaign's results: fixtures x metrics x groups (the paper's Table I)",
         description="Median over samples of each metric for each fixture and group, the best per row in bold. "
-                    "Markdown goes to standard output; --out also writes compare.md, compare.csv and compare.html.")
+                    "Markdown goes to standard output; --out also writes compare.md, compare.csv and compare.html (and "
+                    "depth_scale.png when captures at three or more distances give a depth-scale fit).")
     c.add_argument("results", metavar="RESULTS", help="the --out folder of depthfix evaluate-batch")
     _add_table_options(c)
     c.add_argument("--features", action="store_true",
@@ -168,9 +169,15 @@ def _compare(args: argparse.Namespace) -> int:
             (tmp / "compare.md").write_text(text, encoding="utf-8")
             (tmp / "compare.csv").write_text(printable(to_csv(comparison)), encoding="utf-8")
             (tmp / "compare.html").write_text(printable(to_html(comparison)), encoding="utf-8")
+            plotted = any(f.scale_error_se_pct is not None for f in comparison.depth_scale)
+            if plotted:
+                from depthfix.campaign.figures import depth_scale_png
+
+                (tmp / "depth_scale.png").write_bytes(depth_scale_png(comparison.depth_scale, comparison.by))
     sys.stdout.write(text)
     if args.out:
-        print(printable(f"\nwrote {args.out}/compare.md, compare.csv and compare.html"))
+        files = "compare.csv, compare.html and depth_scale.png" if plotted else "compare.csv and compare.html"
+        print(printable(f"\nwrote {args.out}/compare.md, {files}"))
     return 0
 
 

@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from depthfix.campaign.depthscale import DepthScaleFit, depth_scale_fits, html_section, markdown_lines
 from depthfix.campaign.results import Record
 from depthfix.errors import DepthfixError
 from depthfix.evaluator import catalog
@@ -226,6 +227,9 @@ class Comparison:
     digits : int
     failures : tuple of (str, str)
         ``(capture folder, error message)`` of every failed capture.
+    depth_scale : tuple of DepthScaleFit
+        Each column's measured against true range over its captures' distances
+        (:mod:`depthfix.campaign.depthscale`).
     """
 
     by: str
@@ -235,6 +239,7 @@ class Comparison:
     feature_rows: tuple[Row, ...] = ()
     digits: int = 4
     failures: tuple[tuple[str, str], ...] = ()
+    depth_scale: tuple[DepthScaleFit, ...] = ()
 
     def row(self, fixture: str, metric: str, feature: str | None = None) -> Row:
         """The row of ``fixture`` and ``metric`` (and ``feature``)."""
@@ -420,7 +425,7 @@ def compare(records: Iterable[Record], options: CompareOptions | None = None) ->
             frows += _feature_rows(fixture, extra, group, by, columns, opt)
     failures = tuple((str(r.folder), r.error_message) for r in recs if not r.ok)
     return Comparison(by=by, columns=columns, metrics=opt.metrics, rows=tuple(rows), feature_rows=tuple(frows),
-                      digits=opt.digits, failures=failures)
+                      digits=opt.digits, failures=failures, depth_scale=depth_scale_fits(recs, by, columns))
 
 
 def _cell_text(cell: Cell, digits: int) -> tuple[str, str]:
@@ -470,6 +475,8 @@ def to_markdown(c: Comparison) -> str:
     lines = [f"Comparison by {c.by}", "", *table(c.rows, False)]
     if c.feature_rows:
         lines += ["", "Per feature", "", *table(c.feature_rows, True)]
+    if c.depth_scale:
+        lines += ["", *markdown_lines(c.depth_scale, c.by)]
     lines += ["", _legend(c)]
     if c.failures:
         lines += ["", f"Failed captures ({len(c.failures)}):"]
@@ -543,6 +550,8 @@ def html_tables(c: Comparison) -> str:
     parts = [table(c.rows, False, f"Median over samples by {c.by}")]
     if c.feature_rows:
         parts.append(table(c.feature_rows, True, f"Per feature, median over samples by {c.by}"))
+    if c.depth_scale:
+        parts.append(html_section(c.depth_scale, c.by))
     parts.append(f'<p class="legend">{html.escape(_legend(c))}</p>')
     if c.failures:
         parts.append("<p>Failed captures:</p><ul>" + "".join(

@@ -16,6 +16,7 @@ import numpy as np
 
 from depthfix.bundle import Bundle
 from depthfix.camera import Intrinsics
+from depthfix.campaign.depthscale import DepthScaleFit
 from depthfix.evaluator.errorsply import ERROR_COLOUR_LIMIT_MM
 
 __all__ = [
@@ -23,6 +24,7 @@ __all__ = [
     "HISTOGRAM_PERCENTILE",
     "Histogram",
     "View",
+    "depth_scale_png",
     "error_map_png",
     "error_raster",
     "feature_bars_png",
@@ -397,6 +399,34 @@ def metric_vs_size_png(metric: str, panels: Sequence[tuple[str, str, Mapping[str
         ax.set_ylabel(metric)
         ax.set_title(fixture, fontsize=10)
         ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def depth_scale_png(fits: Sequence[DepthScaleFit], by: str) -> bytes:
+    """Range error against true range, one series per column, with its fitted line (:mod:`.depthscale`).
+
+    The error ``r_meas - r_true`` is drawn rather than ``r_meas`` itself, so a
+    1 % slope is visible: the line is ``(a - 1) r + b``; whiskers are each
+    capture's ``bias_se_mm``.
+    """
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    for f in fits:
+        t, m = np.array(f.true_range_mm), np.array(f.measured_range_mm)
+        if f.scale_error_pct is not None and f.offset_mm is not None:
+            label = f"{f.column}: {f.scale_error_pct:+.2f} ± {f.scale_error_se_pct:.2f} %"
+        else:
+            label = f"{f.column}: depth scale withheld" if f.scale_error_se_pct is not None else f.column
+        bars = ax.errorbar(t, m - t, yerr=np.array(f.range_se_mm), fmt="o", capsize=3, label=label)
+        if f.scale_error_pct is not None and f.offset_mm is not None:
+            x = np.linspace(t.min(), t.max(), 2)
+            ax.plot(x, f.scale_error_pct / 100.0 * x + f.offset_mm, color=bars[0].get_color(), lw=1)
+    ax.axhline(0.0, color="#888", lw=0.6)
+    ax.set_xlabel("true range (colour-only pose), mm")
+    ax.set_ylabel("measured - true range, mm")
+    ax.set_title(f"Depth scale by {by}: range error against range", fontsize=10)
+    ax.legend(fontsize=8)
     fig.tight_layout()
     return _png(fig)
 

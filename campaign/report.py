@@ -378,6 +378,11 @@ def campaign_report_html(results: str | Path, options: ReportOptions | None = No
                    f"<code>{html.escape(str(results))}</code>.</p>",
             "<h2>Comparison</h2>", html_tables(c), "<h2>Metric by group</h2>", *_group_plots(c),
             *campaign_sections(recs, c.by, opt.digits)]
+    if any(f.scale_error_se_pct is not None for f in c.depth_scale):
+        from depthfix.campaign import figures
+
+        body += ["<h2>Depth scale over distance</h2>", _img(figures.depth_scale_png(c.depth_scale, c.by),
+                                                             f"range error against range by {c.by}")]
     sizes = _size_plots(c)
     if sizes:
         body += ["<h2>Metric against feature size and angle</h2>", *sizes]
