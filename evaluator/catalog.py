@@ -193,6 +193,17 @@ METRICS: tuple[Metric, ...] = (
              "slope of measured against true range, minus one"),
     _section("absolute", "offset_mm", "mm", "absmin", "absolute", "b of r_meas ≈ a · r_true + b",
              "intercept of the range fit (a constant range offset)"),
+    _section("absolute", "bias_se_mm", "mm", "none", "absolute",
+             "√(fit² + pose²): 1.2533 · 1.4826 MAD / √n and the PnP covariance carried through",
+             "standard error of bias_mm, the colour pose's own uncertainty included"),
+    _section("absolute", "z_accuracy_se_pct", "%", "none", "absolute",
+             "√(fit² + pose²), as bias_se_mm on 100 (z_meas − z_true) / z_true",
+             "standard error of z_accuracy_pct, the colour pose's own uncertainty included"),
+    _section("absolute", "depth_scale_error_se_pct", "%", "none", "absolute",
+             "√(fit² + pose²): 100 · s / √Sxx (n − 2 dof) and the PnP covariance carried through",
+             "standard error of depth_scale_error_pct (the figure is withheld above 0.25 %)"),
+    _section("absolute", "range_mm", "mm", "none", "absolute", "median r_true of the kept points",
+             "the capture's true range under the colour-only pose (the campaign's depth-scale fit reads it)"),
     # the DQT's plane metrics (metrics.dqt.backplate; plate features in features[i].dqt)
     *(Metric(f"{_DQT}.{key}", unit, direction, "dqt", formula, description, "DQT",
              capture_path=("metrics", _DQT, _REGION, key), feature_path=(_DQT, key))
