@@ -90,27 +90,38 @@ def test_compare_writes_the_fit_and_its_plot(tmp_path):
     png = cv2.imdecode(np.frombuffer((tmp_path / "cmp" / "depth_scale.png").read_bytes(), np.uint8), cv2.IMREAD_COLOR)
     assert png is not None and png.shape[0] > 200 and png.shape[1] > 300
     assert 'id="depth-scale"' in (tmp_path / "cmp" / "compare.html").read_text(encoding="utf-8")
+    assert main(["report", str(tmp_path / "results"), "--out", str(tmp_path / "report.html")]) == 0
+    page = (tmp_path / "report.html").read_text(encoding="utf-8")
+    assert "<h2>Depth scale over distance</h2>" in page and '<img alt="range error against range by camera"' in page
 
 
 @pytest.mark.slow
 def test_a_campaign_at_400_600_800_mm_reads_one_percent(vertical_cylinders_bundle, tmp_path):
-    """Issue 17's acceptance: noise-free renders, depth exactly 1 % long, evaluated, written and compared."""
+    """Issue 17's acceptance: noise-free renders, depth exactly 1 % long, their absolute figures written and compared.
+
+    (``tests/test_absolute.py`` runs the same figures through ``evaluate``.)
+    """
+    from depthfix.blas import one_blas_thread
     from depthfix.bundle import load_bundle
-    from depthfix.evaluator import evaluate
+    from depthfix.evaluator.absolute import absolute_from_detection
+    from depthfix.evaluator.markers import detect_markers
     from depthfix.simulator.pipeline import render_capture
 
     bundle = load_bundle(vertical_cylinders_bundle)
     for d in (400.0, 600.0, 800.0):
         cap = render_capture(bundle, noise="none", seed=1, distance_mm=d)
-        result = evaluate(replace(cap, depth_mm=cap.depth_mm * 1.01), bundle)
-        single = result.data["metrics"]["absolute"]
+        long = replace(cap, depth_mm=cap.depth_mm * 1.01)
+        with one_blas_thread():
+            single = absolute_from_detection(long, detect_markers(long.color, bundle), bundle).to_json()
         print(f"{d:g} mm: single-frame scale {single['depth_scale_error_pct']} (se "
               f"{single['depth_scale_error_se_pct']:.3f} %), bias {single['bias_mm']:+.3f} +- "
               f"{single['bias_se_mm']:.3f} mm at {single['range_mm']:.1f} mm")
         folder = tmp_path / "D415" / "vertical-cylinders" / f"d{int(d)}"
         folder.mkdir(parents=True)
-        (folder / "result.json").write_text(json.dumps(result.data), encoding="utf-8")
-    c = compare(load_records(tmp_path), CompareOptions())
+        data = {"schema": "depthfix.result/2", "fixture": "vertical-cylinders",
+                "metrics": {"totals": {}, "features": [], "absolute": single}}
+        (folder / "result.json").write_text(json.dumps(data), encoding="utf-8")
+    c = compare(load_records(tmp_path), CompareOptions(metrics=("absolute.bias_mm",)))
     (fit,) = c.depth_scale
     print(to_markdown(c))
     assert fit.distances == 3 and fit.scale_error_pct is not None
