@@ -21,10 +21,13 @@ The floor on ``sigma``
     (:mod:`depthfix.evaluator.markers`) leaves 0.006 px on an ideal
     area-sampled render because it assumes a symmetric step, and a real edge
     is not one (gamma, demosaicing and sharpening make it asymmetric; the
-    sticker's printed edge is ragged by tens of micrometres, about 0.05 px at
-    600 mm); OpenCV's own subpixel corners are biased by 0.26 to 0.5 px. A
-    noise-free render of depthfix's own simulator has 0.04 px of residual,
-    an independent renderer's corners move the pose as 0.1 px does.
+    sticker's printed edge is ragged by 30 to 50 micrometres, 0.05 to 0.08 px
+    at 600 mm where a mm is 1.5 px); OpenCV's own subpixel corners are biased by 0.26 to 0.5 px. A
+    noise-free render of depthfix's own simulator has 0.04 px of residual.
+    The floor is taken as independent per corner coordinate: for the 16
+    corners of the vertical cylinders at 600 mm it gives 0.24 deg of
+    rotation facing, the size of the colour-pose errors that independent
+    renders showed (about 0.3 deg, issue 17).
 
 Range Jacobian
     A pixel whose ray (unit direction ``d``) meets a face of normal ``n`` at
