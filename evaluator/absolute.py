@@ -255,20 +255,23 @@ def _median_se(values: np.ndarray) -> float:
     return _MEDIAN_EFFICIENCY * _MAD_SCALE * mad / math.sqrt(len(values))
 
 
-def _pose_se(r_true: np.ndarray, r_meas: np.ndarray, jac: np.ndarray, cov: PoseCovariance,
-             tolerances: Tolerances) -> np.ndarray:
+def _pose_se(r_true: np.ndarray, r_meas: np.ndarray, jac: np.ndarray, cov: PoseCovariance) -> np.ndarray:
     """(3,) float: the pose's standard errors of bias_mm, z_accuracy_pct and depth_scale_error_pct.
 
     Central differences one standard deviation along each principal axis of
-    the pose covariance, with the true ranges moved by the range Jacobian
-    ``jac`` (n, 6); the figures are recomputed as they are (gate, median, fit).
+    the pose covariance, with the kept points' true ranges (n,) moved by the
+    range Jacobian ``jac`` (n, 6) and their median and fit recomputed. The
+    outlier gate is held: a one-sd move (0.1 to 0.5 mm at 600 mm) lies
+    inside its 1 mm floor.
     """
+    def figures(t: np.ndarray) -> np.ndarray:
+        e = r_meas - t
+        return np.array([np.median(e), 100.0 * np.median(e / t), 100.0 * line_fit(t, r_meas)[0]])
+
     var = np.zeros(3)
     for step in cov.steps().T:
         dr = jac @ step
-        hi = np.array(_figures(r_true + dr, r_meas, tolerances)[1:4])
-        lo = np.array(_figures(r_true - dr, r_meas, tolerances)[1:4])
-        var += ((hi - lo) / 2.0) ** 2
+        var += ((figures(r_true + dr) - figures(r_true - dr)) / 2.0) ** 2
     return np.sqrt(var)
 
 
@@ -352,9 +355,9 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
     if pose_covariance is None:
         notes.append("the standard errors leave out the pose's own uncertainty: the pose was given as exact")
     else:
-        normals = np.asarray(bundle.reference.face_normals)[face[vv, uu]] @ pose.R_camera_from_fixture.T
-        jac = range_jacobian(rays / length[:, None] * r_true[:, None], normals)
-        se = np.hypot(se, _pose_se(r_true, r_meas, jac, pose_covariance, tolerances))
+        normals = np.asarray(bundle.reference.face_normals)[face[vv, uu][kept]] @ pose.R_camera_from_fixture.T
+        jac = range_jacobian((rays / length[:, None])[kept] * rt[:, None], normals)
+        se = np.hypot(se, _pose_se(rt, r_meas[kept], jac, pose_covariance))
     range_mm = float(np.median(rt))
     bound = float(tolerances.absolute_max_se_pct)
     scale_out, why_scale = _withheld(scale, float(se[2]), bound, "depth_scale_error_pct", " %")

@@ -38,7 +38,7 @@ Range Jacobian
     :mod:`depthfix.evaluator.absolute` are recomputed with the true ranges
     moved one standard deviation along each principal axis of ``C``
     (:meth:`PoseCovariance.steps`), which carries the pose's uncertainty
-    through the outlier gate, the median and the fit as they are.
+    through the median and the fit as they are.
 """
 
 from __future__ import annotations
