@@ -26,6 +26,7 @@ SCALE_PCT = 0.15  # issue 17: a single frame reports +1.00 +- 0.15 or withholds 
 Z_ACC_PCT = 0.2  # z accuracy 1 % long, +- 0.2 (issue 10's margin)
 COVERAGE_SE = 3.0  # every withheld slope lies within 3 of its standard errors of the truth
 ROTATION_DEG = (0.1, 0.5)  # issue 17: ~0.3 deg of rotation for 0.1 px of corner error at 600 mm
+SLOPE_SE_PCT = (0.4, 1.0)  # README: at 610 mm that rotation makes one frame's slope uncertain by 0.5 to 0.8 %
 
 
 @pytest.fixture(scope="module")
@@ -117,6 +118,7 @@ def test_a_single_frame_one_percent_long_reports_the_scale_or_withholds_it(bundl
     else:
         assert a.depth_scale_error_se_pct > DEFAULT_TOLERANCES.absolute_max_se_pct
         assert any("depth_scale_error_pct withheld" in n for n in a.notes)
+    assert SLOPE_SE_PCT[0] < a.depth_scale_error_se_pct < SLOPE_SE_PCT[1]
     # the standard error is honest: the figure it would have printed lies within 3 of it
     assert abs(fitted.depth_scale_error_pct - 1.0) < COVERAGE_SE * a.depth_scale_error_se_pct
     np.testing.assert_allclose(a.z_accuracy_pct, 1.0, atol=Z_ACC_PCT)
