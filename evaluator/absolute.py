@@ -21,8 +21,7 @@ its true z, ``z_true``; the capture gives ``z_meas``. Along the pixel's ray
     but each pixel's own true depth.
 ``depth_scale_error_pct``, ``offset_mm``
     ``r_meas ~ a r_true + b`` by ordinary least squares;
-    ``depth_scale_error_pct = 100 (a - 1)`` and ``offset_mm = b``, with the
-    slope's standard error ``s / sqrt(sum (r_true - mean)^2)``. The fixture
+    ``depth_scale_error_pct = 100 (a - 1)`` and ``offset_mm = b``. The fixture
     spans only some tens of mm in range, so the slope and the offset are
     correlated: a pure 1 mm offset at 610 mm is not mistaken for a scale
     error, but the slope's standard error grows as the span shrinks (it is
@@ -36,11 +35,23 @@ floor)`` from their median are dropped (``Tolerances.absolute_outlier_mads``,
 ``absolute_outlier_floor_mm``) and the fit repeated until the kept set stops
 changing (at most 10 rounds).
 
-What it cannot tell: the colour pose has its own error, which enters
-one-to-one (a PnP range error of dz mm moves ``bias_mm`` by -dz and
-``z_accuracy_pct`` by -100 dz / z); the colour camera's focal length
-scales the PnP distance (an fx error of 0.5 % is a range error of 0.5 %);
-and the depth-to-colour extrinsic calibration enters as described in
+Standard errors (``bias_se_mm``, ``z_accuracy_se_pct``,
+``depth_scale_error_se_pct``) are ``sqrt(fit^2 + pose^2)``: the points'
+scatter (a median's ``1.2533 * 1.4826 MAD / sqrt(n)``; the slope's
+``s / sqrt(Sxx)`` with ``n - 2`` degrees of freedom) and the colour pose's
+own uncertainty, its PnP covariance carried through the median and the fit
+(:mod:`depthfix.evaluator.poseuncertainty`). A PnP range error of dz mm moves
+``bias_mm`` by -dz and ``z_accuracy_pct`` by -100 dz / z; a rotation tilts
+the true ranges across the fixture, which is what limits one frame's slope
+(0.5 to 0.8 % at 610 mm). A figure whose standard error exceeds
+``Tolerances.absolute_max_se_pct`` (0.25 %; of the range for ``bias_mm``)
+is withheld: null, with a note giving the standard error and the value it
+would have had. The campaign measures the slope over distance instead
+(:mod:`depthfix.campaign.depthscale`).
+
+What it cannot tell: the colour camera's focal length scales the PnP
+distance (an fx error of 0.5 % is a range error of 0.5 %), and the
+depth-to-colour extrinsic calibration enters as described in
 ``docs/metrics.md``.
 """
 
