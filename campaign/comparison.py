@@ -31,6 +31,9 @@ truth, ``temporal.*``, ``absolute.*``...) have fixture rows only.
 
 Results of schema ``depthfix.result/1`` and ``/2`` are read alike; a metric a
 result lacks (a ``/1`` result has no ``fit.*``) is a missing value, never 0.
+
+Each column whose captures lie at three or more distances also gets its depth
+scale, measured against true range over them (:mod:`depthfix.campaign.depthscale`).
 """
 
 from __future__ import annotations
