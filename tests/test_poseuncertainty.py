@@ -123,3 +123,41 @@ def test_a_single_frame_one_percent_long_reports_the_scale_or_withholds_it(bundl
     assert abs(fitted.depth_scale_error_pct - 1.0) < COVERAGE_SE * a.depth_scale_error_se_pct
     np.testing.assert_allclose(a.z_accuracy_pct, 1.0, atol=Z_ACC_PCT)
     assert a.z_accuracy_se_pct < Z_ACC_PCT and abs(a.z_accuracy_pct - 1.0) < COVERAGE_SE * a.z_accuracy_se_pct + 0.05
+
+
+def _image_formations(color: np.ndarray):
+    """What real cameras and other renderers do to the markers' edges and depthfix's simulator does not."""
+    import cv2
+
+    yield "gamma 2.2", (255 * (color / 255.0) ** (1 / 2.2)).round().astype(np.uint8)
+    yield "blur 1.2 px", cv2.GaussianBlur(color, (0, 0), 1.2)
+    soft = cv2.GaussianBlur(color, (0, 0), 1.0).astype(float)
+    yield "unsharp mask", np.clip(color + (color - soft), 0, 255).astype(np.uint8)
+    yield "motion 3 px", cv2.filter2D(color, -1, np.ones((1, 3)) / 3)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("tilt_x", [0.0, -8.0])
+def test_the_standard_error_covers_what_other_image_formation_does_to_the_pose(bundle, tilt_x):
+    """Gamma, blur, sharpening and motion move the colour pose by up to 0.4 deg and the slope by up to 1.5 %.
+
+    The depth is the same exactly 1 % long depth in every case; only the
+    colour image, and so the corners and the pose, differ. The slope each
+    would print lies within 3 of its standard errors, and every one is withheld.
+    """
+    from depthfix.simulator.pipeline import render_capture
+
+    cap = render_capture(bundle, noise="none", seed=1, tilt_x_deg=tilt_x)
+    long = replace(cap, depth_mm=cap.depth_mm * 1.01)
+    unbounded = replace(DEFAULT_TOLERANCES, absolute_max_se_pct=math.inf)
+    for name, color in _image_formations(cap.color):
+        det = detect_markers(color, bundle)
+        a = absolute_from_detection(long, det, bundle, unbounded)
+        dt, dr = a.pose.error_to(cap.truth.pose)
+        z = (a.depth_scale_error_pct - 1.0) / a.depth_scale_error_se_pct
+        print(f"tilt {tilt_x:+g}, {name}: pose off by {dr:.3f} deg {dt:.2f} mm (corner residual "
+              f"{a.pose_covariance.residual_sigma_px:.3f} px); slope {a.depth_scale_error_pct:+.3f} +- "
+              f"{a.depth_scale_error_se_pct:.3f} % ({z:+.2f} se); z accuracy {a.z_accuracy_pct:+.3f} %")
+        assert abs(z) < COVERAGE_SE
+        assert a.depth_scale_error_se_pct > DEFAULT_TOLERANCES.absolute_max_se_pct  # so the product withholds it
+        np.testing.assert_allclose(a.z_accuracy_pct, 1.0, atol=Z_ACC_PCT)
