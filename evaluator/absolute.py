@@ -120,6 +120,8 @@ class AbsoluteAccuracy:
     range_mm : float or None, mm
         Median true range of the kept points (the campaign's depth-scale fit
         reads it with ``bias_mm``, :mod:`depthfix.campaign.depthscale`).
+    offset_se_mm : float or None, mm
+        Standard error of ``offset_mm``, the pose's included.
     """
 
     pose: Pose
@@ -141,6 +143,7 @@ class AbsoluteAccuracy:
     bias_se_mm: float | None = None
     z_accuracy_se_pct: float | None = None
     range_mm: float | None = None
+    offset_se_mm: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The ``metrics.absolute`` object."""
@@ -151,6 +154,7 @@ class AbsoluteAccuracy:
                 "depth_scale_error_se_pct": self.depth_scale_error_se_pct, "offset_mm": self.offset_mm,
                 "range_span_mm": self.range_span_mm, "bias_se_mm": self.bias_se_mm,
                 "z_accuracy_se_pct": self.z_accuracy_se_pct, "range_mm": self.range_mm,
+                "offset_se_mm": self.offset_se_mm,
                 "pose_uncertainty": None if self.pose_covariance is None else self.pose_covariance.to_json(),
                 "notes": list(self.notes)}
 
@@ -251,23 +255,29 @@ def line_fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float, float]:
     return a, b, math.sqrt(s2 / sxx), math.sqrt(s2 * (1.0 / len(x) + x.mean() ** 2 / sxx))
 
 
-def _figures(r_true: np.ndarray, r_meas: np.ndarray, tolerances: Tolerances
-             ) -> tuple[np.ndarray, float, float, float, float, float]:
-    """``(kept, bias_mm, z_accuracy_pct, depth_scale_error_pct, offset_mm, fit_se_pct)`` of one set of ranges."""
-    a, b, se, kept = range_fit(r_true, r_meas, tolerances)
-    err, rt = (r_meas - r_true)[kept], r_true[kept]
-    return (kept, float(np.median(err)), 100.0 * float(np.median(err / rt)), 100.0 * (a - 1.0), b,
-            100.0 * se)
-
-
 def _median_se(values: np.ndarray) -> float:
     """Standard error of a median: ``1.2533 * 1.4826 MAD / sqrt(n)`` (normal efficiency)."""
     mad = float(np.median(np.abs(values - np.median(values))))
     return _MEDIAN_EFFICIENCY * _MAD_SCALE * mad / math.sqrt(len(values))
 
 
+def _figures(r_true: np.ndarray, r_meas: np.ndarray) -> np.ndarray:
+    """(4,) float: bias_mm, z_accuracy_pct, depth_scale_error_pct and offset_mm of the kept points (n,)."""
+    e = r_meas - r_true
+    a, b, _, _ = line_fit(r_true, r_meas)
+    return np.array([np.median(e), 100.0 * np.median(e / r_true), 100.0 * (a - 1.0), b])
+
+
+def _fit_se(r_true: np.ndarray, r_meas: np.ndarray) -> np.ndarray:
+    """(4,) float: the scatter's standard errors of the four figures (inf where there are too few points)."""
+    e = r_meas - r_true
+    _, _, se_a, se_b = line_fit(r_true, r_meas) if np.ptp(r_true) > 0 else (0.0, 0.0, np.inf, np.inf)
+    out = np.array([_median_se(e), 100.0 * _median_se(e / r_true), 100.0 * se_a, se_b])
+    return np.where(np.isfinite(out), out, np.inf)
+
+
 def _pose_se(r_true: np.ndarray, r_meas: np.ndarray, jac: np.ndarray, cov: PoseCovariance) -> np.ndarray:
-    """(3,) float: the pose's standard errors of bias_mm, z_accuracy_pct and depth_scale_error_pct.
+    """(4,) float: the pose's standard errors of the four figures of :func:`_figures`.
 
     Central differences one standard deviation along each principal axis of
     the pose covariance, with the kept points' true ranges (n,) moved by the
@@ -275,14 +285,10 @@ def _pose_se(r_true: np.ndarray, r_meas: np.ndarray, jac: np.ndarray, cov: PoseC
     outlier gate is held: a one-sd move (0.1 to 0.5 mm at 600 mm) lies
     inside its 1 mm floor.
     """
-    def figures(t: np.ndarray) -> np.ndarray:
-        e = r_meas - t
-        return np.array([np.median(e), 100.0 * np.median(e / t), 100.0 * line_fit(t, r_meas)[0]])
-
-    var = np.zeros(3)
+    var = np.zeros(4)
     for step in cov.steps().T:
         dr = jac @ step
-        var += ((figures(r_true + dr) - figures(r_true - dr)) / 2.0) ** 2
+        var += ((_figures(r_true + dr, r_meas) - _figures(r_true - dr, r_meas)) / 2.0) ** 2
     return np.sqrt(var)
 
 
@@ -355,14 +361,15 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
         return AbsoluteAccuracy(pose, reprojection_rms_px, len(r_true), 0, 0, 0, *none6, empty, empty,
                                 (f"too few pattern and sticker pixels with depth under the colour-only pose: "
                                  f"{len(r_true)}, need {need}",), pose_covariance)
-    kept, bias, z_acc, scale, offset, fit_se = _figures(r_true, r_meas, tolerances)
+    _, _, _, kept = range_fit(r_true, r_meas, tolerances)
     err, rt = (r_meas - r_true)[kept], r_true[kept]
     if kept.sum() < need:
         return AbsoluteAccuracy(pose, reprojection_rms_px, len(r_true), int(kept.sum()), 0, 0, *none6, err, rt,
                                 (f"only {int(kept.sum())} points survive the outlier gate; need {need}",),
                                 pose_covariance)
     notes: list[str] = []
-    se = np.array([_median_se(err), 100.0 * _median_se(err / rt), fit_se if math.isfinite(fit_se) else np.inf])
+    bias, z_acc, scale, offset = _figures(rt, r_meas[kept])
+    se = _fit_se(rt, r_meas[kept])
     if pose_covariance is None:
         notes.append("the standard errors leave out the pose's own uncertainty: the pose was given as exact")
     else:
@@ -382,7 +389,8 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
         depth_scale_error_se_pct=_finite(se[2]), offset_mm=offset if scale_out is not None else None,
         range_span_mm=float(p95 - p5), error_mm=err, true_range_mm=rt,
         notes=tuple(notes + why_scale + why_z + why_bias), pose_covariance=pose_covariance,
-        bias_se_mm=_finite(se[0]), z_accuracy_se_pct=_finite(se[1]), range_mm=range_mm)
+        bias_se_mm=_finite(se[0]), z_accuracy_se_pct=_finite(se[1]), range_mm=range_mm,
+        offset_se_mm=_finite(se[3]))
 
 
 def _finite(x: float) -> float | None:

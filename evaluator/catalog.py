@@ -202,6 +202,9 @@ METRICS: tuple[Metric, ...] = (
     _section("absolute", "depth_scale_error_se_pct", "%", "none", "absolute",
              "√(fit² + pose²): 100 · s / √Sxx (n − 2 dof) and the PnP covariance carried through",
              "standard error of depth_scale_error_pct (the figure is withheld above 0.25 %)"),
+    _section("absolute", "offset_se_mm", "mm", "none", "absolute",
+             "√(fit² + pose²): s · √(1/n + mean(r_true)² / Sxx) and the PnP covariance carried through",
+             "standard error of offset_mm (withheld with the scale)"),
     _section("absolute", "range_mm", "mm", "none", "absolute", "median r_true of the kept points",
              "the capture's true range under the colour-only pose (the campaign's depth-scale fit reads it)"),
     # the DQT's plane metrics (metrics.dqt.backplate; plate features in features[i].dqt)

@@ -97,7 +97,7 @@ def _wired(rng):
     from depthfix.pose import Pose
 
     a = AbsoluteAccuracy(Pose.identity(), 0.1, 10, 9, 5, 4, 6.1, 1.0, 1.0, 0.01, 0.0, 16.0, np.zeros(9), np.ones(9),
-                         bias_se_mm=0.1, z_accuracy_se_pct=0.02, range_mm=610.0)
+                         bias_se_mm=0.1, z_accuracy_se_pct=0.02, range_mm=610.0, offset_se_mm=0.3)
     features = [{"label": k, "fit": v} for k, v in fj["fits"].items()]
     features[2]["dqt"] = plane.to_json()
     return {"metrics": {"temporal": t.to_json(), "absolute": a.to_json(), "dqt": {"backplate": plane.to_json()},
