@@ -7,8 +7,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-ROOTAI_CAPTURES = SHARED / "data" / "rootai-captures"
 BUILTINS = ("vertical-cylinders", "horizontal-cylinders", "angled-plates", "spheres")
 
 
@@ -204,14 +202,22 @@ def json_leaves():
 
 
 RESULT_ROUND_OFF = 2e-9  # result.json rounds to 9 decimals: a 1e-15 change of the pose may flip the last one
-PNP_ROUND_OFF = 2e-6  # what the colour-only pose's metrics follow of a round-off in the corners (see below)
+# The colour-only pose is solved iteratively (IPPE, then Levenberg-Marquardt) on a near-frontal planar target, whose
+# cost is flat along the tilt/translation trade-off: where the solver stops in that valley follows the corners' last
+# bits. Measured on the stereo capture (AMD EPYC), corners moved at random by 1e-13 px to 1e-6 px all move the pose by
+# up to 1e-5 mm and its rotation entries by 2e-7, the range fit's intercept (16 mm span at 600 mm, about 40 times)
+# by 4e-5 mm; two code paths whose corners agree to round-off agree only that well. What the pose can be is set by the
+# corners' own error: at these captures' 0.036 px reprojection RMS it is uncertain by about 0.05 mm in translation
+# and 2.5e-3 in rotation (1.5 mm and 0.07 per px of corner error, measured), the brief's 0.3 deg per 0.1 px.
+COLOUR_POSE_ROTATION = 1e-5  # rotation entries: 50 times the solver's floor, 1/250 of the pose's own uncertainty
+COLOUR_POSE_MM = 1e-3  # mm (and % of range) figures under the colour pose: 25 times the floor, 1/50 of the uncertainty
 
 
 def _assert_same_results(now: dict, before: dict) -> None:
     """Two result.json trees equal: their texts exactly, their numbers to result.json's rounding.
 
     A fit's solver may take one step more or fewer (``.../evaluations``) after a round-off; the pose, written
-    unrounded, agrees to 1e-12.
+    unrounded, agrees to 1e-12; the colour-only pose and what is measured under it to what it can be (above).
     """
     a, b = dict(_json_leaves(now["metrics"])), dict(_json_leaves(before["metrics"]))
     assert a.keys() == b.keys()
@@ -222,9 +228,10 @@ def _assert_same_results(now: dict, before: dict) -> None:
     colour = [k for k in numbers if k.startswith(("/absolute/", "/dqt/")) and k not in steps]
     values = [k for k in numbers if k not in steps and k not in colour]
     np.testing.assert_allclose([a[k] for k in values], [b[k] for k in values], rtol=0, atol=RESULT_ROUND_OFF)
-    # the colour-only pose is solved iteratively: a 1e-13 px change of the corners moves it by up to 1e-8, and the
-    # range fit over a 16 mm span at 600 mm amplifies that about 40 times in its intercept
-    np.testing.assert_allclose([a[k] for k in colour], [b[k] for k in colour], rtol=0, atol=PNP_ROUND_OFF)
+    rotation = [k for k in colour if "/R_camera_from_fixture/" in k]
+    np.testing.assert_allclose([a[k] for k in rotation], [b[k] for k in rotation], rtol=0, atol=COLOUR_POSE_ROTATION)
+    colour = [k for k in colour if k not in rotation]
+    np.testing.assert_allclose([a[k] for k in colour], [b[k] for k in colour], rtol=0, atol=COLOUR_POSE_MM)
     for key in now["registration"]["pose"]:
         np.testing.assert_allclose(now["registration"]["pose"][key], before["registration"]["pose"][key],
                                    rtol=0, atol=1e-12)

@@ -151,9 +151,16 @@ def _start(root: Path, fixtures: Path, out: Path) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, encoding="utf-8", start_new_session=True)
 
 
+def _results_written(out: Path) -> list[Path]:
+    """The result.json files in place: pathlib's ``*`` also matches atomic_directory's hidden ``.NAME.PID.*.tmp``
+    folders, whose results are not written until they are renamed into place."""
+    return [p for p in out.glob("*/*/*/result.json") if not any(part.startswith(".") for part in
+                                                                  p.relative_to(out).parts)]
+
+
 def _wait_first_result(proc: subprocess.Popen, out: Path) -> None:
     deadline = time.monotonic() + WAIT_S
-    while not list(out.glob("*/*/*/result.json")):
+    while not _results_written(out):
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() < deadline, "no result appeared"
         time.sleep(0.02)

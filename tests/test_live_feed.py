@@ -86,11 +86,12 @@ def test_limit_stop_and_an_error_of_the_source():
     with FrameFeed(Recording(range(10), fail_after=4)) as feed:
         assert [f.index for f, _ in _drain(feed)] == [0, 1, 2, 3]  # the frames before the error come first
     assert feed.ended == "error" and "truncated" in str(feed.error)
-    feed = FrameFeed(Recording([k * 1.0 for k in range(10)]), paced=True).start()
+    # a clock that stands still: frame 1 (1 s on) is never due, so the producer waits for it until the stop ends the
+    # wait; stop() raises when its producer does not end (see FrameFeed.stop)
+    feed = FrameFeed(Recording([k * 1.0 for k in range(10)]), paced=True, clock=lambda: 0.0).start()
     assert feed.get().index == 0
-    t0 = time.monotonic()
-    feed.stop()  # waiting a second for frame 1: the stop interrupts the wait
-    assert time.monotonic() - t0 < 1.0 and feed.ended == "stopped"
+    feed.stop()
+    assert feed.ended == "stopped" and feed.handed == 1 and feed.dropped == []  # frame 1 was waited for, not handed
 
 
 def test_a_paced_recording_through_the_live_loop_keeps_its_timestamps(tmp_path, vertical_cylinders_bundle):

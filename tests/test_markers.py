@@ -12,7 +12,9 @@ from depthfix.cli import main
 from depthfix.errors import DepthfixError
 from depthfix.evaluator.markers import detect_markers
 
-ROOTAI_CAPTURES = Path(__file__).resolve().parents[2] / "shared" / "data" / "rootai-captures"
+# two real D415 colour frames of the published fixtures (MIT, from root-ai/depth-quality: see its README)
+ROOTAI_CAPTURES = Path(__file__).resolve().parent / "data" / "rootai-captures"
+
 CORNER_PX = 0.05  # detected vs drawn corner, px (edge-refined, on a clean axis-aligned image)
 
 
