@@ -9,7 +9,8 @@ shorter of the two streams' periods); among such candidates one with the
 same frame number wins, then the nearest in time. Where the two streams'
 timestamps are in different clock domains, only equal frame numbers pair.
 A frame with timestamp 0 (a camera that gave no time) is never paired.
-Frames left without a partner are reported with the reason.
+Frames left without a partner are reported with the reason. :class:`WarmUp`
+then skips the pairs of a camera's first seconds (auto-exposure settling).
 
 >>> p = Pairer(period_ms=33.3)
 >>> p.add(Arrival("depth", 1, 1000.0, "d1")), p.add(Arrival("depth", 2, 1033.3, "d2"))
@@ -28,7 +29,7 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["Arrival", "Pairer", "Unpaired"]
+__all__ = ["Arrival", "Pairer", "Unpaired", "WarmUp"]
 
 _MAX_PENDING = 8
 
@@ -135,3 +136,32 @@ class Pairer:
         for kind in ("depth", "color"):
             while self.pending[kind]:
                 self._drop_first(self.pending[kind])
+
+
+class WarmUp:
+    """The frames of the first ``warmup_s`` seconds, counted forward from the first paired frame.
+
+    Only the time the clock moves forward counts: a clock that is reset (runs backwards) neither ends the
+    warm-up nor prolongs it, and once a frame has been kept no later frame is skipped, whatever its time.
+
+    >>> w = WarmUp(0.05)
+    >>> [w.skips(t) for t in (1000.0, 1033.3, 10.0, 40.0, 60.0, 5.0)], w.skipped
+    ([True, True, True, False, False, False], 3)
+    """
+
+    def __init__(self, warmup_s: float) -> None:
+        self.left_ms = 1000.0 * warmup_s
+        self.last_ms: float | None = None
+        self.skipped = 0
+
+    def skips(self, timestamp_ms: float) -> bool:
+        """Whether the frame of ``timestamp_ms`` falls in the warm-up (and is counted as skipped)."""
+        if self.left_ms <= 0:
+            return False
+        if self.last_ms is not None:
+            self.left_ms -= max(0.0, timestamp_ms - self.last_ms)
+        self.last_ms = timestamp_ms
+        if self.left_ms <= 0:
+            return False
+        self.skipped += 1
+        return True

@@ -58,7 +58,7 @@ from depthfix.limits import DEFAULT_LIMITS, Limits
 from depthfix.sequence import CaptureInfo, Frame
 from depthfix.sources import rsfile
 from depthfix.sources.base import Listing, Source
-from depthfix.sources.pairing import Arrival, Pairer
+from depthfix.sources.pairing import Arrival, Pairer, WarmUp
 from depthfix.sources.rsalign import (
     alignment_record,
     check_alignment,
@@ -382,8 +382,7 @@ class RealSenseSource(Source):
         depth_p, color_p = self._profiles
         pairer = Pairer(1000.0 / max(depth_p.fps(), color_p.fps()))
         aligner = _Aligner(rs) if self._librealsense else None
-        first_ms = None
-        skipped = 0
+        warmup = WarmUp(self.warmup_s)
         self.info.source["warmup_frames_skipped"] = 0  # type: ignore[index]
         reported = 0
         for f in self._arrivals():
@@ -392,11 +391,8 @@ class RealSenseSource(Source):
                                        f.get_frame_timestamp_domain().name))
             reported = self._report(pairer, reported)
             for d, c in pairs:
-                if first_ms is None:
-                    first_ms = c.timestamp_ms
-                if c.timestamp_ms - first_ms < self.warmup_s * 1000.0:
-                    skipped += 1
-                    self.info.source["warmup_frames_skipped"] = skipped  # type: ignore[index]
+                if warmup.skips(c.timestamp_ms):
+                    self.info.source["warmup_frames_skipped"] = warmup.skipped  # type: ignore[index]
                     continue
                 yield self._frame(aligner, d, c)
         pairer.finish()

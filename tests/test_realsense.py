@@ -337,3 +337,46 @@ def test_vertical_cylinders_end_to_end_through_a_db3(vertical_cylinders_bundle, 
     assert got == pytest.approx(want, rel=ALIGNED_RMSE_REL if shift_mm else RMSE_REL)
     if not shift_mm:
         assert got == want  # one camera: the frames pass through bit for bit
+
+
+# A clock that runs backwards mid-recording (a camera reset, a replayed clock), frame timestamps in ms: every frame
+# is kept (import) and evaluated (live), none is taken for warm-up.
+BACKWARDS_MS = {"reset": [5000.0, 5033.3, 5066.7, 1000.0, 1033.3, 1066.7],
+                "step back": [1000.0, 1033.3, 1066.7, 966.7, 1000.0, 1033.3]}  # to before the first frame
+
+
+@pytest.fixture(scope="module")
+def half_d415_frame(tmp_path_factory, vertical_cylinders_bundle):
+    """One frame of the vertical cylinders from a half-resolution D415 at 350 mm (markers about 26 px wide)."""
+    from conftest import HALF_D415
+
+    from depthfix.simulator import render_capture
+
+    camera = tmp_path_factory.mktemp("half-d415") / "camera.json"
+    camera.write_text(json.dumps(HALF_D415), encoding="utf-8")
+    return render_capture(vertical_cylinders_bundle, camera=camera, distance_mm=350, noise="gaussian:0.5", seed=4,
+                          depth_scale=0.0001)
+
+
+@pytest.mark.parametrize("clock", list(BACKWARDS_MS))
+def test_a_clock_running_backwards_loses_no_frame(clock, half_d415_frame, vertical_cylinders_bundle, tmp_path):
+    cap, stamps = half_d415_frame, BACKWARDS_MS[clock]
+    k = cap.intrinsics
+    spec = rsr.StreamSpec(k.width, k.height, k.fx, k.fy, k.ppx, k.ppy)
+    units = np.where(np.isfinite(cap.depth_mm), np.rint(cap.depth_mm / 0.1), 0).astype(np.uint16)
+    rec = rsr.write_recording(tmp_path / "back.db3", depths=[units] * 6, colors=[cap.color] * 6, depth_spec=spec,
+                              color_spec=spec, depth_units=0.0001, timestamps_ms=stamps)
+    from depthfix.cli import main
+
+    assert main(["import", str(rec), "--out", str(tmp_path / "seq")]) == 0
+    record = json.loads((tmp_path / "seq" / "capture.json").read_text(encoding="utf-8"))
+    assert [f["index"] for f in record["frames"]] == [1, 2, 3, 4, 5, 6] and record["dropped"] == []
+    assert [f["timestamp_s"] for f in record["frames"]] == pytest.approx([t / 1000 for t in stamps], abs=1e-9)
+    assert record["source"]["warmup_frames_skipped"] == 0
+    replay, _, _, dropped = _frames(rsbag, rec)  # the rosbags reader of the same file, the second opinion
+    assert [f.index for f in replay] == [1, 2, 3, 4, 5, 6] and dropped == []
+    assert main(["live", str(rec), "--fixture", str(vertical_cylinders_bundle), "--out", str(tmp_path / "live")]) == 0
+    lines = [json.loads(line) for line in (tmp_path / "live" / "live.jsonl").read_text(encoding="utf-8").splitlines()]
+    assert [(e["index"], e["status"]) for e in lines] == [(i, "ok") for i in range(1, 7)], lines
+    summary = json.loads((tmp_path / "live" / "summary.json").read_text(encoding="utf-8"))
+    assert summary["evaluated"] == 6 and summary["dropped"] == 0
