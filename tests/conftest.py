@@ -201,6 +201,10 @@ def json_leaves():
     return lambda tree: dict(_json_leaves(tree))
 
 
+# The depth registration is closed form (Umeyama: one SVD of a 3 x 3), so its pose follows the 3D corners: the
+# callers' corners agree to 1e-9 px (0.7e-9 mm at 610 mm and 930 px focal length) or their planes to 1e-12, and the
+# pose, written unrounded, agrees as well (measured 2e-14 mm); not to the last bits of one machine's SVD.
+REGISTRATION_POSE = 1e-9  # mm (translation) and rotation entries
 RESULT_ROUND_OFF = 2e-9  # result.json rounds to 9 decimals: a 1e-15 change of the pose may flip the last one
 # The colour-only pose is solved iteratively (IPPE, then Levenberg-Marquardt) on a near-frontal planar target, whose
 # cost is flat along the tilt/translation trade-off: where the solver stops in that valley follows the corners' last
@@ -217,7 +221,7 @@ def _assert_same_results(now: dict, before: dict) -> None:
     """Two result.json trees equal: their texts exactly, their numbers to result.json's rounding.
 
     A fit's solver may take one step more or fewer (``.../evaluations``) after a round-off; the pose, written
-    unrounded, agrees to 1e-12; the colour-only pose and what is measured under it to what it can be (above).
+    unrounded, to what its corners do; the colour-only pose and what is measured under it to what it can be (above).
     """
     a, b = dict(_json_leaves(now["metrics"])), dict(_json_leaves(before["metrics"]))
     assert a.keys() == b.keys()
@@ -234,7 +238,7 @@ def _assert_same_results(now: dict, before: dict) -> None:
     np.testing.assert_allclose([a[k] for k in colour], [b[k] for k in colour], rtol=0, atol=COLOUR_POSE_MM)
     for key in now["registration"]["pose"]:
         np.testing.assert_allclose(now["registration"]["pose"][key], before["registration"]["pose"][key],
-                                   rtol=0, atol=1e-12)
+                                   rtol=0, atol=REGISTRATION_POSE)
 
 
 @pytest.fixture(scope="session")
