@@ -59,6 +59,7 @@ from depthfix.sequence import CaptureInfo, Frame
 from depthfix.sources import rsfile
 from depthfix.sources.base import Listing, Source
 from depthfix.sources.pairing import Arrival, Pairer, WarmUp
+from depthfix.sources.pathlinks import openable
 from depthfix.sources.rsalign import (
     alignment_record,
     check_alignment,
@@ -497,7 +498,7 @@ def open_recording(path: Path, *, topics: tuple[str, str] | None = None,
     header = rsfile.read_recording(path)  # refuses truncated or corrupt files with one clear message
     rs = _rs()
     try:
-        device = rs.context().load_device(str(path))
+        device = rs.context().load_device(str(openable(path)))  # pyrealsense2 takes UTF-8 paths only
     except RuntimeError as exc:
         raise DepthfixError(f"pyrealsense2 cannot play {path}: {exc}",
                             hint="copy or record it again; a .bag is complete only once the recorder closed it") \

@@ -37,6 +37,7 @@ from depthfix.errors import DepthfixError
 from depthfix.reproject import DepthReprojector
 from depthfix.sequence import CaptureInfo, Frame
 from depthfix.sources.base import Listing, Source, Stream
+from depthfix.sources.pathlinks import openable
 from depthfix.sources.rosmessages import (
     decode_color_image,
     decode_compressed_color,
@@ -69,7 +70,7 @@ def _reader(path: Path) -> Any:
     from rosbags.typesys import Stores, get_typestore
 
     store = get_typestore(Stores.ROS1_NOETIC if path.suffix == ".bag" else Stores.ROS2_HUMBLE)
-    reader = AnyReader([path], default_typestore=store)
+    reader = AnyReader([openable(path)], default_typestore=store)  # SQLite takes no non-UTF-8 path
     try:
         reader.open()
     except Exception as exc:  # rosbags raises many kinds for a damaged file

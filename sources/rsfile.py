@@ -41,6 +41,7 @@ import numpy as np
 from depthfix.errors import DepthfixError
 from depthfix.images import decode_image
 from depthfix.limits import DEFAULT_LIMITS, Limits
+from depthfix.sources.pathlinks import openable
 
 __all__ = ["RawFrame", "RsRecording", "RsStream", "depth_units_record", "float32", "iter_frames",
            "read_recording", "rs_name", "sniff", "stereo_fields"]
@@ -216,7 +217,7 @@ def sniff(path: Path) -> bool:
         return b"/device_0/" in head or b"/file_version" in head
     if head.startswith(SQLITE_MAGIC):
         try:
-            with sqlite3.connect(f"file:{path}?immutable=1", uri=True) as con:
+            with sqlite3.connect(f"file:{openable(path)}?immutable=1", uri=True) as con:
                 names = [r[0] for r in con.execute("SELECT name FROM topics")]
             return "/file_version" in names and any(n.startswith("/device_0/") for n in names)
         except sqlite3.Error:
@@ -234,7 +235,7 @@ def _open(path: Path) -> Any:
     from rosbags.typesys import Stores, get_typestore
 
     store = Stores.ROS1_NOETIC if path.suffix == ".bag" or _is_bag(path) else Stores.ROS2_HUMBLE
-    reader = AnyReader([path], default_typestore=get_typestore(store))
+    reader = AnyReader([openable(path)], default_typestore=get_typestore(store))  # SQLite: no non-UTF-8 path
     try:
         reader.open()
     except Exception as exc:  # rosbags raises many types for a damaged file
