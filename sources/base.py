@@ -142,6 +142,19 @@ class Source:
                 return float(s["fps"])
         return None
 
+    @property
+    def image_counts(self) -> tuple[int, int] | None:
+        """``(colour, depth)`` images the recording's index lists (None when unknown, as for a camera).
+
+        A source delivers at most the fewer of the two frames (each pairs one of each); read from the
+        ``count`` of the colour and depth ``streams`` records, without decoding anything.
+        """
+        counts = {s.get("kind", s.get("name")): s.get("count") for s in self.info.streams}
+        pair = (counts.get("color"), counts.get("depth"))
+        if not all(isinstance(c, int) and not isinstance(c, bool) and c > 0 for c in pair):
+            return None
+        return pair  # type: ignore[return-value]
+
     def frames(self) -> Iterator[Frame]:
         """The frames, in order; unusable ones are added to :attr:`dropped` instead."""
         yield from self._frames()

@@ -98,9 +98,17 @@ def save_source(source: Source, out: str | Path, selection: Selection | None = N
     Raises
     ------
     DepthfixError
-        No usable frame, or fewer than ``selection.frames``.
+        No usable frame, or fewer than ``selection.frames``: refused before
+        any frame is decoded when the source's index says so
+        (:attr:`~depthfix.sources.base.Source.image_counts`).
     """
     sel = selection or Selection()
+    counts = source.image_counts
+    if sel.frames is not None and counts is not None:  # refused from the index, before any frame is decoded
+        reachable = len(range(sel.start, min(counts), sel.every))
+        if reachable < sel.frames:
+            raise _beyond(sel, f"it holds {min(counts)} frames ({counts[0]} colour and {counts[1]} depth images)",
+                          reachable)
     kept = usable = 0
     bar = None
     if progress:
@@ -122,14 +130,19 @@ def save_source(source: Source, out: str | Path, selection: Selection | None = N
             for d in source.dropped:
                 writer.drop(d)
             if sel.frames is not None and kept < sel.frames:
-                raise DepthfixError(f"--frames {sel.frames} is beyond the recording: it has {usable} usable frames, "
-                                    f"{kept} of them from --start {sel.start} every {sel.every}",
-                                    hint=f"use --frames {kept} or fewer" if kept else "lower --start")
+                raise _beyond(sel, f"it has {usable} usable frames", kept)
             writer.close()
     finally:
         if bar is not None:
             bar.close()
     return ImportSummary(Path(out), kept, usable, len(source.dropped), source.kind)
+
+
+def _beyond(sel: Selection, holds: str, reachable: int) -> DepthfixError:
+    """The refusal of a ``--frames`` the recording cannot give: what it ``holds``, and how many are ``reachable``."""
+    return DepthfixError(f"--frames {sel.frames} is beyond the recording: {holds}, {reachable} of them from "
+                         f"--start {sel.start} every {sel.every}",
+                         hint=f"use --frames {reachable} or fewer" if reachable else "lower --start")
 
 
 def import_recording(recording: str | Path, out: str | Path, selection: Selection | None = None, *,

@@ -1,4 +1,5 @@
-"""``depthfix import`` on a depthfix sequence folder: selection, exact frames, refusals that write nothing."""
+"""``depthfix import`` on a depthfix sequence folder: selection, exact frames, refusals that write nothing; and
+``--frames`` beyond a recording's index (a ROS 2 bag, a RealSense .db3) refused before any frame is decoded."""
 
 from __future__ import annotations
 
@@ -12,9 +13,10 @@ import numpy as np
 import pytest
 
 from depthfix.camera import Intrinsics
+from depthfix.cli import main
 from depthfix.errors import DepthfixError, ParameterError
 from depthfix.sequence import CaptureInfo, Frame, SequenceWriter, read_sequence
-from depthfix.sources import Selection, import_recording, list_recording
+from depthfix.sources import Selection, Source, import_recording, list_recording
 
 CLI = Path(sys.executable).with_name("depthfix")
 K = Intrinsics(width=16, height=12, fx=20.0, fy=20.0, ppx=7.5, ppy=5.5, depth_scale=0.001)
@@ -81,3 +83,42 @@ def test_a_listing_names_the_chosen_streams(recording):
     listing = list_recording(recording[0])
     assert listing.chosen == {"color": "color", "depth": "depth"}
     assert [s.count for s in listing.streams] == [10, 10]
+
+
+def _recording_of_five(kind, tmp_path, rng):
+    """Five colour and five depth images: a ROS 2 bag (rosbags) or a RealSense .db3 (librealsense's recorder)."""
+    if kind == "realsense-db3":
+        pytest.importorskip("pyrealsense2")
+        import rs_recordings as rsr
+
+        return rsr.write_raw(tmp_path / "raw.db3")  # its fifth frame has timestamp 0: 4 usable
+    from ros_recordings import write_bag
+
+    colors = [rng.integers(0, 256, (12, 16, 3), dtype=np.uint8) for _ in range(5)]
+    depths = [rng.integers(300, 3000, (12, 16), dtype=np.uint16) for _ in range(5)]
+    return write_bag(tmp_path / "rec", colors, depths, K, storage="sqlite3")
+
+
+@pytest.mark.parametrize("kind", ["ros2-sqlite3", "realsense-db3"])
+@pytest.mark.parametrize(("flags", "reachable"), [(["--frames", "80"], 5),
+                                                  (["--frames", "3", "--start", "2", "--every", "2"], 2)])
+def test_frames_beyond_the_index_are_refused_before_any_frame_is_decoded(kind, flags, reachable, tmp_path, rng,
+                                                                         monkeypatch, capsys):
+    rec = _recording_of_five(kind, tmp_path, rng)
+    decoded = []
+    frames = Source.frames
+
+    def spy(self):
+        decoded.append(self.kind)
+        yield from frames(self)
+
+    monkeypatch.setattr(Source, "frames", spy)
+    assert main(["import", str(rec), "--out", str(tmp_path / "seq"), *flags]) == 2
+    errors = [line for line in capsys.readouterr().err.splitlines() if line.startswith("error: ")]
+    start, every = (flags[3], flags[5]) if len(flags) > 2 else ("0", "1")
+    assert errors == [f"error: --frames {flags[1]} is beyond the recording: it holds 5 frames (5 colour and 5 depth "
+                      f"images), {reachable} of them from --start {start} every {every}"]
+    assert decoded == [] and not (tmp_path / "seq").exists()
+    # within the index, the frames are decoded (the spy sees them) and what was usable decides
+    assert main(["import", str(rec), "--out", str(tmp_path / "seq"), "--frames", "4"]) == 0
+    assert decoded == [kind] and len(read_sequence(tmp_path / "seq")) == 4

@@ -280,7 +280,7 @@ def test_bad_recordings_get_one_error_line_and_nothing_is_written(recordings, tm
         _refused(_cli("import", folder / name, "--out", out), *words)
         assert not out.exists() and not list(tmp_path.glob(f".out-{name}*"))
     out = tmp_path / "too-many"
-    _refused(_cli("import", recordings["raw"], "--out", out, "--frames", "9"), "beyond the recording", "4 usable")
+    _refused(_cli("import", recordings["raw"], "--out", out, "--frames", "9"), "beyond the recording", "holds 5 frames")
     assert not out.exists()
 
 
