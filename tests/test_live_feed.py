@@ -69,7 +69,9 @@ def test_frames_arriving_while_one_is_evaluated_are_dropped_and_counted():
     dropped = [d.index for d in feed.dropped]
     assert sorted(kept + dropped) == list(range(40))  # every frame is either evaluated or counted
     assert dropped and {d.reason for d in feed.dropped} == {ARRIVED_WHILE_EVALUATING}
-    assert kept == sorted(kept) and kept[0] == 0 and kept[-1] == 39  # the newest frame is the one kept
+    # the newest frame is the one kept, so the last is always evaluated (whether frame 0 is taken before frame 1 is
+    # due, 2 ms later, depends on the machine's load: not asserted)
+    assert kept == sorted(kept) and kept[-1] == 39
 
 
 def test_unpaced_frames_are_all_handed_over_in_order():
