@@ -11,7 +11,8 @@ name in a private temporary folder, which the reader follows to the real
 file or folder (a ROS 2 bag's ``metadata.yaml`` names its files relative to
 the folder, so they resolve through the link too). The links live until the
 process ends: the readers open their files lazily and reopen them to seek.
-Every other path is returned as it is.
+Every other path is returned as it is. The recorder of ``depthfix capture
+--record`` writes through a link to its folder the same way.
 
 >>> openable(Path("bags/run-1/metadata.yaml"))
 PosixPath('bags/run-1/metadata.yaml')
@@ -28,7 +29,7 @@ import tempfile
 import threading
 from pathlib import Path
 
-__all__ = ["needs_link", "openable"]
+__all__ = ["needs_link", "openable", "plain_name"]
 
 _URI_SPECIAL = "?#%"
 _LOCK = threading.Lock()
@@ -46,7 +47,7 @@ def needs_link(path: Path) -> bool:
     return any(c in text for c in _URI_SPECIAL)
 
 
-def _plain(name: str) -> str:
+def plain_name(name: str) -> str:
     """``name`` with every character that is not plain ASCII or is URI syntax replaced by ``_``."""
     return "".join(c if c.isascii() and c.isprintable() and c not in _URI_SPECIAL + "/" else "_" for c in name)
 
@@ -78,7 +79,7 @@ def openable(path: Path) -> Path:
                 atexit.register(shutil.rmtree, _FOLDER[0], True)
             folder = _FOLDER[0] / str(len(_LINKS))
             folder.mkdir()
-            link = folder / (_plain(path.name) or "recording")
+            link = folder / (plain_name(path.name) or "recording")
             os.symlink(os.fsencode(target), os.fsencode(link))
             _LINKS[target] = link
     return link

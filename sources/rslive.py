@@ -27,6 +27,7 @@ from typing import Any
 from depthfix.atomic import check_target
 from depthfix.bounds import check_int, check_number
 from depthfix.errors import DepthfixError, ParameterError
+from depthfix.sources.pathlinks import openable, plain_name
 from depthfix.sources.realsense import RealSenseSource, enum_name, sdk_version, stream_name
 from depthfix.sources.rsbag import COLOR_FORMATS
 
@@ -273,7 +274,8 @@ def open_device(device: Any, settings: CameraSettings, *, record: Path | None = 
     depth_p, color_p = choose_profiles(device, settings)
     stream = device
     if record is not None:
-        stream = rs.recorder(str(record), device)
+        record = Path(record)  # pyrealsense2 takes UTF-8 paths only: the folder through a link when it is not
+        stream = rs.recorder(str(openable(record.parent) / record.name), device)
         ids = {depth_p.unique_id(): None, color_p.unique_id(): None}
         for s in stream.query_sensors():
             for p in s.get_stream_profiles():
@@ -329,7 +331,7 @@ def capture(out: str | Path, settings: CameraSettings, *, frames: int, serial: s
                                 hint=f"name it {rec_path.with_suffix(suffix).name}")
         if rec_path.exists() and not force:
             raise DepthfixError(f"--record {rec_path} exists", hint="choose another name, or --force to replace it")
-        tmp = rec_path.with_name(f".{rec_path.stem}.partial-{os.getpid()}{suffix}")
+        tmp = rec_path.with_name(f".{plain_name(rec_path.stem)}.partial-{os.getpid()}{suffix}")  # pyrealsense2 takes it
     dev = device if device is not None else find_camera(serial)
     label = f"realsense:{serial}" if serial else "realsense"
     try:

@@ -225,6 +225,28 @@ def test_live_capture_applies_settings_skips_warmup_and_records_what_it_saved(tm
     assert info.options["Stereo Module"]["laser_power"] == 180.0
 
 
+@pytest.mark.parametrize("name", [b"caf\xe9", b"run 50%#\xff?"])
+def test_live_capture_records_into_a_folder_whose_name_is_not_utf8(name, tmp_path):
+    """pyrealsense2's recorder takes UTF-8 paths only: it writes through a link, and the file lands in place."""
+    import os
+
+    folder = Path(os.fsdecode(os.fsencode(tmp_path) + b"/" + name))
+    folder.mkdir()
+    sd, ds, cs, profiles = _software_camera()
+    stop = threading.Event()
+    feeder = threading.Thread(target=_feed, args=(ds, cs, profiles, stop))
+    feeder.start()
+    try:
+        s = rslive.capture(tmp_path / "seq", rslive.CameraSettings(resolution=(64, 48), fps=30, warmup_s=0.0),
+                           frames=3, record=folder / "raw.db3", device=sd)
+    finally:
+        stop.set()
+        feeder.join()
+    assert s.frames == 3 and sorted(p.name for p in folder.iterdir()) == ["raw.db3"]
+    replay, _, _, _ = _frames(rsbag, folder / "raw.db3")  # read back by the rosbags reader, through SQLite
+    assert len(replay) >= 2 and all(int(f.depth[0, 0]) == 1000 + f.index - 1 for f in replay)  # the pushed frames
+
+
 def test_live_settings_are_checked_against_the_camera_before_anything_changes():
     sd, ds, _, _ = _software_camera()
     before = ds.get_option(rs.option.laser_power)
