@@ -56,6 +56,11 @@ class FolderSource(Source):
                                            device=info.device, streams=info.streams, options=info.options,
                                            filters=info.filters, alignment=info.alignment))
 
+    @property
+    def image_counts(self) -> tuple[int, int]:
+        """``(colour, depth)``: the folder's frames (the ``streams`` records count the original recording's)."""
+        return len(self._dirs), len(self._dirs)
+
     def _frames(self) -> Iterator[Frame]:
         for i, (folder, t) in enumerate(zip(self._dirs, self._times, strict=True)):
             color = read_image_file(folder / COLOR_FILE, depth=8)

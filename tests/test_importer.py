@@ -50,7 +50,8 @@ def test_start_every_frames_keep_exactly_those_frames_bit_for_bit(recording, tmp
 
 def test_frames_beyond_the_recording_are_refused_and_nothing_is_written(recording, tmp_path):
     folder, _ = recording
-    with pytest.raises(DepthfixError, match="--frames 5 is beyond the recording: it has 10 usable frames, 3 of them"):
+    with pytest.raises(DepthfixError, match=r"--frames 5 is beyond the recording: it holds 10 frames \(10 colour and "
+                                            r"10 depth images\), 3 of them from --start 1 every 3"):
         import_recording(folder, tmp_path / "out", Selection(frames=5, start=1, every=3))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["rec"]
 
@@ -122,3 +123,8 @@ def test_frames_beyond_the_index_are_refused_before_any_frame_is_decoded(kind, f
     # within the index, the frames are decoded (the spy sees them) and what was usable decides
     assert main(["import", str(rec), "--out", str(tmp_path / "seq"), "--frames", "4"]) == 0
     assert decoded == [kind] and len(read_sequence(tmp_path / "seq")) == 4
+    if kind == "realsense-db3":  # 5 in the index, 4 usable: refused after decoding, naming the usable count
+        assert main(["import", str(rec), "--out", str(tmp_path / "five"), "--frames", "5"]) == 2
+        assert "error: --frames 5 is beyond the recording: it has 4 usable frames, 4 of them from --start 0 every 1" \
+            in capsys.readouterr().err
+        assert not (tmp_path / "five").exists()
