@@ -65,6 +65,7 @@ from depthfix.campaign.metrology_tables import campaign_sections, capture_sectio
 from depthfix.campaign.orientation import orientation_records
 from depthfix.campaign.results import ERRORS_FILE, RESULT_FILE, Record, load_records, printable, result_files
 from depthfix.errors import DepthfixError
+from depthfix.evaluator.verdict import Acceptance
 
 __all__ = ["REPORT_FILE", "ReportOptions", "campaign_report_html", "capture_report_html",
            "render_capture_report", "write_report"]
@@ -88,7 +89,8 @@ class ReportOptions:
     Attributes
     ----------
     max_rmse_mm : float or None, mm
-        A capture passes only with ``rmse_mm`` at most this.
+        A capture passes only with ``rmse_mm`` (its headline: a sequence's
+        median over its frames) at most this.
     min_density_px_per_mm2 : float or None, points per mm²
         A capture passes only with ``density_px_per_mm2`` at least this.
     by : str or None
@@ -106,23 +108,20 @@ class ReportOptions:
     digits: int = 4
 
     def __post_init__(self) -> None:
-        for name in ("max_rmse_mm", "min_density_px_per_mm2"):
-            v = getattr(self, name)
-            if v is not None and not (math.isfinite(v) and v >= 0):
-                flag = "--max-rmse" if name == "max_rmse_mm" else "--min-density"
-                raise DepthfixError(f"{flag} {v!r} must be a non-negative number")
+        Acceptance(max_rmse_mm=self.max_rmse_mm, min_density_px_per_mm2=self.min_density_px_per_mm2)  # checks them
         parse_metrics(self.metrics)
 
+    @property
+    def acceptance(self) -> Acceptance:
+        """The limits as the verdict's :class:`~depthfix.evaluator.verdict.Acceptance` (checked there)."""
+        return Acceptance(max_rmse_mm=self.max_rmse_mm, min_density_px_per_mm2=self.min_density_px_per_mm2)
+
     def checks(self, totals: Mapping[str, Any]) -> dict[str, bool | None]:
-        """``{metric: passed}`` for each tolerance given; ``None`` when the metric is missing."""
-        out: dict[str, bool | None] = {}
-        if self.max_rmse_mm is not None:
-            v = totals.get("rmse_mm")
-            out["rmse_mm"] = None if v is None else bool(v <= self.max_rmse_mm)
-        if self.min_density_px_per_mm2 is not None:
-            v = totals.get("density_px_per_mm2")
-            out["density_px_per_mm2"] = None if v is None else bool(v >= self.min_density_px_per_mm2)
-        return out
+        """``{metric: passed}`` for each tolerance given; ``None`` when the metric is missing.
+
+        ``totals`` is the headline (``metrics.totals``: a sequence's median over its frames).
+        """
+        return {c.metric: (None if c.value is None else c.passed) for c in self.acceptance.judge(totals).checks}
 
     def limit_text(self, metric: str) -> str:
         """The tolerance of ``metric`` as text, or ``""``."""

@@ -38,8 +38,8 @@ __all__ = ["DIRECTIONS", "GROUPS", "METRICS", "Metric", "arrow", "csv_table", "d
 DIRECTIONS = ("min", "max", "absmin", "none")
 """The directions a metric can have; ``absmin``: closest to zero is best."""
 
-GROUPS = ("shape", "density", "count", "registration", "truth", "temporal", "per_frame", "absolute", "dqt", "fit",
-          "spacing", "resolved")
+GROUPS = ("shape", "density", "count", "registration", "truth", "temporal", "per_frame", "systematic", "absolute",
+          "dqt", "fit", "spacing", "resolved")
 """The metric groups, in table order."""
 
 _ARROWS = {"min": "↓", "max": "↑", "absmin": "→0", "none": ""}
@@ -173,9 +173,8 @@ METRICS: tuple[Metric, ...] = (
              "share of (pixel, frame) samples of the pattern with depth"),
     # a sequence's frames one by one (metrics.per_frame: median, p5 and p95 over the frames)
     Metric("per_frame.rmse_mm", "mm", "min", "per_frame", "median over frames k of rmse_mm(k)",
-           "what one frame shows: the median over the frames of each frame's RMSE (the headline rmse_mm of a "
-           "sequence is its temporal-median frame's)", capture_path=("metrics", "per_frame", "totals", "rmse_mm",
-                                                                      "median")),
+           "what one frame shows: the median over the frames of each frame's RMSE (a sequence's headline rmse_mm "
+           "is this value)", capture_path=("metrics", "per_frame", "totals", "rmse_mm", "median")),
     Metric("per_frame.density_px_per_mm2", "1/mm²", "max", "per_frame", "median over frames k of density(k)",
            "the median over the frames of each frame's density", "paper",
            capture_path=("metrics", "per_frame", "totals", "density_px_per_mm2", "median")),
@@ -183,6 +182,14 @@ METRICS: tuple[Metric, ...] = (
            "median over frames k of plane_fit_rms_mm(k), backplate",
            "the DQT's plane-fit RMS as its live view shows it: the median over the frames of each frame's", "DQT",
            capture_path=("metrics", "per_frame", "dqt", _REGION, "plane_fit_rms_mm", "median")),
+    # a sequence's temporal-median frame (metrics.systematic): the error averaging frames does not remove
+    *(Metric(f"systematic.{key}", unit, direction, "systematic", f"{key} of the temporal-median frame",
+             f"{what} of the temporal-median frame, temporal noise averaged away: the systematic part, which "
+             "changes as frames are added and is not what one frame shows", standard,
+             capture_path=("metrics", "systematic", "totals", key))
+      for key, unit, direction, what, standard in (
+          ("rmse_mm", "mm", "min", "RMSE", "depthfix"), ("bias_mm", "mm", "absmin", "mean signed distance", "depthfix"),
+          ("density_px_per_mm2", "1/mm²", "max", "density", "depthfix"))),
     # absolute accuracy under a colour-only pose (metrics.absolute)
     _section("absolute", "bias_mm", "mm", "absmin", "absolute", "median (r_meas − r_true) along each pixel's ray",
              "signed range error of the pattern and sticker points under the colour-only (PnP) pose; + too far"),

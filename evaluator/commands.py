@@ -12,7 +12,8 @@ if TYPE_CHECKING:
 __all__ = ["EVALUATION_FLAGS", "add_evaluation_options", "evaluation_options", "format_metrology", "format_summary",
            "register"]
 
-EVALUATION_FLAGS = {"register": "--register", "allow_mismatch": "--allow-mismatch"}
+EVALUATION_FLAGS = {"register": "--register", "allow_mismatch": "--allow-mismatch", "max_rmse_mm": "--max-rmse",
+                    "min_density_px_per_mm2": "--min-density"}
 """Library parameters of :class:`~depthfix.evaluator.options.EvaluateOptions` whose flag the CLI cannot
 find from the argparse destination (``--register`` is stored as ``register_method``)."""
 
@@ -81,6 +82,12 @@ def register(subparsers: Any) -> None:
     p.add_argument("--image", metavar="IMAGE", help="published layout: the colour/IR image")
     p.add_argument("--intrinsics", metavar="JSON", help="published layout: camera_matrix.json")
     p.add_argument("--force", action="store_true", help="replace an existing --out folder")
+    p.add_argument("--max-rmse", type=float, metavar="MM",
+                   help="pass only with the headline rmse_mm at most this, mm (a sequence: the median over its "
+                        "frames); prints the verdict and exits 1 on a fail")
+    p.add_argument("--min-density", type=float, metavar="D",
+                   help="pass only with the headline density_px_per_mm2 at least this, points within t per mm²; "
+                        "exits 1 on a fail")
     p.set_defaults(func=_evaluate)
 
     d = subparsers.add_parser(
@@ -98,7 +105,9 @@ def _evaluate(args: argparse.Namespace) -> int:
     from depthfix.evaluator.pipeline import evaluate, load
     from depthfix.evaluator.references import check_reference_options, reference_files
     from depthfix.evaluator.result import input_paths, write_result
+    from depthfix.evaluator.verdict import Acceptance
 
+    acceptance = Acceptance(max_rmse_mm=args.max_rmse, min_density_px_per_mm2=args.min_density)  # before the work
     opts = evaluation_options(args)
     inputs = load(args.capture, args.fixture, depth_scale=args.depth_scale, image=args.image,
                   intrinsics=args.intrinsics, frame=args.frame)
@@ -107,6 +116,9 @@ def _evaluate(args: argparse.Namespace) -> int:
         refs = reference_files(opts, inputs.bundle.name).values()
         check_target(args.out, args.force, input_paths(inputs.files.values(), refs))
     result = evaluate(inputs, options=opts)
+    verdict = acceptance.judge(result.totals) if acceptance.given else None
+    if verdict is not None:
+        result.data["verdict"] = verdict.to_json()
     if args.out:
         write_result(result, args.out, force=args.force)
     if args.json:
@@ -116,7 +128,11 @@ def _evaluate(args: argparse.Namespace) -> int:
         if args.out:
             extra = " and temporal_sigma.png" if result.sequence is not None else ""
             print(f"\nwrote {args.out}/result.json, {args.out}/errors.ply{extra}")
-    return 0
+    if verdict is None:
+        return 0
+    if not args.json:
+        print(f"\nverdict: {verdict.describe()}")
+    return 0 if verdict.passed else 1
 
 
 def _detect(args: argparse.Namespace) -> int:
@@ -207,6 +223,10 @@ def _figure(value: float, metric: Any) -> str:
     return f"{value:+.4g} {metric.unit}" if metric.direction == "absmin" else f"{value:.4g} {metric.unit}"
 
 
+def _number(v: Any) -> float | None:
+    return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else None
+
+
 def format_metrology(data: dict[str, Any]) -> list[str]:
     """The compact extra section of the summary: the registry's capture-level groups and each feature's fit.
 
@@ -216,17 +236,19 @@ def format_metrology(data: dict[str, Any]) -> list[str]:
     from depthfix.evaluator import catalog
 
     lines: list[str] = []
-    groups = ("per_frame", "temporal", "absolute", "dqt", "spacing", "resolved")
+    groups = ("per_frame", "systematic", "temporal", "absolute", "dqt", "spacing", "resolved")
     for group in groups:
         found = [(m, catalog.value_of(data, m.name)) for m in catalog.metrics(group=group, level="capture")]
         found = [(m, v) for m, v in found if v is not None]
         if found:
-            label = {"dqt": "dqt backplate", "per_frame": "per frame (median)"}.get(group, group)
+            label = {"dqt": "dqt backplate", "per_frame": "per frame (median)",
+                     "systematic": "systematic (temporal-median frame, temporal noise averaged away)"}.get(group, group)
             lines.append(f"{label}: " + ", ".join(f"{m.name.split('.', 1)[1]} {_figure(v, m)}"
                                                   for m, v in found))
     fits = catalog.metrics(group="fit")
     rows = []
-    for f in data["metrics"].get("features", []):
+    system = data["metrics"].get("systematic")
+    for f in (system if isinstance(system, dict) else data["metrics"]).get("features", []):
         fit = f.get("fit")
         if not isinstance(fit, dict):
             continue
@@ -234,15 +256,17 @@ def format_metrology(data: dict[str, Any]) -> list[str]:
         if fit.get("status") != "ok":
             rows.append(f"  {label:<18} {fit.get('status')}: {'; '.join(map(str, fit.get('notes', [])))}")
             continue
-        figures = [(m, catalog.value_of(data, m.name, feature=label)) for m in fits if m.unit != "count"]
+        figures = [(m, _number(fit.get(m.name.split(".", 1)[1]))) for m in fits if m.unit != "count"]
         rows.append(f"  {label:<18} " + ", ".join(f"{m.name.split('.', 1)[1]} {_figure(v, m)}"
                                                for m, v in figures if v is not None))
     if rows:
-        lines += ["fits (VDI/VDE 2634-2 style; reference values nominal unless an as-built file gave them):", *rows]
+        lines += ["fits (VDI/VDE 2634-2 style; reference values nominal unless an as-built file gave them"
+                  + ("; of the temporal-median frame" if isinstance(system, dict) else "") + "):", *rows]
     seq = data.get("sequence")
     if isinstance(seq, dict):
         failed = len(seq.get("failed", []))
+        what = ("each figure's median over the frames, what one frame gives"
+                if isinstance(system, dict) else "the temporal-median frame's (an older result)")
         lines.insert(0, f"sequence: {seq.get('frames')} frames, {seq.get('evaluated')} evaluated"
-                        + (f", {failed} failed" if failed else "")
-                        + "; the metrics above are the temporal-median frame's")
+                        + (f", {failed} failed" if failed else "") + f"; the metrics above are {what}")
     return ["", *lines] if lines else []

@@ -25,18 +25,21 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 from depthfix.blas import one_blas_thread
 from depthfix.bundle import FIXTURE_FILE, Bundle, load_bundle
-from depthfix.capture import FRAMES_DIR, Capture, capture_files, capture_kind, hash_inputs, read_capture
+from depthfix.capture import CAPTURE_FILE, FRAMES_DIR, Capture, capture_files, capture_kind, hash_inputs, read_capture
 from depthfix.errors import DepthfixError, ParameterError
 from depthfix.evaluator.options import EvaluateOptions
+from depthfix.evaluator.provenance import provenance
 from depthfix.evaluator.references import load_references
 from depthfix.evaluator.result import Result
 from depthfix.evaluator.sequences import evaluate_sequence
 from depthfix.evaluator.stages import Clock, evaluate_frame
+from depthfix.jsonio import read_object
 from depthfix.sequence import Sequence, read_sequence
 
 __all__ = ["Inputs", "as_inputs", "evaluate", "load"]
@@ -183,7 +186,10 @@ def evaluate(capture: Inputs | Capture | str | os.PathLike[str], bundle: Bundle 
     Result
         For a whole sequence (:mod:`depthfix.evaluator.sequences`), the
         result of its temporal-median frame with the per-frame and temporal
-        figures in :attr:`Result.sequence`.
+        figures in :attr:`Result.sequence` (its headline, ``Result.totals``,
+        is the median over the frames). ``device`` and ``settings`` come
+        from ``capture.json`` or a simulated frame's ``truth.json``
+        (:mod:`depthfix.evaluator.provenance`).
 
     Raises
     ------
@@ -213,5 +219,22 @@ def evaluate(capture: Inputs | Capture | str | os.PathLike[str], bundle: Bundle 
         inputs = hash_inputs({**inp.files, **refs.files()})
         clock.lap("inputs")
         if inp.sequence is not None:
-            return evaluate_sequence(inp.sequence, inp.bundle, refs, opt, inputs, inp.notes)
-        return evaluate_frame(inp.capture, inp.bundle, refs, opt, inputs, inp.notes, clock)
+            result = evaluate_sequence(inp.sequence, inp.bundle, refs, opt, inputs, inp.notes)
+        else:
+            result = evaluate_frame(inp.capture, inp.bundle, refs, opt, inputs, inp.notes, clock)
+    device, settings = provenance(_capture_record(inp))
+    return replace(result, device=device, settings=settings)
+
+
+def _capture_record(inp: Inputs) -> Mapping[str, Any] | None:
+    """The capture's ``capture.json`` record, or a simulated frame's made from its ``truth.json`` (else None)."""
+    if inp.sequence is not None:
+        return inp.sequence.record
+    if CAPTURE_FILE in inp.files:
+        return read_object(inp.files[CAPTURE_FILE], "capture record")
+    truth = inp.capture.truth
+    if truth is not None and isinstance(truth.record.get("simulator"), Mapping):
+        from depthfix.simulator.pipeline import simulated_info
+
+        return simulated_info(truth.record).to_json()
+    return None

@@ -2,8 +2,20 @@
 
 The result keeps every stage's typed outcome at full precision;
 :meth:`Result.to_json` turns it into the ``result.json`` content (schema
-``depthfix.result/2``), rounding only there, and :func:`write_result` writes
+``depthfix.result/3``), rounding only there, and :func:`write_result` writes
 it with ``errors.ply`` into a new folder, atomically.
+
+Schema ``/3`` changes what a sequence's headline is: ``metrics.totals``,
+``metrics.features`` (and ``other``, ``dqt``, ``absolute``) hold each figure's
+median over the frames evaluated, what one frame gives; the temporal-median
+frame's full metrics move to ``metrics.systematic``, and
+``metrics.per_frame.features`` becomes a list with labels, like
+``metrics.features`` (:mod:`depthfix.evaluator.sequences`). A single frame's
+result reads as in ``/2``. Every result adds ``device`` (``name``,
+``serial``, ``firmware``, ``sdk``) and ``settings`` (``resolution``, ``fps``,
+``preset``, ``options``, ``filters``, ``alignment``, ``streams``), from the
+capture's ``capture.json`` or, for a simulated capture, its ``truth.json``
+(:mod:`depthfix.evaluator.provenance`); null where nothing says.
 
 Schema ``/2`` adds to ``/1`` (whose keys it keeps, so readers of ``/1`` read
 it): ``metrics.absolute``, ``metrics.dqt``, ``metrics.spacing``,
@@ -11,7 +23,8 @@ it): ``metrics.absolute``, ``metrics.dqt``, ``metrics.spacing``,
 ``fit`` (and a plate's ``dqt``), ``references`` and ``metric_definitions``
 (the registry's entry for every metric the file holds); for a whole sequence
 ``metrics.temporal``, ``metrics.per_frame`` and ``sequence``. Readers accept
-both (:data:`READABLE_SCHEMAS`).
+all three (:data:`READABLE_SCHEMAS`); in a ``/2`` or ``/1`` sequence result the
+headline is still the temporal-median frame's.
 
 >>> from depthfix.evaluator import evaluate
 >>> result = evaluate(capture_path, bundle_path)
@@ -19,7 +32,7 @@ both (:data:`READABLE_SCHEMAS`).
 (True, (231, 123, 114, 141))
 >>> data = result.to_json()
 >>> data["schema"], sorted(data["inputs"])
-('depthfix.result/2', ['color.png', 'depth.png', 'fixture.json', 'intrinsics.json', 'truth.json'])
+('depthfix.result/3', ['color.png', 'depth.png', 'fixture.json', 'intrinsics.json', 'truth.json'])
 >>> write_result(result, "eval").name
 'eval'
 """
@@ -56,9 +69,10 @@ if TYPE_CHECKING:
 __all__ = ["ERRORS_FILE", "READABLE_SCHEMAS", "RESULT_FILE", "RESULT_SCHEMA", "Result", "input_paths",
            "write_result"]
 
-RESULT_SCHEMA = "depthfix.result/2"
-READABLE_SCHEMAS = ("depthfix.result/1", RESULT_SCHEMA)
-"""The ``result.json`` schemas that ``compare``, ``report`` and the batch read (``/1`` lacks the metrology)."""
+RESULT_SCHEMA = "depthfix.result/3"
+READABLE_SCHEMAS = ("depthfix.result/1", "depthfix.result/2", RESULT_SCHEMA)
+"""The ``result.json`` schemas that ``compare``, ``report`` and the batch read (``/1`` lacks the metrology; in
+``/1`` and ``/2`` a sequence's headline is its temporal-median frame's)."""
 RESULT_FILE = "result.json"
 ERRORS_FILE = "errors.ply"
 
@@ -116,7 +130,14 @@ class Result:
         Colour-only pose, absolute accuracy, DQT plane metrics and feature fits.
     sequence : SequenceEvaluation or None
         For a whole sequence: the per-frame results and the temporal noise;
-        every other field is then that of the temporal-median frame.
+        every other field is then that of the temporal-median frame (in
+        ``result.json``: ``metrics.systematic``), while ``metrics.totals``
+        and ``metrics.features`` (:attr:`totals`, :attr:`metrics`) are the
+        medians over the frames.
+    device : dict or None
+        ``{name, serial, firmware, sdk}`` of the camera, where the capture says.
+    settings : dict or None
+        ``{resolution, fps, preset, options, filters, alignment, streams}``.
     version : str
         depthfix's version.
     """
@@ -135,6 +156,8 @@ class Result:
     references: References | None = field(default=None, repr=False)
     metrology: Metrology | None = field(default=None, repr=False)
     sequence: SequenceEvaluation | None = field(default=None, repr=False)
+    device: Mapping[str, Any] | None = None
+    settings: Mapping[str, Any] | None = field(default=None, repr=False)
     version: str = __version__
 
     @property
@@ -163,23 +186,25 @@ class Result:
         return None if self.truth is None else self.pose.error_to(self.truth)
 
     def _metrics_json(self) -> dict[str, Any]:
-        """``metrics``: the shape metrics, each feature's fit (and DQT), the metrology and the sequence's."""
+        """``metrics``: the shape metrics, each feature's fit (and DQT), the metrology; a sequence's headline."""
         metrics = self.measurements.to_json()
         if self.metrology is not None:
             for f in metrics["features"]:
                 f.update(plain(self.metrology.feature_json(f["label"]), _JSON_DIGITS))
             metrics.update(plain(self.metrology.capture_json(), _JSON_DIGITS))
         if self.sequence is not None:
-            metrics.update(plain(self.sequence.metrics_json(), _JSON_DIGITS))
+            return plain(self.sequence.headline_json(metrics), _JSON_DIGITS)
         return metrics
 
     def to_json(self) -> dict[str, Any]:
-        """The ``result.json`` content (schema ``depthfix.result/2``), rounded for reading."""
+        """The ``result.json`` content (schema ``depthfix.result/3``), rounded for reading."""
         crop = self.crop
         data: dict[str, Any] = {
             "schema": RESULT_SCHEMA,
             "depthfix_version": self.version,
             "fixture": self.fixture,
+            "device": dict(self.device) if self.device is not None else None,
+            "settings": plain(dict(self.settings), _JSON_DIGITS) if self.settings is not None else None,
             "inputs": {k: dict(v) for k, v in self.inputs.items()},
             "parameters": self.options.to_json(),
             "notes": list(self.notes),
@@ -212,12 +237,12 @@ class Result:
 
     @property
     def metrics(self) -> dict[str, Any]:
-        """``result.json``'s ``metrics``: ``totals``, ``features`` and ``other``."""
+        """``result.json``'s ``metrics``: ``totals``, ``features``, ``other`` (a sequence: medians over frames)."""
         return self.data["metrics"]
 
     @property
     def totals(self) -> dict[str, Any]:
-        """``result.json``'s metrics over every cropped point."""
+        """``result.json``'s metrics over every cropped point (a sequence: each one's median over its frames)."""
         return self.data["metrics"]["totals"]
 
 

@@ -20,14 +20,25 @@ is evaluated in three parts (:func:`evaluate_sequence`):
    pixels: those whose ray under the colour-only pose first hits a feature.
 3. **The temporal-median frame** (per pixel, the median of the frames'
    depths and colours, :func:`~depthfix.evaluator.temporal.temporal_median`)
-   is evaluated in full (pattern check and metrology included), and its
-   figures are the sequence's headline: ``metrics.totals``,
-   ``metrics.features``, ``metrics.absolute``, ``metrics.dqt``, the fits,
-   ``registration`` and ``errors.ply``. The median keeps a frame's spatial
-   and systematic error and drops most of its temporal noise, so the
-   headline RMSE is the part of the error that averaging frames does not
-   remove, and the per-frame RMSE (``per_frame.rmse_mm``) is what one frame
-   shows.
+   is evaluated in full (pattern check and metrology included). Its figures
+   go to ``metrics.systematic`` (the ``metrics`` of a single frame:
+   totals, features with their fits, absolute, DQT, spacing, resolved);
+   ``registration`` and ``errors.ply`` are its too. The median keeps a
+   frame's spatial and systematic error and drops most of its temporal
+   noise, so ``metrics.systematic`` is the systematic error left once
+   temporal noise is averaged away: it falls as frames are added, and is
+   not what one frame shows.
+
+**The headline is what one frame gives** (:meth:`SequenceEvaluation.headline_json`):
+``metrics.totals``, ``metrics.features``, ``metrics.other``, ``metrics.dqt``
+and ``metrics.absolute`` hold each figure's median over the frames evaluated
+(``metrics.per_frame``'s ``median``; counts rounded to integers). An
+absolute or DQT figure the temporal-median frame withholds (null) stays null;
+entries that are not numbers (notes, units, statuses, a plane's normal) are
+the temporal-median frame's. The fits,
+sphere spacings and the smallest feature resolved are measured on the
+temporal-median frame only, so they are in ``metrics.systematic`` alone.
+Verdicts (``--max-rmse``, ``--min-density``) judge the headline.
 
 Memory: the frames' depth and colour are kept only inside the
 image rectangle of the backplate under the first frame's registration (grown
@@ -65,6 +76,7 @@ from depthfix.evaluator.stages import Clock, FrameStages, evaluate_frame, shape_
 from depthfix.evaluator.temporal import (
     TemporalNoise,
     min_valid_frames,
+    summarize,
     summarize_frames,
     temporal_median,
     temporal_noise,
@@ -76,9 +88,10 @@ from depthfix.sequence import Sequence
 __all__ = ["HEADLINE", "RECT_MARGIN", "SIGMA_FILE", "SIGMA_NONE", "FrameOutcome", "SequenceEvaluation",
            "evaluate_sequence"]
 
-HEADLINE = ("the temporal-median frame: metrics.totals, metrics.features, metrics.absolute, metrics.dqt, the fits "
-            "and errors.ply are its figures (spatial and systematic error, temporal noise mostly averaged out); "
-            "metrics.per_frame summarises the frames one by one, metrics.temporal their noise")
+HEADLINE = ("what one frame gives: metrics.totals, metrics.features, metrics.other, metrics.dqt and metrics.absolute "
+            "are each figure's median over the frames evaluated (metrics.per_frame has their median, p5 and p95); "
+            "metrics.systematic holds the temporal-median frame's full metrics, fits included: the systematic error "
+            "left once temporal noise is averaged away; metrics.temporal is the frames' noise")
 """How a sequence result reads, as ``result.json``'s ``sequence.headline`` says it."""
 
 RECT_MARGIN = 0.1
@@ -108,7 +121,7 @@ class FrameOutcome:
     error : str or None
         Why it failed; ``None`` when it was evaluated.
     metrics : dict
-        ``totals`` and ``features`` (by label) as in ``result.json``; plus
+        ``totals``, ``features`` (by label) and ``other`` as in ``result.json``; plus
         ``dqt`` (by region) and ``absolute`` under the sequence's colour pose.
     registration_rms_mm : float or None, mm
     pose : Pose or None
@@ -182,21 +195,69 @@ class SequenceEvaluation:
         """The frames that were evaluated."""
         return tuple(f for f in self.frames if f.ok)
 
-    def per_frame_json(self) -> dict[str, Any]:
-        """``metrics.per_frame``: median, p5 and p95 of each figure over the frames evaluated."""
+    def per_frame_json(self, kinds: Mapping[str, str] | None = None) -> dict[str, Any]:
+        """``metrics.per_frame``: median, p5 and p95 of each figure over the frames evaluated.
+
+        ``features`` is a list in the shape of ``metrics.features``: one
+        ``{label, kind, <metric>: {median, p5, p95, frames}}`` per feature
+        (``kind`` from ``kinds``, by label, when given).
+        """
         ok = self.evaluated
         labels = list(dict.fromkeys(lab for f in ok for lab in f.metrics.get("features", {})))
         regions = list(dict.fromkeys(r for f in ok for r in f.metrics.get("dqt", {})))
+        kinds = kinds or {}
+        features = [{"label": lab, **({"kind": kinds[lab]} if lab in kinds else {}),
+                     **summarize_frames([f.metrics["features"].get(lab, {}) for f in ok])} for lab in labels]
         return {"frames": len(ok),
                 "totals": summarize_frames([f.metrics["totals"] for f in ok]),
-                "features": {lab: summarize_frames([f.metrics["features"].get(lab, {}) for f in ok])
-                             for lab in labels},
+                "features": features,
+                "other": summarize_frames([f.metrics.get("other", {}) for f in ok]),
                 "dqt": {r: summarize_frames([f.metrics.get("dqt", {}).get(r, {}) for f in ok]) for r in regions},
                 "absolute": summarize_frames([f.metrics.get("absolute", {}) for f in ok]),
                 "registration_rms_mm": summarize_frames([{"v": f.registration_rms_mm} for f in ok])["v"]}
 
+    def headline_json(self, systematic: Mapping[str, Any]) -> dict[str, Any]:
+        """``result.json``'s ``metrics`` of a sequence (see the module docstring).
+
+        Parameters
+        ----------
+        systematic : mapping
+            The temporal-median frame's ``metrics`` (what a single frame's
+            result holds): the template of the headline, and ``metrics.systematic``.
+
+        Returns
+        -------
+        dict
+            ``totals``, ``features``, ``other``, ``dqt``, ``absolute``: the
+            medians over the frames; ``systematic``, ``temporal`` and ``per_frame``.
+        """
+        ok = self.evaluated
+        feats = [f for f in systematic.get("features", []) if isinstance(f, Mapping)]
+        per_frame = self.per_frame_json({str(f["label"]): str(f.get("kind", "")) for f in feats})
+
+        def frames_of(section: str, key: str | None = None) -> list[Mapping[str, Any]]:
+            rows = [f.metrics.get(section, {}) for f in ok]
+            return [r.get(key, {}) if key is not None else r for r in rows]
+
+        features = []
+        for f in feats:
+            lab = str(f["label"])
+            entry = _medians(frames_of("features", lab), {k: v for k, v in f.items() if k not in ("fit", "dqt")})
+            if isinstance(f.get("dqt"), Mapping):  # a plate: its DQT figures frame by frame
+                entry["dqt"] = _medians(frames_of("dqt", lab), f["dqt"], keep_null=True)
+            features.append(entry)
+        dqt = systematic.get("dqt") if isinstance(systematic.get("dqt"), Mapping) else {}
+        absolute = systematic.get("absolute") if isinstance(systematic.get("absolute"), Mapping) else {}
+        temporal = self.metrics_json()["temporal"]
+        return {"totals": _medians(frames_of("totals"), systematic["totals"]), "features": features,
+                "other": _medians(frames_of("other"), systematic.get("other", {})),
+                "dqt": {r: _medians(frames_of("dqt", r), obj, keep_null=True) for r, obj in dqt.items()
+                        if isinstance(obj, Mapping)},
+                "absolute": _medians(frames_of("absolute"), absolute, keep_null=True),
+                "systematic": dict(systematic), "temporal": temporal, "per_frame": per_frame}
+
     def metrics_json(self) -> dict[str, Any]:
-        """The entries added to ``metrics``: ``temporal`` and ``per_frame``."""
+        """The entries a sequence adds to ``metrics``: ``temporal`` and ``per_frame``."""
         temporal = (self.temporal.to_json() if self.temporal is not None
                     else {"frames": len(self.evaluated), "noise_median_mm": None, "noise_relative_pct": None,
                           "valid_fraction": None, "notes": ["temporal noise needs at least 2 frames evaluated"]})
@@ -219,6 +280,28 @@ class SequenceEvaluation:
             return None
         um = np.clip(np.rint(np.nan_to_num(self.sigma_mm, nan=0.0) * 1000.0), 0, SIGMA_NONE - 1)
         return np.where(np.isfinite(self.sigma_mm), um, SIGMA_NONE).astype(np.uint16)
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _medians(frames: Seq[Mapping[str, Any]], template: Mapping[str, Any], keep_null: bool = False) -> dict[str, Any]:
+    """``template`` with each number replaced by its median over ``frames`` (:func:`summarize`).
+
+    With ``keep_null``, a null of the template (a figure withheld) stays
+    null; otherwise it is the frames' median too (a group without points in
+    the temporal-median frame). An integer (a count) becomes the rounded
+    median; what is not a number is the template's.
+    """
+    out: dict[str, Any] = {}
+    for key, value in template.items():
+        if not (_is_number(value) or (value is None and not keep_null)):
+            out[key] = value
+            continue
+        m = summarize(row.get(key) for row in frames)["median"]
+        out[key] = None if m is None else (round(m) if isinstance(value, int) else m)
+    return out
 
 
 def _rect(bundle: Bundle, pose: Pose, capture: Capture) -> tuple[int, int, int, int]:
@@ -247,7 +330,7 @@ def _frame_metrics(stages: FrameStages) -> dict[str, Any]:
     m = stages.metrics.to_json()
     feats = {f["label"]: {k: v for k, v in f.items() if k not in ("label", "kind", "params", "face_label")}
              for f in m["features"]}
-    return {"totals": m["totals"], "features": feats}
+    return {"totals": m["totals"], "features": feats, "other": m["other"]}
 
 
 def _centre(bundle: Bundle) -> np.ndarray:
@@ -397,7 +480,8 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
                             hint="check that the fixture is in view in every frame; --frame K evaluates one frame")
     median = stack.median_capture(options)
     seq_notes = [f"sequence of {n} frames: {len(stack.kept)} evaluated one by one, their temporal-median frame in "
-                 "full; the headline metrics are the median frame's (see sequence.headline)"]
+                 "full; the headline metrics are each figure's median over the frames, the temporal-median frame's are "
+                 "metrics.systematic (see sequence.headline)"]
     if failed:
         seq_notes.append(f"{len(failed)} of {n} frames failed and are left out of every figure: "
                          + "; ".join(f"frame {o.name}: {o.error}" for o in failed[:_MAX_PROBLEMS])

@@ -24,6 +24,7 @@ from .pipeline import Setup as Setup
 from .pipeline import prepare as prepare
 from .pipeline import render_capture as render_capture
 from .pipeline import simulate as simulate
+from .pipeline import simulated_info as simulated_info
 from .plan import Plan as Plan
 from .plan import format_plan as format_plan
 from .plan import plan_bundle as plan_bundle

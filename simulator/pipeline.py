@@ -17,6 +17,7 @@ seed gives identical files.
 from __future__ import annotations
 
 import weakref
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -42,7 +43,7 @@ from depthfix.simulator.pose import Placement, camera_pose
 from depthfix.simulator.scene import Scene, SceneLayout, build_scene
 
 __all__ = ["DEFAULT_DEPTH_SCALE", "MAX_DEPTH_SCALE", "Setup", "check_camera_size", "prepare", "render",
-           "render_capture", "simulate"]
+           "render_capture", "simulate", "simulated_info"]
 
 DEFAULT_DEPTH_SCALE = 0.0001
 MAX_DEPTH_SCALE = 0.01
@@ -237,18 +238,47 @@ def render_capture(bundle: Bundle | str | Path, *, camera: str | Path | CameraMo
     return render(setup, seed, lighting or Lighting())
 
 
-def _sequence_info(setup: Setup, seed: int, n: int) -> CaptureInfo:
-    cam = setup.camera
-    intr = cam.intrinsics(setup.depth_scale)
-    record = setup.record(seed)
-    return CaptureInfo(
-        source={"kind": "simulator", "camera": record["camera"], "noise": record["noise"],
-                "placement": record["placement"], "bundle": record["bundle"], "seed": int(seed),
-                "seeds": [int(seed) + i for i in range(n)], "simulator": record["simulator"]},
-        device={"name": cam.name, "serial": None, "firmware": None, "sdk": f"depthfix {__version__}"},
-        streams=({"name": "color", "width": intr.width, "height": intr.height, "fps": cam.fps, "format": "rgb8"},
-                 {"name": "depth", "width": intr.width, "height": intr.height, "fps": cam.fps, "format": "z16"}),
-        options={}, filters=(), alignment={"method": "rendered in the colour frame"})
+def simulated_info(record: Mapping[str, Any], n: int = 1) -> CaptureInfo:
+    """The ``capture.json`` record of a simulated capture, from what its ``truth.json`` records.
+
+    The device names the camera preset (``simulated D415``); its SDK is the
+    simulator's version. A simulated sequence's ``capture.json`` holds this
+    record; the evaluator makes the same one from a single simulated frame's
+    ``truth.json``, so both name their camera alike.
+
+    Parameters
+    ----------
+    record : mapping
+        :meth:`Setup.record` (``camera``, ``noise``, ``placement``, ``bundle``,
+        ``seed``, ``simulator``), as ``truth.json`` holds it.
+    n : int
+        Frames (the seeds ``seed`` to ``seed + n - 1``).
+
+    Returns
+    -------
+    CaptureInfo
+
+    Examples
+    --------
+    >>> info = simulated_info({"camera": {"name": "D415", "width": 1280, "height": 720, "fps": 30.0},
+    ...                        "seed": 0, "simulator": {"name": "depthfix.simulator", "version": "1"}})
+    >>> info.device["name"], info.device["sdk"], info.streams[1]["width"]
+    ('simulated D415', 'depthfix.simulator 1', 1280)
+    """
+    cam = record.get("camera") if isinstance(record.get("camera"), Mapping) else {}
+    sim = record.get("simulator") if isinstance(record.get("simulator"), Mapping) else {}
+    seed = record.get("seed")
+    name = cam.get("name")
+    source = {"kind": "simulator", "camera": dict(cam), "noise": record.get("noise"),
+              "placement": record.get("placement"), "bundle": record.get("bundle"), "seed": seed,
+              "seeds": [int(seed) + i for i in range(n)] if isinstance(seed, int) else None,
+              "simulator": dict(sim)}
+    sdk = " ".join(str(sim[k]) for k in ("name", "version") if sim.get(k) is not None) or None
+    streams = tuple({"name": s, "width": cam.get("width"), "height": cam.get("height"), "fps": cam.get("fps"),
+                     "format": f} for s, f in (("color", "rgb8"), ("depth", "z16")))
+    return CaptureInfo(source=source, device={"name": f"simulated {name}" if name else "simulated camera",
+                                              "serial": None, "firmware": None, "sdk": sdk},
+                       streams=streams, options={}, filters=(), alignment={"method": "rendered in the colour frame"})
 
 
 def simulate(bundle: Bundle | str | Path, out_dir: str | Path, *, camera: str | Path | CameraModel = "D415",
@@ -297,7 +327,7 @@ def simulate(bundle: Bundle | str | Path, out_dir: str | Path, *, camera: str | 
     lighting = Lighting()
     folders = [out] if (n == 1 or sequence) else [out / f"{i:03d}" for i in range(n)]
     with atomic_directory(out, force=force, inputs=[setup.bundle.root], kind="capture") as tmp:
-        writer = SequenceWriter(tmp, setup.camera.intrinsics(setup.depth_scale), _sequence_info(setup, seed, n),
+        writer = SequenceWriter(tmp, setup.camera.intrinsics(setup.depth_scale), simulated_info(setup.record(seed), n),
                                 selection={"start": 0, "every": 1, "frames": n}, limits=limits) if sequence else None
         for i in range(n):
             cap = render(setup, seed + i, lighting)
