@@ -22,7 +22,9 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
 
 def _add_table_options(p: argparse.ArgumentParser, prefix: str = "") -> None:
     """``--by`` and ``--metrics`` (compare and report)."""
-    p.add_argument("--by", metavar="FIELD", help=f"{prefix}group field for the columns (default: camera)")
+    p.add_argument("--by", metavar="FIELD",
+                   help=f"{prefix}group field for the columns (default: camera); device or preset: the camera or "
+                        "depth preset each result.json names")
     p.add_argument("--metrics", metavar="LIST", default=DEFAULT_METRICS_TEXT,
                    help=f"{prefix}comma-separated metrics (default: {DEFAULT_METRICS_TEXT}); e.g. bias_mm, std_mm, "
                         "p95_abs_mm, completeness, inlier_fraction, pose_error_mm")

@@ -29,8 +29,16 @@ exist per feature (``fit.size_error_mm``...), and per-pair rows for metrics
 of sphere pairs (``spacing.error_mm``). Capture-level metrics (registration,
 truth, ``temporal.*``, ``absolute.*``...) have fixture rows only.
 
-Results of schema ``depthfix.result/1`` and ``/2`` are read alike; a metric a
-result lacks (a ``/1`` result has no ``fit.*``) is a missing value, never 0.
+``--by device`` and ``--by preset`` group by the camera each result names
+(``result.json``'s ``device``: name and serial) and by its depth preset
+(``settings.preset``), when the results folder has no group field of that
+name; a result that names none falls in the column ``unknown``. The CSV has a
+``device`` and a ``preset`` column: the distinct values of the cell's samples.
+
+Results of schema ``depthfix.result/1``, ``/2`` and ``/3`` are read alike; a
+metric a result lacks (a ``/1`` result has no ``fit.*``) is a missing value,
+never 0. In a ``/1`` or ``/2`` sequence result the headline is the
+temporal-median frame's; from ``/3`` on it is the median over the frames.
 """
 
 from __future__ import annotations
@@ -52,7 +60,9 @@ from depthfix.evaluator import catalog
 __all__ = [
     "DEFAULT_METRICS",
     "FORMULA_TRIGGERS",
+    "RESULT_FIELDS",
     "TABLE_CSS",
+    "UNKNOWN",
     "Cell",
     "CompareOptions",
     "Comparison",
@@ -69,6 +79,11 @@ __all__ = [
 ]
 
 DEFAULT_METRICS = ("rmse_mm", "density_px_per_mm2")
+
+RESULT_FIELDS = ("device", "preset")
+"""``--by`` fields read from each result (:attr:`Record.device`, :attr:`Record.preset`) rather than its folder."""
+UNKNOWN = "unknown"
+"""The column of a result that names no device (or preset)."""
 
 
 def parse_metrics(spec: str | Sequence[str] | None) -> tuple[str, ...]:
@@ -154,6 +169,8 @@ class Cell:
         Samples expected in the row.
     best : bool
         The median is the row's best (ties included).
+    devices, presets : tuple of str
+        The distinct devices and presets of ``samples`` (``""``: not named).
     """
 
     median: float | None
@@ -163,6 +180,8 @@ class Cell:
     missing: tuple[str, ...] = ()
     expected: int = 0
     best: bool = False
+    devices: tuple[str, ...] = ()
+    presets: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -318,7 +337,7 @@ def _build_row(fixture: str, metric: str, extra: tuple[tuple[str, str], ...], co
     for col in columns:
         pairs = sorted(members.get(col, []), key=lambda p: _natural_key(p[0].sample))
         seen = {rec.sample for rec, _ in pairs}
-        values, samples = [], []
+        values, samples, used = [], [], []
         for rec, where in pairs:
             if not rec.ok:
                 continue
@@ -326,9 +345,12 @@ def _build_row(fixture: str, metric: str, extra: tuple[tuple[str, str], ...], co
             if v is not None:
                 values.append(v)
                 samples.append(rec.sample)
+                used.append(rec)
         cells[col] = Cell(median=float(np.median(values)) if values else None, values=tuple(values),
                           samples=tuple(samples), failed=tuple(r.sample for r, _ in pairs if not r.ok),
-                          missing=tuple(s for s in expected if s not in seen), expected=len(expected))
+                          missing=tuple(s for s in expected if s not in seen), expected=len(expected),
+                          devices=tuple(dict.fromkeys(r.device for r in used)),
+                          presets=tuple(dict.fromkeys(r.preset for r in used)))
     return Row(fixture=fixture, metric=metric, direction=direction, extra=extra, feature=feature,
                size_name=size[0], size_value=size[1], cells=_mark_best(cells, direction, digits))
 
@@ -393,6 +415,10 @@ def compare(records: Iterable[Record], options: CompareOptions | None = None) ->
     if not recs:
         raise DepthfixError("there are no results to compare", hint="run depthfix evaluate-batch first")
     fields = list(dict.fromkeys(k for r in recs for k in r.groups if k not in ("fixture", "sample")))
+    if opt.by in RESULT_FIELDS and opt.by not in fields:  # the camera each result names
+        recs = [Record(folder=r.folder, groups={**r.groups, opt.by: getattr(r, opt.by) or UNKNOWN}, status=r.status,
+                       data=r.data) for r in recs]
+        fields.append(opt.by)
     by = opt.by or ("camera" if "camera" in fields else (fields[0] if fields else None))
     if by is None:
         by = "fixture_group"
@@ -493,6 +519,8 @@ def spreadsheet_text(text: str) -> str:
 def to_csv(c: Comparison) -> str:
     """The comparison in long form: one CSV line per row and column, full precision.
 
+    The ``device`` and ``preset`` columns hold the distinct devices and
+    presets of the cell's samples (``;`` between them, as ``samples``).
     Numbers are written as Python writes them (``repr``); every text cell
     (names of fixtures, features, groups and samples) goes through
     :func:`spreadsheet_text`, so a folder named ``=1+1`` cannot become a formula.
@@ -504,7 +532,7 @@ def to_csv(c: Comparison) -> str:
     t = spreadsheet_text
     w.writerow([t(h) for h in ("fixture", *extra_fields, "feature", "size_name", "size_value", "metric", "direction",
                                c.by, "median", "best", "n_values", "n_failed", "n_missing", "n_expected", "samples",
-                               "values")])
+                               "values", "device", "preset")])
     for r in (*c.rows, *c.feature_rows):
         extra = dict(r.extra)
         for col in c.columns:
@@ -513,7 +541,7 @@ def to_csv(c: Comparison) -> str:
                         r.size_name or "", "" if r.size_value is None else repr(r.size_value), r.metric, r.direction,
                         t(col), "" if cell.median is None else repr(cell.median), int(cell.best), len(cell.values),
                         len(cell.failed), len(cell.missing), cell.expected, t(";".join(cell.samples)),
-                        ";".join(repr(v) for v in cell.values)])
+                        ";".join(repr(v) for v in cell.values), t(";".join(cell.devices)), t(";".join(cell.presets))])
     return buf.getvalue()
 
 

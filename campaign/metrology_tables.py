@@ -27,10 +27,12 @@ from depthfix.evaluator import catalog
 
 __all__ = ["CAPTURE_GROUPS", "campaign_sections", "capture_sections"]
 
-CAPTURE_GROUPS = ("per_frame", "temporal", "absolute", "dqt", "spacing", "resolved")
+CAPTURE_GROUPS = ("per_frame", "systematic", "temporal", "absolute", "dqt", "spacing", "resolved")
 """The registry's groups shown as capture-level tables, in this order."""
 
 _TITLES = {"per_frame": "Per frame (median over the frames; p5 to p95 in metrics.per_frame)",
+           "systematic": "Systematic error left once temporal noise is averaged away (the temporal-median frame; "
+                         "not what one frame shows)",
            "temporal": "Temporal noise over the pattern's pixels", "absolute": "Absolute accuracy (colour-only pose)",
            "dqt": "DQT plane metrics, backplate", "spacing": "Sphere spacing (SD)",
            "resolved": "Smallest feature resolved"}
@@ -114,7 +116,9 @@ def _sequence_figures(r: CaptureReport, view: Any) -> list[str]:
     if series:
         ok = [s for s in series if s.get("status") == "ok"]
         failed = [int(s["index"]) for s in series if s.get("status") != "ok" and isinstance(s.get("index"), int)]
-        median = r.data["metrics"]["totals"].get("rmse_mm")
+        system = r.data["metrics"].get("systematic")
+        median_frame = system if isinstance(system, Mapping) else r.data["metrics"]  # schema /2: the headline
+        median = median_frame.get("totals", {}).get("rmse_mm")
         out.append(_img(figures.frame_strip_png([int(s["index"]) for s in ok], [s.get("rmse_mm") for s in ok],
                                                 failed, median), "RMSE per frame"))
     if r.sigma_mm is not None:
@@ -128,8 +132,11 @@ def capture_sections(r: CaptureReport, view: Any, digits: int) -> list[str]:
     """The metrology sections of one capture's report (empty for a ``/1`` result without them)."""
     data = r.data
     tables = [t for t in (_group_table(data, g, digits) for g in CAPTURE_GROUPS) if t]
-    fits = _feature_table(data, "fit", "VDI/VDE 2634-2 style fits per feature (reference values in result.json)",
-                          digits)
+    system = data["metrics"].get("systematic")
+    seq = isinstance(system, Mapping)
+    fits = _feature_table({"metrics": system} if seq else data, "fit",
+                          "VDI/VDE 2634-2 style fits per feature (reference values in result.json"
+                          + ("; of the temporal-median frame, metrics.systematic" if seq else "") + ")", digits)
     plates = _feature_table(data, "dqt", "DQT plane metrics per plate feature", digits)
     spacing = _spacing_table(data, digits)
     body = _sequence_figures(r, view)

@@ -210,12 +210,37 @@ def _facts(r: CaptureReport) -> list[str]:
         f"{_fmt(reg.get('viewing_angle_deg'))}°",
         f"inlier tolerance t = {_fmt(params.get('tolerance_mm'))} mm; {_fmt(totals.get('points'))} cropped points",
     ]
+    facts += _camera_facts(data)
     truth = data.get("truth")
     if isinstance(truth, dict):
         facts.append(f"pose error against truth.json: {_fmt(truth.get('pose_error_mm'))} mm, "
                      f"{_fmt(truth.get('pose_error_deg'))}°")
     notes = data["notes"] if isinstance(data.get("notes"), list) else []
     return facts + [f"note: {e(str(n))}" for n in [*notes, *r.notes]]
+
+
+def _camera_facts(data: Mapping[str, Any]) -> list[str]:
+    """The header's camera and settings (``result.json``'s ``device`` and ``settings``) and what the headline is."""
+    e, out = html.escape, []
+    dev, st = data.get("device"), data.get("settings")
+    if isinstance(dev, Mapping) and dev.get("name"):
+        out.append(f'<span id="device">camera <b>{e(str(dev["name"]))}</b>'
+                   + "".join(f", {label} {e(str(dev[k]))}" for k, label in (("serial", "serial"),
+                             ("firmware", "firmware"), ("sdk", "SDK")) if dev.get(k)) + "</span>")
+    elif data.get("schema") == "depthfix.result/3":
+        out.append('<span id="device">camera: the capture does not say (no capture.json)</span>')
+    if isinstance(st, Mapping):
+        filters = [str(f.get("name")) for f in st.get("filters") or [] if isinstance(f, Mapping)]
+        align = st.get("alignment") if isinstance(st.get("alignment"), Mapping) else {}
+        out.append(f'<span id="settings">settings: {e(str(st.get("resolution") or "-"))} at '
+                   f'{_fmt(st.get("fps"))} frames/s, preset {e(str(st.get("preset") or "-"))}, filters '
+                   f'{e(", ".join(filters) or "none")}, alignment {e(str(align.get("method", "-")))}</span>')
+    if isinstance(data.get("sequence"), Mapping):
+        system = isinstance(data["metrics"].get("systematic"), Mapping)
+        out.append("headline: " + ("each figure's median over the frames, what one frame gives; the temporal-median "
+                                   "frame's are under Systematic error" if system else
+                                   "the temporal-median frame's (a result of an earlier depthfix)"))
+    return out
 
 
 def _histogram_text(hist: Any) -> str:

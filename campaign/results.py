@@ -4,8 +4,9 @@
 path relative to the campaign root. The folder holds either
 
 ``result.json`` and ``errors.ply``
-    a finished evaluation (schema ``depthfix.result/2``, or ``/1`` from an
-    earlier depthfix: both are read, :data:`RESULT_SCHEMAS`); the batch adds
+    a finished evaluation (schema ``depthfix.result/3``, or ``/2`` or ``/1``
+    from an earlier depthfix: all are read, :data:`RESULT_SCHEMAS`; in those a
+    sequence's headline is its temporal-median frame's); the batch adds
     the key ``campaign``: ``{groups, capture, layout}``, where ``groups``
     names the capture's camera (or other group fields), fixture and sample;
     a sequence's folder also holds ``temporal_sigma.png``;
@@ -50,9 +51,9 @@ __all__ = [
 ]
 
 RESULT_FILE = "result.json"
-RESULT_SCHEMA = "depthfix.result/2"
+RESULT_SCHEMA = "depthfix.result/3"
 """The schema the evaluator writes (:data:`depthfix.evaluator.result.RESULT_SCHEMA`)."""
-RESULT_SCHEMAS = ("depthfix.result/1", RESULT_SCHEMA)
+RESULT_SCHEMAS = ("depthfix.result/1", "depthfix.result/2", RESULT_SCHEMA)
 """The schemas read (:data:`depthfix.evaluator.result.READABLE_SCHEMAS`): ``/1`` lacks the metrology, which reads
 as missing values."""
 SIGMA_FILE = "temporal_sigma.png"
@@ -117,6 +118,24 @@ class Record:
     def features(self) -> list[dict[str, Any]]:
         """``metrics.features`` of a result (empty for a failure)."""
         return list(self.data.get("metrics", {}).get("features", [])) if self.ok else []
+
+    @property
+    def device(self) -> str:
+        """The camera that made it, ``name serial`` (:func:`~depthfix.evaluator.provenance.device_label`), or ``""``.
+
+        From ``result.json``'s ``device`` (schema ``/3``); an older result, a
+        failure or a capture that named no camera give ``""``.
+        """
+        from depthfix.evaluator.provenance import device_label
+
+        return device_label(self.data.get("device"))
+
+    @property
+    def preset(self) -> str:
+        """The camera's depth preset from ``result.json``'s ``settings``, or ``""``."""
+        settings = self.data.get("settings")
+        value = settings.get("preset") if isinstance(settings, Mapping) else None
+        return "" if value is None else str(value)
 
 
 def printable(text: str) -> str:
