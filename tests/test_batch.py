@@ -430,8 +430,10 @@ def test_a_sequence_capture_is_found_and_evaluated_whole(small_campaign, tmp_pat
     rmse = [f["metrics"]["totals"]["rmse_mm"] for f in frames]
     np.testing.assert_allclose(seq["metrics"]["per_frame"]["totals"]["rmse_mm"]["median"], np.mean(rmse),
                                atol=1e-9)  # the median of two values is their mean (result.json keeps 9 decimals)
-    # the headline is the temporal-median frame's: two frames' independent noise averaged, so lower
-    assert seq["metrics"]["totals"]["rmse_mm"] < min(rmse)
+    # the headline is what one frame gives: the median over the frames (of two: their mean), as each frame reads
+    np.testing.assert_allclose(seq["metrics"]["totals"]["rmse_mm"], np.mean(rmse), atol=1e-9)
+    # the temporal-median frame's (metrics.systematic): two frames' independent noise averaged, so lower
+    assert seq["metrics"]["systematic"]["totals"]["rmse_mm"] < min(rmse)
     assert seq["metrics"]["temporal"]["frames"] == 2 and seq["metrics"]["temporal"]["noise_median_mm"] > 0
     assert sorted(seq["inputs"]) == ["capture.json", "fixture.json", *(f"frames/00000{k}/{n}" for k in range(2)
                                      for n in ("color.png", "depth.png", "truth.json")), "intrinsics.json"]

@@ -217,3 +217,42 @@ def test_compare_out_never_replaces_someone_elses_folder_or_a_result(results: Pa
                             "--force"], capture_output=True, encoding="utf-8", check=False)
         assert p.returncode == 2 and message in p.stderr and "Traceback" not in p.stderr, p.stderr
     assert (mine / "thesis.tex").read_text(encoding="utf-8") == "keep" and result.read_bytes() == before
+
+
+def _named(root: Path, folder: str, rmse: float, device: dict | None, preset: str | None) -> None:
+    """A schema /3 result naming its camera (or a /1 result, without ``device``)."""
+    _result(root, folder, "fx", "000", rmse, 1.0, 0.0)
+    path = root / folder / "fx" / "000" / "result.json"
+    data = json.loads(path.read_text(encoding="utf-8"))
+    data["campaign"]["groups"] = {"fixture": "fx", "sample": folder}  # no camera field: the results name it
+    if device is not None:
+        data.update(schema="depthfix.result/3", device=device, settings={"preset": preset, "resolution": "1280x720"})
+    path.write_text(json.dumps(data), encoding="utf-8")
+
+
+def test_compare_by_the_device_and_preset_each_result_names(tmp_path: Path) -> None:
+    """Issue 17: ``--by device`` and ``--by preset`` group by result.json's camera, and the CSV names both."""
+    d415 = {"name": "Intel RealSense D415", "serial": "8213", "firmware": "5.16", "sdk": "2.59"}
+    _named(tmp_path, "run1", 0.40, d415, "3")
+    _named(tmp_path, "run2", 0.60, d415, "1")
+    _named(tmp_path, "run3", 0.90, {"name": "Azure Kinect", "serial": None, "firmware": None, "sdk": None},
+           "NFOV_UNBINNED")
+    _named(tmp_path, "old", 0.70, None, None)  # schema /1: no device, still read
+    recs = load_records(tmp_path)
+    by_device = compare(recs, CompareOptions(by="device"))
+    assert by_device.columns == ("Azure Kinect", "Intel RealSense D415 8213", "unknown")
+    cells = by_device.row("fx", "rmse_mm", None).cells
+    np.testing.assert_allclose(cells["Intel RealSense D415 8213"].median, 0.5, rtol=EXACT)  # median of 0.4, 0.6
+    assert cells["Azure Kinect"].median == 0.9 and cells["unknown"].median == 0.7
+    by_preset = compare(recs, CompareOptions(by="preset"))
+    assert by_preset.columns == ("1", "3", "NFOV_UNBINNED", "unknown")
+    assert by_preset.row("fx", "rmse_mm", None).cells["3"].values == (0.4,)
+    rows = list(csv.DictReader(io.StringIO(to_csv(by_device))))
+    got = {(r["device"], r["metric"]): r for r in rows}
+    assert got[("Intel RealSense D415 8213", "rmse_mm")]["preset"] == "3;1"  # the cell's samples' presets
+    assert got[("Azure Kinect", "rmse_mm")]["preset"] == "NFOV_UNBINNED"
+    assert got[("", "rmse_mm")]["device"] == "" and got[("", "rmse_mm")]["values"] == "0.7"  # the /1 result
+    p = subprocess.run([sys.executable, "-m", "depthfix.cli", "compare", str(tmp_path), "--by", "device"],
+                       capture_output=True, encoding="utf-8", check=False)
+    assert p.returncode == 0, p.stderr
+    assert "| fx | rmse_mm ↓ | 0.9 (1/4) | **0.5** (2/4) | 0.7 (1/4) |" in p.stdout

@@ -345,6 +345,10 @@ def test_a_sequence_path_is_evaluated_whole_and_frame_k_alone(capture_dir, verti
         np.testing.assert_allclose(r.totals["rmse_mm"], single.totals["rmse_mm"], rtol=1e-12)
         assert r.data["metrics"]["temporal"]["noise_median_mm"] == 0.0
         assert r.data["metrics"]["per_frame"]["totals"]["rmse_mm"]["median"] == single.totals["rmse_mm"]
+        np.testing.assert_allclose(r.data["metrics"]["systematic"]["totals"]["rmse_mm"], single.totals["rmse_mm"],
+                                   rtol=1e-12)  # the median of three copies of a frame is that frame
+        assert [f["label"] for f in r.data["metrics"]["per_frame"]["features"]] == [
+            f["label"] for f in single.metrics["features"]]
     picked = evaluate(load(seq, vertical_cylinders_bundle, frame=2))
     assert "sequence" not in picked.data and not any("sequence" in n for n in picked.data["notes"])
     assert "frames/000002/color.png" in picked.data["inputs"] and "frames/000000/color.png" not in picked.data["inputs"]

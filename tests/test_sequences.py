@@ -25,6 +25,7 @@ MEDIAN_FRAME_REL = 0.02  # the median frame's against one frame's x the sd of a 
 RMSE_RATIO_REL = 0.05  # the same ratio on the pattern's RMSE, where curved faces bend it (measured 1.2 %)
 SIGMA_MM = 1.0
 FRAMES = 10
+SINGLE_FRAMES = (0, 4, 9)  # frames of the 10-frame sequence evaluated alone, the oracle of the headline
 
 
 def _data(result_dir: Path) -> dict:
@@ -78,7 +79,7 @@ def test_the_median_frame_separates_temporal_noise_from_the_rest(gaussian_sequen
     data = _data(out)
     per_frame = data["metrics"]["per_frame"]
     one = per_frame["dqt"]["backplate"]["plane_fit_rms_mm"]["median"]
-    median_frame = data["metrics"]["dqt"]["backplate"]["plane_fit_rms_mm"]
+    median_frame = data["metrics"]["systematic"]["dqt"]["backplate"]["plane_fit_rms_mm"]
     c = stats.norm.ppf(0.995)  # the DQT trims 0.5 % at each end: a trimmed Gaussian
     trim = math.sqrt(1.0 - 2.0 * c * stats.norm.pdf(c) / (2.0 * stats.norm.cdf(c) - 1.0))
     median_sd = float(np.median(rng.normal(size=(200_000, FRAMES)), axis=1).std())  # sd of a median of 10
@@ -86,16 +87,16 @@ def test_the_median_frame_separates_temporal_noise_from_the_rest(gaussian_sequen
     print(f"backplate plane-fit RMS: one frame {one:.4f} mm (predicted {sigma * trim:.4f}), median frame "
           f"{median_frame:.4f} (predicted {one * median_sd:.4f}, median of {FRAMES} sd {median_sd:.4f}); "
           f"rmse_mm per frame {per_frame['totals']['rmse_mm']['median']:.4f}, median frame "
-          f"{data['metrics']['totals']['rmse_mm']:.4f}")
+          f"{data['metrics']['systematic']['totals']['rmse_mm']:.4f}")
     np.testing.assert_allclose(one, sigma * trim, rtol=ONE_FRAME_REL)
     np.testing.assert_allclose(median_frame, one * median_sd, rtol=MEDIAN_FRAME_REL)
-    # the headline (the median frame's) RMSE is the same fraction of the per-frame RMSE
-    np.testing.assert_allclose(data["metrics"]["totals"]["rmse_mm"],
+    # the systematic (the median frame's) RMSE is the same fraction of the per-frame RMSE
+    np.testing.assert_allclose(data["metrics"]["systematic"]["totals"]["rmse_mm"],
                                per_frame["totals"]["rmse_mm"]["median"] * median_sd, rtol=RMSE_RATIO_REL)
     s = per_frame["totals"]["rmse_mm"]
     assert s["p5"] <= s["median"] <= s["p95"] and s["frames"] == FRAMES
     assert [e["index"] for e in data["sequence"]["series"]] == list(range(FRAMES))
-    assert data["sequence"]["headline"].startswith("the temporal-median frame")
+    assert data["sequence"]["headline"].startswith("what one frame gives")
 
 
 @pytest.mark.slow
@@ -112,6 +113,48 @@ def test_the_sigma_map_is_each_pixels_standard_deviation(gaussian_sequence):
     assert valid.mean() > 0.5
     np.testing.assert_array_equal(got[valid], expected_um[valid])
     assert (got[~valid] == data["sequence"]["sigma_map"]["no_value"]).all()
+
+
+@pytest.mark.slow
+def test_a_sequence_headline_is_what_one_frame_gives(vertical_cylinders_bundle, tmp_path):
+    """Issue 17: 10 and 50 frames of stereo noise read alike, at a single frame's level, not the median frame's.
+
+    Oracle: frames evaluated one at a time (``--frame K``, the single-frame path). On the old semantics
+    (the temporal-median frame as headline) 10 frames read about twice 50 frames' RMSE and half a frame's.
+    """
+    from conftest import HALF_D415
+
+    camera = tmp_path / "half-d415.json"
+    camera.write_text(json.dumps(HALF_D415), encoding="utf-8")
+    out = {}
+    for n in (10, 50):
+        seq = tmp_path / f"seq{n}"
+        assert main(["simulate", str(vertical_cylinders_bundle), "--out", str(seq), "--camera", str(camera),
+                     "--distance", "350", "--sequence", str(n), "--noise", "stereo", "--seed", "0"]) == 0
+        assert main(["evaluate", str(seq), "--fixture", str(vertical_cylinders_bundle), "--out",
+                     str(tmp_path / f"r{n}")]) == 0
+        out[n] = _data(tmp_path / f"r{n}")
+    singles = []
+    for k in SINGLE_FRAMES:
+        r = evaluate(read_capture(tmp_path / "seq10", frame=k), load_bundle(vertical_cylinders_bundle))
+        singles.append(r.totals["rmse_mm"])
+    series = [f["rmse_mm"] for f in out[50]["sequence"]["series"]]
+    spread = float(np.percentile(series, 95) - np.percentile(series, 5))  # the margin: the frames' own spread
+    h10, h50 = (out[n]["metrics"]["totals"]["rmse_mm"] for n in (10, 50))
+    s10, s50 = (out[n]["metrics"]["systematic"]["totals"]["rmse_mm"] for n in (10, 50))
+    print(f"headline rmse_mm {h10:.4f} (10 frames), {h50:.4f} (50); single frames {np.round(singles, 4)}; "
+          f"frames' p5-p95 spread {spread:.4f}; systematic {s10:.4f} (10), {s50:.4f} (50)")
+    assert abs(h10 - h50) <= spread
+    assert abs(h10 - float(np.median(singles))) <= spread and abs(h50 - float(np.median(singles))) <= spread
+    assert s50 < s10 < h10 - 3 * spread  # the temporal-median frame's error falls with frames: not the headline
+    for n in (10, 50):
+        feats = out[n]["metrics"]["features"]
+        pf = {f["label"]: f for f in out[n]["metrics"]["per_frame"]["features"]}
+        assert [f["label"] for f in feats] == list(pf) and all(f["rmse_mm"] == pf[f["label"]]["rmse_mm"]["median"]
+                                                               for f in feats)
+    dev = out[50]["device"]
+    assert dev["name"] == "simulated half-D415" and out[50]["settings"]["resolution"] == "640x360"
+    assert out[50]["schema"] == "depthfix.result/3"
 
 
 def _sequence(folder: Path, frames: list[tuple[np.ndarray, np.ndarray, object]], intrinsics) -> Path:
