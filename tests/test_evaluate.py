@@ -401,3 +401,65 @@ def test_the_largest_crop_tolerance_stays_inside_the_window(capture_dir, vertica
     np.testing.assert_allclose(r.totals["rmse_mm"], README_RMSE_MM, atol=0.01)
 
 
+
+
+def test_evaluate_gates_on_the_headline_with_exit_codes(capture_dir, vertical_cylinders_bundle, tmp_path, capsys):
+    """Issue 17: ``--max-rmse`` / ``--min-density`` print the verdict; exit 0 on a pass, 1 on a fail, 2 for bad input.
+
+    The limits are set from the capture's own headline, evaluated without them (the oracle), either side of it.
+    """
+    cap = capture_dir("vertical-cylinders", "gaussian:0.5")
+    totals = evaluate(cap, vertical_cylinders_bundle).totals
+    rmse, density = totals["rmse_mm"], totals["density_px_per_mm2"]
+    fixture = ["--fixture", str(vertical_cylinders_bundle)]
+    assert main(["evaluate", str(cap), *fixture, "--max-rmse", f"{rmse * 1.01}", "--min-density",
+                 f"{density * 0.99}"]) == 0
+    assert "\nverdict: pass: rmse_mm" in capsys.readouterr().out
+    out = tmp_path / "judged"
+    assert main(["evaluate", str(cap), *fixture, "--max-rmse", f"{rmse * 0.99}", "--out", str(out)]) == 1
+    assert f"verdict: fail: rmse_mm {rmse:.4g} mm > {rmse * 0.99:g} mm" in capsys.readouterr().out
+    verdict = json.loads((out / "result.json").read_text(encoding="utf-8"))["verdict"]
+    assert verdict["passed"] is False and verdict["checks"][0]["value"] == rmse
+    assert main(["evaluate", str(cap), *fixture, "--min-density", f"{density * 1.01}", "--json"]) == 1
+    assert json.loads(capsys.readouterr().out)["verdict"]["checks"][0]["metric"] == "density_px_per_mm2"
+    for bad, flag in (("-1", "--max-rmse"), ("inf", "--min-density"), ("nan", "--max-rmse")):
+        assert main(["evaluate", str(cap), *fixture, flag, bad]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"error: {flag} ") and "Traceback" not in err
+
+
+def test_a_result_names_the_camera_that_made_it(capture_dir, vertical_cylinders_bundle, tmp_path):
+    """Issue 17: device and settings from capture.json, or from a simulated frame's truth.json (its preset)."""
+    cap = capture_dir("vertical-cylinders")
+    single = evaluate(cap, vertical_cylinders_bundle).data
+    truth = json.loads((cap / "truth.json").read_text(encoding="utf-8"))
+    assert single["device"]["name"] == f"simulated {truth['camera']['name']}" and single["device"]["serial"] is None
+    assert single["settings"]["preset"] == truth["camera"]["name"]
+    assert single["settings"]["resolution"] == f"{truth['camera']['width']}x{truth['camera']['height']}"
+    assert single["settings"]["fps"] == truth["camera"]["fps"]
+    from depthfix.images import read_image_file
+    from depthfix.sequence import CaptureInfo, Frame, SequenceWriter
+
+    k = read_capture(cap).intrinsics
+    raw = read_image_file(cap / "depth.png", depth=16)
+    color = read_capture(cap).color
+    info = CaptureInfo(source={"kind": "realsense-bag", "file": "x.bag"},
+                       device={"name": "Intel RealSense D415", "serial": "821312060313", "firmware": "5.16.0.1",
+                               "sdk": "2.59.0"},
+                       streams=({"name": "color", "width": k.width, "height": k.height, "fps": 30, "format": "rgb8"},
+                                {"name": "depth", "width": 848, "height": 480, "fps": 15, "format": "z16"}),
+                       options={"Stereo Module": {"visual_preset": 3.0, "laser_power": 150.0}},
+                       filters=({"name": "spatial", "options": {"alpha": 0.5}},), alignment={"method": "rs2.align"})
+    seq = tmp_path / "seq"
+    seq.mkdir()
+    w = SequenceWriter(seq, k, info)
+    w.add(Frame(color, raw, timestamp_s=0.0))
+    w.close()
+    for data in (evaluate(seq, vertical_cylinders_bundle).data, evaluate(load(seq, vertical_cylinders_bundle,
+                                                                               frame=0)).data):
+        assert data["device"] == {"name": "Intel RealSense D415", "serial": "821312060313", "firmware": "5.16.0.1",
+                                  "sdk": "2.59.0"}
+        st = data["settings"]
+        assert (st["resolution"], st["fps"], st["preset"]) == ("848x480", 15, "3")  # the depth stream's
+        assert st["filters"] == [{"name": "spatial", "options": {"alpha": 0.5}}]
+        assert st["alignment"] == {"method": "rs2.align"} and st["options"]["Stereo Module"]["laser_power"] == 150.0
