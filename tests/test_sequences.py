@@ -26,6 +26,9 @@ RMSE_RATIO_REL = 0.05  # the same ratio on the pattern's RMSE, where curved face
 SIGMA_MM = 1.0
 FRAMES = 10
 SINGLE_FRAMES = (0, 4, 9)  # frames of the 10-frame sequence evaluated alone, the oracle of the headline
+README_HEADLINE_MM = 0.282  # the README: half-D415, 350 mm, stereo noise: headline rmse_mm at 10 and 50 frames
+README_SYSTEMATIC_MM = (0.109, 0.065)  # the README: its temporal-median frame's at 10 and 50 frames
+SYSTEMATIC_MARGIN_MM = 0.01  # about a tenth of the 10-frame figure, itself a median over noisy frames
 
 
 def _data(result_dir: Path) -> dict:
@@ -147,6 +150,8 @@ def test_a_sequence_headline_is_what_one_frame_gives(vertical_cylinders_bundle, 
     assert abs(h10 - h50) <= spread
     assert abs(h10 - float(np.median(singles))) <= spread and abs(h50 - float(np.median(singles))) <= spread
     assert s50 < s10 < h10 - 3 * spread  # the temporal-median frame's error falls with frames: not the headline
+    np.testing.assert_allclose([h10, h50], README_HEADLINE_MM, atol=spread)
+    np.testing.assert_allclose([s10, s50], README_SYSTEMATIC_MM, atol=SYSTEMATIC_MARGIN_MM)
     for n in (10, 50):
         feats = out[n]["metrics"]["features"]
         pf = {f["label"]: f for f in out[n]["metrics"]["per_frame"]["features"]}
