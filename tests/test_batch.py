@@ -51,7 +51,7 @@ def _check_results(out: Path, expected: int) -> None:
     assert len(recs) == expected and all(r.ok for r in recs)
     for r in recs:
         data = json.loads((r.folder / "result.json").read_text(encoding="utf-8"))
-        assert data["schema"] == "depthfix.result/2" and data["metrics"]["totals"]["points"] > 1000
+        assert data["schema"] == "depthfix.result/3" and data["metrics"]["totals"]["points"] > 1000
         assert (r.folder / "errors.ply").stat().st_size > 1000
     assert not [p for p in out.rglob(".*") if p.name not in ("campaign.json", ".depthfix.json")]
 
@@ -466,7 +466,7 @@ def test_stopping_the_batch(small_campaign, tmp_path, how):
     kept = load_records(out)
     assert 1 <= len(kept) < total and all(r.ok for r in kept)  # stopped before the end
     for r in kept:  # whatever is visible is whole
-        assert json.loads((r.folder / "result.json").read_text(encoding="utf-8"))["schema"] == "depthfix.result/2"
+        assert json.loads((r.folder / "result.json").read_text(encoding="utf-8"))["schema"] == "depthfix.result/3"
     if how == "sigkill":
         assert proc.returncode == -signal.SIGKILL
         assert (out / LOCK_FILE).exists()  # left by the killed run; the next run takes it over

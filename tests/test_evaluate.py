@@ -118,7 +118,7 @@ def test_write_result_and_cli(capture_dir, vertical_cylinders_bundle, tmp_path, 
     r = evaluate(load(cap, vertical_cylinders_bundle))
     out = write_result(r, tmp_path / "eval")
     data = json.loads((out / "result.json").read_text())
-    assert data["schema"] == "depthfix.result/2"
+    assert data["schema"] == "depthfix.result/3"
     assert data["inputs"]["depth.png"]["sha256"] == hashlib.sha256((cap / "depth.png").read_bytes()).hexdigest()
     assert data["inputs"]["fixture.json"]["sha256"] == hashlib.sha256(
         (vertical_cylinders_bundle / "fixture.json").read_bytes()).hexdigest()

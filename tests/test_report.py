@@ -435,3 +435,24 @@ def test_report_reads_the_image_of_every_capture_kind(small_campaign, tmp_path: 
         load_capture_report(tmp_path / "r-seq")
     r = load_capture_report(tmp_path / "r-seq", capture=moved)  # frame 000001 found again in the moved folder
     np.testing.assert_array_equal(r.color, truth)
+
+
+def test_the_report_header_names_the_camera(results: Path) -> None:
+    """Issue 17: the header shows result.json's device and settings; a simulated capture names its preset."""
+    import re
+
+    from depthfix.campaign.comparison import CompareOptions, compare
+    from depthfix.campaign.report import capture_report_html
+    from depthfix.campaign.results import load_records
+
+    folder = results / "D415" / "angled-plates" / "000"
+    data = json.loads((folder / "result.json").read_text(encoding="utf-8"))
+    truth = json.loads(Path(data["inputs"]["truth.json"]["path"]).read_text(encoding="utf-8"))  # the oracle
+    page = capture_report_html(folder)
+    device = re.search(r'<span id="device">(.*?)</span>', page).group(1)
+    settings = re.search(r'<span id="settings">(.*?)</span>', page).group(1)
+    assert device.startswith(f"camera <b>simulated {truth['camera']['name']}</b>")
+    assert settings.startswith(f"settings: {truth['camera']['width']}x{truth['camera']['height']} at ")
+    assert f"preset {truth['camera']['name']}," in settings
+    c = compare(load_records(results), CompareOptions(by="device"))
+    assert c.columns == (f"simulated {truth['camera']['name']}",)
