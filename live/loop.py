@@ -210,7 +210,9 @@ class LiveSummary:
     frames_per_s : float or None
         Frames taken per second after the first (steady state).
     medians : dict
-        ``{metric: {median, p5, p95, frames}}`` of the evaluated frames' totals.
+        ``{metric: {median, p5, p95, frames}}`` of the evaluated frames' totals;
+        ``summary.json``'s ``totals`` is each ``median``: the run's headline,
+        what one frame gives, as a sequence's ``result.json`` ``metrics.totals``.
     features : dict
         ``{label: {metric: {median, ...}}}``.
     temporal : dict or None
@@ -250,6 +252,7 @@ class LiveSummary:
                       "refused_reasons": self.refused_reasons, "dropped": self.dropped_total,
                       "dropped_reasons": self.dropped, "elapsed_s": self.elapsed_s,
                       "frames_per_s": self.frames_per_s, "medians": self.medians, "features": self.features,
+                      "totals": {k: v.get("median") for k, v in self.medians.items()},
                       "temporal": self.temporal, "ended": self.ended, "error": self.error,
                       "pattern_check": self.pattern_check}, _DIGITS)
 

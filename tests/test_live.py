@@ -253,3 +253,22 @@ def test_frames_per_s_counts_frames_after_the_first():
     assert run.frames_per_s() == pytest.approx(3 / 2.0)
     assert run.frames_per_s(span_s=1.0) == pytest.approx(1.0)  # the last second: one frame after 11.0
     assert math.isclose(run.frames_per_s(span_s=1.5), 2 / 1.5)
+
+
+@pytest.mark.slow
+def test_the_summary_headline_is_a_sequence_results_headline(steady, vertical_cylinders_bundle, tmp_path):
+    """Issue 17: live's summary totals are the median over its frames, as ``evaluate`` of the same sequence reads.
+
+    Oracle: ``depthfix evaluate`` of the whole sequence (its own per-frame path); each live frame is within
+    NOISY_REL of a full evaluation, so their medians are too.
+    """
+    out = tmp_path / "out"
+    assert main(["live", str(steady), "--fixture", str(vertical_cylinders_bundle), "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    assert summary["evaluated"] == len(NOISES)
+    full = evaluate(steady, vertical_cylinders_bundle)
+    for key in ("rmse_mm", "bias_mm", "density_px_per_mm2"):
+        assert summary["totals"][key] == summary["medians"][key]["median"]
+    np.testing.assert_allclose(summary["totals"]["rmse_mm"], full.totals["rmse_mm"], rtol=NOISY_REL)
+    np.testing.assert_allclose(summary["totals"]["density_px_per_mm2"], full.totals["density_px_per_mm2"],
+                               rtol=COUNT_REL)

@@ -200,7 +200,7 @@ def test_report_refuses(results: Path, tmp_path: Path) -> None:
     with pytest.raises(DepthfixError, match="already exists"):
         write_report(results, target)
     assert target.read_text(encoding="utf-8") == "keep"
-    with pytest.raises(DepthfixError, match="must be a non-negative number"):
+    with pytest.raises(DepthfixError, match="max_rmse_mm = -1 must be between 0 and"):
         ReportOptions(max_rmse_mm=-1.0)
     moved = tmp_path / "moved"
     shutil.copytree(results / "D415" / "angled-plates" / "000", moved)
