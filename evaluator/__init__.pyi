@@ -39,3 +39,5 @@ from .sequences import SequenceEvaluation as SequenceEvaluation
 from .session import FrameEvaluator as FrameEvaluator
 from .session import FrameResult as FrameResult
 from .tracking import MarkerTracker as MarkerTracker
+from .verdict import Acceptance as Acceptance
+from .verdict import Verdict as Verdict
