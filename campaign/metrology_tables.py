@@ -132,11 +132,9 @@ def capture_sections(r: CaptureReport, view: Any, digits: int) -> list[str]:
     """The metrology sections of one capture's report (empty for a ``/1`` result without them)."""
     data = r.data
     tables = [t for t in (_group_table(data, g, digits) for g in CAPTURE_GROUPS) if t]
-    system = data["metrics"].get("systematic")
-    seq = isinstance(system, Mapping)
-    fits = _feature_table({"metrics": system} if seq else data, "fit",
-                          "VDI/VDE 2634-2 style fits per feature (reference values in result.json"
-                          + ("; of the temporal-median frame, metrics.systematic" if seq else "") + ")", digits)
+    seq = isinstance(data["metrics"].get("systematic"), Mapping)
+    fits = _feature_table(data, "fit", "VDI/VDE 2634-2 style fits per feature (reference values in result.json"
+                          + ("; each figure's median over the frames" if seq else "") + ")", digits)
     plates = _feature_table(data, "dqt", "DQT plane metrics per plate feature", digits)
     spacing = _spacing_table(data, digits)
     body = _sequence_figures(r, view)

@@ -248,7 +248,7 @@ def format_metrology(data: dict[str, Any]) -> list[str]:
     fits = catalog.metrics(group="fit")
     rows = []
     system = data["metrics"].get("systematic")
-    for f in (system if isinstance(system, dict) else data["metrics"]).get("features", []):
+    for f in data["metrics"].get("features", []):
         fit = f.get("fit")
         if not isinstance(fit, dict):
             continue
@@ -261,7 +261,7 @@ def format_metrology(data: dict[str, Any]) -> list[str]:
                                                for m, v in figures if v is not None))
     if rows:
         lines += ["fits (VDI/VDE 2634-2 style; reference values nominal unless an as-built file gave them"
-                  + ("; of the temporal-median frame" if isinstance(system, dict) else "") + "):", *rows]
+                  + ("; each figure's median over the frames" if isinstance(system, dict) else "") + "):", *rows]
     seq = data.get("sequence")
     if isinstance(seq, dict):
         failed = len(seq.get("failed", []))

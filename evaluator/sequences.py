@@ -5,7 +5,8 @@ is evaluated in three parts (:func:`evaluate_sequence`):
 
 1. **Every frame** goes through the shape stages
    (:func:`~depthfix.evaluator.stages.shape_stages`: markers, corners,
-   registration, crop, distances, shape metrics; no pattern check). Its
+   registration, crop, distances, shape metrics; no pattern check) and the
+   feature fits. Its
    figures are summarised over the frames as median, 5th and 95th percentile
    (``metrics.per_frame``, :func:`~depthfix.evaluator.temporal.summarize_frames`),
    and listed frame by frame in ``sequence.series``. The DQT plane metrics
@@ -29,16 +30,12 @@ is evaluated in three parts (:func:`evaluate_sequence`):
    temporal noise is averaged away: it falls as frames are added, and is
    not what one frame shows.
 
-**The headline is what one frame gives** (:meth:`SequenceEvaluation.headline_json`):
-``metrics.totals``, ``metrics.features``, ``metrics.other``, ``metrics.dqt``
-and ``metrics.absolute`` hold each figure's median over the frames evaluated
-(``metrics.per_frame``'s ``median``; counts rounded to integers). An
-absolute or DQT figure the temporal-median frame withholds (null) stays null;
-entries that are not numbers (notes, units, statuses, a plane's normal) are
-the temporal-median frame's. The fits,
-sphere spacings and the smallest feature resolved are measured on the
-temporal-median frame only, so they are in ``metrics.systematic`` alone.
-Verdicts (``--max-rmse``, ``--min-density``) judge the headline.
+**The headline is what one frame gives** (:mod:`depthfix.evaluator.headline`):
+``metrics.totals``, ``metrics.features`` (their fits included),
+``metrics.other``, ``metrics.dqt`` and ``metrics.absolute`` hold each
+figure's median over the frames evaluated; the temporal-median frame's are
+``metrics.systematic``. Verdicts (``--max-rmse``, ``--min-density``) judge
+the headline.
 
 Memory: the frames' depth and colour are kept only inside the
 image rectangle of the backplate under the first frame's registration (grown
@@ -68,11 +65,12 @@ from depthfix.capture import Capture
 from depthfix.errors import DepthfixError
 from depthfix.evaluator.absolute import absolute_accuracy
 from depthfix.evaluator.dqt import dqt_plane_metrics, dqt_regions
+from depthfix.evaluator.headline import frame_metrics, sequence_headline
 from depthfix.evaluator.metrology import render_fixture
 from depthfix.evaluator.options import EvaluateOptions
 from depthfix.evaluator.references import References
 from depthfix.evaluator.result import Result
-from depthfix.evaluator.stages import Clock, FrameStages, evaluate_frame, shape_stages
+from depthfix.evaluator.stages import Clock, evaluate_frame, shape_stages
 from depthfix.evaluator.temporal import (
     TemporalNoise,
     min_valid_frames,
@@ -88,10 +86,10 @@ from depthfix.sequence import Sequence
 __all__ = ["HEADLINE", "RECT_MARGIN", "SIGMA_FILE", "SIGMA_NONE", "FrameOutcome", "SequenceEvaluation",
            "evaluate_sequence"]
 
-HEADLINE = ("what one frame gives: metrics.totals, metrics.features, metrics.other, metrics.dqt and metrics.absolute "
-            "are each figure's median over the frames evaluated (metrics.per_frame has their median, p5 and p95); "
-            "metrics.systematic holds the temporal-median frame's full metrics, fits included: the systematic error "
-            "left once temporal noise is averaged away; metrics.temporal is the frames' noise")
+HEADLINE = ("what one frame gives: metrics.totals, metrics.features (their fits included), metrics.other, "
+            "metrics.dqt and metrics.absolute are each figure's median over the frames evaluated (metrics.per_frame "
+            "has their median, p5 and p95); metrics.systematic holds the temporal-median frame's full metrics: the "
+            "systematic error left once temporal noise is averaged away; metrics.temporal is the frames' noise")
 """How a sequence result reads, as ``result.json``'s ``sequence.headline`` says it."""
 
 RECT_MARGIN = 0.1
@@ -121,7 +119,8 @@ class FrameOutcome:
     error : str or None
         Why it failed; ``None`` when it was evaluated.
     metrics : dict
-        ``totals``, ``features`` (by label) and ``other`` as in ``result.json``; plus
+        ``totals``, ``features`` (by label, each with its ``fit``'s numbers)
+        and ``other`` as in ``result.json``, ``spacing``; plus
         ``dqt`` (by region) and ``absolute`` under the sequence's colour pose.
     registration_rms_mm : float or None, mm
     pose : Pose or None
@@ -206,55 +205,35 @@ class SequenceEvaluation:
         labels = list(dict.fromkeys(lab for f in ok for lab in f.metrics.get("features", {})))
         regions = list(dict.fromkeys(r for f in ok for r in f.metrics.get("dqt", {})))
         kinds = kinds or {}
-        features = [{"label": lab, **({"kind": kinds[lab]} if lab in kinds else {}),
-                     **summarize_frames([f.metrics["features"].get(lab, {}) for f in ok])} for lab in labels]
+        features = []
+        for lab in labels:
+            rows = [f.metrics["features"].get(lab, {}) for f in ok]
+            fits = [r["fit"] for r in rows if isinstance(r.get("fit"), Mapping)]
+            features.append({"label": lab, **({"kind": kinds[lab]} if lab in kinds else {}), **summarize_frames(rows),
+                             **({"fit": summarize_frames(fits)} if fits else {})})
         return {"frames": len(ok),
                 "totals": summarize_frames([f.metrics["totals"] for f in ok]),
                 "features": features,
                 "other": summarize_frames([f.metrics.get("other", {}) for f in ok]),
                 "dqt": {r: summarize_frames([f.metrics.get("dqt", {}).get(r, {}) for f in ok]) for r in regions},
                 "absolute": summarize_frames([f.metrics.get("absolute", {}) for f in ok]),
+                "spacing_max_abs_error_mm": summarize(f.metrics.get("spacing", {}).get("spacing_max_abs_error_mm")
+                                                      for f in ok),
                 "registration_rms_mm": summarize_frames([{"v": f.registration_rms_mm} for f in ok])["v"]}
 
     def headline_json(self, systematic: Mapping[str, Any]) -> dict[str, Any]:
-        """``result.json``'s ``metrics`` of a sequence (see the module docstring).
+        """``result.json``'s ``metrics`` of a sequence (:func:`~depthfix.evaluator.headline.sequence_headline`).
 
         Parameters
         ----------
         systematic : mapping
             The temporal-median frame's ``metrics`` (what a single frame's
             result holds): the template of the headline, and ``metrics.systematic``.
-
-        Returns
-        -------
-        dict
-            ``totals``, ``features``, ``other``, ``dqt``, ``absolute``: the
-            medians over the frames; ``systematic``, ``temporal`` and ``per_frame``.
         """
-        ok = self.evaluated
         feats = [f for f in systematic.get("features", []) if isinstance(f, Mapping)]
         per_frame = self.per_frame_json({str(f["label"]): str(f.get("kind", "")) for f in feats})
-
-        def frames_of(section: str, key: str | None = None) -> list[Mapping[str, Any]]:
-            rows = [f.metrics.get(section, {}) for f in ok]
-            return [r.get(key, {}) if key is not None else r for r in rows]
-
-        features = []
-        for f in feats:
-            lab = str(f["label"])
-            entry = _medians(frames_of("features", lab), {k: v for k, v in f.items() if k not in ("fit", "dqt")})
-            if isinstance(f.get("dqt"), Mapping):  # a plate: its DQT figures frame by frame
-                entry["dqt"] = _medians(frames_of("dqt", lab), f["dqt"], keep_null=True)
-            features.append(entry)
-        dqt = systematic.get("dqt") if isinstance(systematic.get("dqt"), Mapping) else {}
-        absolute = systematic.get("absolute") if isinstance(systematic.get("absolute"), Mapping) else {}
-        temporal = self.metrics_json()["temporal"]
-        return {"totals": _medians(frames_of("totals"), systematic["totals"]), "features": features,
-                "other": _medians(frames_of("other"), systematic.get("other", {})),
-                "dqt": {r: _medians(frames_of("dqt", r), obj, keep_null=True) for r, obj in dqt.items()
-                        if isinstance(obj, Mapping)},
-                "absolute": _medians(frames_of("absolute"), absolute, keep_null=True),
-                "systematic": dict(systematic), "temporal": temporal, "per_frame": per_frame}
+        return sequence_headline([f.metrics for f in self.evaluated], systematic, per_frame,
+                                 self.metrics_json()["temporal"])
 
     def metrics_json(self) -> dict[str, Any]:
         """The entries a sequence adds to ``metrics``: ``temporal`` and ``per_frame``."""
@@ -282,28 +261,6 @@ class SequenceEvaluation:
         return np.where(np.isfinite(self.sigma_mm), um, SIGMA_NONE).astype(np.uint16)
 
 
-def _is_number(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool)
-
-
-def _medians(frames: Seq[Mapping[str, Any]], template: Mapping[str, Any], keep_null: bool = False) -> dict[str, Any]:
-    """``template`` with each number replaced by its median over ``frames`` (:func:`summarize`).
-
-    With ``keep_null``, a null of the template (a figure withheld) stays
-    null; otherwise it is the frames' median too (a group without points in
-    the temporal-median frame). An integer (a count) becomes the rounded
-    median; what is not a number is the template's.
-    """
-    out: dict[str, Any] = {}
-    for key, value in template.items():
-        if not (_is_number(value) or (value is None and not keep_null)):
-            out[key] = value
-            continue
-        m = summarize(row.get(key) for row in frames)["median"]
-        out[key] = None if m is None else (round(m) if isinstance(value, int) else m)
-    return out
-
-
 def _rect(bundle: Bundle, pose: Pose, capture: Capture) -> tuple[int, int, int, int]:
     """The backplate's image rectangle under ``pose``, grown by :data:`RECT_MARGIN`, clipped to the image."""
     intr = capture.intrinsics
@@ -324,13 +281,6 @@ def _rect(bundle: Bundle, pose: Pose, capture: Capture) -> tuple[int, int, int, 
     u0, v0 = np.floor(lo - grow).astype(int)
     u1, v1 = np.ceil(hi + grow).astype(int) + 1
     return max(0, int(u0)), max(0, int(v0)), min(intr.width, int(u1)), min(intr.height, int(v1))
-
-
-def _frame_metrics(stages: FrameStages) -> dict[str, Any]:
-    m = stages.metrics.to_json()
-    feats = {f["label"]: {k: v for k, v in f.items() if k not in ("label", "kind", "params", "face_label")}
-             for f in m["features"]}
-    return {"totals": m["totals"], "features": feats, "other": m["other"]}
 
 
 def _centre(bundle: Bundle) -> np.ndarray:
@@ -471,8 +421,8 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
         stack.add(k, cap)
         reg = st.registration
         pose_error = reg.pose.error_to(cap.truth.pose)[0] if cap.truth is not None else None
-        outcomes.append(FrameOutcome(k, name, ts, metrics=_frame_metrics(st), registration_rms_mm=reg.rms_mm,
-                                     pose=reg.pose, pose_error_mm=pose_error))
+        outcomes.append(FrameOutcome(k, name, ts, metrics=frame_metrics(st, bundle, refs, options),
+                                     registration_rms_mm=reg.rms_mm, pose=reg.pose, pose_error_mm=pose_error))
     failed = [o for o in outcomes if not o.ok]
     if stack is None:
         raise DepthfixError(f"no frame of the {n}-frame sequence {sequence.root} could be evaluated",

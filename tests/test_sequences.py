@@ -17,6 +17,7 @@ from depthfix.errors import DepthfixError
 from depthfix.evaluator import evaluate
 from depthfix.evaluator.temporal import median_sd_factor
 from depthfix.images import read_image_file
+from depthfix.sequence import read_sequence
 
 ACCEPT_MM = 0.05  # issue 10: 10 frames of independent Gaussian sigma = 1 mm give noise_median_mm 1.00 +- 0.05
 PREDICTED_MM = 0.015  # against the chi-square prediction: about 4 standard errors of a median over 6 000 pixels
@@ -129,18 +130,23 @@ def test_a_sequence_headline_is_what_one_frame_gives(vertical_cylinders_bundle, 
 
     camera = tmp_path / "half-d415.json"
     camera.write_text(json.dumps(HALF_D415), encoding="utf-8")
+    seq50 = tmp_path / "seq50"
+    assert main(["simulate", str(vertical_cylinders_bundle), "--out", str(seq50), "--camera", str(camera),
+                 "--distance", "350", "--sequence", "50", "--noise", "stereo", "--seed", "0"]) == 0
+    first = read_sequence(seq50)  # its first 10 frames, bit for bit, are the 10-frame sequence
+    _sequence(tmp_path / "seq10", [(first.frame(k).color, read_image_file(seq50 / "frames" / first.names[k] /
+                                                                          "depth.png", depth=16), first.frame(k).truth)
+                                   for k in range(10)], first.intrinsics)
     out = {}
     for n in (10, 50):
-        seq = tmp_path / f"seq{n}"
-        assert main(["simulate", str(vertical_cylinders_bundle), "--out", str(seq), "--camera", str(camera),
-                     "--distance", "350", "--sequence", str(n), "--noise", "stereo", "--seed", "0"]) == 0
-        assert main(["evaluate", str(seq), "--fixture", str(vertical_cylinders_bundle), "--out",
+        assert main(["evaluate", str(tmp_path / f"seq{n}"), "--fixture", str(vertical_cylinders_bundle), "--out",
                      str(tmp_path / f"r{n}")]) == 0
         out[n] = _data(tmp_path / f"r{n}")
-    singles = []
+    singles, fits = [], []
     for k in SINGLE_FRAMES:
         r = evaluate(read_capture(tmp_path / "seq10", frame=k), load_bundle(vertical_cylinders_bundle))
         singles.append(r.totals["rmse_mm"])
+        fits.append(r.metrics["features"][-1]["fit"]["size_error_mm"])
     series = [f["rmse_mm"] for f in out[50]["sequence"]["series"]]
     spread = float(np.percentile(series, 95) - np.percentile(series, 5))  # the margin: the frames' own spread
     h10, h50 = (out[n]["metrics"]["totals"]["rmse_mm"] for n in (10, 50))
@@ -157,9 +163,17 @@ def test_a_sequence_headline_is_what_one_frame_gives(vertical_cylinders_bundle, 
         pf = {f["label"]: f for f in out[n]["metrics"]["per_frame"]["features"]}
         assert [f["label"] for f in feats] == list(pf) and all(f["rmse_mm"] == pf[f["label"]]["rmse_mm"]["median"]
                                                                for f in feats)
-    dev = out[50]["device"]
-    assert dev["name"] == "simulated half-D415" and out[50]["settings"]["resolution"] == "640x360"
+    # each frame's fit too: the largest cylinder's size error reads as single frames' does
+    pf_fit = out[10]["metrics"]["per_frame"]["features"][-1]["fit"]["size_error_mm"]
+    fit_spread = pf_fit["p95"] - pf_fit["p5"]
+    head_fit = out[10]["metrics"]["features"][-1]["fit"]["size_error_mm"]
+    print(f"largest cylinder size_error_mm: headline {head_fit:.4f}, single frames {np.round(fits, 4)}, "
+          f"spread {fit_spread:.4f}, temporal-median frame "
+          f"{out[10]['metrics']['systematic']['features'][-1]['fit']['size_error_mm']:.4f}")
+    assert abs(head_fit - float(np.median(fits))) <= fit_spread
     assert out[50]["schema"] == "depthfix.result/3"
+    dev = out[50]["device"]  # the simulator's capture.json names the preset
+    assert dev["name"] == "simulated half-D415" and out[50]["settings"]["resolution"] == "640x360"
 
 
 def _sequence(folder: Path, frames: list[tuple[np.ndarray, np.ndarray, object]], intrinsics) -> Path:

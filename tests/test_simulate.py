@@ -11,6 +11,7 @@ import igl
 import numpy as np
 import pytest
 
+from depthfix import __version__
 from depthfix.bundle import load_bundle
 from depthfix.capture import read_capture
 from depthfix.cli import main
@@ -253,7 +254,8 @@ def test_sequence_capture_of_independent_gaussian_frames(vertical_cylinders_bund
     assert record["source"]["noise"] == {"name": "gaussian", "sigma_mm": sigma_mm}
     assert record["source"]["placement"]["distance_mm"] == 610.0
     assert record["source"]["seeds"] == list(range(seed, seed + frames))
-    assert record["device"]["name"] == "D415-half" and record["depth_scale"] == 0.0001
+    assert record["device"]["name"] == "simulated D415-half" and record["depth_scale"] == 0.0001
+    assert record["device"]["sdk"] == f"depthfix.simulator {__version__}" and record["device"]["serial"] is None
     np.testing.assert_allclose([f["timestamp_s"] for f in record["frames"]], np.arange(frames) / 30.0)
     exact = render_capture(vertical_cylinders_bundle, camera=camera, noise="none", seed=0)
     intr = exact.intrinsics
