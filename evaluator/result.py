@@ -6,8 +6,9 @@ The result keeps every stage's typed outcome at full precision;
 it with ``errors.ply`` into a new folder, atomically.
 
 Schema ``/3`` changes what a sequence's headline is: ``metrics.totals``,
-``metrics.features`` (and ``other``, ``dqt``, ``absolute``) hold each figure's
-median over the frames evaluated, what one frame gives; the temporal-median
+``metrics.features`` (their fits included; and ``other``, ``dqt``,
+``absolute``) hold each figure's median over the frames evaluated, what one
+frame gives (:mod:`depthfix.evaluator.headline`); the temporal-median
 frame's full metrics move to ``metrics.systematic``, and
 ``metrics.per_frame.features`` becomes a list with labels, like
 ``metrics.features`` (:mod:`depthfix.evaluator.sequences`). A single frame's

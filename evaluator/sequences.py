@@ -413,6 +413,7 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
         try:
             cap = sequence.frame(k)
             st = shape_stages(cap, bundle, refs, options, Clock(), check=False)
+            figures = frame_metrics(st, bundle, refs, options)
         except DepthfixError as exc:
             outcomes.append(FrameOutcome(k, name, ts, error=exc.message.splitlines()[0]))
             continue
@@ -421,8 +422,8 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
         stack.add(k, cap)
         reg = st.registration
         pose_error = reg.pose.error_to(cap.truth.pose)[0] if cap.truth is not None else None
-        outcomes.append(FrameOutcome(k, name, ts, metrics=frame_metrics(st, bundle, refs, options),
-                                     registration_rms_mm=reg.rms_mm, pose=reg.pose, pose_error_mm=pose_error))
+        outcomes.append(FrameOutcome(k, name, ts, metrics=figures, registration_rms_mm=reg.rms_mm, pose=reg.pose,
+                                     pose_error_mm=pose_error))
     failed = [o for o in outcomes if not o.ok]
     if stack is None:
         raise DepthfixError(f"no frame of the {n}-frame sequence {sequence.root} could be evaluated",
