@@ -245,3 +245,22 @@ def test_a_fixture_that_moves_during_the_sequence_is_noted(vertical_cylinders_bu
     np.testing.assert_allclose(motion, [0.0, 0.0, 2.0], atol=0.02)  # the median frame is the still one
     np.testing.assert_allclose(data["sequence"]["max_motion_mm"], 2.0, atol=0.02)
     assert any("the fixture or the camera may have moved" in n for n in data["notes"])
+
+
+@pytest.mark.slow
+def test_verdicts_judge_the_headline_not_the_temporal_median_frame(gaussian_sequence, vertical_cylinders_bundle,
+                                                                    tmp_path, capsys):
+    """Issue 17: a limit between the systematic and the per-frame RMSE fails, in ``evaluate`` and in ``report``."""
+    import re
+
+    from depthfix.campaign.report import ReportOptions, write_report
+
+    seq, out = gaussian_sequence
+    data = _data(out)
+    headline, systematic = data["metrics"]["totals"]["rmse_mm"], data["metrics"]["systematic"]["totals"]["rmse_mm"]
+    assert systematic < headline / 2  # 10 frames of 1 mm noise: the median frame keeps about a third of it
+    limit = (headline + systematic) / 2  # the old headline passed it
+    page = write_report(out, tmp_path / "report.html", ReportOptions(max_rmse_mm=limit)).read_text(encoding="utf-8")
+    assert re.search(r'id="verdict">verdict: <span class="fail">fail</span>', page)
+    assert main(["evaluate", str(seq), "--fixture", str(vertical_cylinders_bundle), "--max-rmse", f"{limit}"]) == 1
+    assert f"verdict: fail: rmse_mm {headline:.4g} mm > {limit:g} mm" in capsys.readouterr().out
