@@ -21,6 +21,7 @@ from depthfix.bundle import Bundle
 from depthfix.camera import Intrinsics
 from depthfix.campaign.results import ERRORS_FILE, RESULT_FILE, RESULT_SCHEMAS, SIGMA_FILE, check_result, read_json
 from depthfix.errors import DepthfixError
+from depthfix.evaluator.headline import upgrade_headline
 from depthfix.pose import Pose
 
 __all__ = ["CaptureReport", "load_capture_report", "locate_capture"]
@@ -183,6 +184,7 @@ def load_capture_report(result_dir: str | Path, *, capture: str | Path | None = 
         raise DepthfixError(f"{source} has schema {data.get('schema')!r}, expected "
                             + " or ".join(map(repr, RESULT_SCHEMAS)))
     check_result(data, source)
+    data = upgrade_headline(data)  # an older sequence result: its per-frame medians are the headline
     reg = data.get("registration")
     if not isinstance(reg, dict) or not isinstance(reg.get("pose"), dict):
         raise DepthfixError(f"{source} lacks registration.pose", hint="re-run the evaluation")

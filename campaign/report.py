@@ -239,7 +239,8 @@ def _camera_facts(data: Mapping[str, Any]) -> list[str]:
         system = isinstance(data["metrics"].get("systematic"), Mapping)
         out.append("headline: " + ("each figure's median over the frames, what one frame gives; the temporal-median "
                                    "frame's are under Systematic error" if system else
-                                   "the temporal-median frame's (a result of an earlier depthfix)"))
+                                   "the temporal-median frame's (a result of an earlier depthfix)")
+                   + (f" (read from {e(str(data['headline_from']))})" if data.get("headline_from") else ""))
     return out
 
 

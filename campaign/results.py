@@ -6,7 +6,9 @@ path relative to the campaign root. The folder holds either
 ``result.json`` and ``errors.ply``
     a finished evaluation (schema ``depthfix.result/3``, or ``/2`` or ``/1``
     from an earlier depthfix: all are read, :data:`RESULT_SCHEMAS`; in those a
-    sequence's headline is its temporal-median frame's); the batch adds
+    sequence's headline is its temporal-median frame's, and it is read with
+    its per-frame medians as the headline,
+    :func:`~depthfix.evaluator.headline.upgrade_headline`); the batch adds
     the key ``campaign``: ``{groups, capture, layout}``, where ``groups``
     names the capture's camera (or other group fields), fixture and sample;
     a sequence's folder also holds ``temporal_sigma.png``;
@@ -31,6 +33,7 @@ from typing import Any
 
 from depthfix.atomic import MARKER_FILE
 from depthfix.errors import DepthfixError
+from depthfix.evaluator.headline import upgrade_headline
 
 __all__ = [
     "CAMPAIGN_KEY",
@@ -276,6 +279,7 @@ def load_records(root: str | Path, layout: Sequence[str] | None = None) -> list[
                                 hint="it was not written by this depthfix; re-run evaluate-batch")
         if is_result:
             check_result(data, path)
+            data = upgrade_headline(data)  # an older sequence result: its per-frame medians are the headline
         camp = data.get(CAMPAIGN_KEY)
         if isinstance(camp, dict) and isinstance(camp.get("groups"), dict):
             groups = {str(k): str(v) for k, v in camp["groups"].items()}

@@ -24,6 +24,10 @@ headline is what one frame gives (:func:`sequence_headline`):
   and the smallest feature resolved (``metrics.resolved``) are in
   ``metrics.systematic`` alone.
 
+A result of schema ``/2`` or ``/1`` is read with the same headline
+(:func:`upgrade_headline`) by ``compare`` and ``report``, so results of
+different depthfix versions compare alike.
+
 >>> medians_over_frames([{"rmse_mm": 0.42, "points": 10}, {"rmse_mm": 0.44, "points": 13}],
 ...                     {"rmse_mm": 0.17, "points": 12, "notes": []})
 {'rmse_mm': 0.43, 'points': 12, 'notes': []}
@@ -32,16 +36,15 @@ headline is what one frame gives (:func:`sequence_headline`):
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from depthfix.bundle import Bundle
-from depthfix.evaluator.featurefits import fit_features
-from depthfix.evaluator.options import EvaluateOptions
-from depthfix.evaluator.references import References
-from depthfix.evaluator.stages import FrameStages
-from depthfix.evaluator.temporal import summarize
+if TYPE_CHECKING:  # the module is light: compare and report read old results through it
+    from depthfix.bundle import Bundle
+    from depthfix.evaluator.options import EvaluateOptions
+    from depthfix.evaluator.references import References
+    from depthfix.evaluator.stages import FrameStages
 
-__all__ = ["frame_metrics", "medians_over_frames", "sequence_headline"]
+__all__ = ["OLD_SCHEMAS", "frame_metrics", "medians_over_frames", "sequence_headline", "upgrade_headline"]
 
 
 def _is_number(v: Any) -> bool:
@@ -68,6 +71,8 @@ def medians_over_frames(frames: Sequence[Mapping[str, Any]], template: Mapping[s
     dict
         An integer of the template (a count) becomes the rounded median.
     """
+    from depthfix.evaluator.temporal import summarize
+
     out: dict[str, Any] = {}
     for key, value in template.items():
         if not (_is_number(value) or (value is None and not keep_null)):
@@ -91,6 +96,8 @@ def frame_metrics(stages: FrameStages, bundle: Bundle, refs: References, options
     options : EvaluateOptions
         The inlier tolerance and the tolerances of the fits.
     """
+    from depthfix.evaluator.featurefits import fit_features
+
     m = stages.metrics.to_json()
     fits = fit_features(stages.crop.points_mm, stages.distances, bundle, tolerance_mm=options.t_mm,
                         as_built=refs.as_built, expected_per_label=stages.expected_per_label,
@@ -154,3 +161,64 @@ def sequence_headline(frames: Sequence[Mapping[str, Any]], systematic: Mapping[s
                     if isinstance(obj, Mapping)},
             "absolute": medians_over_frames(frames_of("absolute"), absolute, keep_null=True),
             "systematic": dict(systematic), "temporal": dict(temporal), "per_frame": dict(per_frame)}
+
+
+OLD_SCHEMAS = ("depthfix.result/1", "depthfix.result/2")
+"""Schemas whose sequence headline was the temporal-median frame's."""
+
+
+def upgrade_headline(data: Mapping[str, Any]) -> dict[str, Any]:
+    """A ``result.json`` of an older schema, its sequence headline read as schema ``/3`` reads it.
+
+    In ``/2`` a sequence's ``metrics.totals`` and ``features`` were its
+    temporal-median frame's; its ``metrics.per_frame`` already held each
+    figure's median over the frames. Those medians become the headline (a
+    figure ``per_frame`` lacks is null, never the median frame's), the old
+    metrics become ``metrics.systematic``, and ``headline_from`` records the
+    change. Anything else (a single frame, a ``/3`` result, a sequence
+    without per-frame figures) is returned as it is.
+
+    Parameters
+    ----------
+    data : mapping
+        A ``result.json``'s content.
+
+    Returns
+    -------
+    dict
+
+    Examples
+    --------
+    >>> old = {"schema": "depthfix.result/2", "sequence": {"frames": 2}, "metrics": {
+    ...     "totals": {"rmse_mm": 0.17}, "features": [{"label": "c", "kind": "cylinder", "rmse_mm": 0.2}],
+    ...     "per_frame": {"totals": {"rmse_mm": {"median": 0.43}}, "features": {"c": {"rmse_mm": {"median": 0.5}}}}}}
+    >>> new = upgrade_headline(old)["metrics"]
+    >>> new["totals"], new["features"], new["systematic"]["totals"]
+    ({'rmse_mm': 0.43}, [{'label': 'c', 'kind': 'cylinder', 'rmse_mm': 0.5}], {'rmse_mm': 0.17})
+    """
+    out = dict(data)
+    metrics = data.get("metrics")
+    if data.get("schema") not in OLD_SCHEMAS or not isinstance(data.get("sequence"), Mapping) \
+            or not isinstance(metrics, Mapping) or not isinstance(metrics.get("per_frame"), Mapping):
+        return out
+    pf = metrics["per_frame"]
+
+    def medians(summary: Any, template: Mapping[str, Any]) -> dict[str, Any]:
+        summary = summary if isinstance(summary, Mapping) else {}
+        return {k: (summary[k].get("median") if isinstance(summary.get(k), Mapping) else None)
+                if _is_number(v) or v is None else v for k, v in template.items()}
+
+    pf_features = pf.get("features") if isinstance(pf.get("features"), Mapping) else {}
+    features = [medians(pf_features.get(str(f.get("label"))), {k: v for k, v in f.items() if k not in ("fit", "dqt")})
+                for f in metrics.get("features", []) if isinstance(f, Mapping)]
+    systematic = {k: v for k, v in metrics.items() if k not in ("temporal", "per_frame")}
+    pf_dqt = pf.get("dqt") if isinstance(pf.get("dqt"), Mapping) else {}
+    dqt = metrics.get("dqt") if isinstance(metrics.get("dqt"), Mapping) else {}
+    absolute = metrics.get("absolute") if isinstance(metrics.get("absolute"), Mapping) else {}
+    out["metrics"] = {**metrics, "totals": medians(pf.get("totals"), metrics.get("totals", {})), "features": features,
+                      "other": {}, "systematic": systematic, "absolute": medians(pf.get("absolute"), absolute),
+                      "dqt": {r: medians(pf_dqt.get(r), obj) for r, obj in dqt.items() if isinstance(obj, Mapping)}}
+    for section in ("spacing", "spacing_max_abs_error_mm", "resolved"):
+        out["metrics"].pop(section, None)  # the median frame's fits: in systematic alone
+    out["headline_from"] = f"{data['schema']}: metrics.per_frame's medians (the file's headline is metrics.systematic)"
+    return out

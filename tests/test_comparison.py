@@ -256,3 +256,26 @@ def test_compare_by_the_device_and_preset_each_result_names(tmp_path: Path) -> N
                        capture_output=True, encoding="utf-8", check=False)
     assert p.returncode == 0, p.stderr
     assert "| fx | rmse_mm ↓ | 0.9 (1/4) | **0.5** (2/4) | 0.7 (1/4) |" in p.stdout
+
+
+def test_an_older_sequence_result_compares_by_its_per_frame_headline(tmp_path: Path) -> None:
+    """Issue 17: a schema /2 sequence result (headline: the temporal-median frame's) is read with its per-frame
+    medians as the headline, so it compares with /3 results alike; its own figures stay as metrics.systematic."""
+    _result(tmp_path, "old", "fx", "000", 0.17, 1.49, -0.02, features=[_cyl("c", 3.0, 0.18, 1.5)])
+    path = tmp_path / "old" / "fx" / "000" / "result.json"
+    data = json.loads(path.read_text(encoding="utf-8"))
+    data["schema"] = "depthfix.result/2"
+    data["sequence"] = {"frames": 10, "evaluated": 10}
+    data["metrics"]["per_frame"] = {"frames": 10, "totals": {
+        "rmse_mm": {"median": 0.432, "p5": 0.427, "p95": 0.438, "frames": 10},
+        "density_px_per_mm2": {"median": 1.488, "p5": 1.48, "p95": 1.49, "frames": 10}},
+        "features": {"c": {"rmse_mm": {"median": 0.44, "p5": 0.43, "p95": 0.45, "frames": 10}}}}
+    path.write_text(json.dumps(data), encoding="utf-8")
+    _result(tmp_path, "new", "fx", "000", 0.431, 1.487, 0.01)  # better than the old one per frame, not than 0.17
+    (rec_new, rec_old) = sorted(load_records(tmp_path), key=lambda r: r.groups["camera"])
+    assert rec_old.totals["rmse_mm"] == 0.432 and rec_old.totals["density_px_per_mm2"] == 1.488
+    assert rec_old.totals["bias_mm"] is None  # no per-frame figure: withheld, never the median frame's
+    assert rec_old.data["metrics"]["systematic"]["totals"]["rmse_mm"] == 0.17
+    assert rec_old.features[0]["label"] == "c" and rec_old.features[0]["rmse_mm"] == 0.44
+    c = compare([rec_new, rec_old], CompareOptions(by="camera"))
+    assert c.row("fx", "rmse_mm").cells["old"].median == 0.432 and c.row("fx", "rmse_mm").cells["new"].best
