@@ -37,8 +37,9 @@ name; a result that names none falls in the column ``unknown``. The CSV has a
 
 Results of schema ``depthfix.result/1``, ``/2`` and ``/3`` are read alike; a
 metric a result lacks (a ``/1`` result has no ``fit.*``) is a missing value,
-never 0. In a ``/1`` or ``/2`` sequence result the headline is the
-temporal-median frame's; from ``/3`` on it is the median over the frames.
+never 0. A ``/1`` or ``/2`` sequence result, whose headline was the
+temporal-median frame's, is read with its per-frame medians as the headline
+(:func:`~depthfix.evaluator.headline.upgrade_headline`), as ``/3`` writes it.
 """
 
 from __future__ import annotations
