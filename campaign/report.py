@@ -65,6 +65,7 @@ from depthfix.campaign.metrology_tables import campaign_sections, capture_sectio
 from depthfix.campaign.orientation import orientation_records
 from depthfix.campaign.results import ERRORS_FILE, RESULT_FILE, Record, load_records, printable, result_files
 from depthfix.errors import DepthfixError
+from depthfix.evaluator.verdict import Acceptance
 
 __all__ = ["REPORT_FILE", "ReportOptions", "campaign_report_html", "capture_report_html",
            "render_capture_report", "write_report"]
@@ -88,7 +89,8 @@ class ReportOptions:
     Attributes
     ----------
     max_rmse_mm : float or None, mm
-        A capture passes only with ``rmse_mm`` at most this.
+        A capture passes only with ``rmse_mm`` (its headline: a sequence's
+        median over its frames) at most this.
     min_density_px_per_mm2 : float or None, points per mm²
         A capture passes only with ``density_px_per_mm2`` at least this.
     by : str or None
@@ -106,23 +108,20 @@ class ReportOptions:
     digits: int = 4
 
     def __post_init__(self) -> None:
-        for name in ("max_rmse_mm", "min_density_px_per_mm2"):
-            v = getattr(self, name)
-            if v is not None and not (math.isfinite(v) and v >= 0):
-                flag = "--max-rmse" if name == "max_rmse_mm" else "--min-density"
-                raise DepthfixError(f"{flag} {v!r} must be a non-negative number")
+        Acceptance(max_rmse_mm=self.max_rmse_mm, min_density_px_per_mm2=self.min_density_px_per_mm2)  # checks them
         parse_metrics(self.metrics)
 
+    @property
+    def acceptance(self) -> Acceptance:
+        """The limits as the verdict's :class:`~depthfix.evaluator.verdict.Acceptance` (checked there)."""
+        return Acceptance(max_rmse_mm=self.max_rmse_mm, min_density_px_per_mm2=self.min_density_px_per_mm2)
+
     def checks(self, totals: Mapping[str, Any]) -> dict[str, bool | None]:
-        """``{metric: passed}`` for each tolerance given; ``None`` when the metric is missing."""
-        out: dict[str, bool | None] = {}
-        if self.max_rmse_mm is not None:
-            v = totals.get("rmse_mm")
-            out["rmse_mm"] = None if v is None else bool(v <= self.max_rmse_mm)
-        if self.min_density_px_per_mm2 is not None:
-            v = totals.get("density_px_per_mm2")
-            out["density_px_per_mm2"] = None if v is None else bool(v >= self.min_density_px_per_mm2)
-        return out
+        """``{metric: passed}`` for each tolerance given; ``None`` when the metric is missing.
+
+        ``totals`` is the headline (``metrics.totals``: a sequence's median over its frames).
+        """
+        return {c.metric: (None if c.value is None else c.passed) for c in self.acceptance.judge(totals).checks}
 
     def limit_text(self, metric: str) -> str:
         """The tolerance of ``metric`` as text, or ``""``."""
@@ -211,12 +210,38 @@ def _facts(r: CaptureReport) -> list[str]:
         f"{_fmt(reg.get('viewing_angle_deg'))}°",
         f"inlier tolerance t = {_fmt(params.get('tolerance_mm'))} mm; {_fmt(totals.get('points'))} cropped points",
     ]
+    facts += _camera_facts(data)
     truth = data.get("truth")
     if isinstance(truth, dict):
         facts.append(f"pose error against truth.json: {_fmt(truth.get('pose_error_mm'))} mm, "
                      f"{_fmt(truth.get('pose_error_deg'))}°")
     notes = data["notes"] if isinstance(data.get("notes"), list) else []
     return facts + [f"note: {e(str(n))}" for n in [*notes, *r.notes]]
+
+
+def _camera_facts(data: Mapping[str, Any]) -> list[str]:
+    """The header's camera and settings (``result.json``'s ``device`` and ``settings``) and what the headline is."""
+    e, out = html.escape, []
+    dev, st = data.get("device"), data.get("settings")
+    if isinstance(dev, Mapping) and dev.get("name"):
+        out.append(f'<span id="device">camera <b>{e(str(dev["name"]))}</b>'
+                   + "".join(f", {label} {e(str(dev[k]))}" for k, label in (("serial", "serial"),
+                             ("firmware", "firmware"), ("sdk", "SDK")) if dev.get(k)) + "</span>")
+    elif data.get("schema") == "depthfix.result/3":
+        out.append('<span id="device">camera: the capture does not say (no capture.json)</span>')
+    if isinstance(st, Mapping):
+        filters = [str(f.get("name")) for f in st.get("filters") or [] if isinstance(f, Mapping)]
+        align = st.get("alignment") if isinstance(st.get("alignment"), Mapping) else {}
+        out.append(f'<span id="settings">settings: {e(str(st.get("resolution") or "-"))} at '
+                   f'{_fmt(st.get("fps"))} frames/s, preset {e(str(st.get("preset") or "-"))}, filters '
+                   f'{e(", ".join(filters) or "none")}, alignment {e(str(align.get("method", "-")))}</span>')
+    if isinstance(data.get("sequence"), Mapping):
+        system = isinstance(data["metrics"].get("systematic"), Mapping)
+        out.append("headline: " + ("each figure's median over the frames, what one frame gives; the temporal-median "
+                                   "frame's are under Systematic error" if system else
+                                   "the temporal-median frame's (a result of an earlier depthfix)")
+                   + (f" (read from {e(str(data['headline_from']))})" if data.get("headline_from") else ""))
+    return out
 
 
 def _histogram_text(hist: Any) -> str:

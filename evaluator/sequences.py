@@ -5,7 +5,8 @@ is evaluated in three parts (:func:`evaluate_sequence`):
 
 1. **Every frame** goes through the shape stages
    (:func:`~depthfix.evaluator.stages.shape_stages`: markers, corners,
-   registration, crop, distances, shape metrics; no pattern check). Its
+   registration, crop, distances, shape metrics; no pattern check) and the
+   feature fits. Its
    figures are summarised over the frames as median, 5th and 95th percentile
    (``metrics.per_frame``, :func:`~depthfix.evaluator.temporal.summarize_frames`),
    and listed frame by frame in ``sequence.series``. The DQT plane metrics
@@ -20,14 +21,21 @@ is evaluated in three parts (:func:`evaluate_sequence`):
    pixels: those whose ray under the colour-only pose first hits a feature.
 3. **The temporal-median frame** (per pixel, the median of the frames'
    depths and colours, :func:`~depthfix.evaluator.temporal.temporal_median`)
-   is evaluated in full (pattern check and metrology included), and its
-   figures are the sequence's headline: ``metrics.totals``,
-   ``metrics.features``, ``metrics.absolute``, ``metrics.dqt``, the fits,
-   ``registration`` and ``errors.ply``. The median keeps a frame's spatial
-   and systematic error and drops most of its temporal noise, so the
-   headline RMSE is the part of the error that averaging frames does not
-   remove, and the per-frame RMSE (``per_frame.rmse_mm``) is what one frame
-   shows.
+   is evaluated in full (pattern check and metrology included). Its figures
+   go to ``metrics.systematic`` (the ``metrics`` of a single frame:
+   totals, features with their fits, absolute, DQT, spacing, resolved);
+   ``registration`` and ``errors.ply`` are its too. The median keeps a
+   frame's spatial and systematic error and drops most of its temporal
+   noise, so ``metrics.systematic`` is the systematic error left once
+   temporal noise is averaged away: it falls as frames are added, and is
+   not what one frame shows.
+
+**The headline is what one frame gives** (:mod:`depthfix.evaluator.headline`):
+``metrics.totals``, ``metrics.features`` (their fits included),
+``metrics.other``, ``metrics.dqt`` and ``metrics.absolute`` hold each
+figure's median over the frames evaluated; the temporal-median frame's are
+``metrics.systematic``. Verdicts (``--max-rmse``, ``--min-density``) judge
+the headline.
 
 Memory: the frames' depth and colour are kept only inside the
 image rectangle of the backplate under the first frame's registration (grown
@@ -57,14 +65,16 @@ from depthfix.capture import Capture
 from depthfix.errors import DepthfixError
 from depthfix.evaluator.absolute import absolute_accuracy
 from depthfix.evaluator.dqt import dqt_plane_metrics, dqt_regions
+from depthfix.evaluator.headline import frame_metrics, sequence_headline
 from depthfix.evaluator.metrology import render_fixture
 from depthfix.evaluator.options import EvaluateOptions
 from depthfix.evaluator.references import References
 from depthfix.evaluator.result import Result
-from depthfix.evaluator.stages import Clock, FrameStages, evaluate_frame, shape_stages
+from depthfix.evaluator.stages import Clock, evaluate_frame, shape_stages
 from depthfix.evaluator.temporal import (
     TemporalNoise,
     min_valid_frames,
+    summarize,
     summarize_frames,
     temporal_median,
     temporal_noise,
@@ -76,9 +86,10 @@ from depthfix.sequence import Sequence
 __all__ = ["HEADLINE", "RECT_MARGIN", "SIGMA_FILE", "SIGMA_NONE", "FrameOutcome", "SequenceEvaluation",
            "evaluate_sequence"]
 
-HEADLINE = ("the temporal-median frame: metrics.totals, metrics.features, metrics.absolute, metrics.dqt, the fits "
-            "and errors.ply are its figures (spatial and systematic error, temporal noise mostly averaged out); "
-            "metrics.per_frame summarises the frames one by one, metrics.temporal their noise")
+HEADLINE = ("what one frame gives: metrics.totals, metrics.features (their fits included), metrics.other, "
+            "metrics.dqt and metrics.absolute are each figure's median over the frames evaluated (metrics.per_frame "
+            "has their median, p5 and p95); metrics.systematic holds the temporal-median frame's full metrics: the "
+            "systematic error left once temporal noise is averaged away; metrics.temporal is the frames' noise")
 """How a sequence result reads, as ``result.json``'s ``sequence.headline`` says it."""
 
 RECT_MARGIN = 0.1
@@ -108,7 +119,8 @@ class FrameOutcome:
     error : str or None
         Why it failed; ``None`` when it was evaluated.
     metrics : dict
-        ``totals`` and ``features`` (by label) as in ``result.json``; plus
+        ``totals``, ``features`` (by label, each with its ``fit``'s numbers)
+        and ``other`` as in ``result.json``, ``spacing``; plus
         ``dqt`` (by region) and ``absolute`` under the sequence's colour pose.
     registration_rms_mm : float or None, mm
     pose : Pose or None
@@ -182,21 +194,49 @@ class SequenceEvaluation:
         """The frames that were evaluated."""
         return tuple(f for f in self.frames if f.ok)
 
-    def per_frame_json(self) -> dict[str, Any]:
-        """``metrics.per_frame``: median, p5 and p95 of each figure over the frames evaluated."""
+    def per_frame_json(self, kinds: Mapping[str, str] | None = None) -> dict[str, Any]:
+        """``metrics.per_frame``: median, p5 and p95 of each figure over the frames evaluated.
+
+        ``features`` is a list in the shape of ``metrics.features``: one
+        ``{label, kind, <metric>: {median, p5, p95, frames}}`` per feature
+        (``kind`` from ``kinds``, by label, when given).
+        """
         ok = self.evaluated
         labels = list(dict.fromkeys(lab for f in ok for lab in f.metrics.get("features", {})))
         regions = list(dict.fromkeys(r for f in ok for r in f.metrics.get("dqt", {})))
+        kinds = kinds or {}
+        features = []
+        for lab in labels:
+            rows = [f.metrics["features"].get(lab, {}) for f in ok]
+            fits = [r["fit"] for r in rows if isinstance(r.get("fit"), Mapping)]
+            features.append({"label": lab, **({"kind": kinds[lab]} if lab in kinds else {}), **summarize_frames(rows),
+                             **({"fit": summarize_frames(fits)} if fits else {})})
         return {"frames": len(ok),
                 "totals": summarize_frames([f.metrics["totals"] for f in ok]),
-                "features": {lab: summarize_frames([f.metrics["features"].get(lab, {}) for f in ok])
-                             for lab in labels},
+                "features": features,
+                "other": summarize_frames([f.metrics.get("other", {}) for f in ok]),
                 "dqt": {r: summarize_frames([f.metrics.get("dqt", {}).get(r, {}) for f in ok]) for r in regions},
                 "absolute": summarize_frames([f.metrics.get("absolute", {}) for f in ok]),
+                "spacing_max_abs_error_mm": summarize(f.metrics.get("spacing", {}).get("spacing_max_abs_error_mm")
+                                                      for f in ok),
                 "registration_rms_mm": summarize_frames([{"v": f.registration_rms_mm} for f in ok])["v"]}
 
+    def headline_json(self, systematic: Mapping[str, Any]) -> dict[str, Any]:
+        """``result.json``'s ``metrics`` of a sequence (:func:`~depthfix.evaluator.headline.sequence_headline`).
+
+        Parameters
+        ----------
+        systematic : mapping
+            The temporal-median frame's ``metrics`` (what a single frame's
+            result holds): the template of the headline, and ``metrics.systematic``.
+        """
+        feats = [f for f in systematic.get("features", []) if isinstance(f, Mapping)]
+        per_frame = self.per_frame_json({str(f["label"]): str(f.get("kind", "")) for f in feats})
+        return sequence_headline([f.metrics for f in self.evaluated], systematic, per_frame,
+                                 self.metrics_json()["temporal"])
+
     def metrics_json(self) -> dict[str, Any]:
-        """The entries added to ``metrics``: ``temporal`` and ``per_frame``."""
+        """The entries a sequence adds to ``metrics``: ``temporal`` and ``per_frame``."""
         temporal = (self.temporal.to_json() if self.temporal is not None
                     else {"frames": len(self.evaluated), "noise_median_mm": None, "noise_relative_pct": None,
                           "valid_fraction": None, "notes": ["temporal noise needs at least 2 frames evaluated"]})
@@ -241,13 +281,6 @@ def _rect(bundle: Bundle, pose: Pose, capture: Capture) -> tuple[int, int, int, 
     u0, v0 = np.floor(lo - grow).astype(int)
     u1, v1 = np.ceil(hi + grow).astype(int) + 1
     return max(0, int(u0)), max(0, int(v0)), min(intr.width, int(u1)), min(intr.height, int(v1))
-
-
-def _frame_metrics(stages: FrameStages) -> dict[str, Any]:
-    m = stages.metrics.to_json()
-    feats = {f["label"]: {k: v for k, v in f.items() if k not in ("label", "kind", "params", "face_label")}
-             for f in m["features"]}
-    return {"totals": m["totals"], "features": feats}
 
 
 def _centre(bundle: Bundle) -> np.ndarray:
@@ -382,6 +415,7 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
         try:
             cap = sequence.frame(k)
             st = shape_stages(cap, bundle, refs, options, Clock(), check=False)
+            figures = frame_metrics(st, bundle, refs, options)
         except DepthfixError as exc:
             outcomes.append(FrameOutcome(k, name, ts, error=exc.message.splitlines()[0]))
             continue
@@ -390,8 +424,8 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
         stack.add(k, cap)
         reg = st.registration
         pose_error = reg.pose.error_to(cap.truth.pose)[0] if cap.truth is not None else None
-        outcomes.append(FrameOutcome(k, name, ts, metrics=_frame_metrics(st), registration_rms_mm=reg.rms_mm,
-                                     pose=reg.pose, pose_error_mm=pose_error))
+        outcomes.append(FrameOutcome(k, name, ts, metrics=figures, registration_rms_mm=reg.rms_mm, pose=reg.pose,
+                                     pose_error_mm=pose_error))
     failed = [o for o in outcomes if not o.ok]
     if stack is None:
         raise DepthfixError(f"no frame of the {n}-frame sequence {sequence.root} could be evaluated",
@@ -399,7 +433,8 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
                             hint="check that the fixture is in view in every frame; --frame K evaluates one frame")
     median = stack.median_capture(options)
     seq_notes = [f"sequence of {n} frames: {len(stack.kept)} evaluated one by one, their temporal-median frame in "
-                 "full; the headline metrics are the median frame's (see sequence.headline)"]
+                 "full; the headline metrics are each figure's median over the frames, the temporal-median frame's are "
+                 "metrics.systematic (see sequence.headline)"]
     if failed:
         seq_notes.append(f"{len(failed)} of {n} frames failed and are left out of every figure: "
                          + "; ".join(f"frame {o.name}: {o.error}" for o in failed[:_MAX_PROBLEMS])

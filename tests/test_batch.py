@@ -51,7 +51,7 @@ def _check_results(out: Path, expected: int) -> None:
     assert len(recs) == expected and all(r.ok for r in recs)
     for r in recs:
         data = json.loads((r.folder / "result.json").read_text(encoding="utf-8"))
-        assert data["schema"] == "depthfix.result/2" and data["metrics"]["totals"]["points"] > 1000
+        assert data["schema"] == "depthfix.result/3" and data["metrics"]["totals"]["points"] > 1000
         assert (r.folder / "errors.ply").stat().st_size > 1000
     assert not [p for p in out.rglob(".*") if p.name not in ("campaign.json", ".depthfix.json")]
 
@@ -437,8 +437,10 @@ def test_a_sequence_capture_is_found_and_evaluated_whole(small_campaign, tmp_pat
     rmse = [f["metrics"]["totals"]["rmse_mm"] for f in frames]
     np.testing.assert_allclose(seq["metrics"]["per_frame"]["totals"]["rmse_mm"]["median"], np.mean(rmse),
                                atol=1e-9)  # the median of two values is their mean (result.json keeps 9 decimals)
-    # the headline is the temporal-median frame's: two frames' independent noise averaged, so lower
-    assert seq["metrics"]["totals"]["rmse_mm"] < min(rmse)
+    # the headline is what one frame gives: the median over the frames (of two: their mean), as each frame reads
+    np.testing.assert_allclose(seq["metrics"]["totals"]["rmse_mm"], np.mean(rmse), atol=1e-9)
+    # the temporal-median frame's (metrics.systematic): two frames' independent noise averaged, so lower
+    assert seq["metrics"]["systematic"]["totals"]["rmse_mm"] < min(rmse)
     assert seq["metrics"]["temporal"]["frames"] == 2 and seq["metrics"]["temporal"]["noise_median_mm"] > 0
     assert sorted(seq["inputs"]) == ["capture.json", "fixture.json", *(f"frames/00000{k}/{n}" for k in range(2)
                                      for n in ("color.png", "depth.png", "truth.json")), "intrinsics.json"]
@@ -471,7 +473,7 @@ def test_stopping_the_batch(small_campaign, tmp_path, how):
     kept = load_records(out)
     assert 1 <= len(kept) < total and all(r.ok for r in kept)  # stopped before the end
     for r in kept:  # whatever is visible is whole
-        assert json.loads((r.folder / "result.json").read_text(encoding="utf-8"))["schema"] == "depthfix.result/2"
+        assert json.loads((r.folder / "result.json").read_text(encoding="utf-8"))["schema"] == "depthfix.result/3"
     if how == "sigkill":
         assert proc.returncode == -signal.SIGKILL
         assert (out / LOCK_FILE).exists()  # left by the killed run; the next run takes it over

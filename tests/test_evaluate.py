@@ -118,7 +118,7 @@ def test_write_result_and_cli(capture_dir, vertical_cylinders_bundle, tmp_path, 
     r = evaluate(load(cap, vertical_cylinders_bundle))
     out = write_result(r, tmp_path / "eval")
     data = json.loads((out / "result.json").read_text())
-    assert data["schema"] == "depthfix.result/2"
+    assert data["schema"] == "depthfix.result/3"
     assert data["inputs"]["depth.png"]["sha256"] == hashlib.sha256((cap / "depth.png").read_bytes()).hexdigest()
     assert data["inputs"]["fixture.json"]["sha256"] == hashlib.sha256(
         (vertical_cylinders_bundle / "fixture.json").read_bytes()).hexdigest()
@@ -345,6 +345,10 @@ def test_a_sequence_path_is_evaluated_whole_and_frame_k_alone(capture_dir, verti
         np.testing.assert_allclose(r.totals["rmse_mm"], single.totals["rmse_mm"], rtol=1e-12)
         assert r.data["metrics"]["temporal"]["noise_median_mm"] == 0.0
         assert r.data["metrics"]["per_frame"]["totals"]["rmse_mm"]["median"] == single.totals["rmse_mm"]
+        np.testing.assert_allclose(r.data["metrics"]["systematic"]["totals"]["rmse_mm"], single.totals["rmse_mm"],
+                                   rtol=1e-12)  # the median of three copies of a frame is that frame
+        assert [f["label"] for f in r.data["metrics"]["per_frame"]["features"]] == [
+            f["label"] for f in single.metrics["features"]]
     picked = evaluate(load(seq, vertical_cylinders_bundle, frame=2))
     assert "sequence" not in picked.data and not any("sequence" in n for n in picked.data["notes"])
     assert "frames/000002/color.png" in picked.data["inputs"] and "frames/000000/color.png" not in picked.data["inputs"]
@@ -397,3 +401,65 @@ def test_the_largest_crop_tolerance_stays_inside_the_window(capture_dir, vertica
     np.testing.assert_allclose(r.totals["rmse_mm"], README_RMSE_MM, atol=0.01)
 
 
+
+
+def test_evaluate_gates_on_the_headline_with_exit_codes(capture_dir, vertical_cylinders_bundle, tmp_path, capsys):
+    """Issue 17: ``--max-rmse`` / ``--min-density`` print the verdict; exit 0 on a pass, 1 on a fail, 2 for bad input.
+
+    The limits are set from the capture's own headline, evaluated without them (the oracle), either side of it.
+    """
+    cap = capture_dir("vertical-cylinders", "gaussian:0.5")
+    totals = evaluate(cap, vertical_cylinders_bundle).totals
+    rmse, density = totals["rmse_mm"], totals["density_px_per_mm2"]
+    fixture = ["--fixture", str(vertical_cylinders_bundle)]
+    assert main(["evaluate", str(cap), *fixture, "--max-rmse", f"{rmse * 1.01}", "--min-density",
+                 f"{density * 0.99}"]) == 0
+    assert "\nverdict: pass: rmse_mm" in capsys.readouterr().out
+    out = tmp_path / "judged"
+    assert main(["evaluate", str(cap), *fixture, "--max-rmse", f"{rmse * 0.99}", "--out", str(out)]) == 1
+    assert f"verdict: fail: rmse_mm {rmse:.4g} mm > {rmse * 0.99:g} mm" in capsys.readouterr().out
+    verdict = json.loads((out / "result.json").read_text(encoding="utf-8"))["verdict"]
+    assert verdict["passed"] is False and verdict["checks"][0]["value"] == rmse
+    assert main(["evaluate", str(cap), *fixture, "--min-density", f"{density * 1.01}", "--json"]) == 1
+    assert json.loads(capsys.readouterr().out)["verdict"]["checks"][0]["metric"] == "density_px_per_mm2"
+    for bad, flag in (("-1", "--max-rmse"), ("inf", "--min-density"), ("nan", "--max-rmse")):
+        assert main(["evaluate", str(cap), *fixture, flag, bad]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"error: {flag} ") and "Traceback" not in err
+
+
+def test_a_result_names_the_camera_that_made_it(capture_dir, vertical_cylinders_bundle, tmp_path):
+    """Issue 17: device and settings from capture.json, or from a simulated frame's truth.json (its preset)."""
+    cap = capture_dir("vertical-cylinders")
+    single = evaluate(cap, vertical_cylinders_bundle).data
+    truth = json.loads((cap / "truth.json").read_text(encoding="utf-8"))
+    assert single["device"]["name"] == f"simulated {truth['camera']['name']}" and single["device"]["serial"] is None
+    assert single["settings"]["preset"] == truth["camera"]["name"]
+    assert single["settings"]["resolution"] == f"{truth['camera']['width']}x{truth['camera']['height']}"
+    assert single["settings"]["fps"] == truth["camera"]["fps"]
+    from depthfix.images import read_image_file
+    from depthfix.sequence import CaptureInfo, Frame, SequenceWriter
+
+    k = read_capture(cap).intrinsics
+    raw = read_image_file(cap / "depth.png", depth=16)
+    color = read_capture(cap).color
+    info = CaptureInfo(source={"kind": "realsense-bag", "file": "x.bag"},
+                       device={"name": "Intel RealSense D415", "serial": "821312060313", "firmware": "5.16.0.1",
+                               "sdk": "2.59.0"},
+                       streams=({"name": "color", "width": k.width, "height": k.height, "fps": 30, "format": "rgb8"},
+                                {"name": "depth", "width": 848, "height": 480, "fps": 15, "format": "z16"}),
+                       options={"Stereo Module": {"visual_preset": 3.0, "laser_power": 150.0}},
+                       filters=({"name": "spatial", "options": {"alpha": 0.5}},), alignment={"method": "rs2.align"})
+    seq = tmp_path / "seq"
+    seq.mkdir()
+    w = SequenceWriter(seq, k, info)
+    w.add(Frame(color, raw, timestamp_s=0.0))
+    w.close()
+    for data in (evaluate(seq, vertical_cylinders_bundle).data, evaluate(load(seq, vertical_cylinders_bundle,
+                                                                               frame=0)).data):
+        assert data["device"] == {"name": "Intel RealSense D415", "serial": "821312060313", "firmware": "5.16.0.1",
+                                  "sdk": "2.59.0"}
+        st = data["settings"]
+        assert (st["resolution"], st["fps"], st["preset"]) == ("848x480", 15, "3")  # the depth stream's
+        assert st["filters"] == [{"name": "spatial", "options": {"alpha": 0.5}}]
+        assert st["alignment"] == {"method": "rs2.align"} and st["options"]["Stereo Module"]["laser_power"] == 150.0
