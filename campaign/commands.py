@@ -153,8 +153,9 @@ def _evaluate_batch(args: argparse.Namespace) -> int:
 
 
 def _compare(args: argparse.Namespace) -> int:
-    from depthfix.campaign.comparison import CompareOptions, compare, parse_metrics, to_csv, to_html, to_markdown
+    from depthfix.campaign.comparison import CompareOptions, compare, parse_metrics
     from depthfix.campaign.results import load_records, printable
+    from depthfix.campaign.tables import to_csv, to_html, to_markdown
 
     opts = CompareOptions(by=args.by, metrics=parse_metrics(args.metrics), features=args.features, digits=args.digits)
     records = load_records(args.results)

@@ -393,9 +393,10 @@ def _intro(plan: DemoPlan, opt: DemoOptions) -> str:
 
 def _tables(plan: DemoPlan, opt: DemoOptions) -> tuple[str, str, list[Any], list[Any]]:
     """Write table1/table2 (Markdown and CSV); ``(table 1, table 2, Table I records, study records)``."""
-    from depthfix.campaign.comparison import CompareOptions, compare, to_csv, to_markdown
+    from depthfix.campaign.comparison import CompareOptions, compare
     from depthfix.campaign.orientation import orientation_records
     from depthfix.campaign.results import load_records, printable
+    from depthfix.campaign.tables import to_csv, to_markdown
 
     records = [r for r in load_records(plan.results_root)
                if r.groups.get("camera") in plan.cameras and r.fixture in opt.fixtures]

@@ -20,9 +20,10 @@ from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from typing import Any
 
-from depthfix.campaign.comparison import CompareOptions, compare, format_value, html_tables
+from depthfix.campaign.comparison import CompareOptions, compare, format_value
 from depthfix.campaign.evidence import CaptureReport
 from depthfix.campaign.results import Record
+from depthfix.campaign.tables import html_tables
 from depthfix.evaluator import catalog
 
 __all__ = ["CAPTURE_GROUPS", "campaign_sections", "capture_sections"]

@@ -51,19 +51,18 @@ from typing import Any
 from depthfix.atomic import atomic_write_bytes, check_target
 from depthfix.campaign.comparison import (
     DEFAULT_METRICS,
-    TABLE_CSS,
     CompareOptions,
     Comparison,
     compare,
     feature_size,
     format_value,
-    html_tables,
     parse_metrics,
 )
 from depthfix.campaign.evidence import CaptureReport, load_capture_report
 from depthfix.campaign.metrology_tables import campaign_sections, capture_sections
 from depthfix.campaign.orientation import orientation_records
 from depthfix.campaign.results import ERRORS_FILE, RESULT_FILE, Record, load_records, printable, result_files
+from depthfix.campaign.tables import TABLE_CSS, html_tables
 from depthfix.errors import DepthfixError
 from depthfix.evaluator.verdict import Acceptance
 

@@ -12,15 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from depthfix.campaign.comparison import (
-    CompareOptions,
-    compare,
-    parse_metrics,
-    to_csv,
-    to_markdown,
-)
+from depthfix.campaign.comparison import CompareOptions, compare, parse_metrics
 from depthfix.campaign.orientation import orientation_records
 from depthfix.campaign.results import load_records
+from depthfix.campaign.tables import to_csv, to_markdown
 from depthfix.errors import DepthfixError
 
 EXACT = 1e-12

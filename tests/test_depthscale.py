@@ -11,9 +11,10 @@ import cv2
 import numpy as np
 import pytest
 
-from depthfix.campaign.comparison import CompareOptions, compare, to_markdown
+from depthfix.campaign.comparison import CompareOptions, compare
 from depthfix.campaign.depthscale import depth_scale_fits
 from depthfix.campaign.results import Record, load_records
+from depthfix.campaign.tables import to_markdown
 from depthfix.tolerances import DEFAULT_TOLERANCES
 
 EXACT = 1e-9  # sums of a few products: agreement to round-off
