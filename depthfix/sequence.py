@@ -52,8 +52,10 @@ on) changes the numbers:
 
 from __future__ import annotations
 
+import functools
+import math
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -78,7 +80,7 @@ from depthfix.limits import DEFAULT_LIMITS, Limits
 from depthfix.pose import Truth
 
 __all__ = ["CAPTURE_SCHEMA", "CaptureInfo", "Dropped", "Frame", "Sequence", "SequenceWriter", "frame_name",
-           "read_sequence"]
+           "read_sequence", "validate_record"]
 
 CAPTURE_SCHEMA = "depthfix.capture/1"
 _NAME_DIGITS = 6
@@ -278,12 +280,16 @@ class Sequence:
         ``capture.json``.
     names : tuple of str
         Frame folder names, in order.
+    notes : tuple of str
+        Where ``capture.json`` and the frames on disk disagree without changing
+        a number (a listed frame missing, a frame not listed).
     """
 
     root: Path
     intrinsics: Intrinsics
     record: Mapping[str, Any]
     names: tuple[str, ...]
+    notes: tuple[str, ...] = ()
 
     def __len__(self) -> int:
         return len(self.names)
@@ -294,12 +300,13 @@ class Sequence:
         return CaptureInfo.from_json(self.record)
 
     def timestamp_s(self, k: int) -> float | None:
-        """The recorded timestamp of frame ``k``, seconds."""
-        frames = self.record.get("frames") or []
-        if k < len(frames) and isinstance(frames[k], Mapping):
-            t = frames[k].get("timestamp_s")
-            return float(t) if isinstance(t, int | float) else None
-        return None
+        """The recorded timestamp of frame ``k`` (found by its folder name), seconds."""
+        t = self._times.get(self.names[k]) if 0 <= k < len(self.names) else None
+        return float(t) if _is_number(t) else None
+
+    @functools.cached_property
+    def _times(self) -> dict[str, Any]:
+        return {f.get("name"): f.get("timestamp_s") for f in self.record.get("frames") or [] if isinstance(f, Mapping)}
 
     def frame(self, k: int) -> Capture:
         """Frame ``k`` as a :class:`~depthfix.capture.Capture`."""
@@ -315,7 +322,100 @@ class Sequence:
             yield self.frame(k)
 
 
-def read_sequence(folder: str | Path, depth_scale: float | None = None) -> Sequence:
+_RECORD_KINDS: dict[str, tuple[type, ...]] = {
+    "source": (dict,), "device": (dict,), "streams": (list,), "options": (dict,), "filters": (list,),
+    "alignment": (dict,), "frames": (list,), "dropped": (list,), "selection": (dict,)}
+_FIX_RECORD = "re-import the recording (depthfix import) rather than editing capture.json"
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _frame_problems(frames: list[Any], limits: Limits) -> list[str]:
+    if len(frames) > limits.max_frames:
+        return [f"frames lists {len(frames):,} frames; a sequence holds at most {limits.max_frames:,}"]
+    out: list[str] = []
+    names: list[str] = []
+    for i, f in enumerate(frames):
+        if not isinstance(f, dict):
+            out.append(f"frames[{i}] must be an object {{name, index, timestamp_s}}, not {type(f).__name__}")
+            continue
+        name = f.get("name")
+        if not (isinstance(name, str) and name.isdigit() and name.isascii()):
+            out.append(f"frames[{i}].name must be a frame folder name of digits (000000), not {name!r}")
+        else:
+            names.append(name)
+        t = f.get("timestamp_s")
+        if t is not None and not _is_number(t):
+            out.append(f"frames[{i}].timestamp_s must be a finite number of seconds or null, not {t!r}")
+        index = f.get("index")
+        if index is not None and not (isinstance(index, int) and not isinstance(index, bool) and index >= 0):
+            out.append(f"frames[{i}].index must be a whole number of 0 or more or null, not {index!r}")
+        if len(out) >= 10:
+            return [*out, "..."]
+    repeated = sorted({n for n in names if names.count(n) > 1}) if len(set(names)) != len(names) else []
+    if repeated:
+        out.append(f"frames names {', '.join(repeated[:5])} more than once")
+    return out
+
+
+def validate_record(record: Mapping[str, Any], limits: Limits = DEFAULT_LIMITS) -> list[str]:
+    """What is malformed in a ``capture.json`` object, one message per key path; empty if fine.
+
+    Parameters
+    ----------
+    record : mapping
+        The parsed ``capture.json``.
+    limits : Limits
+        ``max_frames``: a longer frame list is refused before it is walked.
+
+    Returns
+    -------
+    list of str
+
+    Examples
+    --------
+    >>> validate_record({"schema": CAPTURE_SCHEMA, "source": {}, "device": {}, "streams": [], "options": {},
+    ...                  "filters": [], "alignment": {}, "depth_scale": -1, "frames": "lots", "dropped": [],
+    ...                  "selection": {}})
+    ['depth_scale must be a positive finite number of metres per unit, not -1', 'frames must be a list, not str']
+    """
+    missing = [k for k in ("schema", *_RECORD_KINDS, "depth_scale") if k not in record]
+    if missing:
+        return [f"lacks {', '.join(missing)}"]
+    out = []
+    ds = record["depth_scale"]
+    if not (_is_number(ds) and 0 < ds < 1):
+        out.append(f"depth_scale must be a positive finite number of metres per unit, not {ds!r}")
+    for key, kinds in _RECORD_KINDS.items():
+        if not isinstance(record[key], kinds):
+            out.append(f"{key} must be {'an object' if kinds == (dict,) else 'a list'}, not "
+                       f"{type(record[key]).__name__}")
+    if isinstance(record["frames"], list):
+        out += _frame_problems(record["frames"], limits)
+    return out
+
+
+def _disk_disagreement(record: Mapping[str, Any], names: tuple[str, ...]) -> list[str]:
+    """Notes where the frames ``capture.json`` lists and the folders on disk differ."""
+    listed = [f["name"] for f in record["frames"]]
+    on_disk = set(names)
+    missing = [n for n in listed if n not in on_disk]
+    unlisted = sorted(on_disk - set(listed))
+    notes = []
+    if missing:
+        notes.append(f"capture.json lists {len(listed)} frames but {len(missing)} of them are not on disk "
+                     f"({', '.join(f'{FRAMES_DIR}/{n}' for n in missing[:5])}{', ...' if len(missing) > 5 else ''}): "
+                     f"the {len(names)} frames found are evaluated")
+    if unlisted:
+        notes.append(f"{len(unlisted)} frame folders are not listed in capture.json "
+                     f"({', '.join(f'{FRAMES_DIR}/{n}' for n in unlisted[:5])}{', ...' if len(unlisted) > 5 else ''}):"
+                     " they have no recorded timestamp")
+    return notes
+
+
+def read_sequence(folder: str | Path, depth_scale: float | None = None, limits: Limits = DEFAULT_LIMITS) -> Sequence:
     """Open a sequence capture.
 
     Parameters
@@ -323,12 +423,18 @@ def read_sequence(folder: str | Path, depth_scale: float | None = None) -> Seque
     folder : path
     depth_scale : float, optional
         Metres per depth unit, overriding ``intrinsics.json``.
+    limits : Limits
+        ``max_frames``.
 
     Raises
     ------
     DepthfixError
-        A folder that is no sequence, an unreadable ``capture.json`` or an
-        unknown schema.
+        A folder that is no sequence, an unreadable ``capture.json``, an
+        unknown schema, a malformed record (:func:`validate_record`), or a
+        record whose ``depth_scale`` differs from ``intrinsics.json``'s while
+        no ``depth_scale`` is given (which one is right decides every depth).
+        Frames listed but missing, or present but not listed, become
+        :attr:`Sequence.notes`.
     """
     found = capture_files(folder)
     if found.kind != "sequence":
@@ -338,6 +444,22 @@ def read_sequence(folder: str | Path, depth_scale: float | None = None) -> Seque
     if record.get("schema") != CAPTURE_SCHEMA:
         raise DepthfixError(f"{path} is not a {CAPTURE_SCHEMA} record",
                             hint="write sequences with depthfix import or depthfix capture")
-    intr = load_intrinsics(found.root / INTRINSICS_FILE, depth_scale=depth_scale)
-    return Sequence(root=found.root, intrinsics=intr, record=record, names=found.frames)
+    problems = validate_record(record, limits)
+    if problems:
+        raise DepthfixError(f"{path} is malformed ({len(problems)} problem{'s' if len(problems) > 1 else ''})",
+                            problems=problems, hint=_FIX_RECORD)
+    intr = load_intrinsics(found.root / INTRINSICS_FILE)
+    notes = _disk_disagreement(record, found.frames)
+    recorded = float(record["depth_scale"])
+    if not math.isclose(recorded, intr.depth_scale, rel_tol=1e-6):
+        said = (f"capture.json records depth_scale {recorded:g} m per unit but intrinsics.json says "
+                f"{intr.depth_scale:g}")
+        if depth_scale is None:
+            raise DepthfixError(f"sequence {found.root}: {said}; every depth would be scaled by one of them",
+                                hint="pass --depth-scale with the right one, or re-import the recording")
+        notes.append(f"{said}; the depth_scale given, {depth_scale:g}, is used")
+    if depth_scale is not None:
+        intr = replace(intr, depth_scale=load_intrinsics(found.root / INTRINSICS_FILE,
+                                                         depth_scale=depth_scale).depth_scale)
+    return Sequence(root=found.root, intrinsics=intr, record=record, names=found.frames, notes=tuple(notes))
 

@@ -115,7 +115,8 @@ def load(capture: str | os.PathLike[str], bundle: Bundle | str | os.PathLike[str
     else:
         cap = read_capture(capture, depth_scale, frame=frame, image=image, intrinsics=intrinsics)
     files = {**found.files, FIXTURE_FILE: b.root / FIXTURE_FILE}
-    return Inputs(capture=cap, bundle=b, files=files, layout=found.kind, sequence=seq)
+    return Inputs(capture=cap, bundle=b, files=files, layout=found.kind, sequence=seq,
+                  notes=seq.notes if seq is not None else ())
 
 
 def _capture_files(capture: Capture) -> tuple[str, dict[str, Path], tuple[str, ...]]:
