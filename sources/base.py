@@ -54,7 +54,9 @@ class Stream:
     name : str
         Stream or topic name (``/camera/camera/color/image_raw``, ``color``).
     kind : str
-        ``color``, ``depth``, ``camera_info``, ``tf`` or ``other``.
+        ``color``, ``infrared`` (an 8-bit infrared image, usable for the markers),
+        ``depth``, ``camera_info``, ``tf`` or ``other`` (an image whose encoding
+        depthfix does not read, or a topic of another type).
     encoding : str
         Pixel format or message type (``rgb8``, ``16UC1``, ``z16``...).
     width, height : int or None

@@ -387,7 +387,7 @@ def list_recording(path: Path) -> Listing:
         for s in c.streams:
             title = str(s.metadata.get("title") or s.metadata.get("filename") or s.index)
             if s.type == "video":
-                kind = {"COLOR": "color", "DEPTH": "depth"}.get(title.upper(), "other")
+                kind = {"COLOR": "color", "DEPTH": "depth", "IR": "infrared"}.get(title.upper(), "other")
                 mode = s.metadata.get(f"K4A_{title.upper()}_MODE", s.codec_context.name)
                 streams.append(Stream(title, kind, str(mode), s.codec_context.width, s.codec_context.height,
                                       float(s.average_rate) if s.average_rate else None, s.frames or None))

@@ -25,6 +25,7 @@ depthfix.errors.DepthfixError: recording no/such/file.xyz not found
 from __future__ import annotations
 
 import importlib
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
@@ -32,7 +33,7 @@ from types import ModuleType
 from depthfix.errors import DepthfixError
 from depthfix.sources.base import Listing, Source
 
-__all__ = ["FORMATS", "SourceFormat", "find_format", "list_recording", "open_recording"]
+__all__ = ["FORMATS", "SourceFormat", "check_sqlite", "find_format", "list_recording", "open_recording"]
 
 
 @dataclass(frozen=True)
@@ -87,6 +88,47 @@ FORMATS: tuple[SourceFormat, ...] = (
 )
 
 
+def check_sqlite(path: Path) -> None:
+    """Refuse a damaged SQLite recording (a ``.db3``, or one inside a ROS 2 bag folder) before it is read.
+
+    RealSense's and rosbag2's readers skip what they cannot parse, so a
+    damaged file would read as one with no frames. SQLite's own
+    ``PRAGMA quick_check`` (every page's structure, read-only, ``immutable``
+    so no journal is written beside the input) says what it is.
+
+    Raises
+    ------
+    DepthfixError
+        The file is not a database or fails the check.
+    """
+    import sqlite3
+    from urllib.parse import quote
+
+    files = sorted(path.glob("*.db3")) if path.is_dir() else [path] if path.suffix == ".db3" else []
+    for f in files:
+        if not f.is_file():
+            continue
+        uri = "file:" + quote(os.fsencode(f.resolve())) + "?mode=ro&immutable=1"
+        try:
+            with open(f, "rb") as fh:
+                if fh.read(16) != b"SQLite format 3\0":
+                    raise sqlite3.DatabaseError("file is not a database (no SQLite header)")
+            con = sqlite3.connect(uri, uri=True)
+            try:
+                rows = con.execute("PRAGMA quick_check(5)").fetchall()
+            finally:
+                con.close()
+            bad = [ln.strip() for r in rows if r and r[0] != "ok" for ln in str(r[0]).splitlines()
+                   if ln.strip() and not ln.startswith("***")]
+        except (sqlite3.Error, OSError) as exc:
+            bad = [str(exc)]
+        if bad:
+            found = f"{bad[0][:200]}" + (f" (and {len(bad) - 1} more problems)" if len(bad) > 1 else "")
+            raise DepthfixError(f"recording {f} is truncated or corrupt: SQLite's integrity check reports {found}",
+                                hint="copy it again from the machine that recorded it, or record again (ros2 bag "
+                                     "reindex rebuilds a bag's metadata.yaml, not a damaged .db3)")
+
+
 def find_format(path: Path) -> SourceFormat:
     """The first format whose ``sniff`` accepts ``path``.
 
@@ -97,6 +139,7 @@ def find_format(path: Path) -> SourceFormat:
     """
     if not path.exists():
         raise DepthfixError(f"recording {path} not found")
+    check_sqlite(path)
     needing: list[SourceFormat] = []
     for fmt in FORMATS:
         if not fmt.available():

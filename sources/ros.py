@@ -54,6 +54,8 @@ _PARAMS = ("rcl_interfaces/msg/ParameterEvent",)
 _ALIGNED = re.compile(r"aligned_depth_to_(color|colour|rgb)|depth_registered|registered_depth|/registered")
 _COLOR_WORDS = re.compile(r"colou?r|rgb|/left/|image_color")
 _IR_WORDS = re.compile(r"infra|/ir/|/ir$|mono|confidence|disparity")
+_INFRARED = re.compile(r"infra|/ir/|/ir$|/ir_")
+_IMAGE_KINDS = ("color", "infrared", "depth")
 _TRANSPORT = re.compile(r"/(compressed|compressedDepth|theora|zstd)$")
 
 
@@ -73,8 +75,21 @@ def _reader(path: Path) -> Any:
     try:
         reader.open()
     except Exception as exc:  # rosbags raises many kinds for a damaged file
-        raise DepthfixError(f"cannot read the bag {path}: {exc}", hint=_damaged_hint(path)) from None
+        raise DepthfixError(f"cannot read the bag {path}: {_one_line(exc)}", hint=_damaged_hint(path)) from None
     return reader
+
+
+def _one_line(exc: BaseException) -> str:
+    """A third-party error in one line: its first line, with the line and column a parser named (YAML's)."""
+    text = str(exc).strip() or type(exc).__name__
+    lines = text.splitlines()
+    if len(lines) == 1:
+        return text
+    where = re.findall(r"line (\d+), column (\d+)", text)
+    problem = next((ln.strip() for ln in reversed(lines) if ln.strip() and not ln.startswith(" ")
+                    and "^" not in ln and "line" not in ln), "")
+    at = f" at line {where[-1][0]}, column {where[-1][1]}" if where else ""
+    return f"{lines[0].rstrip(':')}{at}{f': {problem}' if problem and problem != lines[0] else ''}"
 
 
 def _damaged_hint(path: Path) -> str:
@@ -141,21 +156,32 @@ def _survey(reader: Any) -> dict[str, _Topic]:
                 continue
             t.first = msg
             t.frame_id = str(msg.header.frame_id).lstrip("/")
-            if t.msgtype in _IMAGE:
-                t.encoding, t.width, t.height = str(msg.encoding), int(msg.width), int(msg.height)
-                depthy = t.encoding in ("16UC1", "32FC1") or (t.encoding == "mono16" and "depth" in name)
-            else:
-                t.encoding = str(msg.format)
-                depthy = "compresseddepth" in t.encoding.lower() or name.endswith("/compressedDepth")
-            t.kind = "depth" if depthy else "color"
+            t.kind = _image_kind(t, msg)
     _rates(reader, topics)
     return topics
+
+
+def _image_kind(t: _Topic, msg: Any) -> str:
+    """``depth``, ``infrared``, ``color``, or ``other`` for an encoding depthfix reads as neither (set on ``t``)."""
+    from depthfix.sources.rosmessages import COLOR_ENCODINGS
+
+    if t.msgtype in _IMAGE:
+        t.encoding, t.width, t.height = str(msg.encoding), int(msg.width), int(msg.height)
+        if t.encoding in ("16UC1", "32FC1") or (t.encoding == "mono16" and "depth" in t.name):
+            return "depth"
+        if t.encoding not in COLOR_ENCODINGS:
+            return "other"
+    else:
+        t.encoding = str(msg.format)
+        if "compresseddepth" in t.encoding.lower() or t.name.endswith("/compressedDepth"):
+            return "depth"
+    return "infrared" if _INFRARED.search(t.name.lower()) else "color"
 
 
 def _rates(reader: Any, topics: dict[str, _Topic]) -> None:
     """Each image topic's rate from the bag's message times (median period)."""
     for t in topics.values():
-        if t.kind in ("color", "depth") and t.count > 1:
+        if t.kind in _IMAGE_KINDS and t.count > 1:
             times = [ts for _, ts, _ in _limited(reader.messages(connections=t.connections), 30)]
             if len(times) > 1:
                 period = float(np.median(np.diff(times)))
@@ -204,7 +230,7 @@ def _is_aligned(depth: _Topic, color: _Topic | None) -> bool:
 
 def _choose(topics: dict[str, _Topic], override: tuple[str, str] | None) -> tuple[_Topic, _Topic, list[str]]:
     notes: list[str] = []
-    images = [t for t in topics.values() if t.kind in ("color", "depth")]
+    images = [t for t in topics.values() if t.kind in _IMAGE_KINDS]
     if override is not None:
         chosen = []
         for role, name in zip(("colour", "depth"), override, strict=True):
@@ -217,14 +243,10 @@ def _choose(topics: dict[str, _Topic], override: tuple[str, str] | None) -> tupl
             chosen.append(t)
         notes.append("topics given with --topics")
         return chosen[0], chosen[1], notes
-    colors = sorted((t for t in images if t.kind == "color"), key=_color_score, reverse=True)
+    colors = sorted((t for t in images if t.kind != "depth"), key=_color_score, reverse=True)
     depths = [t for t in images if t.kind == "depth"]
-    listing = [f"{t.name} ({t.msgtype.rsplit('/', 1)[-1]})" for t in topics.values()] or ["(no topics)"]
     if not colors or not depths:
-        missing = "colour" if not colors else "depth"
-        raise DepthfixError(f"the bag has no {missing} image topic", problems=listing,
-                            hint="record the camera's colour and depth image topics (with their camera_info), "
-                                 "or name them with --topics COLOR,DEPTH")
+        _refuse_missing("colour" if not colors else "depth", topics)
     color = colors[0]
     depth = max(depths, key=lambda t: _depth_score(t, color))
     if len(colors) > 1:
@@ -233,6 +255,28 @@ def _choose(topics: dict[str, _Topic], override: tuple[str, str] | None) -> tupl
         notes.append(f"depth: {depth.name} chosen of {len(depths)} depth topics"
                      + (" (aligned to colour)" if _is_aligned(depth, color) else ""))
     return color, depth, notes
+
+
+def _refuse_missing(missing: str, topics: dict[str, _Topic]) -> None:
+    """Refuse a bag without a usable colour or depth topic, saying what its image topics hold."""
+    from depthfix.sources.rosmessages import COLOR_ENCODINGS, DEPTH_ENCODINGS
+
+    listing = [f"{t.name} ({t.msgtype.rsplit('/', 1)[-1]}, {t.count} messages"
+               + (f", {t.encoding}" if t.encoding else "") + ")" for t in topics.values()] or ["(no topics)"]
+    unread = [t for t in topics.values() if t.kind == "other" and t.first is not None]
+    empty = [t.name for t in topics.values() if t.msgtype in _IMAGE + _COMPRESSED and not t.count]
+    if unread:
+        raise DepthfixError(f"the bag has no {missing} image topic depthfix reads: "
+                            + ", ".join(f"{t.name} has encoding {t.encoding!r}" for t in unread), problems=listing,
+                            hint=f"depth must be {', '.join(DEPTH_ENCODINGS)} (16UC1 in mm, 32FC1 in m) and colour "
+                                 f"one of {', '.join(COLOR_ENCODINGS)}; record the driver's raw topics")
+    if empty:
+        raise DepthfixError(f"the bag has no {missing} image topic with messages: {', '.join(empty)} "
+                            f"{'holds' if len(empty) == 1 else 'hold'} 0 messages", problems=listing,
+                            hint="the recording ended before the camera published a frame; record again for longer")
+    raise DepthfixError(f"the bag has no {missing} image topic", problems=listing,
+                        hint="record the camera's colour and depth image topics (with their camera_info), "
+                             "or name them with --topics COLOR,DEPTH")
 
 
 @dataclass
@@ -367,7 +411,7 @@ class RosBagSource(Source):
         except DepthfixError:
             raise
         except Exception as exc:  # rosbags, sqlite3, zstd and lz4 raise many kinds for a damaged file
-            raise DepthfixError(f"cannot read the bag {self.path}: {type(exc).__name__}: {exc}",
+            raise DepthfixError(f"cannot read the bag {self.path}: {type(exc).__name__}: {_one_line(exc)}",
                                 hint=_damaged_hint(self.path)) from None
 
     def _frames(self) -> Iterator[Frame]:

@@ -186,8 +186,13 @@ def camera_info_intrinsics(msg: Any, depth_scale: float, *, rectified: bool = Fa
         coeffs = tuple(d) if model != "none" else (0.0,) * 5
         if model == "brown_conrady" and len(coeffs) > 5:
             model = "rational_polynomial"
-    return Intrinsics(int(msg.width), int(msg.height), fx, fy, cx, cy, depth_scale=depth_scale, model=model,
-                      coeffs=coeffs)
+    try:
+        return Intrinsics(int(msg.width), int(msg.height), fx, fy, cx, cy, depth_scale=depth_scale, model=model,
+                          coeffs=coeffs)
+    except DepthfixError as exc:  # the message's own fields, not an intrinsics file
+        raise DepthfixError(f"{what} holds an invalid calibration (K, D, width, height)", problems=exc.problems,
+                            hint="the driver published a bad camera_info; re-record after calibrating the camera, "
+                                 "or record with a driver that publishes its factory calibration") from None
 
 
 def tf_edges(msg: Any) -> list[tuple[str, str, Pose]]:

@@ -166,11 +166,14 @@ def write_bag(path: Path, colors: list[np.ndarray], depths: list[np.ndarray], co
               layout: str = "realsense", compressed: bool = False, depth_encoding: str = "16UC1",
               color_encoding: str | None = None, fps: float = 30.0, t0_ns: int = 1_700_000_000_000_000_000,
               depth_offsets_ns: list[int] | None = None, tf: bool = True, infos: bool = True,
-              parameters: dict | None = None, skip: tuple[str, ...] = ()) -> Path:
+              parameters: dict | None = None, skip: tuple[str, ...] = (), mutate=None,
+              tf_edges: list | None = None) -> Path:
     """Write a bag; ``depth_k`` given means the depth is unaligned (in the depth camera's frame).
 
     ``depths``: uint16 (16UC1, mm) or float32 (32FC1, m). ``storage``: sqlite3, mcap or ros1.
-    Returns the path to read (the bag folder for ROS 2, the ``.bag`` for ROS 1).
+    ``mutate(topic, i, msg)``, if given, may change each message (the ``i``-th on its topic) before it is
+    written and returns it. ``tf_edges`` replaces the ``/tf_static`` transforms (and writes them even for
+    aligned depth). Returns the path to read (the bag folder for ROS 2, the ``.bag`` for ROS 1).
     """
     lay = LAYOUTS[layout]
     ros1 = storage == "ros1"
@@ -191,6 +194,14 @@ def write_bag(path: Path, colors: list[np.ndarray], depths: list[np.ndarray], co
 
         writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP if storage == "mcap" else
                         StoragePlugin.SQLITE3)
+    counts: dict[str, int] = {}
+
+    def write(connection, stamp, msg):
+        if mutate is not None:
+            i = counts[connection.topic] = counts.get(connection.topic, -1) + 1
+            msg = mutate(connection.topic, i, msg)
+        writer.write(connection, stamp, m.serialize(msg))
+
     with writer:
         def conn(topic, typ):
             return writer.add_connection(topic, typ, typestore=m.store)
@@ -199,12 +210,12 @@ def write_bag(path: Path, colors: list[np.ndarray], depths: list[np.ndarray], co
         dc = conn(dtopic, Comp if compressed else Img) if "depth" not in skip else None
         ci = conn(info_topic(lay.color), "sensor_msgs/msg/CameraInfo") if infos else None
         di = conn(info_topic(depth_topic), "sensor_msgs/msg/CameraInfo") if infos else None
-        if tf and not aligned:
+        if tf and (not aligned or tf_edges is not None):
             tc = conn("/tf_static", "tf2_msgs/msg/TFMessage")
-            writer.write(tc, t0_ns, m.serialize(m.tf(t0_ns, _optical_edges(lay, color_from_depth))))
+            write(tc, t0_ns, m.tf(t0_ns, tf_edges if tf_edges is not None else _optical_edges(lay, color_from_depth)))
         if parameters and not ros1:
             pc = conn("/parameter_events", "rcl_interfaces/msg/ParameterEvent")
-            writer.write(pc, t0_ns, m.serialize(_param_event(m, t0_ns, parameters)))
+            write(pc, t0_ns, _param_event(m, t0_ns, parameters))
         period = round(1e9 / fps)
         for i, (color, depth) in enumerate(zip(colors, depths, strict=True)):
             t = t0_ns + i * period
@@ -223,17 +234,17 @@ def write_bag(path: Path, colors: list[np.ndarray], depths: list[np.ndarray], co
                     elif cenc == "rgba8":
                         img = np.dstack((color, np.full(color.shape[:2], 255, np.uint8)))
                     msg = m.image(t, lay.color_frame, img, cenc)
-                writer.write(cc, t + 1000, m.serialize(msg))
+                write(cc, t + 1000, msg)
             if dc is not None:
                 enc = depth_encoding
                 if compressed:
                     msg = m.compressed(td, depth_frame, compressed_depth_png(depth, enc), f"{enc}; compressedDepth png")
                 else:
                     msg = m.image(td, depth_frame, depth, enc)
-                writer.write(dc, td + 2000, m.serialize(msg))
+                write(dc, td + 2000, msg)
             if infos:
-                writer.write(ci, t + 3000, m.serialize(m.camera_info(t, lay.color_frame, color_k)))
-                writer.write(di, td + 4000, m.serialize(m.camera_info(td, depth_frame, depth_k or color_k)))
+                write(ci, t + 3000, m.camera_info(t, lay.color_frame, color_k))
+                write(di, td + 4000, m.camera_info(td, depth_frame, depth_k or color_k))
     return path
 
 
