@@ -261,8 +261,14 @@ class SequenceWriter:
     def close(self) -> None:
         """Write ``capture.json``; refuse an empty sequence."""
         if not self.frames:
-            raise DepthfixError("no frames were saved",
-                                problems=[f"frame {d.index}: {d.reason}" for d in self.dropped[:10]],
+            reasons = {d.reason for d in self.dropped}
+            said = (f": all {len(self.dropped)} frames the source delivered were dropped ({next(iter(reasons))})"
+                    if len(reasons) == 1 else
+                    f": the source delivered {len(self.dropped)} frames, all dropped" if self.dropped else
+                    ": the source delivered none")
+            raise DepthfixError("no frames were saved" + said,
+                                problems=[f"frame {d.index}: {d.reason}" for d in self.dropped[:10]]
+                                if len(reasons) > 1 else [],
                                 hint="check the recording's streams with depthfix import RECORDING --list")
         write_json(self.folder / CAPTURE_FILE, self.record())
         self.closed = True

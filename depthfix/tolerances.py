@@ -133,7 +133,19 @@ class Tolerances:
         4x4 marker, and its cut edge), mm.
     scan_max_residual_mm : float
         A reference scan whose RMS distance to the nominal mesh after ICP
-        exceeds this does not register and is refused, mm.
+        exceeds this does not register and is refused, mm. The nominal
+        pattern's camera-facing surface must lie within this RMS of the scan
+        too (the other way round), mm.
+    scan_min_coverage : float
+        Least fraction of the nominal pattern's camera-facing surface (samples
+        facing +z) a reference scan must come within ``scan_max_residual_mm``
+        of: one triangle or half a scan lies on the nominal, but does not
+        cover it, fraction.
+    scan_size_tolerance_pct : float
+        A reference scan's extent (its oriented bounding box's two largest
+        sides) must agree with the nominal part's within this, percent; a
+        print is off by tenths of a millimetre, a scan in metres or inches by
+        a factor, %.
     sequence_max_motion_mm : float
         A sequence whose frames' registrations put the pattern's centre
         farther than this from the temporal-median frame's gets a note that
@@ -173,6 +185,8 @@ class Tolerances:
     dqt_edge_margin_mm: float = 2.0
     dqt_sticker_margin_mm: float = 5.0
     scan_max_residual_mm: float = 0.5
+    scan_min_coverage: float = 0.9
+    scan_size_tolerance_pct: float = 2.0
     sequence_max_motion_mm: float = 1.0
 
 

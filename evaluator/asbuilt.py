@@ -52,6 +52,11 @@ _KINDS_WITH_SIZE = ("sphere", "cylinder")
 _FEATURE_KEYS = {"sphere": ("diameter_mm", "center_mm"), "cylinder": ("diameter_mm", "center_mm"),
                  "plate": ("angle_deg",)}
 _TOP_KEYS = ("fixture", "instrument", "date", "operator", "notes", "features", "markers", "spacing")
+_NEAR_NOMINAL = 0.2
+"""An as-built value may differ from its nominal by this fraction (a print is off by tenths of a millimetre;
+a value in metres, a radius for a diameter or a typo is not); a centre by this fraction of the diameter."""
+_NEAR_NOMINAL_DEG = 1.0
+"""The least allowed as-built angle deviation, degrees (20 % of a 0 degree plate would be none)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -240,8 +245,49 @@ def _parse(path: Path, doc: dict[str, Any], bundle: Bundle) -> AsBuilt:
         features[label] = out
     markers = _markers(path, doc.get("markers", {}), bundle)
     spacing = _spacing(path, doc.get("spacing", []), kinds)
+    _check_near_nominal(path, features, spacing, nominal_references(bundle))
     return AsBuilt(path=path, sha256=sha256_file(path), features=features, markers=markers, spacing=spacing,
                    meta=meta)
+
+
+def _check_near_nominal(path: Path, features: Mapping[str, Mapping[str, Any]],
+                        spacing: Mapping[tuple[str, str], float], nominal: Mapping[str, FeatureReference]) -> None:
+    """Refuse an as-built value more than ``_NEAR_NOMINAL`` off its nominal, naming the nominal."""
+    def refuse(where: str, value: Any, nominal_text: str, off: str) -> None:
+        raise DepthfixError(f"as-built file {path}: {where} = {value} is {off} its nominal {nominal_text} (at most "
+                            f"{100 * _NEAR_NOMINAL:g} %)", hint="give the value measured on the print, in mm and "
+                                                                "degrees; a print is off by tenths of a millimetre")
+
+    pct = f"±{100 * _NEAR_NOMINAL:g} %"
+    for label, values in features.items():
+        ref = nominal.get(label)
+        if ref is None:
+            continue
+        where = f"features.{label}"
+        d = values.get("diameter_mm")
+        if d is not None and ref.diameter_mm and abs(d / ref.diameter_mm - 1.0) > _NEAR_NOMINAL:
+            refuse(f"{where}.diameter_mm", f"{d:g}", f"{ref.diameter_mm:g} mm",
+                   f"{100 * (d / ref.diameter_mm - 1):+.1f} % off")
+        c = values.get("center_mm")
+        if c is not None and ref.center_mm is not None and ref.diameter_mm:
+            moved = float(np.linalg.norm(np.asarray(c) - ref.center_mm))
+            if moved > _NEAR_NOMINAL * ref.diameter_mm:
+                refuse(f"{where}.center_mm", np.asarray(c).tolist(), f"{ref.center_mm.tolist()} mm",
+                       f"{moved:.3g} mm (more than {pct} of its {ref.diameter_mm:g} mm diameter) from")
+        a = values.get("angle_deg")
+        if a is not None and ref.angle_deg is not None:
+            allowed = max(_NEAR_NOMINAL * abs(ref.angle_deg), _NEAR_NOMINAL_DEG)
+            if abs(a - ref.angle_deg) > allowed:
+                refuse(f"{where}.angle_deg", f"{a:g}", f"{ref.angle_deg:g} deg",
+                       f"{a - ref.angle_deg:+.3g} deg (more than {allowed:g} deg) off")
+    for i, ((la, lb), dist) in enumerate(spacing.items()):
+        ca, cb = nominal[la].center_mm, nominal[lb].center_mm
+        if ca is None or cb is None:
+            continue
+        nd = float(np.linalg.norm(ca - cb))
+        if abs(dist / nd - 1.0) > _NEAR_NOMINAL:
+            refuse(f"spacing[{i}].distance_mm ({la} to {lb})", f"{dist:g}", f"{nd:.4g} mm",
+                   f"{100 * (dist / nd - 1):+.1f} % off")
 
 
 def _markers(path: Path, table: Any, bundle: Bundle) -> dict[int, tuple[np.ndarray, float]]:

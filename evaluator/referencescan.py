@@ -57,6 +57,9 @@ __all__ = ["ScanReference", "printed_part_labels", "read_scan", "register_scan"]
 _ICP_STEPS = 50
 _ICP_STOP_MM = 1e-6  # ICP stops when a step moves no sample by more than this
 _DATUM_DEG = 30.0  # a datum sample's normal is within this of its nominal face's
+_FACING_Z = 0.1  # a nominal sample faces the camera (+z) when its normal's z exceeds this
+_UNITS = (("metres", 0.001), ("centimetres", 0.1), ("inches", 1 / 25.4))
+"""A scan whose size is the nominal's times one of these was exported in that unit."""
 
 
 def read_scan(path: str | Path, limits: Limits = DEFAULT_LIMITS) -> trimesh.Trimesh:
@@ -97,7 +100,7 @@ def read_scan(path: str | Path, limits: Limits = DEFAULT_LIMITS) -> trimesh.Trim
         raise DepthfixError(f"reference scan {path.name} has {about}{faces:,} triangles; at most "
                             f"{limits.max_mesh_triangles:,} triangles", hint="decimate the scan (0.05 mm is plenty)")
     try:
-        mesh = trimesh.load_mesh(path, process=True)
+        mesh = trimesh.load_mesh(path, process=False)  # processing would drop non-finite vertices silently
     except Exception as exc:  # trimesh raises many types for malformed files
         raise DepthfixError(f"cannot read reference scan {path.name}: {type(exc).__name__}: {exc}") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
@@ -105,8 +108,13 @@ def read_scan(path: str | Path, limits: Limits = DEFAULT_LIMITS) -> trimesh.Trim
     if len(mesh.faces) > limits.max_mesh_triangles:
         raise DepthfixError(f"reference scan {path.name} has {len(mesh.faces):,} triangles; at most "
                             f"{limits.max_mesh_triangles:,} triangles")
-    if not np.isfinite(mesh.vertices).all():
-        raise DepthfixError(f"reference scan {path.name} has non-finite vertex coordinates")
+    bad = ~np.isfinite(mesh.vertices).all(axis=1)
+    if bad.any():
+        raise DepthfixError(f"reference scan {path.name} has {int(bad.sum()):,} vertices with non-finite "
+                            f"coordinates (vertex {int(np.flatnonzero(bad)[0])}: {mesh.vertices[bad][0].tolist()})",
+                            hint="export the scan again from the scanner's software; a mesh with holes is "
+                                 "no reference")
+    mesh.process()
     return mesh
 
 
@@ -132,6 +140,13 @@ class ScanReference:
         Point-to-plane ICP steps.
     coarse : str
         ``"none"`` (already aligned) or ``"principal axes"``.
+    nominal_rms_mm : float, mm
+        The other way round: the RMS distance of the nominal pattern's
+        camera-facing surface samples to the registered scan.
+    coverage : float
+        The share of those samples within ``scan_max_residual_mm`` of the scan.
+    size_ratio : float
+        The scan's oriented extent over the nominal part's.
     source : str
         The file, when read from one.
     sha256 : str or None
@@ -147,6 +162,9 @@ class ScanReference:
     datum_samples: int
     iterations: int
     coarse: str
+    nominal_rms_mm: float = math.nan
+    coverage: float = math.nan
+    size_ratio: float = math.nan
     source: str = ""
     sha256: str | None = None
 
@@ -156,7 +174,8 @@ class ScanReference:
                 "transform": np.round(self.transform, 10).tolist(), "residual_rms_mm": self.residual_rms_mm,
                 "residual_mean_mm": self.residual_mean_mm, "residual_p95_abs_mm": self.residual_p95_abs_mm,
                 "datum_rms_mm": self.datum_rms_mm, "datum_samples": self.datum_samples, "samples": self.samples,
-                "iterations": self.iterations, "coarse": self.coarse,
+                "iterations": self.iterations, "coarse": self.coarse, "nominal_rms_mm": self.nominal_rms_mm,
+                "coverage": self.coverage, "size_ratio": self.size_ratio,
                 "method": "point-to-plane ICP (libigl) on the whole part, then on the datum (the pattern plate); "
                           "coarse: principal axes + trimesh.registration.icp"}
 
@@ -183,6 +202,66 @@ def printed_part_labels(bundle: Bundle) -> np.ndarray:
     if "pattern-plate" in bundle.parts:
         labs.append(bundle.parts["pattern-plate"])
     return np.array(sorted(set(labs)), dtype=np.int64)
+
+
+def _extent(mesh: trimesh.Trimesh) -> np.ndarray:
+    """(2,) float, mm: the two largest sides of the mesh's oriented bounding box (the plate's width and height)."""
+    return np.sort(np.asarray(mesh.bounding_box_oriented.primitive.extents, dtype=float))[1:]
+
+
+def _check_size(scan: trimesh.Trimesh, part: trimesh.Trimesh, tolerances: Tolerances) -> float:
+    """The scan's size over the nominal part's; refuse another unit, or a scan larger than the part."""
+    nominal = _extent(part)
+    seen = _extent(scan)
+    ratio = float(np.sqrt(np.prod(seen / nominal)))
+    tol = tolerances.scan_size_tolerance_pct / 100.0
+    what = (f"the reference scan is {seen[1]:.4g} x {seen[0]:.4g} units but the nominal part is {nominal[1]:.4g} x "
+            f"{nominal[0]:.4g} mm ({ratio:.4g} times its size)")
+    for unit, factor in _UNITS:
+        if abs(ratio / factor - 1.0) <= tol:
+            raise DepthfixError(f"{what}: the scan is in {unit}",
+                                hint=f"export the scan in millimetres (scale it by {1 / factor:g})")
+    if ratio > 1.0 + tol:
+        raise DepthfixError(f"{what}: more than {tolerances.scan_size_tolerance_pct:g} % larger",
+                            hint="is it a scan of this fixture's printed pattern plate alone, in millimetres?")
+    return ratio
+
+
+def _coverage(moved: trimesh.Trimesh, part: trimesh.Trimesh, samples: int, seed: int, ratio: float,
+              tolerances: Tolerances) -> tuple[float, float]:
+    """Nominal to scan: the RMS distance of the nominal's camera-facing samples to the scan, and the share covered.
+
+    Raises
+    ------
+    DepthfixError
+        When the share within ``scan_max_residual_mm`` is below
+        ``scan_min_coverage``, the RMS exceeds ``scan_max_residual_mm``, or
+        the scan covers the part yet differs from its size by more than
+        ``scan_size_tolerance_pct``.
+    """
+    limit, min_coverage = tolerances.scan_max_residual_mm, tolerances.scan_min_coverage
+    pts, face = trimesh.sample.sample_surface(part, samples, seed=seed + 2)
+    facing = np.asarray(part.face_normals)[face][:, 2] > _FACING_Z
+    x = np.ascontiguousarray(np.asarray(pts, dtype=np.float64)[facing])
+    tree = igl.AABB()
+    v = np.ascontiguousarray(moved.vertices, dtype=np.float64)
+    f = np.ascontiguousarray(moved.faces, dtype=np.int64)
+    tree.init(v, f)
+    d = np.sqrt(np.maximum(np.asarray(tree.squared_distance(v, f, x)[0]), 0.0))
+    covered = float(np.mean(d <= limit))
+    rms = math.sqrt(float(np.mean(d**2)))
+    if covered < min_coverage:
+        raise DepthfixError(f"the reference scan covers {100 * covered:.1f} % of the nominal pattern's camera-facing "
+                            f"surface (within {limit:g} mm), less than {100 * min_coverage:g} %; the nominal lies "
+                            f"{rms:.3g} mm RMS from it", hint="scan the whole pattern plate with every feature")
+    if rms > limit:
+        raise DepthfixError(f"the nominal pattern lies {rms:.3f} mm RMS from the reference scan, more than {limit:g} "
+                            "mm", hint="is it a scan of this fixture's printed pattern plate, in millimetres?")
+    tol = tolerances.scan_size_tolerance_pct
+    if abs(ratio - 1.0) * 100 > tol:
+        raise DepthfixError(f"the reference scan is {ratio:.4g} times the nominal part's size (more than {tol:g} % "
+                            "off)", hint="export the scan in millimetres, at the scanner's calibrated scale")
+    return rms, covered
 
 
 def _apply(m: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -254,11 +333,17 @@ def register_scan(scan: trimesh.Trimesh, bundle: Bundle, *, initial: np.ndarray 
     Raises
     ------
     DepthfixError
-        When the registered scan's residual RMS exceeds ``scan_max_residual_mm``.
+        A scan in metres, centimetres or inches, or larger than the part by
+        more than ``scan_size_tolerance_pct``; a registered residual RMS above
+        ``scan_max_residual_mm`` either way (scan to nominal, nominal to
+        scan); less than ``scan_min_coverage`` of the nominal's camera-facing
+        surface covered; or a size that differs by more than
+        ``scan_size_tolerance_pct``.
     """
     part_sel = np.isin(bundle.face_labels, printed_part_labels(bundle))
     part = bundle.reference.submesh([np.flatnonzero(part_sel)], append=True, repair=False)
     part_labels = bundle.face_labels[part_sel]
+    ratio = _check_size(scan, part, tolerances)
     vy = np.ascontiguousarray(part.vertices, dtype=np.float64)
     fy = np.ascontiguousarray(part.faces, dtype=np.int64)
     normals_y = np.asarray(part.face_normals, dtype=np.float64)
@@ -324,11 +409,14 @@ def register_scan(scan: trimesh.Trimesh, bundle: Bundle, *, initial: np.ndarray 
         res = residual(m)
         rms = math.sqrt(float(np.mean(res**2)))
     if not rms <= limit:
+        size = "" if abs(ratio - 1.0) * 100 <= tolerances.scan_size_tolerance_pct else f" (its size is {ratio:.4g} " \
+            "times the nominal part's)"
         raise DepthfixError(f"the reference scan does not register to fixture {bundle.name!r}: residual RMS "
-                            f"{rms:.3f} mm after ICP exceeds {limit:g} mm",
+                            f"{rms:.3f} mm after ICP exceeds {limit:g} mm{size}",
                             hint="is it a scan of this fixture's printed pattern plate, in millimetres?")
     moved = scan.copy()
     moved.apply_transform(m)
+    back_rms, covered = _coverage(moved, part, samples, seed, ratio, tolerances)
     _, nearest, _ = query(np.asarray(moved.triangles_center, dtype=np.float64))
     moved.face_attributes["feature"] = part_labels[nearest]
     on = datum(m, query(_apply(m, pts))[1])
@@ -336,5 +424,6 @@ def register_scan(scan: trimesh.Trimesh, bundle: Bundle, *, initial: np.ndarray 
                          residual_p95_abs_mm=float(np.percentile(np.abs(res), 95)),
                          datum_rms_mm=math.sqrt(float(np.mean(res[on] ** 2))) if on.any() else math.nan,
                          datum_samples=int(np.count_nonzero(on)), samples=len(pts),
-                         iterations=steps, coarse=coarse, source="" if source is None else str(source),
+                         iterations=steps, coarse=coarse, nominal_rms_mm=back_rms, coverage=covered,
+                         size_ratio=ratio, source="" if source is None else str(source),
                          sha256=None if source is None else sha256_file(Path(source)))

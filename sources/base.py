@@ -145,8 +145,17 @@ class Source:
         return None
 
     def frames(self) -> Iterator[Frame]:
-        """The frames, in order; unusable ones are added to :attr:`dropped` instead."""
-        yield from self._frames()
+        """The frames, in order; unusable ones are added to :attr:`dropped` instead.
+
+        A frame whose (aligned) depth is empty, every pixel 0 (an all-NaN
+        float image, or depth the alignment put nowhere in the colour image),
+        is dropped with that reason: it holds nothing to measure.
+        """
+        for frame in self._frames():
+            if frame.depth.any():
+                yield frame
+            else:
+                self.drop(frame.index, frame.timestamp_s, "its depth aligned to colour is empty (no pixel has depth)")
 
     def _frames(self) -> Iterator[Frame]:
         raise NotImplementedError

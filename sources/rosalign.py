@@ -12,6 +12,7 @@ when the bag recorded ``/parameter_events``.
 
 from __future__ import annotations
 
+import itertools
 from typing import Any
 
 import numpy as np
@@ -27,8 +28,11 @@ from depthfix.sources.rosmessages import (
     transform_between,
 )
 
-__all__ = ["alignment_for", "camera_infos", "depth_scale_of", "driver_parameters", "pair_stamps",
+__all__ = ["alignment_for", "camera_infos", "check_tf_tree", "depth_scale_of", "driver_parameters", "pair_stamps",
            "recorded_depth_units"]
+
+MAX_CAMERA_TF_MM = 10_000.0
+"""Longest translation of a transform between a camera's optical frames, mm: a stereo baseline is centimetres."""
 
 
 def depth_scale_of(encoding: str) -> float:
@@ -104,6 +108,59 @@ def _tf_edges(reader: Any, survey: dict) -> tuple[list, list[str]]:
     return edges, used
 
 
+def check_tf_tree(edges: list, used: list[str]) -> dict[tuple[str, str], Any]:
+    """Refuse a TF tree no driver publishes: a frame with two parents, a loop, a non-finite transform.
+
+    Parameters
+    ----------
+    edges : list of (parent, child, Pose)
+        In bag order; a pair repeated (a latched or dynamic transform) keeps its first value.
+    used : list of str
+        The TF topics read, for messages.
+
+    Returns
+    -------
+    dict
+        ``{(parent, child): parent_from_child}``.
+    """
+    topics = ", ".join(used) or "TF"
+    parent: dict[str, str] = {}
+    pairs: dict[tuple[str, str], Any] = {}
+    for a, b, pose in edges:
+        if a == b:
+            raise DepthfixError(f"{topics} holds a transform from frame {a!r} to itself (a loop)",
+                                hint="the recording's TF is malformed; record the driver's aligned depth topic")
+        if b in parent and parent[b] != a:
+            raise DepthfixError(f"{topics} gives frame {b!r} two parents, {parent[b]!r} and {a!r}",
+                                hint="each TF frame has one parent; record the driver's aligned depth topic, or "
+                                     "one driver's /tf_static")
+        if not np.isfinite(pose.t_camera_from_fixture_mm).all():
+            raise DepthfixError(f"{topics}: the transform {a!r} -> {b!r} has a non-finite translation")
+        parent[b] = a
+        pairs.setdefault((a, b), pose)
+    for start in parent:
+        seen, frame = {start}, start
+        while frame in parent:
+            frame = parent[frame]
+            if frame in seen:
+                raise DepthfixError(f"{topics} holds a loop through frame {frame!r}",
+                                    hint="the recording's TF is malformed; record the driver's aligned depth topic")
+            seen.add(frame)
+    return pairs
+
+
+def _check_path(pairs: dict[tuple[str, str], Any], path: list[str], topics: str) -> None:
+    """Refuse a camera-to-camera TF path with a translation over :data:`MAX_CAMERA_TF_MM`."""
+    for a, b in itertools.pairwise(path):
+        pose = pairs.get((a, b), pairs.get((b, a)))
+        far = float(np.linalg.norm(pose.t_camera_from_fixture_mm)) if pose is not None else 0.0
+        if far > MAX_CAMERA_TF_MM:
+            raise DepthfixError(f"{topics}: the transform between {a!r} and {b!r} on the way from depth to colour "
+                                f"moves {far / 1000:.4g} m, more than {MAX_CAMERA_TF_MM / 1000:g} m",
+                                hint="a camera's optical frames are centimetres apart; the TF is in another unit "
+                                     "or wrong")
+
+
 def alignment_for(reader: Any, survey: dict, plan: Any, color_k: Intrinsics, depth_k: Intrinsics | None,
                   params: ReprojectParams | None = None) -> tuple[DepthReprojector, dict]:
     """The reprojector that aligns the depth topic to colour, and the ``alignment`` record.
@@ -122,6 +179,7 @@ def alignment_for(reader: Any, survey: dict, plan: Any, color_k: Intrinsics, dep
                             "depth cannot be aligned to colour",
                             hint="record the aligned depth topic (realsense-ros: align_depth.enable:=true)")
     edges, used = _tf_edges(reader, survey)
+    pairs = check_tf_tree(edges, used)
     found = transform_between(edges, cf, df) if cf != df else None
     if cf == df:
         from depthfix.pose import Pose
@@ -136,6 +194,7 @@ def alignment_for(reader: Any, survey: dict, plan: Any, color_k: Intrinsics, dep
                                                            "driver's aligned depth topic (aligned_depth_to_color)")
     else:
         pose, path = found
+        _check_path(pairs, path, ", ".join(used))
     reprojector = DepthReprojector(depth_k, color_k, pose, params,
                                    output_depth_scale=min(ALIGNED_DEPTH_SCALE, depth_k.depth_scale))
     record = {**reprojector.to_json(), "depth_topic": plan.depth.name, "tf_path": path, "tf_topics": used,

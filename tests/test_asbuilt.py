@@ -141,3 +141,33 @@ def test_fits_use_the_as_built_values(tmp_path, rng, spheres):
     np.testing.assert_allclose(sd.error_mm, np.linalg.norm(c38 - c28) - 40.5, atol=EXACT_MM)
     assert plain.spacing[0].reference == "nominal"
     assert {"sphere-d20", "sphere-d6"} <= {k for k, f in built.fits.items() if f.status == "too_few_points"}
+
+
+@pytest.mark.parametrize(("text", "said"), [
+    ("[features.sphere-d38]\ndiameter_mm = 0.038\n",  # metres
+     r"features\.sphere-d38\.diameter_mm = 0\.038 is -99\.9 % off its nominal 38 mm \(at most 20 %\)"),
+    ("[features.rod-1]\ndiameter_mm = 2.0\n",  # the radius
+     r"features\.rod-1\.diameter_mm = 2 is -50\.0 % off its nominal 4 mm"),
+    ("[features.sphere-d38]\ndiameter_mm = 46.0\n", r"diameter_mm = 46 is \+21\.1 % off its nominal 38 mm"),
+    ('[[spacing]]\nfeatures = ["sphere-d28", "sphere-d38"]\ndistance_mm = 4.05\n',  # centimetres
+     r"spacing\[0\]\.distance_mm \(sphere-d28 to sphere-d38\) = 4\.05 is -90\.\d % off its nominal \d+\.?\d* mm"),
+    ("[features.sphere-d28]\ncenter_mm = [20.0, 19.0, 33.45]\n",
+     r"center_mm = \[20\.0, 19\.0, 33\.45\] is \d+\.?\d* mm \(more than ±20 % of its 28 mm diameter\) from its "
+     r"nominal \["),
+])
+def test_an_as_built_value_far_from_its_nominal_is_refused_naming_the_nominal(tmp_path, spheres, text, said):
+    with pytest.raises(DepthfixError, match=said):
+        read_as_built(_write(tmp_path, text), spheres)
+    # the oracle of the nominal values: the bundle's own parameters
+    nominal = nominal_references(spheres)
+    assert nominal["sphere-d38"].diameter_mm == 38.0 and nominal["rod-1"].diameter_mm == 4.0
+
+
+def test_as_built_values_within_20_percent_are_kept(tmp_path, spheres, angled_plates_bundle):
+    ab = read_as_built(_write(tmp_path, "[features.sphere-d38]\ndiameter_mm = 45.5\n"), spheres)  # +19.7 %
+    assert ab.features["sphere-d38"]["diameter_mm"] == 45.5
+    plates = load_bundle(angled_plates_bundle)
+    assert read_as_built(_write(tmp_path, '[features."plate+45"]\nangle_deg = 53.9\n'), plates)  # +8.9 of 9 deg
+    with pytest.raises(DepthfixError, match=r'plate\+45\.angle_deg = 54\.1 is \+9\.1 deg \(more than 9 deg\) off its '
+                                            r"nominal 45 deg"):
+        read_as_built(_write(tmp_path, '[features."plate+45"]\nangle_deg = 54.1\n'), plates)

@@ -136,3 +136,50 @@ def test_scan_files_are_checked_before_they_are_loaded(tmp_path, cylinders):
         read_scan(tmp_path / "cloud.ply")
     mesh = read_scan(tmp_path / "part.stl")
     np.testing.assert_allclose(mesh.area, part.area, rtol=1e-6)
+
+
+def _half(part):
+    c = part.triangles_center
+    return part.submesh([np.flatnonzero(c[:, 0] < np.median(c[:, 0]))], append=True, repair=False)
+
+
+@pytest.mark.parametrize(("name", "make", "said"), [
+    ("one triangle", lambda p: trimesh.Trimesh(p.vertices, p.faces[:1]),
+     r"the reference scan covers \d\.\d % of the nominal pattern's camera-facing surface \(within 0\.5 mm\), less "
+     r"than 90 %"),
+    ("half", _half, r"the reference scan covers (4\d|5\d)\.\d % of the nominal pattern's camera-facing surface"),
+    ("metres", lambda p: p.copy().apply_scale(0.001),
+     r"the reference scan is 0\.1016 x 0\.1016 units but the nominal part is 101\.6 x 101\.6 mm \(0\.001 times its "
+     r"size\): the scan is in metres"),
+    ("inches", lambda p: p.copy().apply_scale(1 / 25.4), r"\(0\.03937 times its size\): the scan is in inches"),
+    ("3 % large", lambda p: p.copy().apply_scale(1.03), r"\(1\.03 times its size\): more than 2 % larger"),
+    ("3 % small", lambda p: p.copy().apply_scale(0.97), r"does not register .* \(its size is 0\.97 times the "
+                                                         r"nominal part's\)"),
+])
+def test_a_scan_that_cannot_be_the_pattern_is_refused_saying_what_was_seen(cylinders, name, make, said):
+    """A scan lies on the nominal one way (scan to nominal: 0 mm), but must cover it the other way and be its size."""
+    scan = make(_part(cylinders))
+    with pytest.raises(DepthfixError, match=said) as err:
+        register_scan(scan, cylinders)
+    assert "\n" not in err.value.message
+
+
+def test_a_scan_without_its_back_face_is_still_the_reference(cylinders):
+    """A structured-light scan of a part lying on the table has no back: the camera-facing side is what counts."""
+    part = _part(cylinders)
+    front = part.submesh([np.flatnonzero(part.face_normals[:, 2] > -0.5)], append=True, repair=False)
+    s = register_scan(front, cylinders)
+    assert s.coverage == 1.0 and s.nominal_rms_mm < 1e-6 and s.size_ratio == pytest.approx(1.0, abs=1e-6)
+    assert s.to_json()["coverage"] == 1.0
+
+
+@pytest.mark.parametrize("ext", ["stl", "ply"])
+def test_non_finite_scan_vertices_are_refused_not_dropped(tmp_path, cylinders, ext):
+    part = _part(cylinders)
+    v = part.vertices.copy()
+    v[7] = [np.nan, 0.0, 1.0]
+    v[9, 2] = np.inf
+    with np.errstate(invalid="ignore"):  # the writer's face normals of the NaN faces
+        trimesh.Trimesh(v, part.faces, process=False).export(tmp_path / f"scan.{ext}")
+    with pytest.raises(DepthfixError, match=r"scan\.(stl|ply) has \d+ vertices with non-finite coordinates"):
+        read_scan(tmp_path / f"scan.{ext}")
