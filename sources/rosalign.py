@@ -13,6 +13,7 @@ when the bag recorded ``/parameter_events``.
 from __future__ import annotations
 
 import itertools
+import math
 from typing import Any
 
 import numpy as np
@@ -109,7 +110,10 @@ def _tf_edges(reader: Any, survey: dict) -> tuple[list, list[str]]:
 
 
 def check_tf_tree(edges: list, used: list[str]) -> dict[tuple[str, str], Any]:
-    """Refuse a TF tree no driver publishes: a frame with two parents, a loop, a non-finite transform.
+    """Refuse a TF tree no driver publishes: a frame with two parents, or a loop.
+
+    (A non-finite transform or a zero quaternion is refused when it is read, by
+    :func:`~depthfix.sources.rosmessages.tf_edges`.)
 
     Parameters
     ----------
@@ -134,8 +138,6 @@ def check_tf_tree(edges: list, used: list[str]) -> dict[tuple[str, str], Any]:
             raise DepthfixError(f"{topics} gives frame {b!r} two parents, {parent[b]!r} and {a!r}",
                                 hint="each TF frame has one parent; record the driver's aligned depth topic, or "
                                      "one driver's /tf_static")
-        if not np.isfinite(pose.t_camera_from_fixture_mm).all():
-            raise DepthfixError(f"{topics}: the transform {a!r} -> {b!r} has a non-finite translation")
         parent[b] = a
         pairs.setdefault((a, b), pose)
     for start in parent:
@@ -153,7 +155,7 @@ def _check_path(pairs: dict[tuple[str, str], Any], path: list[str], topics: str)
     """Refuse a camera-to-camera TF path with a translation over :data:`MAX_CAMERA_TF_MM`."""
     for a, b in itertools.pairwise(path):
         pose = pairs.get((a, b), pairs.get((b, a)))
-        far = float(np.linalg.norm(pose.t_camera_from_fixture_mm)) if pose is not None else 0.0
+        far = math.hypot(*pose.t_camera_from_fixture_mm) if pose is not None else 0.0  # no overflow at 1e300
         if far > MAX_CAMERA_TF_MM:
             raise DepthfixError(f"{topics}: the transform between {a!r} and {b!r} on the way from depth to colour "
                                 f"moves {far / 1000:.4g} m, more than {MAX_CAMERA_TF_MM / 1000:g} m",

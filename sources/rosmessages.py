@@ -201,15 +201,24 @@ def tf_edges(msg: Any) -> list[tuple[str, str, Pose]]:
     for tr in msg.transforms:
         q = tr.transform.rotation
         v = tr.transform.translation
-        norm = math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w)
+        parent, child = str(tr.header.frame_id).lstrip("/"), str(tr.child_frame_id).lstrip("/")
+        norm = math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w) if all(
+            math.isfinite(c) and abs(c) < 1e150 for c in (q.x, q.y, q.z, q.w)) else math.nan
         if not math.isfinite(norm) or norm < 1e-9:
-            continue
+            raise DepthfixError(f"the TF transform {parent!r} -> {child!r} has rotation quaternion "
+                                f"({q.x:g}, {q.y:g}, {q.z:g}, {q.w:g}), which is no rotation",
+                                hint="the recording's TF is malformed; record the driver's aligned depth topic")
+        with np.errstate(over="ignore", invalid="ignore"):
+            t = np.array([v.x, v.y, v.z], dtype=float) * 1000.0
+        if not np.isfinite(t).all():
+            raise DepthfixError(f"the TF transform {parent!r} -> {child!r} has translation ({v.x:g}, {v.y:g}, "
+                                f"{v.z:g}) m", hint="the recording's TF is malformed; record the driver's aligned "
+                                                    "depth topic")
         x, y, z, w = q.x / norm, q.y / norm, q.z / norm, q.w / norm
         R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
                       [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
                       [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-        t = np.array([v.x, v.y, v.z]) * 1000.0
-        out.append((str(tr.header.frame_id).lstrip("/"), str(tr.child_frame_id).lstrip("/"), Pose(R, t)))
+        out.append((parent, child, Pose(R, t)))
     return out
 
 
