@@ -18,9 +18,10 @@ positive``), through :meth:`ParameterError.for_flag`.
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
-__all__ = ["DepthfixError", "ParameterError"]
+__all__ = ["DepthfixError", "ParameterError", "one_line"]
 
 
 class DepthfixError(Exception):
@@ -88,3 +89,20 @@ class ParameterError(DepthfixError, ValueError):
         err.message = f"{flag} {_show(self.value)} {self.requirement}"
         err.args = (err.message,)
         return err
+
+
+def one_line(exc: BaseException) -> str:
+    r"""A third-party error in one line: its first line, with the last line and column a parser named (YAML's).
+
+    >>> one_line(ValueError("while parsing a list\n  line 2, column 1:\n  a: [9\nexpected , or ]\n  line 3, column 6:"))
+    'while parsing a list at line 3, column 6: expected , or ]'
+    """
+    text = str(exc).strip() or type(exc).__name__
+    lines = text.splitlines()
+    if len(lines) == 1:
+        return text
+    where = re.findall(r"line (\d+), column (\d+)", text)
+    problem = next((ln.strip() for ln in reversed(lines) if ln.strip() and not ln.startswith(" ")
+                    and "^" not in ln and "line" not in ln), "")
+    at = f" at line {where[-1][0]}, column {where[-1][1]}" if where else ""
+    return f"{lines[0].rstrip(':')}{at}{f': {problem}' if problem and problem != lines[0] else ''}"

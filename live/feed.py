@@ -27,7 +27,7 @@ as :attr:`FrameFeed.error` once the frames read before it are consumed.
 >>> class Three(Source):
 ...     def _frames(self):
 ...         for i in range(3):
-...             yield Frame(np.zeros((2, 2), np.uint8), np.zeros((2, 2), np.uint16), i / 30, i)
+...             yield Frame(np.zeros((2, 2), np.uint8), np.full((2, 2), 600, np.uint16), i / 30, i)
 >>> feed = FrameFeed(Three(Intrinsics(2, 2, 1.0, 1.0, 0.5, 0.5), CaptureInfo()))
 >>> with feed:
 ...     print([f.index for f in iter(feed.get, None)], feed.ended)

@@ -66,7 +66,7 @@ from depthfix.sources.rsalign import (
     librealsense_aligns,
     realsense_reprojector,
 )
-from depthfix.sources.rsbag import COLOR_FORMATS, missing_stream, stream_record
+from depthfix.sources.rsbag import COLOR_FORMATS, missing_stream, stream_intrinsics, stream_record
 from depthfix.sources.rsbag import list_recording as _list_with_rosbags
 
 __all__ = ["RealSenseSource", "enum_name", "list_recording", "open_recording", "sdk_version", "sniff", "stream_name"]
@@ -109,9 +109,9 @@ def _camera_info(rs: Any, obj: Any) -> dict[str, str]:
 
 def _intrinsics(profile: Any, depth_scale: float) -> Intrinsics:
     i = profile.as_video_stream_profile().get_intrinsics()
-    return Intrinsics(width=i.width, height=i.height, fx=rsfile.float32(i.fx), fy=rsfile.float32(i.fy),
-                      ppx=rsfile.float32(i.ppx), ppy=rsfile.float32(i.ppy), depth_scale=depth_scale,
-                      model=i.model.name, coeffs=tuple(rsfile.float32(c) for c in i.coeffs))
+    return stream_intrinsics(stream_name(profile), width=i.width, height=i.height, fx=rsfile.float32(i.fx),
+                             fy=rsfile.float32(i.fy), ppx=rsfile.float32(i.ppx), ppy=rsfile.float32(i.ppy),
+                             depth_scale=depth_scale, model=i.model.name, coeffs=tuple(map(rsfile.float32, i.coeffs)))
 
 
 def stream_name(profile: Any) -> str:

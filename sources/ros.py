@@ -33,11 +33,13 @@ from typing import Any
 
 import numpy as np
 
-from depthfix.errors import DepthfixError
+from depthfix.errors import DepthfixError, one_line
 from depthfix.reproject import DepthReprojector
 from depthfix.sequence import CaptureInfo, Frame
 from depthfix.sources.base import Listing, Source, Stream
 from depthfix.sources.rosmessages import (
+    COLOR_ENCODINGS,
+    DEPTH_ENCODINGS,
     decode_color_image,
     decode_compressed_color,
     decode_depth_bytes,
@@ -75,21 +77,8 @@ def _reader(path: Path) -> Any:
     try:
         reader.open()
     except Exception as exc:  # rosbags raises many kinds for a damaged file
-        raise DepthfixError(f"cannot read the bag {path}: {_one_line(exc)}", hint=_damaged_hint(path)) from None
+        raise DepthfixError(f"cannot read the bag {path}: {one_line(exc)}", hint=_damaged_hint(path)) from None
     return reader
-
-
-def _one_line(exc: BaseException) -> str:
-    """A third-party error in one line: its first line, with the line and column a parser named (YAML's)."""
-    text = str(exc).strip() or type(exc).__name__
-    lines = text.splitlines()
-    if len(lines) == 1:
-        return text
-    where = re.findall(r"line (\d+), column (\d+)", text)
-    problem = next((ln.strip() for ln in reversed(lines) if ln.strip() and not ln.startswith(" ")
-                    and "^" not in ln and "line" not in ln), "")
-    at = f" at line {where[-1][0]}, column {where[-1][1]}" if where else ""
-    return f"{lines[0].rstrip(':')}{at}{f': {problem}' if problem and problem != lines[0] else ''}"
 
 
 def _damaged_hint(path: Path) -> str:
@@ -163,8 +152,6 @@ def _survey(reader: Any) -> dict[str, _Topic]:
 
 def _image_kind(t: _Topic, msg: Any) -> str:
     """``depth``, ``infrared``, ``color``, or ``other`` for an encoding depthfix reads as neither (set on ``t``)."""
-    from depthfix.sources.rosmessages import COLOR_ENCODINGS
-
     if t.msgtype in _IMAGE:
         t.encoding, t.width, t.height = str(msg.encoding), int(msg.width), int(msg.height)
         if t.encoding in ("16UC1", "32FC1") or (t.encoding == "mono16" and "depth" in t.name):
@@ -259,11 +246,10 @@ def _choose(topics: dict[str, _Topic], override: tuple[str, str] | None) -> tupl
 
 def _refuse_missing(missing: str, topics: dict[str, _Topic]) -> None:
     """Refuse a bag without a usable colour or depth topic, saying what its image topics hold."""
-    from depthfix.sources.rosmessages import COLOR_ENCODINGS, DEPTH_ENCODINGS
-
-    listing = [f"{t.name} ({t.msgtype.rsplit('/', 1)[-1]}, {t.count} messages"
-               + (f", {t.encoding}" if t.encoding else "") + ")" for t in topics.values()] or ["(no topics)"]
-    unread = [t for t in topics.values() if t.kind == "other" and t.first is not None]
+    listing = [f"{t.name} ({t.msgtype.rsplit('/', 1)[-1]}, {t.count} messages{', ' * bool(t.encoding)}{t.encoding})"
+               for t in topics.values()] or ["(no topics)"]
+    unread = [t for t in topics.values() if t.kind == "other" and t.first is not None  # meant as depth, or not:
+              and ("depth" in t.name.lower() or bool(re.search(r"16|32|64", t.encoding))) == (missing == "depth")]
     empty = [t.name for t in topics.values() if t.msgtype in _IMAGE + _COMPRESSED and not t.count]
     if unread:
         raise DepthfixError(f"the bag has no {missing} image topic depthfix reads: "
@@ -327,8 +313,6 @@ def list_recording(path: Path) -> Listing:
 
 def _check_encodings(plan: _Plan) -> None:
     """Refuse, before reading frames, a colour or depth topic whose encoding depthfix cannot decode."""
-    from depthfix.sources.rosmessages import COLOR_ENCODINGS, DEPTH_ENCODINGS
-
     c, d = plan.color, plan.depth
     if c.msgtype in _IMAGE and c.encoding not in COLOR_ENCODINGS:
         raise DepthfixError(f"the colour topic {c.name} has encoding {c.encoding!r}, which depthfix does not read",
@@ -411,7 +395,7 @@ class RosBagSource(Source):
         except DepthfixError:
             raise
         except Exception as exc:  # rosbags, sqlite3, zstd and lz4 raise many kinds for a damaged file
-            raise DepthfixError(f"cannot read the bag {self.path}: {type(exc).__name__}: {_one_line(exc)}",
+            raise DepthfixError(f"cannot read the bag {self.path}: {type(exc).__name__}: {one_line(exc)}",
                                 hint=_damaged_hint(self.path)) from None
 
     def _frames(self) -> Iterator[Frame]:

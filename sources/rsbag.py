@@ -34,8 +34,16 @@ from depthfix.sources.base import Listing, Source, Stream
 from depthfix.sources.pairing import Arrival, Pairer
 from depthfix.sources.rsalign import alignment_record, check_alignment, check_extrinsic, realsense_reprojector
 
-__all__ = ["COLOR_FORMATS", "RosbagRealSenseSource", "choose_streams", "list_recording", "missing_stream",
-           "open_recording", "sniff"]
+__all__ = [
+    "COLOR_FORMATS",
+    "RosbagRealSenseSource",
+    "choose_streams",
+    "list_recording",
+    "missing_stream",
+    "open_recording",
+    "sniff",
+    "stream_intrinsics",
+]
 
 COLOR_FORMATS = ("rgb8", "bgr8", "rgba8", "bgra8", "y8")
 """Colour formats both RealSense readers read (``y8``: a grayscale image, which markers are detected on too)."""
@@ -79,11 +87,21 @@ def choose_streams(rec: rsfile.RsRecording) -> tuple[rsfile.RsStream, rsfile.RsS
     return depth, color
 
 
+def stream_intrinsics(stream: str, **fields: Any) -> Intrinsics:
+    """``Intrinsics(**fields)`` of a RealSense stream; invalid ones are the camera's calibration, not a file's."""
+    try:
+        return Intrinsics(**fields)
+    except DepthfixError as exc:
+        raise DepthfixError(f"the {stream} stream's recorded calibration is invalid", problems=exc.problems,
+                            hint="the camera holds a bad calibration; recalibrate it (the Dynamic Calibrator) "
+                                 "and record again") from None
+
+
 def _intrinsics(st: rsfile.RsStream, scale: float) -> Intrinsics:
     k = st.intrinsics
-    return Intrinsics(width=int(st.width), height=int(st.height), fx=k["fx"], fy=k["fy"], ppx=k["ppx"],
-                      ppy=k["ppy"], depth_scale=scale, model=k.get("model", "none"),
-                      coeffs=tuple(k.get("coeffs", (0.0,) * 5)))
+    return stream_intrinsics(st.name, width=int(st.width), height=int(st.height), fx=k["fx"], fy=k["fy"],
+                             ppx=k["ppx"], ppy=k["ppy"], depth_scale=scale, model=k.get("model", "none"),
+                             coeffs=tuple(k.get("coeffs", (0.0,) * 5)))
 
 
 def stream_record(st: rsfile.RsStream, sensor: str) -> dict[str, Any]:

@@ -10,6 +10,7 @@ import json
 import sqlite3
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -163,3 +164,26 @@ def test_an_infrared_stream_is_listed_as_infrared_and_still_read(tmp_path, monke
     row = next(ln for ln in _cli("import", plain, "--list").stdout.splitlines()
                if ln.startswith("/camera/camera/color/image_raw "))
     assert row.split()[1:3] == ["color", "mono8"]
+
+
+@pytest.mark.parametrize(("change", "problem"), [({"ppx": 500.0}, "ppx = 500 must be between"),
+                                                 ({"fx": 0.0}, "fx = 0 must be between")])
+def test_a_realsense_recording_with_a_bad_calibration_says_so(tmp_path, change, problem):
+    """Read with rosbags alone (the reader without pyrealsense2) and with pyrealsense2: the camera's, not a file's."""
+    pytest.importorskip("pyrealsense2")
+    import rs_recordings as rsr
+
+    from depthfix.errors import DepthfixError
+    from depthfix.sources import rsbag
+
+    depths, colors = rsr.raw_frames(2)
+    spec = replace(rsr.RAW_SPEC, **change)
+    (tmp_path / "rec").mkdir()
+    path = rsr.write_recording(tmp_path / "rec" / "bad.db3", depths=depths, colors=colors, depth_spec=spec,
+                               color_spec=spec, depth_units=rsr.RAW_UNITS, timestamps_ms=[1000.0, 1033.3])
+    with pytest.raises(DepthfixError, match=r"the Depth_0 stream's recorded calibration is invalid") as err:
+        rsbag.open_recording(path).close()
+    assert any(problem in p for p in err.value.problems) and "intrinsics file" not in str(err.value)
+    p = _cli("import", path, "--out", tmp_path / "out")  # pyrealsense2's reader
+    assert _refused(p, tmp_path / "out") == "error: the Depth_0 stream's recorded calibration is invalid"
+    assert problem in p.stderr and "intrinsics file" not in p.stderr
