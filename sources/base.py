@@ -54,7 +54,9 @@ class Stream:
     name : str
         Stream or topic name (``/camera/camera/color/image_raw``, ``color``).
     kind : str
-        ``color``, ``depth``, ``camera_info``, ``tf`` or ``other``.
+        ``color``, ``infrared`` (an 8-bit infrared image, usable for the markers),
+        ``depth``, ``camera_info``, ``tf`` or ``other`` (an image whose encoding
+        depthfix does not read, or a topic of another type).
     encoding : str
         Pixel format or message type (``rgb8``, ``16UC1``, ``z16``...).
     width, height : int or None
@@ -156,8 +158,17 @@ class Source:
         return pair  # type: ignore[return-value]
 
     def frames(self) -> Iterator[Frame]:
-        """The frames, in order; unusable ones are added to :attr:`dropped` instead."""
-        yield from self._frames()
+        """The frames, in order; unusable ones are added to :attr:`dropped` instead.
+
+        A frame whose (aligned) depth is empty, every pixel 0 (an all-NaN
+        float image, or depth the alignment put nowhere in the colour image),
+        is dropped with that reason: it holds nothing to measure.
+        """
+        for frame in self._frames():
+            if frame.depth.any():
+                yield frame
+            else:
+                self.drop(frame.index, frame.timestamp_s, "its depth aligned to colour is empty (no pixel has depth)")
 
     def _frames(self) -> Iterator[Frame]:
         raise NotImplementedError
