@@ -13,6 +13,11 @@ result behind. The rules, in one place:
   replaced, files a user added beside depthfix's own are kept.
 - A temporary left by a process that was killed is removed by the next run
   that writes the same output.
+- Every output path, a folder or a file, goes through one check before any
+  work is done (:func:`check_output`): it names the path and why it cannot be
+  written (a file where a folder should be, no permission, a read-only or
+  full disk, a folder that takes no files such as ``/proc``). Folders above an
+  output are made when it is written, and removed again if it fails.
 
 >>> import tempfile, pathlib
 >>> root = pathlib.Path(tempfile.mkdtemp())
@@ -25,19 +30,22 @@ result behind. The rules, in one place:
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import re
 import shutil
 import tempfile
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from depthfix.errors import DepthfixError
 
-__all__ = ["MARKER_FILE", "atomic_directory", "atomic_write_bytes", "atomic_write_json", "check_target",
-           "is_depthfix_output", "pid_alive"]
+__all__ = ["MARKER_FILE", "atomic_directory", "atomic_write_bytes", "atomic_write_json", "check_output",
+           "check_target", "is_depthfix_output", "make_parents", "pid_alive", "remove_made", "unwritable"]
+
+_T = TypeVar("_T")
 
 MARKER_FILE = ".depthfix.json"
 """The marker in every folder depthfix writes: ``{"written_by": "depthfix", "files": [...]}``."""
@@ -81,17 +89,53 @@ def is_depthfix_output(folder: Path) -> bool:
     return all(e.is_dir() and not e.is_symlink() and is_depthfix_output(e) for e in entries)
 
 
-def check_target(target: str | os.PathLike[str], force: bool = False,
-                 inputs: Iterable[str | os.PathLike[str]] = ()) -> None:
-    """Refuse an output path before any work is done.
+_REASONS = {
+    errno.EROFS: ("is on a read-only file system", "choose a folder on a writable disk"),
+    errno.EACCES: ("is not writable (permission denied)", "choose a folder you can write to"),
+    errno.EPERM: ("is not writable (operation not permitted)", "choose a folder you can write to"),
+    errno.ENOSPC: ("is on a full disk (no space left)", "free some space, or choose a folder on another disk"),
+    errno.EDQUOT: ("is on a disk whose quota is used up", "free some space, or choose a folder on another disk"),
+    errno.ENOTDIR: ("is not a folder", "choose a path whose folders are folders"),
+}
+
+
+def unwritable(path: str | os.PathLike[str], exc: OSError, where: str | os.PathLike[str] | None = None
+               ) -> DepthfixError:
+    """The error for an output that cannot be written: the path, the reason and a hint.
+
+    Parameters
+    ----------
+    path : path
+        The output (``--out``, ``--record``, ``--rerun-save``...).
+    exc : OSError
+        What the system said when depthfix tried.
+    where : path, optional
+        The folder that refused it, when it is not ``path`` itself.
+    """
+    where = Path(where if where is not None else path)
+    what, hint = _REASONS.get(exc.errno or 0, (f"does not take new files ({exc.strerror or exc})",
+                                               "choose a folder on an ordinary disk"))
+    return DepthfixError(f"cannot write {path}: {where} {what}", hint=hint)
+
+
+def _existing_ancestor(path: Path) -> Path:
+    """The nearest of ``path`` and the folders above it that exists (``path`` made absolute)."""
+    path = Path(os.path.abspath(path))
+    while not (path.exists() or path.is_symlink()) and path.parent != path:
+        path = path.parent
+    return path
+
+
+def check_output(target: str | os.PathLike[str], inputs: Iterable[str | os.PathLike[str]] = ()) -> None:
+    """The one check of every output path: never an input, never inside one, and writable.
 
     Raises :class:`DepthfixError` when ``target`` is one of ``inputs``, holds
-    one or lies inside an input folder (even with ``force``); when it is the
-    current folder or one above it; when it exists and ``force`` is not set;
-    or when ``force`` is set but ``target`` is not a depthfix output. A file
-    target (``report --out FILE``) may replace only a file. Commands call it
-    early so a long computation is not wasted; :func:`atomic_directory` calls
-    it again at write time.
+    one or lies inside an input folder; when it is the current folder or one
+    above it; or when its folder cannot take new files. The last is tried,
+    not guessed from permission bits: a file is made and removed in the
+    nearest existing folder above ``target`` (``/proc`` refuses it; root
+    passes every permission check), and a disk with no free block is full.
+    Missing folders above ``target`` are fine: they are made at write time.
     """
     target = Path(target)
     out = target.resolve()
@@ -99,14 +143,43 @@ def check_target(target: str | os.PathLike[str], force: bool = False,
         src = Path(p).resolve()
         if src == out or out in src.parents:
             raise DepthfixError(f"the output {target} is or holds the input {p}; writing it would destroy the input",
-                                hint="choose an --out outside the capture and bundle folders")
+                                hint="choose an output outside the capture and bundle folders")
         if src.is_dir() and src in out.parents:
             raise DepthfixError(f"the output {target} lies inside the input folder {p}",
-                                hint="inputs are never modified; choose an --out outside them")
+                                hint="inputs are never modified; choose an output outside them")
     cwd = Path.cwd().resolve()
     if out == cwd or out in cwd.parents:
         raise DepthfixError(f"the output {target} is the current folder or one above it",
                             hint="name a new folder, e.g. --out results")
+    folder = _existing_ancestor(target.parent)
+    if not folder.is_dir():
+        raise unwritable(target, OSError(errno.ENOTDIR, "not a folder"), folder)
+    try:
+        fd, probe = tempfile.mkstemp(prefix=f".depthfix-probe.{os.getpid()}.", suffix=".tmp", dir=folder)
+        try:
+            os.write(fd, b"\0")
+        finally:
+            os.close(fd)
+            os.unlink(probe)
+        st = os.statvfs(folder)
+    except OSError as exc:
+        raise unwritable(target, exc, folder) from None
+    if (st.f_bfree if os.geteuid() == 0 else st.f_bavail) == 0 and st.f_blocks > 0:
+        raise unwritable(target, OSError(errno.ENOSPC, "no space left"), folder)
+
+
+def check_target(target: str | os.PathLike[str], force: bool = False,
+                 inputs: Iterable[str | os.PathLike[str]] = ()) -> None:
+    """Refuse an output path before any work is done.
+
+    Runs :func:`check_output` (inputs, the current folder, writability), then
+    raises :class:`DepthfixError` when ``target`` exists and ``force`` is not
+    set, or when it is a symbolic link. A file target (``report --out FILE``)
+    may replace only a file. Commands call it early so a long computation is
+    not wasted; :func:`atomic_directory` calls it again at write time.
+    """
+    target = Path(target)
+    check_output(target, inputs)
     if not (target.exists() or target.is_symlink()):
         return
     if not force:
@@ -114,6 +187,50 @@ def check_target(target: str | os.PathLike[str], force: bool = False,
     if target.is_symlink():
         raise DepthfixError(f"{target} is a symbolic link; depthfix does not replace links",
                             hint="choose another --out")
+
+
+def make_parents(path: Path) -> list[Path]:
+    """Make the folders above ``path``; return those made (deepest first), for :func:`remove_made`."""
+    made: list[Path] = []
+    parent = Path(path).parent
+    while not parent.exists() and parent.parent != parent:
+        made.append(parent)
+        parent = parent.parent
+    try:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        remove_made(made)
+        raise unwritable(path, exc, Path(path).parent) from None
+    return made
+
+
+def _temporary(target: Path, make: Callable[..., _T]) -> tuple[list[Path], _T]:
+    """``make`` (``tempfile.mkdtemp`` or ``mkstemp``) a hidden temporary beside ``target``, its folders first.
+
+    Returns the folders made (for :func:`remove_made`) and what ``make``
+    returned. A folder another writer removed meanwhile (its own output failed)
+    is made once more; any other failure is :func:`unwritable`.
+    """
+    made: list[Path] = []
+    for attempt in (0, 1):
+        made += make_parents(target)
+        try:
+            return made, make(prefix=f".{target.name}.{os.getpid()}.", suffix=".tmp", dir=target.parent)
+        except FileNotFoundError as exc:
+            if attempt:
+                remove_made(made)
+                raise unwritable(target, exc, target.parent) from None
+        except OSError as exc:
+            remove_made(made)
+            raise unwritable(target, exc, target.parent) from None
+    raise AssertionError("unreachable")
+
+
+def remove_made(made: Iterable[Path]) -> None:
+    """Remove the folders :func:`make_parents` made, where they are still empty."""
+    for folder in made:
+        with contextlib.suppress(OSError):
+            folder.rmdir()
 
 
 def _check_folder_target(target: Path, force: bool) -> None:
@@ -176,9 +293,9 @@ def atomic_directory(target: str | os.PathLike[str], force: bool = False,
     inputs = list(inputs)
     check_target(target, force, inputs)
     _check_folder_target(target, force)
-    target.parent.mkdir(parents=True, exist_ok=True)
+    made, tmp_name = _temporary(target, tempfile.mkdtemp)
     _clean_stale(target.parent, target.name)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.{os.getpid()}.", suffix=".tmp", dir=target.parent))
+    tmp = Path(tmp_name)
     tmp.chmod(0o777 & ~_umask())
     old = target.with_name(f".{target.name}.{os.getpid()}.old")
     try:
@@ -197,8 +314,11 @@ def atomic_directory(target: str | os.PathLike[str], force: bool = False,
             shutil.rmtree(old, ignore_errors=True)
         else:
             tmp.rename(target)
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
+        remove_made(made)
+        if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EFBIG):
+            raise unwritable(target, exc, target.parent) from None
         raise
 
 
@@ -211,18 +331,20 @@ def _umask() -> int:
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file and a rename."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     if path.is_dir():
         raise DepthfixError(f"{path} is a folder, not a file", hint="name a file for --out")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent)
+    made, (fd, tmp) = _temporary(path, tempfile.mkstemp)
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
         os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        remove_made(made)
+        if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EFBIG):
+            raise unwritable(path, exc, path.parent) from None
         raise
 
 

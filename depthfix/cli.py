@@ -26,7 +26,7 @@ from typing import NoReturn
 
 from depthfix import __version__
 from depthfix.errors import DepthfixError, ParameterError
-from depthfix.interrupts import termination_as_interrupt
+from depthfix.interrupts import describe, termination_as_interrupt
 
 __all__ = ["main"]
 
@@ -88,14 +88,24 @@ def _error(text: str) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; return the process exit code."""
     os.environ.setdefault("OPENCV_LOG_LEVEL", "SILENT")  # before OpenCV loads: one error: line, no warnings
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return 1
     try:
-        with termination_as_interrupt():
-            return int(args.func(args) or 0)
+        with termination_as_interrupt():  # from the first moment: a signal during an import is held, then raised
+            parser = build_parser()
+            args = parser.parse_args(argv)
+            if not getattr(args, "func", None):
+                parser.print_help()
+                return 1
+            return _run(parser, args)
+    except KeyboardInterrupt as exc:  # also one held until an import ended, or raised as the block closed
+        stop = describe(exc)
+        print(stop.reason, file=sys.stderr)
+        return stop.exit_code
+
+
+def _run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    """Run the chosen command; its errors become one ``error:`` line and exit code 2."""
+    try:
+        return int(args.func(args) or 0)
     except ParameterError as exc:
         flag = _flag_for(parser, args, exc.param)
         return _error(str(exc.for_flag(flag) if flag else exc))
@@ -109,9 +119,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         where = f" {exc.filename}" if exc.filename else ""
         return _error(f"cannot write{where}: {exc.strerror or exc}\n  hint: choose an --out folder you can write to, "
                       "on a disk with room")
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
 
 
 if __name__ == "__main__":

@@ -1,45 +1,149 @@
-"""SIGTERM and SIGHUP handled like Ctrl-C, so every command stops the same clean way.
+"""Ctrl-C, SIGTERM and SIGHUP: every command stops the same clean way, at any moment, and says which it was.
 
-A command killed politely (``kill PID``, a closed terminal, a CI timeout)
-should stop as it does on Ctrl-C: temporaries removed, partial work kept or
-discarded as the command documents, one line saying so. Inside
-:func:`termination_as_interrupt` both signals raise ``KeyboardInterrupt`` in
-the main thread.
+A command stopped by Ctrl-C, ``kill PID``, a closed terminal or a CI timeout
+stops as it does on Ctrl-C: temporaries removed, partial work kept or
+discarded as the command documents, one line naming the signal
+(``interrupted``, ``terminated``, ``hung up``) and exit status 128 + the
+signal's number (130, 143, 129), as a shell reports it.
+
+Inside :func:`termination_as_interrupt` the three signals raise
+:class:`Interrupted` (a ``KeyboardInterrupt``) in the main thread, except
+while a module is being imported: then the signal is held and delivered as
+soon as the outermost import returns (and likewise while trimesh or numba's
+compiler runs). Third-party modules are not safe to
+interrupt while they import: trimesh catches ``BaseException`` around its
+optional imports (so Ctrl-C was lost and the command ran on), and a
+``KeyboardInterrupt`` halfway through scipy, numba or OCP leaves a
+half-initialised module that fails later with an unrelated error
+(``NameError: _ndimage_api``, ``SystemError: CPUDispatcher``, ``ImportError``).
+trimesh also catches ``BaseException`` while it reads a mesh, so a Ctrl-C
+there became "cannot read reference mesh".
 
 >>> import os, signal
 >>> with termination_as_interrupt():
 ...     try:
 ...         os.kill(os.getpid(), signal.SIGTERM)
-...     except KeyboardInterrupt:
-...         print("stopped")
-stopped
+...     except Interrupted as exc:
+...         print(exc.reason, exc.exit_code)
+terminated 143
 """
 
 from __future__ import annotations
 
+import _thread
 import contextlib
+import os
 import signal
 import threading
+import time
 from collections.abc import Iterator
+from types import FrameType
 from typing import Any
 
-__all__ = ["termination_as_interrupt"]
+__all__ = ["Interrupted", "describe", "termination_as_interrupt"]
+
+_NAMES = {"SIGINT": ("interrupted", "Ctrl-C"), "SIGTERM": ("terminated", "SIGTERM"), "SIGHUP": ("hung up", "SIGHUP")}
+_RESEND_S = 0.02  # how often a held signal is offered again while an import runs
+
+
+class Interrupted(KeyboardInterrupt):
+    """A stop by a signal: Ctrl-C (SIGINT), SIGTERM or SIGHUP.
+
+    Parameters
+    ----------
+    signum : int
+        The signal's number.
+    """
+
+    def __init__(self, signum: int = signal.SIGINT) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
+
+    @property
+    def reason(self) -> str:
+        """``interrupted``, ``terminated`` or ``hung up``: the line the CLI prints."""
+        return _NAMES.get(signal.Signals(self.signum).name, ("interrupted", ""))[0]
+
+    @property
+    def cause(self) -> str:
+        """``Ctrl-C``, ``SIGTERM`` or ``SIGHUP``."""
+        name = signal.Signals(self.signum).name
+        return _NAMES.get(name, ("", name))[1]
+
+    @property
+    def exit_code(self) -> int:
+        """128 + the signal's number, as a shell reports a process it stopped."""
+        return 128 + self.signum
+
+
+def describe(exc: BaseException) -> Interrupted:
+    """``exc`` as an :class:`Interrupted` (a bare ``KeyboardInterrupt`` is Ctrl-C)."""
+    return exc if isinstance(exc, Interrupted) else Interrupted(signal.SIGINT)
+
+
+_HOLD_IN = ("<frozen importlib._bootstrap", f"{os.sep}trimesh{os.sep}", f"{os.sep}numba{os.sep}")
+"""A signal is held while a frame of these is on the main thread's stack: an import, trimesh (which catches
+``BaseException`` when it loads a mesh too, turning Ctrl-C into a wrong error) and numba (whose compiler, stopped
+midway, fails with ``SystemError: CPUDispatcher``)."""
+
+
+def _importing(frame: FrameType | None) -> bool:
+    """Whether the main thread is inside an import, trimesh or numba's compiler (see ``_HOLD_IN``)."""
+    while frame is not None:
+        name = frame.f_code.co_filename
+        if name.startswith(_HOLD_IN[0]) or any(part in name for part in _HOLD_IN[1:]):
+            return True
+        frame = frame.f_back
+    return False
+
+
+class _Handler:
+    """The signal handler: raise :class:`Interrupted`, or hold the signal until the running import ends."""
+
+    def __init__(self) -> None:
+        self.held: int | None = None
+        self.active = True
+        self._resender: threading.Thread | None = None
+
+    def __call__(self, signum: int, frame: FrameType | None) -> None:
+        if not self.active:
+            return
+        if _importing(frame):
+            self.held = self.held or signum
+            if self._resender is None or not self._resender.is_alive():
+                self._resender = threading.Thread(target=self._resend, name="depthfix-held-signal", daemon=True)
+                self._resender.start()
+            return
+        signum, self.held = self.held or signum, None
+        raise Interrupted(signum)
+
+    def _resend(self) -> None:
+        """Offer the held signal to the main thread again until it is raised there."""
+        while self.active and (held := self.held) is not None:
+            time.sleep(_RESEND_S)
+            if self.held is not None:
+                _thread.interrupt_main(held)
 
 
 @contextlib.contextmanager
-def termination_as_interrupt() -> Iterator[None]:
-    """Turn SIGTERM and SIGHUP into ``KeyboardInterrupt`` while the block runs (main thread only)."""
+def termination_as_interrupt(signals: tuple[str, ...] = ("SIGINT", "SIGTERM", "SIGHUP")) -> Iterator[None]:
+    """Turn ``signals`` into :class:`Interrupted` while the block runs, holding them during imports.
+
+    In a thread other than the main one it does nothing (Python delivers
+    signals to the main thread only). A signal held when the block ends is
+    raised then.
+    """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-
-    def interrupt(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt
-
-    names = [s for s in ("SIGTERM", "SIGHUP") if hasattr(signal, s)]
-    old = {name: signal.signal(getattr(signal, name), interrupt) for name in names}
+    handler = _Handler()
+    names = [s for s in signals if hasattr(signal, s)]
+    old: dict[str, Any] = {name: signal.signal(getattr(signal, name), handler) for name in names}
     try:
         yield
     finally:
-        for name, handler in old.items():
-            signal.signal(getattr(signal, name), handler)
+        handler.active = False
+        for name, previous in old.items():
+            signal.signal(getattr(signal, name), previous)
+    if handler.held is not None:
+        raise Interrupted(handler.held)

@@ -17,7 +17,8 @@ def register(subparsers: Any) -> None:
         "live", help="evaluate a camera or a recording frame by frame, at the camera's rate",
         description="Evaluate every frame of a RealSense camera or of any recording depthfix import reads against "
                     "a fixture, showing per-feature RMSE, bias, density, fill rate and temporal noise as they "
-                    "change. Ctrl-C stops it cleanly: what was asked for is written and it exits 0.")
+                    "change. Ctrl-C stops it cleanly: what was asked for is written and it exits 0 (while it is still "
+                    "starting: exit 130 and nothing is written).")
     p.add_argument("source", metavar="SOURCE",
                    help="realsense or realsense:SERIAL for a camera; or a recording (RealSense .bag/.db3, ROS 1/2 "
                         "bag, Azure Kinect .mkv) or a depthfix sequence folder")
@@ -46,6 +47,7 @@ def register(subparsers: Any) -> None:
 def _live(args: argparse.Namespace) -> int:
     from depthfix.errors import DepthfixError
     from depthfix.evaluator.commands import evaluation_options
+    from depthfix.interrupts import describe
     from depthfix.live.loop import LiveOptions, run_live
     from depthfix.live.opening import is_camera, open_source
     from depthfix.live.records import OutSink, RecordSink
@@ -55,20 +57,15 @@ def _live(args: argparse.Namespace) -> int:
                           workers=args.workers, evaluation=evaluation_options(args))
     inputs = (args.fixture,) if is_camera(args.source) else (args.source, args.fixture)
     sinks: list[Any] = [TerminalView()]
-    outputs = []
     if args.out:
         sinks.append(OutSink(args.out, force=args.force, inputs=inputs))
-        outputs.append(f"{args.out}/live.jsonl and summary.json")
     if args.record:
         sinks.append(RecordSink(args.record, force=args.force, inputs=inputs))
-        outputs.append(f"the frames to {args.record}")
     if args.rerun or args.rerun_save:
         from depthfix.live.rerunview import RerunSink
 
-        sinks.append(RerunSink(args.rerun_save, force=args.force, spawn=args.rerun))
-        if args.rerun_save:
-            outputs.append(args.rerun_save)
-    wrote = "; wrote " + ", ".join(outputs) if outputs else ""
+        sinks.append(RerunSink(args.rerun_save, force=args.force, inputs=inputs, spawn=args.rerun))
+    run = None
     try:
         with open_source(args.source) as source:
             run = run_live(source, args.fixture, options, sinks)
@@ -78,11 +75,26 @@ def _live(args: argparse.Namespace) -> int:
             except DepthfixError as exc:
                 if not run.taken:
                     raise
-                raise DepthfixError(f"{exc.message} (after {len(run.taken)} frames{wrote})", hint=exc.hint,
-                                    problems=exc.problems) from None
-    except KeyboardInterrupt:
-        print(f"stopped by Ctrl-C{wrote}", file=sys.stderr)
-        return 0
-    if outputs:
-        print(wrote.removeprefix("; "))
+                raise DepthfixError(f"{exc.message} (after {len(run.taken)} frames{_wrote(args, sinks, '; ')})",
+                                    hint=exc.hint, problems=exc.problems) from None
+    except KeyboardInterrupt as exc:
+        if run is None or not run.started:  # before the loop began: nothing was written, exit 130 (143, 129)
+            raise
+        stop = describe(exc)
+        print(f"stopped by {stop.cause}{_wrote(args, sinks, '; ')}", file=sys.stderr)
+        return 0 if stop.cause == "Ctrl-C" else stop.exit_code
+    if wrote := _wrote(args, sinks, ""):
+        print(wrote)
     return 0
+
+
+def _wrote(args: argparse.Namespace, sinks: list[Any], sep: str) -> str:
+    """``wrote ...`` naming only the files that exist, and the outputs asked for that were not written."""
+    from pathlib import Path
+
+    written = [Path(p) for s in sinks for p in getattr(s, "written", ())]
+    asked = [a for a in (args.out, args.record, args.rerun_save) if a]
+    missing = [a for a in asked if not any(w == Path(a) or Path(a) in w.parents for w in written)]
+    parts = ([f"wrote {', '.join(map(str, written))}"] if written else []) + \
+        ([f"no frame was taken: {', '.join(missing)} not written"] if missing else [])
+    return sep + "; ".join(parts) if parts else ""

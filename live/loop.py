@@ -46,6 +46,7 @@ from depthfix.errors import DepthfixError
 from depthfix.evaluator.pipeline import EvaluateOptions
 from depthfix.evaluator.session import FrameEvaluator, FrameRefused, FrameResult
 from depthfix.evaluator.temporal import TemporalNoise, summarize_frames
+from depthfix.interrupts import Interrupted, describe
 from depthfix.jsonio import plain
 from depthfix.live.feed import FeedTimes, FrameFeed
 from depthfix.live.window import TemporalWindow
@@ -264,7 +265,11 @@ class Sink:
         """A frame was taken (evaluated or refused)."""
 
     def close(self, summary: LiveSummary, interrupted: bool) -> None:
-        """The loop has ended (``interrupted``: by Ctrl-C); write what is left."""
+        """The loop has ended (``interrupted``: by Ctrl-C, SIGTERM or SIGHUP); write what is left.
+
+        With no frame taken and ``interrupted`` false (the run failed or never
+        started) a sink writes nothing.
+        """
 
 
 @contextlib.contextmanager
@@ -282,7 +287,7 @@ def _deferred_interrupts() -> Iterator[None]:
         for n, handler in old.items():
             signal.signal(getattr(signal, n), handler)
     if caught:
-        raise KeyboardInterrupt
+        raise Interrupted(caught[0])
 
 
 def _fill_rate(depth: np.ndarray, uv: np.ndarray) -> float | None:
@@ -339,8 +344,7 @@ class LiveRun:
         camera = self.source.kind.endswith("-live")
         self.feed = FrameFeed(self.source, paced=self.options.realtime or camera, pace_timestamps=not camera,
                               limit=self.options.frames)
-        for sink in self.sinks:
-            sink.start(self.context)
+        self._start_sinks()
         self.started = time.monotonic()
         try:
             if self.options.workers > 1:
@@ -356,9 +360,10 @@ class LiveRun:
                 for sink in self.sinks:
                     sink.frame(item, self)
                 yield item
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as exc:
+            stop = describe(exc)
             self.interrupted = True
-            self.ended = "interrupted (Ctrl-C)"
+            self.ended = f"{stop.reason} ({stop.cause})"
             raise
         except GeneratorExit:
             self.ended = self.ended or "stopped"
@@ -372,6 +377,20 @@ class LiveRun:
             raise DepthfixError(f"the source stopped after {len(self.taken)} frames: "
                                 f"{type(self.error).__name__}: {self.error}",
                                 hint="check the cable or the file; the frames before it were kept") from self.error
+
+    def _start_sinks(self) -> None:
+        """Start every sink; if one cannot start (or Ctrl-C comes), close those started without writing."""
+        started: list[Sink] = []
+        try:
+            for sink in self.sinks:
+                started.append(sink)  # the one that fails too: it may have made a temporary
+                sink.start(self.context)
+        except BaseException:
+            with _deferred_interrupts():
+                for sink in started:  # no frame and not interrupted: a sink writes nothing
+                    with contextlib.suppress(Exception):
+                        sink.close(self.summary, False)
+            raise
 
     def _inline(self) -> Iterator[tuple[Frame, FeedTimes | None, FrameResult | None, FrameRefused | None, float]]:
         """The feed's frames evaluated in this process, one after the other."""

@@ -67,6 +67,7 @@ class OutSink(Sink):
         self._lines: IO[str] | None = None
         self._tmp: Path | None = None
         self._context: LiveContext | None = None
+        self.written: list[Path] = []
 
     def start(self, context: LiveContext) -> None:
         """Open the temporary folder and ``live.jsonl`` in it."""
@@ -83,7 +84,7 @@ class OutSink(Sink):
         """Write ``summary.json`` and move the folder into place."""
         if self._tmp is None:
             return
-        if summary.frames == 0:  # nothing was measured (a wrong bundle, an empty source): nothing is written
+        if summary.frames == 0 and not interrupted:  # a wrong bundle, an empty source: nothing is written
             self._stack.__exit__(DepthfixError, DepthfixError("no frames"), None)
             self._tmp = None
             return
@@ -101,6 +102,7 @@ class OutSink(Sink):
             raise
         self._stack.close()
         self._tmp = None
+        self.written = [self.out / LIVE_FILE, self.out / SUMMARY_FILE]
 
 
 class RecordSink(Sink):
@@ -129,6 +131,7 @@ class RecordSink(Sink):
         self._error: BaseException | None = None
         self._run: LiveRun | None = None
         self.frames = 0
+        self.written: list[Path] = []
 
     def start(self, context: LiveContext) -> None:
         """Open the temporary sequence folder and start the writer thread."""
@@ -159,13 +162,14 @@ class RecordSink(Sink):
 
     def close(self, summary: LiveSummary, interrupted: bool) -> None:
         """Write the queued frames and ``capture.json`` (with every dropped frame), then move it into place."""
-        if self._thread is None:
+        if self._thread is None:  # never started, or its start failed midway: remove what it made
+            self._stack.__exit__(DepthfixError, DepthfixError("not started"), None)
             return
         self._queue.put(None)
         self._thread.join()
         self._thread = None
         assert self._writer is not None
-        if summary.frames == 0:  # nothing to record: no sequence is written
+        if summary.frames == 0:  # nothing to record: a sequence has at least one frame, so none is written
             self._stack.__exit__(DepthfixError, DepthfixError("no frames"), None)
             return
         try:
@@ -178,3 +182,4 @@ class RecordSink(Sink):
             self._stack.__exit__(type(exc), exc, exc.__traceback__)
             raise
         self._stack.close()
+        self.written = [self.out]

@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from depthfix.atomic import check_target
+from depthfix.atomic import check_target, make_parents, remove_made
 from depthfix.errors import DepthfixError
 from depthfix.live.loop import LiveContext, LiveFrame, LiveRun, LiveSummary, Sink
 
@@ -76,6 +76,8 @@ class RerunSink(Sink):
         Write an ``.rrd`` file here instead of streaming to a viewer.
     force : bool
         Replace an existing ``save`` file.
+    inputs : tuple of path
+        The recording and the bundle, which ``save`` must not lie in.
     spawn : bool
         Without ``save``: start a viewer (``rerun``) and stream to it.
     jpeg_quality : int
@@ -84,21 +86,25 @@ class RerunSink(Sink):
         Ray-cast the feature outlines every this many evaluated frames.
     """
 
-    def __init__(self, save: str | Path | None = None, *, force: bool = False, spawn: bool = True,
-                 jpeg_quality: int = 80, outline_every: int = 15) -> None:
+    def __init__(self, save: str | Path | None = None, *, force: bool = False,
+                 inputs: tuple[str | Path, ...] = (), spawn: bool = True, jpeg_quality: int = 80,
+                 outline_every: int = 15) -> None:
         self.rr = rerun_module()
         self.save = Path(save) if save is not None else None
         if self.save is not None:
             if self.save.suffix != ".rrd":
                 raise DepthfixError(f"--rerun-save {self.save}: Rerun files end in .rrd",
                                     hint=f"name it {self.save.with_suffix('.rrd').name}")
-            check_target(self.save, force)
+            check_target(self.save, force, inputs)
         self.force = force
+        self.inputs = inputs
         self.spawn = spawn
         self.jpeg_quality = int(jpeg_quality)
         self.outline_every = int(outline_every)
         self.rec: Any = None
         self._tmp: Path | None = None
+        self._made: list[Path] = []
+        self.written: list[Path] = []
         self._evaluated = 0
 
     def start(self, context: LiveContext) -> None:
@@ -107,9 +113,15 @@ class RerunSink(Sink):
         self.context = context
         self.rec = rr.RecordingStream("depthfix-live")
         if self.save is not None:
+            check_target(self.save, self.force, self.inputs)
+            self._made = make_parents(self.save)
             self._tmp = self.save.with_name(f".{self.save.name}.{os.getpid()}.tmp")
-            self.save.parent.mkdir(parents=True, exist_ok=True)
-            self.rec.save(self._tmp)
+            try:
+                self.rec.save(self._tmp)
+            except Exception as exc:  # the SDK's RuntimeError names no errno: say which file and why
+                self._discard()
+                raise DepthfixError(f"cannot write {self.save}: the Rerun SDK could not open it ({exc})",
+                                    hint="choose a --rerun-save file in a folder you can write to") from None
         elif self.spawn:
             self.rec.spawn()
         mesh = context.bundle.reference
@@ -199,6 +211,14 @@ class RerunSink(Sink):
         if value is not None and np.isfinite(value):
             self.rec.log(path, self.rr.Scalars(float(value)))
 
+    def _discard(self) -> None:
+        """Remove the temporary ``.rrd`` and the folders made for it."""
+        if self._tmp is not None:
+            self._tmp.unlink(missing_ok=True)
+            self._tmp = None
+        remove_made(self._made)
+        self._made = []
+
     def close(self, summary: LiveSummary, interrupted: bool) -> None:
         """Flush the stream; move a saved ``.rrd`` into place."""
         if self.rec is None:
@@ -207,11 +227,17 @@ class RerunSink(Sink):
         try:
             rec.flush()
             rec.disconnect()
-        finally:
-            if self._tmp is not None:
-                assert self.save is not None
-                if self.save.exists() and not self.force:  # appeared meanwhile: never replaced without --force
-                    self._tmp.unlink(missing_ok=True)
-                    raise DepthfixError(f"{self.save} appeared while depthfix live ran; the Rerun file was not written")
-                os.replace(self._tmp, self.save)
-                self._tmp = None
+        except BaseException:
+            self._discard()
+            raise
+        if self._tmp is not None:
+            assert self.save is not None
+            if summary.frames == 0 and not interrupted:  # the run failed before a frame: nothing is written
+                self._discard()
+                return
+            if self.save.exists() and not self.force:  # appeared meanwhile: never replaced without --force
+                self._discard()
+                raise DepthfixError(f"{self.save} appeared while depthfix live ran; the Rerun file was not written")
+            os.replace(self._tmp, self.save)
+            self._tmp = None
+            self.written.append(self.save)

@@ -168,7 +168,9 @@ class TerminalView(Sink):
         self.stream.flush()
 
     def close(self, summary: LiveSummary, interrupted: bool) -> None:
-        """Leave the last figures on screen and print the summary."""
+        """Leave the last figures on screen and print the summary (none for a run that failed before a frame)."""
         self._drawn = 0
+        if summary.frames == 0 and not interrupted:
+            return
         self.stream.write("".join(f"{ln}\n" for ln in format_summary(summary)))
         self.stream.flush()
