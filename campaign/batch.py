@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import functools
 import os
+import signal
 import sys
 import time
 import traceback
@@ -56,7 +57,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from depthfix.atomic import atomic_directory, atomic_write_json
+from depthfix.atomic import atomic_directory, atomic_write_json, check_output, unwritable
 from depthfix.bundle import FIXTURE_FILE, Bundle, load_bundle
 from depthfix.campaign.discovery import Campaign, CaptureRef, discover
 from depthfix.campaign.results import CAMPAIGN_KEY, ERROR_FILE, ERROR_SCHEMA, INDEX_FILE, RESULT_FILE, printable
@@ -70,7 +71,7 @@ from depthfix.campaign.resume import (
 from depthfix.capture import capture_files, hash_inputs
 from depthfix.errors import DepthfixError
 from depthfix.evaluator import EvaluateOptions
-from depthfix.interrupts import termination_as_interrupt
+from depthfix.interrupts import Interrupted, describe, termination_as_interrupt
 
 __all__ = ["EXECUTORS", "BatchInterrupted", "BatchOptions", "BatchSummary", "Outcome", "Task", "evaluate_batch",
            "evaluate_task", "input_files", "make_folder", "run_task"]
@@ -245,17 +246,19 @@ class BatchSummary:
         return printable("\n".join(lines))
 
 
-class BatchInterrupted(KeyboardInterrupt):
+class BatchInterrupted(Interrupted):
     """A batch stopped by Ctrl-C, SIGTERM or SIGHUP; :attr:`summary` says what was kept.
 
     Parameters
     ----------
     summary : BatchSummary
         With ``interrupted`` set and the captures not evaluated in ``pending``.
+    signum : int
+        The signal that stopped it (the CLI prints ``interrupted``, ``terminated`` or ``hung up``).
     """
 
-    def __init__(self, summary: BatchSummary) -> None:
-        super().__init__("interrupted")
+    def __init__(self, summary: BatchSummary, signum: int = signal.SIGINT) -> None:
+        super().__init__(signum)
         self.summary = summary
 
 
@@ -405,18 +408,15 @@ def make_folder(folder: Path, what: str) -> None:
         Naming the folder and the system's reason (no permission, a read-only
         or full disk, a file where a folder should be).
     """
+    check_output(folder)
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise DepthfixError(f"cannot create {what} {folder}: {exc.strerror or exc}",
-                            hint="choose an --out folder you can write to, on a disk with room") from None
+        raise unwritable(f"{what} {folder}", exc, folder) from None
 
 
 def _check_out(out: Path, root: Path, fixtures: Path) -> None:
-    for inp, what in ((root, "campaign root"), (fixtures, "fixtures folder")):
-        if out.resolve() == inp.resolve() or out.resolve() in inp.resolve().parents:
-            raise DepthfixError(f"--out {out} holds the {what} {inp}; results written there would replace inputs",
-                                hint="write the results to a folder of their own, e.g. --out results/")
+    check_output(out, (root, fixtures))  # never ROOT, the fixtures, above them or inside them; writable
     if out.exists() and not out.is_dir():
         raise DepthfixError(f"--out {out} is a file, not a folder", hint="name a folder for the results")
     if not is_results_folder(out):
@@ -495,14 +495,15 @@ def evaluate_batch(root: str | Path, fixtures: str | Path, out: str | Path, opti
     out, t0 = Path(out), time.perf_counter()
     _check_out(out, Path(root), Path(fixtures))
     if opt.executor == "dask" and opt.scheduler:
-        from depthfix.campaign.cluster import check_scheduler
+        from depthfix.campaign.cluster import check_scheduler, connect_scheduler
 
         check_scheduler(opt.scheduler)
+        connect_scheduler(opt.scheduler).close()  # reachable, before anything is written
     camp = campaign or discover(root, fixtures, exclude=out)
     references = _reference_inputs(camp, opt.evaluate)  # bad reference files stop the batch before it writes
     make_folder(out, "the results folder")
     work = run_task if evaluate is None else functools.partial(run_task, evaluate=evaluate)
-    interrupted, started_ns = False, time.time_ns()
+    interrupted, signum, started_ns = False, int(signal.SIGINT), time.time_ns()
     with batch_lock(out):
         clean_temporaries(out)
         todo, outcomes = _plan(camp, out, opt, references)
@@ -529,8 +530,8 @@ def evaluate_batch(root: str | Path, fixtures: str | Path, out: str | Path, opti
                     run_dask(todo, opt.n_workers, opt.scheduler, done, work, _record_lost)
                 elif todo:
                     _run_local(todo, workers, done, work)
-        except KeyboardInterrupt:
-            interrupted = True
+        except KeyboardInterrupt as exc:
+            interrupted, signum = True, describe(exc).signum
         finally:
             bar.close()
         clean_temporaries(out)  # left by workers stopped mid-write
@@ -544,7 +545,7 @@ def evaluate_batch(root: str | Path, fixtures: str | Path, out: str | Path, opti
             pending=tuple(t.rel for t in todo if t.rel not in outcomes), interrupted=interrupted)
         _write_index(out, camp, fixtures, outcomes, "interrupted" if interrupted else "finished")
     if interrupted:
-        raise BatchInterrupted(summary) from None
+        raise BatchInterrupted(summary, signum) from None
     return summary
 
 

@@ -23,7 +23,7 @@ from typing import Any
 
 from depthfix.errors import DepthfixError
 
-__all__ = ["DASK_CONNECT_TIMEOUT_S", "check_scheduler", "run_dask"]
+__all__ = ["DASK_CONNECT_TIMEOUT_S", "check_scheduler", "connect_scheduler", "run_dask"]
 
 DASK_CONNECT_TIMEOUT_S = 10.0
 """How long to wait for a Dask scheduler to answer, s."""
@@ -51,6 +51,27 @@ def check_scheduler(address: str) -> None:
     except (ValueError, TypeError) as exc:
         raise DepthfixError(f"--scheduler {address!r} is not a Dask scheduler address: {exc}",
                             hint="give the address `dask scheduler` prints, e.g. tcp://10.0.0.5:8786") from None
+
+
+def connect_scheduler(address: str) -> Any:
+    """A ``distributed.Client`` of the running scheduler at ``address``; the caller closes it.
+
+    :func:`~depthfix.campaign.batch.evaluate_batch` connects once before it
+    writes anything, so an unreachable scheduler leaves no results folder.
+
+    Raises
+    ------
+    DepthfixError
+        When the scheduler cannot be reached within ``DASK_CONNECT_TIMEOUT_S``.
+    """
+    from distributed import Client
+
+    try:
+        return Client(address, timeout=f"{DASK_CONNECT_TIMEOUT_S}s")
+    except (OSError, ValueError, TypeError) as exc:
+        raise DepthfixError(f"cannot reach the Dask scheduler at {address}: {exc}",
+                            hint="start one with `dask scheduler` and workers with `dask worker ADDRESS`, "
+                                 "or omit --scheduler to use a LocalCluster") from None
 
 
 def run_dask(tasks: Sequence[Any], workers: int, scheduler: str | None, done: Callable[[Any], None],
@@ -85,12 +106,7 @@ def run_dask(tasks: Sequence[Any], workers: int, scheduler: str | None, done: Ca
     cluster = None
     try:
         if scheduler:
-            try:
-                client = Client(scheduler, timeout=f"{DASK_CONNECT_TIMEOUT_S}s")
-            except (OSError, ValueError, TypeError) as exc:
-                raise DepthfixError(f"cannot reach the Dask scheduler at {scheduler}: {exc}",
-                                    hint="start one with `dask scheduler` and workers with `dask worker ADDRESS`, "
-                                         "or omit --scheduler to use a LocalCluster") from None
+            client = connect_scheduler(scheduler)
         else:
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                                    silence_logs=logging.ERROR)

@@ -12,7 +12,11 @@ writes.
 Symbolic links to folders are followed (a link back into the folders above
 it is a loop and is passed over). Whatever is passed over is said, with the
 reason, in :attr:`Campaign.ignored`: such a loop, a link to nothing, a folder
-that cannot be read, or a folder with some of a capture's files but not all.
+that cannot be read, a folder with some of a capture's files but not all, or
+a recording (``.bag``, ``.db3``, ``.mcap``, ``.mkv``, a ROS 2 bag folder),
+with the ``depthfix import`` that makes it a capture. Recordings are not
+imported on the fly: that would write into ROOT, an input, and decode every
+recording on every run.
 
 A ``campaign.toml`` at the root names another layout and maps folder names to
 bundles::
@@ -54,7 +58,8 @@ from depthfix.capture import (
 )
 from depthfix.errors import DepthfixError
 
-__all__ = ["CAMPAIGN_FILE", "DEFAULT_LAYOUT", "Campaign", "CaptureRef", "discover", "find_captures", "parse_layout"]
+__all__ = ["CAMPAIGN_FILE", "DEFAULT_LAYOUT", "RECORDING_SUFFIXES", "Campaign", "CaptureRef", "discover",
+           "find_captures", "parse_layout"]
 
 CAMPAIGN_FILE = "campaign.toml"
 DEFAULT_LAYOUT = "{camera}/{fixture}/{sample}"
@@ -180,6 +185,13 @@ def _layout_text(fields: tuple[str, ...]) -> str:
 
 
 _CAPTURE_NAMES = frozenset({COLOR_FILE, DEPTH_FILE, INTRINSICS_FILE, CAPTURE_FILE, CAMERA_MATRIX_FILE})
+RECORDING_SUFFIXES = (".bag", ".db3", ".mcap", ".mkv")
+"""Files of the recordings ``depthfix import`` reads (RealSense, ROS 1 and 2, Azure Kinect): listed as ignored."""
+
+
+def _recording(path: Path) -> str:
+    return (f"a recording, which evaluate-batch does not read; `depthfix import {path} --out FOLDER` makes it a "
+            "sequence capture (place FOLDER where its group belongs under ROOT)")
 
 
 def _why_not_a_capture(folder: Path) -> str:
@@ -197,8 +209,9 @@ def find_captures(root: Path, exclude: Path | None = None
     Symbolic links to folders are followed, except one that leads back into
     the folders above it (a loop). Hidden folders (temporaries) and
     ``exclude`` are not searched. Passed over, with a reason: a loop, a link to
-    nothing, a folder that cannot be read, and a folder holding some of a
-    capture's files but not all of them.
+    nothing, a folder that cannot be read, a folder holding some of a
+    capture's files but not all of them, and a recording (:data:`RECORDING_SUFFIXES`
+    or a ROS 2 bag folder).
 
     Parameters
     ----------
@@ -244,6 +257,12 @@ def find_captures(root: Path, exclude: Path | None = None
             if (here / name).is_symlink() and not (here / name).exists():
                 ignored.append((rel(here / name), f"a symbolic link to {os.readlink(here / name)}, which does not "
                                                   "exist"))
+        if "metadata.yaml" in filenames and any(n.lower().endswith((".db3", ".mcap")) for n in filenames):
+            ignored.append((rel(here), _recording(here)))  # a ROS 2 bag folder: one recording
+            dirnames[:] = []
+            continue
+        ignored += [(rel(here / n), _recording(here / n)) for n in sorted(filenames)
+                    if n.lower().endswith(RECORDING_SUFFIXES) and not n.startswith(".")]
         kind = capture_kind(here, filenames)
         if kind is not None:
             found.append((here, kind))

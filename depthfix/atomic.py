@@ -126,16 +126,19 @@ def _existing_ancestor(path: Path) -> Path:
     return path
 
 
-def check_output(target: str | os.PathLike[str], inputs: Iterable[str | os.PathLike[str]] = ()) -> None:
+def check_output(target: str | os.PathLike[str], inputs: Iterable[str | os.PathLike[str]] = (), *,
+                 into: bool = False) -> None:
     """The one check of every output path: never an input, never inside one, and writable.
 
     Raises :class:`DepthfixError` when ``target`` is one of ``inputs``, holds
-    one or lies inside an input folder; when it is the current folder or one
-    above it; or when its folder cannot take new files. The last is tried,
+    one or lies inside an input folder, or when its folder cannot take new
+    files. The last is tried,
     not guessed from permission bits: a file is made and removed in the
     nearest existing folder above ``target`` (``/proc`` refuses it; root
     passes every permission check), and a disk with no free block is full.
     Missing folders above ``target`` are fine: they are made at write time.
+    With ``into``, ``target`` is a folder that outputs are written into
+    (``generate --out``), and the file is tried in it when it exists.
     """
     target = Path(target)
     out = target.resolve()
@@ -147,11 +150,7 @@ def check_output(target: str | os.PathLike[str], inputs: Iterable[str | os.PathL
         if src.is_dir() and src in out.parents:
             raise DepthfixError(f"the output {target} lies inside the input folder {p}",
                                 hint="inputs are never modified; choose an output outside them")
-    cwd = Path.cwd().resolve()
-    if out == cwd or out in cwd.parents:
-        raise DepthfixError(f"the output {target} is the current folder or one above it",
-                            hint="name a new folder, e.g. --out results")
-    folder = _existing_ancestor(target.parent)
+    folder = _existing_ancestor(target if into else target.parent)
     if not folder.is_dir():
         raise unwritable(target, OSError(errno.ENOTDIR, "not a folder"), folder)
     try:
@@ -172,14 +171,18 @@ def check_target(target: str | os.PathLike[str], force: bool = False,
                  inputs: Iterable[str | os.PathLike[str]] = ()) -> None:
     """Refuse an output path before any work is done.
 
-    Runs :func:`check_output` (inputs, the current folder, writability), then
-    raises :class:`DepthfixError` when ``target`` exists and ``force`` is not
-    set, or when it is a symbolic link. A file target (``report --out FILE``)
+    Runs :func:`check_output` (inputs, writability), then raises
+    :class:`DepthfixError` when ``target`` is the current folder or one above
+    it, when it exists and ``force`` is not set, or when it is a symbolic link. A file target (``report --out FILE``)
     may replace only a file. Commands call it early so a long computation is
     not wasted; :func:`atomic_directory` calls it again at write time.
     """
     target = Path(target)
     check_output(target, inputs)
+    out, cwd = target.resolve(), Path.cwd().resolve()
+    if out == cwd or out in cwd.parents:
+        raise DepthfixError(f"the output {target} is the current folder or one above it",
+                            hint="name a new folder, e.g. --out results")
     if not (target.exists() or target.is_symlink()):
         return
     if not force:

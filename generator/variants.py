@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from depthfix.atomic import check_output
 from depthfix.errors import DepthfixError, ParameterError
 from depthfix.generator.build import BuiltFixture, build_fixture, write_bundle
 from depthfix.generator.definition import Definition, load_definition
@@ -226,9 +227,7 @@ def check_out_root(out_root: str | Path) -> Path:
     if out_root.exists() and not out_root.is_dir():
         raise DepthfixError(f"{out_root} is a file; the output must be a folder (the bundles are written inside it)",
                             hint="choose a folder for --out")
-    for parent in out_root.parents:
-        if parent.exists() and not parent.is_dir():
-            raise DepthfixError(f"{out_root} lies under the file {parent}", hint="choose a folder for --out")
+    check_output(out_root, into=True)  # a file above it, no room, read-only...: before any geometry is built
     return out_root
 
 

@@ -291,7 +291,7 @@ def simulate(bundle: Bundle | str | Path, out_dir: str | Path, *, camera: str | 
     n = check_int("n", n, low=1, high=limits.max_frames)
     seed = check_int("seed", seed, low=0, high=MAX_SEED - n)
     out = Path(out_dir)
-    check_target(out, force)
+    check_target(out, force, [bundle.root if isinstance(bundle, Bundle) else bundle])
     setup = prepare(bundle, camera, _placement(distance_mm, tilt_x_deg, tilt_y_deg, shift_mm), noise, depth_scale,
                     None, limits)
     lighting = Lighting()

@@ -469,10 +469,11 @@ def test_stopping_the_batch(small_campaign, tmp_path, how):
         assert proc.returncode == -signal.SIGKILL
         assert (out / LOCK_FILE).exists()  # left by the killed run; the next run takes it over
     else:
-        assert proc.returncode == 130 and "Traceback" not in stderr, stderr
+        assert proc.returncode == (130 if how == "ctrl-c" else 143) and "Traceback" not in stderr, stderr
         assert f"kept {len(kept)} result{'s' if len(kept) != 1 else ''} written by this run ({len(kept)} ok, " \
                f"0 failed)" in stderr
-        assert f"{total - len(kept)} captures not evaluated" in stderr and stderr.rstrip().endswith("interrupted")
+        assert f"{total - len(kept)} captures not evaluated" in stderr and stderr.rstrip().endswith(
+            "interrupted" if how == "ctrl-c" else "terminated")
         index = json.loads((out / "campaign.json").read_text(encoding="utf-8"))
         assert index["state"] == "interrupted"
         assert index["counts"] == {"ok": len(kept), "skipped": 0, "failed": 0, "pending": total - len(kept)}

@@ -1,4 +1,4 @@
-"""SIGTERM and SIGHUP stop every command like Ctrl-C: exit 130, one line, nothing half-written."""
+"""SIGTERM and SIGHUP stop every command like Ctrl-C, named: exit 128 + N, one line, nothing half-written."""
 
 from __future__ import annotations
 
@@ -25,6 +25,6 @@ def test_a_terminated_simulate_stops_cleanly_and_leaves_nothing(sig, vertical_cy
     time.sleep(0.5)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130
-    assert err.strip().splitlines()[-1] == "interrupted"
+    assert proc.returncode == 128 + sig  # 143 and 129, as a shell reports them
+    assert err.strip().splitlines()[-1] == {signal.SIGTERM: "terminated", signal.SIGHUP: "hung up"}[sig]
     assert list(tmp_path.iterdir()) == []

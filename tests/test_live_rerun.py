@@ -80,5 +80,6 @@ def test_the_rrd_verifies_and_holds_live_jsonl_s_numbers(tmp_path, vertical_cyli
 def test_rerun_save_refuses_an_existing_file_without_force(tmp_path, vertical_cylinders_bundle, capsys):
     rrd = tmp_path / "view.rrd"
     rrd.write_bytes(b"mine")
-    assert main(["live", str(tmp_path), "--fixture", str(vertical_cylinders_bundle), "--rerun-save", str(rrd)]) == 2
+    assert main(["live", str(tmp_path / "capture"), "--fixture", str(vertical_cylinders_bundle), "--rerun-save",
+                 str(rrd)]) == 2
     assert "already exists" in capsys.readouterr().err and rrd.read_bytes() == b"mine"
