@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
+from signal_masks import catches
 
 from depthfix.cli import main
 
@@ -22,16 +23,6 @@ def _many_spheres(path, n: int = 150) -> None:
         tables.append(f'[[feature]]\nkind = "sphere"\nlabel = "s{i}"\n'
                       f"position = [{x:.2f}, {y:.2f}, {6.35 + 0.8 * r:.2f}]\nradius_mm = {r:.1f}\n")
     path.write_text("\n".join(tables), encoding="utf-8")
-
-
-def _catches_sigint(pid: int) -> bool:
-    """Whether process ``pid`` has a handler for SIGINT (Linux: the SigCgt mask of /proc/PID/status)."""
-    try:
-        status = Path(f"/proc/{pid}/status").read_text(encoding="ascii")
-    except FileNotFoundError:
-        return False
-    mask = int(next(line.split()[1] for line in status.splitlines() if line.startswith("SigCgt:")), 16)
-    return bool(mask >> (signal.SIGINT - 1) & 1)
 
 
 @pytest.mark.slow
@@ -47,7 +38,7 @@ def test_ctrl_c_stops_a_long_build_with_the_default_action(tmp_path, command):
     # wait until the command has given SIGINT back its default action (Python's handler is gone from the
     # process's caught signals), then a little longer, into the imports and the fusion (which alone takes minutes)
     for caught in (False, True):  # Python starts and installs its handler; then the command removes it
-        while proc.poll() is None and _catches_sigint(proc.pid) == caught:
+        while proc.poll() is None and catches(proc.pid) == caught:
             time.sleep(0.02)
     time.sleep(2.0)
     assert proc.poll() is None, proc.communicate()

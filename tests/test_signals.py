@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 from live_recordings import render_frames, write_sequence
+from signal_masks import catches
 
 from depthfix import load_bundle
 from depthfix.cli import main
@@ -82,22 +83,13 @@ def test_outside_an_import_the_signal_is_raised_where_it_lands():
 # --- real processes, signalled at several moments of their first second -------------------------------------------
 
 
-def _catches_sigterm(pid: int) -> bool:
-    """Whether the process has installed depthfix's handlers (SIGTERM caught: Python alone leaves it default)."""
-    try:
-        status = Path(f"/proc/{pid}/status").read_text(encoding="utf-8")
-    except OSError:
-        return False
-    mask = int(next(ln.split()[1] for ln in status.splitlines() if ln.startswith("SigCgt:")), 16)
-    return bool(mask & (1 << (signal.SIGTERM - 1)))
-
-
 def _signal_after(argv: list[str], delay_s: float, sig: int = signal.SIGINT) -> tuple[int, str]:
     """Start ``depthfix ARGV``, wait until its handlers are in place, then ``delay_s`` more, and signal it."""
     proc = subprocess.Popen([str(CLI), *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE, encoding="utf-8",
                             env={**os.environ, "CI": "1"})
     deadline = time.monotonic() + WAIT_S
-    while proc.poll() is None and not _catches_sigterm(proc.pid):
+    # until depthfix's handlers are in place: Python alone leaves SIGTERM at its default
+    while proc.poll() is None and not catches(proc.pid, signal.SIGTERM):
         assert time.monotonic() < deadline
         time.sleep(0.001)
     time.sleep(delay_s)
