@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from depthfix.atomic import check_target
+from depthfix.atomic import check_output, check_target
 from depthfix.bounds import check_int, check_number
 from depthfix.errors import DepthfixError, ParameterError
 from depthfix.sources.realsense import RealSenseSource, enum_name, sdk_version, stream_name
@@ -327,6 +327,7 @@ def capture(out: str | Path, settings: CameraSettings, *, frames: int, serial: s
         if rec_path.suffix != suffix:
             raise DepthfixError(f"--record {rec_path}: pyrealsense2 {sdk_version()} records {suffix} files",
                                 hint=f"name it {rec_path.with_suffix(suffix).name}")
+        check_output(rec_path)  # the one output check: a folder that takes files, named if not
         if rec_path.exists() and not force:
             raise DepthfixError(f"--record {rec_path} exists", hint="choose another name, or --force to replace it")
         tmp = rec_path.with_name(f".{rec_path.stem}.partial-{os.getpid()}{suffix}")
