@@ -65,6 +65,7 @@ def test_an_unwritable_or_full_output_is_one_error_line(tmp_path, capsys, monkey
     monkeypatch.setattr(tempfile if where == "mkdtemp" else export, where, fail)
     assert main(["generate", "vertical-cylinders", "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
-    assert err.startswith(f"error: cannot write {tmp_path / 'out'}: {os.strerror(code)}"), err
+    reason = {errno.EROFS: "read-only file system", errno.EACCES: "permission denied", errno.ENOSPC: "full disk"}
+    assert err.startswith(f"error: cannot write {tmp_path / 'out'}") and reason[code] in err.splitlines()[0], err
     assert "Traceback" not in err
     assert not (tmp_path / "out").exists() or list((tmp_path / "out").iterdir()) == []
