@@ -98,30 +98,32 @@ def _importing(frame: FrameType | None) -> bool:
 
 
 class _Handler:
-    """The signal handler: raise :class:`Interrupted`, or hold the signal until the running import ends."""
+    """The signal handler: raise :class:`Interrupted`, or hold the signal until the running import ends.
 
-    def __init__(self) -> None:
-        self.held: int | None = None
-        self.active = True
-        self._resender: threading.Thread | None = None
+    The held signal is one for the process (class attributes), so nested
+    blocks (the CLI's, a batch's) share it and it is raised once.
+    """
+
+    held: int | None = None
+    _resender: threading.Thread | None = None
 
     def __call__(self, signum: int, frame: FrameType | None) -> None:
-        if not self.active:
-            return
         if _importing(frame):
-            self.held = self.held or signum
-            if self._resender is None or not self._resender.is_alive():
-                self._resender = threading.Thread(target=self._resend, name="depthfix-held-signal", daemon=True)
-                self._resender.start()
+            _Handler.held = _Handler.held or signum
+            if _Handler._resender is None or not _Handler._resender.is_alive():
+                _Handler._resender = threading.Thread(target=_Handler._resend, name="depthfix-held-signal",
+                                                      daemon=True)
+                _Handler._resender.start()
             return
-        signum, self.held = self.held or signum, None
+        signum, _Handler.held = _Handler.held or signum, None
         raise Interrupted(signum)
 
-    def _resend(self) -> None:
+    @staticmethod
+    def _resend() -> None:
         """Offer the held signal to the main thread again until it is raised there."""
-        while self.active and (held := self.held) is not None:
+        while _Handler.held is not None:
             time.sleep(_RESEND_S)
-            if self.held is not None:
+            if (held := _Handler.held) is not None:
                 _thread.interrupt_main(held)
 
 
@@ -142,8 +144,8 @@ def termination_as_interrupt(signals: tuple[str, ...] = ("SIGINT", "SIGTERM", "S
     try:
         yield
     finally:
-        handler.active = False
         for name, previous in old.items():
             signal.signal(getattr(signal, name), previous)
-    if handler.held is not None:
-        raise Interrupted(handler.held)
+        held, _Handler.held = _Handler.held, None
+    if held is not None:
+        raise Interrupted(held)

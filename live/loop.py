@@ -345,7 +345,6 @@ class LiveRun:
         self.feed = FrameFeed(self.source, paced=self.options.realtime or camera, pace_timestamps=not camera,
                               limit=self.options.frames)
         self._start_sinks()
-        self.started = time.monotonic()
         try:
             if self.options.workers > 1:
                 from depthfix.live.pool import EvaluatorPool
@@ -385,7 +384,9 @@ class LiveRun:
             for sink in self.sinks:
                 started.append(sink)  # the one that fails too: it may have made a temporary
                 sink.start(self.context)
+            self.started = time.monotonic()  # in here: a Ctrl-C right after the last start still closes them
         except BaseException:
+            self.started = 0.0  # the run never began
             with _deferred_interrupts():
                 for sink in started:  # no frame and not interrupted: a sink writes nothing
                     with contextlib.suppress(Exception):
