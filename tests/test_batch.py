@@ -192,7 +192,7 @@ def test_results_into_the_campaign_root_are_refused(small_campaign):
     from depthfix.campaign.batch import BatchOptions, evaluate_batch
 
     root, fixtures = small_campaign
-    with pytest.raises(DepthfixError, match="results written there would replace inputs"):
+    with pytest.raises(DepthfixError, match=r"is or holds the input .*; writing it would destroy the input"):
         evaluate_batch(root, fixtures, root, BatchOptions(workers=1, progress=False))
 
 
@@ -488,12 +488,13 @@ def test_stopping_the_batch(small_campaign, tmp_path, how):
 def _unwritable(tmp_path: Path) -> list[tuple[Path, str]]:
     """Output folders that cannot be made, and the system's reason (as root, permissions alone stop nothing)."""
     (tmp_path / "a-file").write_text("mine", encoding="utf-8")
-    places = [(tmp_path / "a-file" / "out", "Not a directory"), (Path("/proc/depthfix-test/out"), "No such file"),
-              (Path("/sys/depthfix-test"), "Operation not permitted")]
+    places = [(tmp_path / "a-file" / "out", f"{tmp_path / 'a-file'} is not a folder"),
+              (Path("/proc/depthfix-test/out"), "/proc does not take new files"),
+              (Path("/sys/depthfix-test"), "/sys is not writable")]
     if os.geteuid() != 0:
         locked = tmp_path / "locked"
         locked.mkdir(mode=0o555)
-        places.append((locked / "out", "Permission denied"))
+        places.append((locked / "out", "permission denied"))
     return places
 
 
@@ -506,6 +507,6 @@ def test_an_output_that_cannot_be_made_is_one_error_line(small_campaign, tmp_pat
         p = subprocess.run([sys.executable, "-m", "depthfix.cli", *args, "--no-progress"], capture_output=True,
                            encoding="utf-8", check=False)
         assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
-        assert p.stderr.startswith(f"error: cannot create the {'results' if command != 'demo' else 'demo'}"), p.stderr
+        assert p.stderr.startswith(f"error: cannot write {out}: "), p.stderr
         assert reason in p.stderr.splitlines()[0] and not out.exists()
     assert (tmp_path / "a-file").read_text(encoding="utf-8") == "mine"
