@@ -194,7 +194,8 @@ def test_generate_into_a_file_is_refused_before_building(tmp_path, capsys, make)
     out = a_file if make == "file" else a_file / "bundles"
     assert main(["generate", "vertical-cylinders", "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith(f"error: {out} ") and "Traceback" not in err, err
+    start = f"error: {out} is a file" if make == "file" else f"error: cannot write {out}: {a_file} is not a folder"
+    assert err.startswith(start) and "Traceback" not in err, err
     assert a_file.read_text(encoding="utf-8") == "mine"
 
 
