@@ -40,7 +40,7 @@ from collections.abc import Iterator
 from types import FrameType
 from typing import Any
 
-__all__ = ["Interrupted", "describe", "termination_as_interrupt"]
+__all__ = ["Interrupted", "describe", "held_interrupts", "termination_as_interrupt"]
 
 _NAMES = {"SIGINT": ("interrupted", "Ctrl-C"), "SIGTERM": ("terminated", "SIGTERM"), "SIGHUP": ("hung up", "SIGHUP")}
 _RESEND_S = 0.02  # how often a held signal is offered again while an import runs
@@ -149,3 +149,24 @@ def termination_as_interrupt(signals: tuple[str, ...] = ("SIGINT", "SIGTERM", "S
         held, _Handler.held = _Handler.held, None
     if held is not None:
         raise Interrupted(held)
+
+
+@contextlib.contextmanager
+def held_interrupts() -> Iterator[None]:
+    """Hold Ctrl-C, SIGTERM and SIGHUP while the block runs (outputs being closed), then raise the first.
+
+    In a thread other than the main one it does nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    names = [n for n in _NAMES if hasattr(signal, n)]
+    old = {n: signal.signal(getattr(signal, n), lambda signum, _frame: caught.append(signum)) for n in names}
+    try:
+        yield
+    finally:
+        for n, handler in old.items():
+            signal.signal(getattr(signal, n), handler)
+    if caught:
+        raise Interrupted(caught[0])

@@ -28,8 +28,6 @@ the loop ends: the source's end, ``frames`` reached, an error of the source
 from __future__ import annotations
 
 import contextlib
-import signal
-import threading
 import time
 from collections import Counter
 from collections.abc import Iterable, Iterator, Mapping
@@ -46,7 +44,7 @@ from depthfix.errors import DepthfixError
 from depthfix.evaluator.pipeline import EvaluateOptions
 from depthfix.evaluator.session import FrameEvaluator, FrameRefused, FrameResult
 from depthfix.evaluator.temporal import TemporalNoise, summarize_frames
-from depthfix.interrupts import Interrupted, describe
+from depthfix.interrupts import describe, held_interrupts
 from depthfix.jsonio import plain
 from depthfix.live.feed import FeedTimes, FrameFeed
 from depthfix.live.window import TemporalWindow
@@ -272,24 +270,6 @@ class Sink:
         """
 
 
-@contextlib.contextmanager
-def _deferred_interrupts() -> Iterator[None]:
-    """Hold Ctrl-C (and SIGTERM, SIGHUP) while the sinks write, then deliver it (main thread only)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    caught: list[int] = []
-    names = [n for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n)]
-    old = {n: signal.signal(getattr(signal, n), lambda signum, _frame: caught.append(signum)) for n in names}
-    try:
-        yield
-    finally:
-        for n, handler in old.items():
-            signal.signal(getattr(signal, n), handler)
-    if caught:
-        raise Interrupted(caught[0])
-
-
 def _fill_rate(depth: np.ndarray, uv: np.ndarray) -> float | None:
     if not len(uv):
         return None
@@ -368,7 +348,7 @@ class LiveRun:
             self.ended = self.ended or "stopped"
             raise
         finally:
-            with _deferred_interrupts():
+            with held_interrupts():
                 self._finish()
         if self.error is not None:  # after the sinks have saved what came before it
             if isinstance(self.error, DepthfixError):
@@ -387,7 +367,7 @@ class LiveRun:
             self.started = time.monotonic()  # in here: a Ctrl-C right after the last start still closes them
         except BaseException:
             self.started = 0.0  # the run never began
-            with _deferred_interrupts():
+            with held_interrupts():
                 for sink in started:  # no frame and not interrupted: a sink writes nothing
                     with contextlib.suppress(Exception):
                         sink.close(self.summary, False)
