@@ -17,6 +17,7 @@ output (no permission, a read-only or full disk) is an error too.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
 import importlib
 import os
@@ -26,7 +27,7 @@ from typing import NoReturn
 
 from depthfix import __version__
 from depthfix.errors import DepthfixError, ParameterError
-from depthfix.interrupts import describe, termination_as_interrupt
+from depthfix.interrupts import describe, exit_on_signal, held_interrupts, termination_as_interrupt
 
 __all__ = ["main"]
 
@@ -81,13 +82,28 @@ def _flag_for(parser: argparse.ArgumentParser, args: argparse.Namespace, param: 
 
 
 def _error(text: str) -> int:
-    print(f"error: {text}", file=sys.stderr)
+    """Print the ``error:`` line whole (a signal meanwhile is moot: the command has failed); return 2."""
+    with contextlib.suppress(KeyboardInterrupt), held_interrupts():
+        sys.stderr.write(f"error: {text}\n")
     return 2
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the CLI; return the process exit code."""
+    """Run the CLI; return the process exit code.
+
+    Without ``argv`` (the process's own command line) a signal that comes once
+    the command has ended ends the process at once with that exit code.
+    """
+    outcome: list[int] = []
+    if argv is None:
+        exit_on_signal(outcome)
+    outcome.append(_main(argv))
+    return outcome[0]
+
+
+def _main(argv: Sequence[str] | None) -> int:
     os.environ.setdefault("OPENCV_LOG_LEVEL", "SILENT")  # before OpenCV loads: one error: line, no warnings
+    code: int | None = None
     try:
         with termination_as_interrupt():  # from the first moment: a signal during an import is held, then raised
             parser = build_parser()
@@ -95,10 +111,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             if not getattr(args, "func", None):
                 parser.print_help()
                 return 1
-            return _run(parser, args)
+            code = _run(parser, args)
+        return code
     except KeyboardInterrupt as exc:  # also one held until an import ended, or raised as the block closed
+        if code is not None:  # the command had ended (its line printed) when the signal came: its outcome stands
+            return code
         stop = describe(exc)
-        print(stop.reason, file=sys.stderr)
+        sys.stderr.write(f"{stop.reason}\n")
         return stop.exit_code
 
 

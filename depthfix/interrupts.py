@@ -31,16 +31,18 @@ terminated 143
 from __future__ import annotations
 
 import _thread
+import atexit
 import contextlib
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Iterator
 from types import FrameType
 from typing import Any
 
-__all__ = ["Interrupted", "describe", "held_interrupts", "termination_as_interrupt"]
+__all__ = ["Interrupted", "describe", "exit_on_signal", "held_interrupts", "termination_as_interrupt"]
 
 _NAMES = {"SIGINT": ("interrupted", "Ctrl-C"), "SIGTERM": ("terminated", "SIGTERM"), "SIGHUP": ("hung up", "SIGHUP")}
 _RESEND_S = 0.02  # how often a held signal is offered again while an import runs
@@ -170,3 +172,37 @@ def held_interrupts() -> Iterator[None]:
             signal.signal(getattr(signal, n), handler)
     if caught:
         raise Interrupted(caught[0])
+
+
+def exit_on_signal(outcome: list[int]) -> None:
+    """Where no other handler is set, end the process at once on Ctrl-C, SIGTERM or SIGHUP.
+
+    For the CLI's own process: installed before the command runs, it is what
+    :func:`termination_as_interrupt` restores when the command ends. The
+    interpreter's shutdown can take a second (worker pools, dask, numba), and a
+    signal in it would otherwise end in Python's default (a traceback, or death
+    by the signal) and change the exit code of a command whose outputs are
+    complete. The process exits with ``outcome[0]`` (the command's exit code)
+    once it is there, else 128 + the signal's number. The last exit function
+    to run (registered first) ignores the signals: the interpreter resets
+    Python-level handlers to the default before it tears its modules down.
+    Main thread only.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return
+
+    def finish(signum: int, frame: FrameType | None) -> None:
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+        os._exit(outcome[0] if outcome else 128 + signum)
+
+    def ignore() -> None:
+        for name in _NAMES:
+            if hasattr(signal, name):
+                signal.signal(getattr(signal, name), signal.SIG_IGN)
+
+    atexit.register(ignore)
+    for name in _NAMES:
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), finish)

@@ -80,6 +80,16 @@ def test_outside_an_import_the_signal_is_raised_where_it_lands():
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # restored
 
 
+@pytest.mark.parametrize(("outcome", "sig", "code"), [("[2]", "SIGINT", 2), ("[0]", "SIGTERM", 0),
+                                                     ("[]", "SIGHUP", 129)])
+def test_a_signal_once_the_command_has_ended_keeps_its_exit_code(outcome, sig, code):
+    """The CLI's process after its command: a signal while the interpreter shuts down changes nothing."""
+    script = ("import os, signal, time\nfrom depthfix.interrupts import exit_on_signal\n"
+              f"exit_on_signal({outcome})\nos.kill(os.getpid(), signal.{sig})\ntime.sleep(30)\nos._exit(99)\n")
+    p = subprocess.run([sys.executable, "-c", script], capture_output=True, encoding="utf-8", timeout=WAIT_S)
+    assert (p.returncode, p.stderr) == (code, "")
+
+
 # --- real processes, signalled at several moments of their first second -------------------------------------------
 
 
