@@ -132,11 +132,11 @@ def check_output(target: str | os.PathLike[str], inputs: Iterable[str | os.PathL
 
     Raises :class:`DepthfixError` when ``target`` is one of ``inputs``, holds
     one or lies inside an input folder, or when its folder cannot take new
-    files. The last is tried,
-    not guessed from permission bits: a file is made and removed in the
-    nearest existing folder above ``target`` (``/proc`` refuses it; root
-    passes every permission check), and a disk with no free block is full.
-    Missing folders above ``target`` are fine: they are made at write time.
+    files. The last is tried, not guessed from permission bits: a file is made
+    and removed in the nearest existing folder above ``target`` (``/proc``
+    refuses it; root passes every permission check), and a disk with no free
+    block is full. Missing folders above ``target`` are fine: they are made at
+    write time.
     With ``into``, ``target`` is a folder that outputs are written into
     (``generate --out``), and the file is tried in it when it exists.
     """
@@ -160,10 +160,11 @@ def check_output(target: str | os.PathLike[str], inputs: Iterable[str | os.PathL
         finally:
             os.close(fd)
             os.unlink(probe)
-        st = os.statvfs(folder)
+        st = os.statvfs(folder) if hasattr(os, "statvfs") else None  # not on Windows
     except OSError as exc:
         raise unwritable(target, exc, folder) from None
-    if (st.f_bfree if os.geteuid() == 0 else st.f_bavail) == 0 and st.f_blocks > 0:
+    root = getattr(os, "geteuid", lambda: -1)() == 0  # root may use the blocks reserved for it
+    if st is not None and (st.f_bfree if root else st.f_bavail) == 0 and st.f_blocks > 0:
         raise unwritable(target, OSError(errno.ENOSPC, "no space left"), folder)
 
 
@@ -173,9 +174,10 @@ def check_target(target: str | os.PathLike[str], force: bool = False,
 
     Runs :func:`check_output` (inputs, writability), then raises
     :class:`DepthfixError` when ``target`` is the current folder or one above
-    it, when it exists and ``force`` is not set, or when it is a symbolic link. A file target (``report --out FILE``)
-    may replace only a file. Commands call it early so a long computation is
-    not wasted; :func:`atomic_directory` calls it again at write time.
+    it, when it exists and ``force`` is not set, or when it is a symbolic
+    link. A file target (``report --out FILE``) may replace only a file.
+    Commands call it early so a long computation is not wasted;
+    :func:`atomic_directory` calls it again at write time.
     """
     target = Path(target)
     check_output(target, inputs)
