@@ -126,7 +126,7 @@ def register(subparsers: Any) -> None:
 
 
 def _interrupted(exc: Any) -> None:
-    """Say what an interrupted batch kept (the CLI then prints ``interrupted``, exit code 130)."""
+    """Say what an interrupted batch kept (the CLI then names the signal: exit code 130, 143 or 129)."""
     from depthfix.campaign.batch import BatchInterrupted
 
     if isinstance(exc, BatchInterrupted):
