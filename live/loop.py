@@ -28,8 +28,6 @@ the loop ends: the source's end, ``frames`` reached, an error of the source
 from __future__ import annotations
 
 import contextlib
-import signal
-import threading
 import time
 from collections import Counter
 from collections.abc import Iterable, Iterator, Mapping
@@ -46,6 +44,7 @@ from depthfix.errors import DepthfixError
 from depthfix.evaluator.pipeline import EvaluateOptions
 from depthfix.evaluator.session import FrameEvaluator, FrameRefused, FrameResult
 from depthfix.evaluator.temporal import TemporalNoise, summarize_frames
+from depthfix.interrupts import describe, held_interrupts
 from depthfix.jsonio import plain
 from depthfix.live.feed import FeedTimes, FrameFeed
 from depthfix.live.window import TemporalWindow
@@ -267,25 +266,11 @@ class Sink:
         """A frame was taken (evaluated or refused)."""
 
     def close(self, summary: LiveSummary, interrupted: bool) -> None:
-        """The loop has ended (``interrupted``: by Ctrl-C); write what is left."""
+        """The loop has ended (``interrupted``: by Ctrl-C, SIGTERM or SIGHUP); write what is left.
 
-
-@contextlib.contextmanager
-def _deferred_interrupts() -> Iterator[None]:
-    """Hold Ctrl-C (and SIGTERM, SIGHUP) while the sinks write, then deliver it (main thread only)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    caught: list[int] = []
-    names = [n for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n)]
-    old = {n: signal.signal(getattr(signal, n), lambda signum, _frame: caught.append(signum)) for n in names}
-    try:
-        yield
-    finally:
-        for n, handler in old.items():
-            signal.signal(getattr(signal, n), handler)
-    if caught:
-        raise KeyboardInterrupt
+        With no frame taken and ``interrupted`` false (the run failed or never
+        started) a sink writes nothing.
+        """
 
 
 def _fill_rate(depth: np.ndarray, uv: np.ndarray) -> float | None:
@@ -342,9 +327,7 @@ class LiveRun:
         camera = self.source.kind.endswith("-live")
         self.feed = FrameFeed(self.source, paced=self.options.realtime or camera, pace_timestamps=not camera,
                               limit=self.options.frames)
-        for sink in self.sinks:
-            sink.start(self.context)
-        self.started = time.monotonic()
+        self._start_sinks()
         try:
             if self.options.workers > 1:
                 from depthfix.live.pool import EvaluatorPool
@@ -359,15 +342,16 @@ class LiveRun:
                 for sink in self.sinks:
                     sink.frame(item, self)
                 yield item
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as exc:
+            stop = describe(exc)
             self.interrupted = True
-            self.ended = "interrupted (Ctrl-C)"
+            self.ended = f"{stop.reason} ({stop.cause})"
             raise
         except GeneratorExit:
             self.ended = self.ended or "stopped"
             raise
         finally:
-            with _deferred_interrupts():
+            with held_interrupts():
                 self._finish()
         if self.error is not None:  # after the sinks have saved what came before it
             if isinstance(self.error, DepthfixError):
@@ -375,6 +359,22 @@ class LiveRun:
             raise DepthfixError(f"the source stopped after {len(self.taken)} frames: "
                                 f"{type(self.error).__name__}: {self.error}",
                                 hint="check the cable or the file; the frames before it were kept") from self.error
+
+    def _start_sinks(self) -> None:
+        """Start every sink; if one cannot start (or Ctrl-C comes), close those started without writing."""
+        started: list[Sink] = []
+        try:
+            for sink in self.sinks:
+                started.append(sink)  # the one that fails too: it may have made a temporary
+                sink.start(self.context)
+            self.started = time.monotonic()  # in here: a Ctrl-C right after the last start still closes them
+        except BaseException:
+            self.started = 0.0  # the run never began
+            with held_interrupts():
+                for sink in started:  # no frame and not interrupted: a sink writes nothing
+                    with contextlib.suppress(Exception):
+                        sink.close(self.summary, False)
+            raise
 
     def _inline(self) -> Iterator[tuple[Frame, FeedTimes | None, FrameResult | None, FrameRefused | None, float]]:
         """The feed's frames evaluated in this process, one after the other."""

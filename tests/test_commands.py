@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
+from signal_masks import catches
 
 from depthfix.cli import main
 
@@ -22,16 +23,6 @@ def _many_spheres(path, n: int = 150) -> None:
         tables.append(f'[[feature]]\nkind = "sphere"\nlabel = "s{i}"\n'
                       f"position = [{x:.2f}, {y:.2f}, {6.35 + 0.8 * r:.2f}]\nradius_mm = {r:.1f}\n")
     path.write_text("\n".join(tables), encoding="utf-8")
-
-
-def _catches_sigint(pid: int) -> bool:
-    """Whether process ``pid`` has a handler for SIGINT (Linux: the SigCgt mask of /proc/PID/status)."""
-    try:
-        status = Path(f"/proc/{pid}/status").read_text(encoding="ascii")
-    except FileNotFoundError:
-        return False
-    mask = int(next(line.split()[1] for line in status.splitlines() if line.startswith("SigCgt:")), 16)
-    return bool(mask >> (signal.SIGINT - 1) & 1)
 
 
 @pytest.mark.slow
@@ -47,7 +38,7 @@ def test_ctrl_c_stops_a_long_build_with_the_default_action(tmp_path, command):
     # wait until the command has given SIGINT back its default action (Python's handler is gone from the
     # process's caught signals), then a little longer, into the imports and the fusion (which alone takes minutes)
     for caught in (False, True):  # Python starts and installs its handler; then the command removes it
-        while proc.poll() is None and _catches_sigint(proc.pid) == caught:
+        while proc.poll() is None and catches(proc.pid) == caught:
             time.sleep(0.02)
     time.sleep(2.0)
     assert proc.poll() is None, proc.communicate()
@@ -74,6 +65,7 @@ def test_an_unwritable_or_full_output_is_one_error_line(tmp_path, capsys, monkey
     monkeypatch.setattr(tempfile if where == "mkdtemp" else export, where, fail)
     assert main(["generate", "vertical-cylinders", "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
-    assert err.startswith(f"error: cannot write {tmp_path / 'out'}: {os.strerror(code)}"), err
+    reason = {errno.EROFS: "read-only file system", errno.EACCES: "permission denied", errno.ENOSPC: "full disk"}
+    assert err.startswith(f"error: cannot write {tmp_path / 'out'}") and reason[code] in err.splitlines()[0], err
     assert "Traceback" not in err
     assert not (tmp_path / "out").exists() or list((tmp_path / "out").iterdir()) == []
