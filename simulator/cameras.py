@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from depthfix.bounds import check_number
+from depthfix.bounds import check_int, check_number
 from depthfix.camera import Intrinsics
 from depthfix.errors import DepthfixError, ParameterError
 from depthfix.jsonio import read_object
@@ -110,6 +110,14 @@ class StereoRig:
         Standard deviation of the disparity error, px.
     disparity_step_px : float
         Disparity quantisation step, px (RealSense and OpenCV: 1/16 or 1/32).
+    window_px : int
+        Width and height of the matcher's window, px (the ``window`` noise model).
+    scene_sigma_px : float or None
+        Disparity noise on real scenes, px (the ``window`` model); None: ``subpixel_sigma_px``.
+    feature_spacing_px : float
+        Typical distance between the features a window can lock on to along
+        y where the surface gives no texture along x, px (the ``window`` model;
+        0: none beyond the window).
     left_imager_mm : (3,) float, mm
         Centre of the left (reference) imager in the output frame.
     projector_mm : (3,) float, mm
@@ -120,6 +128,9 @@ class StereoRig:
     ir_focal_px: float
     subpixel_sigma_px: float
     disparity_step_px: float = 1.0 / 32.0
+    window_px: int = 5
+    scene_sigma_px: float | None = None
+    feature_spacing_px: float = 0.0
     left_imager_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
     projector_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
@@ -128,6 +139,11 @@ class StereoRig:
         check_number("ir_focal_px", self.ir_focal_px, low=1.0, high=1e6)
         check_number("subpixel_sigma_px", self.subpixel_sigma_px, low=0.0, high=100.0)
         check_number("disparity_step_px", self.disparity_step_px, low=0.0, high=16.0)
+        check_int("window_px", self.window_px, low=1, high=51)
+        if self.scene_sigma_px is None:
+            object.__setattr__(self, "scene_sigma_px", self.subpixel_sigma_px)
+        check_number("scene_sigma_px", self.scene_sigma_px, low=0.0, high=100.0)
+        check_number("feature_spacing_px", self.feature_spacing_px, low=0.0, high=1000.0)
         object.__setattr__(self, "left_imager_mm", _vector("left_imager_mm", self.left_imager_mm))
         object.__setattr__(self, "projector_mm", _vector("projector_mm", self.projector_mm))
 
@@ -381,8 +397,8 @@ def camera_table() -> str:
     return "\n".join(rows)
 
 
-_LEGACY_STEREO = ("baseline_mm", "ir_focal_px", "subpixel_sigma_px", "disparity_step_px", "left_imager_mm",
-                  "projector_mm")
+_LEGACY_STEREO = ("baseline_mm", "ir_focal_px", "subpixel_sigma_px", "disparity_step_px", "window_px",
+                  "scene_sigma_px", "feature_spacing_px", "left_imager_mm", "projector_mm")
 
 
 def camera_from_json(data: Mapping[str, Any], name: str, source: str = "camera") -> CameraModel:

@@ -29,6 +29,12 @@ parameter) or ``NAME:FIELD=VALUE,FIELD=VALUE``: ``gaussian:0.5``,
 ``sgbm``
     Left and right IR images matched with OpenCV's StereoSGBM
     (:mod:`depthfix.simulator.sgbm`).
+``window``
+    The ``stereo`` model with the matching window's effects: each pixel
+    reports the disparity of the feature its window locks on to, up to half a
+    window away, and a left-right check drops the pixels where that changes
+    along the baseline (:mod:`depthfix.simulator.window`). The demo's model:
+    its presets are calibrated against the paper's Tables I and II.
 ``tof``
     Four-tap AMCW time of flight with shot noise, amplitude invalidation and
     mixed (flying) pixels at depth edges (:mod:`depthfix.simulator.tof`).
@@ -36,7 +42,7 @@ parameter) or ``NAME:FIELD=VALUE,FIELD=VALUE``: ``gaussian:0.5``,
 >>> parse_noise("gaussian:0.5").to_json()
 {'name': 'gaussian', 'sigma_mm': 0.5}
 >>> sorted(NOISE_MODELS)
-['gaussian', 'none', 'sgbm', 'stereo', 'tof']
+['gaussian', 'none', 'sgbm', 'stereo', 'tof', 'window']
 """
 
 from __future__ import annotations
@@ -59,7 +65,7 @@ if TYPE_CHECKING:  # the registry stays light: ``depthfix simulate --help`` list
     from depthfix.simulator.scene import Scene
 
 __all__ = ["NOISE_MODELS", "GaussianNoise", "NoNoise", "NoiseModel", "Rendering", "SgbmNoise", "StereoNoise",
-           "TofNoise", "apply_stereo", "noise_help", "parse_noise"]
+           "TofNoise", "WindowNoise", "apply_stereo", "noise_help", "parse_noise"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -272,6 +278,47 @@ class SgbmNoise(NoiseModel):
 
 
 @dataclass(frozen=True)
+class WindowNoise(NoiseModel):
+    """The analytic stereo model with the matching window's effects (:mod:`depthfix.simulator.window`).
+
+    The window and the scene noise come from the camera (``StereoRig.window_px``,
+    ``StereoRig.scene_sigma_px``); the paper's presets are calibrated against
+    its Tables I and II.
+
+    Attributes
+    ----------
+    lr_check_px : float, px
+        Largest disagreement of the left-to-right and right-to-left matches that
+        passes the consistency check (OpenCV's ``disp12MaxDiff``, as the ``sgbm``
+        model sets it: 1 px).
+    grazing_start_deg, grazing_end_deg : float
+        As :class:`StereoNoise`'s.
+    occlusion : bool
+        As :class:`StereoNoise`'s.
+    """
+
+    lr_check_px: float = 1.0
+    grazing_start_deg: float = 70.0
+    grazing_end_deg: float = 85.0
+    occlusion: bool = True
+    name: ClassVar[str] = "window"
+    summary: ClassVar[str] = ("stereo with the matching window: depth smearing and edge fattening the left-right "
+                              "check lets through on horizontal structure; calibrated to the paper")
+    rig: ClassVar[str | None] = "stereo"
+    uses_depth_range: ClassVar[bool] = True
+
+    def __post_init__(self) -> None:
+        check_number("lr_check_px", self.lr_check_px, low=0.0, high=1000.0)
+        check_number("grazing_start_deg", self.grazing_start_deg, low=0.0, high=90.0)
+        check_number("grazing_end_deg", self.grazing_end_deg, low=self.grazing_start_deg, high=90.0)
+
+    def apply(self, rendering: Rendering, rng: np.random.Generator) -> np.ndarray:  # noqa: D102
+        from depthfix.simulator.window import window_depth
+
+        return window_depth(rendering, self, rng)
+
+
+@dataclass(frozen=True)
 class TofNoise(NoiseModel):
     """AMCW time of flight (see :mod:`depthfix.simulator.tof`); the sensor's figures come from the camera.
 
@@ -367,15 +414,25 @@ def parse_noise(spec: str | NoiseModel) -> NoiseModel:
         raise ParameterError("noise", spec, f"has {exc.message}", hint=f"known: {_known()}") from None
 
 
-def apply_stereo(rendering: Rendering, model: StereoNoise, rng: np.random.Generator) -> np.ndarray:
+def apply_stereo(rendering: Rendering, model: StereoNoise | WindowNoise, rng: np.random.Generator, *,
+                 sigma_px: float | None = None, disparity_px: np.ndarray | None = None,
+                 drop: np.ndarray | None = None) -> np.ndarray:
     """The analytic stereo model (see the module docstring).
 
     Parameters
     ----------
     rendering : Rendering
         Of a stereo camera.
-    model : StereoNoise
+    model : StereoNoise or WindowNoise
+        Its grazing-angle ramp and occlusion switch.
     rng : numpy.random.Generator
+    sigma_px : float, optional
+        Disparity noise, px; the rig's ``subpixel_sigma_px`` by default.
+    disparity_px : (n,) float, px, optional
+        The noise-free disparity of each hit pixel (``cast.hits.hit`` order)
+        the matcher locks on to; ``f B / z`` of the pixel's own hit by default.
+    drop : (n,) bool, optional
+        Hit pixels the matcher invalidates besides the model's own dropouts.
 
     Returns
     -------
@@ -396,7 +453,9 @@ def apply_stereo(rendering: Rendering, model: StereoNoise, rng: np.random.Genera
     left_fix = pose.to_fixture(camera.left_mm[None, :])[0]
     z_left = z_mm - camera.left_mm[2]
     fb = rig.ir_focal_px * rig.baseline_mm
-    disparity = fb / z_left + rng.normal(0.0, rig.subpixel_sigma_px, size=n)
+    exact = fb / z_left if disparity_px is None else disparity_px
+    sigma = rig.subpixel_sigma_px if sigma_px is None else sigma_px
+    disparity = exact + rng.normal(0.0, sigma, size=n)
     step = rig.disparity_step_px
     if step > 0:
         disparity = np.round(disparity / step) * step
@@ -410,6 +469,8 @@ def apply_stereo(rendering: Rendering, model: StereoNoise, rng: np.random.Genera
     span = max(model.grazing_end_deg - model.grazing_start_deg, 1e-9)
     p_drop = np.clip((angle_deg - model.grazing_start_deg) / span, 0.0, 1.0)
     keep = in_range & (rng.random(n) >= p_drop)
+    if drop is not None:
+        keep &= ~drop
     if model.occlusion:
         targets = [camera.left_mm, camera.right_mm] + ([camera.projector] if camera.active else [])
         for target in targets:
