@@ -96,8 +96,8 @@ def _register_demo(subparsers: Any) -> None:
         "demo", help="the whole method end to end: generate, simulate, evaluate, compare, report",
         description="Generate the four built-in fixtures, simulate 3 camera presets x 4 fixtures x 3 samples at "
                     "610 mm, evaluate them all, print the Table I analogue (camera selection) and the Table II "
-                    "analogue (horizontal versus vertical cylinders, from a study of its own: --study-camera with "
-                    "--study-noise), and write OUT/report.html. Re-running reuses what is up to date.")
+                    "analogue (horizontal versus vertical cylinders, from the same campaign, or from a study of "
+                    "its own with --study-noise), each beside the paper's figures, and write OUT/report.html. Re-running reuses what is up to date.")
     d.add_argument("--out", default="out/demo", metavar="DIR",
                    help="output folder: new, empty or made by demo (default: out/demo)")
     d.add_argument("--cameras", metavar="LIST",
@@ -106,11 +106,13 @@ def _register_demo(subparsers: Any) -> None:
                    metavar="LIST", help="built-in fixtures (default: all four)")
     d.add_argument("--samples", type=int, default=3, metavar="N", help="samples per camera and fixture (default 3)")
     d.add_argument("--distance", type=float, default=610.0, metavar="MM", help="camera distance, mm (default 610)")
-    d.add_argument("--noise", default="stereo", help="noise model (default: stereo)")
+    d.add_argument("--noise", default="window",
+                   help="noise model (default: window, calibrated against the paper's Tables I and II)")
     d.add_argument("--study-camera", default="D415", metavar="CAMERA",
                    help="camera of the horizontal-versus-vertical study (default: D415, as in the paper)")
-    d.add_argument("--study-noise", default="sgbm", metavar="MODEL",
-                   help="noise model of that study (default: sgbm); 'off' takes Table II from the main campaign")
+    d.add_argument("--study-noise", default="off", metavar="MODEL",
+                   help="noise model of a study of its own on --study-camera (e.g. sgbm); 'off' (the default) "
+                        "takes Table II from the main campaign")
     d.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
     _add_run_options(d)
     d.add_argument("--force", action="store_true", help="rebuild every bundle, capture and result")

@@ -2,19 +2,20 @@
 
 1. Generate the four built-in fixtures into ``OUT/fixtures/``.
 2. Simulate every camera preset x fixture x sample at 610 mm with the
-   ``stereo`` noise model into ``OUT/captures/<camera>/<fixture>/<sample>/``
+   ``window`` noise model (calibrated against the paper's tables) into ``OUT/captures/<camera>/<fixture>/<sample>/``
    (the default campaign layout). Capture ``k`` (counting over cameras,
    fixtures and samples) uses seed ``seed + k``.
 3. Evaluate them all with :func:`~depthfix.campaign.batch.evaluate_batch` into
    ``OUT/results/``.
-4. The Table II study, as in the paper: one camera (D415) on the horizontal
-   and the vertical cylinders, with the ``sgbm`` model, whose real stereo
-   matching shows the epipolar weakness on horizontal structure that the
-   ``stereo`` model (noise by formula) cannot. Captures in
-   ``OUT/study/captures/``, results in ``OUT/study/results/``.
+4. Optionally (``study_noise``, e.g. ``sgbm``) a Table II study of its own:
+   one camera (D415) on the horizontal and the vertical cylinders. Captures in
+   ``OUT/study/captures/``, results in ``OUT/study/results/``. By default
+   Table II comes from the main campaign, whose ``window`` model has the
+   epipolar weakness on horizontal structure.
 5. Print the Table I analogue (fixture x metric x camera, median of the
    samples, best in bold) and the Table II analogue (horizontal versus
-   vertical cylinders), also written to ``OUT/table1.md`` and ``OUT/table2.md``
+   vertical cylinders), each followed by the same medians with the paper's
+   figure beside each cell (:mod:`depthfix.campaign.paper_tables`), also written to ``OUT/table1.md`` and ``OUT/table2.md``
    (with CSV beside them), and write the campaign report ``OUT/report.html``.
 
 Re-running reuses every bundle, capture and result that is up to date (a
@@ -29,8 +30,8 @@ The captures and their seeds are :func:`demo_plan`'s:
 >>> plan = demo_plan("out/demo", DemoOptions(cameras=("D415",), fixtures=("spheres",), samples=2))
 >>> for c in plan.captures:
 ...     print(c.camera, c.fixture, c.noise, c.seed, c.folder.as_posix(), c.study)
-D415 spheres stereo 0 out/demo/captures/D415/spheres/000 False
-D415 spheres stereo 1 out/demo/captures/D415/spheres/001 False
+D415 spheres window 0 out/demo/captures/D415/spheres/000 False
+D415 spheres window 1 out/demo/captures/D415/spheres/001 False
 """
 
 from __future__ import annotations
@@ -80,12 +81,14 @@ class DemoOptions:
     distance_mm : float, mm
         Camera to the fixture's front face (the paper: 24 in = 610 mm).
     noise : str
-        Simulator noise model (``stereo``; ``sgbm`` is slower).
+        Simulator noise model (``window``, calibrated against the paper's
+        tables; ``stereo``; ``sgbm`` is slower).
     study_camera : str
         Camera of the horizontal-versus-vertical study (the paper: D415).
     study_noise : str
-        Noise model of the study (``sgbm``); empty: take Table II from the
-        main campaign instead of a study of its own.
+        Noise model of a study of its own (e.g. ``sgbm``); empty (the
+        default): take Table II from the main campaign, whose ``window``
+        model has the weakness on horizontal structure.
     seed : int
         Seed of the first capture.
     workers : int
@@ -98,9 +101,9 @@ class DemoOptions:
     fixtures: tuple[str, ...] = BUILTIN_FIXTURES
     samples: int = 3
     distance_mm: float = 610.0
-    noise: str = "stereo"
+    noise: str = "window"
     study_camera: str = "D415"
-    study_noise: str = "sgbm"
+    study_noise: str = ""
     seed: int = 0
     workers: int = 0
     progress: bool = True
@@ -412,8 +415,15 @@ def _tables(plan: DemoPlan, opt: DemoOptions) -> tuple[str, str, list[Any], list
     if orient:
         table2 = compare(orient, CompareOptions(by="camera"))
         md2 = printable(to_markdown(table2))
-        atomic_write_bytes(plan.out / "table2.md", md2.encode())
         atomic_write_bytes(plan.out / "table2.csv", printable(to_csv(table2)).encode())
+    from depthfix.campaign.paper_tables import beside_paper
+
+    paper1 = beside_paper(records, plan.cameras, 1)
+    paper2 = beside_paper([r for r in study_records if r.groups.get("camera") == "D415"], plan.cameras, 2)
+    md1 += ("\nBeside the paper's Table I, depthfix (paper), median of the samples:\n\n" + paper1) if paper1 else ""
+    md2 += ("\nBeside the paper's Table II (D415), depthfix (paper):\n\n" + paper2) if md2 and paper2 else ""
+    if md2:
+        atomic_write_bytes(plan.out / "table2.md", md2.encode())
     atomic_write_bytes(plan.out / "table1.md", md1.encode())
     atomic_write_bytes(plan.out / "table1.csv", printable(to_csv(table1)).encode())
     return md1, md2, records, study_records

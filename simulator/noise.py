@@ -281,9 +281,10 @@ class SgbmNoise(NoiseModel):
 class WindowNoise(NoiseModel):
     """The analytic stereo model with the matching window's effects (:mod:`depthfix.simulator.window`).
 
-    The window and the scene noise come from the camera (``StereoRig.window_px``,
-    ``StereoRig.scene_sigma_px``); the paper's presets are calibrated against
-    its Tables I and II.
+    The window, the texture-starved windows' noise and the feature spacing come
+    from the camera (``StereoRig.window_px``, ``weak_fraction``, ``weak_sigma_px``,
+    ``feature_spacing_px``); the paper's presets are calibrated against its
+    Tables I and II.
 
     Attributes
     ----------
@@ -415,7 +416,7 @@ def parse_noise(spec: str | NoiseModel) -> NoiseModel:
 
 
 def apply_stereo(rendering: Rendering, model: StereoNoise | WindowNoise, rng: np.random.Generator, *,
-                 sigma_px: float | None = None, disparity_px: np.ndarray | None = None,
+                 sigma_px: float | np.ndarray | None = None, disparity_px: np.ndarray | None = None,
                  drop: np.ndarray | None = None) -> np.ndarray:
     """The analytic stereo model (see the module docstring).
 
@@ -426,8 +427,8 @@ def apply_stereo(rendering: Rendering, model: StereoNoise | WindowNoise, rng: np
     model : StereoNoise or WindowNoise
         Its grazing-angle ramp and occlusion switch.
     rng : numpy.random.Generator
-    sigma_px : float, optional
-        Disparity noise, px; the rig's ``subpixel_sigma_px`` by default.
+    sigma_px : float or (n,) float, px, optional
+        Disparity noise (of each hit pixel); the rig's ``subpixel_sigma_px`` by default.
     disparity_px : (n,) float, px, optional
         The noise-free disparity of each hit pixel (``cast.hits.hit`` order)
         the matcher locks on to; ``f B / z`` of the pixel's own hit by default.

@@ -21,9 +21,13 @@ Per hit pixel: a feature offset ``(ox, oy)``, uniform over the window
 (``StereoRig.window_px``), gives the locked disparity ``D(u + ox, v + oy)`` of
 the exact disparity image ``D = f B / z``; the right-to-left match, a second
 ``ox'`` on the same row, gives ``D(u + ox', v + oy)``; the pixel is dropped
-when they differ by more than ``lr_check_px``. The locked disparity then gets
-the camera's scene noise ``StereoRig.scene_sigma_px`` and the analytic model's
-quantisation, range, grazing-angle and occlusion dropouts
+when they differ by more than ``lr_check_px``. Where the surface's shading
+changes only along y (:func:`epipolar_texture` near 0, a horizontal cylinder)
+the lock reaches ``StereoRig.feature_spacing_px`` farther along y. The locked
+disparity then gets the camera's disparity noise, ``subpixel_sigma_px`` in a
+window that sees enough texture and ``weak_sigma_px`` in the ``weak_fraction``
+that does not (an active camera's windows without a projector dot), and the
+analytic model's quantisation, range, grazing-angle and occlusion dropouts
 (:func:`~depthfix.simulator.noise.apply_stereo`). The model works on the
 output frame's pixel grid (the IR grid of a camera whose output frame is its
 left imager; an approximation for the D400s, whose colour imager sits about
@@ -147,4 +151,6 @@ def window_depth(rendering: Rendering, model: WindowNoise, rng: np.random.Genera
         normals[hit] = rendering.scene.mesh.face_normals[cast.hits.face[hit]]
         reach = (1.0 - epipolar_texture(normals.reshape(*shape, 3), rig.window_px)) * rig.feature_spacing_px
     locked, invalid = locked_disparity(exact.reshape(shape), rig.window_px, model.lr_check_px, rng, reach)
-    return apply_stereo(rendering, model, rng, sigma_px=rig.scene_sigma_px, disparity_px=locked, drop=invalid)
+    weak = rng.random(len(locked)) < rig.weak_fraction
+    sigma = np.where(weak, rig.weak_sigma_px, rig.subpixel_sigma_px)
+    return apply_stereo(rendering, model, rng, sigma_px=sigma, disparity_px=locked, drop=invalid)
