@@ -97,7 +97,8 @@ def _register_demo(subparsers: Any) -> None:
         description="Generate the four built-in fixtures, simulate 3 camera presets x 4 fixtures x 3 samples at "
                     "610 mm, evaluate them all, print the Table I analogue (camera selection) and the Table II "
                     "analogue (horizontal versus vertical cylinders, from the same campaign, or from a study of "
-                    "its own with --study-noise), each beside the paper's figures, and write OUT/report.html. Re-running reuses what is up to date.")
+                    "its own with --study-noise), each beside the paper's figures, and write OUT/report.html. "
+                    "Re-running reuses what is up to date.")
     d.add_argument("--out", default="out/demo", metavar="DIR",
                    help="output folder: new, empty or made by demo (default: out/demo)")
     d.add_argument("--cameras", metavar="LIST",

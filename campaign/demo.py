@@ -15,8 +15,9 @@
 5. Print the Table I analogue (fixture x metric x camera, median of the
    samples, best in bold) and the Table II analogue (horizontal versus
    vertical cylinders), each followed by the same medians with the paper's
-   figure beside each cell (:mod:`depthfix.campaign.paper_tables`), also written to ``OUT/table1.md`` and ``OUT/table2.md``
-   (with CSV beside them), and write the campaign report ``OUT/report.html``.
+   figure beside each cell (:mod:`depthfix.campaign.paper_tables`), also
+   written to ``OUT/table1.md`` and ``OUT/table2.md`` (with CSV beside them),
+   and write the campaign report ``OUT/report.html``.
 
 Re-running reuses every bundle, capture and result that is up to date (a
 bundle whose files verify, a capture whose ``truth.json`` records the same

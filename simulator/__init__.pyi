@@ -18,6 +18,7 @@ from .noise import Rendering as Rendering
 from .noise import SgbmNoise as SgbmNoise
 from .noise import StereoNoise as StereoNoise
 from .noise import TofNoise as TofNoise
+from .noise import WindowNoise as WindowNoise
 from .noise import parse_noise as parse_noise
 from .pipeline import DEFAULT_DEPTH_SCALE as DEFAULT_DEPTH_SCALE
 from .pipeline import Setup as Setup

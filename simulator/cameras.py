@@ -112,6 +112,11 @@ class StereoRig:
         Disparity quantisation step, px (RealSense and OpenCV: 1/16 or 1/32).
     window_px : int
         Width and height of the matcher's window, px (the ``window`` noise model).
+    lr_check_px : float
+        Largest disagreement of the left-to-right and right-to-left matches
+        that passes the matcher's consistency check, px; 0: no check, every
+        match is kept (the ``window`` model). 1 px is OpenCV's
+        ``disp12MaxDiff`` as the ``sgbm`` model sets it.
     weak_fraction : float
         Fraction of windows that see too little texture to match precisely
         (an active camera's windows without a projector dot), 0 to 1 (the
@@ -133,6 +138,7 @@ class StereoRig:
     subpixel_sigma_px: float
     disparity_step_px: float = 1.0 / 32.0
     window_px: int = 5
+    lr_check_px: float = 1.0
     weak_fraction: float = 0.0
     weak_sigma_px: float = 0.0
     feature_spacing_px: float = 0.0
@@ -145,6 +151,7 @@ class StereoRig:
         check_number("subpixel_sigma_px", self.subpixel_sigma_px, low=0.0, high=100.0)
         check_number("disparity_step_px", self.disparity_step_px, low=0.0, high=16.0)
         check_int("window_px", self.window_px, low=1, high=51)
+        check_number("lr_check_px", self.lr_check_px, low=0.0, high=1000.0)
         check_number("weak_fraction", self.weak_fraction, low=0.0, high=1.0)
         check_number("weak_sigma_px", self.weak_sigma_px, low=0.0, high=100.0)
         check_number("feature_spacing_px", self.feature_spacing_px, low=0.0, high=1000.0)
@@ -335,29 +342,32 @@ class CameraModel:
         return d
 
 
-_D4_WINDOW = ("Matching window (the `window` noise model): 7 px, calibrated against the paper's Table I (the D4 "
-              "ASIC's census window is not published); weak fraction 0.5: the share of 7 x 7 windows without a "
-              "projector dot, exp(-rho 49) with the sgbm model's 20000 dots (rho = 0.0139 dots per IR px^2); weak "
-              "sigma 0.6 px and feature spacing 30 px: calibrated against the paper's Tables I and II.")
+_D4_WINDOW = ("The `window` noise model's figures: window 7 px (the D4 ASIC's census window is not published; "
+              "calibrated against the paper's Table I); left-right check 1 px (OpenCV's disp12MaxDiff, as the sgbm "
+              "model); weak fraction 0.3 (windows that see no projector dot: exp(-rho 49) would give 0.5 with the "
+              "sgbm model's approximate 20000 dots, 0.3 with 1.5 times their density) and weak sigma 0.9 px: "
+              "calibrated against the paper's Table I; feature spacing 90 px: calibrated against the paper's Table "
+              "II (horizontal over vertical cylinders). Measured causes in the README.")
 
 PRESETS: dict[str, CameraModel] = {c.name: c for c in (
     CameraModel(
         name="D415", kind="active-stereo", width=1280, height=720, fx=930.0, fy=930.0, min_depth_mm=450.0,
         max_depth_mm=10_000.0, paper=True,
         stereo=StereoRig(baseline_mm=55.0, ir_focal_px=1005.0, subpixel_sigma_px=0.08, window_px=7,
-                         weak_fraction=0.5, weak_sigma_px=0.6, feature_spacing_px=30.0,
+                         weak_fraction=0.3, weak_sigma_px=0.9, feature_spacing_px=90.0,
                          left_imager_mm=(15.0, 0.0, 0.0), projector_mm=(42.5, 0.0, 0.0)),
         notes="Intel RealSense D415. fx = 930 px: the paper camera's figure in issue 3 (the D400 datasheet's "
               "colour HFOV 69.4 deg gives 924 px). Baseline 55 mm: D400 datasheet (Intel doc. 337029). IR focal "
               "1005 px: datasheet depth HFOV 65 deg at 1280 px. Subpixel sigma 0.08 px: Intel's white paper "
               "'Tuning depth cameras for best performance' (Grunnet-Jepsen et al.), typical RMS subpixel of a "
               "well-textured scene, in its RMS = z^2 sigma / (f B). Min-Z 450 mm: datasheet at 1280 x 720. Colour "
-              "imager about 15 mm left of the left imager (datasheet drawing, approximate); projector midway. " + _D4_WINDOW),
+              "imager about 15 mm left of the left imager (datasheet drawing, approximate); projector midway. "
+              + _D4_WINDOW),
     CameraModel(
         name="D435", kind="active-stereo", width=1280, height=720, fx=640.0, fy=640.0, min_depth_mm=280.0,
         max_depth_mm=10_000.0, paper=True,
         stereo=StereoRig(baseline_mm=50.0, ir_focal_px=640.0, subpixel_sigma_px=0.08, window_px=7,
-                         weak_fraction=0.5, weak_sigma_px=0.6, feature_spacing_px=30.0,
+                         weak_fraction=0.3, weak_sigma_px=0.9, feature_spacing_px=90.0,
                          left_imager_mm=(15.0, 0.0, 0.0), projector_mm=(40.0, 0.0, 0.0)),
         notes="Intel RealSense D435. fx = 640 px: issue 3's figure (the datasheet's depth HFOV 87 deg gives "
               "675 px; the output frame is the depth-sized one). Baseline 50 mm: D400 datasheet. Subpixel sigma "
@@ -366,18 +376,19 @@ PRESETS: dict[str, CameraModel] = {c.name: c for c in (
     CameraModel(
         name="ZEDM", kind="passive-stereo", width=1920, height=1080, fx=1050.0, fy=1050.0, min_depth_mm=100.0,
         max_depth_mm=15_000.0, paper=True,
-        stereo=StereoRig(baseline_mm=63.0, ir_focal_px=1050.0, subpixel_sigma_px=0.15, window_px=7,
-                         weak_fraction=1.0, weak_sigma_px=0.5, feature_spacing_px=30.0),
+        stereo=StereoRig(baseline_mm=63.0, ir_focal_px=1050.0, subpixel_sigma_px=0.15, window_px=11,
+                         lr_check_px=0.0, weak_fraction=0.45, weak_sigma_px=1.6, feature_spacing_px=90.0),
         notes="StereoLabs ZED Mini. HD1080: the paper's density against the D415 (1.37 on cylinders) needs it, as "
               "measured in the README's table of causes (HD720 at 700 px gives 0.57 of the D415's full density, "
               "HD1080 1.27). fx = 1050 px: the HD720 calibrations' 700 px (issue 3's figure) scaled by 1080/720. "
               "Baseline 63 mm: ZED Mini datasheet. The left imager is the colour camera. Depth range 0.1 to 15 m: "
               "datasheet. Subpixel sigma 0.15 px: an assumption (no published figure; passive matching taken as "
-              "about twice the D400 typical). Matching window (the `window` noise model): window 7 px and feature "
-              "spacing 30 px as the D400s (the ZED SDK's matcher is not published); weak fraction 1: passive, no "
-              "projector, every window relies on surface texture; weak sigma 0.5 px: calibrated against the paper's "
-              "Table I under the constraint that its density stays the highest (a larger sigma moves more points "
-              "beyond the 2 mm density tolerance)."),
+              "about twice the D400 typical). The `window` noise model's figures: no left-right check (the ZED "
+              "SDK's depth is dense: the paper's highest density with about twice the D415's RMSE); window 11 px, "
+              "weak fraction 0.45 (windows on the printed parts' weak texture) and weak sigma 1.6 px: calibrated "
+              "against the paper's Table I under the constraint that its density stays the highest (a larger sigma "
+              "or window moves more points beyond the 2 mm density tolerance); feature spacing 90 px: as the "
+              "D400s (the ZED SDK's matcher is not published)."),
     CameraModel(
         name="K4A", kind="tof", width=640, height=576, fx=504.0, fy=504.0, min_depth_mm=500.0,
         max_depth_mm=3860.0,
@@ -416,7 +427,8 @@ def camera_table() -> str:
 
 
 _LEGACY_STEREO = ("baseline_mm", "ir_focal_px", "subpixel_sigma_px", "disparity_step_px", "window_px",
-                  "weak_fraction", "weak_sigma_px", "feature_spacing_px", "left_imager_mm", "projector_mm")
+                  "lr_check_px", "weak_fraction", "weak_sigma_px", "feature_spacing_px", "left_imager_mm",
+                  "projector_mm")
 
 
 def camera_from_json(data: Mapping[str, Any], name: str, source: str = "camera") -> CameraModel:

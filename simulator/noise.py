@@ -281,24 +281,20 @@ class SgbmNoise(NoiseModel):
 class WindowNoise(NoiseModel):
     """The analytic stereo model with the matching window's effects (:mod:`depthfix.simulator.window`).
 
-    The window, the texture-starved windows' noise and the feature spacing come
-    from the camera (``StereoRig.window_px``, ``weak_fraction``, ``weak_sigma_px``,
+    The window, its left-right check, the texture-starved windows' noise and
+    the feature spacing come from the camera (``StereoRig.window_px``,
+    ``lr_check_px``, ``weak_fraction``, ``weak_sigma_px``,
     ``feature_spacing_px``); the paper's presets are calibrated against its
     Tables I and II.
 
     Attributes
     ----------
-    lr_check_px : float, px
-        Largest disagreement of the left-to-right and right-to-left matches that
-        passes the consistency check (OpenCV's ``disp12MaxDiff``, as the ``sgbm``
-        model sets it: 1 px).
     grazing_start_deg, grazing_end_deg : float
         As :class:`StereoNoise`'s.
     occlusion : bool
         As :class:`StereoNoise`'s.
     """
 
-    lr_check_px: float = 1.0
     grazing_start_deg: float = 70.0
     grazing_end_deg: float = 85.0
     occlusion: bool = True
@@ -309,7 +305,6 @@ class WindowNoise(NoiseModel):
     uses_depth_range: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
-        check_number("lr_check_px", self.lr_check_px, low=0.0, high=1000.0)
         check_number("grazing_start_deg", self.grazing_start_deg, low=0.0, high=90.0)
         check_number("grazing_end_deg", self.grazing_end_deg, low=self.grazing_start_deg, high=90.0)
 

@@ -13,7 +13,7 @@ of this. The right-to-left match of the same point sees the same rows but
 locks on to its own feature along the row: where disparity changes along x
 (a vertical edge, the flanks of a vertical cylinder, the half-occluded band
 beside a foreground object) the two matches disagree by more than
-``lr_check_px`` and the pixel is invalidated; where it changes only along y
+``StereoRig.lr_check_px`` and the pixel is invalidated; where it changes only along y
 (a horizontal edge, a horizontal cylinder) both matches agree and the wrong
 depth survives. That is the weakness on horizontal structure.
 
@@ -21,9 +21,11 @@ Per hit pixel: a feature offset ``(ox, oy)``, uniform over the window
 (``StereoRig.window_px``), gives the locked disparity ``D(u + ox, v + oy)`` of
 the exact disparity image ``D = f B / z``; the right-to-left match, a second
 ``ox'`` on the same row, gives ``D(u + ox', v + oy)``; the pixel is dropped
-when they differ by more than ``lr_check_px``. Where the surface's shading
-changes only along y (:func:`epipolar_texture` near 0, a horizontal cylinder)
-the lock reaches ``StereoRig.feature_spacing_px`` farther along y. The locked
+when they differ by more than ``lr_check_px``. Where the shading a window sees
+changes along y but not along x above the IR noise (:func:`epipolar_texture`
+against :func:`texture_threshold`: a horizontal cylinder or edge, not a
+vertical one, a sphere's face or a flat surface) the lock reaches
+``StereoRig.feature_spacing_px`` farther along y. The locked
 disparity then gets the camera's disparity noise, ``subpixel_sigma_px`` in a
 window that sees enough texture and ``weak_sigma_px`` in the ``weak_fraction``
 that does not (an active camera's windows without a projector dot), and the
@@ -46,11 +48,16 @@ from depthfix.simulator.noise import apply_stereo
 if TYPE_CHECKING:
     from depthfix.simulator.noise import Rendering, WindowNoise
 
-__all__ = ["epipolar_texture", "locked_disparity", "window_depth"]
+__all__ = ["IR_LEVEL_DN", "IR_NOISE_DN", "epipolar_texture", "locked_disparity", "texture_threshold", "window_depth"]
+
+IR_NOISE_DN = 1.5
+"""IR sensor noise, DN (8-bit): the ``sgbm`` model's default ``ir_noise_dn``."""
+IR_LEVEL_DN = 128.0
+"""Brightness of a mid-grey surface in the IR image, DN (8-bit)."""
 
 
-def epipolar_texture(normals: np.ndarray, window_px: int) -> np.ndarray:
-    """How much of the shading texture a window sees varies along the baseline (x), 0 to 1.
+def epipolar_texture(normals: np.ndarray, window_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """The shading texture along x (the baseline) and along y that each pixel's window sees.
 
     Parameters
     ----------
@@ -61,10 +68,12 @@ def epipolar_texture(normals: np.ndarray, window_px: int) -> np.ndarray:
 
     Returns
     -------
-    (h, w) float
-        ``Gx / (Gx + Gy)`` of the window sums of ``|dn/du|^2`` and ``|dn/dv|^2``;
-        1 where the window sees no change (a flat surface, where a far lock
-        costs nothing). A vertical cylinder gives about 1, a horizontal one 0.
+    gx, gy : (h, w) float
+        The window sums of ``|dn/du|^2`` and ``|dn/dv|^2`` (per px). Shading
+        ``I`` is about proportional to ``n . l``, so a change ``dn`` makes a
+        contrast of about ``|dn| I``. A horizontal cylinder has ``gx`` 0 and
+        ``gy`` large; a vertical one the reverse; a sphere both; a flat surface
+        neither.
     """
     n = np.nan_to_num(normals)
     gu = np.zeros(n.shape[:2])
@@ -72,11 +81,18 @@ def epipolar_texture(normals: np.ndarray, window_px: int) -> np.ndarray:
     gu[:, 1:] = np.sum((n[:, 1:] - n[:, :-1]) ** 2, axis=2)
     gv[1:, :] = np.sum((n[1:] - n[:-1]) ** 2, axis=2)
     size = (int(window_px) | 1, int(window_px) | 1)
-    su = cv2.boxFilter(gu, -1, size, normalize=False, borderType=cv2.BORDER_REPLICATE)
-    sv = cv2.boxFilter(gv, -1, size, normalize=False, borderType=cv2.BORDER_REPLICATE)
-    total = su + sv
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(total > 1e-12, su / total, 1.0)
+    return tuple(cv2.boxFilter(g, -1, size, normalize=False, borderType=cv2.BORDER_REPLICATE)  # type: ignore[return-value]
+                 for g in (gu, gv))
+
+
+def texture_threshold(window_px: int) -> float:
+    """The least :func:`epipolar_texture` a window can match on: its contrast above the IR sensor noise.
+
+    ``window_px**2 (noise / level)**2`` with the ``sgbm`` model's IR noise of
+    1.5 DN on a mid-grey surface of 128 DN: below it the shading the window
+    sees along x is lost in the noise.
+    """
+    return float(window_px) ** 2 * (IR_NOISE_DN / IR_LEVEL_DN) ** 2
 
 
 def locked_disparity(disparity_px: np.ndarray, window_px: int, lr_check_px: float, rng: np.random.Generator,
@@ -90,7 +106,7 @@ def locked_disparity(disparity_px: np.ndarray, window_px: int, lr_check_px: floa
     window_px : int
         Width (and height) of the matching window, px; 1 locks every pixel on to itself.
     lr_check_px : float, px
-        Largest disagreement of the left-to-right and right-to-left matches that passes.
+        Largest disagreement of the left-to-right and right-to-left matches that passes; 0: no check.
     rng : numpy.random.Generator
         Draws the feature offsets (three per finite pixel, in this order: ox, oy, ox').
     reach_px : (h, w) float or float, px
@@ -119,7 +135,7 @@ def locked_disparity(disparity_px: np.ndarray, window_px: int, lr_check_px: floa
     own = disparity_px[v, u]
     left = np.where(np.isfinite(left), left, own)  # a feature off every surface: the window keeps its own
     right = np.where(np.isfinite(right), right, own)
-    return left, np.abs(left - right) > lr_check_px
+    return left, (np.abs(left - right) > lr_check_px) if lr_check_px > 0 else np.zeros(n, dtype=bool)
 
 
 def window_depth(rendering: Rendering, model: WindowNoise, rng: np.random.Generator) -> np.ndarray:
@@ -149,8 +165,11 @@ def window_depth(rendering: Rendering, model: WindowNoise, rng: np.random.Genera
     if rig.feature_spacing_px > 0:
         normals = np.full((hit.size, 3), np.nan)
         normals[hit] = rendering.scene.mesh.face_normals[cast.hits.face[hit]]
-        reach = (1.0 - epipolar_texture(normals.reshape(*shape, 3), rig.window_px)) * rig.feature_spacing_px
-    locked, invalid = locked_disparity(exact.reshape(shape), rig.window_px, model.lr_check_px, rng, reach)
+        gx, gy = epipolar_texture(normals.reshape(*shape, 3), rig.window_px)
+        least = texture_threshold(rig.window_px)
+        starved = (gx < least) & (gy >= least)  # horizontal structure: texture along y only
+        reach = np.where(starved, rig.feature_spacing_px, 0.0)
+    locked, invalid = locked_disparity(exact.reshape(shape), rig.window_px, rig.lr_check_px, rng, reach)
     weak = rng.random(len(locked)) < rig.weak_fraction
     sigma = np.where(weak, rig.weak_sigma_px, rig.subpixel_sigma_px)
     return apply_stereo(rendering, model, rng, sigma_px=sigma, disparity_px=locked, drop=invalid)
