@@ -42,6 +42,7 @@ from depthfix.bounds import check_int, check_number
 from depthfix.camera import Intrinsics
 from depthfix.errors import DepthfixError, ParameterError
 from depthfix.jsonio import read_object
+from depthfix.simulator.calibration import D4_WINDOW_NOTES, PAPER_FIT
 
 __all__ = ["CAMERA_KINDS", "PRESETS", "CameraKind", "CameraModel", "StereoRig", "TofSensor", "camera_from_json",
            "camera_table", "find_kind", "load_camera", "paper_presets"]
@@ -110,23 +111,13 @@ class StereoRig:
         Standard deviation of the disparity error, px.
     disparity_step_px : float
         Disparity quantisation step, px (RealSense and OpenCV: 1/16 or 1/32).
-    window_px : int
-        Width and height of the matcher's window, px (the ``window`` noise model).
-    lr_check_px : float
-        Largest disagreement of the left-to-right and right-to-left matches
-        that passes the matcher's consistency check, px; 0: no check, every
-        match is kept (the ``window`` model). 1 px is OpenCV's
-        ``disp12MaxDiff`` as the ``sgbm`` model sets it.
-    weak_fraction : float
-        Fraction of windows that see too little texture to match precisely
-        (an active camera's windows without a projector dot), 0 to 1 (the
-        ``window`` model).
-    weak_sigma_px : float
-        Disparity noise of those windows, px (the ``window`` model).
-    feature_spacing_px : float
-        Typical distance between the features a window can lock on to along
-        y where the surface gives no texture along x, px (the ``window`` model;
-        0: none beyond the window).
+    window_px, lr_check_px, weak_fraction, weak_sigma_px, feature_spacing_px
+        The ``window`` noise model's matcher (:mod:`depthfix.simulator.window`):
+        window width and height, px; largest left-right disagreement that
+        passes, px (0: no check); fraction of windows that see too little
+        texture (an active camera's windows without a dot) and their disparity
+        noise, px; how much farther along y a window without texture along x
+        locks, px.
     left_imager_mm : (3,) float, mm
         Centre of the left (reference) imager in the output frame.
     projector_mm : (3,) float, mm
@@ -342,13 +333,6 @@ class CameraModel:
         return d
 
 
-_D4_WINDOW = ("The `window` noise model's figures: window 7 px (the D4 ASIC's census window is not published; "
-              "calibrated against the paper's Table I); left-right check 1 px (OpenCV's disp12MaxDiff, as the sgbm "
-              "model); weak fraction 0.3 (windows that see no projector dot: exp(-rho 49) would give 0.5 with the "
-              "sgbm model's approximate 20000 dots, 0.3 with 1.5 times their density) and weak sigma 0.9 px: "
-              "calibrated against the paper's Table I; feature spacing 90 px: calibrated against the paper's Table "
-              "II (horizontal over vertical cylinders). Measured causes in the README.")
-
 PRESETS: dict[str, CameraModel] = {c.name: c for c in (
     CameraModel(
         name="D415", kind="active-stereo", width=1280, height=720, fx=930.0, fy=930.0, min_depth_mm=450.0,
@@ -362,7 +346,7 @@ PRESETS: dict[str, CameraModel] = {c.name: c for c in (
               "'Tuning depth cameras for best performance' (Grunnet-Jepsen et al.), typical RMS subpixel of a "
               "well-textured scene, in its RMS = z^2 sigma / (f B). Min-Z 450 mm: datasheet at 1280 x 720. Colour "
               "imager about 15 mm left of the left imager (datasheet drawing, approximate); projector midway. "
-              + _D4_WINDOW),
+              + D4_WINDOW_NOTES),
     CameraModel(
         name="D435", kind="active-stereo", width=1280, height=720, fx=640.0, fy=640.0, min_depth_mm=280.0,
         max_depth_mm=10_000.0, paper=True,
@@ -372,7 +356,8 @@ PRESETS: dict[str, CameraModel] = {c.name: c for c in (
         notes="Intel RealSense D435. fx = 640 px: issue 3's figure (the datasheet's depth HFOV 87 deg gives "
               "675 px; the output frame is the depth-sized one). Baseline 50 mm: D400 datasheet. Subpixel sigma "
               "0.08 px: Intel white paper as for the D415. Min-Z 280 mm: datasheet at 1280 x 720. Colour imager "
-              "offset about 15 mm (approximate, datasheet drawing). " + _D4_WINDOW + " The same ASIC as the D415."),
+              "offset about 15 mm (approximate, datasheet drawing). " + D4_WINDOW_NOTES
+              + " The same ASIC as the D415."),
     CameraModel(
         name="ZEDM", kind="passive-stereo", width=1920, height=1080, fx=1050.0, fy=1050.0, min_depth_mm=100.0,
         max_depth_mm=15_000.0, paper=True,
@@ -413,16 +398,20 @@ def paper_presets() -> tuple[str, ...]:
 
 def camera_table() -> str:
     """The README's Markdown table of :data:`PRESETS`."""
-    rows = ["| preset | kind | output px | fx px | depth sensor | depth range mm | paper |",
-            "|---|---|---|---|---|---|---|"]
+    rows = ["| preset | kind | output px | fx px | depth sensor | depth range mm | paper | against the paper |",
+            "|---|---|---|---|---|---|---|---|"]
     for cam in PRESETS.values():
         if cam.stereo is not None:
-            sensor = f"baseline {cam.stereo.baseline_mm:g} mm, subpixel σ {cam.stereo.subpixel_sigma_px:g} px"
+            r = cam.stereo
+            sensor = (f"baseline {r.baseline_mm:g} mm, subpixel σ {r.subpixel_sigma_px:g} px; `window`: "
+                      f"{r.window_px} px, weak {r.weak_fraction:g} at σ {r.weak_sigma_px:g} px, reach "
+                      f"{r.feature_spacing_px:g} px, " + (f"L-R {r.lr_check_px:g} px" if r.lr_check_px else "no L-R"))
         else:
             assert cam.tof is not None
             sensor = f"{cam.tof.modulation_mhz:g} MHz, {cam.tof.signal_e_at_1m:g} e⁻ at 1 m"
         rows.append(f"| `{cam.name}` | {cam.kind} | {cam.width}×{cam.height} | {cam.fx:g} | {sensor} | "
-                    f"{cam.min_depth_mm:g} to {cam.max_depth_mm:g} | {'yes' if cam.paper else ''} |")
+                    f"{cam.min_depth_mm:g} to {cam.max_depth_mm:g} | {'yes' if cam.paper else ''} | "
+                    f"{PAPER_FIT.get(cam.name, '')} |")
     return "\n".join(rows)
 
 

@@ -18,8 +18,10 @@ from depthfix.simulator.cameras import (
 
 EXACT = 1e-12
 README = Path(__file__).resolve().parents[1] / "README.md"
-# The paper's cameras (Table I) and the figures issue 3 gives for them.
-PAPER = {"D415": (930.0, 55.0, True), "D435": (640.0, 50.0, True), "ZEDM": (700.0, 63.0, False)}
+# The paper's cameras (Table I): output size, fx and baseline (issue 3's figures; issue 23: the ZED Mini at HD1080,
+# its HD720 fx 700 scaled by 1080 / 720).
+PAPER = {"D415": ((1280, 720), 930.0, 55.0, True), "D435": ((1280, 720), 640.0, 50.0, True),
+         "ZEDM": ((1920, 1080), 1050.0, 63.0, False)}
 
 
 @pytest.mark.parametrize("name", list(PRESETS))
@@ -36,9 +38,9 @@ def test_every_preset_is_valid_and_round_trips_through_json(tmp_path, name):
 
 def test_paper_presets_are_the_papers_cameras():
     assert paper_presets() == tuple(PAPER)
-    for name, (fx, baseline_mm, active) in PAPER.items():
+    for name, (size, fx, baseline_mm, active) in PAPER.items():
         cam = PRESETS[name]
-        assert (cam.width, cam.height) == (1280, 720)
+        assert (cam.width, cam.height) == size
         np.testing.assert_allclose([cam.fx, cam.fy, cam.stereo.baseline_mm], [fx, fx, baseline_mm], rtol=EXACT)
         assert cam.active is active
         np.testing.assert_allclose(cam.right_mm - cam.left_mm, [baseline_mm, 0.0, 0.0], atol=EXACT)
@@ -55,7 +57,24 @@ def test_zed_mini_alias_and_depth_sigma_formula():
     cam = load_camera("zed-mini")
     assert cam.name == "ZEDM"
     z = np.array([300.0, 610.0, 1000.0])
-    np.testing.assert_allclose(cam.depth_sigma_mm(z), z**2 * 0.15 / (700.0 * 63.0), rtol=EXACT)
+    np.testing.assert_allclose(cam.depth_sigma_mm(z), z**2 * 0.15 / (1050.0 * 63.0), rtol=EXACT)
+
+
+WINDOW_FIELDS = ("window_px", "lr_check_px", "weak_fraction", "weak_sigma_px", "feature_spacing_px")
+
+
+@pytest.mark.parametrize("name", paper_presets())
+def test_every_window_figure_of_a_paper_preset_is_named_in_its_notes(name):
+    """Issue 23: every number a preset uses is sourced in its notes; the window model's figures are checked here."""
+    cam = PRESETS[name]
+    notes = cam.notes
+    for f in WINDOW_FIELDS:
+        value = getattr(cam.stereo, f)
+        if f == "lr_check_px" and value == 0:
+            assert "no left-right check" in notes
+            continue
+        assert f"{value:g}" in notes, (f, value)
+    assert "calibrated against the paper" in notes
 
 
 def test_unknown_preset_lists_known_ones():

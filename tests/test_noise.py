@@ -200,3 +200,73 @@ def test_visible_from_a_point_behind_the_fixture(vertical_cylinders_bundle):
     behind = np.array([[60.0, 0.0, -50.0], [300.0, 0.0, -50.0]])  # behind the backplate; beside it
     vis = visible_from(scene, behind, np.array([60.0, 0.0, 600.0]))
     np.testing.assert_array_equal(vis, [False, True])
+
+
+WINDOW_RTOL_SIGMAS = 5.0  # binomial standard deviations for the window model's planted-edge fractions
+
+
+def _step(shape, axis, near=100.0, far=90.0):
+    """A planted disparity image: ``near`` on the first half along ``axis``, ``far`` beyond."""
+    d = np.full(shape, far)
+    if axis == 0:
+        d[: shape[0] // 2] = near
+    else:
+        d[:, : shape[1] // 2] = near
+    return d
+
+
+def _binomial_ok(count, n, p):
+    return abs(count - n * p) <= WINDOW_RTOL_SIGMAS * np.sqrt(n * p * (1 - p)) + 1
+
+
+def test_window_lock_across_a_horizontal_edge_survives_the_left_right_check():
+    from depthfix.simulator.window import locked_disparity
+
+    h, w, win = 40, 400, 7
+    d = _step((h, w), axis=0)  # rows 0..19 near, 20.. far: a horizontal edge, disparity changes along y only
+    locked, invalid = locked_disparity(d, win, 1.0, np.random.default_rng(3))
+    assert not invalid.any()  # both matches share the row offset: the check cannot see a change along y
+    locked = locked.reshape(h, w)
+    assert set(np.unique(locked)) == {90.0, 100.0}
+    # a pixel k rows below the edge (k = 0 is the first far row) locks on the near side with probability
+    # (half - k) / win for k < half: the closed form of a uniform row offset in [-half, half]
+    half = win // 2
+    for k in range(half + 1):
+        p = max(half - k, 0) / win
+        assert _binomial_ok(int((locked[h // 2 + k] == 100.0).sum()), w, p), k
+
+
+def test_window_lock_across_a_vertical_edge_is_caught_by_the_left_right_check():
+    from depthfix.simulator.window import locked_disparity
+
+    h, w, win = 400, 40, 7
+    d = _step((h, w), axis=1)  # columns 0..19 near: a vertical edge, disparity changes along the baseline
+    locked, invalid = locked_disparity(d, win, 1.0, np.random.default_rng(4))
+    invalid = invalid.reshape(h, w)
+    half = win // 2
+    # at column c, offsets ox and ox' land on different sides with probability 2 a (1 - a), a = P(near side)
+    for c in range(w // 2 - half, w // 2 + half):
+        a = sum(1 for o in range(-half, half + 1) if c + o < w // 2) / win
+        assert _binomial_ok(int(invalid[:, c].sum()), h, 2 * a * (1 - a)), c
+    assert not invalid[:, : w // 2 - half].any() and not invalid[:, w // 2 + half:].any()
+    # with the check off (a camera without one), nothing is dropped and the fattened values survive
+    locked0, invalid0 = locked_disparity(d, win, 0.0, np.random.default_rng(4))
+    assert not invalid0.any() and (locked0.reshape(h, w)[:, w // 2] == 100.0).any()
+
+
+def test_epipolar_texture_sees_a_horizontal_cylinder_along_y_only():
+    from depthfix.simulator.window import epipolar_texture, texture_threshold
+
+    h, w, r_px = 60, 80, 20.0
+    y = np.arange(h) - h / 2
+    ny = np.clip(y / r_px, -1, 1)  # a horizontal cylinder's normal turns in the y-z plane only
+    normals = np.zeros((h, w, 3))
+    normals[..., 1] = ny[:, None]
+    normals[..., 2] = np.sqrt(1 - ny**2)[:, None]
+    gx, gy = epipolar_texture(normals, 7)
+    np.testing.assert_array_equal(gx, 0.0)
+    # away from the borders the window sums 7 x 7 of |dn/dv|^2 ~ (1 / r)^2 near the axis
+    assert gy[h // 2, w // 2] > texture_threshold(7) and gy[h // 2, w // 2] == pytest.approx(49 / r_px**2, rel=0.05)
+    gx_t, gy_t = epipolar_texture(normals.transpose(1, 0, 2)[:, :, [1, 0, 2]], 7)  # the same cylinder, vertical
+    np.testing.assert_array_equal(gy_t, 0.0)
+    np.testing.assert_allclose(gx_t, gy.T, rtol=1e-12)
