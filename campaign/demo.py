@@ -7,11 +7,9 @@
    fixtures and samples) uses seed ``seed + k``.
 3. Evaluate them all with :func:`~depthfix.campaign.batch.evaluate_batch` into
    ``OUT/results/``.
-4. Optionally (``study_noise``, e.g. ``sgbm``) a Table II study of its own:
-   one camera (D415) on the horizontal and the vertical cylinders. Captures in
-   ``OUT/study/captures/``, results in ``OUT/study/results/``. By default
-   Table II comes from the main campaign, whose ``window`` model has the
-   epipolar weakness on horizontal structure.
+4. Optionally (``study_noise``, e.g. ``sgbm``) a Table II study of its own, one
+   camera on both cylinder fixtures, in ``OUT/study/``; by default Table II
+   comes from the main campaign (``window`` is weak on horizontal structure).
 5. Print the Table I analogue (fixture x metric x camera, median of the
    samples, best in bold) and the Table II analogue (horizontal versus
    vertical cylinders), each followed by the same medians with the paper's
@@ -82,14 +80,12 @@ class DemoOptions:
     distance_mm : float, mm
         Camera to the fixture's front face (the paper: 24 in = 610 mm).
     noise : str
-        Simulator noise model (``window``, calibrated against the paper's
-        tables; ``stereo``; ``sgbm`` is slower).
+        Simulator noise model (``window``: calibrated against the paper's tables).
     study_camera : str
         Camera of the horizontal-versus-vertical study (the paper: D415).
     study_noise : str
-        Noise model of a study of its own (e.g. ``sgbm``); empty (the
-        default): take Table II from the main campaign, whose ``window``
-        model has the weakness on horizontal structure.
+        Noise model of a Table II study of its own (e.g. ``sgbm``); empty (the
+        default): Table II from the main campaign.
     seed : int
         Seed of the first capture.
     workers : int
@@ -417,12 +413,9 @@ def _tables(plan: DemoPlan, opt: DemoOptions) -> tuple[str, str, list[Any], list
         table2 = compare(orient, CompareOptions(by="camera"))
         md2 = printable(to_markdown(table2))
         atomic_write_bytes(plan.out / "table2.csv", printable(to_csv(table2)).encode())
-    from depthfix.campaign.paper_tables import beside_paper
+    from depthfix.campaign.paper_tables import with_paper
 
-    paper1 = beside_paper(records, plan.cameras, 1)
-    paper2 = beside_paper([r for r in study_records if r.groups.get("camera") == "D415"], plan.cameras, 2)
-    md1 += ("\nBeside the paper's Table I, depthfix (paper), median of the samples:\n\n" + paper1) if paper1 else ""
-    md2 += ("\nBeside the paper's Table II (D415), depthfix (paper):\n\n" + paper2) if md2 and paper2 else ""
+    md1, md2 = with_paper(md1, md2, records, study_records, plan.cameras)
     if md2:
         atomic_write_bytes(plan.out / "table2.md", md2.encode())
     atomic_write_bytes(plan.out / "table1.md", md1.encode())
@@ -476,6 +469,7 @@ def run_demo(out: str | Path = "out/demo", options: DemoOptions | None = None, *
     """
     from depthfix.campaign.batch import BatchOptions, evaluate_batch
     from depthfix.campaign.report import REPORT_FILE, ReportOptions, campaign_report_html
+    from depthfix.evaluator import EvaluateOptions
 
     opt = options or DemoOptions()
     plan = demo_plan(out, opt)
@@ -485,7 +479,9 @@ def run_demo(out: str | Path = "out/demo", options: DemoOptions | None = None, *
     t0 = time.perf_counter()
     built, simulated = _prepare(plan, opt, force, workers, seconds)
     t2 = time.perf_counter()
-    batch_options = BatchOptions(workers=workers, progress=opt.progress, force=force)
+    # its captures are of their own bundles; the pattern check refuses the window model's horizontal cylinders (README)
+    batch_options = BatchOptions(workers=workers, progress=opt.progress, force=force,
+                                 evaluate=EvaluateOptions(allow_mismatch=True))
     summary = evaluate_batch(plan.captures_root, plan.fixtures_root, plan.results_root, batch_options)
     study_summary = (evaluate_batch(plan.study_captures, plan.fixtures_root, plan.study_results, batch_options)
                      if plan.study else None)

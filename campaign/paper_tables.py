@@ -14,7 +14,7 @@ from collections.abc import Iterable, Sequence
 
 from depthfix.campaign.results import Record
 
-__all__ = ["PAPER_TABLE1", "PAPER_TABLE2", "beside_paper", "medians"]
+__all__ = ["PAPER_TABLE1", "PAPER_TABLE2", "beside_paper", "medians", "with_paper"]
 
 PAPER_TABLE1: dict[tuple[str, str], dict[str, float]] = {
     ("vertical-cylinders", "rmse_mm"): {"D415": 1.77, "D435": 2.00, "ZEDM": 3.19},
@@ -84,3 +84,15 @@ def _cell(value: float | None, paper: float | None) -> str:
     shown = "-" if value is None else f"{value:.3g}"
     return shown if paper is None else f"{shown} ({paper:g})"
 
+
+
+def with_paper(table1: str, table2: str, records: Sequence[Record], table2_records: Sequence[Record],
+               cameras: Sequence[str]) -> tuple[str, str]:
+    """The demo's Markdown tables, each followed by its :func:`beside_paper` table (Table II only when shown)."""
+    paper1 = beside_paper(records, cameras, 1)
+    paper2 = beside_paper([r for r in table2_records if r.groups.get("camera") == "D415"], cameras, 2)
+    if paper1:
+        table1 += "\nBeside the paper's Table I, depthfix (paper), median of the samples:\n\n" + paper1
+    if table2 and paper2:
+        table2 += "\nBeside the paper's Table II (D415), depthfix (paper), median of the samples:\n\n" + paper2
+    return table1, table2

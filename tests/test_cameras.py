@@ -131,3 +131,66 @@ def test_camera_model_validates_fields():
     with pytest.raises(DepthfixError, match="min_depth_mm"):
         CameraModel(name="x", kind="active-stereo", width=100, height=100, fx=100, fy=100, min_depth_mm=900,
                     max_depth_mm=800, stereo=StereoRig(baseline_mm=50, ir_focal_px=100, subpixel_sigma_px=0.1))
+
+
+# Issue 23: the paper's Tables I and II (610 mm, 3 samples, median; "Cylinders" is the vertical fixture), mm and
+# points per mm², against which the paper presets' `window` figures were calibrated.
+PAPER_RMSE_MM = {"D415": {"vertical-cylinders": 1.77, "spheres": 2.69, "angled-plates": 2.23},
+                 "D435": {"vertical-cylinders": 2.00, "spheres": 4.15, "angled-plates": 2.86},
+                 "ZEDM": {"vertical-cylinders": 3.19, "spheres": 5.32, "angled-plates": 3.24}}
+PAPER_HORIZONTAL_RMSE_MM = 3.43
+ABSOLUTE_REL = 0.35  # the issue's margin on each cell (the paper's own registration adds < 1 %: README)
+MIN_RMSE_RATIO = 1.5  # horizontal / vertical RMSE, the issue's bound (paper 1.94)
+DENSITY_RATIO = (1.6, 2.6)  # vertical / horizontal density, the issue's bounds (paper 2.15)
+# Cells the README says the presets do not reach, and how far they stay (the README's figures, with one sample's
+# spread: about 5 % between seeds)
+MISSES_REL = {("ZEDM", "vertical-cylinders"): 0.45}
+
+
+@pytest.fixture(scope="module")
+def paper_cells(bundle_dir):
+    """``{(camera, fixture): (rmse_mm, density)}`` of one `window` capture per cell, evaluated in process."""
+    from depthfix.bundle import load_bundle
+    from depthfix.evaluator.options import EvaluateOptions
+    from depthfix.evaluator.pipeline import evaluate
+    from depthfix.simulator import render_capture
+
+    cells = {}
+    for fixture in ("vertical-cylinders", "horizontal-cylinders", "angled-plates", "spheres"):
+        bundle = load_bundle(bundle_dir(fixture))
+        for camera in PAPER_RMSE_MM:
+            if fixture == "horizontal-cylinders" and camera != "D415":
+                continue
+            cap = render_capture(bundle, camera=camera, noise="window", seed=3)
+            r = evaluate(cap, bundle, EvaluateOptions(allow_mismatch=True), files={})  # the right bundle
+            cells[camera, fixture] = (r.totals["rmse_mm"], r.totals["density_px_per_mm2"])
+    return cells
+
+
+@pytest.mark.slow
+def test_window_presets_keep_the_papers_rankings(paper_cells):
+    rmse = {k: v[0] for k, v in paper_cells.items()}
+    density = {k: v[1] for k, v in paper_cells.items()}
+    print("\n" + "\n".join(f"{c:5s} {f:21s} rmse {rmse[c, f]:.3f} mm density {density[c, f]:.3f}"
+                           for c, f in sorted(paper_cells)))
+    for fixture in ("vertical-cylinders", "angled-plates", "spheres"):
+        cams = {c: rmse[c, fixture] for c in PAPER_RMSE_MM}
+        assert min(cams, key=cams.get) == "D415" and max(cams, key=cams.get) == "ZEDM", (fixture, cams)
+        dens = {c: density[c, fixture] for c in PAPER_RMSE_MM}
+        assert max(dens, key=dens.get) == "ZEDM", (fixture, dens)
+    # spheres the hardest fixture: the D415's (the D435's and ZED Mini's 60° plate is as hard: README)
+    assert rmse["D415", "spheres"] > max(rmse["D415", "vertical-cylinders"], rmse["D415", "angled-plates"])
+    for camera in ("D435", "ZEDM"):
+        assert rmse[camera, "spheres"] > rmse[camera, "vertical-cylinders"]
+
+
+@pytest.mark.slow
+def test_window_presets_reproduce_the_papers_ratios_and_cells(paper_cells):
+    v, h = paper_cells["D415", "vertical-cylinders"], paper_cells["D415", "horizontal-cylinders"]
+    assert h[0] / v[0] >= MIN_RMSE_RATIO, (h, v)
+    assert DENSITY_RATIO[0] <= v[1] / h[1] <= DENSITY_RATIO[1], (h, v)
+    assert abs(h[0] / PAPER_HORIZONTAL_RMSE_MM - 1) <= ABSOLUTE_REL, h
+    for camera, cells in PAPER_RMSE_MM.items():
+        for fixture, paper in cells.items():
+            rel = abs(paper_cells[camera, fixture][0] / paper - 1)
+            assert rel <= MISSES_REL.get((camera, fixture), ABSOLUTE_REL), (camera, fixture, rel)

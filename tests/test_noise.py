@@ -241,7 +241,7 @@ def test_window_lock_across_a_vertical_edge_is_caught_by_the_left_right_check():
 
     h, w, win = 400, 40, 7
     d = _step((h, w), axis=1)  # columns 0..19 near: a vertical edge, disparity changes along the baseline
-    locked, invalid = locked_disparity(d, win, 1.0, np.random.default_rng(4))
+    _, invalid = locked_disparity(d, win, 1.0, np.random.default_rng(4))
     invalid = invalid.reshape(h, w)
     half = win // 2
     # at column c, offsets ox and ox' land on different sides with probability 2 a (1 - a), a = P(near side)
