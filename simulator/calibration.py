@@ -18,12 +18,15 @@ D4_WINDOW_NOTES = (
 """The D400 presets' note on their ``window`` figures (one ASIC, the same figures)."""
 
 PAPER_FIT: dict[str, str] = {
-    "D415": "reproduces (`window`, the demo): the lowest RMSE on every fixture, spheres its hardest, Table I's "
-            "RMSE within 15 % and Table II's ratios (RMSE 2.0×, density 1.8×); not: density, 0.53 to 0.97 of the "
-            "paper's",
-    "D435": "reproduces: RMSE within 25 %, between the D415's and the ZED Mini's; not: spheres its hardest (the "
-            "60° plate is worse), density (fx 640 allows 1.10 points/mm² at full fill, the paper has 1.37)",
-    "ZEDM": "reproduces: the highest RMSE and density on every fixture, plates and spheres within 35 %; not: "
-            "cylinders (35 to 40 % low), spheres its hardest (plates as hard)",
+    "D415": "reproduces (`window`, the demo): the lowest RMSE on every fixture, spheres its hardest; Table I's "
+            "RMSE within 13 % (1.54, 2.66, 2.28 mm against 1.77, 2.69, 2.23); Table II: horizontal 3.07 mm (3.43), "
+            "RMSE 2.00× (1.94×), density 1.77× (2.15×) lower; not: density, 0.54 to 0.98 of the paper's",
+    "D435": "reproduces: RMSE within 19 % (1.63, 3.36, 3.33 mm against 2.00, 4.15, 2.86), between the D415's and "
+            "the ZED Mini's; not: spheres clearly its hardest (1 % above the 60° plate; the paper 45 %), density "
+            "(0.24 to 0.42 of the paper's: fx 640 allows 1.10 points/mm² at full fill, the paper has 1.37)",
+    "ZEDM": "reproduces: the highest RMSE and density on every fixture, plates +13 %, spheres -30 %; not: "
+            "cylinders (2.07 mm against 3.19, -35 %: more error moves points beyond the 2 mm density tolerance and "
+            "costs it the highest density), spheres clearly its hardest (1 % above plates), density (0.46 to 0.68 "
+            "of the paper's)",
 }
 """What each paper preset reproduces of the paper's Tables I and II, and what not (README; tests/test_cameras.py)."""
