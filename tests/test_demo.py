@@ -19,10 +19,12 @@ from depthfix.evaluator.errorsply import read_errors_ply
 
 CYLINDERS = ("vertical-cylinders", "horizontal-cylinders")
 CAMERAS = ("D415", "D435", "ZEDM")
-# The README: "the D415's density on horizontal cylinders is 0.98 points/mm² against 1.71 on vertical ones"
-# (measured 0.9768 and 1.714991; the README said 1.72 before this test read the figure to full precision).
-README_DENSITY = {"horizontal": 0.98, "vertical": 1.71}
-README_ROUNDING = 0.005  # the README gives two decimals
+# The README's Table II beside the paper: the default demo's D415 cylinders, `window` noise (depthfix (paper))
+README_TABLE2 = {("horizontal-cylinders", "rmse_mm"): (3.07, 3.43), ("horizontal-cylinders", "density_px_per_mm2"):
+                 (0.534, 0.67), ("vertical-cylinders", "rmse_mm"): (1.54, 1.77),
+                 ("vertical-cylinders", "density_px_per_mm2"): (0.945, 1.44)}
+MIN_RMSE_RATIO = 1.5  # issue 23: horizontal / vertical RMSE (paper 1.94)
+DENSITY_RATIO = (1.6, 2.6)  # issue 23: vertical / horizontal density (paper 2.15)
 SHOWN = 4  # significant digits of the tables
 
 
@@ -48,48 +50,52 @@ def _rmse_from_errors_ply(folder: Path) -> float:
     return float(np.sqrt(np.mean(e**2)))
 
 
+def _shown(value: float, digits: int) -> float:
+    """Half a unit in the last of ``digits`` significant digits of ``value``: the rounding of a shown figure."""
+    return 0.5 * 10 ** (np.floor(np.log10(abs(value))) - digits + 1)
+
+
 @pytest.mark.slow
 def test_demo_reproduces_the_readme(bundle_dir, tmp_path: Path) -> None:
     out = tmp_path / "demo"
     for n in CYLINDERS:  # the session's bundles are up to date, so the demo reuses them
         shutil.copytree(bundle_dir(n), out / "fixtures" / n)
     (out / "demo.json").write_text("{}", encoding="utf-8")
-    # seed 18: 3 cameras x 2 fixtures x 3 samples take seeds 18..35, so the study takes 36..41, the very captures
-    # of the default demo's study (3 x 4 x 3 = 36 before it), whose figures the README quotes
-    opts = DemoOptions(cameras=CAMERAS, fixtures=CYLINDERS, samples=3, seed=18, workers=2, progress=False)
-    study = [c for c in demo_plan(out, opts).captures if c.study]
-    assert [(c.camera, c.fixture, c.seed) for c in study] == [
-        (c.camera, c.fixture, c.seed) for c in demo_plan("x", DemoOptions()).captures if c.study]
+    # the D415 on both cylinder fixtures, seed 0: seeds 0..5, the very captures of the default demo's D415 cylinders
+    # (its first six), whose figures the README quotes
+    opts = DemoOptions(cameras=("D415",), fixtures=CYLINDERS, samples=3, seed=0, workers=2, progress=False)
+    mine = [(c.camera, c.fixture, c.seed) for c in demo_plan(out, opts).captures]
+    assert mine == [(c.camera, c.fixture, c.seed) for c in demo_plan("x", DemoOptions()).captures][:6]
+    assert not demo_plan(out, opts).study  # Table II comes from the main campaign by default
     lines: list[str] = []
     first = run_demo(out, opts, echo=lines.append)
-    assert first.built == () and first.simulated == 18 + 6 and first.batch.count("ok") == 18
-    # Table II: the README's densities, through the demo's own table (full precision in its CSV)
+    assert first.built == () and first.simulated == 6 and first.batch.count("ok") == 6
     t2 = {(r["fixture"], r["metric"]): r for r in csv.DictReader(io.StringIO((out / "table2.csv").read_text(
         encoding="utf-8")))}
-    for orientation, density in README_DENSITY.items():
-        cell = t2[(orientation, "density_px_per_mm2")]
+    median = {}
+    for (fixture, metric), (readme, paper) in README_TABLE2.items():
+        cell = t2[(fixture.split("-")[0], metric)]
         assert cell["camera"] == "D415" and cell["n_values"] == "3"
-        np.testing.assert_allclose(float(cell["median"]), density, rtol=0, atol=README_ROUNDING, err_msg=orientation)
-    # Table I: the D415 is best (and marked) on every fixture, in RMSE and in density
-    t1 = _table(first.table1)
-    assert len(t1) == 4 and "\n".join(lines).count("| vertical-cylinders | rmse_mm ↓ |") == 1
-    for (fixture, metric), row in t1.items():
-        assert row["D415"].startswith("**") and not any(row[c].startswith("**") for c in ("D435", "ZEDM")), row
-        values = {c: _value(v) for c, v in row.items()}
-        best = min(values.values()) if metric == "rmse_mm" else max(values.values())
-        assert values["D415"] == best, (fixture, metric, values)
+        median[fixture, metric] = float(cell["median"])
+        np.testing.assert_allclose(median[fixture, metric], readme, rtol=0, atol=_shown(readme, 3),
+                                   err_msg=(fixture, metric))
+        # the printed table shows the paper's figure beside the demo's
+        assert f"| {fixture} |" in first.table2 and f"({paper:g})" in first.table2
+    rmse_ratio = median["horizontal-cylinders", "rmse_mm"] / median["vertical-cylinders", "rmse_mm"]
+    density_ratio = (median["vertical-cylinders", "density_px_per_mm2"]
+                     / median["horizontal-cylinders", "density_px_per_mm2"])
+    assert rmse_ratio >= MIN_RMSE_RATIO and DENSITY_RATIO[0] <= density_ratio <= DENSITY_RATIO[1]
+    assert "Beside the paper's Table I" in first.table1 and "| vertical-cylinders | rmse_mm | 1.54 (1.77) |" in \
+        first.table1
     # one cell recomputed independently: the median over samples of the RMSE of each errors.ply
-    for camera in CAMERAS:
-        rmse = [_rmse_from_errors_ply(out / "results" / camera / "vertical-cylinders" / f"{i:03d}") for i in range(3)]
-        shown = _value(t1[("vertical-cylinders", "rmse_mm")][camera])
-        median = float(np.median(rmse))
-        np.testing.assert_allclose(shown, median, rtol=0, atol=0.5 * 10 ** (np.floor(np.log10(median)) - SHOWN + 1)
-                                   + 1e-6 * median, err_msg=camera)  # to the shown digits (float32 in errors.ply)
+    rmse = [_rmse_from_errors_ply(out / "results" / "D415" / "horizontal-cylinders" / f"{i:03d}") for i in range(3)]
+    shown = _value(_table(first.table1)[("horizontal-cylinders", "rmse_mm")]["D415"])
+    np.testing.assert_allclose(shown, float(np.median(rmse)), rtol=0, atol=_shown(shown, SHOWN) + 1e-6 * shown)
     html = first.report.read_text(encoding="utf-8")
     assert "Horizontal versus vertical cylinders" in html and html.count("data:image/png;base64,") >= 4
     assert (out / "table1.md").read_text(encoding="utf-8") == first.table1
     again = run_demo(out, opts, echo=lines.append)
-    assert again.built == () and again.simulated == 0 and again.batch.count("skipped") == 18
+    assert again.built == () and again.simulated == 0 and again.batch.count("skipped") == 6
     assert again.table1 == first.table1 and again.table2 == first.table2
 
 
