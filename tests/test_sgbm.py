@@ -1,3 +1,5 @@
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -59,9 +61,14 @@ def _pattern_errors(bundle_dir, camera):
 
 @pytest.mark.slow
 def test_passive_sgbm_is_worse_on_horizontal_cylinders(vertical_cylinders_bundle, horizontal_cylinders_bundle):
-    vert = _pattern_errors(vertical_cylinders_bundle, "ZEDM")
-    horiz = _pattern_errors(horizontal_cylinders_bundle, "ZEDM")
-    print("\nsgbm ZEDM on pattern pixels, 610 mm:")
+    # the ZED Mini in its HD720 mode (the preset is HD1080): SGBM's cost grows with pixels x disparities, and the
+    # weakness on horizontal structure is per pixel
+    zed = PRESETS["ZEDM"]
+    hd720 = dataclasses.replace(zed, width=1280, height=720, fx=700.0, fy=700.0,
+                                stereo=dataclasses.replace(zed.stereo, ir_focal_px=700.0))
+    vert = _pattern_errors(vertical_cylinders_bundle, hd720)
+    horiz = _pattern_errors(horizontal_cylinders_bundle, hd720)
+    print("\nsgbm ZEDM (HD720) on pattern pixels, 610 mm:")
     for name, r in (("vertical", vert), ("horizontal", horiz)):
         print(f"  {name:10s} RMSE {r['rmse_mm']:.2f} mm, median |error| {r['median_abs_mm']:.2f} mm, "
               f"mismatches {r['bad_fraction']:.3f}, matched {r['matched_fraction']:.3f}, "
