@@ -1,9 +1,10 @@
 """The paper's Tables I and II beside the demo's: each simulated median with the published figure.
 
 The paper (Table I: three cameras at 610 mm, 3 samples, median; Table II: the
-D415 on horizontal and vertical cylinders) gives RMSE in m and density in
-"pixels / m^2", whose values are points per mm²; both are converted here to
-the demo's ``rmse_mm`` and ``density_px_per_mm2``. Its "Cylinders" row is the
+D415 on horizontal and vertical cylinders) gives RMSE in m and density labelled
+"pixels / m^2" whose values, times 1000, are points per mm² (0.00144: 1.44, of
+the order of a D415's (f / z)² = 2.3 at 610 mm); both are converted here to the
+demo's ``rmse_mm`` and ``density_px_per_mm2``. Its "Cylinders" row is the
 vertical-cylinders fixture.
 """
 
