@@ -41,7 +41,7 @@ def main() -> None:
             pass
         render_capture(bundle, noise="none")  # warm-up: builds the scene and its Embree BVH once
         print(f"bundle {bundle.name}, D415 at 610 mm, 1280 x 720; median of {args.runs} runs")
-        for noise, aim_s in (("none", 1.0), ("gaussian:0.5", 1.0), ("stereo", 1.0), ("sgbm", 5.0)):
+        for noise, aim_s in (("none", 1.0), ("gaussian:0.5", 1.0), ("stereo", 1.0), ("window", 1.0), ("sgbm", 5.0)):
             times = []
             for i in range(args.runs):
                 t0 = time.perf_counter()
