@@ -25,7 +25,7 @@ the top, is read too).
 ['D415', 'D435', 'ZEDM', 'K4A']
 >>> cam = load_camera("zed-mini")
 >>> cam.kind, cam.stereo.baseline_mm, round(float(cam.depth_sigma_mm(610.0)), 3)
-('passive-stereo', 63.0, 1.266)
+('passive-stereo', 63.0, 0.844)
 """
 
 from __future__ import annotations
@@ -38,10 +38,11 @@ from typing import Any
 
 import numpy as np
 
-from depthfix.bounds import check_number
+from depthfix.bounds import check_int, check_number
 from depthfix.camera import Intrinsics
 from depthfix.errors import DepthfixError, ParameterError
 from depthfix.jsonio import read_object
+from depthfix.simulator.calibration import D4_WINDOW_NOTES, PAPER_FIT
 
 __all__ = ["CAMERA_KINDS", "PRESETS", "CameraKind", "CameraModel", "StereoRig", "TofSensor", "camera_from_json",
            "camera_table", "find_kind", "load_camera", "paper_presets"]
@@ -110,6 +111,13 @@ class StereoRig:
         Standard deviation of the disparity error, px.
     disparity_step_px : float
         Disparity quantisation step, px (RealSense and OpenCV: 1/16 or 1/32).
+    window_px, lr_check_px, weak_fraction, weak_sigma_px, feature_spacing_px
+        The ``window`` noise model's matcher (:mod:`depthfix.simulator.window`):
+        window width and height, px; largest left-right disagreement that
+        passes, px (0: no check); fraction of windows that see too little
+        texture (an active camera's windows without a dot) and their disparity
+        noise, px; how much farther along y a window without texture along x
+        locks, px.
     left_imager_mm : (3,) float, mm
         Centre of the left (reference) imager in the output frame.
     projector_mm : (3,) float, mm
@@ -120,6 +128,11 @@ class StereoRig:
     ir_focal_px: float
     subpixel_sigma_px: float
     disparity_step_px: float = 1.0 / 32.0
+    window_px: int = 5
+    lr_check_px: float = 1.0
+    weak_fraction: float = 0.0
+    weak_sigma_px: float = 0.0
+    feature_spacing_px: float = 0.0
     left_imager_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
     projector_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
@@ -128,6 +141,11 @@ class StereoRig:
         check_number("ir_focal_px", self.ir_focal_px, low=1.0, high=1e6)
         check_number("subpixel_sigma_px", self.subpixel_sigma_px, low=0.0, high=100.0)
         check_number("disparity_step_px", self.disparity_step_px, low=0.0, high=16.0)
+        check_int("window_px", self.window_px, low=1, high=51)
+        check_number("lr_check_px", self.lr_check_px, low=0.0, high=1000.0)
+        check_number("weak_fraction", self.weak_fraction, low=0.0, high=1.0)
+        check_number("weak_sigma_px", self.weak_sigma_px, low=0.0, high=100.0)
+        check_number("feature_spacing_px", self.feature_spacing_px, low=0.0, high=1000.0)
         object.__setattr__(self, "left_imager_mm", _vector("left_imager_mm", self.left_imager_mm))
         object.__setattr__(self, "projector_mm", _vector("projector_mm", self.projector_mm))
 
@@ -319,31 +337,43 @@ PRESETS: dict[str, CameraModel] = {c.name: c for c in (
     CameraModel(
         name="D415", kind="active-stereo", width=1280, height=720, fx=930.0, fy=930.0, min_depth_mm=450.0,
         max_depth_mm=10_000.0, paper=True,
-        stereo=StereoRig(baseline_mm=55.0, ir_focal_px=1005.0, subpixel_sigma_px=0.08,
+        stereo=StereoRig(baseline_mm=55.0, ir_focal_px=1005.0, subpixel_sigma_px=0.08, window_px=7,
+                         weak_fraction=0.3, weak_sigma_px=0.9, feature_spacing_px=90.0,
                          left_imager_mm=(15.0, 0.0, 0.0), projector_mm=(42.5, 0.0, 0.0)),
         notes="Intel RealSense D415. fx = 930 px: the paper camera's figure in issue 3 (the D400 datasheet's "
               "colour HFOV 69.4 deg gives 924 px). Baseline 55 mm: D400 datasheet (Intel doc. 337029). IR focal "
               "1005 px: datasheet depth HFOV 65 deg at 1280 px. Subpixel sigma 0.08 px: Intel's white paper "
               "'Tuning depth cameras for best performance' (Grunnet-Jepsen et al.), typical RMS subpixel of a "
               "well-textured scene, in its RMS = z^2 sigma / (f B). Min-Z 450 mm: datasheet at 1280 x 720. Colour "
-              "imager about 15 mm left of the left imager (datasheet drawing, approximate); projector midway."),
+              "imager about 15 mm left of the left imager (datasheet drawing, approximate); projector midway. "
+              + D4_WINDOW_NOTES),
     CameraModel(
         name="D435", kind="active-stereo", width=1280, height=720, fx=640.0, fy=640.0, min_depth_mm=280.0,
         max_depth_mm=10_000.0, paper=True,
-        stereo=StereoRig(baseline_mm=50.0, ir_focal_px=640.0, subpixel_sigma_px=0.08,
+        stereo=StereoRig(baseline_mm=50.0, ir_focal_px=640.0, subpixel_sigma_px=0.08, window_px=7,
+                         weak_fraction=0.3, weak_sigma_px=0.9, feature_spacing_px=90.0,
                          left_imager_mm=(15.0, 0.0, 0.0), projector_mm=(40.0, 0.0, 0.0)),
         notes="Intel RealSense D435. fx = 640 px: issue 3's figure (the datasheet's depth HFOV 87 deg gives "
               "675 px; the output frame is the depth-sized one). Baseline 50 mm: D400 datasheet. Subpixel sigma "
               "0.08 px: Intel white paper as for the D415. Min-Z 280 mm: datasheet at 1280 x 720. Colour imager "
-              "offset about 15 mm (approximate, datasheet drawing)."),
+              "offset about 15 mm (approximate, datasheet drawing). " + D4_WINDOW_NOTES
+              + " The same ASIC as the D415."),
     CameraModel(
-        name="ZEDM", kind="passive-stereo", width=1280, height=720, fx=700.0, fy=700.0, min_depth_mm=100.0,
+        name="ZEDM", kind="passive-stereo", width=1920, height=1080, fx=1050.0, fy=1050.0, min_depth_mm=100.0,
         max_depth_mm=15_000.0, paper=True,
-        stereo=StereoRig(baseline_mm=63.0, ir_focal_px=700.0, subpixel_sigma_px=0.15),
-        notes="StereoLabs ZED Mini. HD720, fx = 700 px: issue 3's figure (the datasheet's 90 deg HFOV at 1280 px "
-              "gives 640 px; HD720 calibrations are near 700 px). Baseline 63 mm: ZED Mini datasheet. The left "
-              "imager is the colour camera. Depth range 0.1 to 15 m: datasheet. Subpixel sigma 0.15 px: an "
-              "assumption (no published figure; passive matching taken as about twice the D400 typical)."),
+        stereo=StereoRig(baseline_mm=63.0, ir_focal_px=1050.0, subpixel_sigma_px=0.15, window_px=11,
+                         lr_check_px=0.0, weak_fraction=0.45, weak_sigma_px=1.6, feature_spacing_px=90.0),
+        notes="StereoLabs ZED Mini. HD1080: the paper's density against the D415 (1.37 on cylinders) needs it, as "
+              "measured in the README's table of causes (HD720 at 700 px gives 0.57 of the D415's full density, "
+              "HD1080 1.27). fx = 1050 px: the HD720 calibrations' 700 px (issue 3's figure) scaled by 1080/720. "
+              "Baseline 63 mm: ZED Mini datasheet. The left imager is the colour camera. Depth range 0.1 to 15 m: "
+              "datasheet. Subpixel sigma 0.15 px: an assumption (no published figure; passive matching taken as "
+              "about twice the D400 typical). The `window` noise model's figures: no left-right check (the ZED "
+              "SDK's depth is dense: the paper's highest density with about twice the D415's RMSE); window 11 px, "
+              "weak fraction 0.45 (windows on the printed parts' weak texture) and weak sigma 1.6 px: calibrated "
+              "against the paper's Table I under the constraint that its density stays the highest (a larger sigma "
+              "or window moves more points beyond the 2 mm density tolerance); feature spacing 90 px: as the "
+              "D400s (the ZED SDK's matcher is not published)."),
     CameraModel(
         name="K4A", kind="tof", width=640, height=576, fx=504.0, fy=504.0, min_depth_mm=500.0,
         max_depth_mm=3860.0,
@@ -368,20 +398,25 @@ def paper_presets() -> tuple[str, ...]:
 
 def camera_table() -> str:
     """The README's Markdown table of :data:`PRESETS`."""
-    rows = ["| preset | kind | output px | fx px | depth sensor | depth range mm | paper |",
-            "|---|---|---|---|---|---|---|"]
+    rows = ["| preset | kind | output px | fx px | depth sensor | depth range mm | paper | against the paper |",
+            "|---|---|---|---|---|---|---|---|"]
     for cam in PRESETS.values():
         if cam.stereo is not None:
-            sensor = f"baseline {cam.stereo.baseline_mm:g} mm, subpixel σ {cam.stereo.subpixel_sigma_px:g} px"
+            r = cam.stereo
+            sensor = (f"baseline {r.baseline_mm:g} mm, subpixel σ {r.subpixel_sigma_px:g} px; `window`: "
+                      f"{r.window_px} px, weak {r.weak_fraction:g} at σ {r.weak_sigma_px:g} px, reach "
+                      f"{r.feature_spacing_px:g} px, " + (f"L-R {r.lr_check_px:g} px" if r.lr_check_px else "no L-R"))
         else:
             assert cam.tof is not None
             sensor = f"{cam.tof.modulation_mhz:g} MHz, {cam.tof.signal_e_at_1m:g} e⁻ at 1 m"
         rows.append(f"| `{cam.name}` | {cam.kind} | {cam.width}×{cam.height} | {cam.fx:g} | {sensor} | "
-                    f"{cam.min_depth_mm:g} to {cam.max_depth_mm:g} | {'yes' if cam.paper else ''} |")
+                    f"{cam.min_depth_mm:g} to {cam.max_depth_mm:g} | {'yes' if cam.paper else ''} | "
+                    f"{PAPER_FIT.get(cam.name, '')} |")
     return "\n".join(rows)
 
 
-_LEGACY_STEREO = ("baseline_mm", "ir_focal_px", "subpixel_sigma_px", "disparity_step_px", "left_imager_mm",
+_LEGACY_STEREO = ("baseline_mm", "ir_focal_px", "subpixel_sigma_px", "disparity_step_px", "window_px",
+                  "lr_check_px", "weak_fraction", "weak_sigma_px", "feature_spacing_px", "left_imager_mm",
                   "projector_mm")
 
 
