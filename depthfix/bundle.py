@@ -54,19 +54,22 @@ import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import trimesh
 
 from depthfix import bundlecache
 from depthfix.errors import DepthfixError
 from depthfix.hashing import sha256_file
 from depthfix.jsonio import dumps, read_object
 from depthfix.limits import DEFAULT_LIMITS, Limits
+from depthfix.meshrecord import MeshRecord, load_reference_mesh, load_reference_record
+
+if TYPE_CHECKING:
+    import trimesh
 
 __all__ = ["FIXTURE_FILE", "INTEGRITY_KEY", "REFERENCE_FILE", "SCHEMA", "Bundle", "FeatureSpec", "MarkerSpec",
-           "content_sha256", "load_bundle", "load_reference_mesh", "validate_meta"]
+           "content_sha256", "load_bundle", "load_reference_mesh", "load_reference_record", "validate_meta"]
 
 SCHEMA = "depthfix.fixture/1"
 FIXTURE_FILE = "fixture.json"
@@ -200,65 +203,27 @@ class Bundle:
 
     @functools.cached_property
     def reference(self) -> trimesh.Trimesh:
-        """The reference mesh in the fixture frame, mm.
+        """The reference mesh in the fixture frame, mm, as a trimesh (imported on first use).
 
         ``reference.face_attributes["feature"]`` is the (m,) int face label.
+        The same vertices and faces as :attr:`mesh`, which the evaluator uses.
         """
-        return load_reference_mesh(self.path(REFERENCE_FILE), self.limits)
+        import trimesh
+
+        m = self.mesh
+        mesh = trimesh.Trimesh(vertices=m.vertices, faces=m.faces, process=False)
+        mesh.face_attributes["feature"] = m.face_labels
+        return mesh
+
+    @functools.cached_property
+    def mesh(self) -> MeshRecord:
+        """The reference mesh as arrays (:class:`~depthfix.meshrecord.MeshRecord`), read without trimesh."""
+        return load_reference_record(self.path(REFERENCE_FILE), self.limits)
 
     @property
     def face_labels(self) -> np.ndarray:
         """(m,) int: the ``feature`` property of each reference face."""
-        return np.asarray(self.reference.face_attributes["feature"], dtype=np.int64)
-
-
-def load_reference_mesh(path: Path, limits: Limits = DEFAULT_LIMITS) -> trimesh.Trimesh:
-    """Load ``reference.ply`` (binary or ASCII), keeping its ``feature`` face property.
-
-    The header is checked first (:func:`depthfix.published.parse_ply_header`:
-    element counts are whole numbers within ``limits.max_ply_vertices``; the
-    faces within ``limits.max_mesh_triangles``), so a hostile header costs
-    nothing.
-
-    Raises
-    ------
-    DepthfixError
-        For an unreadable or malformed file, a header out of bounds, faces
-        that are not triangles on existing vertices, non-finite vertices, or
-        no ``feature`` face property.
-    """
-    from depthfix.published import parse_ply_header
-
-    try:
-        with open(path, "rb") as fh:
-            head = fh.read(64 * 1024)
-    except OSError as exc:
-        raise DepthfixError(f"cannot read reference mesh {path}: {exc.strerror or exc}") from None
-    _, elements, _ = parse_ply_header(path, head, limits)
-    counts = {name: n for name, n, _ in elements}
-    if counts.get("face", 0) > limits.max_mesh_triangles:
-        raise DepthfixError(f"reference mesh {path} has {counts['face']:,} faces; at most "
-                            f"{limits.max_mesh_triangles:,}", hint=_REGENERATE)
-    try:
-        mesh = trimesh.load_mesh(path, file_type="ply", process=False)
-        raw = mesh.metadata.get("_ply_raw", {}).get("face", {}).get("data")
-        labels = None if raw is None else raw["feature"]  # a structured array (binary) or a dict (ascii)
-    except (KeyError, ValueError, IndexError):
-        labels = None
-    except Exception as exc:  # trimesh raises many types for malformed files
-        raise DepthfixError(f"cannot read reference mesh {path}: {exc}", hint=_REGENERATE) from None
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) != counts.get("face", -1):
-        raise DepthfixError(f"reference mesh {path} is not a triangle mesh of {counts.get('face', 0)} faces",
-                            hint=_REGENERATE)
-    labels = None if labels is None else np.asarray(labels).reshape(-1)
-    if labels is None or len(labels) != len(mesh.faces) or labels.dtype.kind not in "iu":
-        raise DepthfixError(f"reference mesh {path} has no int 'feature' face property",
-                            hint="regenerate the bundle with depthfix generate")
-    if not np.all(np.isfinite(mesh.vertices)) or (len(mesh.faces) and int(mesh.faces.max()) >= len(mesh.vertices)):
-        raise DepthfixError(f"reference mesh {path} has non-finite vertices or faces on missing vertices",
-                            hint=_REGENERATE)
-    mesh.face_attributes["feature"] = labels.astype(np.int64)
-    return mesh
+        return self.mesh.face_labels
 
 
 def _safe_join(root: Path, name: str) -> Path:

@@ -25,15 +25,13 @@ from depthfix.camera import load_intrinsics
 from depthfix.capture import Capture, read_image
 from depthfix.errors import DepthfixError
 from depthfix.limits import DEFAULT_LIMITS, Limits
+from depthfix.meshrecord import PLY_TYPES as _PLY_TYPES
 
 __all__ = ["PUBLISHED_DEPTH_SCALE", "parse_ply_header", "read_ply_points", "read_published"]
 
 PUBLISHED_DEPTH_SCALE = 0.001
 """The published code's ``depth_scale``: PLY units per millimetre (a cloud in metres)."""
 
-_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
-              "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-              "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
 
 
 _MAX_HEADER_BYTES = 64 * 1024

@@ -25,14 +25,20 @@ occlusion), the evaluator (occlusion-aware completeness) and the generator
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import trimesh
 from embreex import rtcore_scene
 from embreex.mesh_construction import TriangleMesh
 
 from depthfix.camera import Intrinsics
+from depthfix.meshrecord import MeshRecord
 from depthfix.pose import Pose
+
+if TYPE_CHECKING:
+    import trimesh
+
+    Mesh = trimesh.Trimesh | MeshRecord
 
 __all__ = ["PixelCast", "RayHits", "cast_pixels", "cast_rays", "hit_window", "pixel_rays", "render_depth"]
 
@@ -79,31 +85,44 @@ class RayHits:
 _CACHE_KEY = "depthfix.raycast.embree"
 
 
-def _embree(mesh: trimesh.Trimesh) -> tuple[np.ndarray, rtcore_scene.EmbreeScene]:
+def _cached(mesh: Mesh, key: str) -> Any:
+    """What the mesh's cache holds under ``key`` (``None``: nothing).
+
+    A :class:`~depthfix.meshrecord.MeshRecord`'s dict, or trimesh's per-mesh
+    cache, which trimesh clears when the mesh's vertices or faces change.
+    """
+    return mesh.cache.get(key) if isinstance(mesh, MeshRecord) else mesh._cache[key]
+
+
+def _store(mesh: Mesh, key: str, value: Any) -> None:
+    (mesh.cache if isinstance(mesh, MeshRecord) else mesh._cache)[key] = value
+
+
+def _embree(mesh: Mesh) -> tuple[np.ndarray, rtcore_scene.EmbreeScene]:
     """Return the mesh's Embree scene and the centre it is shifted by, built once.
 
-    The scene lives in trimesh's per-mesh cache, which trimesh clears when the
-    mesh's vertices or faces change. Vertices are centred before the float32
-    conversion, so Embree's resolution is relative to the mesh's size.
+    The scene lives in the mesh's cache (:func:`_cached`). Vertices are centred
+    before the float32 conversion, so Embree's resolution is relative to the
+    mesh's size.
     """
-    cached = mesh._cache[_CACHE_KEY]
+    cached = _cached(mesh, _CACHE_KEY)
     if cached is None:
         centre = np.asarray(mesh.bounds, dtype=np.float64).mean(axis=0)
         scene = rtcore_scene.EmbreeScene()
         TriangleMesh(scene=scene, vertices=(np.asarray(mesh.vertices) - centre).astype(np.float32),
                      indices=np.asarray(mesh.faces).astype(np.int32))
         cached = (centre, scene)
-        mesh._cache[_CACHE_KEY] = cached
+        _store(mesh, _CACHE_KEY, cached)
     return cached
 
 
-def cast_rays(mesh: trimesh.Trimesh, origins: np.ndarray, directions: np.ndarray,
+def cast_rays(mesh: Mesh, origins: np.ndarray, directions: np.ndarray,
               *, t_min: float = 0.0) -> RayHits:
     """Cast rays and return the first hit of each.
 
     Parameters
     ----------
-    mesh : trimesh.Trimesh
+    mesh : trimesh.Trimesh or MeshRecord
         The mesh, in any length unit (mm throughout depthfix).
     origins : (n, 3) or (3,) float
         Ray origins, mesh units; a single (3,) origin is shared by all rays
@@ -175,15 +194,15 @@ def cast_rays(mesh: trimesh.Trimesh, origins: np.ndarray, directions: np.ndarray
     return RayHits(hit=face >= 0, t=t, face=face)
 
 
-def _planes(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
+def _planes(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
     """(m, 3) unit face normals and (m,) plane offsets ``n . v0``, cached on the mesh."""
     key = _CACHE_KEY + ".planes"
-    cached = mesh._cache[key]
+    cached = _cached(mesh, key)
     if cached is None:
         normals = np.asarray(mesh.face_normals, dtype=np.float64)
         v0 = np.asarray(mesh.vertices, dtype=np.float64)[np.asarray(mesh.faces)[:, 0]]
         cached = (normals, np.einsum("ij,ij->i", normals, v0))
-        mesh._cache[key] = cached
+        _store(mesh, key, cached)
     return cached
 
 
@@ -255,12 +274,12 @@ class PixelCast:
         return self.origin_mm + t[:, None] * self.rays_fixture[idx]
 
 
-def cast_pixels(mesh: trimesh.Trimesh, intrinsics: Intrinsics, pose: Pose) -> PixelCast:
+def cast_pixels(mesh: Mesh, intrinsics: Intrinsics, pose: Pose) -> PixelCast:
     """Cast one ray through every pixel centre of a camera.
 
     Parameters
     ----------
-    mesh : trimesh.Trimesh
+    mesh : trimesh.Trimesh or MeshRecord
         The scene in the fixture frame, mm.
     intrinsics : Intrinsics
         The camera; rays go through its lens model.
@@ -303,13 +322,13 @@ def hit_window(face: np.ndarray) -> tuple[int, int, int, int]:
     return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
 
 
-def render_depth(mesh: trimesh.Trimesh, intrinsics: Intrinsics, pose: Pose | np.ndarray,
+def render_depth(mesh: Mesh, intrinsics: Intrinsics, pose: Pose | np.ndarray,
                  t_camera_from_fixture_mm: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Render a depth image of a mesh, one ray per pixel centre, through the lens.
 
     Parameters
     ----------
-    mesh : trimesh.Trimesh
+    mesh : trimesh.Trimesh or MeshRecord
         The scene in the fixture frame, mm.
     intrinsics : Intrinsics
         The camera (its lens model is applied).

@@ -322,7 +322,7 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
     reprojection_rms_px : float, optional, px
         The pose's corner reprojection RMS, recorded.
     rendered : ((h, w) float, (h, w) int), optional
-        ``depthfix.raycast.render_depth(bundle.reference, intrinsics, R, t)``
+        ``depthfix.raycast.render_depth(bundle.mesh, intrinsics, R, t)``
         under ``pose``, when the caller has it already (the DQT regions use
         the same rendering); rendered here otherwise.
     tolerances : Tolerances
@@ -338,7 +338,7 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
     if d.shape != (intrinsics.height, intrinsics.width):
         raise ValueError(f"depth_mm must have shape {(intrinsics.height, intrinsics.width)}, got {d.shape}")
     true_z, face = rendered if rendered is not None else render_depth(
-        bundle.reference, intrinsics, pose.R_camera_from_fixture, pose.t_camera_from_fixture_mm)
+        bundle.mesh, intrinsics, pose.R_camera_from_fixture, pose.t_camera_from_fixture_mm)
     # only the rectangle that holds every hit can hold a candidate (row-major order, as over the image)
     v0, v1, u0, u1 = hit_window(face)
     face, true_z, d = face[v0:v1, u0:u1], true_z[v0:v1, u0:u1], d[v0:v1, u0:u1]
@@ -373,7 +373,7 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
     if pose_covariance is None:
         notes.append("the standard errors leave out the pose's own uncertainty: the pose was given as exact")
     else:
-        normals = np.asarray(bundle.reference.face_normals)[face[vv, uu][kept]] @ pose.R_camera_from_fixture.T
+        normals = np.asarray(bundle.mesh.face_normals)[face[vv, uu][kept]] @ pose.R_camera_from_fixture.T
         jac = range_jacobian((rays / length[:, None])[kept] * rt[:, None], normals)
         se = np.hypot(se, _pose_se(rt, r_meas[kept], jac, pose_covariance))
     range_mm = float(np.median(rt))

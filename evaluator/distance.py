@@ -42,15 +42,20 @@ from __future__ import annotations
 import functools
 import weakref
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import igl
 import numpy as np
-import trimesh
 
 from depthfix.bundle import Bundle
 from depthfix.evaluator.cells import CellGrid
 from depthfix.evaluator.cropping import CropBox
 from depthfix.evaluator.surfaces import AnalyticSurfaces, NearestCandidates, analytic_surfaces
+
+if TYPE_CHECKING:
+    import trimesh
+
+    from depthfix.meshrecord import MeshRecord
 
 __all__ = ["DISTANCE_METHODS", "GRID_CELL_MM", "Distances", "LowerBounds", "ReferenceSurfaces", "reference_surfaces",
            "signed_distances"]
@@ -141,13 +146,13 @@ class ReferenceSurfaces:
 
     Attributes
     ----------
-    mesh : trimesh.Trimesh
+    mesh : trimesh.Trimesh or MeshRecord
         Fixture frame, mm.
     face_labels : (m,) int
     analytic : AnalyticSurfaces or None
     """
 
-    mesh: trimesh.Trimesh
+    mesh: trimesh.Trimesh | MeshRecord
     face_labels: np.ndarray = field(repr=False)
     analytic: AnalyticSurfaces | None = None
     _memo: dict[tuple[float, ...], tuple[LowerBounds, NearestCandidates | None]] = field(
@@ -308,7 +313,7 @@ def reference_surfaces(bundle: Bundle) -> ReferenceSurfaces:
     """
     found = _BY_BUNDLE.get(bundle)
     if found is None:
-        found = _BY_BUNDLE[bundle] = ReferenceSurfaces(bundle.reference, bundle.face_labels,
+        found = _BY_BUNDLE[bundle] = ReferenceSurfaces(bundle.mesh, bundle.face_labels,
                                                        analytic_surfaces(bundle))
     return found
 

@@ -54,8 +54,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import cv2
 import numpy as np
-from scipy import ndimage
 
 from depthfix.bundle import Bundle
 from depthfix.camera import Intrinsics
@@ -365,7 +365,7 @@ def dqt_regions(bundle: Bundle, pose: Pose, intrinsics: Intrinsics, *,
     pose : Pose
     intrinsics : Intrinsics
     rendered : ((h, w) float, (h, w) int), optional
-        ``depthfix.raycast.render_depth(bundle.reference, intrinsics, R, t)``
+        ``depthfix.raycast.render_depth(bundle.mesh, intrinsics, R, t)``
         under ``pose``, when the caller has it already; rendered here otherwise.
     tolerances : Tolerances
         ``dqt_edge_margin_mm`` and ``dqt_sticker_margin_mm``.
@@ -377,7 +377,7 @@ def dqt_regions(bundle: Bundle, pose: Pose, intrinsics: Intrinsics, *,
         bundle lacks are left out, regions out of view have an empty mask.
     """
     true_z, face = rendered if rendered is not None else render_depth(
-        bundle.reference, intrinsics, pose.R_camera_from_fixture, pose.t_camera_from_fixture_mm)
+        bundle.mesh, intrinsics, pose.R_camera_from_fixture, pose.t_camera_from_fixture_mm)
     shape = face.shape
     # everything below works on the rectangle that holds every hit (the rest of the image is no region)
     v0, v1, u0, u1 = hit_window(face)
@@ -387,7 +387,7 @@ def dqt_regions(bundle: Bundle, pose: Pose, intrinsics: Intrinsics, *,
     labels = np.full(face.shape, -1, dtype=np.int64)
     labels[hit] = bundle.face_labels[face[hit]]
     normals = np.zeros((*face.shape, 3))
-    normals[hit] = np.asarray(bundle.reference.face_normals)[face[hit]]
+    normals[hit] = np.asarray(bundle.mesh.face_normals)[face[hit]]
     cam = intrinsics.ray_map()[sub] * np.where(hit, true_z, np.nan)[..., None]
     fix = np.full(cam.shape, np.nan)
     fix[hit] = pose.to_fixture(cam[hit])
@@ -398,7 +398,7 @@ def dqt_regions(bundle: Bundle, pose: Pose, intrinsics: Intrinsics, *,
         specs.append(("backplate", None, parts["backplate"], zhat, np.array([0.0, 0.0, bundle.front_z_mm])))
     if "pattern-plate" in parts:
         lab = parts["pattern-plate"]
-        mesh = bundle.reference
+        mesh = bundle.mesh
         sel = (bundle.face_labels == lab) & (np.asarray(mesh.face_normals) @ zhat > _PLANE_COS)
         if sel.any():
             top = float(np.asarray(mesh.vertices)[np.asarray(mesh.faces)[sel]][..., 2].max())
@@ -424,7 +424,8 @@ def dqt_regions(bundle: Bundle, pose: Pose, intrinsics: Intrinsics, *,
             r = max(math.ceil(px), 0)
             if r:
                 yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
-                on = ndimage.binary_erosion(on, structure=(xx**2 + yy**2) <= r * r)
+                disk = ((xx**2 + yy**2) <= r * r).astype(np.uint8)  # binary erosion, outside the window off
+                on = cv2.erode(on.astype(np.uint8), disk, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
         mask = np.zeros(shape, dtype=bool)
         mask[sub] = on
         out.append(DqtRegion(name=name, feature=feature, mask=mask, normal_mm=nrm, point_mm=point, window=sub))

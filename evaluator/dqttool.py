@@ -35,7 +35,6 @@ from typing import Any
 import numpy as np
 
 from depthfix.camera import Intrinsics
-from depthfix.evaluator.introsort import std_sort_order
 
 __all__ = ["TOOL_TEMPORAL_FRAMES", "DqtToolFigures", "dqt_tool_figures", "tool_roi", "tool_temporal_noise_pct"]
 
@@ -201,6 +200,8 @@ def dqt_tool_figures(raw: np.ndarray, intrinsics: Intrinsics, roi: tuple[int, in
     cx, cy = _normalized32(intrinsics, np.array([intrinsics.width / 2.0]), np.array([intrinsics.height / 2.0]))
     distance = _F(_F(-d) * _F(1000))
     angle = float(_F(float(np.arccos(np.abs(c))) / math.pi * 180.0))
+    from depthfix.evaluator.introsort import std_sort_order  # numba: compiled code loads only where it is used
+
     kept = pts[std_sort_order(pts[:, 2])]
     k = len(kept) // 200
     kept = kept[k:len(kept) - k]

@@ -46,16 +46,18 @@ import itertools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError
 
 from depthfix.bundle import Bundle, FeatureSpec
 from depthfix.evaluator.asbuilt import AsBuilt, FeatureReference, references
 from depthfix.evaluator.distance import Distances
 from depthfix.evaluator.fits import RadialFit, fit_cylinder, fit_plane, fit_sphere, form_range, orthonormal_basis
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
+
+if TYPE_CHECKING:
+    import scipy.spatial
 
 __all__ = ["FITTED_KINDS", "FeatureFit", "FeatureFits", "Resolved", "Spacing", "fit_feature", "fit_features",
            "select_points"]
@@ -134,9 +136,11 @@ def _vec(v: np.ndarray) -> list[float]:
 
 
 def _plate_frame(bundle: Bundle, feature: FeatureSpec,
-                 tolerances: Tolerances) -> tuple[np.ndarray, np.ndarray, ConvexHull | None, np.ndarray]:
+                 tolerances: Tolerances) -> tuple[np.ndarray, np.ndarray, scipy.spatial.ConvexHull | None, np.ndarray]:
     """The plate's nominal normal, centre, its front face's 2D hull (from the nominal mesh) and in-plane basis."""
-    mesh, labels = bundle.reference, bundle.face_labels
+    from scipy.spatial import ConvexHull, QhullError  # Qhull: loaded only for a bundle with plates
+
+    mesh, labels = bundle.mesh, bundle.face_labels
     n = np.asarray(feature.params["normal"], dtype=float)
     n = n / np.linalg.norm(n)
     c = np.asarray(feature.params["center_mm"], dtype=float)

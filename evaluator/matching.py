@@ -155,7 +155,7 @@ def _front_faces(bundle: Bundle) -> tuple[np.ndarray, np.ndarray] | None:
     label = bundle.parts.get("backplate")
     if label is None:
         return None
-    mesh = bundle.reference
+    mesh = bundle.mesh
     sel = np.flatnonzero(bundle.face_labels == label)
     sel = sel[np.asarray(mesh.face_normals)[sel, 2] > _FRONT_NORMAL_Z]
     tri = np.asarray(mesh.vertices)[np.asarray(mesh.faces)[sel]]
@@ -213,7 +213,7 @@ def backplate_errors(bundle: Bundle, pose: Pose, cloud: PixelCloud, max_rays: in
     pix = np.column_stack((uu.ravel(), vv.ravel()))
     d = pixel_rays(cloud.intrinsics, pix.astype(float)) @ pose.R_camera_from_fixture
     origin = np.broadcast_to(pose.camera_center_mm, d.shape)
-    hits = cast_rays(bundle.reference, origin, d)
+    hits = cast_rays(bundle.mesh, origin, d)
     on_front = hits.hit.copy()
     on_front[on_front] = front[hits.face[on_front]]
     if not on_front.any():
@@ -223,7 +223,7 @@ def backplate_errors(bundle: Bundle, pose: Pose, cloud: PixelCloud, max_rays: in
     if not good.any():
         return np.zeros(0)
     at = hits.points(origin, d)[on_front][good]
-    normal = np.asarray(bundle.reference.face_normals)[hits.face[on_front][good]]
+    normal = np.asarray(bundle.mesh.face_normals)[hits.face[on_front][good]]
     return np.einsum("ij,ij->i", pose.to_fixture(measured[good]) - at, normal)
 
 

@@ -291,7 +291,7 @@ def facing_area_mm2(bundle: Bundle, pose: Pose, tolerances: Tolerances = DEFAULT
     dict
         ``{face label: area mm²}`` for every label of the reference mesh.
     """
-    mesh = bundle.reference
+    mesh = bundle.mesh
     labels = bundle.face_labels
     c = pose.view_direction
     cos_limit = math.sin(math.radians(tolerances.facing_margin_deg))
@@ -347,7 +347,7 @@ def expected_pixels(bundle: Bundle, pose: Pose, intrinsics: Intrinsics, box: Cro
     uv = np.column_stack((uu.ravel(), vv.ravel()))
     d = pixel_rays(intrinsics, uv.astype(float)) @ pose.R_camera_from_fixture
     origin = pose.camera_center_mm  # one origin for every ray: cast_rays's camera path
-    hits = cast_rays(bundle.reference, origin, d)
+    hits = cast_rays(bundle.mesh, origin, d)
     rays = np.flatnonzero(hits.hit)  # hit points and the box test only where a ray hits
     ok = np.zeros(len(uv), dtype=bool)
     ok[rays[box.contains(origin + hits.t[rays, None] * d[rays])]] = True

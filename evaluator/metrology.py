@@ -139,14 +139,14 @@ def render_fixture(bundle: Bundle, intrinsics: Intrinsics, pose: Pose) -> tuple[
     >>> from depthfix.raycast import render_depth
     >>> bundle, capture = load_bundle(bundle_path), read_capture(capture_path)
     >>> z, face = render_fixture(bundle, capture.intrinsics, capture.truth.pose)
-    >>> z0, face0 = render_depth(bundle.reference, capture.intrinsics, capture.truth.pose)
+    >>> z0, face0 = render_depth(bundle.mesh, capture.intrinsics, capture.truth.pose)
     >>> bool((face == face0).all()), bool(np.allclose(z, z0, equal_nan=True))
     (True, True)
     """
     h, w = intrinsics.height, intrinsics.width
     depth = np.full((h, w), np.nan)
     face = np.full((h, w), -1, dtype=np.int64)
-    lo, hi = np.asarray(bundle.reference.bounds, dtype=float)
+    lo, hi = np.asarray(bundle.mesh.bounds, dtype=float)
     rect = projected_rect(CropBox(lo, hi), pose, intrinsics)
     if rect is None:
         rect = (0, 0, w, h)
@@ -156,7 +156,7 @@ def render_fixture(bundle: Bundle, intrinsics: Intrinsics, pose: Pose) -> tuple[
     vv, uu = np.mgrid[v0:v1, u0:u1]
     d = pixel_rays(intrinsics, np.column_stack((uu.ravel(), vv.ravel())).astype(float))
     d_fix = np.einsum("ij,jk->ik", d, pose.R_camera_from_fixture)
-    hits = cast_rays(bundle.reference, pose.camera_center_mm, d_fix)
+    hits = cast_rays(bundle.mesh, pose.camera_center_mm, d_fix)
     depth[v0:v1, u0:u1] = np.where(hits.hit, hits.t, np.nan).reshape(v1 - v0, u1 - u0)
     face[v0:v1, u0:u1] = np.where(hits.hit, hits.face, -1).reshape(v1 - v0, u1 - u0)
     return depth, face

@@ -39,11 +39,10 @@ import math
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import igl
 import numpy as np
-import trimesh
 
 from depthfix.bundle import Bundle
 from depthfix.errors import DepthfixError
@@ -51,6 +50,9 @@ from depthfix.hashing import sha256_file
 from depthfix.limits import DEFAULT_LIMITS, Limits
 from depthfix.published import parse_ply_header
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
+
+if TYPE_CHECKING:
+    import trimesh
 
 __all__ = ["ScanReference", "printed_part_labels", "read_scan", "register_scan"]
 
@@ -68,6 +70,8 @@ def read_scan(path: str | Path, limits: Limits = DEFAULT_LIMITS) -> trimesh.Trim
         A missing or unreadable file, too many triangles or vertices, no
         faces (a point cloud cannot be measured to), or non-finite vertices.
     """
+    import trimesh
+
     path = Path(path)
     if not path.is_file():
         raise DepthfixError(f"reference scan {path} not found")
@@ -169,6 +173,8 @@ class ScanReference:
         labels : (m,) int
             Face labels (the bundle's).
         """
+        import trimesh
+
         keep = ~np.isin(bundle.face_labels, printed_part_labels(bundle))
         rest = bundle.reference.submesh([np.flatnonzero(keep)], append=True, repair=False)
         mesh = trimesh.util.concatenate([rest, self.mesh])
@@ -191,6 +197,8 @@ def _apply(m: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 def _coarse(scan_pts: np.ndarray, part_pts: np.ndarray) -> np.ndarray:
     """Principal axes of both samples matched under each proper axis flip, refined by trimesh's ICP."""
+    import trimesh
+
     def frame(p: np.ndarray) -> np.ndarray:
         c = p.mean(axis=0)
         _, _, vt = np.linalg.svd(p - c, full_matrices=False)
@@ -256,6 +264,8 @@ def register_scan(scan: trimesh.Trimesh, bundle: Bundle, *, initial: np.ndarray 
     DepthfixError
         When the registered scan's residual RMS exceeds ``scan_max_residual_mm``.
     """
+    import trimesh
+
     part_sel = np.isin(bundle.face_labels, printed_part_labels(bundle))
     part = bundle.reference.submesh([np.flatnonzero(part_sel)], append=True, repair=False)
     part_labels = bundle.face_labels[part_sel]

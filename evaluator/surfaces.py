@@ -241,7 +241,7 @@ def analytic_surfaces(bundle: Bundle) -> AnalyticSurfaces:
     -------
     AnalyticSurfaces
     """
-    mesh = bundle.reference
+    mesh = bundle.mesh
     labels = bundle.face_labels
     faces = np.asarray(mesh.faces)
     vertices = np.asarray(mesh.vertices, dtype=float)

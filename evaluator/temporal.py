@@ -55,7 +55,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy import special
 
 from depthfix.capture import Capture
 from depthfix.errors import DepthfixError
@@ -70,14 +69,16 @@ def median_sd_factor(n: int) -> float:
 
     ``sqrt(chi2.ppf(0.5, n - 1) / (n - 1))``, with the chi-squared median
     as scipy.stats computes it, ``2 gammaincinv((n - 1) / 2, 0.5)`` (from
-    scipy.special, which the mesh library loads anyway; scipy.stats would
-    add a quarter of a second to every start-up).
+    scipy.special, imported on the first call; scipy.stats would add a
+    quarter of a second to every start-up).
 
     >>> round(median_sd_factor(10), 4)
     0.9628
     """
     if n < 2:
         raise ValueError("a standard deviation needs n >= 2")
+    from scipy import special
+
     return math.sqrt(2.0 * float(special.gammaincinv((n - 1) / 2, 0.5)) / (n - 1))
 
 
