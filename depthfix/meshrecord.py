@@ -16,7 +16,7 @@ every other mesh format stay trimesh's.
 >>> m = MeshRecord(np.array([[0.0, 0, 0], [2, 0, 0], [0, 2, 0], [9, 9, 9]]), np.array([[0, 1, 2]]),
 ...                np.array([7]))
 >>> m.face_normals.tolist(), m.area_faces.tolist(), m.bounds.tolist()
-([[0.0, 0.0, 1.0]], [2.0], [[0.0, 0.0, 0.0], [2.0, 2.0, 0.0]])
+([[0.0, -0.0, 1.0]], [2.0], [[0.0, 0.0, 0.0], [2.0, 2.0, 0.0]])
 """
 
 from __future__ import annotations
