@@ -22,11 +22,12 @@ import importlib
 import os
 import sys
 from collections.abc import Sequence
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from depthfix import __version__
 from depthfix.errors import DepthfixError, ParameterError
 from depthfix.interrupts import termination_as_interrupt
+from depthfix.lazyhelp import HelpFormatter
 
 __all__ = ["main"]
 
@@ -41,7 +42,14 @@ _COMMAND_MODULES = (
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse, with a mistake on the command line reported like every other: one ``error:`` line, exit 2."""
+    """argparse, with a mistake on the command line reported like every other: one ``error:`` line, exit 2.
+
+    Help texts may be :class:`~depthfix.lazyhelp.LazyText`, made only when printed.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> NoReturn:
         """Print ``error: MESSAGE`` and a hint naming the command's help, then exit 2."""

@@ -27,9 +27,15 @@ def _camera_help() -> str:
     return f"preset {', '.join(PRESETS)}, or a camera .json file (default: D415)"
 
 
+def _noise_help() -> str:
+    from depthfix.simulator.noise import noise_help
+
+    return f"NAME, NAME:VALUE or NAME:FIELD=VALUE,... (default: none). {noise_help()}"
+
+
 def register(sub: Any) -> None:
     """Add ``depthfix simulate`` and ``depthfix plan`` to the ``depthfix`` parser."""
-    from depthfix.simulator.noise import noise_help
+    from depthfix.lazyhelp import LazyText
 
     p = sub.add_parser(
         "simulate", help="render synthetic captures of a bundle with a known pose and noise",
@@ -39,7 +45,7 @@ def register(sub: Any) -> None:
     p.add_argument("bundle", metavar="BUNDLE", help="bundle folder written by depthfix generate")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="capture folder; with --n > 1 it holds 000/, 001/, ...")
-    p.add_argument("--camera", default="D415", help=_camera_help())
+    p.add_argument("--camera", default="D415", help=LazyText(_camera_help))
     p.add_argument("--distance", dest="distance_mm", type=float, default=610.0, metavar="MM",
                    help="camera centre to the backplate's front face along the optical axis, mm (default: 610)")
     p.add_argument("--tilt-x", dest="tilt_x_deg", type=float, default=0.0, metavar="DEG",
@@ -49,7 +55,7 @@ def register(sub: Any) -> None:
     p.add_argument("--shift", dest="shift_mm", type=_shift, default=(0.0, 0.0), metavar="X,Y",
                    help="aim point on the front face, mm (default: 0,0)")
     p.add_argument("--noise", default="none", metavar="MODEL",
-                   help=f"NAME, NAME:VALUE or NAME:FIELD=VALUE,... (default: none). {noise_help()}")
+                   help=LazyText(_noise_help))
     count = p.add_mutually_exclusive_group()
     count.add_argument("--n", type=int, default=None, help="number of captures, seeds SEED, SEED+1, ... (default: 1)")
     count.add_argument("--sequence", type=int, default=None, metavar="N",
@@ -65,7 +71,7 @@ def register(sub: Any) -> None:
                                     "marker's size in pixels, the pixel density on each feature, whether the "
                                     "fixture fits the view, and a marker size or distance that would work.")
     pl.add_argument("bundle", metavar="BUNDLE", help="a bundle folder written by depthfix generate")
-    pl.add_argument("--camera", default="D415", help=_camera_help())
+    pl.add_argument("--camera", default="D415", help=LazyText(_camera_help))
     pl.add_argument("--distance", dest="distance_mm", type=float, default=610.0, metavar="MM",
                     help="camera to the backplate's front face, mm (default 610)")
     pl.set_defaults(func=_plan)

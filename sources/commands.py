@@ -22,15 +22,21 @@ def add_selection_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--every", type=int, default=1, metavar="K", help="keep every K-th frame")
 
 
-def register(subparsers: Any) -> None:
-    """Add the sources' subcommands to the ``depthfix`` parser."""
+def _import_description() -> str:
     from depthfix.sources.registry import FORMATS
 
     formats = "; ".join(f.description + (f" (needs depthfix[{f.extra}])" if f.extra else "") for f in FORMATS)
+    return (f"Read a recording and save its frames, depth aligned to colour, as a sequence capture "
+            f"(intrinsics.json, capture.json, frames/NNNNNN/). Formats: {formats}.")
+
+
+def register(subparsers: Any) -> None:
+    """Add the sources' subcommands to the ``depthfix`` parser."""
+    from depthfix.lazyhelp import LazyText
+
     p = subparsers.add_parser(
         "import", help="turn a recording into a sequence capture depthfix evaluates",
-        description=f"Read a recording and save its frames, depth aligned to colour, as a sequence capture "
-                    f"(intrinsics.json, capture.json, frames/NNNNNN/). Formats: {formats}.")
+        description=LazyText(_import_description))
     p.add_argument("recording", metavar="RECORDING", help="a recording file, or a ROS 2 bag folder")
     p.add_argument("--out", metavar="DIR", help="the sequence folder to create (required unless --list)")
     add_selection_options(p)
