@@ -63,8 +63,8 @@ from depthfix.pose import Pose
 from depthfix.raycast import hit_window, render_depth
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
-__all__ = ["DqtPlane", "DqtRegion", "dqt_metrics", "dqt_plane_metrics", "dqt_regions", "plane_from_points",
-           "temporal_noise_pct"]
+__all__ = ["DqtPlane", "DqtRegion", "dqt_metrics", "dqt_plane_metrics", "dqt_regions", "erode_disk",
+           "plane_from_points", "temporal_noise_pct"]
 
 _PLANE_COS = math.cos(math.radians(1.0))  # a face belongs to a region's plane within 1 degree
 _ON_PLANE_MM = 0.05  # and within this of it
@@ -421,15 +421,33 @@ def dqt_regions(bundle: Bundle, pose: Pose, intrinsics: Intrinsics, *,
                 on &= ~inside
         if on.any():
             px = tolerances.dqt_edge_margin_mm * intrinsics.fx / float(np.median(true_z[on]))
-            r = max(math.ceil(px), 0)
-            if r:
-                yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
-                disk = ((xx**2 + yy**2) <= r * r).astype(np.uint8)  # binary erosion, outside the window off
-                on = cv2.erode(on.astype(np.uint8), disk, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+            on = erode_disk(on, max(math.ceil(px), 0))
         mask = np.zeros(shape, dtype=bool)
         mask[sub] = on
         out.append(DqtRegion(name=name, feature=feature, mask=mask, normal_mm=nrm, point_mm=point, window=sub))
     return out
+
+
+def erode_disk(mask: np.ndarray, radius_px: int) -> np.ndarray:
+    """Binary erosion of ``mask`` by a disk of ``radius_px``, everything outside the mask's array off.
+
+    The same as ``scipy.ndimage.binary_erosion(mask, structure=disk)``, with OpenCV's erosion.
+
+    Parameters
+    ----------
+    mask : (h, w) bool
+    radius_px : int
+        The disk holds the offsets ``(dx, dy)`` with ``dx² + dy² <= radius_px²``; 0 returns ``mask``.
+
+    Returns
+    -------
+    (h, w) bool
+    """
+    if radius_px <= 0:
+        return mask
+    yy, xx = np.mgrid[-radius_px:radius_px + 1, -radius_px:radius_px + 1]
+    disk = ((xx**2 + yy**2) <= radius_px * radius_px).astype(np.uint8)
+    return cv2.erode(mask.astype(np.uint8), disk, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
 
 
 def dqt_metrics(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bundle, pose: Pose, *,

@@ -6,10 +6,10 @@ import math
 
 import numpy as np
 import pytest
-from scipy import stats
+from scipy import ndimage, stats
 
 from depthfix.camera import Intrinsics
-from depthfix.evaluator.dqt import dqt_metrics, dqt_plane_metrics, dqt_regions, plane_from_points
+from depthfix.evaluator.dqt import dqt_metrics, dqt_plane_metrics, dqt_regions, erode_disk, plane_from_points
 from depthfix.evaluator.dqttool import dqt_tool_figures
 
 NOISE_REL = 0.03  # plane-fit and subpixel RMS against the stereo model's prediction
@@ -209,3 +209,15 @@ def test_the_backplate_region_keeps_clear_of_its_edges(facing_regions):
     need = DEFAULT_TOLERANCES.dqt_edge_margin_mm * intr.fx / float(np.max(z[back.mask]))
     assert need > 2.5
     assert float(clear_px[back.mask].min()) > need
+
+
+@pytest.mark.parametrize("radius", [0, 1, 2, 3, 6])
+def test_the_edge_margin_erosion_is_scipys_binary_erosion_by_a_disk(radius):
+    rng = np.random.default_rng(radius)
+    mask = rng.random((40, 57)) < 0.93
+    mask[5:35, 8:50] = True  # a large region with speckle around it, touching nothing but the array's edge
+    mask[:, :3] = True
+    yy, xx = np.mgrid[-radius:radius + 1, -radius:radius + 1]
+    disk = (xx**2 + yy**2) <= radius * radius
+    oracle = ndimage.binary_erosion(mask, structure=disk) if radius else mask
+    assert np.array_equal(erode_disk(mask, radius), oracle)

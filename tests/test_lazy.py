@@ -78,3 +78,56 @@ def test_no_exported_name_is_also_a_module_of_its_package(folder):
     modules = {p.stem for p in (ROOT / folder).glob("*.py")} | {p.name for p in (ROOT / folder).iterdir()
                                                                  if (p / "__init__.py").is_file()}
     assert not set(_stub_exports(folder)) & modules
+
+
+_MODULES_AT_EXIT = ("import atexit, json, sys\n"
+                    "atexit.register(lambda: print('MODULES ' + json.dumps(sorted(sys.modules)), file=sys.stderr))\n"
+                    "from depthfix.cli import main\n"
+                    "sys.exit(main({argv!r}))\n")
+
+
+def _modules_of_a_command(argv: list[str]) -> set[str]:
+    """Every module a ``depthfix`` command has imported when its process exits."""
+    import json
+
+    proc = subprocess.run([sys.executable, "-c", _MODULES_AT_EXIT.format(argv=argv)], capture_output=True,
+                          encoding="utf-8", cwd="/")
+    assert proc.returncode == 0, proc.stderr
+    line = [x for x in proc.stderr.splitlines() if x.startswith("MODULES ")][-1]
+    return set(json.loads(line[len("MODULES "):]))
+
+
+def _tops(modules: set[str]) -> set[str]:
+    return {m.split(".")[0] for m in modules}
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["evaluate", "--help"]])
+def test_help_imports_no_numpy(argv):
+    assert not _tops(_modules_of_a_command(argv)) & {"numpy", "cv2", "scipy", "trimesh"}
+
+
+def test_an_evaluate_of_a_built_in_fixture_imports_neither_trimesh_nor_networkx_numba_pillow_nor_most_of_scipy(
+        vertical_cylinders_bundle, capture_dir, tmp_path):
+    cap = capture_dir("vertical-cylinders", "gaussian:0.5")
+    modules = _modules_of_a_command(["evaluate", str(cap), "--fixture", str(vertical_cylinders_bundle),
+                                     "--out", str(tmp_path / "out")])
+    assert (tmp_path / "out" / "result.json").is_file() and "depthfix.evaluator.dqt" in modules  # it ran in full
+    assert not _tops(modules) & {"trimesh", "networkx", "numba", "PIL", "shapely", "rtree", "manifold3d", "lxml"}
+    # libigl's compiled core imports scipy.sparse itself; nothing else of SciPy loads
+    scipy = {m.split(".")[1] for m in modules if m.startswith("scipy.") and not m.split(".")[1].startswith("_")}
+    assert scipy <= {"sparse", "version"}
+
+
+def test_the_help_texts_made_when_printed_list_every_registry_entry(capsys):
+    from depthfix.cli import main
+    from depthfix.simulator.cameras import PRESETS
+    from depthfix.simulator.noise import NOISE_MODELS
+    from depthfix.sources.registry import FORMATS
+
+    for argv in (["simulate", "--help"], ["import", "--help"]):
+        with pytest.raises(SystemExit):
+            main(argv)
+    text = " ".join(capsys.readouterr().out.split())
+    assert all(f"{name}:" in text for name in NOISE_MODELS)
+    assert ", ".join(PRESETS) in text
+    assert all(" ".join(f.description.split()) in text for f in FORMATS)
