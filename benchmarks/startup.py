@@ -85,12 +85,20 @@ def _heavy(cmd: list[str], env: dict[str, str]) -> str:
     return line[-1][len("HEAVY "):] if line else "?"
 
 
-def measure(cmd: list[str], env: dict[str, str], runs: int) -> dict[str, object]:
-    """Median wall, CPU and import seconds of ``cmd`` over ``runs`` runs, and its heavy modules."""
-    times = [_timed(cmd, env) for _ in range(runs)]
-    imports = [_import_s(cmd, env) for _ in range(runs)]
-    return {"wall": statistics.median(t[0] for t in times), "cpu": statistics.median(t[1] for t in times),
-            "import": statistics.median(imports), "heavy": _heavy(cmd, env)}
+def measure(cases: dict[str, tuple[list[str], dict[str, str]]], runs: int) -> dict[str, dict[str, object]]:
+    """Median wall, CPU and import seconds of each case over ``runs`` rounds, and its heavy modules.
+
+    The cases take turns within each round, so a change in the machine's load falls on all of them alike.
+    """
+    times: dict[str, list[tuple[float, float]]] = {k: [] for k in cases}
+    imports: dict[str, list[float]] = {k: [] for k in cases}
+    for _ in range(runs):
+        for key, (cmd, env) in cases.items():
+            times[key].append(_timed(cmd, env))
+            imports[key].append(_import_s(cmd, env))
+    med = statistics.median
+    return {key: {"wall": med(t[0] for t in times[key]), "cpu": med(t[1] for t in times[key]),
+                  "import": med(imports[key]), "heavy": _heavy(*cases[key])} for key in cases}
 
 
 def paper_process(capture_dir: Path, bundle_dir: Path, out: Path) -> None:
@@ -150,22 +158,21 @@ def main() -> int:
     trees = {"this tree": os.environ.get("DEPTHFIX_SRC", str(Path(__file__).resolve().parents[1]))}
     if args.compare_src:
         trees = {"compared": str(args.compare_src.resolve()), **trees}
-    rows = []
-    for label, src in trees.items():
-        env = {**os.environ, "DEPTHFIX_SRC": src}
-        for name, cmd in commands.items():
-            rows.append((name, label, measure(cmd, env, args.runs)))
+    cases = {(name, label): (cmd, {**os.environ, "DEPTHFIX_SRC": src})
+             for label, src in trees.items() for name, cmd in commands.items()}
     paper_cmd = [py, str(Path(__file__).resolve()), "--paper-process", str(capture_dir), str(bundle_dir),
                  str(root / "paper")]
-    paper = measure(paper_cmd, dict(os.environ), args.runs)
-    rows.append(("the paper's algorithm as a process", "", paper))
+    cases[("the paper's algorithm as a process", "")] = (paper_cmd, dict(os.environ))
+    results = measure(cases, args.runs)
+    paper = results[("the paper's algorithm as a process", "")]
+    rows = [(name, label, m) for (name, label), m in results.items()]
     print(f"\n{'command':<38} {'tree':<10} {'wall s':>7} {'CPU s':>7} {'import s':>9}  {'x paper (wall, CPU)':<20} "
           "heavy modules")
     for name, label, m in rows:
         ratio = f"{paper['wall'] / m['wall']:5.2f}x {paper['cpu'] / m['cpu']:5.2f}x" if "evaluate (" in name else ""
         print(f"{name:<38} {label:<10} {m['wall']:7.3f} {m['cpu']:7.3f} {m['import']:9.3f}  {ratio:<20} {m['heavy']}")
-    print("\n(medians; wall and CPU from os.wait's rusage of each child, import from -X importtime, "
-          "which adds its own overhead)")
+    print("\n(medians; wall by the clock, CPU from the rusage of each child, import from -X importtime, "
+          "which adds its own overhead; the cases take turns in each round)")
     return 0
 
 
