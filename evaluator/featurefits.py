@@ -46,8 +46,9 @@ import itertools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
+import cv2
 import numpy as np
 
 from depthfix.bundle import Bundle, FeatureSpec
@@ -56,11 +57,8 @@ from depthfix.evaluator.distance import Distances
 from depthfix.evaluator.fits import RadialFit, fit_cylinder, fit_plane, fit_sphere, form_range, orthonormal_basis
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
-if TYPE_CHECKING:
-    import scipy.spatial
-
 __all__ = ["FITTED_KINDS", "FeatureFit", "FeatureFits", "Resolved", "Spacing", "fit_feature", "fit_features",
-           "select_points"]
+           "hull_lines", "select_points"]
 
 FITTED_KINDS = ("sphere", "cylinder", "plate")
 
@@ -135,11 +133,42 @@ def _vec(v: np.ndarray) -> list[float]:
     return [float(x) for x in v]
 
 
-def _plate_frame(bundle: Bundle, feature: FeatureSpec,
-                 tolerances: Tolerances) -> tuple[np.ndarray, np.ndarray, scipy.spatial.ConvexHull | None, np.ndarray]:
-    """The plate's nominal normal, centre, its front face's 2D hull (from the nominal mesh) and in-plane basis."""
-    from scipy.spatial import ConvexHull, QhullError  # Qhull: loaded only for a bundle with plates
+def hull_lines(points: np.ndarray) -> np.ndarray | None:
+    """The edges of the 2-D convex hull of ``points`` as lines ``a u + b v + c = 0``, outward unit normals.
 
+    OpenCV's ``convexHull`` picks the hull's vertices; the lines are then computed in float64 from them,
+    like Qhull's ``equations`` (``a u + b v + c <= 0`` inside, ``-(a u + b v + c)`` the distance inside).
+
+    Parameters
+    ----------
+    points : (n, 2) float, mm
+
+    Returns
+    -------
+    (k, 3) float or None
+        ``[a, b, c]`` of each edge, counter-clockwise; ``None`` when the points span no area.
+    """
+    if len(points) < 3:
+        return None
+    idx = cv2.convexHull(np.asarray(points, dtype=np.float32), returnPoints=False).reshape(-1)
+    p = np.asarray(points, dtype=np.float64)[idx]
+    if len(p) < 3:
+        return None
+    q = np.roll(p, -1, axis=0)
+    if float(np.sum(p[:, 0] * q[:, 1] - q[:, 0] * p[:, 1])) < 0:  # clockwise: turn it round
+        p = p[::-1]
+        q = np.roll(p, -1, axis=0)
+    e = q - p
+    length = np.hypot(e[:, 0], e[:, 1])
+    if not np.all(length > 0):
+        return None
+    normal = np.column_stack((e[:, 1], -e[:, 0])) / length[:, None]
+    return np.column_stack((normal, -np.einsum("ij,ij->i", normal, p)))
+
+
+def _plate_frame(bundle: Bundle, feature: FeatureSpec,
+                 tolerances: Tolerances) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
+    """The plate's nominal normal, centre, its front face's 2D hull lines (from the nominal mesh) and basis."""
     mesh, labels = bundle.mesh, bundle.face_labels
     n = np.asarray(feature.params["normal"], dtype=float)
     n = n / np.linalg.norm(n)
@@ -150,11 +179,7 @@ def _plate_frame(bundle: Bundle, feature: FeatureSpec,
     sel = (labels == feature.face_label) & (np.asarray(mesh.face_normals) @ n > cos)
     v = np.asarray(mesh.vertices)[np.asarray(mesh.faces)[sel]].reshape(-1, 3)
     v = v[np.abs((v - c) @ n) < 0.05]
-    try:
-        hull = ConvexHull((v - c) @ basis.T) if len(v) >= 3 else None
-    except QhullError:
-        hull = None
-    return n, c, hull, basis
+    return n, c, hull_lines((v - c) @ basis.T), basis
 
 
 def select_points(points_mm: np.ndarray, distances: Distances, bundle: Bundle, feature: FeatureSpec, *,
@@ -189,7 +214,7 @@ def select_points(points_mm: np.ndarray, distances: Distances, bundle: Bundle, f
         if hull is None or not len(idx):
             return idx[:0]
         uv = (points_mm[idx] - c) @ basis.T
-        depth = uv @ hull.equations[:, :2].T + hull.equations[:, 2]  # <= 0 inside, in mm (unit normals)
+        depth = uv @ hull[:, :2].T + hull[:, 2]  # <= 0 inside, in mm (unit normals)
         return idx[np.all(depth <= -tolerances.fit_edge_margin_mm, axis=1)]
     return np.flatnonzero(sel & (np.abs(distances.signed_mm) < tolerance_mm))
 

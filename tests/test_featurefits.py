@@ -11,11 +11,12 @@ import math
 
 import numpy as np
 import pytest
+from scipy.spatial import ConvexHull
 
 from depthfix.bundle import load_bundle
 from depthfix.evaluator import evaluate
 from depthfix.evaluator.asbuilt import FeatureReference
-from depthfix.evaluator.featurefits import fit_feature
+from depthfix.evaluator.featurefits import fit_feature, hull_lines
 from depthfix.tolerances import DEFAULT_TOLERANCES
 
 SIZE_MM = 0.03  # issue 10: size_error_mm +0.20 +- 0.03 for d >= 10 mm, noise-free
@@ -188,3 +189,17 @@ def test_stereo_plane_fit_follows_the_disparity_model(angled_plates_bundle):
     print(f"plate+0 under stereo: rms {f['plane_fit_rms_mm']:.4f} mm, predicted {predicted:.4f} at z {z:.1f} mm; "
           f"F {f['flatness_mm']:.3f} mm over {f['points']} points")
     np.testing.assert_allclose(f["plane_fit_rms_mm"], predicted, rtol=STEREO_REL)
+
+
+def test_the_hull_lines_are_qhulls_equations():
+    rng = np.random.default_rng(3)
+    for k in range(50):
+        pts = rng.normal(size=(40, 2)) * 30.0
+        pts = pts[::-1] if k % 2 else pts  # either winding of the input
+        oracle, lines = ConvexHull(pts).equations, hull_lines(pts)
+        assert lines is not None and len(lines) == len(oracle)
+        nearest = np.abs(oracle[:, None, :] - lines[None, :, :]).max(axis=2).min(axis=1)
+        assert nearest.max() < 1e-12  # the same lines to float64 rounding of 30 mm coordinates
+    assert hull_lines(np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]])) is None  # no area
+    square = hull_lines(np.array([[0.0, 0.0], [0.0, 2.0], [2.0, 2.0], [2.0, 0.0], [1.0, 1.0]]))
+    assert square is not None and (np.array([1.0, 1.0]) @ square[:, :2].T + square[:, 2]).tolist() == [-1.0] * 4

@@ -106,10 +106,11 @@ def test_help_imports_no_numpy(argv):
     assert not _tops(_modules_of_a_command(argv)) & {"numpy", "cv2", "scipy", "trimesh"}
 
 
+@pytest.mark.parametrize("name", ["vertical-cylinders", "angled-plates"])
 def test_an_evaluate_of_a_built_in_fixture_imports_neither_trimesh_nor_networkx_numba_pillow_nor_most_of_scipy(
-        vertical_cylinders_bundle, capture_dir, tmp_path):
-    cap = capture_dir("vertical-cylinders", "gaussian:0.5")
-    modules = _modules_of_a_command(["evaluate", str(cap), "--fixture", str(vertical_cylinders_bundle),
+        bundle_dir, capture_dir, tmp_path, name):
+    cap = capture_dir(name, "gaussian:0.5")
+    modules = _modules_of_a_command(["evaluate", str(cap), "--fixture", str(bundle_dir(name)),
                                      "--out", str(tmp_path / "out")])
     assert (tmp_path / "out" / "result.json").is_file() and "depthfix.evaluator.dqt" in modules  # it ran in full
     assert not _tops(modules) & {"trimesh", "networkx", "numba", "PIL", "shapely", "rtree", "manifold3d", "lxml"}
