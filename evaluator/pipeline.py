@@ -35,7 +35,6 @@ from depthfix.errors import DepthfixError, ParameterError
 from depthfix.evaluator.options import EvaluateOptions
 from depthfix.evaluator.references import load_references
 from depthfix.evaluator.result import Result
-from depthfix.evaluator.sequences import evaluate_sequence
 from depthfix.evaluator.stages import Clock, evaluate_frame
 from depthfix.sequence import Sequence, read_sequence
 
@@ -213,5 +212,7 @@ def evaluate(capture: Inputs | Capture | str | os.PathLike[str], bundle: Bundle 
         inputs = hash_inputs({**inp.files, **refs.files()})
         clock.lap("inputs")
         if inp.sequence is not None:
+            from depthfix.evaluator.sequences import evaluate_sequence  # a single frame never needs it
+
             return evaluate_sequence(inp.sequence, inp.bundle, refs, opt, inputs, inp.notes)
         return evaluate_frame(inp.capture, inp.bundle, refs, opt, inputs, inp.notes, clock)
