@@ -37,7 +37,6 @@ from depthfix.evaluator.options import EvaluateOptions
 from depthfix.evaluator.provenance import provenance
 from depthfix.evaluator.references import load_references
 from depthfix.evaluator.result import Result
-from depthfix.evaluator.sequences import evaluate_sequence
 from depthfix.evaluator.stages import Clock, evaluate_frame
 from depthfix.jsonio import read_object
 from depthfix.sequence import Sequence, read_sequence
@@ -220,6 +219,8 @@ def evaluate(capture: Inputs | Capture | str | os.PathLike[str], bundle: Bundle 
         inputs = hash_inputs({**inp.files, **refs.files()})
         clock.lap("inputs")
         if inp.sequence is not None:
+            from depthfix.evaluator.sequences import evaluate_sequence  # a single frame never needs it
+
             result = evaluate_sequence(inp.sequence, inp.bundle, refs, opt, inputs, inp.notes)
         else:
             result = evaluate_frame(inp.capture, inp.bundle, refs, opt, inputs, inp.notes, clock)
@@ -235,7 +236,7 @@ def _capture_record(inp: Inputs) -> Mapping[str, Any] | None:
         return read_object(inp.files[CAPTURE_FILE], "capture record")
     truth = inp.capture.truth
     if truth is not None and isinstance(truth.record.get("simulator"), Mapping):
-        from depthfix.simulator.pipeline import simulated_info
+        from depthfix.simulator.info import simulated_info
 
         return simulated_info(truth.record).to_json()
     return None

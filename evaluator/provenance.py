@@ -3,7 +3,7 @@
 Both come from the capture's ``capture.json`` (:mod:`depthfix.sequence`:
 a sequence, or one frame of it with ``--frame``) or, for a simulated single
 frame, from its ``truth.json`` record turned into the same record by
-:func:`depthfix.simulator.pipeline.simulated_info` (the device names the
+:func:`depthfix.simulator.info.simulated_info` (the device names the
 camera preset: ``simulated D415``). A capture that says nothing (a folder of
 ``color.png`` and ``depth.png`` from elsewhere, the published layout) gets
 ``None`` for both, never a guess.

@@ -10,6 +10,7 @@ from .cameras import camera_table as camera_table
 from .cameras import load_camera as load_camera
 from .cameras import paper_presets as paper_presets
 from .framing import check_view as check_view
+from .info import simulated_info as simulated_info
 from .noise import NOISE_MODELS as NOISE_MODELS
 from .noise import GaussianNoise as GaussianNoise
 from .noise import NoiseModel as NoiseModel
@@ -25,7 +26,6 @@ from .pipeline import Setup as Setup
 from .pipeline import prepare as prepare
 from .pipeline import render_capture as render_capture
 from .pipeline import simulate as simulate
-from .pipeline import simulated_info as simulated_info
 from .plan import Plan as Plan
 from .plan import format_plan as format_plan
 from .plan import plan_bundle as plan_bundle

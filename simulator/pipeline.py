@@ -17,7 +17,6 @@ seed gives identical files.
 from __future__ import annotations
 
 import weakref
-from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -34,16 +33,17 @@ from depthfix.hashing import sha256_file
 from depthfix.limits import DEFAULT_LIMITS, Limits
 from depthfix.pose import Pose, Truth
 from depthfix.raycast import cast_pixels
-from depthfix.sequence import CaptureInfo, Frame, SequenceWriter
+from depthfix.sequence import Frame, SequenceWriter
 from depthfix.simulator.cameras import CameraModel, load_camera
 from depthfix.simulator.framing import check_view
+from depthfix.simulator.info import simulated_info
 from depthfix.simulator.noise import NoiseModel, Rendering, parse_noise
 from depthfix.simulator.paint import Lighting, MarkerSticker, marker_stickers, render_color, to_uint8
 from depthfix.simulator.pose import Placement, camera_pose
 from depthfix.simulator.scene import Scene, SceneLayout, build_scene
 
 __all__ = ["DEFAULT_DEPTH_SCALE", "MAX_DEPTH_SCALE", "Setup", "check_camera_size", "prepare", "render",
-           "render_capture", "simulate", "simulated_info"]
+           "render_capture", "simulate"]
 
 DEFAULT_DEPTH_SCALE = 0.0001
 MAX_DEPTH_SCALE = 0.01
@@ -236,49 +236,6 @@ def render_capture(bundle: Bundle | str | Path, *, camera: str | Path | CameraMo
     setup = prepare(bundle, camera, _placement(distance_mm, tilt_x_deg, tilt_y_deg, shift_mm), noise, depth_scale,
                     layout, limits)
     return render(setup, seed, lighting or Lighting())
-
-
-def simulated_info(record: Mapping[str, Any], n: int = 1) -> CaptureInfo:
-    """The ``capture.json`` record of a simulated capture, from what its ``truth.json`` records.
-
-    The device names the camera preset (``simulated D415``); its SDK is the
-    simulator's version. A simulated sequence's ``capture.json`` holds this
-    record; the evaluator makes the same one from a single simulated frame's
-    ``truth.json``, so both name their camera alike.
-
-    Parameters
-    ----------
-    record : mapping
-        :meth:`Setup.record` (``camera``, ``noise``, ``placement``, ``bundle``,
-        ``seed``, ``simulator``), as ``truth.json`` holds it.
-    n : int
-        Frames (the seeds ``seed`` to ``seed + n - 1``).
-
-    Returns
-    -------
-    CaptureInfo
-
-    Examples
-    --------
-    >>> info = simulated_info({"camera": {"name": "D415", "width": 1280, "height": 720, "fps": 30.0},
-    ...                        "seed": 0, "simulator": {"name": "depthfix.simulator", "version": "1"}})
-    >>> info.device["name"], info.device["sdk"], info.streams[1]["width"]
-    ('simulated D415', 'depthfix.simulator 1', 1280)
-    """
-    cam = record.get("camera") if isinstance(record.get("camera"), Mapping) else {}
-    sim = record.get("simulator") if isinstance(record.get("simulator"), Mapping) else {}
-    seed = record.get("seed")
-    name = cam.get("name")
-    source = {"kind": "simulator", "camera": dict(cam), "noise": record.get("noise"),
-              "placement": record.get("placement"), "bundle": record.get("bundle"), "seed": seed,
-              "seeds": [int(seed) + i for i in range(n)] if isinstance(seed, int) else None,
-              "simulator": dict(sim)}
-    sdk = " ".join(str(sim[k]) for k in ("name", "version") if sim.get(k) is not None) or None
-    streams = tuple({"name": s, "width": cam.get("width"), "height": cam.get("height"), "fps": cam.get("fps"),
-                     "format": f} for s, f in (("color", "rgb8"), ("depth", "z16")))
-    return CaptureInfo(source=source, device={"name": f"simulated {name}" if name else "simulated camera",
-                                              "serial": None, "firmware": None, "sdk": sdk},
-                       streams=streams, options={}, filters=(), alignment={"method": "rendered in the colour frame"})
 
 
 def simulate(bundle: Bundle | str | Path, out_dir: str | Path, *, camera: str | Path | CameraModel = "D415",
