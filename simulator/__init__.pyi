@@ -1,5 +1,7 @@
 """Type stub and the single declaration of the lazily exported names (see depthfix.lazy)."""
 
+from .blur import DepthBlur as DepthBlur
+from .blur import blur_depth as blur_depth
 from .cameras import CAMERA_KINDS as CAMERA_KINDS
 from .cameras import PRESETS as PRESETS
 from .cameras import CameraKind as CameraKind

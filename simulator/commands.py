@@ -50,6 +50,9 @@ def register(sub: Any) -> None:
                    help="aim point on the front face, mm (default: 0,0)")
     p.add_argument("--noise", default="none", metavar="MODEL",
                    help=f"NAME, NAME:VALUE or NAME:FIELD=VALUE,... (default: none). {noise_help()}")
+    p.add_argument("--blur-px", dest="blur_px", type=float, default=0.0, metavar="S",
+                   help="blur the depth laterally by a Gaussian of S pixels after the noise, normalised over "
+                        "valid pixels, as a camera's spatial filter does (default: 0, none)")
     count = p.add_mutually_exclusive_group()
     count.add_argument("--n", type=int, default=None, help="number of captures, seeds SEED, SEED+1, ... (default: 1)")
     count.add_argument("--sequence", type=int, default=None, metavar="N",
@@ -81,7 +84,7 @@ def _simulate(args: argparse.Namespace) -> int:
     folders = simulate(args.bundle, args.out, camera=args.camera, distance_mm=args.distance_mm,
                        tilt_x_deg=args.tilt_x_deg, tilt_y_deg=args.tilt_y_deg, shift_mm=args.shift_mm,
                        noise=args.noise, n=n, seed=args.seed, depth_scale=args.depth_scale, force=args.force,
-                       sequence=args.sequence is not None)
+                       sequence=args.sequence is not None, blur_px=args.blur_px)
     elapsed = time.perf_counter() - t0
     for f in folders:
         print(f)

@@ -10,14 +10,15 @@ the output (colour) camera, gives the exact depth (``none``); the colour
 image is shaded and its markers painted from ``fixture.json``
 (:mod:`depthfix.simulator.paint`); the noise model
 (:mod:`depthfix.simulator.noise`) then turns the exact depth into the
-camera's. Randomness comes from ``numpy.random.default_rng(seed)`` only, so a
+camera's, and ``blur_px`` (:mod:`depthfix.simulator.blur`) blurs it laterally
+afterwards as a camera's spatial filter does. Randomness comes from ``numpy.random.default_rng(seed)`` only, so a
 seed gives identical files.
 """
 
 from __future__ import annotations
 
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +35,7 @@ from depthfix.limits import DEFAULT_LIMITS, Limits
 from depthfix.pose import Pose, Truth
 from depthfix.raycast import cast_pixels
 from depthfix.sequence import CaptureInfo, Frame, SequenceWriter
+from depthfix.simulator.blur import DepthBlur
 from depthfix.simulator.cameras import CameraModel, load_camera
 from depthfix.simulator.framing import check_view
 from depthfix.simulator.noise import NoiseModel, Rendering, parse_noise
@@ -68,6 +70,8 @@ class Setup:
     stickers : list of MarkerSticker
     depth_scale : float
         Metres per depth unit.
+    blur : DepthBlur
+        The lateral blur applied after the noise model (none by default).
     """
 
     bundle: Bundle
@@ -78,10 +82,12 @@ class Setup:
     scene: Scene
     stickers: list[MarkerSticker]
     depth_scale: float
+    blur: DepthBlur = field(default_factory=DepthBlur)
 
     def record(self, seed: int) -> dict[str, Any]:
-        """What ``truth.json`` records beside the pose."""
-        return {"camera": self.camera.to_json(), "noise": self.noise.to_json(), "seed": int(seed),
+        """What ``truth.json`` records beside the pose (``blur`` only when there is one)."""
+        blur = {"blur": self.blur.to_json()} if self.blur.sigma_px > 0 else {}
+        return {**blur, "camera": self.camera.to_json(), "noise": self.noise.to_json(), "seed": int(seed),
                 "placement": self.placement.to_json(), "depth_scale": self.depth_scale,
                 "bundle": {"name": self.bundle.name,
                            "fixture_sha256": sha256_file(self.bundle.root / FIXTURE_FILE)},
@@ -115,7 +121,7 @@ def check_camera_size(camera: CameraModel, limits: Limits) -> None:
 def prepare(bundle: Bundle | str | Path, camera: str | Path | CameraModel = "D415",
             placement: Placement | None = None, noise: str | NoiseModel = "none",
             depth_scale: float = DEFAULT_DEPTH_SCALE, layout: SceneLayout | None = None,
-            limits: Limits = DEFAULT_LIMITS) -> Setup:
+            limits: Limits = DEFAULT_LIMITS, blur_px: float = 0.0) -> Setup:
     """Check everything a capture needs and build its scene (nothing is rendered).
 
     Parameters
@@ -131,12 +137,15 @@ def prepare(bundle: Bundle | str | Path, camera: str | Path | CameraModel = "D41
     layout : SceneLayout, optional
     limits : Limits
         ``max_camera_pixels``.
+    blur_px : float, pixels
+        Lateral Gaussian blur of the depth after the noise model
+        (:mod:`depthfix.simulator.blur`), 0 to 50.
 
     Raises
     ------
     DepthfixError
         For a malformed bundle, an unknown or oversized camera, a bad noise
-        model or depth scale, a noise model the camera's kind cannot have, or
+        model, blur or depth scale, a noise model the camera's kind cannot have, or
         a placement that puts the camera inside the fixture or the fixture
         outside the view.
     """
@@ -146,6 +155,7 @@ def prepare(bundle: Bundle | str | Path, camera: str | Path | CameraModel = "D41
     model.check_camera(cam)
     scale = check_number("depth_scale", depth_scale, low=0.0, high=MAX_DEPTH_SCALE, low_open=True,
                          hint="use 0.0001 (default) or 0.001 (RealSense)")
+    blur = DepthBlur(blur_px)
     placement = placement or Placement()
     b = bundle if isinstance(bundle, Bundle) else load_bundle(bundle)
     try:
@@ -157,7 +167,7 @@ def prepare(bundle: Bundle | str | Path, camera: str | Path | CameraModel = "D41
     pose = camera_pose(placement, b.front_z_mm)
     check_view(b, cam, pose, stickers, depth_range=model.uses_depth_range, scene=scene)
     return Setup(bundle=b, camera=cam, noise=model, placement=placement, pose=pose, scene=scene,
-                 stickers=stickers, depth_scale=scale)
+                 stickers=stickers, depth_scale=scale, blur=blur)
 
 
 def render(setup: Setup, seed: int, lighting: Lighting) -> Capture:
@@ -170,7 +180,7 @@ def render(setup: Setup, seed: int, lighting: Lighting) -> Capture:
     del linear
     rendering = Rendering(scene=setup.scene, stickers=setup.stickers, camera=setup.camera, lighting=lighting,
                           cast=cast)
-    depth = setup.noise.apply(rendering, rng)
+    depth = setup.blur.apply(setup.noise.apply(rendering, rng))
     # A real camera reports no data beyond what its 16-bit depth format holds (a stereo matcher's
     # near-zero disparities land there); keep such pixels empty rather than fail to write them.
     representable_mm = np.iinfo(np.uint16).max * setup.depth_scale * 1000.0
@@ -192,7 +202,7 @@ def render_capture(bundle: Bundle | str | Path, *, camera: str | Path | CameraMo
                    shift_mm: tuple[float, float] | float = (0.0, 0.0), noise: str | NoiseModel = "none",
                    seed: int = 0, depth_scale: float = DEFAULT_DEPTH_SCALE,
                    layout: SceneLayout | None = None, lighting: Lighting | None = None,
-                   limits: Limits = DEFAULT_LIMITS) -> Capture:
+                   limits: Limits = DEFAULT_LIMITS, blur_px: float = 0.0) -> Capture:
     """Render one synthetic capture in memory.
 
     Parameters
@@ -219,6 +229,9 @@ def render_capture(bundle: Bundle | str | Path, *, camera: str | Path | CameraMo
         Room light and colour sensor noise.
     limits : Limits
         ``max_camera_pixels``.
+    blur_px : float, pixels
+        Lateral Gaussian blur of the depth after the noise, normalised over
+        valid pixels (:mod:`depthfix.simulator.blur`); 0 for none.
 
     Returns
     -------
@@ -233,7 +246,7 @@ def render_capture(bundle: Bundle | str | Path, *, camera: str | Path | CameraMo
     """
     seed = check_int("seed", seed, low=0, high=MAX_SEED)
     setup = prepare(bundle, camera, _placement(distance_mm, tilt_x_deg, tilt_y_deg, shift_mm), noise, depth_scale,
-                    layout, limits)
+                    layout, limits, blur_px)
     return render(setup, seed, lighting or Lighting())
 
 
@@ -248,19 +261,21 @@ def _sequence_info(setup: Setup, seed: int, n: int) -> CaptureInfo:
         device={"name": cam.name, "serial": None, "firmware": None, "sdk": f"depthfix {__version__}"},
         streams=({"name": "color", "width": intr.width, "height": intr.height, "fps": cam.fps, "format": "rgb8"},
                  {"name": "depth", "width": intr.width, "height": intr.height, "fps": cam.fps, "format": "z16"}),
-        options={}, filters=(), alignment={"method": "rendered in the colour frame"})
+        options={}, filters=(setup.blur.to_json(),) if setup.blur.sigma_px > 0 else (),
+        alignment={"method": "rendered in the colour frame"})
 
 
 def simulate(bundle: Bundle | str | Path, out_dir: str | Path, *, camera: str | Path | CameraModel = "D415",
              distance_mm: float = 610.0, tilt_x_deg: float = 0.0, tilt_y_deg: float = 0.0,
              shift_mm: tuple[float, float] | float = (0.0, 0.0), noise: str | NoiseModel = "none",
              n: int = 1, seed: int = 0, depth_scale: float = DEFAULT_DEPTH_SCALE,
-             force: bool = False, sequence: bool = False, limits: Limits = DEFAULT_LIMITS) -> list[Path]:
+             force: bool = False, sequence: bool = False, limits: Limits = DEFAULT_LIMITS,
+             blur_px: float = 0.0) -> list[Path]:
     """Render ``n`` captures and write them atomically.
 
     Parameters
     ----------
-    bundle, camera, distance_mm, tilt_x_deg, tilt_y_deg, shift_mm, noise, depth_scale, limits
+    bundle, camera, distance_mm, tilt_x_deg, tilt_y_deg, shift_mm, noise, depth_scale, limits, blur_px
         As for :func:`render_capture`.
     out_dir : path
         Without ``sequence``: with ``n == 1`` the capture folder itself,
@@ -293,7 +308,7 @@ def simulate(bundle: Bundle | str | Path, out_dir: str | Path, *, camera: str | 
     out = Path(out_dir)
     check_target(out, force)
     setup = prepare(bundle, camera, _placement(distance_mm, tilt_x_deg, tilt_y_deg, shift_mm), noise, depth_scale,
-                    None, limits)
+                    None, limits, blur_px)
     lighting = Lighting()
     folders = [out] if (n == 1 or sequence) else [out / f"{i:03d}" for i in range(n)]
     with atomic_directory(out, force=force, inputs=[setup.bundle.root], kind="capture") as tmp:
