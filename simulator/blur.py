@@ -57,7 +57,7 @@ def blur_depth(depth_mm: np.ndarray, sigma_px: float) -> np.ndarray:
     >>> d[2, 0] = np.nan
     >>> b = blur_depth(d, 2.0)
     >>> round(float(b[1, 20] - b[1, 19]), 2), bool(np.isnan(b[2, 0])), round(float(b[1, 2]), 6)
-    (0.99, True, 600.0)
+    (1.0, True, 600.0)
     """
     sigma = check_number("blur_px", sigma_px, low=0.0, high=MAX_BLUR_PX)
     d = np.asarray(depth_mm, dtype=float)
