@@ -33,6 +33,23 @@ The backplate sees noise and a wrong depth scale but not a sideways
 registration error, which moves a pattern's edges and not a flat face; SGBM's
 edge fattening does the same. Those inflate a right bundle's unexplained share
 (the 10.7 %) and set how far the limit must stay from it.
+
+**A camera that smooths its edges.** A spatial or hole-filling filter blurs
+depth laterally: near a step each pixel reads a mix of the near and the far
+surface, a depth no point of the mesh has, so a filtered capture of the right
+fixture left 21-85 % of its points unexplained under 0.7-2.5 px of blur. The
+check therefore models the camera as the reference seen through a lateral
+point-spread function, measured from the capture itself: the reference's depth
+is ray-cast from the registered camera over the pattern, blurred by a Gaussian
+of ``s`` pixels (normalised over the pixels the mesh covers, the convolution
+:mod:`depthfix.simulator.blur` applies), for ``s`` from 0 to
+``max_edge_spread_px``; a point is explained when its distance to the mesh, or
+its depth's difference from the blurred reference, is within the threshold, and
+the spread that explains the most points is the measured edge spread
+(``edge_spread_px`` in ``result.json``). A blur cannot make a pattern that is
+not there: a wrong bundle's reference, blurred by any spread, still differs
+from the capture wherever the two patterns differ (see ``tests/test_matching.py``
+for the margins under blur).
 """
 
 from __future__ import annotations
@@ -42,6 +59,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
+from scipy import ndimage
 
 from depthfix.bundle import Bundle
 from depthfix.errors import DepthfixError
@@ -50,7 +68,7 @@ from depthfix.evaluator.options import MatchLimits
 from depthfix.pose import Pose
 from depthfix.raycast import cast_rays, pixel_rays
 
-__all__ = ["PatternCheck", "PatternMismatchError", "backplate_errors", "check_pattern"]
+__all__ = ["PatternCheck", "PatternMismatchError", "backplate_errors", "blurred_depth_residuals", "check_pattern"]
 
 _FRONT_NORMAL_Z = math.cos(math.radians(1.0))
 _ON_FRONT_MM = 1e-3
@@ -75,6 +93,9 @@ class PatternCheck:
         The caller accepted a mismatch (``allow_mismatch``).
     skipped : str or None
         Why the check could not be made, if it could not.
+    edge_spread_px : float, pixels
+        The lateral blur (a Gaussian's sigma) of the reference that explains
+        the most points: the camera's measured edge spread (0: sharp).
     """
 
     limits: MatchLimits
@@ -84,6 +105,7 @@ class PatternCheck:
     unexplained: int
     allowed: bool = False
     skipped: str | None = None
+    edge_spread_px: float = 0.0
 
     @property
     def threshold_mm(self) -> float:
@@ -103,17 +125,21 @@ class PatternCheck:
     def allow(self) -> PatternCheck:
         """The same check, with the mismatch accepted by the caller."""
         return PatternCheck(self.limits, self.control_pixels, self.control_mm, self.points, self.unexplained,
-                            True, self.skipped)
+                            True, self.skipped, self.edge_spread_px)
 
     def describe(self) -> str:
         """One sentence with the numbers."""
         if self.skipped is not None:
             return f"the pattern check was skipped: {self.skipped}"
         return (f"{100 * self.unexplained_fraction:.1f} % of the {self.points:,} cropped points lie farther than "
-                f"{self.threshold_mm:.2f} mm from the pattern ({self.limits.control_factor:g} x "
+                f"{self.threshold_mm:.2f} mm from the pattern{self._spread_text()} ({self.limits.control_factor:g} x "
                 f"{self.control_mm:.2f} mm, the camera's {_quantile_name(self.limits.control_quantile)} error "
                 f"on the backplate, + {self.limits.floor_mm:g} mm); the limit is "
                 f"{100 * self.limits.max_unexplained_fraction:g} %")
+
+    def _spread_text(self) -> str:
+        return (f" blurred by {self.edge_spread_px:g} px, the capture's measured edge spread,"
+                if self.edge_spread_px > 0 else "")
 
     def to_json(self) -> dict[str, Any]:
         """The ``pattern_check`` entry of ``result.json``."""
@@ -123,7 +149,8 @@ class PatternCheck:
         return {"checked": self.skipped is None, "skipped": self.skipped, "control_pixels": self.control_pixels,
                 "control_mm": r(self.control_mm), "threshold_mm": r(self.threshold_mm), "points": self.points,
                 "unexplained": self.unexplained, "unexplained_fraction": r(self.unexplained_fraction),
-                "mismatch": self.mismatch, "allowed_mismatch": self.allowed, "limits": asdict(self.limits)}
+                "mismatch": self.mismatch, "allowed_mismatch": self.allowed, "limits": asdict(self.limits),
+                "edge_spread_px": self.edge_spread_px}
 
 
 def _quantile_name(q: float) -> str:
@@ -227,8 +254,101 @@ def backplate_errors(bundle: Bundle, pose: Pose, cloud: PixelCloud, max_rays: in
     return np.einsum("ij,ij->i", pose.to_fixture(measured[good]) - at, normal)
 
 
+def _spreads(lim: MatchLimits) -> np.ndarray:
+    """The edge spreads searched, pixels: 0, step, 2 step, ... up to ``max_edge_spread_px``."""
+    k = math.floor(lim.max_edge_spread_px / lim.edge_spread_step_px + 1e-9)
+    return np.arange(k + 1) * lim.edge_spread_step_px
+
+
+def blurred_depth_residuals(bundle: Bundle, pose: Pose, cloud: PixelCloud, pixels: np.ndarray,
+                            spreads_px: np.ndarray) -> np.ndarray | None:
+    """How far each measured depth lies outside what the reference, blurred laterally by each spread, allows.
+
+    The reference's depth is ray-cast from ``pose`` over the pixels around
+    the points. Through the pattern's openings the camera sees the room (a
+    wall, a table) at a depth the bundle does not know, and a blur mixes it
+    into the pattern's edges: there the background is bounded, between the
+    backplate's back face (fixture z = 0) and the farthest depth the capture
+    shows behind it within three spreads (a grey dilation; the capture's own
+    background beside an edge is pulled toward the pattern by the very blur
+    being modelled). Blurring is linear in the depth, so the blurred reference
+    lies between the blurs of those two bounds; where the footprint meets no
+    opening the two coincide and the test is exact.
+
+    Parameters
+    ----------
+    bundle : Bundle
+    pose : Pose
+        The registration.
+    cloud : PixelCloud
+        The observed depth (an organised depth image).
+    pixels : (n, 2) int
+        The cropped points' pixels (columns, rows).
+    spreads_px : (k,) float, pixels
+        Gaussian sigmas; 0 is the sharp reference.
+
+    Returns
+    -------
+    (k, n) float, mm, or None
+        ``z_measured`` minus the nearest depth of that interval (0 inside it;
+        NaN where the footprint meets nothing known); None for a cloud that is
+        not a depth image.
+
+    Examples
+    --------
+    A noise-free capture is its own sharp reference, to the 0.1 mm depth step:
+
+    >>> from depthfix.bundle import load_bundle
+    >>> from depthfix.capture import read_capture
+    >>> bundle, capture = load_bundle(bundle_path), read_capture(capture_path)
+    >>> cloud = PixelCloud.from_depth(capture.depth_mm, capture.intrinsics)
+    >>> pix = np.array([[640, 360], [600, 380]])
+    >>> r = blurred_depth_residuals(bundle, capture.truth.pose, cloud, pix, np.array([0.0, 2.0]))
+    >>> r.shape, bool(np.abs(r[0]).max() < 0.06)
+    ((2, 2), True)
+    """
+    pix = np.asarray(pixels, dtype=np.int64).reshape(-1, 2)
+    if cloud.depth_mm is None or len(pix) == 0:
+        return None
+    pad = math.ceil(4 * float(np.max(spreads_px, initial=0.0))) + 1  # the kernel's reach
+    u0, v0, u1, v1 = cloud.clip((int(pix[:, 0].min()) - pad, int(pix[:, 1].min()) - pad,
+                                 int(pix[:, 0].max()) + pad + 1, int(pix[:, 1].max()) + pad + 1))
+    vv, uu = np.mgrid[v0:v1, u0:u1]
+    uv = np.column_stack((uu.ravel(), vv.ravel())).astype(float)
+    d = pixel_rays(cloud.intrinsics, uv) @ pose.R_camera_from_fixture  # z = 1 in the camera: t is the depth
+    origin = pose.camera_center_mm
+    hits = cast_rays(bundle.reference, origin, d)
+    hit = hits.hit.reshape(vv.shape)
+    surface = np.where(hit, hits.t.reshape(vv.shape), 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        back = np.where(d[:, 2] < 0, -origin[2] / d[:, 2], np.nan).reshape(vv.shape)
+    z_seen = cloud.depth_mm[v0:v1, u0:u1]
+    with np.errstate(invalid="ignore"):
+        seen = np.where(~hit & (z_seen > back), z_seen, -np.inf)
+    z_meas = cloud.depth_mm[pix[:, 1], pix[:, 0]]
+    at = (pix[:, 1] - v0, pix[:, 0] - u0)
+    out = np.empty((len(spreads_px), len(pix)))
+    for i, s in enumerate(np.asarray(spreads_px, dtype=float)):
+        far = ndimage.grey_dilation(seen, size=2 * math.ceil(3 * s) + 1) if s > 0 else seen
+        opening = ~hit & np.isfinite(far) & np.isfinite(back)
+        w = (hit | opening).astype(float)
+        bounds = []
+        for bg in (back, far):
+            depth = np.where(hit, surface, np.where(opening, bg, 0.0))
+            with np.errstate(invalid="ignore", divide="ignore"):
+                bounds.append(_blur(depth, s)[at] / _blur(w, s)[at])
+        lo, hi = bounds
+        out[i] = z_meas - np.clip(z_meas, lo, hi)
+    return out
+
+
+def _blur(image: np.ndarray, sigma_px: float) -> np.ndarray:
+    """A Gaussian of ``sigma_px`` (0: none), as :mod:`depthfix.simulator.blur` applies it (edges mirrored)."""
+    return ndimage.gaussian_filter(image, sigma_px, mode="mirror") if sigma_px > 0 else image
+
+
 def check_pattern(bundle: Bundle, pose: Pose, cloud: PixelCloud, abs_errors_mm: np.ndarray,
-                  limits: MatchLimits | None = None) -> PatternCheck:
+                  limits: MatchLimits | None = None, pixels: np.ndarray | None = None) -> PatternCheck:
     """Compare the pattern's errors with the camera's error on the backplate.
 
     Parameters
@@ -241,6 +361,11 @@ def check_pattern(bundle: Bundle, pose: Pose, cloud: PixelCloud, abs_errors_mm: 
     abs_errors_mm : (n,) float, mm
         ``|signed distance|`` of each cropped point to the reference mesh.
     limits : MatchLimits, optional
+    pixels : (n, 2) int, optional
+        The cropped points' pixels, in the order of ``abs_errors_mm``. With
+        them (and a depth image), a point is also explained by the reference
+        blurred by the camera's measured edge spread; without, by the sharp
+        mesh only.
 
     Returns
     -------
@@ -269,5 +394,15 @@ def check_pattern(bundle: Bundle, pose: Pose, cloud: PixelCloud, abs_errors_mm: 
                             skipped=f"only {len(control)} pixels of the backplate have depth "
                                     f"(need {lim.min_control_pixels}) to measure the camera's error")
     c = float(np.quantile(control, lim.control_quantile))
-    check = PatternCheck(lim, len(control), c, len(a), 0)
-    return PatternCheck(lim, len(control), c, len(a), int(np.count_nonzero(a > check.threshold_mm)))
+    threshold = PatternCheck(lim, len(control), c, len(a), 0).threshold_mm
+    beyond = a > threshold
+    spreads = _spreads(lim)
+    residuals = None
+    if pixels is not None and len(spreads) > 1 and beyond.any():
+        residuals = blurred_depth_residuals(bundle, pose, cloud, pixels, spreads)
+    if residuals is None:
+        return PatternCheck(lim, len(control), c, len(a), int(np.count_nonzero(beyond)))
+    with np.errstate(invalid="ignore"):
+        unexplained = np.count_nonzero(beyond[None, :] & ~(np.abs(residuals) <= threshold), axis=1)
+    best = int(np.argmin(unexplained))  # the first, i.e. the smallest spread, among equals
+    return PatternCheck(lim, len(control), c, len(a), int(unexplained[best]), edge_spread_px=float(spreads[best]))

@@ -63,6 +63,14 @@ class MatchLimits:
         (and says so): the camera's error cannot be measured.
     max_rays : int
         Rays cast over the backplate at most (a regular grid; speed only).
+    max_edge_spread_px : float, pixels
+        Widest lateral blur (a Gaussian's sigma) the check models: the
+        reference's depth is blurred by each spread from 0 to this, in steps
+        of ``edge_spread_step_px``, and the spread that explains most points is
+        the camera's measured edge spread (:mod:`depthfix.evaluator.matching`).
+        0 turns the model off (the sharp reference only).
+    edge_spread_step_px : float, pixels
+        Step of that search.
     """
 
     control_quantile: float = 0.5
@@ -71,6 +79,15 @@ class MatchLimits:
     max_unexplained_fraction: float = 0.15
     min_control_pixels: int = 200
     max_rays: int = 4000
+    max_edge_spread_px: float = 4.0
+    edge_spread_step_px: float = 0.25
+
+    def __post_init__(self) -> None:
+        """Check the edge-spread search at the boundary."""
+        object.__setattr__(self, "max_edge_spread_px", check_number(
+            "max_edge_spread_px", self.max_edge_spread_px, low=0.0, high=20.0))
+        object.__setattr__(self, "edge_spread_step_px", check_number(
+            "edge_spread_step_px", self.edge_spread_step_px, low=0.05, high=20.0))
 
 
 @dataclass(frozen=True)

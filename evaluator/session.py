@@ -238,12 +238,12 @@ class FrameEvaluator:
         raise DepthfixError("the capture has neither a depth image nor a point cloud")
 
     def _check(self, frame: Frame | Capture, cloud: PixelCloud, lazy: bool, pose: Pose, abs_mm: np.ndarray,
-               intr: Intrinsics) -> PatternCheck:
+               intr: Intrinsics, pixels: np.ndarray) -> PatternCheck:
         """The pattern check on the whole frame (the backplate lies outside the rectangles converted)."""
         if lazy:
             assert isinstance(frame, Frame)
             cloud = PixelCloud.from_depth(depth_to_mm(frame.depth, intr.depth_scale), intr)
-        check = check_pattern(self.bundle, pose, cloud, abs_mm, self.options.match_limits)
+        check = check_pattern(self.bundle, pose, cloud, abs_mm, self.options.match_limits, pixels)
         if check.mismatch:
             if not self.options.allow_mismatch:
                 raise PatternMismatchError(check, self.bundle.name)
@@ -320,7 +320,7 @@ class FrameEvaluator:
         dist = signed_distances(cropped.points_mm, self.surfaces, box=self.box, method=self.distance)
         lap("distance")
         if self.pattern_check is None:
-            self.pattern_check = self._check(frame, cloud, lazy, pose, dist.abs_mm, intr)
+            self.pattern_check = self._check(frame, cloud, lazy, pose, dist.abs_mm, intr, cropped.pixels)
             lap("check")
         stage[0] = "metrics"
         _, per_label, expected_uv = expected_pixels(self.bundle, pose, intr, self.box, cropped.rect)

@@ -129,7 +129,7 @@ def shape_stages(capture: Capture, bundle: Bundle, refs: References, options: Ev
     clock.lap("crop")
     dist = signed_distances(cropped.points_mm, refs.distance_reference, box=box)
     clock.lap("distance")
-    pattern = _check(bundle, reg, cloud, dist.abs_mm, options) if check else None
+    pattern = _check(bundle, reg, cloud, dist.abs_mm, options, cropped.pixels) if check else None
     clock.lap("check")
     _, per_label, _ = expected_pixels(bundle, reg.pose, capture.intrinsics, box, cropped.rect)
     clock.lap("raycast")
@@ -139,9 +139,9 @@ def shape_stages(capture: Capture, bundle: Bundle, refs: References, options: Ev
 
 
 def _check(bundle: Bundle, reg: RegistrationResult, cloud: PixelCloud, abs_mm: np.ndarray,
-           opt: EvaluateOptions) -> PatternCheck:
+           opt: EvaluateOptions, pixels: np.ndarray) -> PatternCheck:
     """The pattern check; a mismatch raises unless the options allow it."""
-    check = check_pattern(bundle, reg.pose, cloud, abs_mm, opt.match_limits)
+    check = check_pattern(bundle, reg.pose, cloud, abs_mm, opt.match_limits, pixels)
     if check.mismatch:
         if not opt.allow_mismatch:
             raise PatternMismatchError(check, bundle.name)

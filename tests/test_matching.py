@@ -152,3 +152,66 @@ def test_the_threshold_follows_the_backplate_and_the_limit(capture_dir, vertical
     np.testing.assert_allclose(chk.threshold_mm, 5 * chk.control_mm + 0.5, rtol=1e-12)
     assert chk.unexplained_fraction == pytest.approx(fraction) and not chk.mismatch
     assert check_pattern(inp.bundle, pose, cloud, errors, MatchLimits(max_unexplained_fraction=0.1)).mismatch
+
+
+# --- A camera that smooths its edges (issue 17 item 4): the capture blurred laterally by a Gaussian after its
+# noise (simulate --blur-px), 0.5-3 px, 0-1 mm, 0-10 deg. Measured over 4 captures x 4 bundles x blur
+# {0.5, 1.5, 3} px x noise {0, 1} mm x tilt {0, 10} deg (see evaluator/matching.py): the right bundle leaves
+# at most 0.0 % unexplained (the sharp check left up to 84 %), every wrong one at least BLUR_WRONG_MIN.
+BLUR_RIGHT_MAX = 0.01  # 1 %: a right bundle under blur; the limit is 15 %
+BLUR_WRONG_MIN = 0.3  # a wrong one under blur; the limit is 15 %
+SPREAD_TOL_PX = 0.5  # the measured edge spread against the blur applied (a step of 0.25 px; registration)
+
+
+def _check_of(capture, bundle, bundle_name: str):
+    from depthfix.evaluator.references import load_references
+    from depthfix.evaluator.stages import Clock, shape_stages
+
+    opt = EvaluateOptions(allow_mismatch=True)
+    return shape_stages(capture, bundle, load_references(bundle, opt), opt, Clock(), check=True).pattern_check
+
+
+@pytest.fixture(scope="module")
+def loaded_builtins(bundle_dir):
+    from depthfix.bundle import load_bundle
+
+    return {name: load_bundle(bundle_dir(name)) for name in BUILTINS}
+
+
+@pytest.mark.parametrize(("blur_px", "noise_mm", "tilt_deg"), [(0.7, 0.5, 0.0), (2.5, 0.0, 10.0)])
+def test_a_blurred_capture_of_the_right_fixture_is_accepted_and_its_spread_measured(
+        vertical_cylinders_bundle, blur_px, noise_mm, tilt_deg):
+    from depthfix.bundle import load_bundle
+    from depthfix.simulator.pipeline import render_capture
+
+    b = load_bundle(vertical_cylinders_bundle)
+    cap = render_capture(b, noise=f"gaussian:{noise_mm}", blur_px=blur_px, tilt_y_deg=tilt_deg, seed=4)
+    chk = _check_of(cap, b, "vertical-cylinders")
+    sharp = check_pattern(b, cap.truth.pose, PixelCloud.from_depth(cap.depth_mm, cap.intrinsics),
+                          np.zeros(0), MatchLimits(max_edge_spread_px=0.0))
+    assert sharp.edge_spread_px == 0.0
+    assert not chk.mismatch and chk.unexplained_fraction <= BLUR_RIGHT_MAX
+    if blur_px >= 1.0:  # below a pixel the sharp mesh explains everything and no spread is needed
+        assert abs(chk.edge_spread_px - blur_px) <= SPREAD_TOL_PX
+        assert chk.to_json()["edge_spread_px"] == chk.edge_spread_px
+
+
+@pytest.mark.slow
+def test_every_wrong_pairing_is_refused_and_the_right_one_accepted_under_blur(loaded_builtins):
+    """Each built-in captured at 3 px of blur with 1 mm noise at 10 deg, and at 1.5 px, noise-free, frontal."""
+    from depthfix.simulator.pipeline import render_capture
+
+    rows = []
+    for blur_px, noise, tilt in ((3.0, "gaussian:1.0", 10.0), (1.5, "none", 0.0)):
+        for captured in BUILTINS:
+            cap = render_capture(loaded_builtins[captured], noise=noise, blur_px=blur_px, tilt_y_deg=tilt, seed=2)
+            for given in BUILTINS:
+                rows.append((blur_px, captured, given, _check_of(cap, loaded_builtins[given], given)))
+    for blur_px, c, g, chk in rows:
+        print(f"blur {blur_px} px  {c:<21} as {g:<21} {100 * chk.unexplained_fraction:5.1f} % "
+              f"(spread {chk.edge_spread_px:g} px)")
+    right = [chk.unexplained_fraction for _, c, g, chk in rows if c == g]
+    wrong = [chk.unexplained_fraction for _, c, g, chk in rows if c != g]
+    assert max(right) <= BLUR_RIGHT_MAX
+    assert min(wrong) >= BLUR_WRONG_MIN
+    assert all(chk.mismatch == (c != g) for _, c, g, chk in rows)
