@@ -48,8 +48,14 @@ its depth's difference from the blurred reference, is within the threshold, and
 the spread that explains the most points is the measured edge spread
 (``edge_spread_px`` in ``result.json``). A blur cannot make a pattern that is
 not there: a wrong bundle's reference, blurred by any spread, still differs
-from the capture wherever the two patterns differ (see ``tests/test_matching.py``
-for the margins under blur).
+from the capture wherever the two patterns differ. Measured over the four
+built-ins' 16 pairings, D415 at 610 mm, blur 0.5, 1.5 and 3 px, Gaussian noise
+0 and 1 mm, tilt 0 and 10 deg about y (192 evaluations): a right bundle leaves
+at most 6.6 % unexplained (angled plates, 3 px, noise-free; the sharp check
+left up to 85 %), a wrong one at least 18.0 % (angled plates as horizontal
+cylinders, 0.5 px and 1 mm, where the noise sets a 3.9 mm threshold; the sharp
+check left 29.3 %), so every one is refused; with 1.5 px or more of blur every
+wrong pairing leaves 43 % or more.
 """
 
 from __future__ import annotations

@@ -25,6 +25,11 @@ Parameters by kind (all in the fixture frame, mm):
 ``torus``
     ``center_mm`` (3), ``axis`` (3, unit), ``major_radius_mm``,
     ``minor_radius_mm``.
+``siemens-star``
+    ``center_mm`` (3, the star's centre on its recessed floor), ``axis`` (3,
+    unit), ``sectors`` (N raised ones), ``step_height_mm``, ``phase_deg``
+    (the first raised sector's centre line, counter-clockwise from +x about
+    the axis), ``outer_radius_mm``, ``inner_radius_mm`` (the central disc).
 ``mesh``
     ``source`` (file name), ``component`` (index in the file), ``centroid_mm``
     (3, area-weighted surface centroid), ``bbox_min_mm`` and ``bbox_max_mm``
@@ -63,6 +68,8 @@ KINDS: dict[str, dict[str, tuple[str, ...]]] = {
     "torus": {"points": ("center_mm",), "dirs": ("axis",), "frames": (),
               "lengths": ("major_radius_mm", "minor_radius_mm")},
     "mesh": {"points": (), "dirs": (), "frames": (), "lengths": ()},
+    "siemens-star": {"points": ("center_mm",), "dirs": ("axis",), "frames": (),
+                     "lengths": ("step_height_mm", "outer_radius_mm", "inner_radius_mm")},
 }
 
 

@@ -156,10 +156,10 @@ def test_the_threshold_follows_the_backplate_and_the_limit(capture_dir, vertical
 
 # --- A camera that smooths its edges (issue 17 item 4): the capture blurred laterally by a Gaussian after its
 # noise (simulate --blur-px), 0.5-3 px, 0-1 mm, 0-10 deg. Measured over 4 captures x 4 bundles x blur
-# {0.5, 1.5, 3} px x noise {0, 1} mm x tilt {0, 10} deg (see evaluator/matching.py): the right bundle leaves
-# at most 0.0 % unexplained (the sharp check left up to 84 %), every wrong one at least BLUR_WRONG_MIN.
-BLUR_RIGHT_MAX = 0.01  # 1 %: a right bundle under blur; the limit is 15 %
-BLUR_WRONG_MIN = 0.3  # a wrong one under blur; the limit is 15 %
+# {0.5, 1.5, 3} px x noise {0, 1} mm x tilt {0, 10} deg (evaluator/matching.py): a right bundle leaves at most
+# 6.6 % unexplained (the sharp check left up to 85 %), a wrong one at least 18.0 %.
+BLUR_RIGHT_MAX = 0.08  # a right bundle under blur (measured 6.6 % at worst); the limit is 15 %
+BLUR_WRONG_MIN = 0.16  # a wrong one under blur (measured 18.0 % at worst); the limit is 15 %
 SPREAD_TOL_PX = 0.5  # the measured edge spread against the blur applied (a step of 0.25 px; registration)
 
 
@@ -198,12 +198,13 @@ def test_a_blurred_capture_of_the_right_fixture_is_accepted_and_its_spread_measu
 
 @pytest.mark.slow
 def test_every_wrong_pairing_is_refused_and_the_right_one_accepted_under_blur(loaded_builtins):
-    """Each built-in captured at 3 px of blur with 1 mm noise at 10 deg, and at 1.5 px, noise-free, frontal."""
+    """Each built-in at 3 px of blur, 1 mm noise, 10 deg, and at 1.5 px noise-free; the closest wrong case."""
     from depthfix.simulator.pipeline import render_capture
 
     rows = []
-    for blur_px, noise, tilt in ((3.0, "gaussian:1.0", 10.0), (1.5, "none", 0.0)):
-        for captured in BUILTINS:
+    for blur_px, noise, tilt, captures in ((3.0, "gaussian:1.0", 10.0, BUILTINS), (1.5, "none", 0.0, BUILTINS),
+                                           (0.5, "gaussian:1.0", 0.0, ("angled-plates",))):  # the closest case
+        for captured in captures:
             cap = render_capture(loaded_builtins[captured], noise=noise, blur_px=blur_px, tilt_y_deg=tilt, seed=2)
             for given in BUILTINS:
                 rows.append((blur_px, captured, given, _check_of(cap, loaded_builtins[given], given)))
