@@ -266,3 +266,54 @@ def test_sticker_page_can_be_letter(tmp_path):
     assert 'width="215.9mm"' in head and 'height="279.4mm"' in head
     with pytest.raises(DepthfixError, match="sticker_page = 'B5' must be A4 or Letter"):
         build_bundle("vertical-cylinders", tmp_path / "x", ["sticker_page=B5"])
+
+
+def _heights(b, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The reference mesh's top z straight down the fixture's -z at each (x, y)."""
+    from depthfix.raycast import cast_rays
+
+    origins = np.column_stack((x, y, np.full(len(x), 100.0)))
+    hits = cast_rays(b.reference, origins, np.tile([0.0, 0.0, -1.0], (len(x), 1)))
+    return np.where(hits.hit, 100.0 - hits.t, np.nan)
+
+
+def test_siemens_star_is_the_square_wave_fixture_json_describes(bundle_dir):
+    b = load_bundle(bundle_dir("siemens-star"))
+    star = next(f for f in b.features if f.kind == "siemens-star")
+    p = star.params
+    n, h, w = 24, 5.0, DEFAULT_TOLERANCES.min_feature_thickness_mm
+    floor = 6.35 + 2.0  # the base plate's front
+    assert (p["sectors"], p["step_height_mm"], p["phase_deg"]) == (n, h, 0.0)
+    np.testing.assert_allclose(p["center_mm"], [0, 0, floor], atol=1e-9)
+    np.testing.assert_allclose(p["axis"], [0, 0, 1], atol=1e-12)
+    # as large as the 82.55 mm window allows, less a printable rim; the disc where a sector is under w wide
+    np.testing.assert_allclose(p["outer_radius_mm"], 82.55 / 2 - w, atol=1e-9)
+    np.testing.assert_allclose(p["inner_radius_mm"], n * w / math.pi, atol=1e-9)
+    # the closed form: raised where cos(N (theta - phase)) > 0, between the disc and the outer radius
+    r = np.linspace(p["inner_radius_mm"] + 1.0, p["outer_radius_mm"] - 0.5, 40)
+    theta = np.linspace(0, 2 * np.pi, 720, endpoint=False)
+    rr, tt = np.meshgrid(r, theta)
+    c = np.cos(n * tt.ravel())
+    away = np.abs(c) > np.sin(0.2 / rr.ravel() * n)  # 0.2 mm and more from a sector's side wall
+    z = _heights(b, (rr.ravel() * np.cos(tt.ravel()))[away], (rr.ravel() * np.sin(tt.ravel()))[away])
+    np.testing.assert_allclose(z, np.where(c[away] > 0, floor + h, floor), atol=AGREE_MM)
+    # the central disc is raised, the rim beyond the star is floor
+    disc = _heights(b, np.array([0.0, 0.7 * p["inner_radius_mm"]]), np.array([0.0, 0.0]))
+    np.testing.assert_allclose(disc, floor + h, atol=AGREE_MM)
+    rim = _heights(b, np.array([0.0, 40.9]), np.array([40.9, 0.0]))
+    np.testing.assert_allclose(rim, floor, atol=AGREE_MM)
+    # each raised sector's top is pi r / (2 N) rad wide on either side of its centre line: area check
+    top = np.flatnonzero((b.face_labels == star.face_label) & (b.reference.face_normals[:, 2] > 0.999))
+    ring = math.pi * (p["outer_radius_mm"] ** 2 - p["inner_radius_mm"] ** 2) / 2 + math.pi * p["inner_radius_mm"] ** 2
+    np.testing.assert_allclose(b.reference.area_faces[top].sum(), ring, rtol=2e-3)
+
+
+def test_siemens_star_parameters_change_with_set(tmp_path):
+    b = load_bundle(build_bundle("siemens-star", tmp_path, ["sectors=12", "step_height_mm=3", "phase_deg=7.5",
+                                                            "outer_radius_mm=30"]))
+    p = next(f for f in b.features if f.kind == "siemens-star").params
+    assert (p["sectors"], p["step_height_mm"], p["phase_deg"], p["outer_radius_mm"]) == (12, 3.0, 7.5, 30.0)
+    z = _heights(b, 20 * np.cos(np.radians([7.5, 22.5])), 20 * np.sin(np.radians([7.5, 22.5])))
+    np.testing.assert_allclose(z, [6.35 + 2 + 3, 6.35 + 2], atol=AGREE_MM)
+    with pytest.raises(DepthfixError, match="outer_radius_mm"):
+        build_bundle("siemens-star", tmp_path / "x", ["outer_radius_mm=45"])
