@@ -44,7 +44,8 @@ from depthfix.simulator.pipeline import check_camera_size
 from depthfix.simulator.pose import Placement, camera_pose
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
-__all__ = ["FeaturePlan", "MarkerPlan", "Plan", "format_plan", "marker_sides_px", "plan_bundle"]
+__all__ = ["FeaturePlan", "MarkerPlan", "Plan", "StarPlan", "format_plan", "marker_sides_px", "plan_bundle",
+           "star_plan"]
 
 # Distances searched for the working range, mm, and the bisection's resolution, mm.
 _SEARCH_MAX_MM = 20_000.0
@@ -104,6 +105,79 @@ class FeaturePlan:
 
 
 @dataclass(frozen=True)
+class StarPlan:
+    """What the pixels can resolve of a Siemens star (a ``siemens-star`` feature).
+
+    Along a circle of radius ``r`` the star's height has the period
+    ``2 pi r / N``. A pixel spans ``z / f`` mm at the star's depth ``z``, so
+    no period under the Nyquist period ``2 z / f`` can be seen at all: the
+    star is useful from the radius of that period (or its central disc, if
+    larger) out to its outer radius.
+
+    Attributes
+    ----------
+    label : str
+    sectors : int
+    depth_mm : float, mm
+        The camera to the star's mid-height, along the optical axis.
+    pixel_mm : float, mm
+        One pixel's footprint there, ``z / f``.
+    nyquist_period_mm : float, mm
+        ``2 z / f``.
+    nyquist_radius_mm : float, mm
+        The radius where the star's period is the Nyquist period.
+    useful_radii_mm : (float, float) or None
+        Radii whose period the pixels can resolve, on the sectors; None when
+        none can (the whole star is under the Nyquist period).
+    periods_mm : (float, float) or None
+        The periods over those radii.
+    """
+
+    label: str
+    sectors: int
+    depth_mm: float
+    pixel_mm: float
+    nyquist_period_mm: float
+    nyquist_radius_mm: float
+    useful_radii_mm: tuple[float, float] | None
+    periods_mm: tuple[float, float] | None
+
+
+def star_plan(bundle: Bundle, intrinsics: Intrinsics, distance_mm: float) -> tuple[StarPlan, ...]:
+    """The Nyquist limits of each Siemens star of a bundle seen frontally from ``distance_mm``.
+
+    Parameters
+    ----------
+    bundle : Bundle
+    intrinsics : Intrinsics
+        ``fx``, ``fy`` give the focal length (their mean), px.
+    distance_mm : float, mm
+        Camera to the backplate's front face.
+
+    Returns
+    -------
+    tuple of StarPlan
+    """
+    f_px = (intrinsics.fx + intrinsics.fy) / 2
+    out = []
+    for f in bundle.features:
+        if f.kind != "siemens-star":
+            continue
+        p = f.params
+        n, h = int(p["sectors"]), float(p["step_height_mm"])
+        z = distance_mm - (float(p["center_mm"][2]) - bundle.front_z_mm) - h / 2
+        nyq = 2 * z / f_px
+        r_nyq = n * nyq / (2 * math.pi)
+        lo, hi = max(r_nyq, float(p["inner_radius_mm"])), float(p["outer_radius_mm"])
+        useful = (round(lo, 3), round(hi, 3)) if lo < hi else None
+        periods = None if useful is None else (round(2 * math.pi * lo / n, 4), round(2 * math.pi * hi / n, 4))
+        out.append(StarPlan(label=f.label, sectors=n, depth_mm=round(z, 3), pixel_mm=round(z / f_px, 5),
+                            nyquist_period_mm=round(nyq, 5), nyquist_radius_mm=round(r_nyq, 4),
+                            useful_radii_mm=useful, periods_mm=periods))
+    return tuple(out)
+
+
+@dataclass(frozen=True)
 class Plan:
     """A bundle seen by a camera at a distance.
 
@@ -128,6 +202,8 @@ class Plan:
         Nearest and farthest distance at which everything fits and the markers reach the
         limit with their current size; None if no distance does.
     warnings : tuple of str
+    stars : tuple of StarPlan
+        Each Siemens star's Nyquist limits (:func:`star_plan`).
     """
 
     bundle: str
@@ -141,6 +217,7 @@ class Plan:
     suggested_marker_size_mm: float | None
     working_range_mm: tuple[float, float] | None
     warnings: tuple[str, ...] = field(default=())
+    stars: tuple[StarPlan, ...] = field(default=())
 
     def to_json(self) -> dict[str, Any]:
         """The plan as plain JSON values."""
@@ -150,7 +227,7 @@ class Plan:
                 "fits": self.fits, "fit_problem": self.fit_problem,
                 "suggested_marker_size_mm": self.suggested_marker_size_mm,
                 "working_range_mm": None if self.working_range_mm is None else list(self.working_range_mm),
-                "warnings": list(self.warnings)}
+                "warnings": list(self.warnings), "stars": [st.__dict__ for st in self.stars]}
 
 
 def marker_sides_px(bundle: Bundle, intrinsics: Intrinsics, pose: Pose) -> np.ndarray:
@@ -283,10 +360,14 @@ def plan_bundle(bundle: str | Path | Bundle, *, camera: str | Path | CameraModel
             warnings.append(f"feature {f.label} receives no pixels from {cam.name} at {distance_mm:g} mm")
     if problem:
         warnings.append(problem)
+    stars = star_plan(b, intr, float(distance_mm))
+    warnings += [f"{st.label}: every period of the star is under the {cam.name}'s Nyquist period "
+                 f"{st.nyquist_period_mm:.2f} mm at {distance_mm:g} mm; come closer" for st in stars
+                 if st.useful_radii_mm is None]
     return Plan(bundle=b.name, camera=cam.name, distance_mm=float(distance_mm), min_marker_px=limit,
                 markers=markers, features=tuple(features), fits=problem is None, fit_problem=problem,
                 suggested_marker_size_mm=suggestion,
-                working_range_mm=_working_range(b, cam, limit), warnings=tuple(warnings))
+                working_range_mm=_working_range(b, cam, limit), warnings=tuple(warnings), stars=stars)
 
 
 def format_plan(p: Plan) -> str:
@@ -305,6 +386,13 @@ def format_plan(p: Plan) -> str:
                      f"with these markers")
     else:
         lines.append(f"no distance both fits and keeps these markers >= {p.min_marker_px:g} px")
+    for st in p.stars:
+        lines.append(f"{st.label}: a pixel spans {st.pixel_mm:.3f} mm at {st.depth_mm:g} mm, so no period under "
+                     f"{st.nyquist_period_mm:.3f} mm (Nyquist, 2 z / f) is resolved: the {st.sectors} sectors' "
+                     f"period reaches it at r = {st.nyquist_radius_mm:.1f} mm")
+        if st.useful_radii_mm and st.periods_mm:
+            lines.append(f"{st.label}: useful from r = {st.useful_radii_mm[0]:g} to {st.useful_radii_mm[1]:g} mm "
+                         f"(periods {st.periods_mm[0]:g} to {st.periods_mm[1]:g} mm)")
     if p.suggested_marker_size_mm:
         lines.append(f"suggested marker size at {p.distance_mm:g} mm: {p.suggested_marker_size_mm:g} mm")
     lines += [f"warning: {w}" for w in p.warnings]

@@ -132,3 +132,21 @@ def test_plan_refuses_an_oversized_camera(vertical_cylinders_bundle, tmp_path):
     path.write_text(json.dumps(PRESETS["D415"].to_json() | {"width": 20000, "height": 20000}), encoding="utf-8")
     with pytest.raises(DepthfixError, match="400,000,000 pixels"):
         plan_bundle(vertical_cylinders_bundle, camera=path)
+
+
+def test_plan_gives_the_siemens_star_nyquist_radius(bundle_dir):
+    from depthfix.simulator import load_camera
+
+    b = bundle_dir("siemens-star")
+    k = load_camera("D415").intrinsics()
+    for distance in (400.0, 610.0):
+        st = plan_bundle(b, camera="D415", distance_mm=distance).stars[0]
+        z = distance - 2.0 - 2.5  # the star's mid-height: 2 mm base, half of the 5 mm step nearer
+        f = (k.fx + k.fy) / 2
+        np.testing.assert_allclose(st.nyquist_period_mm, 2 * z / f, rtol=1e-4)
+        np.testing.assert_allclose(st.nyquist_radius_mm, 24 * 2 * z / f / (2 * np.pi), rtol=1e-4)
+        assert st.useful_radii_mm[1] == pytest.approx(40.475)
+        assert st.useful_radii_mm[0] == pytest.approx(max(st.nyquist_radius_mm, 24 * 0.8 / np.pi), abs=1e-3)
+    # a camera so far that the whole star is under its Nyquist period says so
+    far = plan_bundle(b, camera="D415", distance_mm=5000.0)
+    assert far.stars[0].useful_radii_mm is None and any("Nyquist" in w for w in far.warnings)
