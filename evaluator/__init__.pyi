@@ -33,6 +33,8 @@ from .references import load_references as load_references
 from .registration import RegistrationResult as RegistrationResult
 from .registration import pnp_pose as pnp_pose
 from .registration import register as register
+from .resolution import Resolution as Resolution
+from .resolution import measure_resolution as measure_resolution
 from .result import Result as Result
 from .result import write_result as write_result
 from .sequences import SequenceEvaluation as SequenceEvaluation

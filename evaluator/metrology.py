@@ -15,7 +15,10 @@ also measures (definitions in ``docs/metrics.md``):
   (:mod:`depthfix.evaluator.featurefits`, ``features[i].fit``,
   ``metrics.spacing``, ``metrics.spacing_max_abs_error_mm``,
   ``metrics.resolved``), on the registered points, against the nominal or
-  as-built references.
+  as-built references;
+- on a bundle with a Siemens star, its depth MTF and lateral resolution
+  (:mod:`depthfix.evaluator.resolution`, ``metrics.resolution``), from the
+  registered points.
 
 What cannot be measured says why, in ``notes``, and gives no number: a
 capture without a depth image (the published point clouds) has no absolute
@@ -43,6 +46,7 @@ from depthfix.evaluator.featurefits import FeatureFits, fit_features
 from depthfix.evaluator.options import EvaluateOptions
 from depthfix.evaluator.references import References
 from depthfix.evaluator.registration import RegistrationResult, pnp_pose
+from depthfix.evaluator.resolution import Resolution, measure_resolution
 from depthfix.pose import Pose
 from depthfix.raycast import cast_rays, pixel_rays
 
@@ -76,6 +80,8 @@ class Metrology:
     rendered : ((h, w) float, (h, w) int) or None
         The reference mesh's depth and face index under the colour pose
         (``depthfix.raycast.render_depth``).
+    resolution : Resolution or None
+        The Siemens star's depth MTF, on a bundle that has one.
     """
 
     colour_pose: Pose | None
@@ -85,6 +91,7 @@ class Metrology:
     fits: FeatureFits
     notes: tuple[str, ...] = ()
     rendered: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
+    resolution: Resolution | None = None
 
     def capture_json(self) -> dict[str, Any]:
         """The capture-level entries of ``metrics``: ``absolute``, ``dqt``, ``spacing``, ``resolved``."""
@@ -94,7 +101,8 @@ class Metrology:
         return {"absolute": absolute,
                 "dqt": {k: v.to_json() for k, v in self.dqt.items() if k in CAPTURE_REGIONS},
                 "spacing": fj["spacing"], "spacing_max_abs_error_mm": fj["spacing_max_abs_error_mm"],
-                "resolved": fj["resolved"]}
+                "resolved": fj["resolved"],
+                **({"resolution": self.resolution.to_json()} if self.resolution is not None else {})}
 
     def feature_json(self, label: str) -> dict[str, Any]:
         """The entries added to ``metrics.features[i]``: ``fit`` and, for plates, ``dqt``."""
@@ -221,16 +229,19 @@ def measure_metrology(capture: Capture, bundle: Bundle, reg: RegistrationResult,
     fits = fit_features(points_mm, distances, bundle, tolerance_mm=options.t_mm, as_built=refs.as_built,
                         expected_per_label=expected_per_label, camera_mm=reg.pose.camera_center_mm, tolerances=tol)
     lap("fits")
-    notes: list[str] = []
+    star = next((f for f in bundle.features if f.kind == "siemens-star"), None)
+    resolution = measure_resolution(points_mm, star, reg.pose, capture.intrinsics) if star is not None else None
+    lap("resolution")
+    notes: list[str] = list(resolution.notes) if resolution is not None else []
     if capture.depth_mm is None:
         notes.append("no absolute or DQT metrics: they need a depth image aligned to the colour image, and this "
                      "capture is a point cloud")
-        return Metrology(None, None, None, {}, fits, tuple(notes))
+        return Metrology(None, None, None, {}, fits, tuple(notes), resolution=resolution)
     pose, rms, why = _colour_pose(capture, bundle, reg, refs, options)
     lap("pnp")
     notes += why
     if pose is None:
-        return Metrology(None, rms, None, {}, fits, tuple(notes))
+        return Metrology(None, rms, None, {}, fits, tuple(notes), resolution=resolution)
     intr = capture.intrinsics
     rendered = render_fixture(bundle, intr, pose)
     lap("render")
@@ -241,4 +252,4 @@ def measure_metrology(capture: Capture, bundle: Bundle, reg: RegistrationResult,
     planes = dqt_metrics(capture.depth_mm, intr, bundle, pose, baseline_mm=intr.baseline_mm,
                          focal_px=intr.stereo_focal_px, rendered=rendered, tolerances=tol)
     lap("dqt")
-    return Metrology(pose, rms, absolute, planes, fits, tuple(notes), rendered)
+    return Metrology(pose, rms, absolute, planes, fits, tuple(notes), rendered, resolution)
