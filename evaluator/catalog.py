@@ -39,7 +39,7 @@ DIRECTIONS = ("min", "max", "absmin", "none")
 """The directions a metric can have; ``absmin``: closest to zero is best."""
 
 GROUPS = ("shape", "density", "count", "registration", "truth", "temporal", "per_frame", "absolute", "dqt", "fit",
-          "spacing", "resolved")
+          "spacing", "resolved", "resolution")
 """The metric groups, in table order."""
 
 _ARROWS = {"min": "↓", "max": "↑", "absmin": "→0", "none": ""}
@@ -238,6 +238,14 @@ METRICS: tuple[Metric, ...] = (
            "min D such that the fit converged and |PS| ≤ k·D",
            "smallest cylinder (a cable) whose fit converged with its size error under the bound",
            capture_path=("metrics", "resolved", "cylinder", "diameter_mm")),
+    # lateral resolution on a Siemens star (metrics.resolution)
+    Metric("resolution.lateral_mtf50_period_mm", "mm", "min", "resolution",
+           "p where M(p) = A(p) / (2h/π) first falls to 0.5 from the outside in",
+           "the star's period whose depth modulation the camera halves (the depth MTF50)",
+           capture_path=("metrics", "resolution", "lateral_mtf50_period_mm")),
+    Metric("resolution.lateral_resolution_mm", "mm", "min", "resolution", "p₅₀ / 2",
+           "width of the narrowest sector of the star the camera resolves",
+           capture_path=("metrics", "resolution", "lateral_resolution_mm")),
 )
 """Every metric, in table order."""
 

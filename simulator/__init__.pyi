@@ -27,8 +27,8 @@ from .pipeline import prepare as prepare
 from .pipeline import render_capture as render_capture
 from .pipeline import simulate as simulate
 from .plan import Plan as Plan
-from .plan import format_plan as format_plan
 from .plan import StarPlan as StarPlan
+from .plan import format_plan as format_plan
 from .plan import plan_bundle as plan_bundle
 from .plan import star_plan as star_plan
 from .pose import Placement as Placement
