@@ -31,6 +31,7 @@ __all__ = [
     "histogram_png",
     "metric_vs_group_png",
     "metric_vs_size_png",
+    "mtf_png",
     "overlay_png",
     "project",
     "sigma_map_png",
@@ -337,6 +338,26 @@ def histogram_png(hist: Histogram, rmse_mm: float | None, bias_mm: float | None)
         ax.set_title(f"not drawn: {hist.below} points below -{hist.limit_mm:.3g} mm, {hist.above} above "
                      f"+{hist.limit_mm:.3g} mm ({hist.percentile:g}th percentile of |error|)", fontsize=8)
     ax.legend(loc="upper right", fontsize=8)
+    return _png(fig)
+
+
+def mtf_png(period_mm: Sequence[float], modulation: Sequence[float], modulation_se: Sequence[float],
+            mtf50_period_mm: float | None, nyquist_period_mm: float | None) -> bytes:
+    """The Siemens star's depth MTF: modulation against period, the 0.5 line, the MTF50 and Nyquist periods."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    p, m, se = (np.asarray(v, float) for v in (period_mm, modulation, modulation_se))
+    ax.errorbar(p, m, yerr=se, fmt="o-", ms=3, lw=1, color="#2e86c1", label="M(period), ± standard error")
+    ax.axhline(0.5, color="k", lw=0.8, ls=":")
+    if mtf50_period_mm is not None:
+        ax.axvline(mtf50_period_mm, color="#c0392b", lw=1.2, label=f"MTF50 period {mtf50_period_mm:.2f} mm")
+    if nyquist_period_mm is not None:
+        ax.axvline(nyquist_period_mm, color="#7f8c8d", lw=1, ls="--", label=f"Nyquist 2z/f {nyquist_period_mm:.2f} mm")
+    ax.set_xlim(left=0)
+    ax.set_ylim(min(-0.05, float(np.nanmin(m, initial=0.0)) - 0.05), 1.15)
+    ax.set_xlabel("period 2πr/N, mm (the sector width is half)")
+    ax.set_ylabel("modulation M = A / (2h/π)")
+    ax.legend(loc="lower right", fontsize=8)
     return _png(fig)
 
 

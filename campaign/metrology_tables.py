@@ -2,7 +2,7 @@
 
 For one capture (:func:`capture_sections`): the capture-level groups of the
 metric registry (:mod:`depthfix.evaluator.catalog`: per frame, temporal,
-absolute, DQT, spacing, resolved) each as a table of the metrics that have a
+absolute, DQT, spacing, resolved, resolution) each as a table of the metrics that have a
 value, with unit, direction and standard; each feature's fit (and a plate's
 DQT figures); the sphere pairs; a sequence's per-frame figures, its map of
 temporal sigma and a strip of RMSE per frame; and the notes that say why a
@@ -27,13 +27,13 @@ from depthfix.evaluator import catalog
 
 __all__ = ["CAPTURE_GROUPS", "campaign_sections", "capture_sections"]
 
-CAPTURE_GROUPS = ("per_frame", "temporal", "absolute", "dqt", "spacing", "resolved")
+CAPTURE_GROUPS = ("per_frame", "temporal", "absolute", "dqt", "spacing", "resolved", "resolution")
 """The registry's groups shown as capture-level tables, in this order."""
 
 _TITLES = {"per_frame": "Per frame (median over the frames; p5 to p95 in metrics.per_frame)",
            "temporal": "Temporal noise over the pattern's pixels", "absolute": "Absolute accuracy (colour-only pose)",
            "dqt": "DQT plane metrics, backplate", "spacing": "Sphere spacing (SD)",
-           "resolved": "Smallest feature resolved"}
+           "resolved": "Smallest feature resolved", "resolution": "Lateral resolution (Siemens star)"}
 
 
 def _e(x: Any) -> str:
@@ -124,6 +124,25 @@ def _sequence_figures(r: CaptureReport, view: Any) -> list[str]:
     return out
 
 
+def _mtf_figure(data: Mapping[str, Any]) -> list[str]:
+    """The Siemens star's MTF curve (``metrics.resolution.mtf``), when the result has one."""
+    from depthfix.campaign import figures
+
+    res = data.get("metrics", {}).get("resolution")
+    if not isinstance(res, Mapping) or not res.get("mtf"):
+        return []
+    mtf = [m for m in res["mtf"] if isinstance(m, Mapping)]
+    png = figures.mtf_png([m["period_mm"] for m in mtf], [m["modulation"] for m in mtf],
+                          [m.get("modulation_se") or 0.0 for m in mtf], res.get("lateral_mtf50_period_mm"),
+                          res.get("nyquist_period_mm"))
+    lat = res.get("lateral_resolution_mm")
+    text = (f"lateral resolution {lat:.2f} mm (half the MTF50 period)" if isinstance(lat, int | float)
+            else "; ".join(str(n) for n in res.get("notes", [])) or "no MTF50 period")
+    return ["<h2>Depth MTF on the Siemens star</h2>",
+            f'<p id="mtf">Modulation of the star\'s fundamental per annulus (docs/metrics.md); {_e(text)}.</p>',
+            _img(png, "depth MTF")]
+
+
 def capture_sections(r: CaptureReport, view: Any, digits: int) -> list[str]:
     """The metrology sections of one capture's report (empty for a ``/1`` result without them)."""
     data = r.data
@@ -132,7 +151,7 @@ def capture_sections(r: CaptureReport, view: Any, digits: int) -> list[str]:
                           digits)
     plates = _feature_table(data, "dqt", "DQT plane metrics per plate feature", digits)
     spacing = _spacing_table(data, digits)
-    body = _sequence_figures(r, view)
+    body = _sequence_figures(r, view) + _mtf_figure(data)
     if tables or fits or plates or spacing:
         refs = data.get("references") if isinstance(data.get("references"), dict) else {}
         body += ["<h2>Metrology</h2>",
