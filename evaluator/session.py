@@ -53,6 +53,7 @@ from depthfix.evaluator.matching import PatternCheck, PatternMismatchError, chec
 from depthfix.evaluator.metrics import expected_pixels, measure
 from depthfix.evaluator.options import EvaluateOptions
 from depthfix.evaluator.registration import register
+from depthfix.evaluator.resolution import measure_resolution
 from depthfix.evaluator.tracking import MarkerTracker, TrackingStep
 from depthfix.jsonio import plain
 from depthfix.pose import Pose
@@ -326,6 +327,9 @@ class FrameEvaluator:
         _, per_label, expected_uv = expected_pixels(self.bundle, pose, intr, self.box, cropped.rect)
         lap("raycast")
         metrics = measure(dist, self.bundle, pose, per_label, opt.t_mm, tol).to_json()  # rounded as result.json
+        star = next((f for f in self.bundle.features if f.kind == "siemens-star"), None)
+        if star is not None:  # the depth MTF, as metrics.resolution of result.json
+            metrics["resolution"] = measure_resolution(cropped.points_mm, star, pose, intr).to_json()
         registration = {"method": reg.method, "rms_mm": reg.rms_mm, "reprojection_rms_px": reg.reprojection_rms_px,
                         "markers_used": list(reg.markers_used), "markers_missing": list(detection.missing_ids)}
         truth = frame.truth

@@ -173,7 +173,7 @@ class LiveFrame:
         return self.result is not None
 
     def to_json(self) -> dict[str, Any]:
-        """The ``live.jsonl`` line: frame number, timestamp, totals, per-feature metrics, registration."""
+        """The ``live.jsonl`` line: frame number, timestamp, totals, per-feature metrics, registration (resolution)."""
         out: dict[str, Any] = {"position": self.position, "index": self.frame.index,
                                "timestamp_s": self.frame.timestamp_s, "lost_markers": list(self.lost_markers)}
         if self.result is None:
@@ -185,6 +185,8 @@ class LiveFrame:
             out.update(status="ok", totals=r.metrics["totals"], features=features, other=r.metrics["other"],
                        registration=r.registration, fill_rate=self.fill_rate, truth=r.truth,
                        full_frame_search=r.tracking.full_frame)
+            if "resolution" in r.metrics:  # a Siemens star's depth MTF
+                out["resolution"] = r.metrics["resolution"]
         if self.temporal is not None:
             out["temporal"] = self.temporal.to_json()
         return plain(out, _DIGITS)

@@ -22,7 +22,11 @@ position) and ``time`` (the source's timestamp, when it has one):
     ``density_px_per_mm2``, ``completeness``; the same per feature
     (``metrics/cyl-r1/rmse_mm``); ``metrics/fill_rate``,
     ``metrics/registration_rms_mm``, ``metrics/temporal_sigma_mm`` (when
-    computed). A refused frame logs its reason to ``log``.
+    computed); on a Siemens star ``metrics/resolution/lateral_resolution_mm``.
+    A refused frame logs its reason to ``log``.
+``resolution/mtf``
+    On a Siemens star, the frame's modulation M against radius r (mm), a
+    2D line strip (``metrics.resolution.mtf``).
 
 ``--rerun-save`` writes the stream into a temporary file beside the target
 and moves it into place when the run ends, so the ``.rrd`` is whole (it
@@ -194,6 +198,17 @@ class RerunSink(Sink):
         self._scalar("metrics/registration_rms_mm", r.registration["rms_mm"])
         if item.temporal is not None:
             self._scalar("metrics/temporal_sigma_mm", item.temporal.noise_median_mm)
+        res = r.metrics.get("resolution")
+        if res is not None:
+            self._resolution(res)
+
+    def _resolution(self, res: dict[str, Any]) -> None:
+        """A Siemens star's lateral resolution over time, and this frame's M(r) as a curve."""
+        self._scalar("metrics/resolution/lateral_resolution_mm", res.get("lateral_resolution_mm"))
+        mtf = res.get("mtf") or []
+        if mtf:
+            curve = np.array([[m["radius_mm"], m["modulation"]] for m in mtf], dtype=np.float32)
+            self.rec.log("resolution/mtf", self.rr.LineStrips2D([curve], labels=["M(r), r in mm"]))
 
     def _scalar(self, path: str, value: float | None) -> None:
         if value is not None and np.isfinite(value):

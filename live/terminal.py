@@ -55,6 +55,12 @@ def format_block(run: LiveRun) -> list[str]:
                          f"{_f(f['density_px_per_mm2'], '15.3f')} {f['points']:>7d}")
         lines.append(f"fill rate {_f(last.fill_rate, '.3f')}, registration rms "
                      f"{_f(result.registration['rms_mm'], '.3f')} mm")
+        res = result.metrics.get("resolution")
+        if res is not None:  # a Siemens star: half the MTF50 period, or why it is withheld
+            lines.append(f"lateral_resolution_mm {_f(res['lateral_resolution_mm'], '.3f')} "
+                         f"(MTF50 period {_f(res['lateral_mtf50_period_mm'], '.3f')} mm)"
+                         + ("" if res["lateral_resolution_mm"] is not None or not res["notes"] else
+                            f"; {res['notes'][-1].removeprefix('resolution: ')}"))
     tn = run.temporal
     lines.append(f"temporal sigma {_f(tn.noise_median_mm if tn else None, '.3f')} mm over the last "
                  f"{tn.frames if tn else 0} of a {ctx.options.window}-frame window"
@@ -76,8 +82,14 @@ def format_status(run: LiveRun) -> str:
             f"{_f(r.totals['rmse_mm'] if r else None, '.3f')} mm, bias {_f(r.totals['bias_mm'] if r else None, '.3f')}"
             f" mm, density {_f(r.totals['density_px_per_mm2'] if r else None, '.3f')} px/mm2, fill rate "
             f"{_f(last.fill_rate if last else None, '.3f')}, temporal sigma "
-            f"{_f(tn.noise_median_mm if tn else None, '.3f')} mm; refused {sum(s.refused.values())}, "
+            f"{_f(tn.noise_median_mm if tn else None, '.3f')} mm{_lateral(r)}; refused {sum(s.refused.values())}, "
             f"dropped {s.dropped_total}")
+
+
+def _lateral(result: Any) -> str:
+    """``, lateral_resolution_mm X`` on a Siemens star, else nothing."""
+    res = result.metrics.get("resolution") if result is not None else None
+    return "" if res is None else f", lateral_resolution_mm {_f(res['lateral_resolution_mm'], '.3f')}"
 
 
 def format_summary(summary: LiveSummary) -> list[str]:

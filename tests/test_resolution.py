@@ -114,3 +114,16 @@ def test_evaluate_writes_metrics_resolution(star_bundle, bundle_dir, tmp_path, c
     assert periods == sorted(periods, reverse=True)  # from the outside in
     np.testing.assert_allclose(r["lateral_resolution_mm"], r["lateral_mtf50_period_mm"] / 2, atol=1e-5)
     np.testing.assert_allclose(r["lateral_mtf50_period_mm"], 5.21, rtol=MTF50_REL_TOL)  # 5.336 sigma, 1.5 px
+
+
+def test_live_shows_the_lateral_resolution_of_each_frame(star_bundle, bundle_dir, tmp_path, capsys):
+    from depthfix.simulator import simulate
+
+    seq, out = tmp_path / "seq", tmp_path / "out"
+    simulate(star_bundle, seq, sequence=True, n=2, blur_px=1.5, noise="gaussian:0.5")
+    assert main(["live", str(seq), "--fixture", str(bundle_dir("siemens-star")), "--out", str(out)]) == 0
+    assert "lateral_resolution_mm" in capsys.readouterr().out
+    lines = [json.loads(x) for x in (out / "live.jsonl").read_text(encoding="utf-8").splitlines()]
+    assert len(lines) == 2
+    for line in lines:  # each frame's own figure, against 5.336 sigma at 1.5 px
+        np.testing.assert_allclose(line["resolution"]["lateral_mtf50_period_mm"], 5.21, rtol=MTF50_REL_TOL)
