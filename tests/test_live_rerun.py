@@ -82,3 +82,22 @@ def test_rerun_save_refuses_an_existing_file_without_force(tmp_path, vertical_cy
     rrd.write_bytes(b"mine")
     assert main(["live", str(tmp_path), "--fixture", str(vertical_cylinders_bundle), "--rerun-save", str(rrd)]) == 2
     assert "already exists" in capsys.readouterr().err and rrd.read_bytes() == b"mine"
+
+
+def test_the_siemens_star_s_mtf_is_logged_per_frame(tmp_path, bundle_dir):
+    from depthfix.simulator import simulate
+
+    star = bundle_dir("siemens-star")
+    seq, rrd, out = tmp_path / "seq", tmp_path / "view.rrd", tmp_path / "out"
+    simulate(star, seq, sequence=True, n=2, blur_px=1.5)
+    assert main(["live", str(seq), "--fixture", str(star), "--out", str(out), "--rerun-save", str(rrd)]) == 0
+    lines = [json.loads(x) for x in (out / "live.jsonl").read_text(encoding="utf-8").splitlines()]
+    cols = _columns(rrd)
+    lateral = sorted(cols["/metrics/resolution/lateral_resolution_mm#Scalars:scalars"])
+    np.testing.assert_allclose([v[0] for _, v in lateral], [x["resolution"]["lateral_resolution_mm"] for x in lines],
+                               rtol=1e-12)
+    curves = sorted(cols["/resolution/mtf#LineStrips2D:strips"], key=lambda x: x[0])
+    assert [f for f, _ in curves] == [x["position"] for x in lines]
+    for (_, strips), line in zip(curves, lines, strict=True):
+        expected = [[m["radius_mm"], m["modulation"]] for m in line["resolution"]["mtf"]]
+        np.testing.assert_allclose(np.asarray(strips[0], float), expected, rtol=FLOAT32_REL)
