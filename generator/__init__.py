@@ -6,7 +6,7 @@ and built, checked and written by the same pipeline.
 
 >>> from depthfix.generator import build_bundle, builtin_names
 >>> builtin_names()
-['angled-plates', 'horizontal-cylinders', 'spheres', 'vertical-cylinders']
+['angled-plates', 'horizontal-cylinders', 'siemens-star', 'spheres', 'vertical-cylinders']
 >>> path = build_bundle("vertical-cylinders", "out")
 >>> sorted(p.name for p in path.iterdir())[:4]
 ['.depthfix.json', 'BUILD.md', 'backplate-preview.png', 'backplate.dxf']
