@@ -56,6 +56,16 @@ left up to 85 %), a wrong one at least 18.0 % (angled plates as horizontal
 cylinders, 0.5 px and 1 mm, where the noise sets a 3.9 mm threshold; the sharp
 check left 29.3 %), so every one is refused; with 1.5 px or more of blur every
 wrong pairing leaves 43 % or more.
+
+Not yet told apart: pairings with the ``siemens-star`` built-in under 1 mm of
+noise and little blur. Its base plate closes the window 2 mm in front of the
+front face and its sectors rise 5 mm more, so most points of any other
+pattern lie within the 3.9 mm that 1 mm of noise allows: at 0.5 px and 1 mm,
+angled plates read as the star leave 6.2 % unexplained (the sharp check
+6.4 %), spheres 5.3 %, the cylinders 9.2-9.4 %, and the star read as the
+cylinders 11.6-11.9 % (sharp 18.7 %), all accepted. With 0.5 mm of noise the
+closest, angled plates as the star, leaves 18.6 %; noise-free every star
+pairing leaves 49 % or more, and at 3 px with 1 mm 24.9 % or more.
 """
 
 from __future__ import annotations
