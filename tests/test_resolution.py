@@ -114,6 +114,35 @@ def test_evaluate_writes_metrics_resolution(star_bundle, bundle_dir, tmp_path, c
     assert periods == sorted(periods, reverse=True)  # from the outside in
     np.testing.assert_allclose(r["lateral_resolution_mm"], r["lateral_mtf50_period_mm"] / 2, atol=1e-5)
     np.testing.assert_allclose(r["lateral_mtf50_period_mm"], 5.21, rtol=MTF50_REL_TOL)  # 5.336 sigma, 1.5 px
+    # the report draws the curve and tables the figures, with the value result.json holds
+    report = tmp_path / "report.html"
+    assert main(["report", str(out), "--out", str(report)]) == 0
+    text = report.read_text(encoding="utf-8")
+    assert 'alt="depth MTF"' in text and f"lateral resolution {r['lateral_resolution_mm']:.2f} mm" in text
+    assert 'data-metric="resolution.lateral_resolution_mm"' in text
+
+
+@pytest.mark.slow
+def test_compare_ranks_cameras_by_lateral_resolution(bundle_dir, tmp_path, capsys):
+    """The same 1.5 px filter is 1.5 z / f mm at the star: the D435's shorter focal length blurs it more."""
+    from depthfix.simulator import load_camera
+
+    star = bundle_dir("siemens-star")
+    expected = {}
+    for cam in ("D415", "D435"):
+        out = tmp_path / "caps" / cam / "siemens-star" / "000"
+        assert main(["simulate", str(star), "--out", str(out), "--camera", cam, "--blur-px", "1.5"]) == 0
+        k = load_camera(cam).intrinsics()
+        expected[cam] = math.pi * 1.5 * 605.5 / ((k.fx + k.fy) / 2) * math.sqrt(2 / math.log(2)) / 2
+    assert main(["evaluate-batch", str(tmp_path / "caps"), "--fixtures", str(star.parent),
+                 "--out", str(tmp_path / "results")]) == 0
+    capsys.readouterr()
+    assert main(["compare", str(tmp_path / "results"), "--by", "camera",
+                 "--metrics", "resolution.lateral_resolution_mm"]) == 0
+    row = next(line for line in capsys.readouterr().out.splitlines() if "lateral_resolution_mm" in line)
+    cells = [c.strip().strip("*") for c in row.strip("|").split("|")][2:]
+    np.testing.assert_allclose([float(c) for c in cells], [expected["D415"], expected["D435"]], rtol=MTF50_REL_TOL)
+    assert row.split("|")[3].strip().startswith("**")  # the D415 marked best
 
 
 def test_live_shows_the_lateral_resolution_of_each_frame(star_bundle, bundle_dir, tmp_path, capsys):
