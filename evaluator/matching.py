@@ -57,15 +57,25 @@ cylinders, 0.5 px and 1 mm, where the noise sets a 3.9 mm threshold; the sharp
 check left 29.3 %), so every one is refused; with 1.5 px or more of blur every
 wrong pairing leaves 43 % or more.
 
-Not yet told apart: pairings with the ``siemens-star`` built-in under 1 mm of
-noise and little blur. Its base plate closes the window 2 mm in front of the
-front face and its sectors rise 5 mm more, so most points of any other
-pattern lie within the 3.9 mm that 1 mm of noise allows: at 0.5 px and 1 mm,
-angled plates read as the star leave 6.2 % unexplained (the sharp check
-6.4 %), spheres 5.3 %, the cylinders 9.2-9.4 %, and the star read as the
-cylinders 11.6-11.9 % (sharp 18.7 %), all accepted. With 0.5 mm of noise the
-closest, angled plates as the star, leaves 18.6 %; noise-free every star
-pairing leaves 49 % or more, and at 3 px with 1 mm 24.9 % or more.
+**Seeing through a solid pattern.** A capture can also contradict a bundle
+where the bundle has no point to compare: a pixel whose ray meets the
+reference's surface, with no opening of the mesh within four widest spreads
+(so no blur of the room behind an opening reaches it), where the capture sees
+more than the threshold behind the backplate's back face, sees the room
+through a pattern the bundle says is solid. Each such pixel counts as an
+unexplained point (:func:`see_through_pixels`). It refuses any capture with
+openings evaluated against the ``siemens-star`` bundle, whose base plate
+closes the window (30.8 % or more unexplained under the conditions above;
+6.2 % without it, at 0.5 px and 1 mm).
+
+Measured with the ``siemens-star`` built-in added (the 25 pairings, the same
+conditions): right bundles as above; every wrong pairing refused except the
+star captured and read as either cylinder bundle under 1 mm of noise and
+0.5 px of blur, which leaves 11.6-13.4 % unexplained and is accepted (the
+sharp check left 18.7 %): the star's relief, 2 to 7 mm in front of the front
+face, lies within the 3.9 mm that 1 mm of noise allows of the cylinders'
+surfaces, and their openings hold points the nearest cylinder explains.
+With 1.5 px or more, or noise-free, that pairing leaves 44 % or more.
 """
 
 from __future__ import annotations
@@ -84,7 +94,8 @@ from depthfix.evaluator.options import MatchLimits
 from depthfix.pose import Pose
 from depthfix.raycast import cast_rays, pixel_rays
 
-__all__ = ["PatternCheck", "PatternMismatchError", "backplate_errors", "blurred_depth_residuals", "check_pattern"]
+__all__ = ["PatternCheck", "PatternMismatchError", "backplate_errors", "blurred_depth_residuals", "check_pattern",
+           "see_through_pixels"]
 
 _FRONT_NORMAL_Z = math.cos(math.radians(1.0))
 _ON_FRONT_MM = 1e-3
@@ -327,18 +338,8 @@ def blurred_depth_residuals(bundle: Bundle, pose: Pose, cloud: PixelCloud, pixel
     if cloud.depth_mm is None or len(pix) == 0:
         return None
     pad = math.ceil(4 * float(np.max(spreads_px, initial=0.0))) + 1  # the kernel's reach
-    u0, v0, u1, v1 = cloud.clip((int(pix[:, 0].min()) - pad, int(pix[:, 1].min()) - pad,
-                                 int(pix[:, 0].max()) + pad + 1, int(pix[:, 1].max()) + pad + 1))
-    vv, uu = np.mgrid[v0:v1, u0:u1]
-    uv = np.column_stack((uu.ravel(), vv.ravel())).astype(float)
-    d = pixel_rays(cloud.intrinsics, uv) @ pose.R_camera_from_fixture  # z = 1 in the camera: t is the depth
-    origin = pose.camera_center_mm
-    hits = cast_rays(bundle.reference, origin, d)
-    hit = hits.hit.reshape(vv.shape)
-    surface = np.where(hit, hits.t.reshape(vv.shape), 0.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        back = np.where(d[:, 2] < 0, -origin[2] / d[:, 2], np.nan).reshape(vv.shape)
-    z_seen = cloud.depth_mm[v0:v1, u0:u1]
+    (v0, u0), hit, surface, back = _reference_depth(bundle, pose, cloud, pix, pad)
+    z_seen = cloud.depth_mm[v0:v0 + hit.shape[0], u0:u0 + hit.shape[1]]
     with np.errstate(invalid="ignore"):
         seen = np.where(~hit & (z_seen > back), z_seen, -np.inf)
     z_meas = cloud.depth_mm[pix[:, 1], pix[:, 0]]
@@ -356,6 +357,65 @@ def blurred_depth_residuals(bundle: Bundle, pose: Pose, cloud: PixelCloud, pixel
         lo, hi = bounds
         out[i] = z_meas - np.clip(z_meas, lo, hi)
     return out
+
+
+def _reference_depth(bundle: Bundle, pose: Pose, cloud: PixelCloud, pix: np.ndarray, pad: int
+                     ) -> tuple[tuple[int, int], np.ndarray, np.ndarray, np.ndarray]:
+    """The reference ray-cast over the pixels' rectangle grown by ``pad``.
+
+    Returns its corner ``(v0, u0)`` and, per pixel, whether a ray meets the
+    mesh, its depth there (0 where not) and the depth of the back face.
+    """
+    u0, v0, u1, v1 = cloud.clip((int(pix[:, 0].min()) - pad, int(pix[:, 1].min()) - pad,
+                                 int(pix[:, 0].max()) + pad + 1, int(pix[:, 1].max()) + pad + 1))
+    vv, uu = np.mgrid[v0:v1, u0:u1]
+    uv = np.column_stack((uu.ravel(), vv.ravel())).astype(float)
+    d = pixel_rays(cloud.intrinsics, uv) @ pose.R_camera_from_fixture  # z = 1 in the camera: t is the depth
+    origin = pose.camera_center_mm
+    hits = cast_rays(bundle.reference, origin, d)
+    hit = hits.hit.reshape(vv.shape)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        back = np.where(d[:, 2] < 0, -origin[2] / d[:, 2], np.nan).reshape(vv.shape)
+    return (v0, u0), hit, np.where(hit, hits.t.reshape(vv.shape), 0.0), back
+
+
+def see_through_pixels(bundle: Bundle, pose: Pose, cloud: PixelCloud, pixels: np.ndarray, reach_px: float,
+                       beyond_mm: float) -> int:
+    """Pixels where the camera sees through a solid part of the pattern, farther than any blur explains.
+
+    Parameters
+    ----------
+    bundle : Bundle
+    pose : Pose
+        The registration.
+    cloud : PixelCloud
+        The observed depth (an organised depth image).
+    pixels : (n, 2) int
+        The cropped points' pixels: the pattern's rectangle.
+    reach_px : float, pixels
+        The widest blur modelled (a Gaussian's sigma).
+    beyond_mm : float, mm
+        How far behind the backplate's back face a depth must lie.
+
+    Returns
+    -------
+    int
+        Pixels whose ray meets the reference mesh, with no opening of the
+        mesh within 4 ``reach_px`` (so no lateral blur of the room seen
+        through one can reach them), where the capture's depth lies more than
+        ``beyond_mm`` behind the back face (fixture z = 0): the capture sees
+        the room where the bundle is solid.
+    """
+    pix = np.asarray(pixels, dtype=np.int64).reshape(-1, 2)
+    if cloud.depth_mm is None or len(pix) == 0:
+        return 0
+    pad = math.ceil(4 * reach_px) + 1
+    (v0, u0), hit, _, back = _reference_depth(bundle, pose, cloud, pix, pad)
+    z_seen = cloud.depth_mm[v0:v0 + hit.shape[0], u0:u0 + hit.shape[1]]
+    open_near = ndimage.maximum_filter(~hit, size=2 * pad - 1, mode="nearest")
+    with np.errstate(invalid="ignore"):
+        through = ~open_near & (z_seen > back + beyond_mm)
+    return int(np.count_nonzero(through))
 
 
 def _blur(image: np.ndarray, sigma_px: float) -> np.ndarray:
@@ -414,11 +474,14 @@ def check_pattern(bundle: Bundle, pose: Pose, cloud: PixelCloud, abs_errors_mm: 
     beyond = a > threshold
     spreads = _spreads(lim)
     residuals = None
-    if pixels is not None and len(spreads) > 1 and beyond.any():
+    if pixels is not None and len(spreads) > 1:
         residuals = blurred_depth_residuals(bundle, pose, cloud, pixels, spreads)
     if residuals is None:
         return PatternCheck(lim, len(control), c, len(a), int(np.count_nonzero(beyond)))
     with np.errstate(invalid="ignore"):
         unexplained = np.count_nonzero(beyond[None, :] & ~(np.abs(residuals) <= threshold), axis=1)
     best = int(np.argmin(unexplained))  # the first, i.e. the smallest spread, among equals
-    return PatternCheck(lim, len(control), c, len(a), int(unexplained[best]), edge_spread_px=float(spreads[best]))
+    # Where the bundle is solid far from its openings, the room seen through the pattern is unexplained too.
+    through = see_through_pixels(bundle, pose, cloud, pixels, float(spreads[-1]), threshold)
+    return PatternCheck(lim, len(control), c, len(a) + through, int(unexplained[best]) + through,
+                        edge_spread_px=float(spreads[best]))
