@@ -220,3 +220,27 @@ def test_every_wrong_pairing_is_refused_and_the_right_one_accepted_under_blur(lo
     assert max(right) <= BLUR_RIGHT_MAX
     assert min(wrong) >= BLUR_WRONG_MIN
     assert all(chk.mismatch == (c != g) for _, c, g, chk in rows)
+
+
+def test_the_room_seen_through_a_solid_bundle_is_counted(capture_dir, vertical_cylinders_bundle, bundle_dir):
+    from depthfix.bundle import load_bundle
+    from depthfix.evaluator.matching import see_through_pixels
+
+    inp = load(capture_dir("vertical-cylinders"), vertical_cylinders_bundle)
+    cloud = PixelCloud.from_depth(inp.capture.depth_mm, inp.capture.intrinsics)
+    pose = inp.capture.truth.pose
+    k = inp.capture.intrinsics
+    # the window's pixels, from the projected corners of its square
+    corners = pose.to_camera(np.array([[x, y, 6.35] for x in (-41.0, 41.0) for y in (-41.0, 41.0)]))
+    uv = k.project(corners)
+    uu, vv = np.meshgrid(np.arange(int(uv[:, 0].min()), int(uv[:, 0].max())),
+                         np.arange(int(uv[:, 1].min()), int(uv[:, 1].max())))
+    pixels = np.column_stack((uu.ravel(), vv.ravel()))
+    # its own bundle has its openings where the wall is seen: nothing is seen through a solid part
+    assert see_through_pixels(inp.bundle, pose, cloud, pixels, 4.0, 0.5) == 0
+    # the star's base closes the window: every opening pixel farther than the blur's reach from a cylinder
+    # edge sees the wall (150 mm behind) through it
+    star = load_bundle(bundle_dir("siemens-star"))
+    through = see_through_pixels(star, pose, cloud, pixels, 0.0, 0.5)
+    wall = np.count_nonzero(inp.capture.depth_mm[pixels[:, 1], pixels[:, 0]] > 700.0)
+    assert wall > 1000 and through == wall
