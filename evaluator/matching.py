@@ -95,7 +95,7 @@ from depthfix.pose import Pose
 from depthfix.raycast import cast_rays, pixel_rays
 
 __all__ = ["PatternCheck", "PatternMismatchError", "backplate_errors", "blurred_depth_residuals", "check_pattern",
-           "see_through_pixels"]
+           "see_through_pixels", "spatial_spread_px"]
 
 _FRONT_NORMAL_Z = math.cos(math.radians(1.0))
 _ON_FRONT_MM = 1e-3
@@ -221,7 +221,8 @@ def _front_faces(bundle: Bundle) -> tuple[np.ndarray, np.ndarray] | None:
     return front, tri[on].reshape(-1, 3)
 
 
-def backplate_errors(bundle: Bundle, pose: Pose, cloud: PixelCloud, max_rays: int = 4000) -> np.ndarray:
+def backplate_errors(bundle: Bundle, pose: Pose, cloud: PixelCloud, max_rays: int = 4000,
+                     pair: bool = False) -> np.ndarray:
     """The measured points' distances from the backplate's front face, where the camera sees it.
 
     Parameters
@@ -233,13 +234,16 @@ def backplate_errors(bundle: Bundle, pose: Pose, cloud: PixelCloud, max_rays: in
         The observed depth.
     max_rays : int
         Rays cast at most, on a regular pixel grid over the backplate.
+    pair : bool
+        Also measure each grid pixel's right-hand neighbour.
 
     Returns
     -------
     (n,) float, mm
         Signed distance of each measured point from the face its pixel's ray
         first hits (+ toward the camera), for pixels that should see the
-        front face and have depth.
+        front face and have depth; with ``pair``, ``(2, n)``: the pixels' and
+        their neighbours', where both do.
 
     Examples
     --------
@@ -252,33 +256,93 @@ def backplate_errors(bundle: Bundle, pose: Pose, cloud: PixelCloud, max_rays: in
     """
     found = _front_faces(bundle)
     if found is None:
-        return np.zeros(0)
+        return np.zeros((2, 0)) if pair else np.zeros(0)
     front, vertices = found
     cam = pose.to_camera(vertices)
     if np.any(cam[:, 2] <= 0):
-        return np.zeros(0)
+        return np.zeros((2, 0)) if pair else np.zeros(0)
     uv = cloud.intrinsics.project(cam)
     u0, v0, u1, v1 = cloud.clip((int(np.floor(uv[:, 0].min())), int(np.floor(uv[:, 1].min())),
                                  int(np.ceil(uv[:, 0].max())) + 1, int(np.ceil(uv[:, 1].max())) + 1))
     if u1 <= u0 or v1 <= v0:
-        return np.zeros(0)
+        return np.zeros((2, 0)) if pair else np.zeros(0)
     stride = max(1, math.ceil(math.sqrt((u1 - u0) * (v1 - v0) / max_rays)))
     vv, uu = np.mgrid[v0:v1:stride, u0:u1:stride]
     pix = np.column_stack((uu.ravel(), vv.ravel()))
+    if pair:
+        pix = pix[pix[:, 0] + 1 < cloud.size[0]]
+        e0 = _front_errors(bundle, pose, cloud, pix, front)
+        e1 = _front_errors(bundle, pose, cloud, pix + np.array([1, 0]), front)
+        both = np.isfinite(e0) & np.isfinite(e1)
+        return np.stack((e0[both], e1[both]))
+    e = _front_errors(bundle, pose, cloud, pix, front)
+    return e[np.isfinite(e)]
+
+
+def _front_errors(bundle: Bundle, pose: Pose, cloud: PixelCloud, pix: np.ndarray, front: np.ndarray) -> np.ndarray:
+    """(n,) float, mm: each pixel's measured distance from the front face its ray meets; NaN where none."""
+    out = np.full(len(pix), np.nan)
     d = pixel_rays(cloud.intrinsics, pix.astype(float)) @ pose.R_camera_from_fixture
     origin = np.broadcast_to(pose.camera_center_mm, d.shape)
     hits = cast_rays(bundle.reference, origin, d)
     on_front = hits.hit.copy()
     on_front[on_front] = front[hits.face[on_front]]
     if not on_front.any():
-        return np.zeros(0)
+        return out
     measured = cloud.points_at(pix[on_front])
     good = np.isfinite(measured).all(axis=1)
-    if not good.any():
-        return np.zeros(0)
     at = hits.points(origin, d)[on_front][good]
     normal = np.asarray(bundle.reference.face_normals)[hits.face[on_front][good]]
-    return np.einsum("ij,ij->i", pose.to_fixture(measured[good]) - at, normal)
+    idx = np.flatnonzero(on_front)[good]
+    out[idx] = np.einsum("ij,ij->i", pose.to_fixture(measured[good]) - at, normal)
+    return out
+
+
+def spatial_spread_px(pairs_mm: np.ndarray, white_var_mm2: float = 0.0) -> float:
+    """The Gaussian filter width that the correlation of neighbouring pixels' errors implies, pixels.
+
+    Parameters
+    ----------
+    pairs_mm : (2, n) float, mm
+        Backplate errors at pixels and at their right-hand neighbours
+        (:func:`backplate_errors` with ``pair=True``).
+    white_var_mm2 : float, mm²
+        Variance added after the filter, independent per pixel (a depth
+        unit's rounding, ``q² / 12``): taken out before the correlation.
+
+    Returns
+    -------
+    float, pixels
+        White noise through a Gaussian of sigma ``s`` px has a correlation
+        ``rho = exp(-1 / (4 s^2))`` between neighbours (estimated from robust
+        variances of the errors and of their differences), so
+        ``s = sqrt(-1 / (4 ln rho))``; 0 for uncorrelated errors, infinite
+        when they are perfectly correlated or too few to tell.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> from scipy.ndimage import gaussian_filter1d
+    >>> e = gaussian_filter1d(rng.normal(size=200_000), 2.0)
+    >>> round(spatial_spread_px(np.stack((e[:-1], e[1:]))), 1)
+    2.0
+    """
+    if pairs_mm.shape[1] < 3:
+        return math.inf
+    # Robust scales (1.4826 MAD): the pixels beside the backplate's edges, where a blur mixes in the room, are
+    # outliers. Var(e1 - e0) = 2 var (1 - rho).
+    var = _robust_var(pairs_mm.ravel()) - white_var_mm2
+    if var <= 0:
+        return math.inf
+    rho = 1 - _robust_var(pairs_mm[1] - pairs_mm[0]) / (2 * var)
+    if rho <= 0:
+        return 0.0
+    return math.inf if rho >= 1 else math.sqrt(-1 / (4 * math.log(rho)))
+
+
+def _robust_var(x: np.ndarray) -> float:
+    """The variance from the median absolute deviation (a normal distribution's, 1.4826 MAD squared)."""
+    return float((1.4826 * np.median(np.abs(x - np.median(x)))) ** 2)
 
 
 def _spreads(lim: MatchLimits) -> np.ndarray:
@@ -472,15 +536,25 @@ def check_pattern(bundle: Bundle, pose: Pose, cloud: PixelCloud, abs_errors_mm: 
     c = float(np.quantile(control, lim.control_quantile))
     threshold = PatternCheck(lim, len(control), c, len(a), 0).threshold_mm
     beyond = a > threshold
+    # A camera's spatial filter correlates its noise as it spreads its edges: the spread modelled is capped at
+    # what the backplate's neighbouring errors show (when noise, not quantisation, dominates them).
     spreads = _spreads(lim)
+    step_mm = cloud.intrinsics.depth_scale * 1000.0 if cloud.depth_mm is not None else 0.0
+    if c > lim.floor_mm / 10:
+        pairs = backplate_errors(bundle, pose, cloud, lim.max_rays, pair=True)
+        cap = lim.spread_cap_factor * spatial_spread_px(pairs, step_mm**2 / 12)
+        spreads = spreads[spreads <= cap + 1e-9]
     residuals = None
     if pixels is not None and len(spreads) > 1:
         residuals = blurred_depth_residuals(bundle, pose, cloud, pixels, spreads)
     if residuals is None:
-        return PatternCheck(lim, len(control), c, len(a), int(np.count_nonzero(beyond)))
-    with np.errstate(invalid="ignore"):
-        unexplained = np.count_nonzero(beyond[None, :] & ~(np.abs(residuals) <= threshold), axis=1)
-    best = int(np.argmin(unexplained))  # the first, i.e. the smallest spread, among equals
+        unexplained, best = np.array([np.count_nonzero(beyond)]), 0
+    else:
+        with np.errstate(invalid="ignore"):
+            unexplained = np.count_nonzero(beyond[None, :] & ~(np.abs(residuals) <= threshold), axis=1)
+        best = int(np.argmin(unexplained))  # the first, i.e. the smallest spread, among equals
+    if pixels is None:
+        return PatternCheck(lim, len(control), c, len(a), int(unexplained[best]))
     # Where the bundle is solid far from its openings, the room seen through the pattern is unexplained too.
     through = see_through_pixels(bundle, pose, cloud, pixels, float(spreads[-1]), threshold)
     return PatternCheck(lim, len(control), c, len(a) + through, int(unexplained[best]) + through,

@@ -71,6 +71,10 @@ class MatchLimits:
         0 turns the model off (the sharp reference only).
     edge_spread_step_px : float, pixels
         Step of that search.
+    spread_cap_factor : float
+        The search stops at this many times the filter width the backplate's
+        noise correlation shows (:func:`~depthfix.evaluator.matching.spatial_spread_px`),
+        when the camera's median error exceeds a tenth of ``floor_mm``.
     """
 
     control_quantile: float = 0.5
@@ -81,6 +85,7 @@ class MatchLimits:
     max_rays: int = 4000
     max_edge_spread_px: float = 4.0
     edge_spread_step_px: float = 0.25
+    spread_cap_factor: float = 1.5
 
     def __post_init__(self) -> None:
         """Check the edge-spread search at the boundary."""
