@@ -48,14 +48,18 @@ its depth's difference from the blurred reference, is within the threshold, and
 the spread that explains the most points is the measured edge spread
 (``edge_spread_px`` in ``result.json``). A blur cannot make a pattern that is
 not there: a wrong bundle's reference, blurred by any spread, still differs
-from the capture wherever the two patterns differ. Measured over the four
-built-ins' 16 pairings, D415 at 610 mm, blur 0.5, 1.5 and 3 px, Gaussian noise
-0 and 1 mm, tilt 0 and 10 deg about y (192 evaluations): a right bundle leaves
-at most 6.6 % unexplained (angled plates, 3 px, noise-free; the sharp check
-left up to 85 %), a wrong one at least 18.0 % (angled plates as horizontal
-cylinders, 0.5 px and 1 mm, where the noise sets a 3.9 mm threshold; the sharp
-check left 29.3 %), so every one is refused; with 1.5 px or more of blur every
-wrong pairing leaves 43 % or more.
+from the capture wherever the two patterns differ.
+
+**The spread a camera can have.** A spatial filter that spreads a camera's
+edges also correlates its noise: white noise through a Gaussian of ``s`` px
+has a correlation ``exp(-1 / (4 s^2))`` between neighbouring pixels. The
+backplate's errors at neighbouring pixels give that correlation (robust
+variances of the errors and of their differences, a depth unit's rounding
+``q^2 / 12`` taken out), and the spreads searched stop at
+``spread_cap_factor`` (1.5) times the width it implies
+(:func:`spatial_spread_px`), when noise rather than rounding dominates the
+backplate (median error above a tenth of ``floor_mm``). A sharp camera with
+noise is thus not credited with a blur it does not have.
 
 **Seeing through a solid pattern.** A capture can also contradict a bundle
 where the bundle has no point to compare: a pixel whose ray meets the
@@ -63,19 +67,24 @@ reference's surface, with no opening of the mesh within four widest spreads
 (so no blur of the room behind an opening reaches it), where the capture sees
 more than the threshold behind the backplate's back face, sees the room
 through a pattern the bundle says is solid. Each such pixel counts as an
-unexplained point (:func:`see_through_pixels`). It refuses any capture with
-openings evaluated against the ``siemens-star`` bundle, whose base plate
-closes the window (30.8 % or more unexplained under the conditions above;
-6.2 % without it, at 0.5 px and 1 mm).
+unexplained point (:func:`see_through_pixels`): any capture with openings read
+as the ``siemens-star`` bundle, whose base plate closes the window, is refused.
 
-Measured with the ``siemens-star`` built-in added (the 25 pairings, the same
-conditions): right bundles as above; every wrong pairing refused except the
-star captured and read as either cylinder bundle under 1 mm of noise and
-0.5 px of blur, which leaves 11.6-13.4 % unexplained and is accepted (the
-sharp check left 18.7 %): the star's relief, 2 to 7 mm in front of the front
-face, lies within the 3.9 mm that 1 mm of noise allows of the cylinders'
-surfaces, and their openings hold points the nearest cylinder explains.
-With 1.5 px or more, or noise-free, that pairing leaves 44 % or more.
+Measured over the five built-ins' 25 pairings, D415 at 610 mm, blur 0.5, 1.5
+and 3 px, Gaussian noise 0 and 1 mm, tilt 0 and 10 deg about y (300
+evaluations): a right bundle leaves at most 6.6 % unexplained (angled plates,
+3 px, noise-free; the sharp check left up to 85 %), a wrong one at least
+18.5 % (the star read as horizontal cylinders, 0.5 px and 1 mm: its relief
+lies within the 3.9 mm that 1 mm of noise allows of the cylinders' surfaces),
+so every one is refused; among the four other built-ins at least 35.6 %
+(angled plates as vertical cylinders, 0.5 px, 1 mm, 10 deg; the sharp check
+left 29.3 % in the closest case), any other read as the star at least 32.6 %.
+Without blur, D415 SGBM at 610 mm (seed 1): right bundles 0.4-7.6 % (the
+sharp check 7.6-14.9 %), but vertical cylinders read as horizontal ones leave
+14.9 % and are accepted (the sharp check 23.1 %): SGBM's correlated errors let
+the search model its edge fattening as a blur, which also smooths a wrong
+reference; D435 stereo noise is white, the cap leaves the sharp check
+(18.5 % or more wrong, 3.4 % right).
 """
 
 from __future__ import annotations
@@ -467,18 +476,19 @@ def see_through_pixels(bundle: Bundle, pose: Pose, cloud: PixelCloud, pixels: np
         Pixels whose ray meets the reference mesh, with no opening of the
         mesh within 4 ``reach_px`` (so no lateral blur of the room seen
         through one can reach them), where the capture's depth lies more than
-        ``beyond_mm`` behind the back face (fixture z = 0): the capture sees
+        ``beyond_mm`` behind both that surface and the back face (fixture
+        z = 0): the capture sees
         the room where the bundle is solid.
     """
     pix = np.asarray(pixels, dtype=np.int64).reshape(-1, 2)
     if cloud.depth_mm is None or len(pix) == 0:
         return 0
     pad = math.ceil(4 * reach_px) + 1
-    (v0, u0), hit, _, back = _reference_depth(bundle, pose, cloud, pix, pad)
+    (v0, u0), hit, surface, back = _reference_depth(bundle, pose, cloud, pix, pad)
     z_seen = cloud.depth_mm[v0:v0 + hit.shape[0], u0:u0 + hit.shape[1]]
     open_near = ndimage.maximum_filter(~hit, size=2 * pad - 1, mode="nearest")
-    with np.errstate(invalid="ignore"):
-        through = ~open_near & (z_seen > back + beyond_mm)
+    with np.errstate(invalid="ignore"):  # behind the surface the ray meets, and behind the back face
+        through = ~open_near & (z_seen > np.maximum(back, surface) + beyond_mm)
     return int(np.count_nonzero(through))
 
 

@@ -157,11 +157,10 @@ def test_the_threshold_follows_the_backplate_and_the_limit(capture_dir, vertical
 # --- A camera that smooths its edges (issue 17 item 4): the capture blurred laterally by a Gaussian after its
 # noise (simulate --blur-px), 0.5-3 px, 0-1 mm, 0-10 deg. Measured over 4 captures x 4 bundles x blur
 # {0.5, 1.5, 3} px x noise {0, 1} mm x tilt {0, 10} deg (evaluator/matching.py): a right bundle leaves at most
-# 6.6 % unexplained (the sharp check left up to 85 %), a wrong one at least 18.0 %; read as siemens-star, whose
-# base closes the window, at least 30.8 % (the room seen through it). The star read as either cylinder bundle
-# at 0.5 px and 1 mm is not told apart (11.6-13.4 %; see evaluator/matching.py) and is not asserted.
+# 6.6 % unexplained (the sharp check left up to 85 %), a wrong one at least 18.5 % (the star read as horizontal
+# cylinders at 0.5 px and 1 mm); read as siemens-star, whose base closes the window, at least 32.6 %.
 BLUR_RIGHT_MAX = 0.08  # a right bundle under blur (measured 6.6 % at worst); the limit is 15 %
-BLUR_WRONG_MIN = 0.16  # a wrong one under blur (measured 18.0 % at worst); the limit is 15 %
+BLUR_WRONG_MIN = 0.16  # a wrong one under blur (measured 18.5 % at worst); the limit is 15 %
 SPREAD_TOL_PX = 0.5  # the measured edge spread against the blur applied (a step of 0.25 px; registration)
 
 
@@ -206,7 +205,7 @@ def test_every_wrong_pairing_is_refused_and_the_right_one_accepted_under_blur(lo
     rows = []
     for blur_px, noise, tilt, captures, givens in (
             (3.0, "gaussian:1.0", 10.0, BUILTINS, BUILTINS), (1.5, "none", 0.0, BUILTINS, BUILTINS),
-            (0.5, "gaussian:1.0", 0.0, ("angled-plates",), BUILTINS),  # the closest case of the four
+            (0.5, "gaussian:1.0", 0.0, ("angled-plates", "siemens-star"), BUILTINS),  # the closest cases
             (0.5, "gaussian:1.0", 0.0, ("angled-plates", "spheres"), ("siemens-star",))):  # seen through the star
         for captured in captures:
             cap = render_capture(loaded_builtins[captured], noise=noise, blur_px=blur_px, tilt_y_deg=tilt, seed=2)
