@@ -53,6 +53,7 @@ from depthfix.evaluator.matching import PatternCheck, PatternMismatchError, chec
 from depthfix.evaluator.metrics import expected_pixels, measure
 from depthfix.evaluator.options import EvaluateOptions
 from depthfix.evaluator.registration import register
+from depthfix.evaluator.resolution import measure_resolution
 from depthfix.evaluator.tracking import MarkerTracker, TrackingStep
 from depthfix.jsonio import plain
 from depthfix.pose import Pose
@@ -238,12 +239,12 @@ class FrameEvaluator:
         raise DepthfixError("the capture has neither a depth image nor a point cloud")
 
     def _check(self, frame: Frame | Capture, cloud: PixelCloud, lazy: bool, pose: Pose, abs_mm: np.ndarray,
-               intr: Intrinsics) -> PatternCheck:
+               intr: Intrinsics, pixels: np.ndarray) -> PatternCheck:
         """The pattern check on the whole frame (the backplate lies outside the rectangles converted)."""
         if lazy:
             assert isinstance(frame, Frame)
             cloud = PixelCloud.from_depth(depth_to_mm(frame.depth, intr.depth_scale), intr)
-        check = check_pattern(self.bundle, pose, cloud, abs_mm, self.options.match_limits)
+        check = check_pattern(self.bundle, pose, cloud, abs_mm, self.options.match_limits, pixels)
         if check.mismatch:
             if not self.options.allow_mismatch:
                 raise PatternMismatchError(check, self.bundle.name)
@@ -320,12 +321,15 @@ class FrameEvaluator:
         dist = signed_distances(cropped.points_mm, self.surfaces, box=self.box, method=self.distance)
         lap("distance")
         if self.pattern_check is None:
-            self.pattern_check = self._check(frame, cloud, lazy, pose, dist.abs_mm, intr)
+            self.pattern_check = self._check(frame, cloud, lazy, pose, dist.abs_mm, intr, cropped.pixels)
             lap("check")
         stage[0] = "metrics"
         _, per_label, expected_uv = expected_pixels(self.bundle, pose, intr, self.box, cropped.rect)
         lap("raycast")
         metrics = measure(dist, self.bundle, pose, per_label, opt.t_mm, tol).to_json()  # rounded as result.json
+        star = next((f for f in self.bundle.features if f.kind == "siemens-star"), None)
+        if star is not None:  # the depth MTF, as metrics.resolution of result.json
+            metrics["resolution"] = measure_resolution(cropped.points_mm, star, pose, intr).to_json()
         registration = {"method": reg.method, "rms_mm": reg.rms_mm, "reprojection_rms_px": reg.reprojection_rms_px,
                         "markers_used": list(reg.markers_used), "markers_missing": list(detection.missing_ids)}
         truth = frame.truth

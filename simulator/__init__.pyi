@@ -1,5 +1,7 @@
 """Type stub and the single declaration of the lazily exported names (see depthfix.lazy)."""
 
+from .blur import DepthBlur as DepthBlur
+from .blur import blur_depth as blur_depth
 from .cameras import CAMERA_KINDS as CAMERA_KINDS
 from .cameras import PRESETS as PRESETS
 from .cameras import CameraKind as CameraKind
@@ -27,8 +29,10 @@ from .pipeline import prepare as prepare
 from .pipeline import render_capture as render_capture
 from .pipeline import simulate as simulate
 from .plan import Plan as Plan
+from .plan import StarPlan as StarPlan
 from .plan import format_plan as format_plan
 from .plan import plan_bundle as plan_bundle
+from .plan import star_plan as star_plan
 from .pose import Placement as Placement
 from .pose import camera_pose as camera_pose
 from .scene import SceneLayout as SceneLayout

@@ -26,7 +26,8 @@ def simulated_info(record: Mapping[str, Any], n: int = 1) -> CaptureInfo:
     ----------
     record : mapping
         :meth:`Setup.record` (``camera``, ``noise``, ``placement``, ``bundle``,
-        ``seed``, ``simulator``), as ``truth.json`` holds it.
+        ``seed``, ``simulator``, and ``blur`` when there is one: it becomes
+        the record's filter), as ``truth.json`` holds it.
     n : int
         Frames (the seeds ``seed`` to ``seed + n - 1``).
 
@@ -45,6 +46,7 @@ def simulated_info(record: Mapping[str, Any], n: int = 1) -> CaptureInfo:
     sim = record.get("simulator") if isinstance(record.get("simulator"), Mapping) else {}
     seed = record.get("seed")
     name = cam.get("name")
+    blur = record.get("blur")  # a lateral blur after the noise is the camera's filter
     source = {"kind": "simulator", "camera": dict(cam), "noise": record.get("noise"),
               "placement": record.get("placement"), "bundle": record.get("bundle"), "seed": seed,
               "seeds": [int(seed) + i for i in range(n)] if isinstance(seed, int) else None,
@@ -54,4 +56,5 @@ def simulated_info(record: Mapping[str, Any], n: int = 1) -> CaptureInfo:
                      "format": f} for s, f in (("color", "rgb8"), ("depth", "z16")))
     return CaptureInfo(source=source, device={"name": f"simulated {name}" if name else "simulated camera",
                                               "serial": None, "firmware": None, "sdk": sdk},
-                       streams=streams, options={}, filters=(), alignment={"method": "rendered in the colour frame"})
+                       streams=streams, options={}, filters=(dict(blur),) if isinstance(blur, Mapping) else (),
+                       alignment={"method": "rendered in the colour frame"})
