@@ -48,7 +48,6 @@ from __future__ import annotations
 
 import functools
 import os
-import sys
 import time
 import traceback
 from collections.abc import Callable, Mapping, Sequence
@@ -71,6 +70,7 @@ from depthfix.capture import capture_files, hash_inputs
 from depthfix.errors import DepthfixError
 from depthfix.evaluator import EvaluateOptions
 from depthfix.interrupts import termination_as_interrupt
+from depthfix.progress import Bar, ProgressLike, progress_bar
 
 __all__ = ["EXECUTORS", "BatchInterrupted", "BatchOptions", "BatchSummary", "Outcome", "Task", "evaluate_batch",
            "evaluate_task", "input_files", "make_folder", "run_task"]
@@ -511,13 +511,13 @@ def evaluate_batch(root: str | Path, fixtures: str | Path, out: str | Path, opti
             if on_outcome:
                 on_outcome(o)
         workers = max(1, min(opt.n_workers, len(todo))) if todo else 1
-        bar = _progress(len(todo), opt.progress and bool(todo), len(camp.captures) - len(todo))
+        bar = _progress(len(todo), opt.progress, len(camp.captures) - len(todo))
 
         def done(o: Outcome) -> None:
             outcomes[o.rel] = o
-            bar.update(1)
             failed = sum(x.status == "failed" and not x.earlier for x in outcomes.values())
-            bar.set_postfix_str(f"failed {failed}" if failed else "", refresh=False)
+            bar.set_note(f"failed {failed}" if failed else "")
+            bar.update(1)
             if on_outcome:
                 on_outcome(o)
 
@@ -548,11 +548,9 @@ def evaluate_batch(root: str | Path, fixtures: str | Path, out: str | Path, opti
     return summary
 
 
-def _progress(total: int, enabled: bool, skipped: int) -> Any:
-    from tqdm import tqdm
-
-    return tqdm(total=total, unit="capture", desc="evaluate" + (f" ({skipped} up to date)" if skipped else ""),
-                disable=not enabled, file=sys.stderr, dynamic_ncols=True)
+def _progress(total: int, progress: ProgressLike, skipped: int) -> Bar:
+    return progress_bar(progress if total else False, total, "evaluate" + (f" ({skipped} up to date)" if skipped
+                                                                           else ""), "capture")
 
 
 def _write_index(out: Path, camp: Campaign, fixtures: str | Path, outcomes: Mapping[str, Outcome], state: str) -> None:

@@ -14,10 +14,11 @@ DEFAULT_METRICS_TEXT = "rmse_mm,density_px_per_mm2"
 
 
 def _add_run_options(p: argparse.ArgumentParser) -> None:
-    """``--workers`` and ``--no-progress`` (evaluate-batch and demo)."""
+    """``--workers`` and ``--quiet`` / ``--no-progress`` (evaluate-batch and demo)."""
     p.add_argument("--workers", type=int, default=0, metavar="N",
                    help="worker processes (default: one per core); each evaluates one capture at a time")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("-q", "--quiet", "--no-progress", dest="quiet", action="store_true",
+                   help="no progress on standard error (errors only); --no-progress is the older name")
 
 
 def _add_table_options(p: argparse.ArgumentParser, prefix: str = "") -> None:
@@ -142,7 +143,7 @@ def _evaluate_batch(args: argparse.Namespace) -> int:
 
     ev = evaluation_options(args)
     opts = BatchOptions(workers=args.workers, executor=args.executor, scheduler=args.scheduler,
-                        retry_failed=args.retry_failed, force=args.force, progress=not args.no_progress, evaluate=ev)
+                        retry_failed=args.retry_failed, force=args.force, progress=not args.quiet, evaluate=ev)
     try:
         summary = evaluate_batch(args.root, args.fixtures, args.out, opts)
     except KeyboardInterrupt as exc:
@@ -158,7 +159,7 @@ def _compare(args: argparse.Namespace) -> int:
     from depthfix.campaign.tables import to_csv, to_html, to_markdown
 
     opts = CompareOptions(by=args.by, metrics=parse_metrics(args.metrics), features=args.features, digits=args.digits)
-    records = load_records(args.results)
+    records = load_records(args.results, progress=not args.quiet)
     comparison = compare(records, opts)
     text = printable(to_markdown(comparison))
     if args.out:
@@ -191,7 +192,8 @@ def _report(args: argparse.Namespace) -> int:
 
     opts = ReportOptions(max_rmse_mm=args.max_rmse, min_density_px_per_mm2=args.min_density, by=args.by,
                          metrics=parse_metrics(args.metrics))
-    path = write_report(args.path, args.out, opts, capture=args.capture, fixture=args.fixture, force=args.force)
+    path = write_report(args.path, args.out, opts, capture=args.capture, fixture=args.fixture, force=args.force,
+                        progress=not args.quiet)
     print(printable(f"wrote {path}"))
     return 0
 
@@ -205,7 +207,7 @@ def _demo(args: argparse.Namespace) -> int:
                        samples=args.samples, distance_mm=args.distance, noise=args.noise,
                        study_camera=args.study_camera,
                        study_noise="" if args.study_noise.lower() in ("", "off") else args.study_noise, seed=args.seed,
-                       workers=args.workers, progress=not args.no_progress)
+                       workers=args.workers, progress=not args.quiet)
     try:
         run_demo(args.out, opts, force=args.force, echo=print)
     except KeyboardInterrupt as exc:

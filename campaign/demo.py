@@ -39,7 +39,6 @@ import html
 import json
 import multiprocessing
 import os
-import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
@@ -292,24 +291,16 @@ def _simulate(bundle: str, out: str, camera: str, noise: str, distance_mm: float
     return out
 
 
-def _bar(total: int, desc: str, enabled: bool) -> Any:
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit="step", disable=not enabled or total == 0, file=sys.stderr,
-                dynamic_ncols=True)
-
-
 def _run(pool: Executor, jobs: list[tuple[Callable[..., Any], tuple[Any, ...]]], desc: str,
          enabled: bool) -> list[Any]:
-    bar = _bar(len(jobs), desc, enabled)
+    from depthfix.progress import progress_bar
+
     results = []
-    try:
+    with progress_bar(enabled and bool(jobs), len(jobs), desc, "bundle" if desc == "generate" else "capture") as bar:
         futures = [pool.submit(fn, *args) for fn, args in jobs]
         for fut in as_completed(futures):
             results.append(fut.result())
             bar.update(1)
-    finally:
-        bar.close()
     return results
 
 

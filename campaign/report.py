@@ -65,6 +65,7 @@ from depthfix.campaign.results import ERRORS_FILE, RESULT_FILE, Record, load_rec
 from depthfix.campaign.tables import TABLE_CSS, html_tables
 from depthfix.errors import DepthfixError
 from depthfix.evaluator.verdict import Acceptance
+from depthfix.progress import ProgressLike
 
 __all__ = ["REPORT_FILE", "ReportOptions", "campaign_report_html", "capture_report_html",
            "render_capture_report", "write_report"]
@@ -422,7 +423,7 @@ def campaign_report_html(results: str | Path, options: ReportOptions | None = No
 
 def write_report(path: str | Path, out: str | Path | None = None, options: ReportOptions | None = None, *,
                  capture: str | Path | None = None, fixture: str | Path | None = None, force: bool = False,
-                 intro: str = "") -> Path:
+                 intro: str = "", progress: ProgressLike = False) -> Path:
     """Write the report of a result folder or of a results folder.
 
     Parameters
@@ -440,6 +441,8 @@ def write_report(path: str | Path, out: str | Path | None = None, options: Repor
         Replace an existing report (or another file that is not an input).
     intro : str
         Campaign: HTML under the title.
+    progress : bool or callable
+        Campaign: report each result read (:mod:`depthfix.progress`).
 
     Returns
     -------
@@ -462,7 +465,7 @@ def write_report(path: str | Path, out: str | Path | None = None, options: Repor
         check_target(target, force, loaded.inputs)
         text = render_capture_report(loaded, options)
     else:
-        records = load_records(src)
+        records = load_records(src, progress=progress)
         check_target(target, force, result_files(src, records))
         text = campaign_report_html(src, options, records=records, intro=intro)
     atomic_write_bytes(target, printable(text).encode("utf-8"))

@@ -34,6 +34,7 @@ from typing import Any
 from depthfix.atomic import MARKER_FILE
 from depthfix.errors import DepthfixError
 from depthfix.evaluator.headline import upgrade_headline
+from depthfix.progress import Bar, ProgressLike, progress_bar
 
 __all__ = [
     "CAMPAIGN_KEY",
@@ -237,7 +238,8 @@ def _groups_from_path(root: Path, folder: Path, data: Mapping[str, Any], layout:
     return groups
 
 
-def load_records(root: str | Path, layout: Sequence[str] | None = None) -> list[Record]:
+def load_records(root: str | Path, layout: Sequence[str] | None = None, *,
+                 progress: ProgressLike = False) -> list[Record]:
     """Every result and failure under ``root``, in path order.
 
     Parameters
@@ -249,6 +251,8 @@ def load_records(root: str | Path, layout: Sequence[str] | None = None) -> list[
         Group fields of the folder levels, for results without a ``campaign``
         key. Default: the ``layout`` of ``root/campaign.json`` if present,
         else ``camera, fixture, sample``.
+    progress : bool or callable
+        Report each result read (:mod:`depthfix.progress`).
 
     Returns
     -------
@@ -267,33 +271,39 @@ def load_records(root: str | Path, layout: Sequence[str] | None = None) -> list[
     if layout is None:
         index = root / INDEX_FILE
         layout = tuple(read_json(index).get("layout", DEFAULT_LAYOUT)) if index.is_file() else DEFAULT_LAYOUT
-    records = []
-    for folder in _walk(root):
-        is_result = (folder / RESULT_FILE).is_file()
-        path = folder / (RESULT_FILE if is_result else ERROR_FILE)
-        data = read_json(path)
-        schema = data.get("schema")
-        expected = RESULT_SCHEMAS if is_result else (ERROR_SCHEMA,)
-        if schema not in expected:
-            raise DepthfixError(f"{path} has schema {schema!r}, expected {' or '.join(map(repr, expected))}",
-                                hint="it was not written by this depthfix; re-run evaluate-batch")
-        if is_result:
-            check_result(data, path)
-            data = upgrade_headline(data)  # an older sequence result: its per-frame medians are the headline
-        camp = data.get(CAMPAIGN_KEY)
-        if isinstance(camp, dict) and isinstance(camp.get("groups"), dict):
-            groups = {str(k): str(v) for k, v in camp["groups"].items()}
-        else:
-            groups = _groups_from_path(root, folder, data, layout)
-        groups.setdefault("fixture", str(data.get("fixture", "")))
-        groups.setdefault("sample", "")
-        if not groups["fixture"]:
-            raise DepthfixError(f"{path} names no fixture", hint="re-run evaluate-batch")
-        records.append(Record(folder=folder, groups=groups, status="ok" if is_result else "failed", data=data))
+    folders = list(_walk(root))
+    with progress_bar(progress, len(folders), "read", "result") as bar:
+        records = [_record(root, folder, layout, bar) for folder in folders]
     if not records:
         raise DepthfixError(f"no results found under {root}",
                             hint="run depthfix evaluate-batch ROOT --fixtures BUNDLES --out " + str(root))
     return records
+
+
+def _record(root: Path, folder: Path, layout: Sequence[str], bar: Bar) -> Record:
+    """The result or failure in ``folder``, checked; counted on ``bar``."""
+    is_result = (folder / RESULT_FILE).is_file()
+    path = folder / (RESULT_FILE if is_result else ERROR_FILE)
+    data = read_json(path)
+    schema = data.get("schema")
+    expected = RESULT_SCHEMAS if is_result else (ERROR_SCHEMA,)
+    if schema not in expected:
+        raise DepthfixError(f"{path} has schema {schema!r}, expected {' or '.join(map(repr, expected))}",
+                            hint="it was not written by this depthfix; re-run evaluate-batch")
+    if is_result:
+        check_result(data, path)
+        data = upgrade_headline(data)  # an older sequence result: its per-frame medians are the headline
+    camp = data.get(CAMPAIGN_KEY)
+    if isinstance(camp, dict) and isinstance(camp.get("groups"), dict):
+        groups = {str(k): str(v) for k, v in camp["groups"].items()}
+    else:
+        groups = _groups_from_path(root, folder, data, layout)
+    groups.setdefault("fixture", str(data.get("fixture", "")))
+    groups.setdefault("sample", "")
+    if not groups["fixture"]:
+        raise DepthfixError(f"{path} names no fixture", hint="re-run evaluate-batch")
+    bar.update()
+    return Record(folder=folder, groups=groups, status="ok" if is_result else "failed", data=data)
 
 
 def result_files(results: Path, records: Sequence[Record]) -> list[Path]:

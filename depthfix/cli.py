@@ -21,6 +21,7 @@ import errno
 import importlib
 import os
 import sys
+import warnings
 from collections.abc import Sequence
 from typing import NoReturn
 
@@ -58,7 +59,16 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in _COMMAND_MODULES:
         importlib.import_module(name).register(sub)
+    for command in sub.choices.values():
+        _add_quiet(command)
     return parser
+
+
+def _add_quiet(command: argparse.ArgumentParser) -> None:
+    """``--quiet`` on every command (unless the command declares its own, with an alias such as ``--no-progress``)."""
+    if not any(a.dest == "quiet" for a in command._actions):
+        command.add_argument("-q", "--quiet", action="store_true",
+                             help="no progress on standard error (errors only)")
 
 
 _UNIT_SUFFIXES = ("_mm", "_deg", "_px", "_s", "_m", "_pct")
@@ -93,6 +103,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 1
+    if getattr(args, "quiet", False):
+        warnings.simplefilter("ignore")  # standard error holds errors only
     try:
         with termination_as_interrupt():
             return int(args.func(args) or 0)

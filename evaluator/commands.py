@@ -115,7 +115,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.out:  # before the work: never an input, inside an input's folder, or an existing folder
         refs = reference_files(opts, inputs.bundle.name).values()
         check_target(args.out, args.force, input_paths(inputs.files.values(), refs))
-    result = evaluate(inputs, options=opts)
+    result = evaluate(inputs, options=opts, progress=not args.quiet)
     verdict = acceptance.judge(result.totals) if acceptance.given else None
     if verdict is not None:
         result.data["verdict"] = verdict.to_json()

@@ -40,6 +40,7 @@ from depthfix.evaluator.result import Result
 from depthfix.evaluator.sequences import evaluate_sequence
 from depthfix.evaluator.stages import Clock, evaluate_frame
 from depthfix.jsonio import read_object
+from depthfix.progress import ProgressLike
 from depthfix.sequence import Sequence, read_sequence
 
 __all__ = ["Inputs", "as_inputs", "evaluate", "load"]
@@ -165,7 +166,8 @@ def as_inputs(capture: Inputs | Capture | str | os.PathLike[str], bundle: Bundle
 
 
 def evaluate(capture: Inputs | Capture | str | os.PathLike[str], bundle: Bundle | str | os.PathLike[str] | None = None,
-             options: EvaluateOptions | None = None, files: Mapping[str, Path] | None = None) -> Result:
+             options: EvaluateOptions | None = None, files: Mapping[str, Path] | None = None, *,
+             progress: ProgressLike = False) -> Result:
     """Measure a capture against its bundle.
 
     Parameters
@@ -181,6 +183,8 @@ def evaluate(capture: Inputs | Capture | str | os.PathLike[str], bundle: Bundle 
         With a loaded capture: ``{role: path}`` of its files. By default they
         are found again from ``capture.source``, so the inputs are always
         recorded (with a note when they cannot be).
+    progress : bool or callable
+        A whole sequence: report each frame evaluated (:mod:`depthfix.progress`).
 
     Returns
     -------
@@ -220,7 +224,7 @@ def evaluate(capture: Inputs | Capture | str | os.PathLike[str], bundle: Bundle 
         inputs = hash_inputs({**inp.files, **refs.files()})
         clock.lap("inputs")
         if inp.sequence is not None:
-            result = evaluate_sequence(inp.sequence, inp.bundle, refs, opt, inputs, inp.notes)
+            result = evaluate_sequence(inp.sequence, inp.bundle, refs, opt, inputs, inp.notes, progress=progress)
         else:
             result = evaluate_frame(inp.capture, inp.bundle, refs, opt, inputs, inp.notes, clock)
     device, settings = provenance(_capture_record(inp))

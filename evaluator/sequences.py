@@ -81,6 +81,7 @@ from depthfix.evaluator.temporal import (
 )
 from depthfix.limits import DEFAULT_LIMITS, Limits
 from depthfix.pose import Pose
+from depthfix.progress import Bar, ProgressLike, progress_bar
 from depthfix.sequence import Sequence
 
 __all__ = ["HEADLINE", "RECT_MARGIN", "SIGMA_FILE", "SIGMA_NONE", "FrameOutcome", "SequenceEvaluation",
@@ -378,9 +379,37 @@ def _pattern_mask(result: Result, capture: Capture, bundle: Bundle) -> np.ndarra
     return np.isin(labels, bundle.feature_face_labels) & (face >= 0)
 
 
+def _each_frame(sequence: Sequence, bundle: Bundle, refs: References, options: EvaluateOptions, limits: Limits,
+                bar: Bar) -> tuple[list[FrameOutcome], _Stack | None]:
+    """Evaluate each frame alone: the outcomes, and the stack of the evaluated frames' depth (None if none was)."""
+    n = len(sequence)
+    outcomes: list[FrameOutcome] = []
+    stack: _Stack | None = None
+    for k in range(n):
+        name, ts = sequence.names[k], sequence.timestamp_s(k)
+        try:
+            cap = sequence.frame(k)
+            st = shape_stages(cap, bundle, refs, options, Clock(), check=False)
+            figures = frame_metrics(st, bundle, refs, options)
+        except DepthfixError as exc:
+            outcomes.append(FrameOutcome(k, name, ts, error=exc.message.splitlines()[0]))
+            bar.set_note(f"failed {sum(not o.ok for o in outcomes)}")
+            bar.update()
+            continue
+        if stack is None:
+            stack = _Stack(n, _rect(bundle, st.registration.pose, cap), cap, limits)
+        stack.add(k, cap)
+        reg = st.registration
+        pose_error = reg.pose.error_to(cap.truth.pose)[0] if cap.truth is not None else None
+        outcomes.append(FrameOutcome(k, name, ts, metrics=figures, registration_rms_mm=reg.rms_mm, pose=reg.pose,
+                                     pose_error_mm=pose_error))
+        bar.update()
+    return outcomes, stack
+
+
 def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, options: EvaluateOptions,
                       inputs: Mapping[str, Mapping[str, str]], notes: Seq[str] = (),
-                      limits: Limits = DEFAULT_LIMITS) -> Result:
+                      limits: Limits = DEFAULT_LIMITS, progress: ProgressLike = False) -> Result:
     """Evaluate every frame of a sequence, its temporal noise and its temporal-median frame.
 
     Parameters
@@ -395,6 +424,8 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
         Notes of the loading.
     limits : Limits
         ``max_sequence_bytes``.
+    progress : bool or callable
+        Report each frame evaluated (:mod:`depthfix.progress`).
 
     Returns
     -------
@@ -408,24 +439,8 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
         kept pixels exceed the limit, or the temporal-median frame fails.
     """
     n = len(sequence)
-    outcomes: list[FrameOutcome] = []
-    stack: _Stack | None = None
-    for k in range(n):
-        name, ts = sequence.names[k], sequence.timestamp_s(k)
-        try:
-            cap = sequence.frame(k)
-            st = shape_stages(cap, bundle, refs, options, Clock(), check=False)
-            figures = frame_metrics(st, bundle, refs, options)
-        except DepthfixError as exc:
-            outcomes.append(FrameOutcome(k, name, ts, error=exc.message.splitlines()[0]))
-            continue
-        if stack is None:
-            stack = _Stack(n, _rect(bundle, st.registration.pose, cap), cap, limits)
-        stack.add(k, cap)
-        reg = st.registration
-        pose_error = reg.pose.error_to(cap.truth.pose)[0] if cap.truth is not None else None
-        outcomes.append(FrameOutcome(k, name, ts, metrics=figures, registration_rms_mm=reg.rms_mm, pose=reg.pose,
-                                     pose_error_mm=pose_error))
+    with progress_bar(progress, n, "evaluate", "frame") as bar:
+        outcomes, stack = _each_frame(sequence, bundle, refs, options, limits, bar)
     failed = [o for o in outcomes if not o.ok]
     if stack is None:
         raise DepthfixError(f"no frame of the {n}-frame sequence {sequence.root} could be evaluated",

@@ -125,7 +125,7 @@ def _generate(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         check_out_root(args.out)
         built = build_all(names, args.overrides, rotate_z_deg=args.rotate_z_deg, mirror_x=args.mirror_x,
-                          sweep=args.sweep)
+                          sweep=args.sweep, progress=not args.quiet)
         for path in write_variants(built, args.out, force=args.force):
             print(f"{path}  ({time.perf_counter() - t0:.1f} s)")
     return 0

@@ -28,6 +28,7 @@ from depthfix.generator.definition import Definition, load_definition
 from depthfix.generator.features import check_variant
 from depthfix.generator.params import FixtureParams, resolve_name
 from depthfix.limits import DEFAULT_LIMITS, Limits
+from depthfix.progress import Bar, ProgressLike, progress_bar
 
 __all__ = ["Sweep", "build_all", "build_name", "build_variants", "check_out_root", "parse_sweep", "write_variants"]
 
@@ -178,8 +179,17 @@ def build_name(d: Definition, rotate_z_deg: float, mirror_x: bool) -> str:
 
 
 def build_all(definitions: list[Definition | str | Path], overrides: list[str] | None = None, *,
-              rotate_z_deg: float = 0.0, mirror_x: bool = False, sweep: str | None = None) -> list[BuiltFixture]:
+              rotate_z_deg: float = 0.0, mirror_x: bool = False, sweep: str | None = None,
+              progress: ProgressLike = False) -> list[BuiltFixture]:
     """Build every definition's variants in memory, all before any is written.
+
+    Parameters
+    ----------
+    definitions : list of Definition, name or path
+    overrides, rotate_z_deg, mirror_x, sweep
+        As for :func:`build_variants`, applied to each definition.
+    progress : bool or callable
+        Report each definition built (:mod:`depthfix.progress`).
 
     Raises
     ------
@@ -190,22 +200,36 @@ def build_all(definitions: list[Definition | str | Path], overrides: list[str] |
         two definitions that give the same bundle name; nothing is kept.
     """
     rotate_z_deg, mirror_x = check_variant(rotate_z_deg, mirror_x)
-    if len(definitions) == 1:
-        built = build_variants(definitions[0], overrides, rotate_z_deg=rotate_z_deg, mirror_x=mirror_x, sweep=sweep)
-    else:
-        built, failures = [], []
-        for d in definitions:
-            try:
-                built += build_variants(d, overrides, rotate_z_deg=rotate_z_deg, mirror_x=mirror_x, sweep=sweep)
-            except ParameterError:
-                raise  # an option's value, the same for every definition: once is enough
-            except DepthfixError as exc:
-                failures.append(f"{d}: {exc.message}" + "".join(f"; {p}" for p in exc.problems))
-        if failures:
-            raise DepthfixError(f"{len(failures)} of {len(definitions)} definitions cannot be built; nothing was "
-                                f"written", problems=failures, hint="fix them, or generate the others on their own")
+    with progress_bar(progress, len(definitions), "generate", "definition") as bar:
+        if len(definitions) == 1:
+            built = build_variants(definitions[0], overrides, rotate_z_deg=rotate_z_deg, mirror_x=mirror_x,
+                                   sweep=sweep)
+            failures: list[str] = []
+            bar.update()
+        else:
+            built, failures = _build_each(definitions, overrides, rotate_z_deg, mirror_x, sweep, bar)
+    if failures:
+        raise DepthfixError(f"{len(failures)} of {len(definitions)} definitions cannot be built; nothing was "
+                            f"written", problems=failures, hint="fix them, or generate the others on their own")
     _check_unique(built)
     return built
+
+
+def _build_each(definitions: list[Definition | str | Path], overrides: list[str] | None, rotate_z_deg: float,
+                mirror_x: bool, sweep: str | None, bar: Bar) -> tuple[list[BuiltFixture], list[str]]:
+    """Build each definition, collecting failures: ``(built, one line per definition that failed)``."""
+    built: list[BuiltFixture] = []
+    failures: list[str] = []
+    for d in definitions:
+        try:
+            built += build_variants(d, overrides, rotate_z_deg=rotate_z_deg, mirror_x=mirror_x, sweep=sweep)
+        except ParameterError:
+            raise  # an option's value, the same for every definition: once is enough
+        except DepthfixError as exc:
+            failures.append(f"{d}: {exc.message}" + "".join(f"; {p}" for p in exc.problems))
+            bar.set_note(f"failed {len(failures)}")
+        bar.update()
+    return built, failures
 
 
 def _check_unique(built: list[BuiltFixture]) -> None:

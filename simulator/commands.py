@@ -81,7 +81,7 @@ def _simulate(args: argparse.Namespace) -> int:
     folders = simulate(args.bundle, args.out, camera=args.camera, distance_mm=args.distance_mm,
                        tilt_x_deg=args.tilt_x_deg, tilt_y_deg=args.tilt_y_deg, shift_mm=args.shift_mm,
                        noise=args.noise, n=n, seed=args.seed, depth_scale=args.depth_scale, force=args.force,
-                       sequence=args.sequence is not None)
+                       sequence=args.sequence is not None, progress=not args.quiet)
     elapsed = time.perf_counter() - t0
     for f in folders:
         print(f)

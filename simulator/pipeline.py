@@ -33,6 +33,7 @@ from depthfix.errors import DepthfixError
 from depthfix.hashing import sha256_file
 from depthfix.limits import DEFAULT_LIMITS, Limits
 from depthfix.pose import Pose, Truth
+from depthfix.progress import ProgressLike, progress_bar
 from depthfix.raycast import cast_pixels
 from depthfix.sequence import CaptureInfo, Frame, SequenceWriter
 from depthfix.simulator.cameras import CameraModel, load_camera
@@ -285,7 +286,8 @@ def simulate(bundle: Bundle | str | Path, out_dir: str | Path, *, camera: str | 
              distance_mm: float = 610.0, tilt_x_deg: float = 0.0, tilt_y_deg: float = 0.0,
              shift_mm: tuple[float, float] | float = (0.0, 0.0), noise: str | NoiseModel = "none",
              n: int = 1, seed: int = 0, depth_scale: float = DEFAULT_DEPTH_SCALE,
-             force: bool = False, sequence: bool = False, limits: Limits = DEFAULT_LIMITS) -> list[Path]:
+             force: bool = False, sequence: bool = False, limits: Limits = DEFAULT_LIMITS,
+             progress: ProgressLike = False) -> list[Path]:
     """Render ``n`` captures and write them atomically.
 
     Parameters
@@ -306,6 +308,8 @@ def simulate(bundle: Bundle | str | Path, out_dir: str | Path, *, camera: str | 
     sequence : bool
         Write one sequence capture (``capture.json``, ``frames/000000/``...):
         ``n`` frames of the same pose, a ``truth.json`` per frame.
+    progress : bool or callable
+        Report each capture (or frame) rendered (:mod:`depthfix.progress`).
 
     Returns
     -------
@@ -326,7 +330,8 @@ def simulate(bundle: Bundle | str | Path, out_dir: str | Path, *, camera: str | 
                     None, limits)
     lighting = Lighting()
     folders = [out] if (n == 1 or sequence) else [out / f"{i:03d}" for i in range(n)]
-    with atomic_directory(out, force=force, inputs=[setup.bundle.root], kind="capture") as tmp:
+    bar = progress_bar(progress, n, "simulate", "frame" if sequence else "capture")
+    with bar, atomic_directory(out, force=force, inputs=[setup.bundle.root], kind="capture") as tmp:
         writer = SequenceWriter(tmp, setup.camera.intrinsics(setup.depth_scale), simulated_info(setup.record(seed), n),
                                 selection={"start": 0, "every": 1, "frames": n}, limits=limits) if sequence else None
         for i in range(n):
@@ -339,10 +344,11 @@ def simulate(bundle: Bundle | str | Path, out_dir: str | Path, *, camera: str | 
                 writer.add(Frame(cap.color, _depth_units(cap.depth_mm, setup.depth_scale),
                                  timestamp_s=i / setup.camera.fps, index=i, metadata={"seed": seed + i},
                                  truth=cap.truth))
-                continue
-            dest = tmp if n == 1 else tmp / f"{i:03d}"
-            dest.mkdir(exist_ok=True)
-            write_capture(dest, cap.color, cap.depth_mm, cap.intrinsics, cap.truth)
+            else:
+                dest = tmp if n == 1 else tmp / f"{i:03d}"
+                dest.mkdir(exist_ok=True)
+                write_capture(dest, cap.color, cap.depth_mm, cap.intrinsics, cap.truth)
+            bar.update()
         if writer is not None:
             writer.close()
     return folders

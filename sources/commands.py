@@ -101,7 +101,7 @@ def _capture(args: argparse.Namespace) -> int:
                               preset_json=Path(args.preset_json) if args.preset_json else None, options=options,
                               warmup_s=args.warmup_s)
     s = capture(args.out, settings, frames=args.frames, serial=serial or None, record=args.record, force=args.force,
-                progress=True)
+                progress=not args.quiet)
     print(f"wrote {s.frames} frames from the camera to {s.out}" + (f"; recorded {args.record}" if args.record else ""))
     return 0
 
@@ -118,7 +118,7 @@ def _import(args: argparse.Namespace) -> int:
         raise DepthfixError("depthfix import needs --out DIR (or --list to see the streams)")
     sel = Selection(frames=args.frames, start=args.start, every=args.every)
     s = import_recording(args.recording, args.out, sel, topics=args.topics, alignment=args.align, force=args.force,
-                         progress=True)
+                         progress=not args.quiet)
     print(f"wrote {s.frames} frames of {s.kind} to {s.out}" + (f" ({s.dropped} dropped; see capture.json)"
                                                                 if s.dropped else ""))
     return 0

@@ -14,6 +14,7 @@ from pathlib import Path
 from depthfix.atomic import atomic_directory, check_target
 from depthfix.bounds import check_int
 from depthfix.errors import DepthfixError
+from depthfix.progress import ProgressLike, progress_bar
 from depthfix.sequence import SequenceWriter
 from depthfix.sources.base import Source
 from depthfix.sources.registry import open_recording
@@ -79,7 +80,7 @@ class ImportSummary:
 
 
 def save_source(source: Source, out: str | Path, selection: Selection | None = None, *, force: bool = False,
-                inputs: tuple[str | Path, ...] = (), progress: bool = False) -> ImportSummary:
+                inputs: tuple[str | Path, ...] = (), progress: ProgressLike = False) -> ImportSummary:
     """Save a source's frames as a sequence capture, atomically.
 
     Parameters
@@ -92,8 +93,9 @@ def save_source(source: Source, out: str | Path, selection: Selection | None = N
         Replace an existing depthfix output at ``out``.
     inputs : tuple of path
         The recording, which ``out`` must not replace.
-    progress : bool
-        Show a progress bar.
+    progress : bool or callable
+        Report each frame saved, against the frames the selection and the
+        recording's index give (:mod:`depthfix.progress`).
 
     Raises
     ------
@@ -110,20 +112,14 @@ def save_source(source: Source, out: str | Path, selection: Selection | None = N
             raise _beyond(sel, f"it holds {min(counts)} frames ({counts[0]} colour and {counts[1]} depth images)",
                           reachable)
     kept = usable = 0
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=sel.frames, desc="frames", unit="frame", leave=False)
-    try:
+    with progress_bar(progress, _expected(sel, counts), "import", "frame") as bar:
         with atomic_directory(out, force=force, inputs=inputs) as tmp:
             writer = SequenceWriter(tmp, source.intrinsics, source.info, sel.to_json())
             for frame in source.frames():
                 if sel.keeps(usable):
                     writer.add(frame)
                     kept += 1
-                    if bar is not None:
-                        bar.update()
+                    bar.update()
                 usable += 1
                 if sel.frames is not None and kept == sel.frames:
                     break
@@ -132,10 +128,17 @@ def save_source(source: Source, out: str | Path, selection: Selection | None = N
             if sel.frames is not None and kept < sel.frames:
                 raise _beyond(sel, f"it has {usable} usable frames", kept)
             writer.close()
-    finally:
-        if bar is not None:
-            bar.close()
     return ImportSummary(Path(out), kept, usable, len(source.dropped), source.kind)
+
+
+def _expected(sel: Selection, counts: tuple[int, int] | None) -> int | None:
+    """The frames an import keeps: ``--frames``, or what the index holds from ``--start`` every ``--every``.
+
+    From the index it is an upper bound (frames with empty depth are dropped); None when neither says.
+    """
+    if sel.frames is not None:
+        return sel.frames
+    return None if counts is None else len(range(sel.start, min(counts), sel.every))
 
 
 def _beyond(sel: Selection, holds: str, reachable: int) -> DepthfixError:
@@ -147,7 +150,7 @@ def _beyond(sel: Selection, holds: str, reachable: int) -> DepthfixError:
 
 def import_recording(recording: str | Path, out: str | Path, selection: Selection | None = None, *,
                      topics: tuple[str, str] | None = None, alignment: str | None = None, force: bool = False,
-                     progress: bool = False) -> ImportSummary:
+                     progress: ProgressLike = False) -> ImportSummary:
     """Read a recording of any registered format and save it as a sequence capture.
 
     Parameters
@@ -166,8 +169,9 @@ def import_recording(recording: str | Path, out: str | Path, selection: Selectio
         :func:`depthfix.sources.registry.open_recording`); None: the format's default.
     force : bool
         Replace an existing depthfix output at ``out``.
-    progress : bool
-        Show a progress bar.
+    progress : bool or callable
+        Report each frame saved, against the frames the selection and the
+        recording's index give (:mod:`depthfix.progress`).
     """
     check_target(out, force, inputs=(recording,))
     with open_recording(recording, topics=topics, alignment=alignment) as source:

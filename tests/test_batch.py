@@ -7,6 +7,7 @@ import csv
 import io
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -278,9 +279,11 @@ def test_a_capture_folder_named_in_bytes_that_are_not_utf8(small_campaign, tmp_p
     os.rename(root / CAPTURES[3], root / "D415" / "vertical-cylinders" / odd)
     fixtures, out = small_campaign[1], tmp_path / "results"
     p = subprocess.run([sys.executable, "-m", "depthfix.cli", "evaluate-batch", str(root), "--fixtures",
-                        str(fixtures), "--out", str(out), "--workers", "1", "--no-progress"],
+                        str(fixtures), "--out", str(out), "--workers", "1"],
                        capture_output=True, encoding="utf-8", check=False)
     assert p.returncode == 0 and "4 ok, 0 skipped, 0 failed" in p.stdout, p.stderr
+    # progress into a pipe: a plain line per capture (each a tenth or more of 4), never a carriage return
+    assert "\r" not in p.stderr and re.findall(r"^evaluate: (\d)/4 captures", p.stderr, re.M) == list("1234"), p.stderr
     data = json.loads((out / "D415" / "vertical-cylinders" / odd / "result.json").read_text(encoding="utf-8"))
     assert data["campaign"]["groups"]["sample"] == odd and data["metrics"]["totals"]["points"] > 1000
     p = subprocess.run([sys.executable, "-m", "depthfix.cli", "compare", str(out), "--out", str(tmp_path / "t")],

@@ -153,9 +153,9 @@ def _write_all(root: Path) -> list[Path]:
 
 
 def _lines(stderr: str) -> list[str]:
-    """What a terminal shows of stderr: the progress bar (redrawn with carriage returns, then cleared) left out."""
+    """What stderr shows, the progress lines (`import: 3/10 frames ...`) left out."""
     pieces = [p for line in stderr.split("\n") for p in line.split("\r")]
-    return [p.strip() for p in pieces if p.strip() and "frame/s]" not in p]
+    return [p.strip() for p in pieces if p.strip() and not p.startswith("import: ")]
 
 
 def _check(results: list[dict], expected: int) -> None:

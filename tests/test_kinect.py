@@ -171,7 +171,7 @@ def test_bad_files_through_the_cli(tmp_path, recording):
     for bad in (cut, junk):
         p = subprocess.run([sys.executable, "-m", "depthfix.cli", "import", str(bad), "--out", str(tmp_path / "o")],
                            capture_output=True, encoding="utf-8", timeout=120)
-        lines = [ln for ln in p.stderr.splitlines() if ln.strip() and "frame/s]" not in ln]
+        lines = [ln for ln in p.stderr.splitlines() if ln.strip() and not ln.startswith("import: ")]
         assert p.returncode == 2 and lines[0].startswith("error: ") and "Traceback" not in p.stderr, p.stderr
         assert not (tmp_path / "o").exists()
 

@@ -40,7 +40,7 @@ def _cli(*args) -> subprocess.CompletedProcess:
 def _refused(p: subprocess.CompletedProcess, out=None) -> str:
     """The one ``error:`` line of a refusal (exit 2, no traceback, nothing written at ``out``)."""
     assert p.returncode == 2, p.stderr
-    lines = [ln for ln in p.stderr.splitlines() if ln.strip() and "frame/s]" not in ln]
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip() and not ln.startswith("import: ")]
     assert lines[0].startswith("error: ") and "Traceback" not in p.stderr, p.stderr
     assert [ln for ln in lines if not ln.startswith(("  - ", "  hint: "))] == lines[:1], p.stderr
     assert out is None or not out.exists()

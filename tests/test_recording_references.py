@@ -31,7 +31,7 @@ def _cli(*args) -> subprocess.CompletedProcess:
 
 def _refused(p: subprocess.CompletedProcess, out) -> str:
     assert p.returncode == 2, p.stderr
-    lines = [ln for ln in p.stderr.splitlines() if ln.strip() and "frame/s]" not in ln]
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip() and not ln.startswith("import: ")]
     assert lines[0].startswith("error: ") and "Traceback" not in p.stderr, p.stderr
     assert all(ln.startswith(("  - ", "  hint: ")) for ln in lines[1:]), p.stderr
     assert not out.exists()

@@ -201,7 +201,7 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
 
 def _one_error(p: subprocess.CompletedProcess) -> str:
     assert p.returncode == 2, p.stderr
-    lines = [ln for ln in p.stderr.splitlines() if ln.strip() and "frame/s]" not in ln]
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip() and not ln.startswith("import: ")]
     assert lines[0].startswith("error: ") and "Traceback" not in p.stderr
     return p.stderr
 
