@@ -9,7 +9,8 @@ A library function that can take more than a couple of seconds takes a
   total, the rate and the time left, redrawn in place. Otherwise (a pipe, a
   log file, a notebook) a plain line at each tenth of the total (or at 1, 2,
   5, 10, 20... when the total is unknown), decided by the counts and never by
-  a clock, and never a carriage return;
+  a clock, and never a carriage return. A total of one item shows nothing
+  (the bar could only say when it is done);
 - a callable: called with a :class:`Step` after every update, for a
   notebook's own widget or a log.
 
@@ -222,7 +223,7 @@ def progress_bar(progress: ProgressLike, total: int | None, desc: str, unit: str
     total = total or None
     if callable(progress):
         return _Callback(progress, total, desc, unit, initial)
-    if not progress:
+    if not progress or total == 1:  # one item: a bar would only say when it is done
         return Bar(total, desc, unit, initial)
     out = stream if stream is not None else sys.stderr
     tty = _isatty(out)

@@ -41,7 +41,7 @@ headline is still the temporal-median frame's.
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -245,6 +245,29 @@ class Result:
     def totals(self) -> dict[str, Any]:
         """``result.json``'s metrics over every cropped point (a sequence: each one's median over its frames)."""
         return self.data["metrics"]["totals"]
+
+    def figure(self, name: str, *, feature: str | None = None, pair: tuple[str, str] | None = None) -> float | None:
+        """A figure by its name in the metric table (``rmse_mm``, ``per_frame.rmse_mm``, ``fit.size_error_mm``).
+
+        See :func:`depthfix.evaluator.records.figure`; ``result["rmse_mm"]`` is ``result.figure("rmse_mm")``.
+        """
+        from depthfix.evaluator.records import figure
+
+        return figure(self.data, name, feature=feature, pair=pair)
+
+    def __getitem__(self, name: str) -> float | None:
+        """``result[name]``: :meth:`figure` of the capture (KeyError for a name the metric table lacks)."""
+        from depthfix.evaluator.catalog import metrics
+
+        if name not in {m.name for m in metrics()}:
+            raise KeyError(f"{name!r} is not in the metric table (depthfix.evaluator.catalog, docs/metrics.md)")
+        return self.figure(name)
+
+    def records(self, levels: Sequence[str] = ("feature", "frame", "frame_feature")) -> list[dict[str, Any]]:
+        """Flat rows, one per feature and (a sequence) per frame: see :func:`depthfix.evaluator.records.records`."""
+        from depthfix.evaluator.records import records
+
+        return records(self, levels)
 
 
 def write_result(result: Result, out_dir: str | Path, force: bool = False) -> Path:

@@ -217,7 +217,7 @@ def test_every_frame_failing_is_one_error_line(capture_dir, vertical_cylinders_b
     raw = read_image_file(capture_dir("vertical-cylinders") / "depth.png", depth=16)
     none = _sequence(tmp_path / "none", [(np.zeros_like(cap.color), raw, None)] * 2, cap.intrinsics)
     assert main(["evaluate", str(none), "--fixture", str(vertical_cylinders_bundle), "--out",
-                 str(tmp_path / "out")]) == 2
+                 str(tmp_path / "out"), "--quiet"]) == 2  # --quiet: the error alone, without the progress lines
     err = capsys.readouterr().err
     assert err.startswith("error: no frame of the 2-frame sequence") and "Traceback" not in err
     assert not (tmp_path / "out").exists()

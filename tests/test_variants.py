@@ -181,7 +181,7 @@ def test_generate_sweep_and_rotate_write_atomic_bundles(tmp_path, capsys):
 ])
 def test_generate_checks_every_definition_before_writing_any(tmp_path, capsys, names, message):
     extra = ["--set", "radii_mm=1,2,3,4,5,6"] if "spheres" in names else []
-    assert main(["generate", *names, "--out", str(tmp_path / "out"), *extra]) == 2
+    assert main(["generate", *names, "--out", str(tmp_path / "out"), *extra, "--quiet"]) == 2  # no progress lines
     err = capsys.readouterr().err
     assert err.startswith(f"error: {message}"), err
     assert not (tmp_path / "out").exists() or list((tmp_path / "out").iterdir()) == []
