@@ -65,7 +65,7 @@ from depthfix.campaign.results import ERRORS_FILE, RESULT_FILE, Record, load_rec
 from depthfix.campaign.tables import TABLE_CSS, html_tables
 from depthfix.errors import DepthfixError
 from depthfix.evaluator.verdict import Acceptance
-from depthfix.progress import ProgressLike
+from depthfix.progress import ProgressLike, progress_bar
 
 __all__ = ["REPORT_FILE", "ReportOptions", "campaign_report_html", "capture_report_html",
            "render_capture_report", "write_report"]
@@ -378,7 +378,7 @@ def _captures_table(records: Sequence[Record], opt: ReportOptions, fields: Seque
 
 def campaign_report_html(results: str | Path, options: ReportOptions | None = None, *,
                          records: Sequence[Record] | None = None, intro: str = "",
-                         orientation_from: Sequence[Record] | None = None) -> str:
+                         orientation_from: Sequence[Record] | None = None, progress: ProgressLike = False) -> str:
     """The HTML report of a campaign's results folder.
 
     Parameters
@@ -393,22 +393,29 @@ def campaign_report_html(results: str | Path, options: ReportOptions | None = No
     orientation_from : sequence of Record, optional
         Records for the horizontal-versus-vertical section (default: the
         campaign's own), e.g. a study with another noise model.
+    progress : bool or callable
+        Report each part made: the comparison, the plots by group, the size plots, the orientation
+        section (:mod:`depthfix.progress`).
     """
     opt = options or ReportOptions()
-    recs = list(records) if records is not None else load_records(results)
+    recs = list(records) if records is not None else load_records(results, progress=progress)
+    bar = progress_bar(progress, 4, "report", "part")  # its last update ends it; an error leaves it as it was
     c = compare(recs, CompareOptions(by=opt.by, metrics=opt.metrics, features=True, digits=opt.digits))
+    bar.update()
     fields = list(dict.fromkeys(k for r in recs for k in r.groups))
     ok = sum(r.ok for r in recs)
     body = [intro, f"<p>{len(recs)} captures: {ok} evaluated, {len(recs) - ok} failed; results in "
                    f"<code>{html.escape(str(results))}</code>.</p>",
             "<h2>Comparison</h2>", html_tables(c), "<h2>Metric by group</h2>", *_group_plots(c),
             *campaign_sections(recs, c.by, opt.digits)]
+    bar.update()
     if any(f.scale_error_se_pct is not None for f in c.depth_scale):
         from depthfix.campaign import figures
 
         body += ["<h2>Depth scale over distance</h2>", _img(figures.depth_scale_png(c.depth_scale, c.by),
                                                              f"range error against range by {c.by}")]
     sizes = _size_plots(c)
+    bar.update()
     if sizes:
         body += ["<h2>Metric against feature size and angle</h2>", *sizes]
     orient = orientation_records(recs if orientation_from is None else orientation_from)
@@ -417,6 +424,8 @@ def campaign_report_html(results: str | Path, options: ReportOptions | None = No
         body += ["<h2>Horizontal versus vertical cylinders</h2>",
                  "<p>The cylinder fixtures grouped by the direction of their cylinder axes (stereo matching runs "
                  "along horizontal epipolar lines, so horizontal edges are harder).</p>", html_tables(oc)]
+    bar.update()
+    bar.close()
     body += ["<h2>Captures</h2>", _captures_table(recs, opt, fields)]
     return _page("depthfix campaign report", body)
 
@@ -442,7 +451,7 @@ def write_report(path: str | Path, out: str | Path | None = None, options: Repor
     intro : str
         Campaign: HTML under the title.
     progress : bool or callable
-        Campaign: report each result read (:mod:`depthfix.progress`).
+        Campaign: report each part of the page made (:mod:`depthfix.progress`).
 
     Returns
     -------
@@ -465,8 +474,8 @@ def write_report(path: str | Path, out: str | Path | None = None, options: Repor
         check_target(target, force, loaded.inputs)
         text = render_capture_report(loaded, options)
     else:
-        records = load_records(src, progress=progress)
+        records = load_records(src)  # before any progress: the checks come first
         check_target(target, force, result_files(src, records))
-        text = campaign_report_html(src, options, records=records, intro=intro)
+        text = campaign_report_html(src, options, records=records, intro=intro, progress=progress)
     atomic_write_bytes(target, printable(text).encode("utf-8"))
     return target
