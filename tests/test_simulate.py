@@ -1,5 +1,6 @@
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -193,10 +194,24 @@ def test_cli_simulate(vertical_cylinders_bundle, tmp_path, capsys):
     assert sorted(p.name for p in out.iterdir()) == [".depthfix.json", "000", "001"]
     truth = json.loads((out / "001" / "truth.json").read_text())
     assert truth["seed"] == 4 and truth["placement"]["shift_mm"] == [5.0, -3.0]
+    err = capsys.readouterr().err  # progress off a terminal: a plain line per capture (each a half of the total)
+    assert "\r" not in err and re.findall(r"^simulate: (\d)/2 captures", err, re.M) == ["1", "2"], err
     assert main(["simulate", str(vertical_cylinders_bundle), "--out", str(out)]) == 2
     assert "already exists" in capsys.readouterr().err
     assert main(["simulate", str(vertical_cylinders_bundle), "--out", str(tmp_path / "x"), "--camera", "K9Z"]) == 2
     assert "known presets: " + ", ".join(PRESETS) in capsys.readouterr().err
+
+
+def test_a_sequence_reports_each_frame_rendered(vertical_cylinders_bundle, tmp_path):
+    from conftest import HALF_D415
+
+    camera = tmp_path / "half-d415.json"
+    camera.write_text(json.dumps(HALF_D415), encoding="utf-8")
+    steps = []
+    simulate(vertical_cylinders_bundle, tmp_path / "seq", camera=str(camera), distance_mm=350, n=3, sequence=True,
+             progress=steps.append)
+    assert [(s.desc, s.done, s.total, s.unit) for s in steps] == [("simulate", k, 3, "frame") for k in (1, 2, 3)]
+    assert len(read_sequence(tmp_path / "seq")) == 3
 
 
 def test_simulating_over_the_bundle_is_refused_even_with_force(vertical_cylinders_bundle):

@@ -12,7 +12,7 @@ from depthfix.bundle import load_bundle
 from depthfix.cli import main
 from depthfix.errors import DepthfixError
 from depthfix.generator import build_fixture, load_definition
-from depthfix.generator.variants import build_variants, parse_sweep
+from depthfix.generator.variants import build_all, build_variants, parse_sweep
 
 # Each side is meshed within 0.01 mm of the exact surface, so two meshes of one shape agree within 0.02 mm.
 MESH_MATCH_MM = 0.02
@@ -185,6 +185,14 @@ def test_generate_checks_every_definition_before_writing_any(tmp_path, capsys, n
     err = capsys.readouterr().err
     assert err.startswith(f"error: {message}"), err
     assert not (tmp_path / "out").exists() or list((tmp_path / "out").iterdir()) == []
+
+
+def test_generate_reports_each_definition_and_its_failures():
+    steps = []
+    with pytest.raises(DepthfixError, match="2 of 2 definitions cannot be built"):
+        build_all(["no-such", "nor-this"], progress=steps.append)
+    assert [(s.desc, s.done, s.total, s.note) for s in steps] == [("generate", 1, 2, "failed 1"),
+                                                                 ("generate", 2, 2, "failed 2")]
 
 
 @pytest.mark.parametrize("make", ["file", "under-a-file"])
