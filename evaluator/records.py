@@ -73,10 +73,15 @@ def _row(**values: Any) -> dict[str, Any]:
     return row
 
 
-def _feature_values(entry: Mapping[str, Any]) -> dict[str, float | None]:
+def _cell(unit: str, value: float | None) -> float | int | None:
+    """A record's cell: counts as int, so that a table's count columns are integers."""
+    return int(value) if unit == "count" and value is not None and value.is_integer() else value
+
+
+def _feature_values(entry: Mapping[str, Any]) -> dict[str, float | int | None]:
     """Every per-feature metric of one feature entry (``metrics.features[i]``, or a frame's), by name."""
     one = {"metrics": {"features": [{**entry, "label": "_"}]}}
-    return {m.name: value_of(one, m.name, feature="_") for m in _FEATURE_METRICS}
+    return {m.name: _cell(m.unit, value_of(one, m.name, feature="_")) for m in _FEATURE_METRICS}
 
 
 def _frame_rows(result: Result, kinds: Mapping[str, str]) -> list[dict[str, Any]]:
@@ -87,7 +92,8 @@ def _frame_rows(result: Result, kinds: Mapping[str, str]) -> list[dict[str, Any]
     for f in result.sequence.frames:
         ids = {"frame": f.index, "frame_name": f.name, "timestamp_s": f.timestamp_s,
                "status": "ok" if f.ok else "failed"}
-        totals = {m.name: value_of({"metrics": f.metrics}, m.name) for m in _FEATURE_METRICS if m.capture_path}
+        totals = {m.name: _cell(m.unit, value_of({"metrics": f.metrics}, m.name))
+                  for m in _FEATURE_METRICS if m.capture_path}
         s = series.get(f.index, {})
         rows.append(_row(level="frame", **ids, **totals, **{k: s.get(k) for k in FRAME_KEYS}))
         for label, entry in f.metrics.get("features", {}).items():

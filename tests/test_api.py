@@ -121,6 +121,8 @@ def test_records_are_flat_rows_pandas_and_csv_take_as_they_are(example):
     by = {lvl: [r for r in rows if r["level"] == lvl] for lvl in ("feature", "frame", "frame_feature")}
     assert len(rows) == len(labels) + FRAMES + FRAMES * len(labels)
     assert [r["label"] for r in by["feature"]] == labels
+    assert [r["points"] for r in by["feature"]] == [f["points"] for f in result.metrics["features"]]
+    assert all(isinstance(r["points"], int) for r in rows if r["status"] == "ok")  # counts stay integers
     assert [r["frame"] for r in by["frame"]] == list(range(FRAMES))
     # the headline of each feature is its median over the frames (docs/metrics.md): from the frame rows
     for label in labels:
