@@ -184,15 +184,20 @@ class _Lines(Bar):
             text = f"{self.desc}: {self.done}/{self.total} {units} ({100 * self.done // self.total}%)"
             if 0 < self.done < self.total:
                 left = elapsed * (self.total - self.done) / self.done
-                text += f", {elapsed:.0f} s elapsed, about {left:.0f} s left"
+                text += f", {_seconds(elapsed)} elapsed, about {_seconds(left)} left"
         else:
             text = f"{self.desc}: {self.done} {units}"
         if self.done and (not self.total or self.done >= self.total):
-            text += f", {elapsed:.1f} s"
+            text += f", {_seconds(elapsed)}"
         if self.note:
             text += f"; {self.note}"
         print(text, file=self._stream, flush=True)
         self._last = self.done
+
+
+def _seconds(s: float) -> str:
+    """``2.7 s`` under ten seconds, ``42 s`` above."""
+    return f"{s:.1f} s" if s < 10 else f"{s:.0f} s"
 
 
 def progress_bar(progress: ProgressLike, total: int | None, desc: str, unit: str = "item", *, initial: int = 0,
