@@ -119,7 +119,7 @@ def parse_sweep(text: str, definition: Definition, limits: Limits = DEFAULT_LIMI
 
 def build_variants(definition: Definition | str | Path, overrides: list[str] | None = None, *,
                    rotate_z_deg: float = 0.0, mirror_x: bool = False, sweep: str | None = None,
-                   name: str | None = None) -> list[BuiltFixture]:
+                   name: str | None = None, progress: ProgressLike = False) -> list[BuiltFixture]:
     """Build a definition's variant, or one variant per sweep value, in memory.
 
     Parameters
@@ -133,6 +133,8 @@ def build_variants(definition: Definition | str | Path, overrides: list[str] | N
         ``NAME=START:STOP:STEP`` or ``NAME=V1,V2,...``.
     name : str, optional
         Base bundle name.
+    progress : bool or callable
+        A sweep: report each value built (:mod:`depthfix.progress`).
 
     Raises
     ------
@@ -154,13 +156,16 @@ def build_variants(definition: Definition | str | Path, overrides: list[str] | N
                                  hint="drop one of the two")
     base = build_name(d, rotate_z_deg, mirror_x) if name is None else name
     built, failures = [], []
-    for v in s.values:
-        try:
-            built.append(build_fixture(d, [*overrides, f"{s.name}={v!r}"], rotate_z_deg=rotate_z_deg,
-                                       mirror_x=mirror_x, name=base + s.suffix(v),
-                                       variant={"sweep": {"parameter": s.name, "value": v}}))
-        except DepthfixError as exc:
-            failures.append(f"{s.name}={v:g}: {exc.message}" + "".join(f"; {p}" for p in exc.problems))
+    with progress_bar(progress, len(s.values), "generate", "variant") as bar:
+        for v in s.values:
+            try:
+                built.append(build_fixture(d, [*overrides, f"{s.name}={v!r}"], rotate_z_deg=rotate_z_deg,
+                                           mirror_x=mirror_x, name=base + s.suffix(v),
+                                           variant={"sweep": {"parameter": s.name, "value": v}}))
+            except DepthfixError as exc:
+                failures.append(f"{s.name}={v:g}: {exc.message}" + "".join(f"; {p}" for p in exc.problems))
+                bar.set_note(f"failed {len(failures)}")
+            bar.update()
     if failures:
         raise DepthfixError(f"sweep {sweep}: {len(failures)} of {len(s.values)} values cannot be built; "
                             f"nothing was written", problems=failures,
@@ -189,7 +194,7 @@ def build_all(definitions: list[Definition | str | Path], overrides: list[str] |
     overrides, rotate_z_deg, mirror_x, sweep
         As for :func:`build_variants`, applied to each definition.
     progress : bool or callable
-        Report each definition built (:mod:`depthfix.progress`).
+        Report each definition built (one definition: each value of its sweep) (:mod:`depthfix.progress`).
 
     Raises
     ------
@@ -200,13 +205,12 @@ def build_all(definitions: list[Definition | str | Path], overrides: list[str] |
         two definitions that give the same bundle name; nothing is kept.
     """
     rotate_z_deg, mirror_x = check_variant(rotate_z_deg, mirror_x)
-    with progress_bar(progress, len(definitions), "generate", "definition") as bar:
-        if len(definitions) == 1:
-            built = build_variants(definitions[0], overrides, rotate_z_deg=rotate_z_deg, mirror_x=mirror_x,
-                                   sweep=sweep)
-            failures: list[str] = []
-            bar.update()
-        else:
+    failures: list[str] = []
+    if len(definitions) == 1:
+        built = build_variants(definitions[0], overrides, rotate_z_deg=rotate_z_deg, mirror_x=mirror_x,
+                               sweep=sweep, progress=progress)
+    else:
+        with progress_bar(progress, len(definitions), "generate", "definition") as bar:
             built, failures = _build_each(definitions, overrides, rotate_z_deg, mirror_x, sweep, bar)
     if failures:
         raise DepthfixError(f"{len(failures)} of {len(definitions)} definitions cannot be built; nothing was "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import igl
@@ -133,6 +134,8 @@ def test_a_failing_sweep_value_is_named_and_nothing_is_written(tmp_path, capsys)
     assert "1 of 2 values cannot be built; nothing was written" in err
     assert "cable_radius_mm=0.3:" in err and "thinner than the printable minimum" in err
     assert list(tmp_path.iterdir()) == []
+    # the progress before it, off a terminal: a line per value of the sweep, counting the failure
+    assert re.findall(r"^generate: (\d)/2 variants .*; failed 1$", err, re.M) == ["1", "2"], err
 
 
 def test_sweep_builds_one_real_variant_per_value():
