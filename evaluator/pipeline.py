@@ -39,6 +39,7 @@ from depthfix.evaluator.references import load_references
 from depthfix.evaluator.result import Result
 from depthfix.evaluator.stages import Clock, evaluate_frame
 from depthfix.jsonio import read_object
+from depthfix.progress import ProgressLike
 from depthfix.sequence import Sequence, read_sequence
 
 __all__ = ["Inputs", "as_inputs", "evaluate", "load"]
@@ -164,7 +165,8 @@ def as_inputs(capture: Inputs | Capture | str | os.PathLike[str], bundle: Bundle
 
 
 def evaluate(capture: Inputs | Capture | str | os.PathLike[str], bundle: Bundle | str | os.PathLike[str] | None = None,
-             options: EvaluateOptions | None = None, files: Mapping[str, Path] | None = None) -> Result:
+             options: EvaluateOptions | None = None, files: Mapping[str, Path] | None = None, *,
+             progress: ProgressLike = False) -> Result:
     """Measure a capture against its bundle.
 
     Parameters
@@ -180,6 +182,8 @@ def evaluate(capture: Inputs | Capture | str | os.PathLike[str], bundle: Bundle 
         With a loaded capture: ``{role: path}`` of its files. By default they
         are found again from ``capture.source``, so the inputs are always
         recorded (with a note when they cannot be).
+    progress : bool or callable
+        A whole sequence: report each frame evaluated (:mod:`depthfix.progress`).
 
     Returns
     -------
@@ -221,7 +225,7 @@ def evaluate(capture: Inputs | Capture | str | os.PathLike[str], bundle: Bundle 
         if inp.sequence is not None:
             from depthfix.evaluator.sequences import evaluate_sequence  # a single frame never needs it
 
-            result = evaluate_sequence(inp.sequence, inp.bundle, refs, opt, inputs, inp.notes)
+            result = evaluate_sequence(inp.sequence, inp.bundle, refs, opt, inputs, inp.notes, progress=progress)
         else:
             result = evaluate_frame(inp.capture, inp.bundle, refs, opt, inputs, inp.notes, clock)
     device, settings = provenance(_capture_record(inp))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import igl
@@ -12,7 +13,7 @@ from depthfix.bundle import load_bundle
 from depthfix.cli import main
 from depthfix.errors import DepthfixError
 from depthfix.generator import build_fixture, load_definition
-from depthfix.generator.variants import build_variants, parse_sweep
+from depthfix.generator.variants import build_all, build_variants, parse_sweep
 
 # Each side is meshed within 0.01 mm of the exact surface, so two meshes of one shape agree within 0.02 mm.
 MESH_MATCH_MM = 0.02
@@ -133,6 +134,8 @@ def test_a_failing_sweep_value_is_named_and_nothing_is_written(tmp_path, capsys)
     assert "1 of 2 values cannot be built; nothing was written" in err
     assert "cable_radius_mm=0.3:" in err and "thinner than the printable minimum" in err
     assert list(tmp_path.iterdir()) == []
+    # the progress before it, off a terminal: a line per value of the sweep, counting the failure
+    assert re.findall(r"^generate: (\d)/2 variants .*; failed 1$", err, re.M) == ["1", "2"], err
 
 
 def test_sweep_builds_one_real_variant_per_value():
@@ -181,10 +184,18 @@ def test_generate_sweep_and_rotate_write_atomic_bundles(tmp_path, capsys):
 ])
 def test_generate_checks_every_definition_before_writing_any(tmp_path, capsys, names, message):
     extra = ["--set", "radii_mm=1,2,3,4,5,6"] if "spheres" in names else []
-    assert main(["generate", *names, "--out", str(tmp_path / "out"), *extra]) == 2
+    assert main(["generate", *names, "--out", str(tmp_path / "out"), *extra, "--quiet"]) == 2  # no progress lines
     err = capsys.readouterr().err
     assert err.startswith(f"error: {message}"), err
     assert not (tmp_path / "out").exists() or list((tmp_path / "out").iterdir()) == []
+
+
+def test_generate_reports_each_definition_and_its_failures():
+    steps = []
+    with pytest.raises(DepthfixError, match="2 of 2 definitions cannot be built"):
+        build_all(["no-such", "nor-this"], progress=steps.append)
+    assert [(s.desc, s.done, s.total, s.note) for s in steps] == [("generate", 1, 2, "failed 1"),
+                                                                 ("generate", 2, 2, "failed 2")]
 
 
 @pytest.mark.parametrize("make", ["file", "under-a-file"])
