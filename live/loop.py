@@ -52,12 +52,14 @@ from depthfix.live.window import TemporalWindow
 from depthfix.sequence import CaptureInfo, Dropped, Frame
 from depthfix.sources.base import Source
 
-__all__ = ["SUMMARY_SCHEMA", "LiveContext", "LiveFrame", "LiveOptions", "LiveRun", "LiveSummary", "Sink",
-           "run_live"]
+__all__ = ["SUMMARY_SCHEMA", "TEMPORAL_MIN_FRAMES", "LiveContext", "LiveFrame", "LiveOptions", "LiveRun",
+           "LiveSummary", "Sink", "run_live", "temporal_due"]
 
 SUMMARY_SCHEMA = "depthfix.live-summary/1"
 _DIGITS = 9
 _FPS_SPAN_S = 2.0  # the terminal's frames/s: over the last two seconds
+TEMPORAL_MIN_FRAMES = 3
+"""The live temporal noise is shown from this many evaluated frames on (a standard deviation of 2 is no figure)."""
 
 
 @dataclass(frozen=True)
@@ -74,7 +76,8 @@ class LiveOptions:
     window : int
         Frames of the sliding window of the temporal noise (at least 2).
     temporal_every : int
-        Compute the temporal noise every this many evaluated frames (30:
+        Once the window is full, compute the temporal noise every this many
+        evaluated frames (before: at 3, 6, 12... frames, :func:`temporal_due`) (30:
         once a second at 30 frames/s; one computation over a 30-frame window
         of a 1280 x 720 D415 frame's 8,000 pattern pixels takes about 20 ms).
     evaluation : EvaluateOptions
@@ -154,7 +157,7 @@ class LiveFrame:
         The bundle's markers not found in this frame.
     temporal : TemporalNoise or None
         The temporal noise over the window ending at this frame, on the frames
-        it is computed for (every ``temporal_every`` evaluated frames).
+        it is computed for (:func:`temporal_due`).
     """
 
     position: int
@@ -254,6 +257,22 @@ class LiveSummary:
                       "pattern_check": self.pattern_check}, _DIGITS)
 
 
+def temporal_due(evaluated: int, window: int, every: int) -> bool:
+    """Whether the temporal noise is computed at this many evaluated frames.
+
+    From :data:`TEMPORAL_MIN_FRAMES` on: at 3, 6, 12, 24... frames while the
+    window fills, when it is full, then every ``every`` frames.
+
+    >>> [n for n in range(1, 70) if temporal_due(n, 30, 30)]
+    [3, 6, 12, 24, 30, 60]
+    """
+    if evaluated < TEMPORAL_MIN_FRAMES:
+        return False
+    doubling = evaluated % TEMPORAL_MIN_FRAMES == 0 and ((evaluated // TEMPORAL_MIN_FRAMES) & (
+        evaluated // TEMPORAL_MIN_FRAMES - 1)) == 0
+    return evaluated % every == 0 or evaluated == window or (evaluated < window and doubling)
+
+
 class Sink:
     """Something that sees every frame of a run: subclass and override what you need."""
 
@@ -319,6 +338,7 @@ class LiveRun:
         self.refused: Counter[str] = Counter()
         self.refused_reasons: Counter[str] = Counter()
         self.temporal: TemporalNoise | None = None
+        self.temporal_at: int | None = None
         self.last: LiveFrame | None = None
         self.feed: FrameFeed | None = None
         self.pool: Any = None
@@ -402,8 +422,9 @@ class LiveRun:
         for f in result.metrics["features"]:
             self.feature_rows[f["label"]].append(f)
         temporal = None
-        if len(self.rows) % self.options.temporal_every == 0:
+        if temporal_due(len(self.rows), self.options.window, self.options.temporal_every):
             temporal = self.temporal = self.window.noise()
+            self.temporal_at = position
         return LiveFrame(position, frame, result=result, read=read, evaluate_s=seconds, fill_rate=fill,
                          lost_markers=tuple(result.registration["markers_missing"]), temporal=temporal)
 
@@ -423,6 +444,9 @@ class LiveRun:
             self.error = self.feed.error
             if self.ended is None:
                 self.ended = self.feed.ended or "stopped"
+            if len(self.rows) >= TEMPORAL_MIN_FRAMES and self.last is not None and self.temporal_at != \
+                    self.last.position:  # the summary's noise is over the window the run ended with
+                self.temporal, self.temporal_at = self.window.noise(), self.last.position
             summary = self.summary
             failed: list[BaseException] = []
             for sink in self.sinks:  # every sink gets to save its part, whatever another one does

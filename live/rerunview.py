@@ -1,28 +1,40 @@
-"""The Rerun view of a live run (``--rerun``, ``--rerun-save FILE.rrd``; needs ``depthfix[live]``).
+"""The Rerun view of a live run (``--rerun``, ``--rerun-save FILE.rrd``, ``depthfix view``; needs ``depthfix[live]``).
 
-:class:`RerunSink` logs, on the timeline ``frame`` (the loop's frame
-position) and ``time`` (the source's timestamp, when it has one):
+:class:`RerunSink` sends the layout of :func:`~depthfix.live.rerunlayout.live_blueprint`
+(a blueprint, again once the first frame has shown where the fixture is, to
+frame it) and logs, on the timeline ``frame`` (the loop's frame position) and
+``time`` (the source's timestamp, when it has one):
 
 ``camera/image``
     The colour image (JPEG-compressed), with ``camera/image/markers`` (the
-    detected markers, green), ``camera/image/fixture`` (the backplate and
-    window, orange, and the bundle's marker squares, magenta, reprojected
-    with the registered pose) and ``camera/image/features`` (each feature's
-    outline as the pose sees it, blue; every ``outline_every`` frames, as it
-    costs a ray cast of the whole image).
-``fixture/reference``
-    The reference mesh in the fixture frame, mm, logged once (static).
-``fixture/cloud``
-    The cropped, registered points in the fixture frame, coloured by signed
-    error (errors.ply's diverging map, saturating at +-2 mm).
-``fixture/camera``
-    The registered camera's pose and pinhole in the fixture frame.
-``metrics/...``
-    Time series: ``metrics/total/rmse_mm``, ``bias_mm``,
-    ``density_px_per_mm2``, ``completeness``; the same per feature
-    (``metrics/cyl-r1/rmse_mm``); ``metrics/fill_rate``,
-    ``metrics/registration_rms_mm``, ``metrics/temporal_sigma_mm`` (when
-    computed). A refused frame logs its reason to ``log``.
+    detected markers, green) and ``camera/image/marker_ids`` (each id beside
+    its marker, outside the fixture), ``camera/image/fixture`` (the backplate
+    and window, orange, and the bundle's marker squares, magenta, reprojected
+    with the registered pose), ``camera/image/features`` (each feature's
+    outline as the pose sees it, in the feature's colour; every
+    ``outline_every`` frames, as it costs a ray cast of the whole image) and
+    ``camera/image/feature_labels`` (placed so that no two overlap).
+``camera/depth``
+    The raw depth (``EncodedDepthImage``, 16-bit PNG, turbo over a range fixed at the first
+    evaluated frame), with ``camera/depth/legend`` in mm.
+``camera/error``
+    The signed error at each cropped point's pixel, errors.ply's diverging
+    map saturating at +-2 mm; pattern pixels without depth black; with
+    ``camera/error/legend``.
+``camera/temporal_sigma``
+    The per-pixel temporal sigma over the window (viridis), on the frames
+    it is computed (from the third evaluated frame), with its legend.
+``fixture/reference``, ``fixture/cloud``, ``fixture/camera``
+    The reference mesh (static), the cropped registered points coloured by
+    signed error, the registered camera's pose and pinhole; fixture frame, mm.
+``metrics/by_feature/<metric>/<label>``
+    ``rmse_mm``, ``bias_mm``, ``density_px_per_mm2``, ``completeness`` of
+    each feature, one series a feature named by its label.
+``metrics/total/<metric>``
+    ``rmse_mm``, ``bias_mm``, ``density_px_per_mm2``, ``completeness``,
+    ``fill_rate``, ``registration_rms_mm`` and ``temporal_sigma_mm``.
+``log``
+    A refused frame's reason.
 
 ``--rerun-save`` writes the stream into a temporary file beside the target
 and moves it into place when the run ends, so the ``.rrd`` is whole (it
@@ -39,7 +51,19 @@ import numpy as np
 
 from depthfix.atomic import check_target
 from depthfix.errors import DepthfixError
+from depthfix.evaluator.errorsply import ERROR_COLOUR_LIMIT_MM
+from depthfix.images import encode_png
 from depthfix.live.loop import LiveContext, LiveFrame, LiveRun, LiveSummary, Sink
+from depthfix.live.rerunlayout import (
+    BY_FEATURE,
+    TOTALS,
+    colormap_rgb,
+    feature_color,
+    label_box,
+    legend_points,
+    live_blueprint,
+    place_labels,
+)
 
 __all__ = ["METRICS", "RerunSink", "rerun_module"]
 
@@ -49,8 +73,10 @@ METRICS = ("rmse_mm", "bias_mm", "density_px_per_mm2", "completeness")
 _MARKER_RGB = (40, 200, 40)
 _REPROJ_RGB = (255, 0, 255)
 _OUTLINE_RGB = (255, 200, 0)
-_FEATURE_RGB = (0, 160, 255)
-_ERROR_LIMIT_MM = 2.0  # the colour map's saturation, as the report's error map and errors.ply
+_NO_DATA_RGB = (0, 0, 0)
+_BACKGROUND_RGB = (70, 70, 70)
+_ERROR_LIMIT_MM = ERROR_COLOUR_LIMIT_MM  # errors.ply's saturation
+_FONT_FRACTION = 1 / 30  # a label's height: this share of the framed region's height
 
 
 def rerun_module() -> Any:
@@ -65,6 +91,11 @@ def rerun_module() -> Any:
 def _square(corners: np.ndarray) -> np.ndarray:
     c = np.asarray(corners, dtype=float).reshape(-1, 2)
     return np.vstack((c, c[:1]))
+
+
+def _nice_ticks(lo: float, hi: float, n: int = 5) -> np.ndarray:
+    step = (hi - lo) / (n - 1)
+    return lo + step * np.arange(n)
 
 
 class RerunSink(Sink):
@@ -82,10 +113,12 @@ class RerunSink(Sink):
         Of the logged colour images.
     outline_every : int
         Ray-cast the feature outlines every this many evaluated frames.
+    extra_views : sequence
+        More ``rerun.blueprint`` views for the layout (a caller's hook).
     """
 
     def __init__(self, save: str | Path | None = None, *, force: bool = False, spawn: bool = True,
-                 jpeg_quality: int = 80, outline_every: int = 15) -> None:
+                 jpeg_quality: int = 80, outline_every: int = 15, extra_views: tuple[Any, ...] = ()) -> None:
         self.rr = rerun_module()
         self.save = Path(save) if save is not None else None
         if self.save is not None:
@@ -97,12 +130,23 @@ class RerunSink(Sink):
         self.spawn = spawn
         self.jpeg_quality = int(jpeg_quality)
         self.outline_every = int(outline_every)
+        self.extra_views = tuple(extra_views)
         self.rec: Any = None
         self._tmp: Path | None = None
         self._evaluated = 0
+        self.bounds: tuple[float, float, float, float] | None = None
+        self.depth_range_mm: tuple[float, float] | None = None
+        self.sigma_max_mm: float | None = None
+        self._id_boxes: list[tuple[float, float, float, float]] = []
+
+    def _blueprint(self) -> None:
+        import rerun.blueprint as rrb
+
+        labels = [f.label for f in self.context.bundle.features]
+        self.rec.send_blueprint(live_blueprint(rrb, labels, self.bounds, self.extra_views))
 
     def start(self, context: LiveContext) -> None:
-        """Open the recording stream and log the reference mesh."""
+        """Open the recording stream, send the layout, log the reference mesh and name the series."""
         rr = self.rr
         self.context = context
         self.rec = rr.RecordingStream("depthfix-live")
@@ -112,32 +156,94 @@ class RerunSink(Sink):
             self.rec.save(self._tmp)
         elif self.spawn:
             self.rec.spawn()
+        self._blueprint()
         mesh = context.bundle.reference
         self.rec.log("fixture", rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
         self.rec.log("fixture/reference", rr.Mesh3D(vertex_positions=np.asarray(mesh.vertices, np.float32),
                                                     triangle_indices=np.asarray(mesh.faces, np.uint32),
                                                     albedo_factor=(200, 200, 200, 90)), static=True)
+        for metric, _ in BY_FEATURE:
+            for i, f in enumerate(context.bundle.features):
+                self.rec.log(f"metrics/by_feature/{metric}/{f.label}",
+                             rr.SeriesLines(names=f.label, colors=feature_color(i)), static=True)
+        for metric, title in TOTALS:
+            self.rec.log(f"metrics/total/{metric}", rr.SeriesLines(names=title), static=True)
 
-    def _outlines(self, result: Any) -> None:
-        """Backplate, window and marker squares reprojected with the pose (cheap: a few projected points)."""
-        rr, b, k, pose = self.rr, self.context.bundle, self.context.intrinsics, result.pose
+    # -- the first evaluated frame fixes the framing and the depth range ----------------------------------
+    def _project(self, result: Any, points_fixture_mm: np.ndarray) -> np.ndarray:
+        return self.context.intrinsics.project(result.pose.to_camera(points_fixture_mm))  # through the lens model
 
-        def project(points_fixture_mm: np.ndarray) -> np.ndarray:
-            return k.project(pose.to_camera(points_fixture_mm))  # through the lens model
-
+    def _plate_px(self, result: Any) -> list[np.ndarray]:
+        b = self.context.bundle
         z = b.front_z_mm
         params = b.meta.get("parameters", {})
         w, h = float(params.get("plate_width_mm", 0)) / 2, float(params.get("plate_height_mm", 0)) / 2
         (wx0, wy0), (wx1, wy1) = b.window_mm
-        outline = [_square(project(np.array([[wx0, wy0, z], [wx1, wy0, z], [wx1, wy1, z], [wx0, wy1, z]])))]
+        out = [_square(self._project(result, np.array([[wx0, wy0, z], [wx1, wy0, z], [wx1, wy1, z],
+                                                       [wx0, wy1, z]])))]
         if w > 0 and h > 0:
-            outline.append(_square(project(np.array([[-w, -h, z], [w, -h, z], [w, h, z], [-w, h, z]]))))
-        squares = [_square(project(m.corners_mm)) for m in b.markers]
+            out.append(_square(self._project(result, np.array([[-w, -h, z], [w, -h, z], [w, h, z], [-w, h, z]]))))
+        return out
+
+    def _frame_the_fixture(self, item: LiveFrame) -> None:
+        """Bounds of the image panes, the depth legend's range; resend the layout framed."""
+        r = item.result
+        assert r is not None
+        pts = np.vstack([*self._plate_px(r), *(self._project(r, m.corners_mm) for m in self.context.bundle.markers)])
+        (x0, y0), (x1, y1) = pts.min(axis=0), pts.max(axis=0)
+        pad = 0.12 * max(x1 - x0, y1 - y0)
+        self.font_px = (y1 - y0 + 2 * pad) * _FONT_FRACTION
+        self.legend_x = x1 + pad
+        self.bounds = (x0 - pad, y0 - pad, x1 + pad + 6 * self.font_px, y1 + pad)
+        self.legend_y = (y0, y1)
+        scale = self.context.intrinsics.depth_scale * 1000.0
+        uv = r.expected_uv
+        raw = item.frame.depth[uv[:, 1], uv[:, 0]] if len(uv) else item.frame.depth.ravel()
+        mm = raw[raw > 0].astype(float) * scale
+        lo, hi = (np.percentile(mm, [1, 99]) if mm.size else (0.0, 1000.0))
+        self.depth_range_mm = (float(np.floor(lo / 10) * 10 - 10), float(np.ceil(hi / 10) * 10 + 10))
+        self._blueprint()
+        rr = self.rr
+        dlo, dhi = self.depth_range_mm
+        ticks = _nice_ticks(dlo, dhi)
+        self.rec.log("camera/depth/legend", rr.Points2D(**legend_points(
+            ticks, (ticks - dlo) / (dhi - dlo), "turbo", self.legend_x, *self.legend_y, "mm"),
+            radii=self.font_px / 2), static=True)
+        lim = _ERROR_LIMIT_MM
+        ticks = np.linspace(-lim, lim, 5)
+        from depthfix.evaluator.errorsply import diverging_colors
+
+        self.rec.log("camera/error/legend", rr.Points2D(**legend_points(
+            ticks[::-1], (), None, self.legend_x, *self.legend_y, "mm", rgb=diverging_colors(ticks[::-1], lim)),
+            radii=self.font_px / 2), static=True)
+
+    # -- overlays ------------------------------------------------------------------------------------------
+    def _overlays(self, result: Any) -> None:
+        """Markers with their ids beside them; backplate, window and marker squares reprojected with the pose."""
+        rr, b = self.rr, self.context.bundle
+        markers = result.tracking.detection.markers
+        self.rec.log("camera/image/markers", rr.LineStrips2D([_square(m.corners_px) for m in markers],
+                                                             colors=[_MARKER_RGB] * len(markers)))
+        centre = self._project(result, np.array([[0.0, 0.0, b.front_z_mm]]))[0]
+        positions, ids, self._id_boxes = [], [], []
+        for m in markers:
+            c = np.asarray(m.corners_px, float).reshape(-1, 2)
+            mid = c.mean(axis=0)
+            away = (mid - centre) / max(float(np.linalg.norm(mid - centre)), 1e-9)
+            reach = float(np.max(np.abs((c - mid) @ away))) + self.font_px
+            p = mid + away * reach
+            positions.append(p)
+            ids.append(str(m.id))
+            self._id_boxes.append(label_box(p[0], p[1], str(m.id), self.font_px))
+        self.rec.log("camera/image/marker_ids", rr.Points2D(np.array(positions).reshape(-1, 2), labels=ids,
+                                                            colors=_MARKER_RGB, radii=1.0, show_labels=True))
+        outline = self._plate_px(result)
+        squares = [_square(self._project(result, m.corners_mm)) for m in b.markers]
         self.rec.log("camera/image/fixture", rr.LineStrips2D(
             outline + squares, colors=[_OUTLINE_RGB] * len(outline) + [_REPROJ_RGB] * len(squares)))
 
     def _feature_outlines(self, result: Any) -> None:
-        """Each feature's outline as the registered camera sees it (a ray cast of the whole image)."""
+        """Each feature's outline as the registered camera sees it (a ray cast of the whole image), labelled."""
         import cv2
 
         from depthfix.raycast import render_depth
@@ -145,18 +251,66 @@ class RerunSink(Sink):
         b, k = self.context.bundle, self.context.intrinsics
         _, face = render_depth(b.reference, k, result.pose)
         labels = np.where(face >= 0, b.face_labels[np.maximum(face, 0)], -1)
-        strips, names = [], []
-        for spec in b.features:
+        strips, colors, anchors, names, label_colors = [], [], [], [], []
+        for i, spec in enumerate(b.features):
             mask = (labels == spec.face_label).astype(np.uint8)
             contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
             for cnt in contours:
                 strips.append(_square(cnt.reshape(-1, 2).astype(float)))
+                colors.append(feature_color(i))
+            if contours:
+                big = max(contours, key=cv2.contourArea).reshape(-1, 2).astype(float)
+                anchors.append((float(big[:, 0].mean()), float(big[:, 1].mean())))
                 names.append(spec.label)
-        self.rec.log("camera/image/features", self.rr.LineStrips2D(strips, colors=[_FEATURE_RGB] * len(strips),
-                                                                   labels=names))
+                label_colors.append(feature_color(i))
+        self.rec.log("camera/image/features", self.rr.LineStrips2D(strips, colors=colors))
+        placed = place_labels(anchors, names, self.font_px, taken=self._id_boxes)
+        self.rec.log("camera/image/feature_labels", self.rr.Points2D(
+            np.array(placed).reshape(-1, 2), labels=names, colors=label_colors, radii=1.0, show_labels=True))
+
+    # -- images ----------------------------------------------------------------------------------------------
+    def _error_image(self, item: LiveFrame) -> np.ndarray:
+        """(h, w, 3) uint8: the signed error at each point's pixel (black: a pattern pixel without depth)."""
+        from depthfix.evaluator.errorsply import diverging_colors
+
+        r = item.result
+        assert r is not None
+        k = self.context.intrinsics
+        img = np.empty((k.height, k.width, 3), np.uint8)
+        img[:] = _BACKGROUND_RGB
+        if len(r.expected_uv):
+            img[r.expected_uv[:, 1], r.expected_uv[:, 0]] = _NO_DATA_RGB
+        if len(r.points_mm):
+            uv = np.rint(self._project(r, r.points_mm)).astype(np.int64)
+            inside = (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < k.width) & (uv[:, 1] < k.height)
+            img[uv[inside, 1], uv[inside, 0]] = diverging_colors(r.signed_mm[inside], _ERROR_LIMIT_MM)
+        return img
+
+    def _sigma_image(self, run: LiveRun, item: LiveFrame) -> None:
+        """Log the window's per-pixel temporal sigma as an image with its legend (fixed range)."""
+        rr, k, tn = self.rr, self.context.intrinsics, item.temporal
+        assert tn is not None
+        uv = run.window.uv
+        sigma = np.asarray(tn.sigma_mm, float).ravel()
+        if len(sigma) != len(uv):
+            return
+        if self.sigma_max_mm is None:
+            finite = sigma[np.isfinite(sigma)]
+            p95 = float(np.percentile(finite, 95)) if finite.size else 1.0
+            self.sigma_max_mm = float(max(0.1, np.ceil(p95 * 10) / 10))
+            ticks = _nice_ticks(self.sigma_max_mm, 0.0)
+            self.rec.log("camera/temporal_sigma/legend", rr.Points2D(**legend_points(
+                ticks, ticks / self.sigma_max_mm, "viridis", self.legend_x, *self.legend_y, "mm"),
+                radii=self.font_px / 2), static=True)
+        img = np.empty((k.height, k.width, 3), np.uint8)
+        img[:] = _BACKGROUND_RGB
+        ok = np.isfinite(sigma)
+        img[uv[~ok, 1], uv[~ok, 0]] = _NO_DATA_RGB
+        img[uv[ok, 1], uv[ok, 0]] = colormap_rgb(sigma[ok] / self.sigma_max_mm, "viridis")
+        self.rec.log("camera/temporal_sigma", rr.EncodedImage(contents=encode_png(img), media_type="image/png"))
 
     def frame(self, item: LiveFrame, run: LiveRun) -> None:
-        """Log the frame's image, overlays, cloud and metrics."""
+        """Log the frame's images, overlays, cloud and metrics."""
         from depthfix.evaluator.errorsply import diverging_colors
 
         rr, rec = self.rr, self.rec
@@ -170,30 +324,39 @@ class RerunSink(Sink):
             rec.log("log", rr.TextLog(f"frame {item.position} refused: {item.refused.reason}", level="WARN"))
             return
         self._evaluated += 1
-        markers = r.tracking.detection.markers
-        rec.log("camera/image/markers", rr.LineStrips2D([_square(m.corners_px) for m in markers],
-                                                        colors=[_MARKER_RGB] * len(markers),
-                                                        labels=[str(m.id) for m in markers]))
-        self._outlines(r)
+        if self.depth_range_mm is None:
+            self._frame_the_fixture(item)
+        k = self.context.intrinsics
+        scale = k.depth_scale * 1000.0
+        rec.log("camera/depth", rr.EncodedDepthImage(encode_png(item.frame.depth), media_type="image/png",
+                                                     meter=1.0 / k.depth_scale, colormap="turbo",
+                                                     depth_range=[x / scale for x in self.depth_range_mm]))
+        rec.log("camera/error", rr.EncodedImage(contents=encode_png(self._error_image(item)), media_type="image/png"))
+        if item.temporal is not None:
+            self._sigma_image(run, item)
+        self._overlays(r)
         if (self._evaluated - 1) % self.outline_every == 0:
             self._feature_outlines(r)
         pose = r.pose
-        k = self.context.intrinsics
         rec.log("fixture/camera", rr.Transform3D(translation=pose.camera_center_mm,
                                                  mat3x3=pose.R_camera_from_fixture.T))
         rec.log("fixture/camera", rr.Pinhole(image_from_camera=k.matrix, resolution=[k.width, k.height],
                                              image_plane_distance=50.0))
         rec.log("fixture/cloud", rr.Points3D(r.points_mm.astype(np.float32),
                                              colors=diverging_colors(r.signed_mm, _ERROR_LIMIT_MM), radii=0.25))
+        self._metrics(item)
+
+    def _metrics(self, item: LiveFrame) -> None:
+        r = item.result
+        assert r is not None
         for name in METRICS:
             self._scalar(f"metrics/total/{name}", r.totals.get(name))
-        for f in r.metrics["features"]:
-            for name in METRICS:
-                self._scalar(f"metrics/{f['label']}/{name}", f.get(name))
-        self._scalar("metrics/fill_rate", item.fill_rate)
-        self._scalar("metrics/registration_rms_mm", r.registration["rms_mm"])
+            for f in r.metrics["features"]:
+                self._scalar(f"metrics/by_feature/{name}/{f['label']}", f.get(name))
+        self._scalar("metrics/total/fill_rate", item.fill_rate)
+        self._scalar("metrics/total/registration_rms_mm", r.registration["rms_mm"])
         if item.temporal is not None:
-            self._scalar("metrics/temporal_sigma_mm", item.temporal.noise_median_mm)
+            self._scalar("metrics/total/temporal_sigma_mm", item.temporal.noise_median_mm)
 
     def _scalar(self, path: str, value: float | None) -> None:
         if value is not None and np.isfinite(value):

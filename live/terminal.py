@@ -21,7 +21,7 @@ import sys
 import time
 from typing import IO, Any
 
-from depthfix.live.loop import LiveContext, LiveFrame, LiveRun, LiveSummary, Sink
+from depthfix.live.loop import TEMPORAL_MIN_FRAMES, LiveContext, LiveFrame, LiveRun, LiveSummary, Sink
 
 __all__ = ["TerminalView", "format_block", "format_status", "format_summary"]
 
@@ -33,6 +33,25 @@ def _f(v: Any, spec: str = "7.3f") -> str:
     return ("-" if v is None else format(v, spec)).rjust(width)
 
 
+def _where(item: LiveFrame, timestamp: bool = True) -> str:
+    """The frame as every line names it: its count among the frames taken (as the counter), the source's number."""
+    t = item.frame.timestamp_s
+    source = f"source frame {item.frame.index}" if item.frame.index is not None else ""
+    at = f"{t:.3f} s" if t is not None and timestamp else ""
+    detail = ", ".join(x for x in (source, at) if x)
+    return f"frame {item.position + 1}" + (f" ({detail})" if detail else "")
+
+
+def _temporal_line(run: LiveRun) -> str:
+    """The temporal noise with the frames it is over and the window; or when it will appear."""
+    window, tn, at = run.context.options.window, run.temporal, run.temporal_at
+    if tn is None:
+        return (f"temporal sigma: from {TEMPORAL_MIN_FRAMES} evaluated frames on ({len(run.rows)} so far; "
+                f"window {window} frames)")
+    return (f"temporal sigma {_f(tn.noise_median_mm, '.3f')} mm over {tn.frames} frames ending at frame "
+            f"{(at or 0) + 1} (window {window} frames; {tn.pixels_measured} pattern pixels)")
+
+
 def format_block(run: LiveRun) -> list[str]:
     """The figures of the run so far, as the terminal shows them."""
     last = run.last
@@ -41,9 +60,7 @@ def format_block(run: LiveRun) -> list[str]:
     s = run.summary
     head = f"depthfix live: {ctx.bundle.name}, {ctx.source_kind}"
     if last is not None:
-        t = last.frame.timestamp_s
-        head += f", frame {last.frame.index if last.frame.index is not None else last.position}" + \
-                (f" at {t:.3f} s" if t is not None else "")
+        head += f", {_where(last)}"
     head += f"; {_f(fps, '.1f')} frames/s"
     lines = [head, f"{'feature':<18} {'rmse mm':>8} {'bias mm':>8} {'density px/mm2':>15} {'points':>7}"]
     result = last.result if last is not None else None
@@ -55,11 +72,8 @@ def format_block(run: LiveRun) -> list[str]:
                          f"{_f(f['density_px_per_mm2'], '15.3f')} {f['points']:>7d}")
         lines.append(f"fill rate {_f(last.fill_rate, '.3f')}, registration rms "
                      f"{_f(result.registration['rms_mm'], '.3f')} mm")
-    tn = run.temporal
-    lines.append(f"temporal sigma {_f(tn.noise_median_mm if tn else None, '.3f')} mm over the last "
-                 f"{tn.frames if tn else 0} of a {ctx.options.window}-frame window"
-                 + (f" ({tn.pixels_measured} pattern pixels)" if tn else ""))
-    lines.append(f"frames {s.frames}: evaluated {s.evaluated}, refused {sum(s.refused.values())}, "
+    lines.append(_temporal_line(run))
+    lines.append(f"frames taken {s.frames}: evaluated {s.evaluated}, refused {sum(s.refused.values())}; "
                  f"dropped {s.dropped_total}")
     for reason, n in sorted(s.refused_reasons.items(), key=lambda x: -x[1])[:3]:
         lines.append(f"  refused {n}: {reason}")
@@ -76,7 +90,8 @@ def format_status(run: LiveRun) -> str:
             f"{_f(r.totals['rmse_mm'] if r else None, '.3f')} mm, bias {_f(r.totals['bias_mm'] if r else None, '.3f')}"
             f" mm, density {_f(r.totals['density_px_per_mm2'] if r else None, '.3f')} px/mm2, fill rate "
             f"{_f(last.fill_rate if last else None, '.3f')}, temporal sigma "
-            f"{_f(tn.noise_median_mm if tn else None, '.3f')} mm; refused {sum(s.refused.values())}, "
+            f"{_f(tn.noise_median_mm if tn else None, '.3f')} mm"
+            f"{f' over {tn.frames} frames' if tn else ''}; refused {sum(s.refused.values())}, "
             f"dropped {s.dropped_total}")
 
 
@@ -135,7 +150,7 @@ class TerminalView(Sink):
 
     def _warnings(self, item: LiveFrame) -> list[str]:
         out = []
-        where = f"frame {item.frame.index if item.frame.index is not None else item.position}"
+        where = _where(item, timestamp=False)
         lost = set(item.lost_markers)
         new = sorted(lost - self._lost)
         if new:

@@ -56,6 +56,11 @@ class TemporalWindow:
     def __len__(self) -> int:
         return len(self._frames)
 
+    @property
+    def uv(self) -> np.ndarray:
+        """(k, 2) int, px: the latest frame's pattern pixels, the columns of :meth:`stack_mm` and of ``sigma_mm``."""
+        return self._uv
+
     def add(self, depth: np.ndarray, uv: np.ndarray) -> None:
         """Add a frame: its raw depth and the pixels of its pattern.
 

@@ -122,7 +122,7 @@ def test_temporal_sigma_of_the_window_is_the_sequence_metric_of_those_frames(ste
     with open_recording(steady) as source:
         frames = list(run_live(source, bundle, LiveOptions(window=3, temporal_every=2)))
     temporal = [f for f in frames if f.temporal is not None]
-    assert [f.position for f in temporal] == [1, 3, 5]
+    assert [f.position for f in temporal] == [2, 3, 5]  # from the third frame (window full), then every second
     last = temporal[-1]
     uv = last.result.expected_uv
     stack = np.stack([seq.frame(k).depth_mm[uv[:, 1], uv[:, 0]] for k in (3, 4, 5)])[:, None, :]
@@ -152,8 +152,8 @@ def test_a_lost_marker_is_warned_the_frames_refused_and_tracking_recovers(occlud
     assert lines[7]["totals"]["rmse_mm"] < 0.035  # noise-free again: the known answer
     warnings = [ln for ln in printed.splitlines() if ln.startswith("warning:")]
     ids = ", ".join(map(str, sorted(hidden[3])))
-    assert f"warning: frame 3: markers {ids} lost" in warnings
-    assert any(w.startswith("warning: frame 3 refused: markers:") for w in warnings)
+    assert f"warning: frame 4 (source frame 3): markers {ids} lost" in warnings  # the 4th frame taken
+    assert any(w.startswith("warning: frame 4 (source frame 3) refused: markers:") for w in warnings)
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     assert summary["refused"] == 2 and summary["refused_by_stage"] == {"markers": 2}
     assert sum(summary["refused_reasons"].values()) == 2 and summary["evaluated"] == 6
@@ -253,3 +253,51 @@ def test_frames_per_s_counts_frames_after_the_first():
     assert run.frames_per_s() == pytest.approx(3 / 2.0)
     assert run.frames_per_s(span_s=1.0) == pytest.approx(1.0)  # the last second: one frame after 11.0
     assert math.isclose(run.frames_per_s(span_s=1.5), 2 / 1.5)
+
+
+def test_sigma_appears_from_the_third_frame_on_a_recording_shorter_than_the_window(steady, bundle):
+    """Issue 20: at frame 22 the terminal said 'over the last 0 of a 10-frame window'; now sigma is computed at 3
+    and 6 frames (the window of 30 never fills), each over the frames taken so far, and the lines say so."""
+    from depthfix.evaluator.temporal import temporal_noise
+    from depthfix.live.terminal import format_block, format_summary
+
+    seq = read_sequence(steady)
+    with open_recording(steady) as source:
+        run = run_live(source, bundle, LiveOptions())  # window 30, six frames
+        blocks, temporal, rects = [], [], []
+        for f in run:
+            blocks.append(format_block(run))
+            temporal.append(f.temporal)
+            rects.append((f.result.expected_uv.min(axis=0), f.result.expected_uv.max(axis=0)))
+    assert [k for k, t in enumerate(temporal) if t is not None] == [2, 5]
+    assert [temporal[k].frames for k in (2, 5)] == [3, 6]
+    uv = run.last.result.expected_uv
+    rows = []  # each frame holds its own pattern's rectangle (the camera drifts): no data outside it
+    for k, (lo, hi) in enumerate(rects):
+        d = seq.frame(k).depth_mm[uv[:, 1], uv[:, 0]]
+        rows.append(np.where(np.all((uv >= lo) & (uv <= hi), axis=1), d, np.nan))
+    oracle = temporal_noise(np.stack(rows)[:, None, :])
+    np.testing.assert_allclose(temporal[5].noise_median_mm, oracle.noise_median_mm, rtol=1e-12)
+    assert len(uv) == temporal[5].pixels
+    sigma_lines = [next(x for x in b if x.startswith("temporal sigma")) for b in blocks]
+    assert sigma_lines[1] == "temporal sigma: from 3 evaluated frames on (2 so far; window 30 frames)"
+    assert sigma_lines[2].startswith(f"temporal sigma {temporal[2].noise_median_mm:.3f} mm over 3 frames ending at "
+                                     "frame 3 (window 30 frames;")
+    assert "over 6 frames ending at frame 6" in sigma_lines[5]
+    assert run.summary.temporal["frames"] == 6
+    assert any("over the last 6 frames" in x for x in format_summary(run.summary))
+
+
+def test_the_header_and_the_counter_name_the_same_frame(steady, bundle):
+    """Issue 20: the header said 'frame 22' (the source's number) while the counter said 21 (frames taken)."""
+    import re
+
+    from depthfix.live.terminal import format_block
+
+    with open_recording(steady) as source:
+        run = run_live(source, bundle, LiveOptions(frames=4))
+        for k, _ in enumerate(run):
+            head, *rest = format_block(run)
+            counter = next(x for x in rest if x.startswith("frames taken"))
+            assert re.search(r", frame (\d+) \(source frame (\d+)", head).groups() == (str(k + 1), str(k))
+            assert counter.startswith(f"frames taken {k + 1}: evaluated {k + 1},")

@@ -57,10 +57,10 @@ def test_the_rrd_verifies_and_holds_live_jsonl_s_numbers(tmp_path, vertical_cyli
     assert [f for f, _ in rmse] == [x["position"] for x in ok] == [0, 1, 3]  # frame 2 refused: no metric logged
     np.testing.assert_allclose([v[0] for _, v in rmse], [x["totals"]["rmse_mm"] for x in ok], atol=1e-9)
     label = ok[0]["features"][2]["label"]
-    density = sorted(cols[f"/metrics/{label}/density_px_per_mm2#Scalars:scalars"])
+    density = sorted(cols[f"/metrics/by_feature/density_px_per_mm2/{label}#Scalars:scalars"])
     np.testing.assert_allclose([v[0] for _, v in density], [x["features"][2]["density_px_per_mm2"] for x in ok],
                                atol=1e-9)
-    fill = sorted(cols["/metrics/fill_rate#Scalars:scalars"])
+    fill = sorted(cols["/metrics/total/fill_rate#Scalars:scalars"])
     np.testing.assert_allclose([v[0] for _, v in fill], [x["fill_rate"] for x in ok], atol=1e-9)
     # the refusal is logged as text; the mesh once, static; a cloud per evaluated frame, one point per cropped point
     (log,) = [v for k, vs in cols.items() if k.startswith("/log#TextLog:text") for _, v in vs]
