@@ -1,8 +1,9 @@
 """The Rerun layout of a live run or of ``depthfix view``: the blueprint, legends and label placement.
 
 :func:`live_blueprint` is the one layout every ``.rrd`` depthfix writes
-carries (sent by :class:`~depthfix.live.rerunview.RerunSink`): four image
-panes (colour with overlays, depth, signed error, temporal sigma), the 3D
+carries (sent by :class:`~depthfix.live.rerunview.RerunSink`): the colour
+image with its overlays large, below it the depth, signed-error and
+temporal-sigma images; on the right the 3D
 view of the fixture, one plot of every feature's RMSE (with tabs for bias,
 density and completeness by feature) and the totals, one small plot each.
 The entity paths it shows are the ones :mod:`depthfix.live.rerunview` logs
@@ -12,11 +13,11 @@ Rerun draws no colour bar for an image, so each colour-mapped pane carries
 a legend (:func:`legend_points`): a column of labelled points in the image's
 own coordinates, coloured as the map colours those values. Labels of the
 features are placed with :func:`place_labels` so that no two label boxes
-overlap (the box of a label of ``n`` characters is ``0.6 n h`` wide and
-``h`` high, ``h`` the font height in image pixels).
+overlap (:func:`label_box`: a label of ``n`` characters is ``(0.6 n + 0.5) h``
+wide and ``h`` high, ``h`` its height with padding in image pixels).
 
->>> boxes = place_labels([(10.0, 10.0), (12.0, 10.0)], ["cyl-r1", "cyl-r2"], 8.0)
->>> [(round(x), round(y)) for x, y in boxes]
+>>> centres = place_labels([(10.0, 10.0), (12.0, 10.0)], ["cyl-r1", "cyl-r2"], 8.0)
+>>> [(round(x), round(y)) for x, y in centres]
 [(10, 10), (12, 18)]
 """
 
@@ -61,8 +62,13 @@ def colormap_rgb(t: np.ndarray, name: str) -> np.ndarray:
 
 
 def label_box(x: float, y: float, text: str, height: float) -> tuple[float, float, float, float]:
-    """``(x0, y0, x1, y1)`` of a label anchored at its top-left corner (see the module docstring)."""
-    return x, y, x + LABEL_WIDTH_PER_CHAR * height * len(text), y + height
+    """``(x0, y0, x1, y1)`` of a label centred on ``(x, y)``, as Rerun draws a point's label.
+
+    ``height`` is the label's height with its background's padding; the width
+    is ``LABEL_WIDTH_PER_CHAR * height`` a character plus half a height of padding.
+    """
+    w = LABEL_WIDTH_PER_CHAR * height * len(text) + height / 2
+    return x - w / 2, y - height / 2, x + w / 2, y + height / 2
 
 
 def _overlaps(a: Sequence[float], b: Sequence[float]) -> bool:
@@ -75,11 +81,12 @@ def place_labels(anchors: Sequence[tuple[float, float]], texts: Sequence[str], h
 
     Each label, in the order given, takes the first free position of its
     anchor shifted by 0, +1, -1, +2, -2... label heights vertically.
+    Positions are label centres (:func:`label_box`).
 
     Parameters
     ----------
     anchors : (n, 2) float, px
-        Where each label would like to be (its box's top-left corner).
+        Where each label would like to be (its centre).
     texts : n str
     height : float, px
         The font height in image pixels.
@@ -89,7 +96,7 @@ def place_labels(anchors: Sequence[tuple[float, float]], texts: Sequence[str], h
     Returns
     -------
     list of (x, y)
-        Top-left corners.
+        Centres.
     """
     boxes = [tuple(b) for b in taken]
     out = []
@@ -100,7 +107,7 @@ def place_labels(anchors: Sequence[tuple[float, float]], texts: Sequence[str], h
             if not any(_overlaps(box, b) for b in boxes):
                 break
         boxes.append(box)
-        out.append((box[0], box[1]))
+        out.append((x, y + step * height))
     return out
 
 
@@ -159,10 +166,11 @@ def live_blueprint(rrb: Any, features: Sequence[str], bounds: tuple[float, float
     def image(origin: str, name: str) -> Any:
         return rrb.Spatial2DView(origin=origin, name=name, visual_bounds=vb)
 
-    images = rrb.Grid(image("camera/image", "colour: marker ids, feature outlines"),
-                      image("camera/depth", "depth (mm)"),
-                      image("camera/error", "signed error (±2 mm, as errors.ply)"),
-                      image("camera/temporal_sigma", "temporal σ (mm, from 3 frames)"), grid_columns=2)
+    images = rrb.Vertical(image("camera/image", "colour: marker ids, feature outlines"),
+                          rrb.Horizontal(image("camera/depth", "depth (mm)"),
+                                         image("camera/error", "signed error (±2 mm, as errors.ply)"),
+                                         image("camera/temporal_sigma", "temporal σ (mm, from 3 frames)")),
+                          row_shares=[2, 1])
     legend = rrb.PlotLegend(corner=rrb.Corner2D.LeftTop, visible=True)
     per_feature = rrb.Tabs(*(rrb.TimeSeriesView(origin=f"metrics/by_feature/{m}", name=title, plot_legend=legend)
                              for m, title in BY_FEATURE), name=f"by feature ({len(features)})")
@@ -171,4 +179,4 @@ def live_blueprint(rrb: Any, features: Sequence[str], bounds: tuple[float, float
                       grid_columns=3)
     right = rrb.Vertical(rrb.Spatial3DView(origin="fixture", name="3D: reference, error-coloured cloud, camera"),
                          per_feature, totals, *extra, row_shares=[3, 3, 2, *([2] * len(extra))])
-    return rrb.Blueprint(rrb.Horizontal(images, right, column_shares=[1, 1]), collapse_panels=True)
+    return rrb.Blueprint(rrb.Horizontal(images, right, column_shares=[3, 2]), collapse_panels=True)

@@ -76,7 +76,8 @@ _OUTLINE_RGB = (255, 200, 0)
 _NO_DATA_RGB = (0, 0, 0)
 _BACKGROUND_RGB = (70, 70, 70)
 _ERROR_LIMIT_MM = ERROR_COLOUR_LIMIT_MM  # errors.ply's saturation
-_FONT_FRACTION = 1 / 30  # a label's height: this share of the framed region's height
+_FONT_FRACTION = 1 / 9  # a label's height with padding: this share of the framed region's height (measured on
+# the viewer's screenshot of the 1800 x 1000 layout: the label's box is 20 screen px of a 360 px high pane)
 
 
 def rerun_module() -> Any:
@@ -138,15 +139,18 @@ class RerunSink(Sink):
         self.depth_range_mm: tuple[float, float] | None = None
         self.sigma_max_mm: float | None = None
         self._id_boxes: list[tuple[float, float, float, float]] = []
+        self._sent = False
 
     def _blueprint(self) -> None:
+        """Send the layout, once (a viewer opening a file keeps the first it finds)."""
         import rerun.blueprint as rrb
 
         labels = [f.label for f in self.context.bundle.features]
         self.rec.send_blueprint(live_blueprint(rrb, labels, self.bounds, self.extra_views))
+        self._sent = True
 
     def start(self, context: LiveContext) -> None:
-        """Open the recording stream, send the layout, log the reference mesh and name the series."""
+        """Open the recording stream, log the reference mesh and name the series (the layout follows)."""
         rr = self.rr
         self.context = context
         self.rec = rr.RecordingStream("depthfix-live")
@@ -156,7 +160,6 @@ class RerunSink(Sink):
             self.rec.save(self._tmp)
         elif self.spawn:
             self.rec.spawn()
-        self._blueprint()
         mesh = context.bundle.reference
         self.rec.log("fixture", rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
         self.rec.log("fixture/reference", rr.Mesh3D(vertex_positions=np.asarray(mesh.vertices, np.float32),
@@ -194,28 +197,38 @@ class RerunSink(Sink):
         pad = 0.12 * max(x1 - x0, y1 - y0)
         self.font_px = (y1 - y0 + 2 * pad) * _FONT_FRACTION
         self.legend_x = x1 + pad
-        self.bounds = (x0 - pad, y0 - pad, x1 + pad + 6 * self.font_px, y1 + pad)
+        self.bounds = (x0 - pad, y0 - pad, x1 + pad + 5 * self.font_px, y1 + pad)
         self.legend_y = (y0, y1)
         scale = self.context.intrinsics.depth_scale * 1000.0
-        uv = r.expected_uv
-        raw = item.frame.depth[uv[:, 1], uv[:, 0]] if len(uv) else item.frame.depth.ravel()
+        k = self.context.intrinsics
+        u0, v0 = np.clip(np.floor([x0, y0]).astype(int), 0, None)
+        u1, v1 = min(int(np.ceil(x1)) + 1, k.width), min(int(np.ceil(y1)) + 1, k.height)
+        raw = item.frame.depth[v0:v1, u0:u1].ravel()  # the fixture's region: plate, features, window
         mm = raw[raw > 0].astype(float) * scale
-        lo, hi = (np.percentile(mm, [1, 99]) if mm.size else (0.0, 1000.0))
-        self.depth_range_mm = (float(np.floor(lo / 10) * 10 - 10), float(np.ceil(hi / 10) * 10 + 10))
+        lo, hi = (np.percentile(mm, [2, 98]) if mm.size else (0.0, 1000.0))
+        lo = float(np.floor(lo / 10) * 10)
+        self.depth_range_mm = (lo, lo + float(np.ceil((hi - lo) / 40) * 40))  # legend steps of a multiple of 10 mm
         self._blueprint()
-        rr = self.rr
         dlo, dhi = self.depth_range_mm
         ticks = _nice_ticks(dlo, dhi)
-        self.rec.log("camera/depth/legend", rr.Points2D(**legend_points(
-            ticks, (ticks - dlo) / (dhi - dlo), "turbo", self.legend_x, *self.legend_y, "mm"),
-            radii=self.font_px / 2), static=True)
-        lim = _ERROR_LIMIT_MM
-        ticks = np.linspace(-lim, lim, 5)
+        self._legend("camera/depth/legend", legend_points(ticks, (ticks - dlo) / (dhi - dlo), "turbo",
+                                                          self.legend_x, *self.legend_y, "mm"))
         from depthfix.evaluator.errorsply import diverging_colors
 
-        self.rec.log("camera/error/legend", rr.Points2D(**legend_points(
-            ticks[::-1], (), None, self.legend_x, *self.legend_y, "mm", rgb=diverging_colors(ticks[::-1], lim)),
-            radii=self.font_px / 2), static=True)
+        ticks = np.linspace(_ERROR_LIMIT_MM, -_ERROR_LIMIT_MM, 5)
+        self._legend("camera/error/legend", legend_points(ticks, (), None, self.legend_x, *self.legend_y, "mm",
+                                                          rgb=diverging_colors(ticks, _ERROR_LIMIT_MM)))
+
+    def _legend(self, path: str, legend: dict[str, Any]) -> None:
+        """A legend: coloured swatches, and beside each its value in white (static)."""
+        rr = self.rr
+        self.rec.log(path, rr.Points2D(legend["positions"], colors=legend["colors"], radii=self.font_px / 3),
+                     static=True)
+        widest = max(legend["labels"], key=len)
+        box = label_box(0.0, 0.0, widest, self.font_px)
+        self.rec.log(f"{path}/values", rr.Points2D(legend["positions"] + [box[2] + self.font_px / 3, 0.0],
+                                                   labels=legend["labels"], colors=(255, 255, 255), radii=0.5,
+                                                   show_labels=True), static=True)
 
     # -- overlays ------------------------------------------------------------------------------------------
     def _overlays(self, result: Any) -> None:
@@ -263,8 +276,11 @@ class RerunSink(Sink):
                 anchors.append((float(big[:, 0].mean()), float(big[:, 1].mean())))
                 names.append(spec.label)
                 label_colors.append(feature_color(i))
-        self.rec.log("camera/image/features", self.rr.LineStrips2D(strips, colors=colors))
         placed = place_labels(anchors, names, self.font_px, taken=self._id_boxes)
+        leaders = [np.array([a, p]) for a, p in zip(anchors, placed, strict=True) if a != p]
+        self.rec.log("camera/image/features", self.rr.LineStrips2D(
+            strips + leaders, colors=colors + [label_colors[i] for i, (a, p) in enumerate(zip(anchors, placed,
+                                                                                             strict=True)) if a != p]))
         self.rec.log("camera/image/feature_labels", self.rr.Points2D(
             np.array(placed).reshape(-1, 2), labels=names, colors=label_colors, radii=1.0, show_labels=True))
 
@@ -297,11 +313,10 @@ class RerunSink(Sink):
         if self.sigma_max_mm is None:
             finite = sigma[np.isfinite(sigma)]
             p95 = float(np.percentile(finite, 95)) if finite.size else 1.0
-            self.sigma_max_mm = float(max(0.1, np.ceil(p95 * 10) / 10))
+            self.sigma_max_mm = float(max(0.4, np.ceil(p95 / 0.4) * 0.4))  # legend steps of a multiple of 0.1 mm
             ticks = _nice_ticks(self.sigma_max_mm, 0.0)
-            self.rec.log("camera/temporal_sigma/legend", rr.Points2D(**legend_points(
-                ticks, ticks / self.sigma_max_mm, "viridis", self.legend_x, *self.legend_y, "mm"),
-                radii=self.font_px / 2), static=True)
+            self._legend("camera/temporal_sigma/legend", legend_points(ticks, ticks / self.sigma_max_mm, "viridis",
+                                                                       self.legend_x, *self.legend_y, "mm"))
         img = np.empty((k.height, k.width, 3), np.uint8)
         img[:] = _BACKGROUND_RGB
         ok = np.isfinite(sigma)
@@ -366,6 +381,8 @@ class RerunSink(Sink):
         """Flush the stream; move a saved ``.rrd`` into place."""
         if self.rec is None:
             return
+        if not self._sent:  # no frame was evaluated: the layout, unframed
+            self._blueprint()
         rec, self.rec = self.rec, None
         try:
             rec.flush()

@@ -12,6 +12,7 @@ from live_recordings import render_frames, write_sequence
 
 from depthfix import load_bundle
 from depthfix.cli import main
+from depthfix.sequence import read_sequence
 
 rr = pytest.importorskip("rerun")
 FLOAT32_REL = 1e-6  # points are logged as float32
@@ -46,8 +47,7 @@ def test_the_rrd_verifies_and_holds_live_jsonl_s_numbers(tmp_path, vertical_cyli
     rrd, out = tmp_path / "view.rrd", tmp_path / "out"
     assert main(["live", str(seq), "--fixture", str(vertical_cylinders_bundle), "--out", str(out),
                  "--rerun-save", str(rrd)]) == 0
-    rerun_cli = shutil.which("rerun", path=str(Path(sys.executable).parent)) or "rerun"  # rerun-sdk's CLI
-    verify = subprocess.run([rerun_cli, "rrd", "verify", str(rrd)], capture_output=True, encoding="utf-8",
+    verify = subprocess.run([_rerun_cli(), "rrd", "verify", str(rrd)], capture_output=True, encoding="utf-8",
                             env={"CI": "1", "PATH": "/usr/bin:/bin"}, timeout=120)
     assert verify.returncode == 0, verify.stderr
     lines = [json.loads(x) for x in (out / "live.jsonl").read_text(encoding="utf-8").splitlines()]
@@ -75,6 +75,92 @@ def test_the_rrd_verifies_and_holds_live_jsonl_s_numbers(tmp_path, vertical_cyli
     assert set(cols) >= {"/camera/image/markers#LineStrips2D:strips", "/camera/image/fixture#LineStrips2D:strips",
                          "/camera/image/features#LineStrips2D:strips", "/fixture/camera#Pinhole:image_from_camera"}
     assert "wrote" in capsys.readouterr().out
+
+
+def _rerun_cli() -> str:
+    return shutil.which("rerun", path=str(Path(sys.executable).parent)) or "rerun"  # rerun-sdk's CLI
+
+
+def _decode(blob) -> np.ndarray:
+    import cv2
+
+    return cv2.imdecode(np.frombuffer(bytes(np.asarray(blob, np.uint8)), np.uint8), cv2.IMREAD_UNCHANGED)
+
+
+def test_the_rrd_holds_the_layout_the_depth_and_the_error_images(tmp_path, vertical_cylinders_bundle):
+    """Issue 20's done-when: ``rerun rrd print`` shows a blueprint store naming every pane; the depth image is the
+    recording's depth (decoded by OpenCV from the file's PNG blob); the error image colours the cropped points."""
+    from depthfix.evaluator.errorsply import diverging_colors
+    from depthfix.live.rerunlayout import label_box
+
+    bundle = load_bundle(vertical_cylinders_bundle)
+    seq = write_sequence(tmp_path / "seq", bundle, render_frames(bundle, 3))
+    rrd, out = tmp_path / "view.rrd", tmp_path / "out"
+    assert main(["live", str(seq), "--fixture", str(vertical_cylinders_bundle), "--out", str(out),
+                 "--rerun-save", str(rrd)]) == 0
+    env = {"CI": "1", "PATH": "/usr/bin:/bin"}
+    printed = subprocess.run([_rerun_cli(), "rrd", "print", "-vvv", str(rrd)], capture_output=True, encoding="utf-8",
+                             env=env, timeout=120, check=True).stdout
+    assert "Blueprint," in printed  # a StoreId(Blueprint, ...): the layout travels with the file
+    for title in ("RMSE by feature (mm)", "depth (mm)", "signed error (±2 mm, as errors.ply)",
+                  "temporal σ (mm, from 3 frames)", "3D: reference, error-coloured cloud, camera",
+                  "registration RMS (mm)", "fill rate", "total bias (mm)", "density (px/mm²)"):
+        assert title in printed, title
+    cols = _columns(rrd)
+    lines = [json.loads(x) for x in (out / "live.jsonl").read_text(encoding="utf-8").splitlines()]
+    recorded = read_sequence(seq)
+    depth = sorted(cols["/camera/depth#EncodedDepthImage:blob"], key=lambda x: x[0])
+    assert [f for f, _ in depth] == [0, 1, 2]
+    for f, blob in depth:
+        raw = _decode(blob[0])
+        units = np.rint(np.nan_to_num(recorded.frame(f).depth_mm) / (recorded.intrinsics.depth_scale * 1000.0))
+        assert raw.dtype == np.uint16
+        np.testing.assert_array_equal(raw, units)  # the recording's raw depth, every pixel
+    (meter,) = {v[0] for _, v in cols["/camera/depth#EncodedDepthImage:meter"]}
+    assert meter == pytest.approx(1.0 / recorded.intrinsics.depth_scale)
+    errors = sorted(cols["/camera/error#EncodedImage:blob"], key=lambda x: x[0])
+    assert [f for f, _ in errors] == [0, 1, 2]
+    img = cv2_rgb(_decode(errors[0][1][0]))
+    flat = img.reshape(-1, 3).astype(int)
+    background, no_depth = (70, 70, 70), (0, 0, 0)  # around the pattern; a pattern pixel without depth
+    coloured = ~np.all(flat == background, axis=1) & ~np.all(flat == no_depth, axis=1)
+    # one coloured pixel a cropped point (the depth is aligned to colour: a point reprojects onto its pixel)
+    assert abs(coloured.sum() - lines[0]["totals"]["points"]) <= 0.01 * lines[0]["totals"]["points"]
+    # a noise-free frame: the errors are hundredths of a mm, the diverging map's near-white middle
+    centre = diverging_colors(np.zeros(1), 2.0)[0].astype(int)
+    assert np.abs(img.reshape(-1, 3)[coloured].astype(int) - centre).max() <= 12
+    # sigma from the third frame on, with its image
+    assert [f for f, _ in cols["/camera/temporal_sigma#EncodedImage:blob"]] == [2]
+    assert [f for f, _ in cols["/metrics/total/temporal_sigma_mm#Scalars:scalars"]] == [2]
+    # one series a feature in the RMSE pane, each named by its feature's label
+    labels = [f.label for f in bundle.features]
+    for label in labels:
+        (name,) = [v for _, v in cols[f"/metrics/by_feature/rmse_mm/{label}#SeriesLines:names"]]
+        assert name == [label]
+    # marker ids beside (outside) their markers; feature labels whose boxes do not overlap
+    (ids,) = [v for f, v in cols["/camera/image/marker_ids#Points2D:positions"] if f == 0]
+    (squares,) = [v for f, v in cols["/camera/image/markers#LineStrips2D:strips"] if f == 0]
+    for p, sq in zip(ids, squares, strict=True):
+        sq = np.asarray(sq)[:4]
+        assert np.linalg.norm(np.asarray(p) - sq.mean(axis=0)) > np.abs(sq - sq.mean(axis=0)).max()
+    (placed,) = [v for f, v in cols["/camera/image/feature_labels#Points2D:positions"] if f == 0]
+    (texts,) = [v for f, v in cols["/camera/image/feature_labels#Points2D:labels"] if f == 0]
+    assert sorted(texts) == sorted(labels)
+    height = _label_height(cols)
+    boxes = [label_box(x, y, t, height) for (x, y), t in zip(placed, texts, strict=True)]
+    for i, a in enumerate(boxes):
+        for b in boxes[i + 1:]:
+            assert not (a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]), (a, b)
+
+
+def cv2_rgb(img: np.ndarray) -> np.ndarray:
+    return img[..., ::-1]  # OpenCV decodes BGR
+
+
+def _label_height(cols) -> float:
+    """The label height the sink used: three times the radius of its legend swatches (static)."""
+    (radii,) = [v for _, v in cols["/camera/depth/legend#Points2D:radii"]]
+    return 3 * radii[0]
 
 
 def test_rerun_save_refuses_an_existing_file_without_force(tmp_path, vertical_cylinders_bundle, capsys):
