@@ -9,12 +9,18 @@ overlaps evaluating this one. Two modes:
     The producer waits while the mailbox is full: every frame is evaluated,
     none is dropped, and the loop runs at the evaluation's speed.
 ``paced=True`` (``--realtime``, and always a live camera)
-    The producer never waits for the consumer. A recording's frame ``k`` is
-    handed over no earlier than ``t_start + (timestamp_k - timestamp_0)`` on
-    the wall clock (a camera's frames come at its own rate). A frame that
-    arrives while the previous one still waits in the mailbox replaces it,
-    and the replaced frame is counted as dropped, "arrived while evaluating",
-    as a camera's one-frame queue drops what nobody read in time.
+    Frames arrive on a schedule, whatever the evaluation does: a recording's
+    frame ``k`` arrives at ``t_start + (timestamp_k - timestamp_0)`` on the
+    feed's clock (without timestamps, at the recording's frame rate); a
+    camera's frame when the camera delivers it. Each time the consumer asks
+    (the evaluator is free), it gets the newest frame that has arrived, or
+    waits for the next one; every older frame it was not given is dropped
+    and counted, "arrived while the previous frame was being evaluated", as a
+    camera's one-frame queue drops what nobody read in time. Which frames are
+    dropped therefore follows from the arrival times and the instants the
+    consumer asks alone, not from how fast the recording is decoded: the
+    producer reads up to ``lookahead`` frames ahead (it must read a frame
+    to know its timestamp), and the consumer waits for it when it lags.
 
 The producer stops at the end of the source, at :meth:`FrameFeed.stop`, or
 at an error (a truncated file, an unplugged camera), which the consumer gets
@@ -38,8 +44,9 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Iterator
-from dataclasses import dataclass
+from collections import deque
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, replace
 
 from depthfix.errors import DepthfixError
 from depthfix.sequence import Dropped, Frame
@@ -64,10 +71,12 @@ class FeedTimes:
     cpu_s : float, s
         CPU time of the producer thread in it.
     due_s : float or None, s
-        Paced recordings: the ``clock()`` time the frame was due (its
-        recorded time after the first frame's, from the start).
+        Paced: the ``clock()`` time the frame arrived (a recording: its
+        recorded time after the first frame's, from the start; a camera: when
+        it was read).
     handed_s : float, s
-        The ``clock()`` time it was put in the mailbox.
+        The ``clock()`` time the consumer was given it (paced: never before
+        ``due_s``).
     """
 
     wall_s: float
@@ -84,22 +93,28 @@ class FrameFeed:
     source : Source
         Opened; the feed iterates it but does not close it.
     paced : bool
-        Never wait for the consumer; drop frames it has not taken in time.
+        Frames arrive on their schedule; the consumer gets the newest arrived,
+        the older ones are dropped.
     pace_timestamps : bool
-        With ``paced``, hold each frame until its recorded time (a
-        recording); a camera's frames are paced by the camera.
+        With ``paced``, frames arrive at their recorded times (a recording);
+        without, when read (a camera, which paces itself).
     limit : int, optional
-        Stop after handing over this many frames.
+        Stop after reading this many frames from the source.
     clock : callable
         Monotonic seconds (``time.monotonic``).
+    sleep : callable, optional
+        ``sleep(seconds)``: how the consumer waits for the next frame's
+        arrival (default: an interruptible wait on the wall clock). Pass one
+        that advances ``clock`` to run a schedule without waiting.
+    lookahead : int
+        Frames a paced recording is read ahead of the consumer (at least 2).
 
     Attributes
     ----------
     dropped : list of Dropped
         Frames the feed dropped (paced mode), with the reason.
-    times : dict
-        ``{id(frame): FeedTimes}`` of the frames not yet taken with :meth:`get`
-        (:meth:`get` returns them through :attr:`last_times`).
+    last_times : FeedTimes or None
+        The times of the frame :meth:`get` returned last.
     ended : str or None
         Why the feed stopped: ``"end of the recording"``, ``"stopped"``,
         ``"--frames reached"`` or ``"error"``.
@@ -108,18 +123,22 @@ class FrameFeed:
     """
 
     def __init__(self, source: Source, *, paced: bool = False, pace_timestamps: bool = True,
-                 limit: int | None = None, clock=time.monotonic) -> None:
+                 limit: int | None = None, clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], object] | None = None, lookahead: int = 4) -> None:
         self.source = source
         self.paced = paced
         self.pace_timestamps = pace_timestamps
         self.limit = limit
         self.clock = clock
+        self.sleep = sleep
+        # two at least: the consumer may wait for the frame after the newest arrived one to be read
+        self.capacity = max(2, int(lookahead)) if paced else 1
         self.dropped: list[Dropped] = []
         self.ended: str | None = None
         self.error: BaseException | None = None
         self.last_times: FeedTimes | None = None
         self.handed = 0
-        self._slot: tuple[Frame, FeedTimes] | None = None
+        self._queue: deque[tuple[Frame, FeedTimes]] = deque()
         self._cond = threading.Condition()
         self._stop = threading.Event()
         self._done = False
@@ -127,7 +146,7 @@ class FrameFeed:
 
     # -- producer -----------------------------------------------------------------------------------
     def _due(self, frame: Frame, position: int, start: float, first_ts: float | None) -> float | None:
-        """Wall-clock time (``clock``) at which a paced recording's frame is due."""
+        """Clock time (``clock``) at which a paced recording's frame arrives."""
         if frame.timestamp_s is not None and first_ts is not None:
             return start + (frame.timestamp_s - first_ts)
         fps = self.source.fps
@@ -148,19 +167,18 @@ class FrameFeed:
                 if frame is None:
                     break
                 wall, cpu = time.perf_counter() - t0, time.thread_time() - c0
+                read_at = self.clock()
                 due = None
-                if self.paced and self.pace_timestamps:
-                    if start is None:
-                        start, first_ts = self.clock(), frame.timestamp_s
-                    due = self._due(frame, produced, start, first_ts)
-                    if due is not None:
-                        # the stop event doubles as an interruptible sleep
-                        while not self._stop.is_set() and (left := due - self.clock()) > 0:
-                            self._stop.wait(left)
+                if self.paced:
+                    if self.pace_timestamps:
+                        if start is None:
+                            start, first_ts = read_at, frame.timestamp_s
+                        due = self._due(frame, produced, start, first_ts)
+                    due = read_at if due is None else due  # a camera's frame arrives when it is read
                 if self._stop.is_set():
                     reason = "stopped"
                     break
-                self._put(frame, FeedTimes(wall, cpu, due, self.clock()))
+                self._put(frame, FeedTimes(wall, cpu, due, read_at))
                 produced += 1
             else:
                 reason = "stopped"
@@ -182,16 +200,19 @@ class FrameFeed:
 
     def _put(self, frame: Frame, times: FeedTimes) -> None:
         with self._cond:
-            if not self.paced:
-                while self._slot is not None and not self._stop.is_set():
+            if self.paced and not self.pace_timestamps:
+                if len(self._queue) >= self.capacity:  # a camera never waits: its oldest unread frame is lost
+                    self._drop(self._queue.popleft()[0], ARRIVED_WHILE_EVALUATING)
+            else:
+                while len(self._queue) >= self.capacity and not self._stop.is_set():
                     self._cond.wait(0.1)
                 if self._stop.is_set():
                     return
-            elif self._slot is not None:
-                old = self._slot[0]
-                self.dropped.append(Dropped(old.index, old.timestamp_s, ARRIVED_WHILE_EVALUATING))
-            self._slot = (frame, times)
+            self._queue.append((frame, times))
             self._cond.notify_all()
+
+    def _drop(self, frame: Frame, reason: str) -> None:
+        self.dropped.append(Dropped(frame.index, frame.timestamp_s, reason))
 
     # -- consumer -----------------------------------------------------------------------------------
     def start(self) -> FrameFeed:
@@ -202,6 +223,9 @@ class FrameFeed:
     def get(self, timeout: float | None = None) -> Frame | None:
         """The next frame; ``None`` once the feed has ended (then see :attr:`ended` and :attr:`error`).
 
+        Paced, the newest frame that has arrived by now (the frames before it
+        that were never handed over are dropped), or the next to arrive.
+
         Parameters
         ----------
         timeout : float, optional, s
@@ -209,25 +233,70 @@ class FrameFeed:
             :attr:`ended` still ``None``.
         """
         deadline = None if timeout is None else time.monotonic() + timeout
-        with self._cond:
-            while self._slot is None and not self._done:
-                wait = 0.1 if deadline is None else min(0.1, deadline - time.monotonic())
-                if wait <= 0:
-                    return None
-                self._cond.wait(wait)  # short waits: Ctrl-C reaches the main thread promptly
-            if self._slot is None:
+        now = self.clock()  # the instant the consumer is free
+        while True:
+            with self._cond:
+                while True:
+                    if self._stop.is_set():
+                        return None
+                    picked, due = self._pick(now)
+                    if picked is not None:
+                        return self._hand(picked, now)
+                    if due is not None or (self._done and not self._queue):
+                        break
+                    wait = 0.1 if deadline is None else min(0.1, deadline - time.monotonic())
+                    if wait <= 0:
+                        return None
+                    self._cond.wait(wait)  # short waits: Ctrl-C reaches the main thread promptly
+            if due is None:
                 return None
-            frame, self.last_times = self._slot
-            self._slot = None
-            self.handed += 1
-            self._cond.notify_all()
-            return frame
+            if not self._idle_until(due, deadline):
+                return None
+            now = max(now, due)
+
+    def _pick(self, now: float) -> tuple[tuple[Frame, FeedTimes] | None, float | None]:
+        """The frame to hand over at ``now``; or when the next one arrives (lock held)."""
+        q = self._queue
+        if not self.paced:
+            return (q.popleft() if q else None), None
+        while len(q) >= 2 and q[1][1].due_s <= now:  # type: ignore[operator]
+            self._drop(q.popleft()[0], ARRIVED_WHILE_EVALUATING)
+        if not q:
+            return None, None
+        due = q[0][1].due_s
+        assert due is not None
+        if due > now:
+            return None, due
+        # arrived; the newest only if the next frame is known not to have arrived yet
+        if len(q) >= 2 or self._done or not self.pace_timestamps:
+            return q.popleft(), None
+        return None, None  # the producer is behind the schedule: wait for it to read the next frame
+
+    def _hand(self, picked: tuple[Frame, FeedTimes], now: float) -> Frame:
+        frame, times = picked
+        self.last_times = replace(times, handed_s=now if self.paced else self.clock())
+        self.handed += 1
+        self._cond.notify_all()
+        return frame
+
+    def _idle_until(self, due: float, deadline: float | None) -> bool:
+        """Wait (outside the lock) until ``due`` on the feed's clock; False if stopped or past ``deadline``."""
+        while not self._stop.is_set() and (left := due - self.clock()) > 0:
+            if deadline is not None:
+                if time.monotonic() >= deadline:
+                    return False
+                left = min(left, deadline - time.monotonic())
+            if self.sleep is not None:
+                self.sleep(left)
+            else:
+                self._stop.wait(min(left, 0.1))  # the stop event doubles as an interruptible sleep
+        return not self._stop.is_set()
 
     @property
     def exhausted(self) -> bool:
         """The producer has stopped and every frame it read has been taken."""
         with self._cond:
-            return self._done and self._slot is None
+            return self._done and not self._queue
 
     def stop(self) -> None:
         """Ask the producer to stop and wait for it (at most 10 s: a camera's read returns sooner)."""
@@ -239,10 +308,11 @@ class FrameFeed:
         if self._thread.is_alive():
             raise DepthfixError("the source did not stop within 10 s", hint="unplug and replug the camera")
         with self._cond:
-            if self._slot is not None and self.paced:  # taken by nobody: dropped like any late frame
-                old = self._slot[0]
-                self.dropped.append(Dropped(old.index, old.timestamp_s, "read but not evaluated before the stop"))
-            self._slot = None
+            now = self.clock()
+            for frame, times in self._queue:  # arrived, taken by nobody: dropped like any late frame
+                if self.paced and times.due_s is not None and times.due_s <= now:
+                    self._drop(frame, "read but not evaluated before the stop")
+            self._queue.clear()
             if self.ended is None:
                 self.ended = "stopped"
 

@@ -148,3 +148,95 @@ def test_ctrl_c_stops_cleanly_and_saves_everything(slow_recording, vertical_cyli
     assert len(seq) == summary["frames"]
     assert seq.frame(len(seq) - 1).depth_mm.shape == (360, 640)
     assert [seq.timestamp_s(k) for k in range(len(seq))] == [0.25 * k for k in range(len(seq))]
+
+
+class ScheduleClock:
+    """A clock that only moves when someone sleeps on it: the schedule runs without waiting on the wall clock."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+    def sleep(self, seconds):
+        self.t += seconds
+
+
+def _camera_schedule(arrivals, work_s):
+    """The oracle: an evaluator free at ``t`` takes the newest frame arrived by ``t`` (or waits for the next)."""
+    kept, t, last = [], arrivals[0], -1
+    while last + 1 < len(arrivals):
+        newest = max(k for k in range(len(arrivals)) if arrivals[k] <= t) if arrivals[last + 1] <= t else last + 1
+        t = max(t, arrivals[newest])
+        kept.append(newest)
+        last = newest
+        t += work_s
+    return kept
+
+
+@pytest.mark.parametrize(("fps", "work_s"), [(32, 5 / 64), (32, 1 / 64), (16, 3 / 8)])
+def test_a_paced_recording_drops_what_a_camera_would_lose_while_the_evaluator_is_busy(fps, work_s):
+    """Issue 20: a 30 fps recording ran at 12 fps and dropped 1-2 of 50; a camera would have lost about 60 %.
+
+    The evaluator takes ``work_s`` on the feed's clock (binary fractions: no rounding at the boundaries); the frames
+    kept and dropped are exactly those of the schedule, whatever the speed of this machine."""
+    stamps = [k / fps for k in range(50)]
+    clock = ScheduleClock()
+    with FrameFeed(Recording(stamps), paced=True, clock=clock, sleep=clock.sleep) as feed:
+        kept = []
+        while (f := feed.get()) is not None:
+            kept.append(f.index)
+            assert feed.last_times.handed_s >= feed.last_times.due_s
+            clock.sleep(work_s)  # the evaluation
+    expected = _camera_schedule(stamps, work_s)
+    assert kept == expected
+    assert sorted(d.index for d in feed.dropped) == sorted(set(range(50)) - set(expected))
+    assert {d.reason for d in feed.dropped} <= {ARRIVED_WHILE_EVALUATING}
+    if work_s == 5 / 64:  # 2.5 frame intervals an evaluation: 3 of every 5 lost (and the last frame kept)
+        assert kept[:5] == [0, 2, 5, 7, 10] and len(kept) == 21 and len(feed.dropped) == 29
+
+
+def test_a_slow_decoder_does_not_hide_drops():
+    """The producer lags the schedule (every read costs more than a frame interval of the feed's clock): the
+    consumer waits for it to know the newest frame, and still drops what the schedule says."""
+    stamps = [k / 32 for k in range(20)]
+    clock = ScheduleClock()
+
+    class Slow(Recording):
+        def _frames(self):
+            for frame in super()._frames():
+                time.sleep(0.002)  # real decoding time: the consumer waits for it, the schedule is the clock's
+                yield frame
+
+    with FrameFeed(Slow(stamps), paced=True, clock=clock, sleep=clock.sleep, lookahead=2) as feed:
+        kept = []
+        while (f := feed.get()) is not None:
+            kept.append(f.index)
+            clock.sleep(5 / 64)
+    assert kept == _camera_schedule(stamps, 5 / 64)
+    assert len(kept) + len(feed.dropped) == 20
+
+
+def test_each_frame_the_live_loop_evaluates_was_the_newest_to_have_arrived(tmp_path, vertical_cylinders_bundle):
+    """Through the live loop on the wall clock: a 100 frames/s recording; whatever this machine's speed, each
+    evaluated frame was the newest arrived when the evaluator took it, and every frame is kept or counted."""
+    from depthfix.live.loop import LiveOptions, run_live
+    from depthfix.sources.registry import open_recording
+
+    bundle = load_bundle(vertical_cylinders_bundle)
+    caps = render_frames(bundle, 1)
+    stamps = [k / 100 for k in range(12)]
+    folder = write_sequence(tmp_path / "seq", bundle, caps * 12, timestamps_s=stamps)
+    with open_recording(folder) as source:
+        run = run_live(source, bundle, LiveOptions(realtime=True))
+        frames = list(run)
+    kept = [f.frame.index for f in frames]
+    start = frames[0].read.due_s
+    due = [start + t for t in stamps]
+    for f, nxt in zip(frames, kept[1:] + [None], strict=True):
+        following = f.frame.index + 1
+        if following < len(stamps):
+            assert due[following] > f.read.handed_s - 1e-9 or nxt == following  # newest at the instant it was taken
+    dropped = [d["count"] for d in run.summary.dropped]
+    assert len(kept) + sum(dropped) == 12 and run.summary.frames == len(kept)
