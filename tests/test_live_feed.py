@@ -234,7 +234,7 @@ def test_each_frame_the_live_loop_evaluates_was_the_newest_to_have_arrived(tmp_p
     kept = [f.frame.index for f in frames]
     start = frames[0].read.due_s
     due = [start + t for t in stamps]
-    for f, nxt in zip(frames, kept[1:] + [None], strict=True):
+    for f, nxt in zip(frames, [*kept[1:], None], strict=True):
         following = f.frame.index + 1
         if following < len(stamps):
             assert due[following] > f.read.handed_s - 1e-9 or nxt == following  # newest at the instant it was taken
