@@ -3,6 +3,8 @@
 from .base import Listing as Listing
 from .base import Source as Source
 from .base import Stream as Stream
+from .devices import DeviceInfo as DeviceInfo
+from .devices import list_devices as list_devices
 from .importer import ImportSummary as ImportSummary
 from .importer import Selection as Selection
 from .importer import import_recording as import_recording

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import Any
 
 __all__ = ["register"]
@@ -44,6 +45,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--force", action="store_true", help="replace an existing --out folder written by depthfix")
     p.set_defaults(func=_import)
     _register_capture(subparsers)
+    _register_devices(subparsers)
 
     from depthfix.sources.planecommand import register as register_plane
 
@@ -55,6 +57,29 @@ def _resolution(text: str) -> tuple[int, int]:
     if not sep or not w.isdigit() or not h.isdigit():
         raise argparse.ArgumentTypeError("give WIDTHxHEIGHT, e.g. 1280x720")
     return int(w), int(h)
+
+
+def _register_devices(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "devices", help="list the cameras plugged in (RealSense: name, serial, firmware, USB, presets)",
+        description="List the RealSense cameras plugged in (needs depthfix[realsense]), as rs-enumerate-devices "
+                    "does: name, serial, firmware, USB type, sensors and the visual presets --preset takes. "
+                    "With none plugged in it says so and exits 0.")
+    p.add_argument("--json", action="store_true", help="print a JSON list instead of lines")
+    p.set_defaults(func=_devices)
+
+
+def _devices(args: argparse.Namespace) -> int:
+    from depthfix.jsonio import dumps
+    from depthfix.sources.devices import format_devices, list_devices
+    from depthfix.sources.realsense import sdk_version
+
+    devices = list_devices()
+    if args.json:
+        sys.stdout.write(dumps([d.to_json() for d in devices]))
+    else:
+        print("\n".join(format_devices(devices, sdk_version())))
+    return 0
 
 
 def _register_capture(subparsers: Any) -> None:

@@ -31,7 +31,7 @@ from depthfix.sources.realsense import RealSenseSource, enum_name, sdk_version, 
 from depthfix.sources.rsbag import COLOR_FORMATS
 
 __all__ = ["NO_CAMERA", "CameraSettings", "apply_settings", "capture", "choose_profiles", "find_camera",
-           "open_device", "parse_option"]
+           "open_device", "parse_option", "visual_presets"]
 
 NO_CAMERA = "no RealSense camera found; is it on a USB 3 port? to measure a recording, use depthfix import FILE"
 
@@ -138,8 +138,11 @@ def _sensor_for(rs: Any, device: Any, name: str) -> tuple[Any, Any]:
                         hint="it has " + ", ".join(supported))
 
 
-def _preset_value(rs: Any, sensor: Any, name: str) -> float:
-    want = name.strip().lower().replace(" ", "_")
+def visual_presets(rs: Any, sensor: Any) -> dict[str, float]:
+    """``{name: value}`` of a sensor's visual presets (``high_accuracy``...), as the camera describes them.
+
+    A sensor that does not describe its presets gets the D400 numbering (``rs.rs400_visual_preset``).
+    """
     rng = sensor.get_option_range(rs.option.visual_preset)
     names: dict[str, float] = {}
     v = rng.min
@@ -154,6 +157,12 @@ def _preset_value(rs: Any, sensor: Any, name: str) -> float:
     if not names:  # a sensor that does not describe its presets: the D400 numbering
         names = {k: float(int(m)) for k, m in rs.rs400_visual_preset.__members__.items()
                  if rng.min <= int(m) <= rng.max}
+    return names
+
+
+def _preset_value(rs: Any, sensor: Any, name: str) -> float:
+    want = name.strip().lower().replace(" ", "_")
+    names = visual_presets(rs, sensor)
     if want not in names:
         raise DepthfixError(f"--preset {name}: the camera has no such visual preset",
                             hint="it has " + ", ".join(sorted(names)))
