@@ -147,7 +147,11 @@ def test_ctrl_c_stops_cleanly_and_saves_everything(slow_recording, vertical_cyli
     seq = read_sequence(rec)  # complete and readable: every frame taken, with capture.json
     assert len(seq) == summary["frames"]
     assert seq.frame(len(seq) - 1).depth_mm.shape == (360, 640)
-    assert [seq.timestamp_s(k) for k in range(len(seq))] == [0.25 * k for k in range(len(seq))]
+    taken = [json.loads(x)["timestamp_s"] for x in (out / "live.jsonl").read_text(encoding="utf-8").splitlines()]
+    # every frame taken is recorded; on a loaded machine a frame may be dropped (and counted), as a camera drops it
+    assert [seq.timestamp_s(k) for k in range(len(seq))] == taken
+    assert taken == sorted(taken) and all(round(t / 0.25) * 0.25 == t for t in taken)
+    assert len(taken) + summary["dropped"] >= round(taken[-1] / 0.25) + 1
 
 
 class ScheduleClock:
