@@ -1,4 +1,4 @@
-"""``depthfix live``: a thin layer over :func:`depthfix.live.loop.run_live`."""
+"""``depthfix live`` and ``depthfix view``: thin layers over :func:`depthfix.live.loop.run_live`."""
 
 from __future__ import annotations
 
@@ -41,6 +41,29 @@ def register(subparsers: Any) -> None:
     add_evaluation_options(p)
     p.add_argument("--force", action="store_true", help="replace existing --out, --record and --rerun-save outputs")
     p.set_defaults(func=_live)
+    _register_view(subparsers)
+
+
+def _register_view(subparsers: Any) -> None:
+    v = subparsers.add_parser(
+        "view", help="show an evaluation (a capture or a sequence) in the live run's Rerun layout",
+        description="Open a result folder of depthfix evaluate in the Rerun viewer, in the layout of depthfix live "
+                    "--rerun (needs depthfix[live]): colour with markers and features, depth, signed error, "
+                    "temporal sigma, every feature's RMSE, the totals and the 3D view. The capture and bundle "
+                    "must be unchanged since the evaluation.")
+    v.add_argument("result", metavar="RESULT_DIR", help="a folder written by depthfix evaluate --out")
+    v.add_argument("--save", metavar="FILE.rrd", help="write a Rerun .rrd file instead of opening the viewer")
+    v.add_argument("--force", action="store_true", help="replace an existing --save file")
+    v.set_defaults(func=_view)
+
+
+def _view(args: argparse.Namespace) -> int:
+    from depthfix.live.view import view_result
+
+    saved = view_result(args.result, args.save, force=args.force)
+    if saved is not None:
+        print(f"wrote {saved}")
+    return 0
 
 
 def _live(args: argparse.Namespace) -> int:

@@ -116,15 +116,18 @@ class RerunSink(Sink):
         Ray-cast the feature outlines every this many evaluated frames.
     extra_views : sequence
         More ``rerun.blueprint`` views for the layout (a caller's hook).
+    flag : str
+        The option that named ``save``, for its error messages.
     """
 
     def __init__(self, save: str | Path | None = None, *, force: bool = False, spawn: bool = True,
-                 jpeg_quality: int = 80, outline_every: int = 15, extra_views: tuple[Any, ...] = ()) -> None:
+                 jpeg_quality: int = 80, outline_every: int = 15, extra_views: tuple[Any, ...] = (),
+                 flag: str = "--rerun-save") -> None:
         self.rr = rerun_module()
         self.save = Path(save) if save is not None else None
         if self.save is not None:
             if self.save.suffix != ".rrd":
-                raise DepthfixError(f"--rerun-save {self.save}: Rerun files end in .rrd",
+                raise DepthfixError(f"{flag} {self.save}: Rerun files end in .rrd",
                                     hint=f"name it {self.save.with_suffix('.rrd').name}")
             check_target(self.save, force)
         self.force = force

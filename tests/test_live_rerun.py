@@ -168,3 +168,44 @@ def test_rerun_save_refuses_an_existing_file_without_force(tmp_path, vertical_cy
     rrd.write_bytes(b"mine")
     assert main(["live", str(tmp_path), "--fixture", str(vertical_cylinders_bundle), "--rerun-save", str(rrd)]) == 2
     assert "already exists" in capsys.readouterr().err and rrd.read_bytes() == b"mine"
+
+
+def test_view_writes_one_evaluation_in_the_same_layout(tmp_path, vertical_cylinders_bundle, capsys):
+    """``depthfix view RESULT_DIR --save``: the layout, the depth and error images, and result.json's RMSE (the live
+    evaluator's figure, within the 0.5 % it is tested to agree with a full evaluation)."""
+    bundle = load_bundle(vertical_cylinders_bundle)
+    (cap,) = render_frames(bundle, 1, noise="gaussian:0.5")
+    from depthfix.atomic import atomic_directory
+    from depthfix.capture import write_capture
+
+    folder = tmp_path / "cap"
+    with atomic_directory(folder, force=False, inputs=[]) as tmp:
+        write_capture(tmp, cap.color, cap.depth_mm, cap.intrinsics, cap.truth)
+    result = tmp_path / "eval"
+    assert main(["evaluate", str(folder), "--fixture", str(vertical_cylinders_bundle), "--out", str(result)]) == 0
+    rrd = tmp_path / "one.rrd"
+    assert main(["view", str(result), "--save", str(rrd)]) == 0
+    assert f"wrote {rrd}" in capsys.readouterr().out
+    printed = subprocess.run([_rerun_cli(), "rrd", "print", "-vvv", str(rrd)], capture_output=True, encoding="utf-8",
+                             env={"CI": "1", "PATH": "/usr/bin:/bin"}, timeout=120, check=True).stdout
+    assert "Blueprint," in printed and "RMSE by feature (mm)" in printed
+    cols = _columns(rrd)
+    assert len(cols["/camera/depth#EncodedDepthImage:blob"]) == 1 and len(cols["/camera/error#EncodedImage:blob"]) == 1
+    recorded = json.loads((result / "result.json").read_text(encoding="utf-8"))["metrics"]["totals"]["rmse_mm"]
+    ((_, (rmse,)),) = cols["/metrics/total/rmse_mm#Scalars:scalars"]
+    assert rmse == pytest.approx(recorded, rel=0.005)
+
+
+def test_view_refuses_a_result_whose_capture_changed(tmp_path, vertical_cylinders_bundle, capsys):
+    bundle = load_bundle(vertical_cylinders_bundle)
+    seq = write_sequence(tmp_path / "seq", bundle, render_frames(bundle, 2))
+    result = tmp_path / "eval"
+    assert main(["evaluate", str(seq), "--fixture", str(vertical_cylinders_bundle), "--out", str(result)]) == 0
+    depth = seq / "frames" / "000001" / "depth.png"
+    depth.write_bytes(depth.read_bytes()[:-1] + b"\0")
+    rrd = tmp_path / "v.rrd"
+    assert main(["view", str(result), "--save", str(rrd)]) == 2
+    err = capsys.readouterr().err
+    assert f"error: {depth} changed since {result} was evaluated" in err and not rrd.exists()
+    assert main(["view", str(tmp_path), "--save", str(rrd)]) == 2
+    assert f"{tmp_path} holds no result.json" in capsys.readouterr().err
