@@ -15,7 +15,7 @@ from depthfix.cli import main
 
 CLI = Path(sys.executable).with_name("depthfix")
 COMMANDS = {"list", "generate", "new", "check", "plan", "simulate", "evaluate", "detect", "evaluate-batch", "compare",
-            "report", "demo", "import", "capture", "live", "plane"}
+            "report", "demo", "import", "capture", "live", "plane", "view", "devices"}
 BUILTINS = ["angled-plates", "horizontal-cylinders", "spheres", "vertical-cylinders"]
 CORNER_MM = 1e-4  # fixture.json stores corners to float precision
 
