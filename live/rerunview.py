@@ -13,7 +13,8 @@ frame it) and logs, on the timeline ``frame`` (the loop's frame position) and
     with the registered pose), ``camera/image/features`` (each feature's
     outline as the pose sees it, in the feature's colour; every
     ``outline_every`` frames, as it costs a ray cast of the whole image) and
-    ``camera/image/feature_labels`` (placed so that no two overlap).
+    ``camera/image/feature_labels`` (white, placed so that no two overlap,
+    with a leader line in the feature's colour when moved off the feature).
 ``camera/depth``
     The raw depth (``EncodedDepthImage``, 16-bit PNG, turbo over a range fixed at the first
     evaluated frame), with ``camera/depth/legend`` in mm.
@@ -71,6 +72,8 @@ METRICS = ("rmse_mm", "bias_mm", "density_px_per_mm2", "completeness")
 """The metrics logged as time series, in total and per feature."""
 
 _MARKER_RGB = (40, 200, 40)
+_ID_RGB = (140, 255, 140)  # the ids' text, light enough on the viewer's dark label background
+_LABEL_RGB = (255, 255, 255)
 _REPROJ_RGB = (255, 0, 255)
 _OUTLINE_RGB = (255, 200, 0)
 _NO_DATA_RGB = (0, 0, 0)
@@ -252,7 +255,7 @@ class RerunSink(Sink):
             ids.append(str(m.id))
             self._id_boxes.append(label_box(p[0], p[1], str(m.id), self.font_px))
         self.rec.log("camera/image/marker_ids", rr.Points2D(np.array(positions).reshape(-1, 2), labels=ids,
-                                                            colors=_MARKER_RGB, radii=1.0, show_labels=True))
+                                                            colors=_ID_RGB, radii=1.0, show_labels=True))
         outline = self._plate_px(result)
         squares = [_square(self._project(result, m.corners_mm)) for m in b.markers]
         self.rec.log("camera/image/fixture", rr.LineStrips2D(
@@ -284,8 +287,8 @@ class RerunSink(Sink):
         self.rec.log("camera/image/features", self.rr.LineStrips2D(
             strips + leaders, colors=colors + [label_colors[i] for i, (a, p) in enumerate(zip(anchors, placed,
                                                                                              strict=True)) if a != p]))
-        self.rec.log("camera/image/feature_labels", self.rr.Points2D(
-            np.array(placed).reshape(-1, 2), labels=names, colors=label_colors, radii=1.0, show_labels=True))
+        self.rec.log("camera/image/feature_labels", self.rr.Points2D(  # white text: the outline carries the colour
+            np.array(placed).reshape(-1, 2), labels=names, colors=_LABEL_RGB, radii=1.0, show_labels=True))
 
     # -- images ----------------------------------------------------------------------------------------------
     def _error_image(self, item: LiveFrame) -> np.ndarray:
