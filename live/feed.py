@@ -20,7 +20,11 @@ overlaps evaluating this one. Two modes:
     dropped therefore follows from the arrival times and the instants the
     consumer asks alone, not from how fast the recording is decoded: the
     producer reads up to ``lookahead`` frames ahead (it must read a frame
-    to know its timestamp), and the consumer waits for it when it lags.
+    to know its timestamp), and the consumer waits for it when it lags. A
+    recording that decodes slower than its frame rate (42 ms a 640 x 360
+    frame on a machine with a load of 23 on 2 cores, against 33 ms at
+    30 frames/s) therefore plays slower than real time; the drops still
+    follow the timestamps.
 
 The producer stops at the end of the source, at :meth:`FrameFeed.stop`, or
 at an error (a truncated file, an unplugged camera), which the consumer gets
