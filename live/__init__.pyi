@@ -13,5 +13,5 @@ from .records import OutSink as OutSink
 from .records import RecordSink as RecordSink
 from .rerunview import RerunSink as RerunSink
 from .terminal import TerminalView as TerminalView
-from .window import TemporalWindow as TemporalWindow
 from .view import view_result as view_result
+from .window import TemporalWindow as TemporalWindow

@@ -37,8 +37,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from depthfix.bounds import check_int
 from depthfix.bundle import Bundle, load_bundle
 from depthfix.camera import Intrinsics
@@ -48,18 +46,16 @@ from depthfix.evaluator.session import FrameEvaluator, FrameRefused, FrameResult
 from depthfix.evaluator.temporal import TemporalNoise, summarize_frames
 from depthfix.jsonio import plain
 from depthfix.live.feed import FeedTimes, FrameFeed
-from depthfix.live.window import TemporalWindow
+from depthfix.live.window import TEMPORAL_MIN_FRAMES, TemporalWindow, fill_rate, temporal_due
 from depthfix.sequence import CaptureInfo, Dropped, Frame
 from depthfix.sources.base import Source
 
-__all__ = ["SUMMARY_SCHEMA", "TEMPORAL_MIN_FRAMES", "LiveContext", "LiveFrame", "LiveOptions", "LiveRun",
-           "LiveSummary", "Sink", "run_live", "temporal_due"]
+__all__ = ["SUMMARY_SCHEMA", "LiveContext", "LiveFrame", "LiveOptions", "LiveRun", "LiveSummary", "Sink",
+           "run_live"]
 
 SUMMARY_SCHEMA = "depthfix.live-summary/1"
 _DIGITS = 9
 _FPS_SPAN_S = 2.0  # the terminal's frames/s: over the last two seconds
-TEMPORAL_MIN_FRAMES = 3
-"""The live temporal noise is shown from this many evaluated frames on (a standard deviation of 2 is no figure)."""
 
 
 @dataclass(frozen=True)
@@ -76,8 +72,7 @@ class LiveOptions:
     window : int
         Frames of the sliding window of the temporal noise (at least 2).
     temporal_every : int
-        Once the window is full, compute the temporal noise every this many
-        evaluated frames (before: at 3, 6, 12... frames, :func:`temporal_due`) (30:
+        The temporal noise every this many frames once the window is full (before, :func:`temporal_due`) (30:
         once a second at 30 frames/s; one computation over a 30-frame window
         of a 1280 x 720 D415 frame's 8,000 pattern pixels takes about 20 ms).
     evaluation : EvaluateOptions
@@ -257,22 +252,6 @@ class LiveSummary:
                       "pattern_check": self.pattern_check}, _DIGITS)
 
 
-def temporal_due(evaluated: int, window: int, every: int) -> bool:
-    """Whether the temporal noise is computed at this many evaluated frames.
-
-    From :data:`TEMPORAL_MIN_FRAMES` on: at 3, 6, 12, 24... frames while the
-    window fills, when it is full, then every ``every`` frames.
-
-    >>> [n for n in range(1, 70) if temporal_due(n, 30, 30)]
-    [3, 6, 12, 24, 30, 60]
-    """
-    if evaluated < TEMPORAL_MIN_FRAMES:
-        return False
-    doubling = evaluated % TEMPORAL_MIN_FRAMES == 0 and ((evaluated // TEMPORAL_MIN_FRAMES) & (
-        evaluated // TEMPORAL_MIN_FRAMES - 1)) == 0
-    return evaluated % every == 0 or evaluated == window or (evaluated < window and doubling)
-
-
 class Sink:
     """Something that sees every frame of a run: subclass and override what you need."""
 
@@ -302,12 +281,6 @@ def _deferred_interrupts() -> Iterator[None]:
             signal.signal(getattr(signal, n), handler)
     if caught:
         raise KeyboardInterrupt
-
-
-def _fill_rate(depth: np.ndarray, uv: np.ndarray) -> float | None:
-    if not len(uv):
-        return None
-    return float(np.count_nonzero(depth[uv[:, 1], uv[:, 0]])) / len(uv)
 
 
 class LiveRun:
@@ -416,7 +389,7 @@ class LiveRun:
             lost = tuple(m.id for m in self.context.bundle.markers) if refused.stage == "markers" else ()
             return LiveFrame(position, frame, refused=refused, read=read, evaluate_s=seconds,
                              lost_markers=self._lost_from(refused, lost))
-        fill = _fill_rate(frame.depth, result.expected_uv)
+        fill = fill_rate(frame.depth, result.expected_uv)
         self.window.add(frame.depth, result.expected_uv)
         self.rows.append({**result.totals, "fill_rate": fill, "registration_rms_mm": result.registration["rms_mm"]})
         for f in result.metrics["features"]:
@@ -444,9 +417,8 @@ class LiveRun:
             self.error = self.feed.error
             if self.ended is None:
                 self.ended = self.feed.ended or "stopped"
-            if len(self.rows) >= TEMPORAL_MIN_FRAMES and self.last is not None and self.temporal_at != \
-                    self.last.position:  # the summary's noise is over the window the run ended with
-                self.temporal, self.temporal_at = self.window.noise(), self.last.position
+            if len(self.rows) >= TEMPORAL_MIN_FRAMES and self.last and self.temporal_at != self.last.position:
+                self.temporal, self.temporal_at = self.window.noise(), self.last.position  # the window at the end
             summary = self.summary
             failed: list[BaseException] = []
             for sink in self.sinks:  # every sink gets to save its part, whatever another one does

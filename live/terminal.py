@@ -21,7 +21,8 @@ import sys
 import time
 from typing import IO, Any
 
-from depthfix.live.loop import TEMPORAL_MIN_FRAMES, LiveContext, LiveFrame, LiveRun, LiveSummary, Sink
+from depthfix.live.loop import LiveContext, LiveFrame, LiveRun, LiveSummary, Sink
+from depthfix.live.window import TEMPORAL_MIN_FRAMES
 
 __all__ = ["TerminalView", "format_block", "format_status", "format_summary"]
 

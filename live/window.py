@@ -30,7 +30,10 @@ from depthfix.bounds import check_int
 from depthfix.evaluator.temporal import TemporalNoise, temporal_noise
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
-__all__ = ["TemporalWindow"]
+__all__ = ["TEMPORAL_MIN_FRAMES", "TemporalWindow", "fill_rate", "temporal_due"]
+
+TEMPORAL_MIN_FRAMES = 3
+"""The live temporal noise is shown from this many evaluated frames on (a standard deviation of 2 is no figure)."""
 
 
 class TemporalWindow:
@@ -96,3 +99,26 @@ class TemporalWindow:
         if len(self._frames) < 2 or not len(self._uv):
             return None
         return temporal_noise(self.stack_mm(), tolerances=self.tolerances)
+
+
+def temporal_due(evaluated: int, window: int, every: int) -> bool:
+    """Whether the temporal noise is computed at this many evaluated frames.
+
+    From :data:`TEMPORAL_MIN_FRAMES` on: at 3, 6, 12, 24... frames while the
+    window fills, when it is full, then every ``every`` frames.
+
+    >>> [n for n in range(1, 70) if temporal_due(n, 30, 30)]
+    [3, 6, 12, 24, 30, 60]
+    """
+    if evaluated < TEMPORAL_MIN_FRAMES:
+        return False
+    doubling = evaluated % TEMPORAL_MIN_FRAMES == 0 and ((evaluated // TEMPORAL_MIN_FRAMES) & (
+        evaluated // TEMPORAL_MIN_FRAMES - 1)) == 0
+    return evaluated % every == 0 or evaluated == window or (evaluated < window and doubling)
+
+
+def fill_rate(depth: np.ndarray, uv: np.ndarray) -> float | None:
+    """Share of the pattern's pixels ``uv`` ((k, 2) int, px) with depth in ``depth`` ((h, w)); None without pixels."""
+    if not len(uv):
+        return None
+    return float(np.count_nonzero(depth[uv[:, 1], uv[:, 0]])) / len(uv)
