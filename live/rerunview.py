@@ -1,8 +1,8 @@
 """The Rerun view of a live run (``--rerun``, ``--rerun-save FILE.rrd``, ``depthfix view``; needs ``depthfix[live]``).
 
 :class:`RerunSink` sends the layout of :func:`~depthfix.live.rerunlayout.live_blueprint`
-(a blueprint, again once the first frame has shown where the fixture is, to
-frame it) and logs, on the timeline ``frame`` (the loop's frame position) and
+(a blueprint, once: at the first evaluated frame, which shows where the
+fixture is to frame it, or at the end when none was evaluated) and logs, on the timeline ``frame`` (the loop's frame position) and
 ``time`` (the source's timestamp, when it has one):
 
 ``camera/image``
