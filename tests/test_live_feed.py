@@ -20,7 +20,7 @@ from depthfix.sequence import CaptureInfo, Frame, read_sequence
 from depthfix.sources.base import Source
 
 K = Intrinsics(8, 6, 10.0, 10.0, 3.5, 2.5, depth_scale=0.001)
-LAST_FRAME_SHARE = 1 / 50  # a schedule's share of drops is off its steady rate by the last frame, always kept
+LAST_FRAME = 1  # a schedule's drops are off its steady rate by the last frame, which is always kept
 
 
 class Recording(Source):
@@ -201,7 +201,7 @@ def test_a_paced_recording_drops_what_a_camera_would_lose_while_the_evaluator_is
     if work_s == 5 / 64:  # 2.5 frame intervals an evaluation (12 of 30 frames/s): 3 of every 5 lost
         assert kept[:5] == [0, 2, 5, 7, 10] and len(kept) == 21 and len(feed.dropped) == 29
         # the README's "about 60 %": 3/5, less the last frame, which is always kept (one frame in 50)
-        assert abs(len(feed.dropped) / len(stamps) - 0.6) <= LAST_FRAME_SHARE
+        assert abs(len(feed.dropped) - 0.6 * len(stamps)) <= LAST_FRAME
 
 
 def test_a_slow_decoder_does_not_hide_drops():
