@@ -83,12 +83,12 @@ _FONT_FRACTION = 1 / 9  # a label's height with padding: this share of the frame
 # the viewer's screenshot of the 1800 x 1000 layout: the label's box is 20 screen px of a 360 px high pane)
 
 
-def rerun_module() -> Any:
-    """``rerun`` (rerun-sdk), or a :class:`DepthfixError` naming the extra."""
+def rerun_module(what: str = "--rerun and --rerun-save need") -> Any:
+    """``rerun`` (rerun-sdk), or a :class:`DepthfixError` naming the extra (``what``: who needs it)."""
     try:
         import rerun
     except ImportError:
-        raise DepthfixError("--rerun and --rerun-save need rerun-sdk", hint="pip install 'depthfix[live]'") from None
+        raise DepthfixError(f"{what} rerun-sdk", hint="pip install 'depthfix[live]'") from None
     return rerun
 
 
@@ -126,7 +126,7 @@ class RerunSink(Sink):
     def __init__(self, save: str | Path | None = None, *, force: bool = False, spawn: bool = True,
                  jpeg_quality: int = 80, outline_every: int = 15, extra_views: tuple[Any, ...] = (),
                  flag: str = "--rerun-save") -> None:
-        self.rr = rerun_module()
+        self.rr = rerun_module("depthfix view needs" if flag == "--save" else "--rerun and --rerun-save need")
         self.save = Path(save) if save is not None else None
         if self.save is not None:
             if self.save.suffix != ".rrd":
