@@ -2,8 +2,9 @@
 
 :class:`RerunSink` sends the layout of :func:`~depthfix.live.rerunlayout.live_blueprint`
 (a blueprint, once: at the first evaluated frame, which shows where the
-fixture is to frame it, or at the end when none was evaluated) and logs, on the timeline ``frame`` (the loop's frame position) and
-``time`` (the source's timestamp, when it has one):
+fixture is to frame it, or at the end when none was evaluated) and logs, on
+the timeline ``frame`` (the loop's frame position) and ``time`` (the
+source's timestamp, when it has one):
 
 ``camera/image``
     The colour image (JPEG-compressed), with ``camera/image/markers`` (the
