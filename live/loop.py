@@ -35,8 +35,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from depthfix.bounds import check_int
 from depthfix.bundle import Bundle, load_bundle
 from depthfix.camera import Intrinsics
@@ -47,7 +45,7 @@ from depthfix.evaluator.temporal import TemporalNoise, summarize_frames
 from depthfix.interrupts import describe, held_interrupts
 from depthfix.jsonio import plain
 from depthfix.live.feed import FeedTimes, FrameFeed
-from depthfix.live.window import TemporalWindow
+from depthfix.live.window import TEMPORAL_MIN_FRAMES, TemporalWindow, fill_rate, temporal_due
 from depthfix.sequence import CaptureInfo, Dropped, Frame
 from depthfix.sources.base import Source
 
@@ -73,7 +71,7 @@ class LiveOptions:
     window : int
         Frames of the sliding window of the temporal noise (at least 2).
     temporal_every : int
-        Compute the temporal noise every this many evaluated frames (30:
+        The temporal noise every this many frames once the window is full (before, :func:`temporal_due`) (30:
         once a second at 30 frames/s; one computation over a 30-frame window
         of a 1280 x 720 D415 frame's 8,000 pattern pixels takes about 20 ms).
     evaluation : EvaluateOptions
@@ -153,7 +151,7 @@ class LiveFrame:
         The bundle's markers not found in this frame.
     temporal : TemporalNoise or None
         The temporal noise over the window ending at this frame, on the frames
-        it is computed for (every ``temporal_every`` evaluated frames).
+        it is computed for (:func:`temporal_due`).
     """
 
     position: int
@@ -275,12 +273,6 @@ class Sink:
         """
 
 
-def _fill_rate(depth: np.ndarray, uv: np.ndarray) -> float | None:
-    if not len(uv):
-        return None
-    return float(np.count_nonzero(depth[uv[:, 1], uv[:, 0]])) / len(uv)
-
-
 class LiveRun:
     """A run of the live loop: iterate it for the frames (see :func:`run_live`).
 
@@ -309,6 +301,7 @@ class LiveRun:
         self.refused: Counter[str] = Counter()
         self.refused_reasons: Counter[str] = Counter()
         self.temporal: TemporalNoise | None = None
+        self.temporal_at: int | None = None
         self.last: LiveFrame | None = None
         self.feed: FrameFeed | None = None
         self.pool: Any = None
@@ -401,14 +394,15 @@ class LiveRun:
             lost = tuple(m.id for m in self.context.bundle.markers) if refused.stage == "markers" else ()
             return LiveFrame(position, frame, refused=refused, read=read, evaluate_s=seconds,
                              lost_markers=self._lost_from(refused, lost))
-        fill = _fill_rate(frame.depth, result.expected_uv)
+        fill = fill_rate(frame.depth, result.expected_uv)
         self.window.add(frame.depth, result.expected_uv)
         self.rows.append({**result.totals, "fill_rate": fill, "registration_rms_mm": result.registration["rms_mm"]})
         for f in result.metrics["features"]:
             self.feature_rows[f["label"]].append(f)
         temporal = None
-        if len(self.rows) % self.options.temporal_every == 0:
+        if temporal_due(len(self.rows), self.options.window, self.options.temporal_every):
             temporal = self.temporal = self.window.noise()
+            self.temporal_at = position
         return LiveFrame(position, frame, result=result, read=read, evaluate_s=seconds, fill_rate=fill,
                          lost_markers=tuple(result.registration["markers_missing"]), temporal=temporal)
 
@@ -428,6 +422,8 @@ class LiveRun:
             self.error = self.feed.error
             if self.ended is None:
                 self.ended = self.feed.ended or "stopped"
+            if len(self.rows) >= TEMPORAL_MIN_FRAMES and self.last and self.temporal_at != self.last.position:
+                self.temporal, self.temporal_at = self.window.noise(), self.last.position  # the window at the end
             summary = self.summary
             failed: list[BaseException] = []
             for sink in self.sinks:  # every sink gets to save its part, whatever another one does
