@@ -166,6 +166,8 @@ class Cell:
         The median is the row's best (ties included).
     devices, presets : tuple of str
         The distinct devices and presets of ``samples`` (``""``: not named).
+    sample_devices, sample_presets : tuple of str
+        The device and preset of each of ``samples``, in its order.
     """
 
     median: float | None
@@ -177,6 +179,8 @@ class Cell:
     best: bool = False
     devices: tuple[str, ...] = ()
     presets: tuple[str, ...] = ()
+    sample_devices: tuple[str, ...] = ()
+    sample_presets: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -349,7 +353,8 @@ def _build_row(fixture: str, metric: str, extra: tuple[tuple[str, str], ...], co
                           samples=tuple(samples), failed=tuple(r.sample for r, _ in pairs if not r.ok),
                           missing=tuple(s for s in expected if s not in seen), expected=len(expected),
                           devices=tuple(dict.fromkeys(r.device for r in used)),
-                          presets=tuple(dict.fromkeys(r.preset for r in used)))
+                          presets=tuple(dict.fromkeys(r.preset for r in used)),
+                          sample_devices=tuple(r.device for r in used), sample_presets=tuple(r.preset for r in used))
     return Row(fixture=fixture, metric=metric, direction=direction, extra=extra, feature=feature,
                size_name=size[0], size_value=size[1], cells=_mark_best(cells, direction, digits))
 

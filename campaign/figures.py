@@ -17,6 +17,7 @@ import numpy as np
 from depthfix.bundle import Bundle
 from depthfix.camera import Intrinsics
 from depthfix.campaign.depthscale import DepthScaleFit
+from depthfix.evaluator import catalog
 from depthfix.evaluator.errorsply import ERROR_COLOUR_LIMIT_MM
 
 __all__ = [
@@ -24,6 +25,7 @@ __all__ = [
     "HISTOGRAM_PERCENTILE",
     "Histogram",
     "View",
+    "axis_label",
     "depth_scale_png",
     "error_map_png",
     "error_raster",
@@ -58,6 +60,11 @@ def _pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def axis_label(metric: str) -> str:
+    """A plot axis for a registry metric: its name and the registry's unit, ``density_px_per_mm2, 1/mm²``."""
+    return f"{metric}, {catalog.metric(metric).unit}"
 
 
 def _png(fig) -> bytes:
@@ -344,12 +351,12 @@ def histogram_png(hist: Histogram, rmse_mm: float | None, bias_mm: float | None)
 
 def feature_bars_png(labels: Sequence[str], rmse_mm: Sequence[float | None],
                      density: Sequence[float | None]) -> bytes:
-    """Per-feature bars of RMSE (mm) and density (points per mm²)."""
+    """Per-feature bars of ``rmse_mm`` and ``density_px_per_mm2`` (units from the registry)."""
     plt = _pyplot()
     x = np.arange(len(labels))
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    for ax, values, title, color in ((axes[0], rmse_mm, "RMSE, mm", "#c0392b"),
-                                     (axes[1], density, "density, points / mm²", "#2e86c1")):
+    for ax, values, title, color in ((axes[0], rmse_mm, axis_label("rmse_mm"), "#c0392b"),
+                                     (axes[1], density, axis_label("density_px_per_mm2"), "#2e86c1")):
         v = np.array([np.nan if a is None else a for a in values], float)
         ax.bar(x, np.nan_to_num(v), color=color)
         ax.set_xticks(x, labels, rotation=30, ha="right", fontsize=8)
@@ -373,7 +380,7 @@ def metric_vs_group_png(metric: str, fixtures: Sequence[str], columns: Sequence[
         err = np.vstack((np.nan_to_num(med - lo), np.nan_to_num(hi - med)))
         ax.bar(x + (j - (len(columns) - 1) / 2) * width, np.nan_to_num(med), width, yerr=err, capsize=3, label=col)
     ax.set_xticks(x, fixtures, fontsize=9)
-    ax.set_ylabel(metric)
+    ax.set_ylabel(axis_label(metric))
     ax.set_title(f"{metric}: median over samples (whiskers: min to max)", fontsize=10)
     ax.legend(fontsize=8)
     return _png(fig)
@@ -396,7 +403,7 @@ def metric_vs_size_png(metric: str, panels: Sequence[tuple[str, str, Mapping[str
             ax.plot(xs, ys, marker="o", label=col)
         ax.set_xlabel({"radius_mm": "cylinder radius, mm", "diameter_mm": "sphere diameter, mm",
                        "angle_deg": "plate angle, degrees"}.get(size_name, size_name))
-        ax.set_ylabel(metric)
+        ax.set_ylabel(axis_label(metric))
         ax.set_title(fixture, fontsize=10)
         ax.legend(fontsize=8)
     fig.tight_layout()
@@ -459,6 +466,6 @@ def frame_strip_png(index: Sequence[int], rmse_mm: Sequence[float | None], faile
     if len(failed):
         ax.plot([], [], color="#999999", ls=":", label=f"failed frames ({len(failed)})")
     ax.set_xlabel("frame")
-    ax.set_ylabel("rmse_mm")
+    ax.set_ylabel(axis_label("rmse_mm"))
     ax.legend(fontsize=8, loc="best")
     return _png(fig)

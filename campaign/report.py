@@ -42,17 +42,16 @@ from __future__ import annotations
 
 import base64
 import html
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from depthfix.atomic import atomic_write_bytes, check_target
+from depthfix.campaign.campaign_plots import distance_section, group_plots, size_plots
 from depthfix.campaign.comparison import (
     DEFAULT_METRICS,
     CompareOptions,
-    Comparison,
     compare,
     feature_size,
     format_value,
@@ -64,6 +63,7 @@ from depthfix.campaign.orientation import orientation_records
 from depthfix.campaign.results import ERRORS_FILE, RESULT_FILE, Record, load_records, printable, result_files
 from depthfix.campaign.tables import TABLE_CSS, html_tables
 from depthfix.errors import DepthfixError
+from depthfix.evaluator import catalog
 from depthfix.evaluator.verdict import Acceptance
 
 __all__ = ["REPORT_FILE", "ReportOptions", "campaign_report_html", "capture_report_html",
@@ -90,7 +90,7 @@ class ReportOptions:
     max_rmse_mm : float or None, mm
         A capture passes only with ``rmse_mm`` (its headline: a sequence's
         median over its frames) at most this.
-    min_density_px_per_mm2 : float or None, points per mm²
+    min_density_px_per_mm2 : float or None, 1/mm²
         A capture passes only with ``density_px_per_mm2`` at least this.
     by : str or None
         Campaign: the column field (see :class:`~depthfix.campaign.comparison.CompareOptions`).
@@ -166,10 +166,11 @@ def _metrics_table(totals: Mapping[str, Any], opt: ReportOptions) -> str:
         if judged:
             extra = (f"<td>{html.escape(opt.limit_text(key))}</td>"
                      + (_verdict_cell(checks[key]) if key in checks else "<td></td>"))
-        rows.append(f"<tr><th>{key}</th>{_num(key, totals[key], opt.digits)}{extra}</tr>")
-    heads = "<th>metric</th><th>value</th>" + ("<th>tolerance</th><th>verdict</th>" if judged else "")
-    return ('<table class="metrics" id="totals"><caption>Metrics over every cropped point (mm; density in points '
-            f"within t per mm² of camera-facing pattern)</caption><thead><tr>{heads}</tr></thead><tbody>"
+        rows.append(f"<tr><th>{key}</th>{_num(key, totals[key], opt.digits)}"
+                    f"<td>{html.escape(catalog.metric(key).unit)}</td>{extra}</tr>")
+    heads = "<th>metric</th><th>value</th><th>unit</th>" + ("<th>tolerance</th><th>verdict</th>" if judged else "")
+    return ('<table class="metrics" id="totals"><caption>Metrics over every cropped point (units from the metric '
+            f"registry)</caption><thead><tr>{heads}</tr></thead><tbody>"
             + "".join(rows) + "</tbody></table>")
 
 
@@ -182,9 +183,9 @@ def _feature_table(features: Sequence[Mapping[str, Any]], digits: int) -> str:
         rows.append(f'<tr data-feature="{html.escape(str(f["label"]))}"><td>{html.escape(str(f["label"]))}</td>'
                     f"<td>{html.escape(str(f.get('kind', '')))}</td><td>{html.escape(size)}</td>"
                     + "".join(_num(k, f.get(k), digits) for k in keys) + "</tr>")
+    heads = "".join(f"<th>{k}, {html.escape(catalog.metric(k).unit)}</th>" for k in keys)
     return ('<table class="metrics" id="features"><caption>Per feature</caption><thead><tr><th>feature</th>'
-            "<th>kind</th><th>size</th>" + "".join(f"<th>{k}</th>" for k in keys) + "</tr></thead><tbody>"
-            + "".join(rows) + "</tbody></table>")
+            f"<th>kind</th><th>size</th>{heads}</tr></thead><tbody>" + "".join(rows) + "</tbody></table>")
 
 
 def _fmt(value: Any) -> str:
@@ -205,8 +206,7 @@ def _facts(r: CaptureReport) -> list[str]:
         f"markers used {ids('markers_used')}" + (f"; missing {ids('markers_missing')}" if ids("markers_missing")
                                                   else ""),
         f"registration ({e(str(reg.get('method')))}) corner RMS {_fmt(reg.get('rms_mm'))} mm, reprojection "
-        f"{_fmt(reg.get('reprojection_rms_px'))} px; camera {_fmt(reg.get('distance_mm'))} mm away at "
-        f"{_fmt(reg.get('viewing_angle_deg'))}°",
+        f"{_fmt(reg.get('reprojection_rms_px'))} px",
         f"inlier tolerance t = {_fmt(params.get('tolerance_mm'))} mm; {_fmt(totals.get('points'))} cropped points",
     ]
     facts += _camera_facts(data)
@@ -228,6 +228,10 @@ def _camera_facts(data: Mapping[str, Any]) -> list[str]:
                              ("firmware", "firmware"), ("sdk", "SDK")) if dev.get(k)) + "</span>")
     elif data.get("schema") == "depthfix.result/3":
         out.append('<span id="device">camera: the capture does not say (no capture.json)</span>')
+    reg = data.get("registration") if isinstance(data.get("registration"), Mapping) else {}
+    out.append(f'<span id="distance" data-value="{reg.get("distance_mm")!r}">distance <b>{_fmt(reg.get("distance_mm"))}'
+               f" mm</b> (camera centre to the backplate's front face, registered pose), viewing angle "
+               f'{_fmt(reg.get("viewing_angle_deg"))}°</span>')
     if isinstance(st, Mapping):
         filters = [str(f.get("name")) for f in st.get("filters") or [] if isinstance(f, Mapping)]
         align = st.get("alignment") if isinstance(st.get("alignment"), Mapping) else {}
@@ -317,49 +321,10 @@ def capture_report_html(result_dir: str | Path, options: ReportOptions | None = 
     return render_capture_report(load_capture_report(result_dir, capture=capture, fixture=fixture), options)
 
 
-def _spread(cell_values: Sequence[float]) -> tuple[float, float]:
-    return (min(cell_values), max(cell_values)) if cell_values else (math.nan, math.nan)
-
-
-def _group_plots(c: Comparison) -> list[str]:
-    out = []
-    fixtures = list(dict.fromkeys(r.label for r in c.rows))
-    for metric in c.metrics:
-        rows = [r for r in c.rows if r.metric == metric]
-        med = {(r.label, col): r.cells[col].median for r in rows for col in c.columns}
-        spr = {(r.label, col): _spread(r.cells[col].values) for r in rows for col in c.columns}
-        from depthfix.campaign import figures
-
-        out.append(_img(figures.metric_vs_group_png(metric, fixtures, c.columns, med, spr), f"{metric} by {c.by}"))
-    return out
-
-
-def _size_plots(c: Comparison) -> list[str]:
-    from depthfix.campaign import figures
-
-    out = []
-    for metric in c.metrics:
-        panels = []
-        for fixture in dict.fromkeys(r.label for r in c.feature_rows):
-            rows = [r for r in c.feature_rows if r.label == fixture and r.metric == metric and r.size_name]
-            names = {r.size_name for r in rows}
-            if len(names) != 1 or len(rows) < 2:
-                continue
-            lines = {}
-            for col in c.columns:
-                pts = sorted((r.size_value, r.cells[col].median) for r in rows
-                             if r.cells[col].median is not None and r.size_value is not None)
-                if pts:
-                    lines[col] = ([p[0] for p in pts], [p[1] for p in pts])
-            panels.append((fixture, names.pop(), lines))
-        if panels:
-            out.append(_img(figures.metric_vs_size_png(metric, panels), f"{metric} against feature size"))
-    return out
-
-
 def _captures_table(records: Sequence[Record], opt: ReportOptions, fields: Sequence[str]) -> str:
     judged = opt.max_rmse_mm is not None or opt.min_density_px_per_mm2 is not None
-    heads = [*fields, "status", "rmse_mm", "density_px_per_mm2", *(["verdict"] if judged else []), "error"]
+    heads = [*fields, "device", "distance_mm", "status", "rmse_mm", "density_px_per_mm2",
+             *(["verdict"] if judged else []), "error"]
     rows = []
     for r in records:
         cells = "".join(f"<td>{html.escape(r.groups.get(f, ''))}</td>" for f in fields)
@@ -368,7 +333,9 @@ def _captures_table(records: Sequence[Record], opt: ReportOptions, fields: Seque
             checks = opt.checks(r.totals) if r.ok else {}
             word = ("pass" if all(v is True for v in checks.values()) else "fail") if checks else ""
             verdict = f'<td class="{word}">{word}</td>' if word else "<td></td>"
-        rows.append(f"<tr>{cells}<td>{r.status}</td>{_num('rmse_mm', r.totals.get('rmse_mm'), opt.digits)}"
+        reg = r.data.get("registration") if r.ok and isinstance(r.data.get("registration"), Mapping) else {}
+        rows.append(f"<tr>{cells}<td>{html.escape(r.device)}</td>{_num('distance_mm', reg.get('distance_mm'), 4)}"
+                    f"<td>{r.status}</td>{_num('rmse_mm', r.totals.get('rmse_mm'), opt.digits)}"
                     f"{_num('density_px_per_mm2', r.totals.get('density_px_per_mm2'), opt.digits)}"
                     f"{verdict}<td>{html.escape(r.error_message)}</td></tr>")
     return ('<table class="metrics" id="captures"><caption>Every capture</caption><thead><tr>'
@@ -400,14 +367,10 @@ def campaign_report_html(results: str | Path, options: ReportOptions | None = No
     ok = sum(r.ok for r in recs)
     body = [intro, f"<p>{len(recs)} captures: {ok} evaluated, {len(recs) - ok} failed; results in "
                    f"<code>{html.escape(str(results))}</code>.</p>",
-            "<h2>Comparison</h2>", html_tables(c), "<h2>Metric by group</h2>", *_group_plots(c),
+            "<h2>Comparison</h2>", html_tables(c), "<h2>Metric by group</h2>", *group_plots(c),
             *campaign_sections(recs, c.by, opt.digits)]
-    if any(f.scale_error_se_pct is not None for f in c.depth_scale):
-        from depthfix.campaign import figures
-
-        body += ["<h2>Depth scale over distance</h2>", _img(figures.depth_scale_png(c.depth_scale, c.by),
-                                                             f"range error against range by {c.by}")]
-    sizes = _size_plots(c)
+    body += distance_section(recs, c)
+    sizes = size_plots(c)
     if sizes:
         body += ["<h2>Metric against feature size and angle</h2>", *sizes]
     orient = orientation_records(recs if orientation_from is None else orientation_from)

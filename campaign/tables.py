@@ -15,7 +15,8 @@ from depthfix.campaign.comparison import Cell, Comparison, Row, format_value
 from depthfix.campaign.depthscale import html_section, markdown_lines
 from depthfix.evaluator import catalog
 
-__all__ = ["FORMULA_TRIGGERS", "TABLE_CSS", "html_tables", "spreadsheet_text", "to_csv", "to_html", "to_markdown"]
+__all__ = ["CSV_NO_VALUE", "FORMULA_TRIGGERS", "TABLE_CSS", "html_tables", "spreadsheet_text", "to_csv", "to_html",
+           "to_markdown"]
 
 
 def _cell_text(cell: Cell, digits: int) -> tuple[str, str]:
@@ -87,11 +88,32 @@ def spreadsheet_text(text: str) -> str:
     return "'" + text if text.startswith(FORMULA_TRIGGERS) else text
 
 
-def to_csv(c: Comparison) -> str:
-    """The comparison in long form: one CSV line per row and column, full precision.
+CSV_NO_VALUE = "no value"
+"""``status`` of the one CSV line of a cell none of whose samples has the metric (nor failed nor is missing)."""
 
-    The ``device`` and ``preset`` columns hold the distinct devices and
-    presets of the cell's samples (``;`` between them, as ``samples``).
+
+def _sample_lines(cell: Cell) -> list[tuple[str, str, str, str, str]]:
+    """``(sample, status, value, device, preset)`` of each sample of a cell: ok, failed, then missing."""
+    n = len(cell.samples)
+    devices, presets = cell.sample_devices or ("",) * n, cell.sample_presets or ("",) * n
+    out = [(s, "ok", repr(v), d, p) for s, v, d, p in zip(cell.samples, cell.values, devices, presets, strict=True)]
+    out += [(s, "failed", "", "", "") for s in cell.failed]
+    out += [(s, "missing", "", "", "") for s in cell.missing]
+    return out or [("", CSV_NO_VALUE, "", "", "")]
+
+
+def to_csv(c: Comparison) -> str:
+    """The comparison as a tidy CSV: one line per sample of each row and column, one value per cell.
+
+    Columns: ``fixture``, the other group fields, ``feature``, ``size_name``,
+    ``size_value``, ``metric``, ``unit`` (the metric registry's), ``direction``,
+    the ``--by`` field, then the cell's ``median``, ``best``, ``n_values``,
+    ``n_failed``, ``n_missing`` and ``n_expected`` (repeated on each of its
+    lines, so a spreadsheet filter or ``pandas.read_csv`` plus
+    ``drop_duplicates`` gives one line per cell), then the sample's own
+    ``sample``, ``status`` (``ok``, ``failed``, ``missing``; :data:`CSV_NO_VALUE`
+    for the one line of a cell without any), ``value``, ``device`` and ``preset``.
+
     Numbers are written as Python writes them (``repr``); every text cell
     (names of fixtures, features, groups and samples) goes through
     :func:`spreadsheet_text`, so a folder named ``=1+1`` cannot become a formula.
@@ -101,18 +123,20 @@ def to_csv(c: Comparison) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\r\n")
     t = spreadsheet_text
-    w.writerow([t(h) for h in ("fixture", *extra_fields, "feature", "size_name", "size_value", "metric", "direction",
-                               c.by, "median", "best", "n_values", "n_failed", "n_missing", "n_expected", "samples",
-                               "values", "device", "preset")])
+    w.writerow([t(h) for h in ("fixture", *extra_fields, "feature", "size_name", "size_value", "metric", "unit",
+                               "direction", c.by, "median", "best", "n_values", "n_failed", "n_missing", "n_expected",
+                               "sample", "status", "value", "device", "preset")])
     for r in (*c.rows, *c.feature_rows):
         extra = dict(r.extra)
+        lead = [t(r.fixture), *[t(extra.get(f, "")) for f in extra_fields], t(r.feature or ""), r.size_name or "",
+                "" if r.size_value is None else repr(r.size_value), r.metric, catalog.metric(r.metric).unit,
+                r.direction]
         for col in c.columns:
             cell = r.cells[col]
-            w.writerow([t(r.fixture), *[t(extra.get(f, "")) for f in extra_fields], t(r.feature or ""),
-                        r.size_name or "", "" if r.size_value is None else repr(r.size_value), r.metric, r.direction,
-                        t(col), "" if cell.median is None else repr(cell.median), int(cell.best), len(cell.values),
-                        len(cell.failed), len(cell.missing), cell.expected, t(";".join(cell.samples)),
-                        ";".join(repr(v) for v in cell.values), t(";".join(cell.devices)), t(";".join(cell.presets))])
+            stats = [t(col), "" if cell.median is None else repr(cell.median), int(cell.best), len(cell.values),
+                     len(cell.failed), len(cell.missing), cell.expected]
+            for sample, status, value, device, preset in _sample_lines(cell):
+                w.writerow([*lead, *stats, t(sample), status, value, t(device), t(preset)])
     return buf.getvalue()
 
 

@@ -102,13 +102,28 @@ def test_markdown_and_csv(results: Path) -> None:
     assert "| fx | density_px_per_mm2 ↑ | 2 | 2 | **2.4** (2/3, 1 failed) |" in md
     assert "| fy | rmse_mm ↓ | **1.1** | failed (2 failed) | 2 (1/2) |" in md
     assert "registration failed: 2 markers seen" in md
-    rows = list(csv.DictReader(io.StringIO(to_csv(c))))
-    assert len(rows) == 2 * 2 * 3  # fixtures x metrics x cameras
-    got = {(r["fixture"], r["metric"], r["camera"]): r for r in rows}
+    rows = list(csv.DictReader(io.StringIO(to_csv(c), newline="")))  # Python's own CSV reader
+    # tidy: one line per sample of each cell: fx 3 + 3 + 3, fy 2 + 2 + 2 samples, for each of 2 metrics
+    assert len(rows) == 2 * (9 + 6)
+    got = {(r["fixture"], r["metric"], r["camera"]): r for r in rows}  # the cell's figures repeat on its lines
     np.testing.assert_allclose(float(got["fx", "density_px_per_mm2", "C"]["median"]), 2.4, atol=EXACT)
     assert got["fx", "density_px_per_mm2", "C"]["best"] == "1" and got["fx", "rmse_mm", "C"]["best"] == "0"
     assert got["fx", "rmse_mm", "C"]["n_failed"] == "1" and got["fy", "rmse_mm", "C"]["n_missing"] == "1"
     assert got["fy", "rmse_mm", "B"]["median"] == ""
+    # one value per cell: no list anywhere, the unit the registry's on every line
+    assert all(";" not in v for r in rows for v in r.values())
+    assert {(r["metric"], r["unit"]) for r in rows} == {("rmse_mm", "mm"), ("density_px_per_mm2", "1/mm²")}
+    # each sample's own value, as planted in its result.json (C/fx/001 failed, C/fy/001 missing)
+    cells = {(r["fixture"], r["metric"], r["camera"], r["sample"]): (r["status"], r["value"]) for r in rows}
+    assert cells["fx", "rmse_mm", "A", "001"] == ("ok", "0.3")
+    assert cells["fx", "density_px_per_mm2", "B", "002"] == ("ok", "1.5")
+    assert cells["fx", "rmse_mm", "C", "001"] == ("failed", "") and cells["fy", "rmse_mm", "C", "001"] == ("missing", "")
+    assert cells["fy", "rmse_mm", "B", "000"] == ("failed", "")
+    for key in {(r["fixture"], r["metric"], r["camera"]) for r in rows}:  # the median is that of the ok lines
+        ok = [float(r["value"]) for r in rows if (r["fixture"], r["metric"], r["camera"]) == key and r["status"] == "ok"]
+        assert int(got[key]["n_values"]) == len(ok)
+        if ok:
+            np.testing.assert_allclose(float(got[key]["median"]), np.median(ok), atol=EXACT)
 
 
 def test_feature_rows_sorted_by_size(results: Path) -> None:
@@ -184,13 +199,13 @@ def test_csv_cells_cannot_become_formulas(tmp_path: Path) -> None:
     rows = list(csv.DictReader(io.StringIO(to_csv(c), newline="")))  # a third-party reader of the file
     assert len(rows) == 2 * len(FORMULAS)
     for row in rows:
-        for key in ("fixture", "camera", "samples"):
+        for key in ("fixture", "camera", "sample"):
             assert row[key].startswith("'") and not row[key].startswith("'''"), (key, row[key])
-        assert row["fixture"] == "'=HYPERLINK(\"x\")" and row["samples"] == "'-001"
+        assert row["fixture"] == "'=HYPERLINK(\"x\")" and row["sample"] == "'-001"
     assert {r["camera"] for r in rows} == {"'" + n for n in FORMULAS}
     bias = [r for r in rows if r["metric"] == "bias_mm"]
     np.testing.assert_allclose([float(r["median"]) for r in bias], -0.25, atol=EXACT)  # numbers stay numbers
-    assert all(r["values"] == "-0.25" for r in bias)
+    assert all(r["value"] == "-0.25" for r in bias)
     md = to_markdown(compare(load_records(_pipe_results(tmp_path / "pipes")), CompareOptions()))
     assert "| a\\|b | rmse_mm ↓ | 0.4 |" in md.splitlines()  # a "|" in a name stays inside its cell
 
@@ -243,10 +258,11 @@ def test_compare_by_the_device_and_preset_each_result_names(tmp_path: Path) -> N
     assert by_preset.columns == ("1", "3", "NFOV_UNBINNED", "unknown")
     assert by_preset.row("fx", "rmse_mm", None).cells["3"].values == (0.4,)
     rows = list(csv.DictReader(io.StringIO(to_csv(by_device))))
-    got = {(r["device"], r["metric"]): r for r in rows}
-    assert got[("Intel RealSense D415 8213", "rmse_mm")]["preset"] == "3;1"  # the cell's samples' presets
-    assert got[("Azure Kinect", "rmse_mm")]["preset"] == "NFOV_UNBINNED"
-    assert got[("", "rmse_mm")]["device"] == "" and got[("", "rmse_mm")]["values"] == "0.7"  # the /1 result
+    got = {(r["sample"], r["metric"]): r for r in rows if r["status"] == "ok"}  # one line per sample
+    assert [got[(s, "rmse_mm")]["preset"] for s in ("run1", "run2", "run3")] == ["3", "1", "NFOV_UNBINNED"]
+    assert got[("run1", "rmse_mm")]["device"] == "Intel RealSense D415 8213"
+    assert got[("run3", "rmse_mm")]["device"] == "Azure Kinect"
+    assert got[("old", "rmse_mm")]["device"] == "" and got[("old", "rmse_mm")]["value"] == "0.7"  # the /1 result
     p = subprocess.run([sys.executable, "-m", "depthfix.cli", "compare", str(tmp_path), "--by", "device"],
                        capture_output=True, encoding="utf-8", check=False)
     assert p.returncode == 0, p.stderr

@@ -311,9 +311,9 @@ def test_report_scales_and_columns(results: Path, tmp_path: Path) -> None:
 
     folder = results / "D415" / "angled-plates" / "000"
     plain = _parse(write_report(folder, tmp_path / "plain.html"))
-    assert plain.heads["totals"] == ["metric", "value"]  # no tolerance given: no tolerance or verdict column
+    assert plain.heads["totals"] == ["metric", "value", "unit"]  # no tolerance given: no tolerance or verdict column
     judged = _parse(write_report(folder, tmp_path / "judged.html", ReportOptions(max_rmse_mm=5.0)))
-    assert judged.heads["totals"] == ["metric", "value", "tolerance", "verdict"]
+    assert judged.heads["totals"] == ["metric", "value", "unit", "tolerance", "verdict"]
     # the histogram's left-out points, against numpy on errors.ply
     e = read_errors_ply(folder / "errors.ply")["scalar_signed_error_mm"].astype(float)
     lim = np.percentile(np.abs(e), HISTOGRAM_PERCENTILE)
