@@ -243,12 +243,15 @@ def distance_png(series: Sequence[DistanceSeries]) -> bytes:
                 if fitted:
                     z = np.linspace(min(xs), max(xs), 50)
                     ax.plot(z, fit.at(z), ls="--", lw=1, color=colour, label=_fit_label(col, fit))
+            if metric == NOISE_METRIC:  # room above the lines for the legend with the coefficients
+                lo, hi = ax.get_ylim()
+                ax.set_ylim(lo, hi + 0.5 * (hi - lo))
             if metric == "bias_mm":
                 ax.axhline(0.0, color="#888", lw=0.6)
             ax.set_xlabel("distance, mm (registered pose)")
             ax.set_ylabel(axis_label(metric))
             ax.set_title(f"{fixture}: {metric}", fontsize=10)
-            ax.legend(fontsize=7)
+            ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
     return _png(fig)
 

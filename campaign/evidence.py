@@ -19,7 +19,15 @@ import numpy as np
 
 from depthfix.bundle import Bundle
 from depthfix.camera import Intrinsics
-from depthfix.campaign.results import ERRORS_FILE, RESULT_FILE, RESULT_SCHEMAS, SIGMA_FILE, check_result, read_json
+from depthfix.campaign.results import (
+    ERRORS_FILE,
+    RESULT_FILE,
+    RESULT_SCHEMAS,
+    SIGMA_FILE,
+    SIGMA_PICTURE,
+    check_result,
+    read_json,
+)
 from depthfix.errors import DepthfixError
 from depthfix.evaluator.headline import upgrade_headline
 from depthfix.pose import Pose
@@ -56,7 +64,7 @@ class CaptureReport:
     notes : tuple of str
         What the reading noticed (a capture changed since it was evaluated).
     sigma_mm : (h, w) float or None, mm
-        A whole sequence's temporal sigma per pixel (from ``temporal_sigma.png``,
+        A whole sequence's temporal sigma per pixel (from ``temporal_sigma_um.png``,
         placed at its rectangle in the image; NaN without a value).
     """
 
@@ -207,7 +215,7 @@ def load_capture_report(result_dir: str | Path, *, capture: str | Path | None = 
     points_mm, signed = _errors_cloud(folder / ERRORS_FILE)
     notes = (f"the capture's {', '.join(changed)} changed since it was evaluated",) if changed else ()
     sigma = _sigma_map(folder, data, cap.intrinsics, str(source))
-    read = (source, folder / ERRORS_FILE, *((folder / SIGMA_FILE,) if sigma is not None else ()),
+    read = (source, folder / ERRORS_FILE, *((folder / SIGMA_FILE, folder / SIGMA_PICTURE) if sigma is not None else ()),
             *found.files.values(), bundle.root)
     return CaptureReport(folder=folder, data=data, capture=found.root, color=cap.color, intrinsics=cap.intrinsics,
                          bundle=bundle, pose=pose, points_mm=points_mm, signed_mm=signed, detected=detected,
@@ -227,9 +235,13 @@ def _sigma_map(folder: Path, data: Mapping[str, Any], intrinsics: Intrinsics, so
     except (KeyError, TypeError, ValueError):
         raise DepthfixError(f"{source}: sequence.sigma_map.rect_px must be four pixel bounds",
                             hint="re-run the evaluation") from None
-    raw = read_image_file(folder / SIGMA_FILE, depth=16)
+    name = entry.get("file", SIGMA_FILE)  # an older result: its 16-bit data in temporal_sigma.png
+    if name not in (SIGMA_FILE, SIGMA_PICTURE):
+        raise DepthfixError(f"{source}: sequence.sigma_map.file is {name!r}, not {SIGMA_FILE!r}",
+                            hint="re-run the evaluation")
+    raw = read_image_file(folder / name, depth=16)
     if raw.shape != (v1 - v0, u1 - u0) or not (0 <= u0 < u1 <= intrinsics.width and 0 <= v0 < v1 <= intrinsics.height):
-        raise DepthfixError(f"{folder / SIGMA_FILE} is {raw.shape[1]}x{raw.shape[0]}, not the rectangle "
+        raise DepthfixError(f"{folder / name} is {raw.shape[1]}x{raw.shape[0]}, not the rectangle "
                             f"{[u0, v0, u1, v1]} that {source} names", hint="re-run the evaluation")
     out = np.full((intrinsics.height, intrinsics.width), np.nan)
     none = int(entry.get("no_value", 65535)) if isinstance(entry.get("no_value"), int) else 65535

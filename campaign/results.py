@@ -11,7 +11,7 @@ path relative to the campaign root. The folder holds either
     :func:`~depthfix.evaluator.headline.upgrade_headline`); the batch adds
     the key ``campaign``: ``{groups, capture, layout}``, where ``groups``
     names the capture's camera (or other group fields), fixture and sample;
-    a sequence's folder also holds ``temporal_sigma.png``;
+    a sequence's folder also holds ``temporal_sigma_um.png`` and ``temporal_sigma.png``;
 ``error.json``
     a failed one (schema ``depthfix.campaign-error/1``): the same
     ``campaign`` key, the input hashes and parameters, and ``error``:
@@ -45,6 +45,7 @@ __all__ = [
     "RESULT_SCHEMA",
     "RESULT_SCHEMAS",
     "SIGMA_FILE",
+    "SIGMA_PICTURE",
     "Record",
     "check_result",
     "load_records",
@@ -59,8 +60,11 @@ RESULT_SCHEMA = "depthfix.result/3"
 RESULT_SCHEMAS = ("depthfix.result/1", "depthfix.result/2", RESULT_SCHEMA)
 """The schemas read (:data:`depthfix.evaluator.result.READABLE_SCHEMAS`): ``/1`` lacks the metrology, which reads
 as missing values."""
-SIGMA_FILE = "temporal_sigma.png"
-"""A sequence result's map of temporal sigma (:data:`depthfix.evaluator.sequences.SIGMA_FILE`)."""
+SIGMA_FILE = "temporal_sigma_um.png"
+"""A sequence result's map of temporal sigma, 16-bit µm (:data:`depthfix.evaluator.sigmaimage.SIGMA_FILE`)."""
+SIGMA_PICTURE = "temporal_sigma.png"
+"""Its picture with a colour bar (:data:`depthfix.evaluator.sigmaimage.SIGMA_PICTURE`); an older result held the
+16-bit data under this name, as its ``sequence.sigma_map.file`` says (and is read so)."""
 ERROR_FILE = "error.json"
 ERRORS_FILE = "errors.ply"
 ERROR_SCHEMA = "depthfix.campaign-error/1"
@@ -300,8 +304,8 @@ def result_files(results: Path, records: Sequence[Record]) -> list[Path]:
     """The files of a results folder that hold its results: the inputs of a comparison or a campaign report.
 
     Every record folder's ``result.json``, ``error.json``, ``errors.ply``,
-    ``temporal_sigma.png`` and output marker, and the folder's
+    ``temporal_sigma_um.png``, ``temporal_sigma.png`` and output marker, and the folder's
     ``campaign.json``: nothing is written over them.
     """
-    names = (RESULT_FILE, ERROR_FILE, ERRORS_FILE, SIGMA_FILE, MARKER_FILE)
+    names = (RESULT_FILE, ERROR_FILE, ERRORS_FILE, SIGMA_FILE, SIGMA_PICTURE, MARKER_FILE)
     return [results / INDEX_FILE, *(r.folder / n for r in records for n in names)]

@@ -144,12 +144,12 @@ def html_tables(c: Comparison) -> str:
     """The comparison as HTML ``<table>`` elements (no page around them)."""
     def table(rows: Sequence[Row], with_feature: bool, caption: str) -> str:
         e = html.escape
-        head = ["fixture"] + (["feature"] if with_feature else []) + ["metric"] + list(c.columns)
+        head = ["fixture"] + (["feature"] if with_feature else []) + ["metric", "unit"] + list(c.columns)
         out = [f'<table class="compare"><caption>{e(caption)}</caption><thead><tr>'
                + "".join(f"<th>{e(h)}</th>" for h in head) + "</tr></thead><tbody>"]
         for r in rows:
             tds = [f"<td>{e(r.label)}</td>"] + ([f"<td>{e(r.feature_text)}</td>"] if with_feature else [])
-            tds.append(f"<td>{e(_metric_head(r))}</td>")
+            tds.append(f"<td>{e(_metric_head(r))}</td><td>{e(catalog.metric(r.metric).unit)}</td>")
             for col in c.columns:
                 cell = r.cells[col]
                 value, note = _cell_text(cell, c.digits)

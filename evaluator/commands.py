@@ -126,7 +126,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     else:
         print(format_summary(result.data))
         if args.out:
-            extra = " and temporal_sigma.png" if result.sequence is not None else ""
+            extra = (f", {args.out}/temporal_sigma_um.png (16-bit µm) and {args.out}/temporal_sigma.png (its "
+                     "picture)") if result.sequence is not None and result.sequence.sigma_mm is not None else ""
             print(f"\nwrote {args.out}/result.json, {args.out}/errors.ply{extra}")
     if verdict is None:
         return 0

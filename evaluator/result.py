@@ -248,7 +248,11 @@ class Result:
 
 
 def write_result(result: Result, out_dir: str | Path, force: bool = False) -> Path:
-    """Write ``result.json`` and ``errors.ply`` (a sequence: and ``temporal_sigma.png``) into a new folder, atomically.
+    """Write ``result.json`` and ``errors.ply`` into a new folder, atomically.
+
+    A sequence's folder also gets ``temporal_sigma_um.png`` (the per-pixel
+    sigma, 16-bit µm) and ``temporal_sigma.png`` (its picture with a colour
+    bar): :mod:`depthfix.evaluator.sigmaimage`.
 
     Parameters
     ----------
@@ -272,10 +276,11 @@ def write_result(result: Result, out_dir: str | Path, force: bool = False) -> Pa
     with atomic_directory(out, force=force, inputs=input_paths(held, alone), kind="result") as tmp:
         write_errors_ply(tmp / ERRORS_FILE, result.points_mm, result.signed_mm, result.labels)
         sigma = result.sequence.sigma_png() if result.sequence is not None else None
-        if sigma is not None:
-            from depthfix.evaluator.sequences import SIGMA_FILE
+        if sigma is not None and result.sequence is not None and result.sequence.sigma_mm is not None:
+            from depthfix.evaluator.sigmaimage import SIGMA_FILE, SIGMA_PICTURE, sigma_picture_png
 
             write_png(tmp / SIGMA_FILE, sigma)
+            (tmp / SIGMA_PICTURE).write_bytes(sigma_picture_png(result.sequence.sigma_mm))
         atomic_write_json(tmp / RESULT_FILE, result.data)
     return out
 

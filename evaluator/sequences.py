@@ -70,6 +70,7 @@ from depthfix.evaluator.metrology import render_fixture
 from depthfix.evaluator.options import EvaluateOptions
 from depthfix.evaluator.references import References
 from depthfix.evaluator.result import Result
+from depthfix.evaluator.sigmaimage import SIGMA_FILE, SIGMA_NONE, SIGMA_PICTURE, sigma_um
 from depthfix.evaluator.stages import Clock, evaluate_frame, shape_stages
 from depthfix.evaluator.temporal import (
     TemporalNoise,
@@ -83,8 +84,8 @@ from depthfix.limits import DEFAULT_LIMITS, Limits
 from depthfix.pose import Pose
 from depthfix.sequence import Sequence
 
-__all__ = ["HEADLINE", "RECT_MARGIN", "SIGMA_FILE", "SIGMA_NONE", "FrameOutcome", "SequenceEvaluation",
-           "evaluate_sequence"]
+__all__ = ["HEADLINE", "RECT_MARGIN", "SIGMA_FILE", "SIGMA_NONE", "SIGMA_PICTURE", "FrameOutcome",
+           "SequenceEvaluation", "evaluate_sequence"]
 
 HEADLINE = ("what one frame gives: metrics.totals, metrics.features (their fits included), metrics.other, "
             "metrics.dqt and metrics.absolute are each figure's median over the frames evaluated (metrics.per_frame "
@@ -95,11 +96,6 @@ HEADLINE = ("what one frame gives: metrics.totals, metrics.features (their fits 
 RECT_MARGIN = 0.1
 """The kept rectangle is the backplate's projection grown by this share of its size on every side."""
 
-SIGMA_FILE = "temporal_sigma.png"
-"""The map of per-pixel temporal sigma written beside ``result.json`` (16-bit, micrometres, :data:`SIGMA_NONE`:
-no value)."""
-SIGMA_NONE = 65535
-"""The value of a pixel without a temporal sigma in :data:`SIGMA_FILE` (sigmas are clipped below it)."""
 
 _SERIES_KEYS = ("rmse_mm", "bias_mm", "std_mm", "density_px_per_mm2", "completeness", "points")
 _MAX_PROBLEMS = 10
@@ -250,15 +246,13 @@ class SequenceEvaluation:
                 "headline": HEADLINE, "max_motion_mm": self.max_motion_mm,
                 "kept_rect_px": list(self.rect),
                 "sigma_map": None if self.sigma_mm is None else {"file": SIGMA_FILE, "rect_px": list(self.rect),
-                                                                 "unit": "um", "no_value": SIGMA_NONE},
+                                                                 "unit": "um", "no_value": SIGMA_NONE,
+                                                                 "picture": SIGMA_PICTURE},
                 "series": [f.series_json() for f in self.frames]}
 
     def sigma_png(self) -> np.ndarray | None:
         """(h, w) uint16: :attr:`sigma_mm` in micrometres (:data:`SIGMA_NONE`: no value), as :data:`SIGMA_FILE`."""
-        if self.sigma_mm is None:
-            return None
-        um = np.clip(np.rint(np.nan_to_num(self.sigma_mm, nan=0.0) * 1000.0), 0, SIGMA_NONE - 1)
-        return np.where(np.isfinite(self.sigma_mm), um, SIGMA_NONE).astype(np.uint16)
+        return None if self.sigma_mm is None else sigma_um(self.sigma_mm)
 
 
 def _rect(bundle: Bundle, pose: Pose, capture: Capture) -> tuple[int, int, int, int]:

@@ -444,7 +444,7 @@ def test_a_sequence_capture_is_found_and_evaluated_whole(small_campaign, tmp_pat
     assert seq["metrics"]["temporal"]["frames"] == 2 and seq["metrics"]["temporal"]["noise_median_mm"] > 0
     assert sorted(seq["inputs"]) == ["capture.json", "fixture.json", *(f"frames/00000{k}/{n}" for k in range(2)
                                      for n in ("color.png", "depth.png", "truth.json")), "intrinsics.json"]
-    assert (out / "D415/vertical-cylinders/seq/temporal_sigma.png").is_file()
+    assert (out / "D415/vertical-cylinders/seq/temporal_sigma_um.png").is_file()
     assert evaluate_batch(root, fixtures, out, _opts()).count("skipped") == 3
 
 

@@ -6,6 +6,7 @@ import json
 import math
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from scipy import stats
@@ -108,7 +109,11 @@ def test_the_sigma_map_is_each_pixels_standard_deviation(gaussian_sequence):
     seq, out = gaussian_sequence
     data = _data(out)
     u0, v0, u1, v1 = data["sequence"]["sigma_map"]["rect_px"]
-    got = read_image_file(out / "temporal_sigma.png", depth=16)
+    assert data["sequence"]["sigma_map"]["file"] == "temporal_sigma_um.png"
+    got = cv2.imread(str(out / "temporal_sigma_um.png"), cv2.IMREAD_UNCHANGED)  # a third-party decoder
+    assert got.dtype == np.uint16 and got.shape == (v1 - v0, u1 - u0)
+    picture = cv2.imread(str(out / "temporal_sigma.png"), cv2.IMREAD_UNCHANGED)  # the picture: 8-bit colour
+    assert picture.dtype == np.uint8 and picture.ndim == 3
     scale = json.loads((seq / "intrinsics.json").read_text(encoding="utf-8"))["depth_scale"] * 1000.0
     stack = np.stack([read_image_file(seq / "frames" / f"{k:06d}" / "depth.png", depth=16) for k in range(FRAMES)])
     stack = stack[:, v0:v1, u0:u1].astype(float) * scale
