@@ -117,10 +117,12 @@ def test_markdown_and_csv(results: Path) -> None:
     cells = {(r["fixture"], r["metric"], r["camera"], r["sample"]): (r["status"], r["value"]) for r in rows}
     assert cells["fx", "rmse_mm", "A", "001"] == ("ok", "0.3")
     assert cells["fx", "density_px_per_mm2", "B", "002"] == ("ok", "1.5")
-    assert cells["fx", "rmse_mm", "C", "001"] == ("failed", "") and cells["fy", "rmse_mm", "C", "001"] == ("missing", "")
+    assert cells["fx", "rmse_mm", "C", "001"] == ("failed", "")
+    assert cells["fy", "rmse_mm", "C", "001"] == ("missing", "")
     assert cells["fy", "rmse_mm", "B", "000"] == ("failed", "")
     for key in {(r["fixture"], r["metric"], r["camera"]) for r in rows}:  # the median is that of the ok lines
-        ok = [float(r["value"]) for r in rows if (r["fixture"], r["metric"], r["camera"]) == key and r["status"] == "ok"]
+        ok = [float(r["value"]) for r in rows
+              if (r["fixture"], r["metric"], r["camera"]) == key and r["status"] == "ok"]
         assert int(got[key]["n_values"]) == len(ok)
         if ok:
             np.testing.assert_allclose(float(got[key]["median"]), np.median(ok), atol=EXACT)
