@@ -329,7 +329,7 @@ def main() -> int:
     paper_s, paper_c = statistics.median(paper), statistics.median(paper_cpu)
     print(f"\npaper's algorithm (re-implemented), median of {len(paper)} frames: {paper_s:.2f} s a frame "
           f"({paper_c:.2f} s CPU; rmse {p['rmse_mm']:.3f} mm over {p['points']} points, "
-          f"density {p['density_px_per_mm2']:.2f} px/mm2)")
+          f"density {p['density_px_per_mm2']:.2f} 1/mm²)")
     load1, load5, _ = os.getloadavg()
     print(f"load average at the end: {load1:.1f} (1 min), {load5:.1f} (5 min)")
 

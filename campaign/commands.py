@@ -86,7 +86,7 @@ def _register_report(subparsers: Any) -> None:
     r.add_argument("--out", metavar="FILE", help="the HTML file (default: report.html inside PATH)")
     r.add_argument("--max-rmse", type=float, metavar="MM", help="pass only with rmse_mm at most this, mm")
     r.add_argument("--min-density", type=float, metavar="D",
-                   help="pass only with density_px_per_mm2 at least this, points per mm²")
+                   help="pass only with density_px_per_mm2 at least this, 1/mm²")
     _add_table_options(r, prefix="campaign: ")
     r.add_argument("--capture", metavar="DIR", help="one result: the capture folder, if it moved since evaluation")
     r.add_argument("--fixture", metavar="BUNDLE", help="one result: the bundle folder, if it moved since evaluation")

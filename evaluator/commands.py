@@ -86,8 +86,8 @@ def register(subparsers: Any) -> None:
                    help="pass only with the headline rmse_mm at most this, mm (a sequence: the median over its "
                         "frames); prints the verdict and exits 1 on a fail")
     p.add_argument("--min-density", type=float, metavar="D",
-                   help="pass only with the headline density_px_per_mm2 at least this, points within t per mm²; "
-                        "exits 1 on a fail")
+                   help="pass only with the headline density_px_per_mm2 at least this, 1/mm² (points within t "
+                        "per mm²); exits 1 on a fail")
     p.set_defaults(func=_evaluate)
 
     d = subparsers.add_parser(
@@ -209,8 +209,10 @@ def format_summary(data: dict[str, Any]) -> str:
         lines.append(row("(other faces)", "", other))
     lines.append("-" * len(head))
     lines.append(row("total", "", tot))
-    lines.append("(mm; density in points within t per mm² of camera-facing pattern; completeness = "
-                 "points within t / pixels expected)")
+    from depthfix.evaluator import catalog
+
+    lines.append(f"(mm; density in {catalog.metric('density_px_per_mm2').unit}: points within t per mm² of "
+                 "camera-facing pattern; completeness = points within t / pixels expected)")
     lines += format_metrology(data)
     return "\n".join(lines)
 

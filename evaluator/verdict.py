@@ -108,7 +108,7 @@ class Acceptance:
     ----------
     max_rmse_mm : float or None, mm
         ``rmse_mm`` at most this; 0 to 1e6.
-    min_density_px_per_mm2 : float or None, points per mm²
+    min_density_px_per_mm2 : float or None, 1/mm²
         ``density_px_per_mm2`` at least this; 0 to 1e6.
 
     Raises

@@ -45,7 +45,7 @@ def format_block(run: LiveRun) -> list[str]:
         head += f", frame {last.frame.index if last.frame.index is not None else last.position}" + \
                 (f" at {t:.3f} s" if t is not None else "")
     head += f"; {_f(fps, '.1f')} frames/s"
-    lines = [head, f"{'feature':<18} {'rmse mm':>8} {'bias mm':>8} {'density px/mm2':>15} {'points':>7}"]
+    lines = [head, f"{'feature':<18} {'rmse mm':>8} {'bias mm':>8} {'density 1/mm²':>15} {'points':>7}"]
     result = last.result if last is not None else None
     if result is None:
         lines.append("  (no frame evaluated yet)" if last is None else f"  frame refused: {last.refused.reason}")
@@ -74,7 +74,7 @@ def format_status(run: LiveRun) -> str:
     r = last.result if last is not None else None
     return (f"frame {s.frames}: {_f(run.recent_frames_per_s(), '.1f')} frames/s, rmse "
             f"{_f(r.totals['rmse_mm'] if r else None, '.3f')} mm, bias {_f(r.totals['bias_mm'] if r else None, '.3f')}"
-            f" mm, density {_f(r.totals['density_px_per_mm2'] if r else None, '.3f')} px/mm2, fill rate "
+            f" mm, density {_f(r.totals['density_px_per_mm2'] if r else None, '.3f')} 1/mm², fill rate "
             f"{_f(last.fill_rate if last else None, '.3f')}, temporal sigma "
             f"{_f(tn.noise_median_mm if tn else None, '.3f')} mm; refused {sum(s.refused.values())}, "
             f"dropped {s.dropped_total}")
@@ -88,7 +88,7 @@ def format_summary(summary: LiveSummary) -> list[str]:
              f"({_f(summary.frames_per_s, '.1f')} frames/s), evaluated {summary.evaluated}, "
              f"refused {sum(summary.refused.values())}, dropped {summary.dropped_total}",
              f"medians: rmse {_f(med['rmse_mm'], '.3f')} mm, bias {_f(med['bias_mm'], '.3f')} mm, density "
-             f"{_f(med['density_px_per_mm2'], '.3f')} px/mm2, fill rate {_f(med['fill_rate'], '.3f')}"]
+             f"{_f(med['density_px_per_mm2'], '.3f')} 1/mm², fill rate {_f(med['fill_rate'], '.3f')}"]
     if summary.temporal:
         lines.append(f"temporal sigma {_f(summary.temporal['noise_median_mm'], '.3f')} mm over the last "
                      f"{summary.temporal['frames']} frames")

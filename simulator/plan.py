@@ -91,7 +91,7 @@ class FeaturePlan:
     facing_area_mm2 : float
         Its area facing the camera, mm².
     density_px_per_mm2 : float
-        ``pixels / facing_area_mm2``, px/mm² (0 with no facing area).
+        ``pixels / facing_area_mm2``, 1/mm² (0 with no facing area).
     spacing_mm : float
         Typical distance between neighbouring samples, ``1 / sqrt(density)``, mm.
     """
@@ -290,13 +290,16 @@ def plan_bundle(bundle: str | Path | Bundle, *, camera: str | Path | CameraModel
 
 
 def format_plan(p: Plan) -> str:
-    """The plan as the text ``depthfix plan`` prints."""
+    """The plan as the text ``depthfix plan`` prints (the density's unit is the metric registry's)."""
+    from depthfix.evaluator import catalog
+
+    unit = catalog.metric("density_px_per_mm2").unit
     lines = [f"{p.bundle} seen by {p.camera} at {p.distance_mm:g} mm (frontal)",
              f"fits the field of view: {'yes' if p.fits else 'no: ' + str(p.fit_problem)}",
              "", "marker  position      size mm  side px  min px", *(
                  f"{m.id:<7} {m.position:<13} {m.size_mm:>7g}  {m.side_px:>7.1f}  {m.min_side_px:>6.1f}"
                  + ("" if m.ok else f"  < {p.min_marker_px:g} px") for m in p.markers),
-             "", "feature               pixels   facing mm²   px/mm²   spacing mm", *(
+             "", f"feature               pixels   facing mm²   {unit:>6}   spacing mm", *(
                  f"{f.label:<20} {f.pixels:>7}   {f.facing_area_mm2:>10.1f}   {f.density_px_per_mm2:>6.3f}   "
                  f"{f.spacing_mm:>10.3f}" for f in p.features), ""]
     if p.working_range_mm:
