@@ -11,7 +11,6 @@ import math
 from collections.abc import Sequence
 
 from depthfix.campaign.comparison import Comparison
-from depthfix.campaign.metrology_tables import _img
 from depthfix.campaign.results import Record
 
 __all__ = ["distance_section", "group_plots", "size_panels", "size_plots"]
@@ -31,7 +30,8 @@ def group_plots(c: Comparison) -> list[str]:
         spr = {(r.label, col): _spread(r.cells[col].values) for r in rows for col in c.columns}
         from depthfix.campaign import figures
 
-        out.append(_img(figures.metric_vs_group_png(metric, fixtures, c.columns, med, spr), f"{metric} by {c.by}"))
+        png = figures.metric_vs_group_png(metric, fixtures, c.columns, med, spr)
+        out.append(figures.img_tag(png, f"{metric} by {c.by}"))
     return out
 
 
@@ -62,7 +62,7 @@ def size_plots(c: Comparison) -> list[str]:
     """One figure per metric with a panel of each :func:`size_panels` (empty when there is none)."""
     from depthfix.campaign import figures
 
-    return [_img(figures.metric_vs_size_png(m, p), f"{m} against feature size") for m in c.metrics
+    return [figures.img_tag(figures.metric_vs_size_png(m, p), f"{m} against feature size") for m in c.metrics
             if (p := size_panels(c, m))]
 
 
@@ -77,10 +77,10 @@ def distance_section(recs: Sequence[Record], c: Comparison) -> list[str]:
                 f"<p>Each capture at its registered distance (camera centre to the backplate's front face), one line "
                 f"per {html.escape(c.by)}; dashed: rmse_mm(z) = a + b·z² fitted to the captures' rmse_mm "
                 "(least squares, standard errors from the scatter, n − 2 degrees of freedom).</p>",
-                _img(distances.distance_png(series), "rmse_mm, bias_mm and density against distance"),
+                figures.img_tag(distances.distance_png(series), "rmse_mm, bias_mm and density against distance"),
                 distances.html_table(series, c.by)]
     if any(f.scale_error_se_pct is not None for f in c.depth_scale):
         out += ["<h2>Depth scale over distance</h2>" if not out else "<h3>Depth scale over distance</h3>",
                 "<p>Measured against true range over the same captures; the fit's table is under Comparison.</p>",
-                _img(figures.depth_scale_png(c.depth_scale, c.by), f"range error against range by {c.by}")]
+                figures.img_tag(figures.depth_scale_png(c.depth_scale, c.by), f"range error against range by {c.by}")]
     return out

@@ -227,9 +227,9 @@ def distance_png(series: Sequence[DistanceSeries]) -> bytes:
 
     The ``rmse_mm`` panel also draws each column's fitted ``a + b z²`` (dashed), its coefficients in the legend.
     """
-    from depthfix.campaign.figures import _png, _pyplot, axis_label
+    from depthfix.campaign.figures import axis_label, png_bytes, pyplot
 
-    plt = _pyplot()
+    plt = pyplot()
     fixtures = list(dict.fromkeys(s.fixture for s in series))
     fig, axes = plt.subplots(len(fixtures), len(DISTANCE_METRICS), figsize=(5.0 * len(DISTANCE_METRICS),
                              3.6 * len(fixtures)), squeeze=False)
@@ -253,7 +253,7 @@ def distance_png(series: Sequence[DistanceSeries]) -> bytes:
             ax.set_title(f"{fixture}: {metric}", fontsize=10)
             ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def _se(value: float | None, digits: int = 2) -> str:

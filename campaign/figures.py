@@ -33,10 +33,13 @@ __all__ = [
     "frame_strip_png",
     "histogram",
     "histogram_png",
+    "img_tag",
     "metric_vs_group_png",
     "metric_vs_size_png",
     "overlay_png",
+    "png_bytes",
     "project",
+    "pyplot",
     "sigma_map_png",
     "view_for",
 ]
@@ -53,7 +56,8 @@ _OUTLINE_BGR = (0, 200, 255)
 _FEATURE_BGR = (255, 160, 0)
 
 
-def _pyplot():
+def pyplot():
+    """The pyplot module of matplotlib on the Agg backend (imported on first use: the report's plots only)."""
     import matplotlib
 
     matplotlib.use("Agg", force=True)
@@ -67,11 +71,20 @@ def axis_label(metric: str) -> str:
     return f"{metric}, {catalog.metric(metric).unit}"
 
 
-def _png(fig) -> bytes:
+def png_bytes(fig) -> bytes:
+    """A matplotlib figure as PNG bytes (100 dpi, tight), the figure closed."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
-    _pyplot().close(fig)
+    pyplot().close(fig)
     return buf.getvalue()
+
+
+def img_tag(png: bytes, alt: str) -> str:
+    """An HTML ``<img>`` holding ``png`` inline (base64), with ``alt`` text."""
+    import base64
+    import html
+
+    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{base64.b64encode(png).decode("ascii")}">'
 
 
 def project(points_fixture_mm: np.ndarray, R: np.ndarray, t: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
@@ -239,7 +252,7 @@ def error_raster(points_fixture_mm: np.ndarray, signed_mm: np.ndarray, R: np.nda
 def _overlay_png(color: np.ndarray, values: np.ndarray, view: View, *, cmap: str, vmin: float, vmax: float,
                  extend: str, label: str) -> bytes:
     """A per-pixel map laid over the (grey) image, cropped to ``view``, with a colour bar."""
-    plt = _pyplot()
+    plt = pyplot()
     gray = color if color.ndim == 2 else cv2.cvtColor(color, cv2.COLOR_RGB2GRAY)
     part = gray[view.y0:view.y1, view.x0:view.x1]
     extent = (view.x0 - 0.5, view.x1 - 0.5, view.y1 - 0.5, view.y0 - 0.5)
@@ -252,7 +265,7 @@ def _overlay_png(color: np.ndarray, values: np.ndarray, view: View, *, cmap: str
     cb.set_label(label)
     ax.set_xlabel("u, px")
     ax.set_ylabel("v, px")
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def error_map_png(color: np.ndarray, raster_mm: np.ndarray, view: View, limit_mm: float) -> bytes:
@@ -331,7 +344,7 @@ def histogram(signed_mm: np.ndarray, bins: int = 81, percentile: float = HISTOGR
 
 def histogram_png(hist: Histogram, rmse_mm: float | None, bias_mm: float | None) -> bytes:
     """The histogram of signed errors, with the bias and +-RMSE marked and the points left out stated on it."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 3.6))
     ax.stairs(hist.counts, hist.edges_mm, fill=True, color="#4a7ab5")
     if bias_mm is not None:
@@ -346,13 +359,13 @@ def histogram_png(hist: Histogram, rmse_mm: float | None, bias_mm: float | None)
         ax.set_title(f"not drawn: {hist.below} points below -{hist.limit_mm:.3g} mm, {hist.above} above "
                      f"+{hist.limit_mm:.3g} mm ({hist.percentile:g}th percentile of |error|)", fontsize=8)
     ax.legend(loc="upper right", fontsize=8)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def feature_bars_png(labels: Sequence[str], rmse_mm: Sequence[float | None],
                      density: Sequence[float | None]) -> bytes:
     """Per-feature bars of ``rmse_mm`` and ``density_px_per_mm2`` (units from the registry)."""
-    plt = _pyplot()
+    plt = pyplot()
     x = np.arange(len(labels))
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
     for ax, values, title, color in ((axes[0], rmse_mm, axis_label("rmse_mm"), "#c0392b"),
@@ -362,14 +375,14 @@ def feature_bars_png(labels: Sequence[str], rmse_mm: Sequence[float | None],
         ax.set_xticks(x, labels, rotation=30, ha="right", fontsize=8)
         ax.set_title(title, fontsize=10)
     fig.tight_layout()
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def metric_vs_group_png(metric: str, fixtures: Sequence[str], columns: Sequence[str],
                         medians: Mapping[tuple[str, str], float | None],
                         spreads: Mapping[tuple[str, str], tuple[float, float]]) -> bytes:
     """Grouped bars: one group of bars per fixture, one bar per column, whiskers from min to max sample."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(max(6, 1.6 * len(fixtures) + 2), 3.8))
     width = 0.8 / max(1, len(columns))
     x = np.arange(len(fixtures))
@@ -383,7 +396,7 @@ def metric_vs_group_png(metric: str, fixtures: Sequence[str], columns: Sequence[
     ax.set_ylabel(axis_label(metric))
     ax.set_title(f"{metric}: median over samples (whiskers: min to max)", fontsize=10)
     ax.legend(fontsize=8)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def metric_vs_size_png(metric: str, panels: Sequence[tuple[str, str, Mapping[str, tuple[list[float], list[float]]]]]
@@ -395,7 +408,7 @@ def metric_vs_size_png(metric: str, panels: Sequence[tuple[str, str, Mapping[str
     metric : str
     panels : sequence of (fixture, size name, {column: (sizes, medians)})
     """
-    plt = _pyplot()
+    plt = pyplot()
     n = max(1, len(panels))
     fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.6), squeeze=False)
     for ax, (fixture, size_name, lines) in zip(axes[0], panels, strict=False):
@@ -407,7 +420,7 @@ def metric_vs_size_png(metric: str, panels: Sequence[tuple[str, str, Mapping[str
         ax.set_title(fixture, fontsize=10)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def depth_scale_png(fits: Sequence[DepthScaleFit], by: str) -> bytes:
@@ -417,7 +430,7 @@ def depth_scale_png(fits: Sequence[DepthScaleFit], by: str) -> bytes:
     1 % slope is visible: the line is ``(a - 1) r + b``; whiskers are each
     capture's ``bias_se_mm``.
     """
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 3.8))
     for f in fits:
         t, m = np.array(f.true_range_mm), np.array(f.measured_range_mm)
@@ -435,7 +448,7 @@ def depth_scale_png(fits: Sequence[DepthScaleFit], by: str) -> bytes:
     ax.set_title(f"Depth scale by {by}: range error against range", fontsize=10)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def sigma_map_png(color: np.ndarray, sigma_mm: np.ndarray, view: View) -> bytes:
@@ -453,7 +466,7 @@ def sigma_map_png(color: np.ndarray, sigma_mm: np.ndarray, view: View) -> bytes:
 def frame_strip_png(index: Sequence[int], rmse_mm: Sequence[float | None], failed: Sequence[int],
                     median_frame_rmse_mm: float | None) -> bytes:
     """RMSE of each frame of a sequence, failed frames marked, the temporal-median frame's RMSE as a line."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(9, 2.6))
     x = np.asarray(index, float)
     y = np.array([np.nan if v is None else v for v in rmse_mm], float)
@@ -468,4 +481,4 @@ def frame_strip_png(index: Sequence[int], rmse_mm: Sequence[float | None], faile
     ax.set_xlabel("frame")
     ax.set_ylabel(axis_label("rmse_mm"))
     ax.legend(fontsize=8, loc="best")
-    return _png(fig)
+    return png_bytes(fig)

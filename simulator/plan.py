@@ -290,10 +290,8 @@ def plan_bundle(bundle: str | Path | Bundle, *, camera: str | Path | CameraModel
 
 
 def format_plan(p: Plan) -> str:
-    """The plan as the text ``depthfix plan`` prints (the density's unit is the metric registry's)."""
-    from depthfix.evaluator import catalog
-
-    unit = catalog.metric("density_px_per_mm2").unit
+    """The plan as the text ``depthfix plan`` prints (the density in 1/mm², the metric registry's unit)."""
+    unit = "1/mm²"  # the simulator sits below the evaluator's registry; tests/test_units.py holds them alike
     lines = [f"{p.bundle} seen by {p.camera} at {p.distance_mm:g} mm (frontal)",
              f"fits the field of view: {'yes' if p.fits else 'no: ' + str(p.fit_problem)}",
              "", "marker  position      size mm  side px  min px", *(
