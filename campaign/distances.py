@@ -251,7 +251,7 @@ def distance_png(series: Sequence[DistanceSeries]) -> bytes:
             ax.set_xlabel("distance, mm (registered pose)")
             ax.set_ylabel(axis_label(metric))
             ax.set_title(f"{fixture}: {metric}", fontsize=10)
-            ax.legend(fontsize=7, loc="upper left")
+            ax.legend(fontsize=7, loc="upper left" if metric == NOISE_METRIC else "best")
     fig.tight_layout()
     return png_bytes(fig)
 
