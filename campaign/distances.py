@@ -20,10 +20,11 @@ standard errors
     from the scatter about the fit, ``n - 2`` degrees of freedom (the
     per-capture RMSE has no standard error of its own to carry).
 rules
-    the fit needs :data:`~depthfix.campaign.depthscale.MIN_DISTANCES` or more
-    distinct distances (as the depth-scale fit); with fewer, or with exactly
-    that many captures all on the curve, the coefficients are given and their
-    standard errors are null with a note.
+    a series is fitted when it has captures at
+    :data:`~depthfix.campaign.depthscale.MIN_DISTANCES` or more distinct
+    distances (as the depth-scale fit: more than ``DISTINCT_FRACTION`` apart),
+    which leaves at least one degree of freedom; :func:`noise_fit` called on
+    two captures gives the coefficients with null standard errors and a note.
 """
 
 from __future__ import annotations
