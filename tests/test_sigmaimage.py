@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import json
+import shutil
+
 import cv2
 import numpy as np
+import pytest
 
 from depthfix.campaign import results
 from depthfix.evaluator import sigmaimage
@@ -53,3 +57,30 @@ def test_the_picture_is_colour_with_a_bar_and_grey_where_there_is_no_value(rng):
     assert present(VIRIDIS_LOW) > 0 and present(VIRIDIS_HIGH) > 0  # both ends, on the map and on the bar
     assert present(GREY) > 100  # the 10 x 20 no-value block, magnified
     assert sigmaimage.sigma_picture_png(mm) == png  # same input, same bytes
+
+
+@pytest.mark.slow
+def test_the_report_reads_the_new_file_and_an_older_results_sigma_alike(gaussian_sequence, tmp_path):
+    """A result of depthfix before issue 20 kept the 16-bit data in temporal_sigma.png; both read to the same µm map.
+
+    Oracle: the data file decoded by OpenCV, placed at the rectangle result.json names.
+    """
+    from depthfix.campaign.evidence import load_capture_report
+
+    _, out = gaussian_sequence
+    new = tmp_path / "new"
+    shutil.copytree(out, new)
+    data = json.loads((new / "result.json").read_text(encoding="utf-8"))
+    u0, v0, u1, v1 = data["sequence"]["sigma_map"]["rect_px"]
+    raw = cv2.imread(str(new / "temporal_sigma_um.png"), cv2.IMREAD_UNCHANGED)
+    got = load_capture_report(new).sigma_mm
+    expected = np.where(raw == 65535, np.nan, raw / 1000.0)
+    np.testing.assert_array_equal(got[v0:v1, u0:u1], expected)
+    assert np.isnan(np.delete(got, np.s_[v0:v1], axis=0)).all()
+    old = tmp_path / "old"  # the layout an older depthfix wrote
+    shutil.copytree(out, old)
+    (old / "temporal_sigma_um.png").replace(old / "temporal_sigma.png")
+    data["sequence"]["sigma_map"] = {k: v for k, v in data["sequence"]["sigma_map"].items() if k != "picture"}
+    data["sequence"]["sigma_map"]["file"] = "temporal_sigma.png"
+    (old / "result.json").write_text(json.dumps(data), encoding="utf-8")
+    np.testing.assert_array_equal(load_capture_report(old).sigma_mm, got)
