@@ -9,11 +9,12 @@ from __future__ import annotations
 import html
 import math
 from collections.abc import Sequence
+from typing import Any
 
 from depthfix.campaign.comparison import Comparison
 from depthfix.campaign.results import Record
 
-__all__ = ["distance_section", "group_plots", "size_panels", "size_plots"]
+__all__ = ["distance_lines", "distance_section", "group_plots", "size_panels", "size_plots"]
 
 
 def _spread(cell_values: Sequence[float]) -> tuple[float, float]:
@@ -66,19 +67,36 @@ def size_plots(c: Comparison) -> list[str]:
             if (p := size_panels(c, m))]
 
 
+def distance_lines(recs: Sequence[Record], c: Comparison) -> tuple[str, tuple[Any, ...]]:
+    """``(field, series)`` the distance plot draws: a line per ``--by`` column, or per camera.
+
+    Per camera when the columns' lines hold fewer than three distances each
+    (``--by distance``): by the results' ``camera`` group field, else by the
+    device each result names.
+    """
+    from depthfix.campaign import distances
+
+    series = distances.distance_series(recs, c.by, c.columns)
+    if not distances.has_distances(series):
+        alt = "camera" if any("camera" in r.groups for r in recs) else "device"
+        if alt != c.by and distances.has_distances(other := distances.distance_series(recs, alt)):
+            return alt, other
+    return c.by, series
+
+
 def distance_section(recs: Sequence[Record], c: Comparison) -> list[str]:
     """RMSE, bias and density against distance with the noise model, then the depth scale (a distance campaign)."""
     from depthfix.campaign import distances, figures
 
-    series = distances.distance_series(recs, c.by, c.columns)
+    by, series = distance_lines(recs, c)
     out = []
     if distances.has_distances(series):
         out += ['<h2 id="distance">Against distance</h2>',
                 f"<p>Each capture at its registered distance (camera centre to the backplate's front face), one line "
-                f"per {html.escape(c.by)}; dashed: rmse_mm(z) = a + b·z² fitted to the captures' rmse_mm "
+                f"per {html.escape(by)}; dashed: rmse_mm(z) = a + b·z² fitted to the captures' rmse_mm "
                 "(least squares, standard errors from the scatter, n − 2 degrees of freedom).</p>",
                 figures.img_tag(distances.distance_png(series), "rmse_mm, bias_mm and density against distance"),
-                distances.html_table(series, c.by)]
+                distances.html_table(series, by)]
     if any(f.scale_error_se_pct is not None for f in c.depth_scale):
         out += ["<h2>Depth scale over distance</h2>" if not out else "<h3>Depth scale over distance</h3>",
                 "<p>Measured against true range over the same captures; the fit's table is under Comparison.</p>",

@@ -147,7 +147,7 @@ def noise_fit(distance_mm: Sequence[float], rmse_mm: Sequence[float]) -> NoiseFi
 
 
 def _series(column: str, fixture: str, recs: list[Record]) -> DistanceSeries | None:
-    pts = sorted((d, r.sample, r) for r in recs if (d := distance_of(r)) is not None)
+    pts = sorted(((d, r.sample, r) for r in recs if (d := distance_of(r)) is not None), key=lambda p: p[:2])
     if not pts:
         return None
     z = [p[0] for p in pts]

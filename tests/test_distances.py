@@ -115,3 +115,15 @@ def test_spheres_are_in_the_size_plot_beside_their_rods(rods: int):
     xs, ys = panels[0][2]["D415"]
     assert xs == list(diameters)
     np.testing.assert_allclose(ys, [0.4 + d / 100 for d in diameters], rtol=EXACT)
+
+
+def test_by_distance_the_lines_are_still_one_per_camera():
+    """``report --by distance``: each column is one distance, so the plot draws a line per camera instead."""
+    from depthfix.campaign.campaign_plots import distance_lines
+
+    recs = [Record(r.folder, {**r.groups, "distance": r.sample}, r.status, r.data) for r in _campaign()]
+    c = compare(recs, CompareOptions(by="distance"))
+    by, series = distance_lines(recs, c)
+    assert by == "camera" and [s.column for s in series] == ["D415", "D435"]
+    assert lines_for(series, "vertical-cylinders", "rmse_mm")["D415"][0] == [500.0, 610.0, 700.0, 800.0, 900.0]
+    assert "one line per camera" in campaign_report_html("results", records=recs)
