@@ -17,6 +17,7 @@ import numpy as np
 from depthfix.bundle import Bundle
 from depthfix.camera import Intrinsics
 from depthfix.campaign.depthscale import DepthScaleFit
+from depthfix.evaluator import catalog
 from depthfix.evaluator.errorsply import ERROR_COLOUR_LIMIT_MM
 
 __all__ = [
@@ -24,6 +25,7 @@ __all__ = [
     "HISTOGRAM_PERCENTILE",
     "Histogram",
     "View",
+    "axis_label",
     "depth_scale_png",
     "error_map_png",
     "error_raster",
@@ -31,11 +33,14 @@ __all__ = [
     "frame_strip_png",
     "histogram",
     "histogram_png",
+    "img_tag",
     "metric_vs_group_png",
     "metric_vs_size_png",
     "mtf_png",
     "overlay_png",
+    "png_bytes",
     "project",
+    "pyplot",
     "sigma_map_png",
     "view_for",
 ]
@@ -52,7 +57,8 @@ _OUTLINE_BGR = (0, 200, 255)
 _FEATURE_BGR = (255, 160, 0)
 
 
-def _pyplot():
+def pyplot():
+    """The pyplot module of matplotlib on the Agg backend (imported on first use: the report's plots only)."""
     import matplotlib
 
     matplotlib.use("Agg", force=True)
@@ -61,11 +67,25 @@ def _pyplot():
     return plt
 
 
-def _png(fig) -> bytes:
+def axis_label(metric: str) -> str:
+    """A plot axis for a registry metric: its name and the registry's unit, ``density_px_per_mm2, 1/mm²``."""
+    return f"{metric}, {catalog.metric(metric).unit}"
+
+
+def png_bytes(fig) -> bytes:
+    """A matplotlib figure as PNG bytes (100 dpi, tight), the figure closed."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
-    _pyplot().close(fig)
+    pyplot().close(fig)
     return buf.getvalue()
+
+
+def img_tag(png: bytes, alt: str) -> str:
+    """An HTML ``<img>`` holding ``png`` inline (base64), with ``alt`` text."""
+    import base64
+    import html
+
+    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{base64.b64encode(png).decode("ascii")}">'
 
 
 def project(points_fixture_mm: np.ndarray, R: np.ndarray, t: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
@@ -233,7 +253,7 @@ def error_raster(points_fixture_mm: np.ndarray, signed_mm: np.ndarray, R: np.nda
 def _overlay_png(color: np.ndarray, values: np.ndarray, view: View, *, cmap: str, vmin: float, vmax: float,
                  extend: str, label: str) -> bytes:
     """A per-pixel map laid over the (grey) image, cropped to ``view``, with a colour bar."""
-    plt = _pyplot()
+    plt = pyplot()
     gray = color if color.ndim == 2 else cv2.cvtColor(color, cv2.COLOR_RGB2GRAY)
     part = gray[view.y0:view.y1, view.x0:view.x1]
     extent = (view.x0 - 0.5, view.x1 - 0.5, view.y1 - 0.5, view.y0 - 0.5)
@@ -246,7 +266,7 @@ def _overlay_png(color: np.ndarray, values: np.ndarray, view: View, *, cmap: str
     cb.set_label(label)
     ax.set_xlabel("u, px")
     ax.set_ylabel("v, px")
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def error_map_png(color: np.ndarray, raster_mm: np.ndarray, view: View, limit_mm: float) -> bytes:
@@ -325,7 +345,7 @@ def histogram(signed_mm: np.ndarray, bins: int = 81, percentile: float = HISTOGR
 
 def histogram_png(hist: Histogram, rmse_mm: float | None, bias_mm: float | None) -> bytes:
     """The histogram of signed errors, with the bias and +-RMSE marked and the points left out stated on it."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 3.6))
     ax.stairs(hist.counts, hist.edges_mm, fill=True, color="#4a7ab5")
     if bias_mm is not None:
@@ -340,13 +360,13 @@ def histogram_png(hist: Histogram, rmse_mm: float | None, bias_mm: float | None)
         ax.set_title(f"not drawn: {hist.below} points below -{hist.limit_mm:.3g} mm, {hist.above} above "
                      f"+{hist.limit_mm:.3g} mm ({hist.percentile:g}th percentile of |error|)", fontsize=8)
     ax.legend(loc="upper right", fontsize=8)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def mtf_png(period_mm: Sequence[float], modulation: Sequence[float], modulation_se: Sequence[float],
             mtf50_period_mm: float | None, nyquist_period_mm: float | None) -> bytes:
     """The Siemens star's depth MTF: modulation against period, the 0.5 line, the MTF50 and Nyquist periods."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 3.6))
     p, m, se = (np.asarray(v, float) for v in (period_mm, modulation, modulation_se))
     ax.errorbar(p, m, yerr=se, fmt="o-", ms=3, lw=1, color="#2e86c1", label="M(period), ± standard error")
@@ -360,30 +380,30 @@ def mtf_png(period_mm: Sequence[float], modulation: Sequence[float], modulation_
     ax.set_xlabel("period 2πr/N, mm (the sector width is half)")
     ax.set_ylabel("modulation M = A / (2h/π)")
     ax.legend(loc="lower right", fontsize=8)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def feature_bars_png(labels: Sequence[str], rmse_mm: Sequence[float | None],
                      density: Sequence[float | None]) -> bytes:
-    """Per-feature bars of RMSE (mm) and density (points per mm²)."""
-    plt = _pyplot()
+    """Per-feature bars of ``rmse_mm`` and ``density_px_per_mm2`` (units from the registry)."""
+    plt = pyplot()
     x = np.arange(len(labels))
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    for ax, values, title, color in ((axes[0], rmse_mm, "RMSE, mm", "#c0392b"),
-                                     (axes[1], density, "density, points / mm²", "#2e86c1")):
+    for ax, values, title, color in ((axes[0], rmse_mm, axis_label("rmse_mm"), "#c0392b"),
+                                     (axes[1], density, axis_label("density_px_per_mm2"), "#2e86c1")):
         v = np.array([np.nan if a is None else a for a in values], float)
         ax.bar(x, np.nan_to_num(v), color=color)
         ax.set_xticks(x, labels, rotation=30, ha="right", fontsize=8)
         ax.set_title(title, fontsize=10)
     fig.tight_layout()
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def metric_vs_group_png(metric: str, fixtures: Sequence[str], columns: Sequence[str],
                         medians: Mapping[tuple[str, str], float | None],
                         spreads: Mapping[tuple[str, str], tuple[float, float]]) -> bytes:
     """Grouped bars: one group of bars per fixture, one bar per column, whiskers from min to max sample."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(max(6, 1.6 * len(fixtures) + 2), 3.8))
     width = 0.8 / max(1, len(columns))
     x = np.arange(len(fixtures))
@@ -394,10 +414,10 @@ def metric_vs_group_png(metric: str, fixtures: Sequence[str], columns: Sequence[
         err = np.vstack((np.nan_to_num(med - lo), np.nan_to_num(hi - med)))
         ax.bar(x + (j - (len(columns) - 1) / 2) * width, np.nan_to_num(med), width, yerr=err, capsize=3, label=col)
     ax.set_xticks(x, fixtures, fontsize=9)
-    ax.set_ylabel(metric)
+    ax.set_ylabel(axis_label(metric))
     ax.set_title(f"{metric}: median over samples (whiskers: min to max)", fontsize=10)
     ax.legend(fontsize=8)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def metric_vs_size_png(metric: str, panels: Sequence[tuple[str, str, Mapping[str, tuple[list[float], list[float]]]]]
@@ -409,7 +429,7 @@ def metric_vs_size_png(metric: str, panels: Sequence[tuple[str, str, Mapping[str
     metric : str
     panels : sequence of (fixture, size name, {column: (sizes, medians)})
     """
-    plt = _pyplot()
+    plt = pyplot()
     n = max(1, len(panels))
     fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.6), squeeze=False)
     for ax, (fixture, size_name, lines) in zip(axes[0], panels, strict=False):
@@ -417,11 +437,11 @@ def metric_vs_size_png(metric: str, panels: Sequence[tuple[str, str, Mapping[str
             ax.plot(xs, ys, marker="o", label=col)
         ax.set_xlabel({"radius_mm": "cylinder radius, mm", "diameter_mm": "sphere diameter, mm",
                        "angle_deg": "plate angle, degrees"}.get(size_name, size_name))
-        ax.set_ylabel(metric)
+        ax.set_ylabel(axis_label(metric))
         ax.set_title(fixture, fontsize=10)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def depth_scale_png(fits: Sequence[DepthScaleFit], by: str) -> bytes:
@@ -431,7 +451,7 @@ def depth_scale_png(fits: Sequence[DepthScaleFit], by: str) -> bytes:
     1 % slope is visible: the line is ``(a - 1) r + b``; whiskers are each
     capture's ``bias_se_mm``.
     """
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 3.8))
     for f in fits:
         t, m = np.array(f.true_range_mm), np.array(f.measured_range_mm)
@@ -449,7 +469,7 @@ def depth_scale_png(fits: Sequence[DepthScaleFit], by: str) -> bytes:
     ax.set_title(f"Depth scale by {by}: range error against range", fontsize=10)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def sigma_map_png(color: np.ndarray, sigma_mm: np.ndarray, view: View) -> bytes:
@@ -467,7 +487,7 @@ def sigma_map_png(color: np.ndarray, sigma_mm: np.ndarray, view: View) -> bytes:
 def frame_strip_png(index: Sequence[int], rmse_mm: Sequence[float | None], failed: Sequence[int],
                     median_frame_rmse_mm: float | None) -> bytes:
     """RMSE of each frame of a sequence, failed frames marked, the temporal-median frame's RMSE as a line."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(9, 2.6))
     x = np.asarray(index, float)
     y = np.array([np.nan if v is None else v for v in rmse_mm], float)
@@ -480,6 +500,6 @@ def frame_strip_png(index: Sequence[int], rmse_mm: Sequence[float | None], faile
     if len(failed):
         ax.plot([], [], color="#999999", ls=":", label=f"failed frames ({len(failed)})")
     ax.set_xlabel("frame")
-    ax.set_ylabel("rmse_mm")
+    ax.set_ylabel(axis_label("rmse_mm"))
     ax.legend(fontsize=8, loc="best")
-    return _png(fig)
+    return png_bytes(fig)

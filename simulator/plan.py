@@ -92,7 +92,7 @@ class FeaturePlan:
     facing_area_mm2 : float
         Its area facing the camera, mm².
     density_px_per_mm2 : float
-        ``pixels / facing_area_mm2``, px/mm² (0 with no facing area).
+        ``pixels / facing_area_mm2``, 1/mm² (0 with no facing area).
     spacing_mm : float
         Typical distance between neighbouring samples, ``1 / sqrt(density)``, mm.
     """
@@ -371,13 +371,14 @@ def plan_bundle(bundle: str | Path | Bundle, *, camera: str | Path | CameraModel
 
 
 def format_plan(p: Plan) -> str:
-    """The plan as the text ``depthfix plan`` prints."""
+    """The plan as the text ``depthfix plan`` prints (the density in 1/mm², the metric registry's unit)."""
+    unit = "1/mm²"  # the simulator sits below the evaluator's registry; tests/test_units.py holds them alike
     lines = [f"{p.bundle} seen by {p.camera} at {p.distance_mm:g} mm (frontal)",
              f"fits the field of view: {'yes' if p.fits else 'no: ' + str(p.fit_problem)}",
              "", "marker  position      size mm  side px  min px", *(
                  f"{m.id:<7} {m.position:<13} {m.size_mm:>7g}  {m.side_px:>7.1f}  {m.min_side_px:>6.1f}"
                  + ("" if m.ok else f"  < {p.min_marker_px:g} px") for m in p.markers),
-             "", "feature               pixels   facing mm²   px/mm²   spacing mm", *(
+             "", f"feature               pixels   facing mm²   {unit:>6}   spacing mm", *(
                  f"{f.label:<20} {f.pixels:>7}   {f.facing_area_mm2:>10.1f}   {f.density_px_per_mm2:>6.3f}   "
                  f"{f.spacing_mm:>10.3f}" for f in p.features), ""]
     if p.working_range_mm:
