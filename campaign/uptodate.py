@@ -19,6 +19,7 @@ from typing import Any
 from depthfix import __version__
 from depthfix.atomic import atomic_write_json
 from depthfix.bundle import FIXTURE_FILE, load_bundle
+from depthfix.campaign.results import ERROR_FILE, RESULT_FILE
 from depthfix.capture import TRUTH_FILE, capture_kind
 from depthfix.errors import DepthfixError
 from depthfix.hashing import sha256_file
@@ -97,7 +98,8 @@ def report_key(results_roots: Iterable[Path], text: str) -> str:
     Parameters
     ----------
     results_roots : iterable of Path
-        The results folders the report reads (every JSON file in them counts: results and recorded failures).
+        The results folders the report reads: every ``result.json`` and ``error.json`` in them counts
+        (the batch's own ``campaign.json`` does not: its counts change on every run, its results do not).
     text : str
         The report's own text (the demo's introduction).
 
@@ -110,7 +112,8 @@ def report_key(results_roots: Iterable[Path], text: str) -> str:
     _source_digest(h)
     for root in results_roots:
         root = Path(root)
-        for path in sorted(root.rglob("*.json")) if root.is_dir() else []:
+        found = [p for name in (RESULT_FILE, ERROR_FILE) for p in root.rglob(name)] if root.is_dir() else []
+        for path in sorted(found):
             rel = path.relative_to(root)
             if any(part.startswith(".") for part in rel.parts):  # a folder still being written
                 continue

@@ -34,6 +34,8 @@ def test_the_report_key_follows_every_input(tmp_path):
     (hidden / "result.json").write_text("{}", encoding="utf-8")
     assert report_key([root], "intro") == added
     assert report_key([root, tmp_path / "missing"], "intro") == added
+    (root / "campaign.json").write_text('{"counts": {"skipped": 3}}', encoding="utf-8")  # the batch's own record
+    assert report_key([root], "intro") == added
 
 
 def test_the_report_key_follows_depthfix_source(tmp_path, monkeypatch):
