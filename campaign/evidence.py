@@ -175,7 +175,7 @@ def load_capture_report(result_dir: str | Path, *, capture: str | Path | None = 
         cannot be found.
     """
     from depthfix.bundle import FIXTURE_FILE, load_bundle
-    from depthfix.capture import capture_files, hash_inputs, read_capture
+    from depthfix.capture import capture_files, hash_inputs, read_found
 
     folder = Path(result_dir)
     source = folder / RESULT_FILE
@@ -195,7 +195,7 @@ def load_capture_report(result_dir: str | Path, *, capture: str | Path | None = 
         found = capture_files(path)
         index = found.frames.index(frame) if frame in found.frames else (0 if found.kind == "sequence" else None)
         found = capture_files(path, frame=index) if index is not None else found
-        cap = read_capture(path, frame=index)
+        cap = read_found(found)
     except DepthfixError as exc:
         raise DepthfixError(f"the capture of {folder} is not where result.json says ({path}): {exc.message}",
                             hint="pass --capture DIR, the capture folder") from None

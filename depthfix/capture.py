@@ -36,17 +36,33 @@ and discovery finds them):
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from depthfix.camera import Intrinsics, load_intrinsics
+from depthfix.captureformat import (
+    CAMERA_MATRIX_FILE,
+    CAPTURE_FILE,
+    COLOR_FILE,
+    DEPTH_FILE,
+    FRAMES_DIR,
+    INTRINSICS_FILE,
+    TRUTH_FILE,
+    Capture,
+    CaptureFiles,
+    CaptureLayout,
+    depth_to_mm,
+    read_frame_folder,
+    read_image,
+)
 from depthfix.errors import DepthfixError
 from depthfix.hashing import sha256_file
-from depthfix.images import read_image_file, write_png
+from depthfix.images import write_png
 from depthfix.jsonio import write_json
-from depthfix.pose import Truth, read_truth
+from depthfix.pose import Truth
+from depthfix.published import PUBLISHED_LAYOUT
+from depthfix.sequence import SEQUENCE_LAYOUT
 
 __all__ = [
     "CAMERA_MATRIX_FILE",
@@ -55,114 +71,55 @@ __all__ = [
     "COLOR_FILE",
     "DEPTH_FILE",
     "FRAMES_DIR",
+    "FRAME_LAYOUT",
     "INTRINSICS_FILE",
+    "LAYOUTS",
     "TRUTH_FILE",
     "Capture",
     "CaptureFiles",
+    "CaptureLayout",
     "capture_files",
     "capture_kind",
     "depth_to_mm",
     "hash_inputs",
+    "layout",
     "read_capture",
+    "read_found",
     "read_frame_folder",
     "read_image",
     "write_capture",
 ]
 
-COLOR_FILE = "color.png"
-DEPTH_FILE = "depth.png"
-INTRINSICS_FILE = "intrinsics.json"
-TRUTH_FILE = "truth.json"
-CAPTURE_FILE = "capture.json"
-FRAMES_DIR = "frames"
-CAMERA_MATRIX_FILE = "camera_matrix.json"
-CAPTURE_KINDS = ("frame", "sequence", "published")
 
-_PLAUSIBLE_MEDIAN_MM = (50.0, 20_000.0)
-_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+def _frame_sniff(folder: Path, names: Iterable[str]) -> bool:
+    return {COLOR_FILE, DEPTH_FILE, INTRINSICS_FILE} <= set(names)
 
 
-@dataclass(frozen=True, eq=False)
-class Capture:
-    """One frame: image, depth and intrinsics.
-
-    Attributes
-    ----------
-    color : (h, w, 3) uint8 RGB or (h, w) uint8
-        The image markers are detected on.
-    depth_mm : (h, w) float, mm
-        z per pixel, NaN where there is no data. ``None`` for a capture that
-        carries a point cloud instead (the published layout).
-    intrinsics : Intrinsics
-    truth : Truth or None
-        ``truth.json`` of a synthetic capture.
-    points_mm : (n, 3) float, mm, optional
-        A camera-frame point cloud, for the published layout.
-    source : Path or None
-        The folder or file the capture was read from.
-    timestamp_s : float or None
-        When the frame was taken (sequence frames), seconds.
-    """
-
-    color: np.ndarray = field(repr=False)
-    depth_mm: np.ndarray | None = field(repr=False)
-    intrinsics: Intrinsics
-    truth: Truth | None = None
-    points_mm: np.ndarray | None = field(default=None, repr=False)
-    source: Path | None = None
-    timestamp_s: float | None = None
-
-    @property
-    def gray(self) -> np.ndarray:
-        """(h, w) uint8: the image as grayscale."""
-        if self.color.ndim == 2:
-            return self.color
-        import cv2
-
-        return cv2.cvtColor(self.color, cv2.COLOR_RGB2GRAY)
-
-    def points(self) -> np.ndarray:
-        """(n, 3) float, mm: the valid camera-frame points of the capture."""
-        if self.points_mm is not None:
-            return self.points_mm
-        if self.depth_mm is None:
-            raise ValueError("the capture has neither depth nor points")
-        xyz = self.intrinsics.deproject(self.depth_mm).reshape(-1, 3)
-        return xyz[np.isfinite(xyz[:, 2])]
+def _frame_files(path: Path, frame: int | None = None, image: Path | None = None,
+                 intrinsics: Path | None = None) -> CaptureFiles:
+    return CaptureFiles("frame", path, {n: path / n for n in (COLOR_FILE, DEPTH_FILE, INTRINSICS_FILE, TRUTH_FILE)
+                                        if (path / n).is_file()})
 
 
-@dataclass(frozen=True)
-class CaptureFiles:
-    """The files a capture consists of (see the module docstring).
-
-    Attributes
-    ----------
-    kind : {"frame", "sequence", "published"}
-    root : Path
-        The capture folder (published layout: the folder of the PLY).
-    files : dict
-        ``{role: path}`` of every file of the capture (or of the one frame
-        asked for): what an evaluation records and hashes. Roles are file
-        names relative to ``root`` (``color.png``, ``frames/000003/depth.png``),
-        or ``image``, ``ply`` and ``intrinsics`` for the published layout.
-    frames : tuple of str
-        Sequence: the frame folder names, in order; empty otherwise.
-    frame : str or None
-        Sequence: the one frame the files were limited to.
-    """
-
-    kind: str
-    root: Path
-    files: dict[str, Path]
-    frames: tuple[str, ...] = ()
-    frame: str | None = None
+def _frame_read(found: CaptureFiles, depth_scale: float | None) -> Capture:
+    return read_frame_folder(found.root, load_intrinsics(found.root / INTRINSICS_FILE, depth_scale=depth_scale))
 
 
-def _frame_names(folder: Path) -> tuple[str, ...]:
-    frames = folder / FRAMES_DIR
-    if not frames.is_dir():
-        return ()
-    return tuple(sorted(p.name for p in frames.iterdir() if p.is_dir() and p.name.isdigit()))
+FRAME_LAYOUT = CaptureLayout("frame", _frame_sniff, _frame_files, _frame_read)
+"""The single-frame layout's entry in :data:`LAYOUTS`."""
+
+LAYOUTS: tuple[CaptureLayout, ...] = (SEQUENCE_LAYOUT, FRAME_LAYOUT, PUBLISHED_LAYOUT)
+"""Every capture layout, in the order they are sniffed (a sequence folder also holds ``intrinsics.json``)."""
+
+CAPTURE_KINDS = tuple(entry.name for entry in LAYOUTS)
+
+
+def layout(kind: str) -> CaptureLayout:
+    """The entry of :data:`LAYOUTS` named ``kind``."""
+    for entry in LAYOUTS:
+        if entry.name == kind:
+            return entry
+    raise ValueError(f"no capture layout {kind!r}; the layouts are {', '.join(CAPTURE_KINDS)}")
 
 
 def capture_kind(folder: Path, names: Iterable[str] | None = None) -> str | None:
@@ -177,36 +134,35 @@ def capture_kind(folder: Path, names: Iterable[str] | None = None) -> str | None
     """
     names = set(names) if names is not None else ({p.name for p in folder.iterdir() if p.is_file()}
                                                    if folder.is_dir() else set())
-    if {CAPTURE_FILE, INTRINSICS_FILE} <= names and (folder / FRAMES_DIR).is_dir():
-        return "sequence"
-    if {COLOR_FILE, DEPTH_FILE, INTRINSICS_FILE} <= names:
-        return "frame"
-    if CAMERA_MATRIX_FILE in names and sum(n.lower().endswith(".ply") for n in names) == 1:
+    return next((entry.name for entry in LAYOUTS if entry.sniff(folder, names)), None)
+
+
+def _kind_of(path: Path) -> str:
+    """The layout of an existing ``path``, or the error that names what it lacks."""
+    if path.is_file():
+        if path.suffix.lower() == ".ply":
+            return "published"
+        if capture_kind(path.parent) in ("frame", "sequence"):
+            raise DepthfixError(f"{path} is a file of the capture {path.parent}",
+                                hint=f"pass the capture folder {path.parent}, not one of its files")
+        raise DepthfixError(f"{path} is not a capture",
+                            hint="give a capture folder (color.png, depth.png, intrinsics.json), a sequence "
+                                 "folder (capture.json, frames/) or a published .ply")
+    kind = capture_kind(path)
+    if kind is not None:
+        return kind
+    names = {p.name for p in path.iterdir()}
+    if any(n.lower().endswith(".ply") for n in names) and not ({COLOR_FILE, DEPTH_FILE} & names):
         return "published"
-    return None
-
-
-def _published_files(path: Path, image: Path | None = None, intrinsics: Path | None = None) -> CaptureFiles:
-    if path.is_dir():
-        plys = sorted(p for p in path.iterdir() if p.suffix.lower() == ".ply" and p.is_file())
-        if len(plys) != 1:
-            raise DepthfixError(f"{path} holds {len(plys)} .ply files; name the one to evaluate",
-                                hint="a capture folder holds color.png, depth.png and intrinsics.json, a "
-                                     "sequence capture.json and frames/, the published layout one .ply")
-        path = plys[0]
-    if not path.is_file():
-        raise DepthfixError(f"point cloud {path} not found")
-    if image is None:
-        image = next((p for p in (path.with_suffix(s) for s in _IMAGE_SUFFIXES) if p.is_file()), None)
-        if image is None:
-            raise DepthfixError(f"no image {path.stem}.png beside {path}", hint="pass --image")
-    intr = intrinsics if intrinsics is not None else path.parent / CAMERA_MATRIX_FILE
-    return CaptureFiles("published", path.parent, {"image": Path(image), "ply": path, "intrinsics": Path(intr)})
+    expected = [f for f in (COLOR_FILE, DEPTH_FILE, INTRINSICS_FILE) if f not in names]
+    raise DepthfixError(f"capture {path} lacks {', '.join(expected)}",
+                        hint="a capture folder holds color.png, depth.png and intrinsics.json; a "
+                             "sequence holds intrinsics.json, capture.json and frames/NNNNNN/")
 
 
 def capture_files(path: str | Path, *, frame: int | None = None, image: str | Path | None = None,
                   intrinsics: str | Path | None = None) -> CaptureFiles:
-    """Which files the capture at ``path`` consists of.
+    """Which files the capture at ``path`` consists of: its layout found once, then that layout's files.
 
     Parameters
     ----------
@@ -228,51 +184,12 @@ def capture_files(path: str | Path, *, frame: int | None = None, image: str | Pa
     path = Path(path)
     if not path.exists():
         raise DepthfixError(f"capture {path} not found")
-    if path.is_file() and path.suffix.lower() != ".ply":
-        parent_kind = capture_kind(path.parent)
-        if parent_kind in ("frame", "sequence"):
-            raise DepthfixError(f"{path} is a file of the capture {path.parent}",
-                                hint=f"pass the capture folder {path.parent}, not one of its files")
-        raise DepthfixError(f"{path} is not a capture",
-                            hint="give a capture folder (color.png, depth.png, intrinsics.json), a sequence "
-                                 "folder (capture.json, frames/) or a published .ply")
-    kind = capture_kind(path) if path.is_dir() else "published"
-    if kind is None and path.is_dir():
-        names = {p.name for p in path.iterdir()}
-        if any(n.lower().endswith(".ply") for n in names) and not ({COLOR_FILE, DEPTH_FILE} & names):
-            kind = "published"
-        else:
-            expected = [f for f in (COLOR_FILE, DEPTH_FILE, INTRINSICS_FILE) if f not in names]
-            raise DepthfixError(f"capture {path} lacks {', '.join(expected)}",
-                                hint="a capture folder holds color.png, depth.png and intrinsics.json; a "
-                                     "sequence holds intrinsics.json, capture.json and frames/NNNNNN/")
+    kind = _kind_of(path)
     if frame is not None and kind != "sequence":
         raise DepthfixError(f"--frame {frame}: {path} is a single-frame capture, not a sequence",
                             hint="leave out --frame")
-    if kind == "published":
-        return _published_files(path, Path(image) if image else None, Path(intrinsics) if intrinsics else None)
-    if kind == "frame":
-        return CaptureFiles("frame", path, {n: path / n for n in (COLOR_FILE, DEPTH_FILE, INTRINSICS_FILE,
-                                                                   TRUTH_FILE) if (path / n).is_file()})
-    frames = _frame_names(path)
-    if not frames:
-        raise DepthfixError(f"sequence {path} has no frames under {FRAMES_DIR}/",
-                            hint="a sequence holds frames/000000/color.png and depth.png, ...")
-    chosen = frames
-    if frame is not None:
-        if not 0 <= frame < len(frames):
-            raise DepthfixError(f"--frame {frame} is outside the sequence {path}, which has {len(frames)} "
-                                f"frames", hint=f"use 0 to {len(frames) - 1}")
-        chosen = (frames[frame],)
-    files = {n: path / n for n in (INTRINSICS_FILE, CAPTURE_FILE)}
-    for name in chosen:
-        for f in (COLOR_FILE, DEPTH_FILE, TRUTH_FILE):
-            p = path / FRAMES_DIR / name / f
-            if p.is_file():
-                files[f"{FRAMES_DIR}/{name}/{f}"] = p
-            elif f != TRUTH_FILE:
-                raise DepthfixError(f"sequence {path}: frame {name} lacks {f}")
-    return CaptureFiles("sequence", path, files, frames, chosen[0] if frame is not None else None)
+    return layout(kind).files(path, frame=frame, image=Path(image) if image else None,
+                              intrinsics=Path(intrinsics) if intrinsics else None)
 
 
 def hash_inputs(files: Mapping[str, Path]) -> dict[str, dict[str, str]]:
@@ -281,63 +198,16 @@ def hash_inputs(files: Mapping[str, Path]) -> dict[str, dict[str, str]]:
             for role, p in sorted(files.items())}
 
 
-def read_image(path: str | Path) -> np.ndarray:
-    """Read an 8-bit image as RGB (h, w, 3) or grayscale (h, w), with a clear error."""
-    return read_image_file(path, depth=8)
-
-
-def depth_to_mm(raw: np.ndarray, depth_scale: float) -> np.ndarray:
-    """16-bit depth units to millimetres, NaN for 0 (no data).
+def read_found(found: CaptureFiles, depth_scale: float | None = None) -> Capture:
+    """Read the capture whose files :func:`capture_files` found, with its layout's reader.
 
     Parameters
     ----------
-    raw : (h, w) uint16
-    depth_scale : float
-        Metres per unit.
-
-    Returns
-    -------
-    (h, w) float, mm
+    found : CaptureFiles
+    depth_scale : float, optional
+        As :func:`read_capture`'s.
     """
-    return np.where(raw > 0, raw.astype(np.float64) * (depth_scale * 1000.0), np.nan)
-
-
-def read_frame_folder(folder: Path, intrinsics: Intrinsics, name: str | None = None,
-                      timestamp_s: float | None = None) -> Capture:
-    """Read ``color.png``, ``depth.png`` (and ``truth.json``) of one frame, checked against ``intrinsics``.
-
-    Parameters
-    ----------
-    folder : Path
-        A single-frame capture folder or a sequence's ``frames/NNNNNN/``.
-    intrinsics : Intrinsics
-    name : str, optional
-        How the frame is named in errors (default: the folder).
-    timestamp_s : float, optional
-        Recorded on the capture.
-    """
-    what = name or str(folder)
-    color = read_image_file(folder / COLOR_FILE, depth=8)
-    raw = read_image_file(folder / DEPTH_FILE, depth=16)
-    if color.shape[:2] != raw.shape:
-        raise DepthfixError(f"{what}: color.png is {color.shape[1]}x{color.shape[0]} but depth.png is "
-                            f"{raw.shape[1]}x{raw.shape[0]}", hint="depth must be aligned to the colour frame")
-    if (intrinsics.height, intrinsics.width) != raw.shape:
-        raise DepthfixError(f"{what}: intrinsics say {intrinsics.width}x{intrinsics.height} but the images are "
-                            f"{raw.shape[1]}x{raw.shape[0]}", hint="use the intrinsics of the aligned stream")
-    if not (raw > 0).any():
-        raise DepthfixError(f"depth image {folder / DEPTH_FILE} is all zero (no data)",
-                            hint="was the depth stream enabled and aligned?")
-    depth_mm = depth_to_mm(raw, intrinsics.depth_scale)
-    median_mm = float(np.nanmedian(depth_mm))
-    lo, hi = _PLAUSIBLE_MEDIAN_MM
-    if not lo <= median_mm <= hi:
-        raise DepthfixError(
-            f"depth_scale {intrinsics.depth_scale} puts the median depth at {median_mm:.1f} mm, which is implausible",
-            hint="RealSense uses 0.001 m per unit; depthfix's simulator uses 0.0001")
-    truth = read_truth(folder / TRUTH_FILE) if (folder / TRUTH_FILE).is_file() else None
-    return Capture(color=color, depth_mm=depth_mm, intrinsics=intrinsics, truth=truth, source=folder,
-                   timestamp_s=timestamp_s)
+    return layout(found.kind).reader(found, depth_scale)
 
 
 def read_capture(path: str | Path, depth_scale: float | None = None, *, frame: int | None = None,
@@ -363,19 +233,7 @@ def read_capture(path: str | Path, depth_scale: float | None = None, *, frame: i
         For a missing or unreadable file, mismatched sizes, absurd intrinsics,
         an implausible depth scale or an all-zero depth image.
     """
-    found = capture_files(path, frame=frame, image=image, intrinsics=intrinsics)
-    if found.kind == "published":
-        from depthfix.published import PUBLISHED_DEPTH_SCALE, read_published
-
-        f = found.files
-        return read_published(f["image"], f["ply"], f["intrinsics"],
-                              PUBLISHED_DEPTH_SCALE if depth_scale is None else depth_scale)
-    intr = load_intrinsics(found.root / INTRINSICS_FILE, depth_scale=depth_scale)
-    if found.kind == "frame":
-        return read_frame_folder(found.root, intr)
-    from depthfix.sequence import read_sequence
-
-    return read_sequence(found.root, depth_scale=depth_scale).frame(frame or 0)
+    return read_found(capture_files(path, frame=frame, image=image, intrinsics=intrinsics), depth_scale)
 
 
 def write_capture(folder: Path, color: np.ndarray, depth_mm: np.ndarray, intrinsics: Intrinsics,

@@ -16,17 +16,19 @@ published fixtures and data can use depthfix on it.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
 
 from depthfix.bounds import check_number
 from depthfix.camera import load_intrinsics
-from depthfix.capture import Capture, read_image
+from depthfix.captureformat import CAMERA_MATRIX_FILE, Capture, CaptureFiles, CaptureLayout, read_image
 from depthfix.errors import DepthfixError
 from depthfix.limits import DEFAULT_LIMITS, Limits
 
-__all__ = ["PUBLISHED_DEPTH_SCALE", "parse_ply_header", "read_ply_points", "read_published"]
+__all__ = ["PUBLISHED_DEPTH_SCALE", "PUBLISHED_LAYOUT", "parse_ply_header", "published_files", "read_ply_points",
+           "read_published"]
 
 PUBLISHED_DEPTH_SCALE = 0.001
 """The published code's ``depth_scale``: PLY units per millimetre (a cloud in metres)."""
@@ -220,3 +222,56 @@ def read_published(image: str | Path, ply: str | Path, intrinsics: str | Path,
                             hint="the published clouds are in metres with --depth-scale 0.001; "
                                  "a cloud in millimetres needs --depth-scale 1")
     return Capture(color=color, depth_mm=None, intrinsics=intr, truth=None, points_mm=pts, source=Path(ply))
+
+
+_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+
+
+def _sniff(folder: Path, names: Iterable[str]) -> bool:
+    names = set(names)
+    return CAMERA_MATRIX_FILE in names and sum(n.lower().endswith(".ply") for n in names) == 1
+
+
+def published_files(path: Path, frame: int | None = None, image: Path | None = None,
+                    intrinsics: Path | None = None) -> CaptureFiles:
+    """The image, PLY and ``camera_matrix.json`` of the published layout at ``path``.
+
+    Parameters
+    ----------
+    path : Path
+        The ``.ply`` file, or a folder holding exactly one.
+    frame : None
+        The layout has one frame; the argument is the registry's signature.
+    image, intrinsics : Path, optional
+        Override the image of the PLY's stem and ``camera_matrix.json`` beside it.
+
+    Raises
+    ------
+    DepthfixError
+        No or several ``.ply`` files, or no image beside it.
+    """
+    if path.is_dir():
+        plys = sorted(p for p in path.iterdir() if p.suffix.lower() == ".ply" and p.is_file())
+        if len(plys) != 1:
+            raise DepthfixError(f"{path} holds {len(plys)} .ply files; name the one to evaluate",
+                                hint="a capture folder holds color.png, depth.png and intrinsics.json, a "
+                                     "sequence capture.json and frames/, the published layout one .ply")
+        path = plys[0]
+    if not path.is_file():
+        raise DepthfixError(f"point cloud {path} not found")
+    if image is None:
+        image = next((p for p in (path.with_suffix(s) for s in _IMAGE_SUFFIXES) if p.is_file()), None)
+        if image is None:
+            raise DepthfixError(f"no image {path.stem}.png beside {path}", hint="pass --image")
+    intr = intrinsics if intrinsics is not None else path.parent / CAMERA_MATRIX_FILE
+    return CaptureFiles("published", path.parent, {"image": Path(image), "ply": path, "intrinsics": Path(intr)})
+
+
+def _read(found: CaptureFiles, depth_scale: float | None) -> Capture:
+    f = found.files
+    return read_published(f["image"], f["ply"], f["intrinsics"],
+                          PUBLISHED_DEPTH_SCALE if depth_scale is None else depth_scale)
+
+
+PUBLISHED_LAYOUT = CaptureLayout("published", _sniff, published_files, _read)
+"""The published layout's entry in :data:`depthfix.capture.LAYOUTS`."""

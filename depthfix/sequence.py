@@ -54,7 +54,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -62,7 +62,7 @@ from typing import Any
 import numpy as np
 
 from depthfix.camera import Intrinsics, load_intrinsics
-from depthfix.capture import (
+from depthfix.captureformat import (
     CAPTURE_FILE,
     COLOR_FILE,
     DEPTH_FILE,
@@ -70,7 +70,9 @@ from depthfix.capture import (
     INTRINSICS_FILE,
     TRUTH_FILE,
     Capture,
-    capture_files,
+    CaptureFiles,
+    CaptureLayout,
+    depth_to_mm,
     read_frame_folder,
 )
 from depthfix.errors import DepthfixError
@@ -79,8 +81,8 @@ from depthfix.jsonio import plain, read_object, write_json
 from depthfix.limits import DEFAULT_LIMITS, Limits
 from depthfix.pose import Truth
 
-__all__ = ["CAPTURE_SCHEMA", "CaptureInfo", "Dropped", "Frame", "Sequence", "SequenceWriter", "frame_name",
-           "read_sequence", "validate_record"]
+__all__ = ["CAPTURE_SCHEMA", "SEQUENCE_LAYOUT", "CaptureInfo", "Dropped", "Frame", "Sequence", "SequenceWriter",
+           "frame_name", "open_sequence", "read_sequence", "sequence_files", "validate_record"]
 
 CAPTURE_SCHEMA = "depthfix.capture/1"
 _NAME_DIGITS = 6
@@ -128,8 +130,6 @@ class Frame:
 
     def to_capture(self, intrinsics: Intrinsics) -> Capture:
         """The frame as a :class:`~depthfix.capture.Capture` (depth in mm)."""
-        from depthfix.capture import depth_to_mm
-
         return Capture(color=self.color, depth_mm=depth_to_mm(self.depth, intrinsics.depth_scale),
                        intrinsics=intrinsics, truth=self.truth, timestamp_s=self.timestamp_s)
 
@@ -442,9 +442,31 @@ def read_sequence(folder: str | Path, depth_scale: float | None = None, limits: 
         Frames listed but missing, or present but not listed, become
         :attr:`Sequence.notes`.
     """
-    found = capture_files(folder)
-    if found.kind != "sequence":
-        raise DepthfixError(f"{folder} is a {found.kind} capture, not a sequence")
+    folder = Path(folder)
+    names = {p.name for p in folder.iterdir() if p.is_file()} if folder.is_dir() else set()
+    if not _sniff(folder, names):
+        raise DepthfixError(f"{folder} is not a sequence capture",
+                            hint="a sequence holds intrinsics.json, capture.json and frames/NNNNNN/")
+    return open_sequence(sequence_files(folder), depth_scale, limits)
+
+
+def open_sequence(found: CaptureFiles, depth_scale: float | None = None, limits: Limits = DEFAULT_LIMITS) -> Sequence:
+    """Open the sequence whose files :func:`sequence_files` found (see :func:`read_sequence`).
+
+    Parameters
+    ----------
+    found : CaptureFiles
+        A ``sequence`` capture's files.
+    depth_scale : float, optional
+        Metres per depth unit, overriding ``intrinsics.json``.
+    limits : Limits
+        ``max_frames``.
+
+    Raises
+    ------
+    DepthfixError
+        As :func:`read_sequence`.
+    """
     path = found.root / CAPTURE_FILE
     record = read_object(path, "capture record")
     if record.get("schema") != CAPTURE_SCHEMA:
@@ -469,3 +491,61 @@ def read_sequence(folder: str | Path, depth_scale: float | None = None, limits: 
                                                          depth_scale=depth_scale).depth_scale)
     return Sequence(root=found.root, intrinsics=intr, record=record, names=found.frames, notes=tuple(notes))
 
+
+def _sniff(folder: Path, names: Iterable[str]) -> bool:
+    return {CAPTURE_FILE, INTRINSICS_FILE} <= set(names) and (folder / FRAMES_DIR).is_dir()
+
+
+def _frame_names(folder: Path) -> tuple[str, ...]:
+    frames = folder / FRAMES_DIR
+    if not frames.is_dir():
+        return ()
+    return tuple(sorted(p.name for p in frames.iterdir() if p.is_dir() and p.name.isdigit()))
+
+
+def sequence_files(path: Path, frame: int | None = None, image: Path | None = None,
+                   intrinsics: Path | None = None) -> CaptureFiles:
+    """The files of the sequence at ``path``: every frame's, or frame ``frame``'s, with the folder's own.
+
+    Parameters
+    ----------
+    path : Path
+        A sequence folder.
+    frame : int, optional
+        Only this frame's ``color.png``, ``depth.png`` (and ``truth.json``).
+    image, intrinsics : None
+        The published layout's overrides; the registry's signature.
+
+    Raises
+    ------
+    DepthfixError
+        No frames, ``frame`` out of range, or a frame missing an image.
+    """
+    frames = _frame_names(path)
+    if not frames:
+        raise DepthfixError(f"sequence {path} has no frames under {FRAMES_DIR}/",
+                            hint="a sequence holds frames/000000/color.png and depth.png, ...")
+    chosen = frames
+    if frame is not None:
+        if not 0 <= frame < len(frames):
+            raise DepthfixError(f"--frame {frame} is outside the sequence {path}, which has {len(frames)} "
+                                f"frames", hint=f"use 0 to {len(frames) - 1}")
+        chosen = (frames[frame],)
+    files = {n: path / n for n in (INTRINSICS_FILE, CAPTURE_FILE)}
+    for name in chosen:
+        for f in (COLOR_FILE, DEPTH_FILE, TRUTH_FILE):
+            p = path / FRAMES_DIR / name / f
+            if p.is_file():
+                files[f"{FRAMES_DIR}/{name}/{f}"] = p
+            elif f != TRUTH_FILE:
+                raise DepthfixError(f"sequence {path}: frame {name} lacks {f}")
+    return CaptureFiles("sequence", path, files, frames, chosen[0] if frame is not None else None)
+
+
+def _read(found: CaptureFiles, depth_scale: float | None) -> Capture:
+    seq = open_sequence(found, depth_scale)
+    return seq.frame(seq.names.index(found.frame) if found.frame is not None else 0)
+
+
+SEQUENCE_LAYOUT = CaptureLayout("sequence", _sniff, sequence_files, _read)
+"""The sequence layout's entry in :data:`depthfix.capture.LAYOUTS`."""

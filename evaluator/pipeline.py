@@ -31,7 +31,7 @@ from typing import Any
 
 from depthfix.blas import one_blas_thread
 from depthfix.bundle import FIXTURE_FILE, Bundle, load_bundle
-from depthfix.capture import CAPTURE_FILE, FRAMES_DIR, Capture, capture_files, capture_kind, hash_inputs, read_capture
+from depthfix.capture import CAPTURE_FILE, FRAMES_DIR, Capture, capture_files, capture_kind, hash_inputs, read_found
 from depthfix.errors import DepthfixError, ParameterError
 from depthfix.evaluator.options import EvaluateOptions
 from depthfix.evaluator.provenance import provenance
@@ -40,7 +40,7 @@ from depthfix.evaluator.result import Result
 from depthfix.evaluator.sequences import evaluate_sequence
 from depthfix.evaluator.stages import Clock, evaluate_frame
 from depthfix.jsonio import read_object
-from depthfix.sequence import Sequence, read_sequence
+from depthfix.sequence import Sequence, open_sequence
 
 __all__ = ["Inputs", "as_inputs", "evaluate", "load"]
 
@@ -113,10 +113,10 @@ def load(capture: str | os.PathLike[str], bundle: Bundle | str | os.PathLike[str
     b = bundle if isinstance(bundle, Bundle) else load_bundle(bundle)
     seq = None
     if found.kind == "sequence" and frame is None:
-        seq = read_sequence(capture, depth_scale=depth_scale)
+        seq = open_sequence(found, depth_scale=depth_scale)
         cap = seq.frame(0)
     else:
-        cap = read_capture(capture, depth_scale, frame=frame, image=image, intrinsics=intrinsics)
+        cap = read_found(found, depth_scale)
     files = {**found.files, FIXTURE_FILE: b.root / FIXTURE_FILE}
     return Inputs(capture=cap, bundle=b, files=files, layout=found.kind, sequence=seq,
                   notes=seq.notes if seq is not None else ())
@@ -134,9 +134,10 @@ def _capture_files(capture: Capture) -> tuple[str, dict[str, Path], tuple[str, .
         pass
     seq = src.parent.parent
     if src.parent.name == FRAMES_DIR and capture_kind(seq) == "sequence":  # a sequence's frame folder
-        names = capture_files(seq).frames
-        if src.name in names:
-            return "sequence", dict(capture_files(seq, frame=names.index(src.name)).files), ()
+        whole = capture_files(seq)
+        if src.name in whole.frames:  # the folder's own files and this frame's
+            prefix = f"{FRAMES_DIR}/{src.name}/"
+            return "sequence", {k: v for k, v in whole.files.items() if "/" not in k or k.startswith(prefix)}, ()
     return "memory", {}, (f"the files of capture {src} could not be listed: they are not recorded in inputs",)
 
 

@@ -20,7 +20,7 @@ from depthfix.capture import COLOR_FILE, DEPTH_FILE, FRAMES_DIR, capture_files, 
 from depthfix.errors import DepthfixError
 from depthfix.images import read_image_file
 from depthfix.pose import read_truth
-from depthfix.sequence import CaptureInfo, Frame, read_sequence
+from depthfix.sequence import CaptureInfo, Frame, open_sequence
 from depthfix.sources.base import Listing, Source, Stream
 
 __all__ = ["FolderSource", "list_recording", "open_recording", "sniff"]
@@ -40,7 +40,7 @@ class FolderSource(Source):
         found = capture_files(path)
         self.path = path
         if found.kind == "sequence":
-            seq = read_sequence(path)
+            seq = open_sequence(found)
             info = seq.info
             self._dirs = [path / FRAMES_DIR / n for n in found.frames]
             self._times = [seq.timestamp_s(k) for k in range(len(seq))]

@@ -99,3 +99,38 @@ def test_a_sequence_frame_that_lost_a_file_is_named(tmp_path):
     (tmp_path / "s" / "frames" / "000001" / "depth.png").unlink()
     with pytest.raises(DepthfixError, match=r"frame 000001 lacks depth\.png"):
         capture_files(tmp_path / "s")
+
+
+_WRITERS = {"frame": _frame, "sequence": _sequence, "published": _published}
+
+
+def test_every_registered_layout_sniffs_its_own_captures_only_and_reads_them(tmp_path):
+    # planted: one capture of each layout written by the test; each layout's entry claims its own
+    # folder alone, and its reader gives the planted pixels
+    from depthfix.capture import LAYOUTS
+
+    assert {entry.name for entry in LAYOUTS} == set(_WRITERS)
+    folders = {name: write(tmp_path / name) for name, write in _WRITERS.items()}
+    for entry in LAYOUTS:
+        claimed = [n for n, f in folders.items() if entry.sniff(f, {p.name for p in f.iterdir() if p.is_file()})]
+        assert claimed == [entry.name]
+        cap = entry.reader(entry.files(folders[entry.name]), None)
+        assert cap.intrinsics.width == 8 and cap.intrinsics.height == 6
+        if entry.name == "published":
+            np.testing.assert_allclose(cap.points_mm, [[0.0, 0.0, 600.0]])
+        else:  # frame: 600 mm everywhere; sequence frame 0: 6000 units of 0.1 mm
+            np.testing.assert_allclose(cap.depth_mm, 600.0)
+
+
+def test_evaluate_finds_the_layout_once(tmp_path, monkeypatch, capture_dir, vertical_cylinders_bundle):
+    # issue 19: one evaluation sniffed the capture folder seven times; now load() finds it once
+    import depthfix.capture as capture
+    from depthfix.evaluator import evaluate
+
+    folder = capture_dir("vertical-cylinders")
+    calls = []
+    real = capture.capture_kind
+    monkeypatch.setattr(capture, "capture_kind", lambda *a, **k: calls.append(a[0]) or real(*a, **k))
+    result = evaluate(folder, vertical_cylinders_bundle)
+    assert calls == [folder] and sorted(result.inputs) == ["color.png", "depth.png", "fixture.json",
+                                                               "intrinsics.json", "truth.json"]
