@@ -409,6 +409,40 @@ def refine_quad(gray: np.ndarray, quad: np.ndarray, cells: int, iterations: int 
     return refine_quads([gray], [quad], cells, iterations, intrinsics=intrinsics, origins=np.array([origin]))[0]
 
 
+def _bundle_quads(gray: np.ndarray, d: cv2.aruco.Dictionary,
+                  wanted: list[int]) -> tuple[dict[int, np.ndarray], set[int], set[int]]:
+    """OpenCV's detection of ``d``'s markers in ``gray``: the wanted ids' quads, the stray and the duplicate ids.
+
+    Returns
+    -------
+    found : dict
+        ``{id: (4, 2) float px}`` of each wanted marker (the largest of duplicates).
+    stray, dup : set of int
+        Ids seen that the bundle lacks; wanted ids seen more than once.
+    """
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    params.cornerRefinementWinSize = 5
+    params.cornerRefinementMaxIterations = 50
+    params.cornerRefinementMinAccuracy = 0.001
+    corners, ids, _ = cv2.aruco.ArucoDetector(d, params).detectMarkers(gray)
+    found: dict[int, np.ndarray] = {}
+    stray: set[int] = set()
+    dup: set[int] = set()
+    for c, i in zip(corners, [] if ids is None else ids.reshape(-1), strict=False):
+        mid = int(i)
+        quad = np.asarray(c, dtype=float).reshape(4, 2)
+        if mid not in wanted:
+            stray.add(mid)
+            continue
+        if mid in found:
+            dup.add(mid)
+            if DetectedMarker(mid, quad).area_px2 <= DetectedMarker(mid, found[mid]).area_px2:
+                continue
+        found[mid] = quad
+    return found, stray, dup
+
+
 def detect_markers(image: np.ndarray, bundle: Bundle, tolerances: Tolerances = DEFAULT_TOLERANCES,
                    require: bool = True, refine: bool = True, *, intrinsics: Intrinsics | None = None) -> Detection:
     """Detect the bundle's markers with subpixel corners.
@@ -461,33 +495,13 @@ def detect_markers(image: np.ndarray, bundle: Bundle, tolerances: Tolerances = D
     if intrinsics is not None and (intrinsics.width, intrinsics.height) != (gray.shape[1], gray.shape[0]):
         raise DepthfixError(f"the image is {gray.shape[1]}x{gray.shape[0]} but the intrinsics say "
                             f"{intrinsics.width}x{intrinsics.height}", hint="give the intrinsics of this image")
-    params = cv2.aruco.DetectorParameters()
-    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    params.cornerRefinementWinSize = 5
-    params.cornerRefinementMaxIterations = 50
-    params.cornerRefinementMinAccuracy = 0.001
     d = dictionary(bundle.dictionary)
-    detector = cv2.aruco.ArucoDetector(d, params)
-    corners, ids, _ = detector.detectMarkers(gray)
-    wanted = [m.id for m in bundle.markers]
-    found: dict[int, np.ndarray] = {}
-    stray: set[int] = set()
-    dup: set[int] = set()
-    for c, i in zip(corners, [] if ids is None else ids.reshape(-1), strict=False):
-        mid = int(i)
-        quad = np.asarray(c, dtype=float).reshape(4, 2)
-        if mid not in wanted:
-            stray.add(mid)
-            continue
-        if mid in found:
-            dup.add(mid)
-            if DetectedMarker(mid, quad).area_px2 <= DetectedMarker(mid, found[mid]).area_px2:
-                continue
-        found[mid] = quad
+    found, stray, dup = _bundle_quads(gray, d, [m.id for m in bundle.markers])
     if refine and found:
         img = gray.astype(np.float32)  # once for every marker
         refined = refine_quads([img] * len(found), list(found.values()), d.markerSize + 2, intrinsics=intrinsics)
         found = dict(zip(found, refined, strict=True))
+    wanted = [m.id for m in bundle.markers]
     det = Detection(
         markers=tuple(DetectedMarker(mid, found[mid]) for mid in wanted if mid in found),
         missing_ids=tuple(mid for mid in wanted if mid not in found),

@@ -308,6 +308,64 @@ def _offset_step(x: np.ndarray, closest: np.ndarray, normals: np.ndarray) -> np.
     return step
 
 
+class _ScanFit:
+    """The scan's surface samples and the nominal part's distance queries, for ICP (see :func:`register_scan`)."""
+
+    def __init__(self, scan: trimesh.Trimesh, part: trimesh.Trimesh, part_labels: np.ndarray, plate: int | None,
+                 samples: int, seed: int) -> None:
+        self.part_labels = part_labels
+        self.plate = plate
+        self.vy = np.ascontiguousarray(part.vertices, dtype=np.float64)
+        self.fy = np.ascontiguousarray(part.faces, dtype=np.int64)
+        self.normals_y = np.asarray(part.face_normals, dtype=np.float64)
+        self.tree = igl.AABB()
+        self.tree.init(self.vy, self.fy)
+        sampled, sample_face = trimesh.sample.sample_surface(scan, samples, seed=seed)
+        self.pts = np.asarray(sampled, dtype=np.float64)
+        self.pts_normals = np.asarray(scan.face_normals, dtype=np.float64)[sample_face]
+        self.cos_datum = math.cos(math.radians(_DATUM_DEG))
+
+    def query(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Squared distance, nearest face and closest point on the nominal part of each of ``x``."""
+        sq, face, closest = self.tree.squared_distance(self.vy, self.fy, np.ascontiguousarray(x))
+        return np.asarray(sq), np.asarray(face, dtype=np.int64), np.asarray(closest)
+
+    def datum(self, m: np.ndarray, face: np.ndarray) -> np.ndarray:
+        """(n,) bool: the samples on the datum (all when the bundle has no pattern plate)."""
+        if self.plate is None:
+            return np.ones(len(self.pts), dtype=bool)
+        agree = np.einsum("ij,ij->i", self.pts_normals @ m[:3, :3].T, self.normals_y[face]) >= self.cos_datum
+        return (self.part_labels[face] == self.plate) & agree
+
+    def icp(self, m: np.ndarray, on_datum: bool = False) -> tuple[np.ndarray, int]:
+        """Point-to-plane ICP from ``m`` (on the datum alone: offsets only); the transform and its steps."""
+        steps = 0
+        for _ in range(_ICP_STEPS):
+            steps += 1
+            x = _apply(m, self.pts)
+            _, face, closest = self.query(x)
+            step = np.eye(4)
+            if on_datum:
+                use = self.datum(m, face)
+                if int(np.count_nonzero(use)) < 7:
+                    break
+                step = _offset_step(x[use], closest[use], self.normals_y[face][use])
+            else:
+                r, t = igl.rigid_alignment(x, closest, self.normals_y[face])
+                step[:3, :3], step[:3, 3] = r.T, np.asarray(t).reshape(3)  # igl: x R + t
+            m = step @ m
+            if float(np.abs(_apply(step, x) - x).max()) < _ICP_STOP_MM:
+                break
+        return m, steps
+
+    def residual(self, m: np.ndarray) -> np.ndarray:
+        """(n,) float, mm: the signed distance of each sample, moved by ``m``, to the nominal part."""
+        x = _apply(m, self.pts)
+        sq, face, closest = self.query(x)
+        side = np.einsum("ij,ij->i", x - closest, self.normals_y[face])
+        return np.sqrt(np.maximum(sq, 0.0)) * np.where(side < 0, -1.0, 1.0)
+
+
 def register_scan(scan: trimesh.Trimesh, bundle: Bundle, *, initial: np.ndarray | None = None,
                   samples: int = 3000, seed: int = 0, source: str | Path | None = None,
                   tolerances: Tolerances = DEFAULT_TOLERANCES) -> ScanReference:
@@ -342,56 +400,11 @@ def register_scan(scan: trimesh.Trimesh, bundle: Bundle, *, initial: np.ndarray 
     """
     part_sel = np.isin(bundle.face_labels, printed_part_labels(bundle))
     part = bundle.reference.submesh([np.flatnonzero(part_sel)], append=True, repair=False)
-    part_labels = bundle.face_labels[part_sel]
     ratio = _check_size(scan, part, tolerances)
-    vy = np.ascontiguousarray(part.vertices, dtype=np.float64)
-    fy = np.ascontiguousarray(part.faces, dtype=np.int64)
-    normals_y = np.asarray(part.face_normals, dtype=np.float64)
-    tree = igl.AABB()
-    tree.init(vy, fy)
-    sampled, sample_face = trimesh.sample.sample_surface(scan, samples, seed=seed)
-    pts = np.asarray(sampled, dtype=np.float64)
-    pts_normals = np.asarray(scan.face_normals, dtype=np.float64)[sample_face]
+    fit = _ScanFit(scan, part, bundle.face_labels[part_sel], bundle.parts.get("pattern-plate"), samples, seed)
+    pts, part_labels = fit.pts, fit.part_labels
     limit = tolerances.scan_max_residual_mm
-    plate = bundle.parts.get("pattern-plate")
-    cos_datum = math.cos(math.radians(_DATUM_DEG))
-
-    def query(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        sq, face, closest = tree.squared_distance(vy, fy, np.ascontiguousarray(x))
-        return np.asarray(sq), np.asarray(face, dtype=np.int64), np.asarray(closest)
-
-    def datum(m: np.ndarray, face: np.ndarray) -> np.ndarray:
-        """(n,) bool: the samples on the datum (all when the bundle has no pattern plate)."""
-        if plate is None:
-            return np.ones(len(pts), dtype=bool)
-        agree = np.einsum("ij,ij->i", pts_normals @ m[:3, :3].T, normals_y[face]) >= cos_datum
-        return (part_labels[face] == plate) & agree
-
-    def icp(m: np.ndarray, on_datum: bool = False) -> tuple[np.ndarray, int]:
-        steps = 0
-        for _ in range(_ICP_STEPS):
-            steps += 1
-            x = _apply(m, pts)
-            _, face, closest = query(x)
-            step = np.eye(4)
-            if on_datum:
-                use = datum(m, face)
-                if int(np.count_nonzero(use)) < 7:
-                    break
-                step = _offset_step(x[use], closest[use], normals_y[face][use])
-            else:
-                r, t = igl.rigid_alignment(x, closest, normals_y[face])
-                step[:3, :3], step[:3, 3] = r.T, np.asarray(t).reshape(3)  # igl: x R + t
-            m = step @ m
-            if float(np.abs(_apply(step, x) - x).max()) < _ICP_STOP_MM:
-                break
-        return m, steps
-
-    def residual(m: np.ndarray) -> np.ndarray:
-        x = _apply(m, pts)
-        sq, face, closest = query(x)
-        side = np.einsum("ij,ij->i", x - closest, normals_y[face])
-        return np.sqrt(np.maximum(sq, 0.0)) * np.where(side < 0, -1.0, 1.0)
+    query, datum, icp, residual = fit.query, fit.datum, fit.icp, fit.residual
 
     coarse = "none"
     m, steps = icp(np.eye(4) if initial is None else np.asarray(initial, dtype=float))

@@ -496,43 +496,15 @@ def register(detection: Detection, corners: CornerPoints, bundle: Bundle, intrin
     if method not in REGISTER_METHODS:
         raise ParameterError("method", method, f"must be one of {', '.join(REGISTER_METHODS)}")
     front = np.array([0.0, 0.0, bundle.front_z_mm])
-    ids, cidx = corners.marker_ids, corners.corner_index
-    model = _model_corners(bundle, ids, cidx, marker_corners)
-    measured = corners.points_mm
-    valid = corners.valid
+    model = _model_corners(bundle, corners.marker_ids, corners.corner_index, marker_corners)
     if method == "pnp":
-        require_markers(detection, detection.ids, bundle, tolerances)
-        try:
-            pose, reproj = pnp_pose(detection, bundle, intrinsics, marker_corners=marker_corners)
-        except DepthfixError as exc:
-            found = diagnose_markers(detection, bundle, intrinsics, tolerances.pnp_max_reprojection_px)
-            if found:
-                raise DepthfixError(exc.message, problems=found, hint=_STICKER_HINT) from None
-            raise
-        res = np.full(len(ids), np.nan)
-        res[valid] = np.linalg.norm(pose.to_camera(model[valid]) - measured[valid], axis=1)
-        scale = umeyama(model[valid], measured[valid], with_scale=True)[2] if valid.sum() >= 3 else float("nan")
-        reg = RegistrationResult("pnp", pose, detection, corners, res, np.ones(len(ids), dtype=bool), reproj,
-                                 scale, front)
-        if reg.reprojection_rms_px > tolerances.pnp_max_reprojection_px:
-            _refuse(reg, bundle, intrinsics, tolerances.pnp_max_reprojection_px,
-                    f"the corner reprojection RMS {reg.reprojection_rms_px:.2f} px", tolerances, marker_corners)
-        return reg
+        return _register_pnp(detection, corners, bundle, intrinsics, tolerances, marker_corners, model, front)
+    ids, measured, valid = corners.marker_ids, corners.points_mm, corners.valid
     usable = set(corners.usable_ids)
     require_markers(detection, [i for i in detection.ids if i in usable], bundle, tolerances,
                     reason="; ".join(f"{k} {v}" for k, v in corners.unusable.items()) or "has no depth")
     used = valid & np.isin(ids, list(usable))
-    max_reject = int(used.sum()) // 4
-    r, t, _ = umeyama(model[used], measured[used])
-    for _ in range(max_reject):
-        res = np.linalg.norm(model @ r.T + t - measured, axis=1)
-        res_used = res[used]
-        threshold = max(tolerances.registration_outlier_mm, 3.0 * float(np.median(res_used)))
-        worst = int(np.flatnonzero(used)[np.argmax(res_used)])
-        if res[worst] <= threshold:
-            break
-        used[worst] = False
-        r, t, _ = umeyama(model[used], measured[used])
+    r, t, used = _umeyama_rejecting(model, measured, used, tolerances)
     pose = Pose(r, t)
     res = np.full(len(ids), np.nan)
     res[valid] = np.linalg.norm(pose.to_camera(model[valid]) - measured[valid], axis=1)
@@ -544,4 +516,49 @@ def register(detection: Detection, corners: CornerPoints, bundle: Bundle, intrin
     if not reg.rms_mm <= tolerances.registration_max_rms_mm:
         _refuse(reg, bundle, intrinsics, tolerances.registration_max_rms_mm, f"the corner RMS {reg.rms_mm:.2f} mm",
                 tolerances, marker_corners)
+    return reg
+
+
+def _umeyama_rejecting(model: np.ndarray, measured: np.ndarray, used: np.ndarray,
+                       tolerances: Tolerances) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Umeyama on the ``used`` corners, dropping the worst one while it is an outlier (at most a quarter).
+
+    Returns ``(R, t, used)``: the rotation, translation (mm) and the corners kept, a copy of ``used``.
+    """
+    used = used.copy()
+    max_reject = int(used.sum()) // 4
+    r, t, _ = umeyama(model[used], measured[used])
+    for _ in range(max_reject):
+        res = np.linalg.norm(model @ r.T + t - measured, axis=1)
+        res_used = res[used]
+        threshold = max(tolerances.registration_outlier_mm, 3.0 * float(np.median(res_used)))
+        worst = int(np.flatnonzero(used)[np.argmax(res_used)])
+        if res[worst] <= threshold:
+            break
+        used[worst] = False
+        r, t, _ = umeyama(model[used], measured[used])
+    return r, t, used
+
+
+def _register_pnp(detection: Detection, corners: CornerPoints, bundle: Bundle, intrinsics: Intrinsics,
+                  tolerances: Tolerances, marker_corners: MarkerCorners | None, model: np.ndarray,
+                  front: np.ndarray) -> RegistrationResult:
+    """:func:`register` with ``method="pnp"``: the colour-only pose, the 3D corners as a diagnostic."""
+    ids, measured, valid = corners.marker_ids, corners.points_mm, corners.valid
+    require_markers(detection, detection.ids, bundle, tolerances)
+    try:
+        pose, reproj = pnp_pose(detection, bundle, intrinsics, marker_corners=marker_corners)
+    except DepthfixError as exc:
+        found = diagnose_markers(detection, bundle, intrinsics, tolerances.pnp_max_reprojection_px)
+        if found:
+            raise DepthfixError(exc.message, problems=found, hint=_STICKER_HINT) from None
+        raise
+    res = np.full(len(ids), np.nan)
+    res[valid] = np.linalg.norm(pose.to_camera(model[valid]) - measured[valid], axis=1)
+    scale = umeyama(model[valid], measured[valid], with_scale=True)[2] if valid.sum() >= 3 else float("nan")
+    reg = RegistrationResult("pnp", pose, detection, corners, res, np.ones(len(ids), dtype=bool), reproj,
+                             scale, front)
+    if reg.reprojection_rms_px > tolerances.pnp_max_reprojection_px:
+        _refuse(reg, bundle, intrinsics, tolerances.pnp_max_reprojection_px,
+                f"the corner reprojection RMS {reg.reprojection_rms_px:.2f} px", tolerances, marker_corners)
     return reg

@@ -67,7 +67,7 @@ if TYPE_CHECKING:
     from depthfix.evaluator.references import References
     from depthfix.evaluator.sequences import SequenceEvaluation
 
-__all__ = ["ERRORS_FILE", "READABLE_SCHEMAS", "RESULT_FILE", "RESULT_SCHEMA", "Result", "input_paths",
+__all__ = ["ERRORS_FILE", "READABLE_SCHEMAS", "RESULT_FILE", "RESULT_SCHEMA", "SIGMA_FILE", "Result", "input_paths",
            "write_result"]
 
 RESULT_SCHEMA = "depthfix.result/3"
@@ -76,6 +76,9 @@ READABLE_SCHEMAS = ("depthfix.result/1", "depthfix.result/2", RESULT_SCHEMA)
 ``/1`` and ``/2`` a sequence's headline is its temporal-median frame's)."""
 RESULT_FILE = "result.json"
 ERRORS_FILE = "errors.ply"
+SIGMA_FILE = "temporal_sigma.png"
+"""A sequence result's map of per-pixel temporal sigma, written beside ``result.json`` (16-bit, micrometres,
+:data:`depthfix.evaluator.sequences.SIGMA_NONE`: no value); :mod:`depthfix.evaluator.sequences` fills it."""
 
 
 _JSON_DIGITS = 9
@@ -273,8 +276,6 @@ def write_result(result: Result, out_dir: str | Path, force: bool = False) -> Pa
         write_errors_ply(tmp / ERRORS_FILE, result.points_mm, result.signed_mm, result.labels)
         sigma = result.sequence.sigma_png() if result.sequence is not None else None
         if sigma is not None:
-            from depthfix.evaluator.sequences import SIGMA_FILE
-
             write_png(tmp / SIGMA_FILE, sigma)
         atomic_write_json(tmp / RESULT_FILE, result.data)
     return out

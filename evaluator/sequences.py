@@ -69,7 +69,7 @@ from depthfix.evaluator.headline import frame_metrics, sequence_headline
 from depthfix.evaluator.metrology import render_fixture
 from depthfix.evaluator.options import EvaluateOptions
 from depthfix.evaluator.references import References
-from depthfix.evaluator.result import Result
+from depthfix.evaluator.result import SIGMA_FILE, Result
 from depthfix.evaluator.stages import Clock, evaluate_frame, shape_stages
 from depthfix.evaluator.temporal import (
     TemporalNoise,
@@ -95,9 +95,6 @@ HEADLINE = ("what one frame gives: metrics.totals, metrics.features (their fits 
 RECT_MARGIN = 0.1
 """The kept rectangle is the backplate's projection grown by this share of its size on every side."""
 
-SIGMA_FILE = "temporal_sigma.png"
-"""The map of per-pixel temporal sigma written beside ``result.json`` (16-bit, micrometres, :data:`SIGMA_NONE`:
-no value)."""
 SIGMA_NONE = 65535
 """The value of a pixel without a temporal sigma in :data:`SIGMA_FILE` (sigmas are clipped below it)."""
 

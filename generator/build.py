@@ -357,7 +357,7 @@ def _write_fabrication(b: BuiltFixture, folder: Path, ref: trimesh.Trimesh, labe
     cutpreview.write_backplate_preview(layout, folder / "backplate-preview.png")
     stickers.write_sticker_sheets(layout, b.params.marker_dictionary, folder / "stickers.pdf",
                                   folder / "stickers.svg", page=b.params.sticker_page)
-    preview.write_preview(b, ref, labels, folder / "preview.png")
+    preview.write_preview(b.params, b.labels, ref, labels, folder / "preview.png")
 
 
 def build_bundle(definition: Definition | str | Path, out_root: str | Path,

@@ -30,6 +30,7 @@ import numpy as np
 import trimesh
 
 from depthfix.errors import DepthfixError
+from depthfix.generator.definitiontype import Definition
 from depthfix.generator.features import Feature, mesh_params
 from depthfix.generator.params import Range
 from depthfix.generator.tessellate import Tessellation
@@ -276,8 +277,6 @@ def mesh_definition(path: str | Path, settings: dict[str, Any] | None = None, *,
     limits : Limits
         Bounds the file, checked from its header before it is loaded.
     """
-    from depthfix.generator.definition import Definition
-
     path = Path(path)
     parts = load_components(path, limits)
     s = dict(settings or {})

@@ -19,20 +19,17 @@ same bytes.
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 import trimesh
 
 from depthfix.aruco import marker_cells
+from depthfix.generator.params import FixtureParams
 from depthfix.generator.stickers import QUIET_ZONE_CELLS
 from depthfix.raycast import cast_rays
-
-if TYPE_CHECKING:
-    from depthfix.generator.build import BuiltFixture
 
 __all__ = [
     "BACKGROUND_RGB",
@@ -376,14 +373,16 @@ def part_colors_for(labels: dict[str, int]) -> dict[int, tuple[int, int, int]]:
     return colors
 
 
-def write_preview(built: BuiltFixture, mesh: trimesh.Trimesh, face_labels: np.ndarray,
+def write_preview(params: FixtureParams, labels: Mapping[str, int], mesh: trimesh.Trimesh, face_labels: np.ndarray,
                   path: str | os.PathLike[str], size_px: tuple[int, int] = DEFAULT_SIZE_PX) -> None:
     """Render a built fixture's ``preview.png``.
 
     Parameters
     ----------
-    built : BuiltFixture
-        Supplies the part labels, the marker dictionary, ids and corners.
+    params : FixtureParams
+        The built fixture's parameters: the marker dictionary, ids and corners.
+    labels : mapping
+        ``{part or feature label: face label}`` (``BuiltFixture.labels``).
     mesh : trimesh.Trimesh
         Its reference mesh (fixture frame, mm).
     face_labels : (m,) int
@@ -393,7 +392,6 @@ def write_preview(built: BuiltFixture, mesh: trimesh.Trimesh, face_labels: np.nd
     size_px : (int, int)
         Picture (width, height), px.
     """
-    p = built.params
-    quads = [(np.asarray(c, dtype=float), marker_cells(p.marker_dictionary, i))
-             for i, c in zip(p.marker_ids, p.marker_corners_mm(), strict=True)]
-    render_preview(mesh, face_labels, part_colors_for(built.labels), quads, path, size_px)
+    quads = [(np.asarray(c, dtype=float), marker_cells(params.marker_dictionary, i))
+             for i, c in zip(params.marker_ids, params.marker_corners_mm(), strict=True)]
+    render_preview(mesh, face_labels, part_colors_for(labels), quads, path, size_px)

@@ -55,6 +55,7 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 from depthfix.errors import DepthfixError
+from depthfix.generator.definitiontype import Definition
 from depthfix.generator.features import Feature
 from depthfix.generator.params import FixtureParams
 from depthfix.generator.primitives import make_primitive
@@ -550,8 +551,6 @@ def spec_definition(path: str | Path, limits: Limits = DEFAULT_LIMITS) -> Any:
     table, ``scale``, ``rotate_deg``, ``translate_mm`` and ``labels``); its
     ``FIXTURE`` defaults are the ``[fixture]`` table.
     """
-    from depthfix.generator.definition import Definition
-
     spec = load_spec(path, limits)
     if spec.mesh is not None:
         from depthfix.generator.meshpattern import mesh_definition

@@ -30,7 +30,7 @@ disparity then gets the camera's disparity noise, ``subpixel_sigma_px`` in a
 window that sees enough texture and ``weak_sigma_px`` in the ``weak_fraction``
 that does not (an active camera's windows without a projector dot), and the
 analytic model's quantisation, range, grazing-angle and occlusion dropouts
-(:func:`~depthfix.simulator.noise.apply_stereo`). The model works on the
+(:func:`~depthfix.simulator.stereo.apply_stereo`). The model works on the
 output frame's pixel grid (the IR grid of a camera whose output frame is its
 left imager; an approximation for the D400s, whose colour imager sits about
 15 mm from the left imager).
@@ -43,7 +43,7 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-from depthfix.simulator.noise import apply_stereo
+from depthfix.simulator.stereo import apply_stereo
 
 if TYPE_CHECKING:
     from depthfix.simulator.noise import Rendering, WindowNoise

@@ -349,6 +349,19 @@ def _read(path: Path, reader: Any) -> RsRecording:
                 d.update(fps=float(kv["fps"]) if "fps" in kv else None, encoding=kv.get("encoding", ""))
         elif len(parts) == 5 and parts[3] == "tf":
             tf_text[parts[2]] = _tf(msg)
+    streams = _streams(counts, info)
+    extr, source = _extrinsics(streams, container, tf_static, tf_text)
+    names = {i: n for i, n in sensors.items()}
+    known = {c.topic for c in wanted} | {st.topic for st in streams}
+    return RsRecording(path=path, container=container, file_version=file_version, device=device, sensors=names,
+                       options={names.get(s, f"sensor {s}"): v for s, v in sorted(opt_values.items())},
+                       option_text={names.get(s, f"sensor {s}"): v for s, v in sorted(opt_text.items())},
+                       streams=tuple(streams), extrinsics=extr, extrinsics_source=source,
+                       other_topics=tuple(sorted(t for t in counts if t not in known and "/image/" in t)))
+
+
+def _streams(counts: Mapping[str, int], info: Mapping[tuple[int, str], Mapping[str, Any]]) -> list[RsStream]:
+    """The recorded image streams: each ``(sensor, stream)`` info that has an image topic."""
     streams = []
     for (s, name), d in sorted(info.items()):
         topic = _image_topic(counts, s, name)
@@ -360,6 +373,13 @@ def _read(path: Path, reader: Any) -> RsRecording:
                                 fps=d.get("fps"), width=d.get("width"), height=d.get("height"),
                                 intrinsics={k: d[k] for k in ("fx", "fy", "ppx", "ppy", "model", "coeffs") if k in d},
                                 topic=topic, count=counts.get(topic, 0)))
+    return streams
+
+
+def _extrinsics(streams: list[RsStream], container: str, tf_static: Mapping[str, tuple[np.ndarray, np.ndarray]],
+                tf_text: Mapping[str, tuple[np.ndarray, np.ndarray]]
+                ) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], str]:
+    """Each stream's ``(R, t)`` to the reference and where they came from (``/tf_static``, ``tf topics``)."""
     extr: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     source = ""
     for st in streams:
@@ -368,13 +388,7 @@ def _read(path: Path, reader: Any) -> RsRecording:
             extr[st.name], source = tf_static[base], "/tf_static"
         elif st.name in tf_text:
             extr[st.name], source = tf_text[st.name], source or "tf topics"
-    names = {i: n for i, n in sensors.items()}
-    known = {c.topic for c in wanted} | {st.topic for st in streams}
-    return RsRecording(path=path, container=container, file_version=file_version, device=device, sensors=names,
-                       options={names.get(s, f"sensor {s}"): v for s, v in sorted(opt_values.items())},
-                       option_text={names.get(s, f"sensor {s}"): v for s, v in sorted(opt_text.items())},
-                       streams=tuple(streams), extrinsics=extr, extrinsics_source=source,
-                       other_topics=tuple(sorted(t for t in counts if t not in known and "/image/" in t)))
+    return extr, source
 
 
 def _image_topic(counts: Mapping[str, int], sensor: int, name: str) -> str | None:
