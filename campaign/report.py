@@ -64,14 +64,13 @@ from depthfix.campaign.orientation import orientation_records
 from depthfix.campaign.results import ERRORS_FILE, RESULT_FILE, Record, load_records, printable, result_files
 from depthfix.campaign.tables import TABLE_CSS, html_tables
 from depthfix.errors import DepthfixError
+from depthfix.evaluator.catalog import report_columns
 from depthfix.evaluator.verdict import Acceptance
 
 __all__ = ["REPORT_FILE", "ReportOptions", "campaign_report_html", "capture_report_html",
            "render_capture_report", "write_report"]
 
 REPORT_FILE = "report.html"
-_TOTAL_KEYS = ("rmse_mm", "bias_mm", "std_mm", "p50_abs_mm", "p95_abs_mm", "max_abs_mm", "density_px_per_mm2",
-               "completeness", "inlier_fraction", "points")
 _CSS = TABLE_CSS + """
 h2 { margin-top: 1.6em; border-bottom: 1px solid #ddd; }
 img { max-width: 100%; height: auto; display: block; margin: .6em 0; }
@@ -159,7 +158,7 @@ def _metrics_table(totals: Mapping[str, Any], opt: ReportOptions) -> str:
     checks = opt.checks(totals)
     judged = bool(checks)  # tolerance and verdict columns only when a tolerance was given
     rows = []
-    for key in _TOTAL_KEYS:
+    for key in (m.name for m in report_columns()):  # the catalog's Metric.report_column
         if key not in totals:
             continue
         extra = ""

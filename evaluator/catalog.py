@@ -32,8 +32,8 @@ from typing import Any
 
 from depthfix.errors import DepthfixError
 
-__all__ = ["DIRECTIONS", "GROUPS", "METRICS", "Metric", "arrow", "csv_table", "describe", "directions",
-           "markdown_table", "metric", "metrics", "value_of"]
+__all__ = ["DIRECTIONS", "GROUPS", "METRICS", "Metric", "arrow", "cli_columns", "csv_table", "describe", "directions",
+           "markdown_table", "metric", "metrics", "report_columns", "value_of"]
 
 DIRECTIONS = ("min", "max", "absmin", "none")
 """The directions a metric can have; ``absmin``: closest to zero is best."""
@@ -74,6 +74,13 @@ class Metric:
         Keys of the per-feature value inside a ``metrics.features[i]`` entry.
     pair_path : tuple of str or None
         Keys inside a ``metrics.spacing[i]`` entry (sphere pairs).
+    cli_column : str or None
+        The header of the metric's column in ``depthfix evaluate``'s per-feature
+        table (:func:`cli_columns`); None: not a column.
+    cli_format : str
+        The column's format spec (its width first: ``7.3f``, ``7d``).
+    report_column : bool
+        A row of the report's table of totals (:func:`report_columns`).
     """
 
     name: str
@@ -86,6 +93,9 @@ class Metric:
     capture_path: tuple[str, ...] | None = None
     feature_path: tuple[str, ...] | None = None
     pair_path: tuple[str, ...] | None = None
+    cli_column: str | None = None
+    cli_format: str = "7.3f"
+    report_column: bool = False
 
     def __post_init__(self) -> None:
         if self.direction not in DIRECTIONS:
@@ -109,10 +119,10 @@ class Metric:
 
 
 def _totals(name: str, unit: str, direction: str, group: str, formula: str, description: str,
-            standard: str = "depthfix") -> Metric:
-    """A metric of ``metrics.totals`` that every feature also has."""
+            standard: str = "depthfix", **columns: Any) -> Metric:
+    """A metric of ``metrics.totals`` that every feature also has (``columns``: the table flags of :class:`Metric`)."""
     return Metric(name, unit, direction, group, formula, description, standard,
-                  capture_path=("metrics", "totals", name), feature_path=(name,))
+                  capture_path=("metrics", "totals", name), feature_path=(name,), **columns)
 
 
 def _section(section: str, key: str, unit: str, direction: str, group: str, formula: str, description: str,
@@ -133,19 +143,29 @@ _REGION = "backplate"
 METRICS: tuple[Metric, ...] = (
     # the paper and the shape statistics (metrics.totals and every features[i])
     _totals("rmse_mm", "mm", "min", "shape", "√(mean eᵢ²)",
-            "root-mean-square signed distance of the cropped points to the reference (paper Eq. 1)", "paper"),
+            "root-mean-square signed distance of the cropped points to the reference (paper Eq. 1)", "paper",
+            cli_column="rmse", report_column=True),
     _totals("density_px_per_mm2", "1/mm²", "max", "density", "#{|eᵢ| < t} / A_facing",
-            "points within the tolerance t per mm² of camera-facing pattern area (paper Eq. 2, 3)", "paper"),
+            "points within the tolerance t per mm² of camera-facing pattern area (paper Eq. 2, 3)", "paper",
+            cli_column="density", cli_format="8.3f", report_column=True),
     _totals("bias_mm", "mm", "absmin", "shape", "mean eᵢ",
-            "mean signed distance; + in front of the surface (toward the camera)"),
-    _totals("std_mm", "mm", "min", "shape", "√(mean (eᵢ − ē)²)", "standard deviation of the signed distances"),
-    _totals("p50_abs_mm", "mm", "min", "shape", "median |eᵢ|", "median absolute distance"),
-    _totals("p95_abs_mm", "mm", "min", "shape", "95th percentile of |eᵢ|", "95th percentile absolute distance"),
-    _totals("max_abs_mm", "mm", "min", "shape", "max |eᵢ|", "largest absolute distance"),
-    _totals("inlier_fraction", "fraction", "max", "density", "#{|eᵢ| < t} / n", "share of points within t"),
+            "mean signed distance; + in front of the surface (toward the camera)",
+            cli_column="bias", report_column=True),
+    _totals("std_mm", "mm", "min", "shape", "√(mean (eᵢ − ē)²)", "standard deviation of the signed distances",
+            cli_column="std", report_column=True),
+    _totals("p50_abs_mm", "mm", "min", "shape", "median |eᵢ|", "median absolute distance",
+            report_column=True),
+    _totals("p95_abs_mm", "mm", "min", "shape", "95th percentile of |eᵢ|", "95th percentile absolute distance",
+            cli_column="p95", report_column=True),
+    _totals("max_abs_mm", "mm", "min", "shape", "max |eᵢ|", "largest absolute distance",
+            report_column=True),
+    _totals("inlier_fraction", "fraction", "max", "density", "#{|eᵢ| < t} / n", "share of points within t",
+            report_column=True),
     _totals("completeness", "fraction", "max", "density", "#{|eᵢ| < t, on the pattern} / N_expected",
-            "points within t over the pixels that should see the pattern (ray cast, occlusion-aware)"),
-    _totals("points", "count", "none", "count", "n", "cropped points"),
+            "points within t over the pixels that should see the pattern (ray cast, occlusion-aware)",
+            cli_column="compl", cli_format="6.3f", report_column=True),
+    _totals("points", "count", "none", "count", "n", "cropped points",
+            cli_column="points", cli_format="7d", report_column=True),
     _totals("within_tolerance", "count", "none", "count", "#{|eᵢ| < t}", "points within t"),
     _totals("expected_pixels", "count", "none", "count", "N_expected",
             "pixels whose ray from the registered camera hits the pattern"),
@@ -302,6 +322,16 @@ def metrics(names: Iterable[str] | None = None, *, group: str | None = None,
     if level is not None:
         chosen = tuple(m for m in chosen if level in m.levels)
     return chosen
+
+
+def cli_columns() -> tuple[Metric, ...]:
+    """The columns of ``depthfix evaluate``'s per-feature table (``Metric.cli_column``), in table order."""
+    return tuple(m for m in METRICS if m.cli_column is not None)
+
+
+def report_columns() -> tuple[Metric, ...]:
+    """The rows of the report's table of totals (``Metric.report_column``), in table order."""
+    return tuple(m for m in METRICS if m.report_column)
 
 
 def directions() -> dict[str, str]:

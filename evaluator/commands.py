@@ -169,9 +169,14 @@ def _detect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _width(spec: str) -> int:
+    """The width a format spec starts with (``7.3f``, ``7d``: 7; ``.2f``: 0)."""
+    digits = spec[:len(spec) - len(spec.lstrip("0123456789"))]
+    return int(digits) if digits else 0
+
+
 def _fmt(v: Any, spec: str) -> str:
-    width = spec.split(".")[0]
-    return ("-".rjust(int(width)) if width.isdigit() else "-") if v is None else format(v, spec)
+    return "-".rjust(_width(spec)) if v is None else format(v, spec)
 
 
 def format_summary(data: dict[str, Any]) -> str:
@@ -192,14 +197,14 @@ def format_summary(data: dict[str, Any]) -> str:
                      f"{data['truth']['pose_error_deg']:.4f} deg")
     for note in data.get("notes", []):
         lines.append(f"note: {note}")
-    head = f"{'feature':<18} {'kind':<9} {'points':>7} {'rmse':>7} {'bias':>7} {'std':>7} {'p95':>7} " \
-           f"{'density':>8} {'compl':>6}"
+    from depthfix.evaluator.catalog import cli_columns
+
+    columns = [(c.cli_column, c.name, c.cli_format) for c in cli_columns()]  # the catalog's Metric.cli_column
+    head = f"{'feature':<18} {'kind':<9} " + " ".join(f"{h:>{_width(f)}}" for h, _, f in columns)
     lines += ["", head, "-" * len(head)]
 
     def row(label: str, kind: str, m: dict[str, Any]) -> str:
-        return (f"{label:<18} {kind:<9} {m['points']:>7d} {_fmt(m['rmse_mm'], '7.3f')} {_fmt(m['bias_mm'], '7.3f')} "
-                f"{_fmt(m['std_mm'], '7.3f')} {_fmt(m['p95_abs_mm'], '7.3f')} "
-                f"{_fmt(m.get('density_px_per_mm2'), '8.3f')} {_fmt(m.get('completeness'), '6.3f')}")
+        return f"{label:<18} {kind:<9} " + " ".join(_fmt(m.get(key), f) for _, key, f in columns)
 
     for f in data["metrics"]["features"]:
         lines.append(row(f["label"], f["kind"], f))

@@ -154,3 +154,36 @@ def test_unknown_names_are_refused_with_the_known_ones():
         catalog.metrics(group="colour")
     with pytest.raises(ValueError, match="direction"):
         catalog.Metric("x_mm", "mm", "lowest", "shape", "f", "d", capture_path=("x",))
+
+
+def _summary_data(totals):
+    reg = {"method": "umeyama", "markers_used": [1, 2], "markers_missing": [], "stray_ids": [], "rms_mm": 0.1,
+           "reprojection_rms_px": 0.2, "distance_mm": 600.0, "viewing_angle_deg": 5.0}
+    return {"fixture": "planted", "parameters": {"corners": "paper", "tolerance_mm": 1.0}, "registration": reg,
+            "metrics": {"totals": totals, "features": [], "other": {"points": 0}}}
+
+
+def test_the_cli_table_and_the_report_take_their_columns_from_the_catalog(monkeypatch):
+    # planted: a new totals metric flagged for both tables appears in both, with its planted value;
+    # unflagged ones do not
+    from depthfix.campaign import report
+    from depthfix.campaign.report import ReportOptions
+    from depthfix.evaluator.commands import format_summary
+
+    extra = catalog.Metric("planted_mm", "mm", "min", "shape", "x", "a planted metric",
+                           capture_path=("metrics", "totals", "planted_mm"), feature_path=("planted_mm",),
+                           cli_column="plant", cli_format="6.2f", report_column=True)
+    monkeypatch.setattr(catalog, "METRICS", (*catalog.METRICS, extra))
+    totals = {m.name: 1.25 for m in catalog.METRICS if m.feature_path}
+    totals["points"] = 7
+    lines = format_summary(_summary_data(totals)).splitlines()
+    head = next(ln for ln in lines if ln.startswith("feature"))
+    assert head.split()[2:] == [m.cli_column for m in catalog.cli_columns()]
+    assert head.split()[-1] == "plant" and "p50" not in head
+    total = next(ln for ln in lines if ln.startswith("total"))
+    assert total.split()[1:] == ["7" if m.name == "points" else ("1.25" if m.name == "planted_mm" else "1.250")
+                                 for m in catalog.cli_columns()]
+    table = report._metrics_table(totals, ReportOptions())
+    rows = re.findall(r"<tr><th>([a-z0-9_]+)</th><td", table)
+    assert rows == [m.name for m in catalog.report_columns()] and rows[-1] == "planted_mm"
+    assert "within_tolerance" not in rows
