@@ -3,6 +3,7 @@ from typing import ClassVar
 
 import numpy as np
 import pytest
+from registry_examples import noise_spec
 
 from depthfix.bundle import load_bundle
 from depthfix.errors import ParameterError
@@ -42,8 +43,8 @@ def test_parse_noise_forms():
 
 
 def test_every_registered_model_records_its_name_and_parameters():
-    for name, cls in NOISE_MODELS.items():
-        model = parse_noise(name if name != "gaussian" else "gaussian:1")
+    for name, cls in NOISE_MODELS.items():  # required parameters from each definition (fields without a default)
+        model = parse_noise(noise_spec(name, cls))
         assert isinstance(model, cls)
         record = model.to_json()
         assert record["name"] == name
