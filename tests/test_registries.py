@@ -7,6 +7,8 @@ with the parameters its definition requires (:mod:`registry_examples`).
 from __future__ import annotations
 
 import dataclasses
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -244,3 +246,37 @@ def test_every_lens_model_round_trips_and_matches_opencv_where_it_is_opencvs(nam
         pts = np.column_stack((x, y, np.ones_like(x)))
         uv, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), np.eye(3), coeffs)
         np.testing.assert_allclose(uv.reshape(-1, 2), np.column_stack((xd, yd)), atol=1e-12)
+
+
+# ---- the README's tables against the registries -------------------------------------------------
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def _section(title: str) -> str:
+    text = README.read_text(encoding="utf-8")
+    start = text.index(f"\n## {title}\n")
+    end = text.find("\n## ", start + 1)
+    return text[start:end if end > 0 else None]
+
+
+def test_the_readme_format_table_names_every_registered_format():
+    rows = [ln for ln in _section("Recordings and cameras").splitlines() if ln.startswith("| ") and "(format `" in ln]
+    named = [re.search(r"\(format `([a-z0-9-]+)`\) \|", ln).group(1) for ln in rows]
+    assert sorted(named) == sorted(f.name for f in FORMATS)
+    for fmt in FORMATS:  # the extra a format needs is named in its row
+        row = rows[named.index(fmt.name)]
+        assert fmt.extra is None or f"depthfix[{fmt.extra}]" in row
+
+
+def test_the_readme_noise_list_is_the_registry():
+    section = _section("Simulating")
+    listed = re.findall(r"^- `([a-z0-9-]+)(?::[A-Z_]+)?`:", section, flags=re.MULTILINE)
+    assert sorted(listed) == sorted(NOISE_MODELS)
+
+
+def test_the_readme_camera_table_holds_every_camera_kind():
+    rows = [ln.split("|") for ln in _section("Simulating").splitlines() if re.match(r"^\| `[A-Za-z0-9-]+` \|", ln)]
+    kinds = {cells[2].strip() for cells in rows}
+    assert kinds == set(CAMERA_KINDS)
+    assert {cells[1].strip(" `") for cells in rows} == set(PRESETS)
