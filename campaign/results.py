@@ -24,7 +24,6 @@ key; its groups are then read from its folder's path with the layout (default
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -34,6 +33,7 @@ from typing import Any
 from depthfix.atomic import MARKER_FILE
 from depthfix.errors import DepthfixError
 from depthfix.evaluator.headline import upgrade_headline
+from depthfix.jsonio import read_object
 
 __all__ = [
     "CAMPAIGN_KEY",
@@ -206,15 +206,10 @@ def check_result(data: Mapping[str, Any], path: Path) -> None:
 def read_json(path: Path) -> dict[str, Any]:
     """Read a JSON object, raising :class:`DepthfixError` if it is unreadable."""
     try:
-        obj = json.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise DepthfixError(f"{path} not found") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DepthfixError(f"cannot read {path}: {exc}",
-                            hint="it is not a result written by depthfix; delete it or re-run evaluate-batch") from None
-    if not isinstance(obj, dict):
-        raise DepthfixError(f"{path} must hold a JSON object", hint="it is not a result written by depthfix")
-    return obj
+        return read_object(path, "result")
+    except DepthfixError as exc:
+        raise DepthfixError(exc.message, hint="it is not a result written by depthfix; delete it or re-run "
+                                              "evaluate-batch") from None
 
 
 def _walk(root: Path) -> Iterator[Path]:

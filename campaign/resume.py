@@ -38,6 +38,7 @@ from depthfix.campaign.results import (
     RESULT_SCHEMA,
 )
 from depthfix.errors import DepthfixError
+from depthfix.jsonio import read_object
 
 __all__ = ["INDEX_SCHEMA", "LOCK_FILE", "batch_lock", "clean_temporaries", "is_results_folder", "result_state"]
 
@@ -76,10 +77,10 @@ def result_state(folder: Path, inputs: Mapping[str, Mapping[str, str]], paramete
         if not path.is_file():
             continue
         try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, ValueError, RecursionError):
+            data = read_object(path)
+        except DepthfixError:
             return "stale", ""
-        if not isinstance(data, dict) or data.get("schema") != schema:
+        if data.get("schema") != schema:
             return "stale", ""
         camp = data.get(CAMPAIGN_KEY)
         if not (_same_inputs(data.get("inputs"), inputs) and data.get("parameters") == params
@@ -104,10 +105,9 @@ def is_results_folder(folder: Path) -> bool:
     if not entries or (folder / LOCK_FILE).exists():
         return True
     try:
-        index = json.loads((folder / INDEX_FILE).read_text(encoding="utf-8"))
-        if isinstance(index, dict) and index.get("schema") == INDEX_SCHEMA:
+        if read_object(folder / INDEX_FILE).get("schema") == INDEX_SCHEMA:
             return True
-    except (OSError, UnicodeDecodeError, ValueError, RecursionError):
+    except DepthfixError:
         pass
     return all(e.is_dir() and not e.is_symlink() and is_depthfix_output(e) for e in entries)
 

@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from depthfix.errors import DepthfixError
+from depthfix.jsonio import read_object
 
 __all__ = ["MARKER_FILE", "atomic_directory", "atomic_write_bytes", "atomic_write_json", "check_output",
            "check_target", "is_depthfix_output", "make_parents", "pid_alive", "remove_made", "unwritable"]
@@ -80,10 +81,10 @@ def is_depthfix_output(folder: Path) -> bool:
         return True
     for name in _LEGACY_SCHEMA_FILES:
         try:
-            data = json.loads((folder / name).read_text(encoding="utf-8"))
-        except (OSError, ValueError, RecursionError):
+            data = read_object(folder / name)
+        except DepthfixError:
             continue
-        if isinstance(data, dict) and (str(data.get("schema", "")).startswith("depthfix.")
+        if (str(data.get("schema", "")).startswith("depthfix.")
                                        or "R_camera_from_fixture" in data):
             return True
     return all(e.is_dir() and not e.is_symlink() and is_depthfix_output(e) for e in entries)
@@ -265,9 +266,9 @@ def _written(folder: Path) -> list[str]:
 
 def _previously_written(folder: Path) -> set[str] | None:
     try:
-        data = json.loads((folder / MARKER_FILE).read_text(encoding="utf-8"))
+        data = read_object(folder / MARKER_FILE)
         return {str(f) for f in data["files"]}
-    except (OSError, ValueError, KeyError, TypeError, RecursionError):
+    except (DepthfixError, KeyError, TypeError):
         return None
 
 

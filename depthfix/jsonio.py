@@ -26,7 +26,7 @@ import numpy as np
 
 from depthfix.errors import DepthfixError
 
-__all__ = ["dumps", "plain", "read_object", "write_json"]
+__all__ = ["dumps", "loads_object", "plain", "read_object", "write_json"]
 
 _MAX_JSON_BYTES = 200_000_000
 
@@ -106,13 +106,37 @@ def read_object(path: str | Path, what: str = "JSON file", required: Iterable[st
     if size > _MAX_JSON_BYTES:
         raise DepthfixError(f"{what} {path} is {size:,} bytes; at most {_MAX_JSON_BYTES:,}")
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError, ValueError) as exc:
-        text = "nested too deeply" if isinstance(exc, RecursionError) else str(exc)
-        raise DepthfixError(f"cannot read {what} {path}: {text}", hint="it must be a JSON object") from None
-    if not isinstance(data, dict):
-        raise DepthfixError(f"{what} {path} must be a JSON object, not a {type(data).__name__}")
+        text = path.read_bytes()
+    except OSError as exc:
+        raise DepthfixError(f"cannot read {what} {path}: {exc.strerror or exc}") from None
+    data = loads_object(text, f"{what} {path}")
     missing = [k for k in required if k not in data]
     if missing:
         raise DepthfixError(f"{what} {path} lacks {', '.join(missing)}", hint=hint)
+    return data
+
+
+def loads_object(text: str | bytes, what: str = "JSON text") -> dict[str, Any]:
+    """Parse a JSON object already read (an attachment, a file's bytes), refusing anything else.
+
+    Parameters
+    ----------
+    text : str or bytes
+        UTF-8 JSON.
+    what : str
+        What it is, for messages (``"calibration.json attachment"``).
+
+    Raises
+    ------
+    DepthfixError
+        Text that is not UTF-8, invalid JSON (including numbers too long to
+        convert and nesting too deep to parse), or a value that is not an object.
+    """
+    try:
+        data = json.loads(text.decode("utf-8") if isinstance(text, bytes) else text)
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError, ValueError) as exc:
+        reason = "nested too deeply" if isinstance(exc, RecursionError) else str(exc)
+        raise DepthfixError(f"cannot read {what}: {reason}", hint="it must be a JSON object") from None
+    if not isinstance(data, dict):
+        raise DepthfixError(f"{what} must be a JSON object, not a {type(data).__name__}")
     return data

@@ -16,7 +16,6 @@ registration's error against it.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -26,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from depthfix.errors import DepthfixError
+from depthfix.jsonio import read_object
 
 __all__ = ["TRUTH_SCHEMA_KEYS", "Pose", "Truth", "read_truth"]
 
@@ -192,8 +192,4 @@ def read_truth(path: str | Path) -> Truth:
         An unreadable file or a malformed pose.
     """
     path = Path(path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-        raise DepthfixError(f"cannot read {path}: {exc}") from None
-    return Truth.from_json(data, str(path))
+    return Truth.from_json(read_object(path, "truth"), str(path))

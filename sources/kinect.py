@@ -24,7 +24,6 @@ False
 from __future__ import annotations
 
 import dataclasses
-import json
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +33,7 @@ import numpy as np
 
 from depthfix.camera import Intrinsics
 from depthfix.errors import DepthfixError
+from depthfix.jsonio import loads_object
 from depthfix.pose import Pose
 from depthfix.reproject import ALIGNED_DEPTH_SCALE, DepthReprojector
 from depthfix.sequence import CaptureInfo, Frame
@@ -141,9 +141,12 @@ def kinect_calibration(raw: bytes, depth_mode: str, color_mode: str,
         ``K4A_COLOR_MODE`` (``MJPG_720P``...); its resolution part is used.
     """
     try:
-        data = json.loads(raw.rstrip(b"\x00").decode("utf-8"))
+        data = loads_object(raw.rstrip(b"\x00"), what)
         cams = data["CalibrationInformation"]["Cameras"]
-    except (UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as exc:
+    except DepthfixError as exc:
+        raise DepthfixError(f"{what} is not an Azure Kinect calibration: {exc.message}",
+                            hint="the recording is corrupt, or was not written by k4arecorder") from None
+    except (KeyError, TypeError) as exc:
         raise DepthfixError(f"{what} is not an Azure Kinect calibration: {exc}",
                             hint="the recording is corrupt, or was not written by k4arecorder") from None
     if depth_mode not in DEPTH_MODES:

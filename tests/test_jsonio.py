@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -39,3 +40,28 @@ def test_plain_values_and_canonical_text():
     assert json.loads(dumps(obj)) == plain(obj)
     assert dumps({"b": 1, "a": 2}) == dumps({"a": 2, "b": 1})
     assert plain(1.23456789, digits=3) == 1.235
+
+
+# json.loads outside depthfix/jsonio.py, each a parse of text depthfix itself wrote or a value that is
+# no object (docs/conventions.md states these exceptions)
+JSON_LOADS_ALLOWED = {
+    "campaign/resume.py": 1,  # json.loads(json.dumps(...)): canonicalises a parameters dict for comparison
+    "generator/build.py": 1,  # json.loads(dumps(meta)): the metadata as fixture.json will hold it
+    "generator/params.py": 1,  # a JSON list given on the command line (--set ids=[1,2]), not an object
+}
+
+
+def test_every_json_object_is_read_through_jsonio():
+    import ast
+
+    root = Path(__file__).resolve().parents[1]
+    found: dict[str, int] = {}
+    for folder in ("depthfix", "generator", "simulator", "evaluator", "campaign", "sources", "live", "fixtures"):
+        for path in sorted((root / folder).glob("*.py")):
+            rel = path.relative_to(root).as_posix()
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+                        and node.func.attr in ("load", "loads") and isinstance(node.func.value, ast.Name)
+                        and node.func.value.id == "json" and rel != "depthfix/jsonio.py"):
+                    found[rel] = found.get(rel, 0) + 1
+    assert found == JSON_LOADS_ALLOWED

@@ -46,7 +46,7 @@ def test_truth_json_round_trips_and_keeps_its_record(tmp_path):
      "not a rotation"),
     ({"R_camera_from_fixture": np.eye(3).tolist(), "t_camera_from_fixture_mm": [0, 0, float("nan")]}, "NaN"),
     ({"t_camera_from_fixture_mm": [0, 0, 0]}, "lacks R_camera_from_fixture"),
-    ([1, 2, 3], "must hold a JSON object"),
+    ([1, 2, 3], "must be a JSON object"),
 ])
 def test_a_malformed_truth_json_is_one_clear_error(tmp_path, data, message):
     (tmp_path / "truth.json").write_text(json.dumps(data))
