@@ -163,6 +163,7 @@ def overlay_png(color: np.ndarray, bundle: Bundle, R: np.ndarray, t: np.ndarray,
         marker squares reprojected with the pose; orange: backplate and
         window; blue: the outline of each pattern feature as the pose sees it.
     """
+    from depthfix.pose import Pose
     from depthfix.raycast import render_depth
 
     rgb = color if color.ndim == 3 else cv2.cvtColor(color, cv2.COLOR_GRAY2RGB)
@@ -176,7 +177,7 @@ def overlay_png(color: np.ndarray, bundle: Bundle, R: np.ndarray, t: np.ndarray,
     (wx0, wy0), (wx1, wy1) = bundle.window_mm
     _polyline(img, view, project(np.array([[wx0, wy0, z], [wx1, wy0, z], [wx1, wy1, z], [wx0, wy1, z]]), R, t,
                                  intrinsics), _OUTLINE_BGR)
-    _, face = render_depth(bundle.reference, intrinsics, R, t)
+    _, face = render_depth(bundle.reference, intrinsics, Pose(R, t))
     labels = np.where(face >= 0, bundle.face_labels[np.maximum(face, 0)], -1)
     for spec in bundle.features:
         mask = (labels[view.y0:view.y1, view.x0:view.x1] == spec.face_label).astype(np.uint8)

@@ -303,8 +303,7 @@ def hit_window(face: np.ndarray) -> tuple[int, int, int, int]:
     return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
 
 
-def render_depth(mesh: trimesh.Trimesh, intrinsics: Intrinsics, pose: Pose | np.ndarray,
-                 t_camera_from_fixture_mm: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def render_depth(mesh: trimesh.Trimesh, intrinsics: Intrinsics, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
     """Render a depth image of a mesh, one ray per pixel centre, through the lens.
 
     Parameters
@@ -314,10 +313,7 @@ def render_depth(mesh: trimesh.Trimesh, intrinsics: Intrinsics, pose: Pose | np.
     intrinsics : Intrinsics
         The camera (its lens model is applied).
     pose : Pose
-        ``p_camera = R @ p_fixture + t``. (Transitional: an ``R`` array
-        followed by ``t_camera_from_fixture_mm`` is accepted too.)
-    t_camera_from_fixture_mm : (3,) float, mm, optional
-        Only with an ``R`` array as ``pose``.
+        ``p_camera = R @ p_fixture + t``.
 
     Returns
     -------
@@ -327,8 +323,6 @@ def render_depth(mesh: trimesh.Trimesh, intrinsics: Intrinsics, pose: Pose | np.
         Index of the face hit, ``-1`` where the ray misses.
     """
     if not isinstance(pose, Pose):
-        if t_camera_from_fixture_mm is None:
-            raise ValueError("render_depth needs a Pose (or R and t)")
-        pose = Pose(np.asarray(pose, dtype=float), np.asarray(t_camera_from_fixture_mm, dtype=float).reshape(-1))
+        raise TypeError(f"render_depth needs a depthfix.pose.Pose, not {type(pose).__name__}")
     cast = cast_pixels(mesh, intrinsics, pose)
     return cast.depth_mm, cast.face

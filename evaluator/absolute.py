@@ -322,7 +322,7 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
     reprojection_rms_px : float, optional, px
         The pose's corner reprojection RMS, recorded.
     rendered : ((h, w) float, (h, w) int), optional
-        ``depthfix.raycast.render_depth(bundle.reference, intrinsics, R, t)``
+        ``depthfix.raycast.render_depth(bundle.reference, intrinsics, pose)``
         under ``pose``, when the caller has it already (the DQT regions use
         the same rendering); rendered here otherwise.
     tolerances : Tolerances
@@ -337,8 +337,7 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
     d = np.asarray(depth_mm, dtype=float)
     if d.shape != (intrinsics.height, intrinsics.width):
         raise ValueError(f"depth_mm must have shape {(intrinsics.height, intrinsics.width)}, got {d.shape}")
-    true_z, face = rendered if rendered is not None else render_depth(
-        bundle.reference, intrinsics, pose.R_camera_from_fixture, pose.t_camera_from_fixture_mm)
+    true_z, face = rendered if rendered is not None else render_depth(bundle.reference, intrinsics, pose)
     # only the rectangle that holds every hit can hold a candidate (row-major order, as over the image)
     v0, v1, u0, u1 = hit_window(face)
     face, true_z, d = face[v0:v1, u0:u1], true_z[v0:v1, u0:u1], d[v0:v1, u0:u1]

@@ -365,7 +365,7 @@ def dqt_regions(bundle: Bundle, pose: Pose, intrinsics: Intrinsics, *,
     pose : Pose
     intrinsics : Intrinsics
     rendered : ((h, w) float, (h, w) int), optional
-        ``depthfix.raycast.render_depth(bundle.reference, intrinsics, R, t)``
+        ``depthfix.raycast.render_depth(bundle.reference, intrinsics, pose)``
         under ``pose``, when the caller has it already; rendered here otherwise.
     tolerances : Tolerances
         ``dqt_edge_margin_mm`` and ``dqt_sticker_margin_mm``.
@@ -376,8 +376,7 @@ def dqt_regions(bundle: Bundle, pose: Pose, intrinsics: Intrinsics, *,
         In the order backplate, pattern plate, plate features; regions the
         bundle lacks are left out, regions out of view have an empty mask.
     """
-    true_z, face = rendered if rendered is not None else render_depth(
-        bundle.reference, intrinsics, pose.R_camera_from_fixture, pose.t_camera_from_fixture_mm)
+    true_z, face = rendered if rendered is not None else render_depth(bundle.reference, intrinsics, pose)
     shape = face.shape
     # everything below works on the rectangle that holds every hit (the rest of the image is no region)
     v0, v1, u0, u1 = hit_window(face)

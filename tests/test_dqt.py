@@ -153,7 +153,7 @@ def test_stereo_noise_gives_the_model_figures(stereo_plates):
     from depthfix.raycast import render_depth
 
     pose = cap.truth.pose
-    shared = render_depth(bundle.reference, cap.intrinsics, pose.R_camera_from_fixture, pose.t_camera_from_fixture_mm)
+    shared = render_depth(bundle.reference, cap.intrinsics, pose)
     again = dqt_metrics(cap.depth_mm, cap.intrinsics, bundle, pose, baseline_mm=cam.baseline_mm,
                         focal_px=cam.ir_focal_px, rendered=shared)
     assert again["backplate"].to_json() == back.to_json()
@@ -172,7 +172,7 @@ def facing_regions(vertical_cylinders_bundle):
     R = turn @ np.diag([1.0, -1.0, -1.0])  # fixture +z toward the camera, +y up
     pose = Pose(R, np.array([0.0, 0.0, 600.0 + bundle.front_z_mm]))
     intr = Intrinsics(width=848, height=480, fx=900.0, fy=900.0, ppx=423.5, ppy=239.5, depth_scale=0.001)
-    z, face = render_depth(bundle.reference, intr, pose.R_camera_from_fixture, pose.t_camera_from_fixture_mm)
+    z, face = render_depth(bundle.reference, intr, pose)
     back = next(r for r in dqt_regions(bundle, pose, intr) if r.name == "backplate")
     assert back.mask.sum() > 2000
     return bundle, pose, intr, back, z, face

@@ -185,8 +185,7 @@ def test_stereo_noise_follows_the_disparity_model(vertical_cylinders_bundle):
     model = StereoNoise(occlusion=False)  # the shadow rays only drop pixels; sigma is what is checked
     caps = [render_capture(bundle, noise=model, seed=100 + k) for k in range(n)]
     pose = caps[0].truth.pose
-    true_z, face = render_depth(bundle.reference, caps[0].intrinsics, pose.R_camera_from_fixture,
-                                pose.t_camera_from_fixture_mm)
+    true_z, face = render_depth(bundle.reference, caps[0].intrinsics, pose)
     mask = np.isin(bundle.face_labels[face], bundle.feature_face_labels) & (face >= 0)
     t = temporal_noise(np.stack([c.depth_mm for c in caps]), mask)
     cam = PRESETS["D415"].stereo
