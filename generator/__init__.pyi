@@ -5,10 +5,10 @@ from .build import build_bundle as build_bundle
 from .build import build_fixture as build_fixture
 from .build import check_summary as check_summary
 from .build import write_bundle as write_bundle
-from .definitiontype import Definition as Definition
-from .definitiontype import PatternContext as PatternContext
 from .definition import builtin_names as builtin_names
 from .definition import load_definition as load_definition
+from .definitiontype import Definition as Definition
+from .definitiontype import PatternContext as PatternContext
 from .features import KINDS as KINDS
 from .features import Feature as Feature
 from .features import transform_feature as transform_feature
