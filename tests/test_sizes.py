@@ -15,11 +15,12 @@ MAX_FUNCTION_LINES = 80  # from `def` to the last line, docstring included
 ALLOWED = {
     # a numba kernel: one loop nest the compiler sees whole (splitting it costs a call per pixel)
     "depthfix/splat.py::splat_nearest",
-    # deferred to the session that groups evaluator/ by domain; other helpers edit these files now
+    # deferred to the session that groups evaluator/ by domain; other helpers edit these now
     "evaluator/dqt.py::dqt_plane_metrics",
     "evaluator/sequences.py::evaluate_sequence",
-    "evaluator/absolute.py::absolute_accuracy",
     "campaign/batch.py::evaluate_batch",
+    # grew past 80 after issue 19 was filed; deferred with the metrology cluster's move to evaluator/metrology/
+    "evaluator/absolute.py::absolute_accuracy",
 }
 
 
