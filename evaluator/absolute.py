@@ -299,6 +299,39 @@ def _withheld(value: float, se: float, bound: float, name: str, unit: str) -> tu
                   f"{bound:g}{unit} (it would read {value:+.3g}{unit})"]
 
 
+def _candidates(d: np.ndarray, intrinsics: Intrinsics, bundle: Bundle, pose: Pose,
+                rendered: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, ...]:
+    """The pattern and sticker pixels with depth, in row-major order (see :func:`absolute_accuracy`).
+
+    Returns
+    -------
+    faces : (n,) int
+        The face each pixel's ray hits under ``pose``.
+    units : (n, 3) float
+        The pixels' unit ray directions (camera frame).
+    r_true, r_meas : (n,) float, mm
+        The true and the measured range along each ray.
+    pattern, sticker : (n,) bool
+        On a pattern feature; on a marker sticker.
+    """
+    true_z, face = rendered if rendered is not None else render_depth(bundle.reference, intrinsics, pose)
+    # only the rectangle that holds every hit can hold a candidate (row-major order, as over the image)
+    v0, v1, u0, u1 = hit_window(face)
+    face, true_z, d = face[v0:v1, u0:u1], true_z[v0:v1, u0:u1], d[v0:v1, u0:u1]
+    hit = face >= 0
+    labels = np.full(face.shape, -1, dtype=np.int64)
+    labels[hit] = bundle.face_labels[face[hit]]
+    stickers = [v for k, v in bundle.parts.items() if k.startswith("marker-")]
+    on_pattern = np.isin(labels, bundle.feature_face_labels)
+    on_sticker = np.isin(labels, stickers)
+    sel = (on_pattern | on_sticker) & np.isfinite(d) & (d > 0)
+    vv, uu = np.nonzero(sel)
+    rays = intrinsics.rays(np.column_stack((uu + u0, vv + v0)).astype(float))
+    length = np.linalg.norm(rays, axis=1)
+    return (face[vv, uu], rays / length[:, None], true_z[vv, uu] * length, d[vv, uu] * length, on_pattern[vv, uu],
+            on_sticker[vv, uu])
+
+
 def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bundle, pose: Pose, *,
                       pose_covariance: PoseCovariance | None,
                       reprojection_rms_px: float | None = None,
@@ -337,22 +370,7 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
     d = np.asarray(depth_mm, dtype=float)
     if d.shape != (intrinsics.height, intrinsics.width):
         raise ValueError(f"depth_mm must have shape {(intrinsics.height, intrinsics.width)}, got {d.shape}")
-    true_z, face = rendered if rendered is not None else render_depth(bundle.reference, intrinsics, pose)
-    # only the rectangle that holds every hit can hold a candidate (row-major order, as over the image)
-    v0, v1, u0, u1 = hit_window(face)
-    face, true_z, d = face[v0:v1, u0:u1], true_z[v0:v1, u0:u1], d[v0:v1, u0:u1]
-    hit = face >= 0
-    labels = np.full(face.shape, -1, dtype=np.int64)
-    labels[hit] = bundle.face_labels[face[hit]]
-    stickers = [v for k, v in bundle.parts.items() if k.startswith("marker-")]
-    on_pattern = np.isin(labels, bundle.feature_face_labels)
-    on_sticker = np.isin(labels, stickers)
-    sel = (on_pattern | on_sticker) & np.isfinite(d) & (d > 0)
-    vv, uu = np.nonzero(sel)
-    rays = intrinsics.rays(np.column_stack((uu + u0, vv + v0)).astype(float))
-    length = np.linalg.norm(rays, axis=1)
-    r_true = true_z[vv, uu] * length
-    r_meas = d[vv, uu] * length
+    faces, units, r_true, r_meas, pattern, sticker = _candidates(d, intrinsics, bundle, pose, rendered)
     need = max(int(tolerances.fit_min_points), 3)
     empty = np.zeros(0)
     none6 = (None,) * 6
@@ -372,8 +390,8 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
     if pose_covariance is None:
         notes.append("the standard errors leave out the pose's own uncertainty: the pose was given as exact")
     else:
-        normals = np.asarray(bundle.reference.face_normals)[face[vv, uu][kept]] @ pose.R_camera_from_fixture.T
-        jac = range_jacobian((rays / length[:, None])[kept] * rt[:, None], normals)
+        normals = np.asarray(bundle.reference.face_normals)[faces[kept]] @ pose.R_camera_from_fixture.T
+        jac = range_jacobian(units[kept] * rt[:, None], normals)
         se = np.hypot(se, _pose_se(rt, r_meas[kept], jac, pose_covariance))
     range_mm = float(np.median(rt))
     bound = float(tolerances.absolute_max_se_pct)
@@ -383,7 +401,7 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
     p5, p95 = np.percentile(rt, [5, 95])
     return AbsoluteAccuracy(
         pose=pose, reprojection_rms_px=reprojection_rms_px, candidates=len(r_true), points=int(kept.sum()),
-        pattern_points=int((on_pattern[vv, uu] & kept).sum()), sticker_points=int((on_sticker[vv, uu] & kept).sum()),
+        pattern_points=int((pattern & kept).sum()), sticker_points=int((sticker & kept).sum()),
         bias_mm=bias_out, z_accuracy_pct=z_out, depth_scale_error_pct=scale_out,
         depth_scale_error_se_pct=_finite(se[2]), offset_mm=offset if scale_out is not None else None,
         range_span_mm=float(p95 - p5), error_mm=err, true_range_mm=rt,

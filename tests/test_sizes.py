@@ -19,8 +19,6 @@ ALLOWED = {
     "evaluator/dqt.py::dqt_plane_metrics",
     "evaluator/sequences.py::evaluate_sequence",
     "campaign/batch.py::evaluate_batch",
-    # grew past 80 after issue 19 was filed; deferred with the metrology cluster's move to evaluator/metrology/
-    "evaluator/absolute.py::absolute_accuracy",
 }
 
 
