@@ -30,22 +30,17 @@ import numpy as np
 
 from depthfix.errors import DepthfixError
 from depthfix.limits import DEFAULT_LIMITS, Limits
+from depthfix.published import PLY_TYPES, parse_ply_header
 
 if TYPE_CHECKING:
     import trimesh
 
-__all__ = ["PLY_TYPES", "MeshRecord", "load_reference_mesh", "load_reference_record", "read_reference_ply"]
+__all__ = ["MeshRecord", "load_reference_mesh", "load_reference_record", "read_reference_ply"]
 
 _REGENERATE = "regenerate the bundle with depthfix generate (change values with --set)"
 
 _ZERO_NORM = np.finfo(np.float64).resolution * 100
 """Below this a face's cross product has no direction: a zero normal (trimesh's ``tol.zero``)."""
-
-PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
-             "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-             "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
-"""NumPy type codes of the PLY scalar types (:func:`depthfix.published.parse_ply_header` accepts these)."""
-
 
 @dataclass(frozen=True, eq=False)
 class MeshRecord:
@@ -175,8 +170,6 @@ def load_reference_record(path: Path, limits: Limits = DEFAULT_LIMITS) -> MeshRe
     DepthfixError
         As :func:`load_reference_mesh`.
     """
-    from depthfix.published import parse_ply_header
-
     data = _read_reference(path)
     fmt, elements, offset = parse_ply_header(path, data, limits)
     _check_face_count(path, elements, limits)
@@ -227,8 +220,6 @@ def load_reference_mesh(path: Path, limits: Limits = DEFAULT_LIMITS) -> trimesh.
         no ``feature`` face property.
     """
     import trimesh
-
-    from depthfix.published import parse_ply_header
 
     _, elements, _ = parse_ply_header(path, _read_reference(path, 64 * 1024), limits)
     _check_face_count(path, elements, limits)

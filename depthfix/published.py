@@ -26,18 +26,21 @@ from depthfix.camera import load_intrinsics
 from depthfix.captureformat import CAMERA_MATRIX_FILE, Capture, CaptureFiles, CaptureLayout, read_image
 from depthfix.errors import DepthfixError
 from depthfix.limits import DEFAULT_LIMITS, Limits
-from depthfix.meshrecord import PLY_TYPES as _PLY_TYPES
 
-__all__ = ["PUBLISHED_DEPTH_SCALE", "PUBLISHED_LAYOUT", "parse_ply_header", "published_files", "read_ply_points",
-           "read_published"]
+__all__ = ["PLY_TYPES", "PUBLISHED_DEPTH_SCALE", "PUBLISHED_LAYOUT", "parse_ply_header", "published_files",
+           "read_ply_points", "read_published"]
 
 PUBLISHED_DEPTH_SCALE = 0.001
 """The published code's ``depth_scale``: PLY units per millimetre (a cloud in metres)."""
 
-
-
 _MAX_HEADER_BYTES = 64 * 1024
 
+
+PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
+             "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+             "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
+"""NumPy type codes of the PLY scalar types (:func:`parse_ply_header` accepts these;
+:mod:`depthfix.meshrecord` reads with them too)."""
 
 def parse_ply_header(path: Path, data: bytes, limits: Limits = DEFAULT_LIMITS
                      ) -> tuple[str, list[tuple[str, int, list[tuple[str, ...]]]], int]:
@@ -93,7 +96,7 @@ def parse_ply_header(path: Path, data: bytes, limits: Limits = DEFAULT_LIMITS
         elif words[0] == "property" and elements:
             prop = tuple(words[1:])
             types = prop[1:3] if prop and prop[0] == "list" else prop[:1]
-            if len(prop) < (4 if prop and prop[0] == "list" else 2) or any(t not in _PLY_TYPES for t in types):
+            if len(prop) < (4 if prop and prop[0] == "list" else 2) or any(t not in PLY_TYPES for t in types):
                 raise DepthfixError(f"{path}: PLY header line {raw.strip()!r} has an unknown property type")
             elements[-1][2].append(prop)
     if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
@@ -160,7 +163,7 @@ def read_ply_points(path: str | Path) -> np.ndarray:
             xyz = table[:, cols]
         else:
             order = "<" if fmt == "binary_little_endian" else ">"
-            dtype = np.dtype([(p[1], order + _PLY_TYPES[p[0]]) for p in props])
+            dtype = np.dtype([(p[1], order + PLY_TYPES[p[0]]) for p in props])
             if len(data) - start < n * dtype.itemsize:
                 raise ValueError(f"the file is truncated: {n} vertices need {n * dtype.itemsize} bytes")
             rec = np.frombuffer(data, dtype=dtype, count=n, offset=start)

@@ -93,8 +93,8 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import cv2
 import numpy as np
-from scipy import ndimage
 
 from depthfix.bundle import Bundle
 from depthfix.errors import DepthfixError
@@ -104,7 +104,7 @@ from depthfix.pose import Pose
 from depthfix.raycast import cast_rays, pixel_rays
 
 __all__ = ["PatternCheck", "PatternMismatchError", "backplate_errors", "blurred_depth_residuals", "check_pattern",
-           "see_through_pixels", "spatial_spread_px"]
+           "gaussian_blur", "max_filter", "see_through_pixels", "spatial_spread_px"]
 
 _FRONT_NORMAL_Z = math.cos(math.radians(1.0))
 _ON_FRONT_MM = 1e-3
@@ -419,14 +419,14 @@ def blurred_depth_residuals(bundle: Bundle, pose: Pose, cloud: PixelCloud, pixel
     at = (pix[:, 1] - v0, pix[:, 0] - u0)
     out = np.empty((len(spreads_px), len(pix)))
     for i, s in enumerate(np.asarray(spreads_px, dtype=float)):
-        far = ndimage.grey_dilation(seen, size=2 * math.ceil(3 * s) + 1) if s > 0 else seen
+        far = max_filter(seen, 2 * math.ceil(3 * s) + 1) if s > 0 else seen
         opening = ~hit & np.isfinite(far) & np.isfinite(back)
         w = (hit | opening).astype(float)
         bounds = []
         for bg in (back, far):
             depth = np.where(hit, surface, np.where(opening, bg, 0.0))
             with np.errstate(invalid="ignore", divide="ignore"):
-                bounds.append(_blur(depth, s)[at] / _blur(w, s)[at])
+                bounds.append(gaussian_blur(depth, s)[at] / gaussian_blur(w, s)[at])
         lo, hi = bounds
         out[i] = z_meas - np.clip(z_meas, lo, hi)
     return out
@@ -486,15 +486,33 @@ def see_through_pixels(bundle: Bundle, pose: Pose, cloud: PixelCloud, pixels: np
     pad = math.ceil(4 * reach_px) + 1
     (v0, u0), hit, surface, back = _reference_depth(bundle, pose, cloud, pix, pad)
     z_seen = cloud.depth_mm[v0:v0 + hit.shape[0], u0:u0 + hit.shape[1]]
-    open_near = ndimage.maximum_filter(~hit, size=2 * pad - 1, mode="nearest")
+    open_near = max_filter((~hit).astype(np.uint8), 2 * pad - 1).astype(bool)
     with np.errstate(invalid="ignore"):  # behind the surface the ray meets, and behind the back face
         through = ~open_near & (z_seen > np.maximum(back, surface) + beyond_mm)
     return int(np.count_nonzero(through))
 
 
-def _blur(image: np.ndarray, sigma_px: float) -> np.ndarray:
-    """A Gaussian of ``sigma_px`` (0: none), as :mod:`depthfix.simulator.blur` applies it (edges mirrored)."""
-    return ndimage.gaussian_filter(image, sigma_px, mode="mirror") if sigma_px > 0 else image
+def gaussian_blur(image: np.ndarray, sigma_px: float) -> np.ndarray:
+    """A Gaussian of ``sigma_px`` (0: none), as :mod:`depthfix.simulator.blur` applies it (edges mirrored).
+
+    ``scipy.ndimage.gaussian_filter(image, sigma_px, mode="mirror")`` (its kernel truncated at 4 sigma), with
+    OpenCV's filter, so the evaluator does not import SciPy's ndimage.
+    """
+    if sigma_px <= 0:
+        return image
+    radius = int(4.0 * sigma_px + 0.5)
+    k = 2 * radius + 1
+    return cv2.GaussianBlur(np.ascontiguousarray(image, dtype=np.float64), (k, k), sigmaX=sigma_px, sigmaY=sigma_px,
+                            borderType=cv2.BORDER_REFLECT_101)
+
+
+def max_filter(image: np.ndarray, size: int) -> np.ndarray:
+    """The maximum over a ``size`` x ``size`` square about each pixel, over the pixels inside the image.
+
+    ``scipy.ndimage.maximum_filter`` (or ``grey_dilation``) with any border mode that repeats the image's own
+    values, with OpenCV's dilation.
+    """
+    return cv2.dilate(np.ascontiguousarray(image), np.ones((size, size), np.uint8), borderType=cv2.BORDER_REPLICATE)
 
 
 def check_pattern(bundle: Bundle, pose: Pose, cloud: PixelCloud, abs_errors_mm: np.ndarray,

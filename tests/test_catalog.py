@@ -174,6 +174,7 @@ def test_the_cli_table_and_the_report_take_their_columns_from_the_catalog(monkey
                            capture_path=("metrics", "totals", "planted_mm"), feature_path=("planted_mm",),
                            cli_column="plant", cli_format="6.2f", report_column=True)
     monkeypatch.setattr(catalog, "METRICS", (*catalog.METRICS, extra))
+    monkeypatch.setitem(catalog._BY_NAME, extra.name, extra)  # the registry's index, as defining it there does
     totals = {m.name: 1.25 for m in catalog.METRICS if m.feature_path}
     totals["points"] = 7
     lines = format_summary(_summary_data(totals)).splitlines()

@@ -243,3 +243,21 @@ def test_the_room_seen_through_a_solid_bundle_is_counted(capture_dir, vertical_c
     through = see_through_pixels(star, pose, cloud, pixels, 0.0, 0.5)
     wall = np.count_nonzero(inp.capture.depth_mm[pixels[:, 1], pixels[:, 0]] > 700.0)
     assert wall > 1000 and through == wall
+
+
+@pytest.mark.parametrize("sigma_px", [0.5, 1.5, 3.0])
+def test_the_blur_and_max_filter_are_scipys(rng, sigma_px):
+    """Oracle: scipy.ndimage (the evaluator uses OpenCV's filters so that it does not import it)."""
+    from scipy import ndimage
+
+    from depthfix.evaluator.matching import gaussian_blur, max_filter
+
+    image = rng.normal(size=(61, 47))
+    np.testing.assert_allclose(gaussian_blur(image, sigma_px), ndimage.gaussian_filter(image, sigma_px, mode="mirror"),
+                               rtol=0, atol=1e-12)
+    seen = np.where(rng.random(image.shape) < 0.3, -np.inf, image)
+    size = 2 * int(np.ceil(3 * sigma_px)) + 1
+    np.testing.assert_array_equal(max_filter(seen, size), ndimage.grey_dilation(seen, size=size))
+    mask = rng.random(image.shape) < 0.05
+    np.testing.assert_array_equal(max_filter(mask.astype(np.uint8), size).astype(bool),
+                                  ndimage.maximum_filter(mask, size=size, mode="nearest"))

@@ -17,7 +17,6 @@ ALLOWED = {
     "depthfix/splat.py::splat_nearest",
     # deferred to the session that groups evaluator/ by domain; other helpers edit these now
     "evaluator/dqt.py::dqt_plane_metrics",
-    "evaluator/sequences.py::evaluate_sequence",
     "campaign/batch.py::evaluate_batch",
 }
 
