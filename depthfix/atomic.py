@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from depthfix.errors import DepthfixError
+from depthfix.interrupts import held_interrupts
 from depthfix.jsonio import read_object
 
 __all__ = ["MARKER_FILE", "atomic_directory", "atomic_write_bytes", "atomic_write_json", "check_output",
@@ -155,12 +156,13 @@ def check_output(target: str | os.PathLike[str], inputs: Iterable[str | os.PathL
     if not folder.is_dir():
         raise unwritable(target, OSError(errno.ENOTDIR, "not a folder"), folder)
     try:
-        fd, probe = tempfile.mkstemp(prefix=f".depthfix-probe.{os.getpid()}.", suffix=".tmp", dir=folder)
-        try:
-            os.write(fd, b"\0")
-        finally:
-            os.close(fd)
-            os.unlink(probe)
+        with held_interrupts():  # a signal between making the probe and removing it would leave it behind
+            fd, probe = tempfile.mkstemp(prefix=f".depthfix-probe.{os.getpid()}.", suffix=".tmp", dir=folder)
+            try:
+                os.write(fd, b"\0")
+            finally:
+                os.close(fd)
+                os.unlink(probe)
         st = os.statvfs(folder) if hasattr(os, "statvfs") else None  # not on Windows
     except OSError as exc:
         raise unwritable(target, exc, folder) from None

@@ -131,8 +131,9 @@ def test_ctrl_c_in_the_first_second_of_evaluate_is_interrupted(sequence, vertica
     assert "Traceback" not in err, err
     if code == 0:  # finished before the signal (a fast machine): then the result is whole
         assert json.loads((out / "result.json").read_text(encoding="utf-8"))["schema"].startswith("depthfix.result")
-    else:
-        assert (code, err) == (130, "interrupted\n")
+    else:  # one line says so; before it only the progress lines of the frames evaluated so far
+        *progress, last = err.splitlines()
+        assert (code, last) == (130, "interrupted") and all(x.startswith("evaluate: ") for x in progress), err
         assert not out.exists()
     assert _leftovers(tmp_path) == []
 
