@@ -72,9 +72,9 @@ from depthfix.capture import (
     read_frame_folder,
 )
 from depthfix.errors import DepthfixError
-from depthfix.images import write_png
 from depthfix.jsonio import plain, read_object, write_json
 from depthfix.limits import DEFAULT_LIMITS, Limits
+from depthfix.pngwriter import PngWriter
 from depthfix.pose import Truth
 
 __all__ = ["CAPTURE_SCHEMA", "CaptureInfo", "Dropped", "Frame", "Sequence", "SequenceWriter", "frame_name",
@@ -192,6 +192,10 @@ class SequenceWriter:
 
     Use it inside :func:`depthfix.atomic.atomic_directory`, so a sequence
     appears whole or not at all; :meth:`close` writes ``capture.json``.
+    Frames' PNGs are encoded in a thread pool while the next frame is read
+    (:class:`~depthfix.pngwriter.PngWriter`; the bytes are those of a
+    synchronous write) and written by this writer's calls, the last of them
+    by :meth:`close`.
 
     Parameters
     ----------
@@ -216,6 +220,7 @@ class SequenceWriter:
         self.frames: list[dict[str, Any]] = []
         self.dropped: list[Dropped] = []
         self.closed = False
+        self._png = PngWriter()
         (self.folder / FRAMES_DIR).mkdir(parents=True, exist_ok=True)
         write_json(self.folder / INTRINSICS_FILE, intrinsics.to_json())
 
@@ -238,8 +243,8 @@ class SequenceWriter:
         name = frame_name(i)
         dest = self.folder / FRAMES_DIR / name
         dest.mkdir()
-        write_png(dest / COLOR_FILE, frame.color)
-        write_png(dest / DEPTH_FILE, frame.depth)
+        self._png.submit(dest / COLOR_FILE, frame.color)  # encoded in threads, written by a later add or close
+        self._png.submit(dest / DEPTH_FILE, frame.depth)
         if frame.truth is not None:
             write_json(dest / TRUTH_FILE, frame.truth.to_json())
         self.frames.append(plain({"name": name, "index": frame.index, "timestamp_s": frame.timestamp_s,
@@ -262,6 +267,7 @@ class SequenceWriter:
             raise DepthfixError("no frames were saved",
                                 problems=[f"frame {d.index}: {d.reason}" for d in self.dropped[:10]],
                                 hint="check the recording's streams with depthfix import RECORDING --list")
+        self._png.flush()
         write_json(self.folder / CAPTURE_FILE, self.record())
         self.closed = True
 
