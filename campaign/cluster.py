@@ -2,8 +2,16 @@
 
 ``scheduler`` is the address of a running scheduler (the captures, bundles
 and results folder must be visible to every worker at the same paths);
-without one a LocalCluster is started. Dask runs one task per worker thread
-and charges a task that keeps killing its workers to that task alone
+without one a LocalCluster is started. Captures travel in chunks, several to a
+Dask task (:func:`chunk_size`: about :data:`CHUNKS_PER_WORKER` chunks a worker,
+at most :data:`CHUNK_MAX` captures each), which spreads Dask's per-task cost
+(scheduling, serialisation, a worker thread's hand-over) over the chunk; each
+worker process keeps the bundles it loaded (:mod:`depthfix.bundlecache`) for
+every later chunk. Each capture of a chunk is evaluated by itself
+(:func:`~depthfix.campaign.batch.run_task` never raises: a capture's error is
+its own outcome). A chunk whose Dask task fails (its worker killed, by a crash
+in native code or from outside) is sent again one capture to a task, so that
+Dask charges a capture that keeps killing its workers to that capture alone
 (``KilledWorker``). On an interruption the tasks still queued are cancelled.
 
 >>> check_scheduler("tcp://10.0.0.5:8786")
@@ -23,10 +31,40 @@ from typing import Any
 
 from depthfix.errors import DepthfixError
 
-__all__ = ["DASK_CONNECT_TIMEOUT_S", "check_scheduler", "run_dask"]
+__all__ = ["CHUNKS_PER_WORKER", "CHUNK_MAX", "DASK_CONNECT_TIMEOUT_S", "check_scheduler", "chunk_size",
+           "run_chunk", "run_dask"]
 
 DASK_CONNECT_TIMEOUT_S = 10.0
 """How long to wait for a Dask scheduler to answer, s."""
+CHUNKS_PER_WORKER = 4
+"""Chunks a worker gets, about (several, so that a slow chunk does not leave the others idle at the end)."""
+CHUNK_MAX = 16
+"""The most captures in one Dask task (results arrive, and progress shows, a chunk at a time)."""
+
+
+def chunk_size(tasks: int, workers: int) -> int:
+    """Captures per Dask task: about :data:`CHUNKS_PER_WORKER` chunks a worker, 1 to :data:`CHUNK_MAX`.
+
+    >>> chunk_size(120, 2), chunk_size(3, 2), chunk_size(10_000, 8)
+    (15, 1, 16)
+    """
+    return max(1, min(CHUNK_MAX, -(-tasks // (max(1, workers) * CHUNKS_PER_WORKER))))
+
+
+def run_chunk(work: Callable[[Any], Any], chunk: Sequence[Any]) -> list[Any]:
+    """``work(task)`` for each task of a chunk, in order (runs on a Dask worker).
+
+    Parameters
+    ----------
+    work : callable
+        Must not raise for one task (:func:`~depthfix.campaign.batch.run_task`).
+    chunk : sequence of Task
+
+    Returns
+    -------
+    list of Outcome
+    """
+    return [work(t) for t in chunk]
 
 
 def check_scheduler(address: str) -> None:
@@ -96,23 +134,52 @@ def run_dask(tasks: Sequence[Any], workers: int, scheduler: str | None, done: Ca
                                    silence_logs=logging.ERROR)
             client = Client(cluster)
         try:
-            token = f"{os.getpid()}-{time.time_ns()}"
-            futures = {client.submit(work, t, key=f"depthfix-evaluate-{token}-{i}", pure=False): t
-                       for i, t in enumerate(tasks)}
-            try:
-                for fut in dask_completed(list(futures)):
-                    task = futures[fut]
-                    try:
-                        outcome = fut.result()
-                    except Exception as exc:  # KilledWorker, lost connection: record and go on
-                        msg = f"the Dask task failed: {type(exc).__name__}: {exc}"
-                        outcome = record(task, exc, msg)
-                    done(outcome)
-            except BaseException:
-                client.cancel(list(futures))
-                raise
+            _run_chunks(client, tasks, chunk_size(len(tasks), _worker_count(client, workers)), done, work, record,
+                        dask_completed)
         finally:
             client.close()
     finally:
         if cluster is not None:
             cluster.close()
+
+
+def _worker_count(client: Any, workers: int) -> int:
+    """The cluster's worker threads now (``workers`` when it does not say)."""
+    try:
+        return sum(int(w.get("nthreads", 1)) for w in client.scheduler_info()["workers"].values()) or workers
+    except (KeyError, TypeError, AttributeError, OSError):
+        return workers
+
+
+def _run_chunks(client: Any, tasks: Sequence[Any], size: int, done: Callable[[Any], None],
+                work: Callable[[Any], Any], record: Callable[[Any, BaseException, str], Any],
+                completed: Callable[..., Any]) -> None:
+    """Submit the tasks in chunks of ``size``; a failed chunk of several goes again one task a chunk."""
+    token = f"{os.getpid()}-{time.time_ns()}"
+    count = 0
+
+    def submit(chunk: list[Any]) -> Any:
+        nonlocal count
+        count += 1
+        return client.submit(run_chunk, work, chunk, key=f"depthfix-evaluate-{token}-{count}", pure=False)
+
+    futures = {submit(list(tasks[i:i + size])): list(tasks[i:i + size]) for i in range(0, len(tasks), size)}
+    queue = completed(list(futures))
+    try:
+        for fut in queue:
+            chunk = futures.pop(fut)
+            try:
+                outcomes = fut.result()
+            except Exception as exc:  # KilledWorker, lost connection
+                if len(chunk) > 1:  # which capture did it? each alone, so that the one at fault is charged
+                    for t in chunk:
+                        again = submit([t])
+                        futures[again] = [t]
+                        queue.add(again)
+                    continue
+                outcomes = [record(chunk[0], exc, f"the Dask task failed: {type(exc).__name__}: {exc}")]
+            for outcome in outcomes:
+                done(outcome)
+    except BaseException:
+        client.cancel(list(futures))
+        raise

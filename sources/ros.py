@@ -36,6 +36,7 @@ import numpy as np
 from depthfix.errors import DepthfixError
 from depthfix.reproject import DepthReprojector
 from depthfix.sequence import CaptureInfo, Frame
+from depthfix.sources.alignahead import AlignAhead, RawFrame
 from depthfix.sources.base import Listing, Source, Stream
 from depthfix.sources.pathlinks import openable
 from depthfix.sources.rosmessages import (
@@ -386,23 +387,40 @@ class RosBagSource(Source):
         ci = di = 0
         order = [c for c, _ in pairs]
         nxt = 0
-        for conn, _, raw in self._messages(plan.color.connections + plan.depth.connections):
-            if conn.topic == plan.color.name:
-                i, ci = ci, ci + 1
-                if i in wanted_c:
-                    colors[i] = (self._color(raw, conn, i), cstamps[i])
+        ahead = AlignAhead(self._reprojector)
+        try:
+            for conn, _, raw in self._messages(plan.color.connections + plan.depth.connections):
+                if conn.topic == plan.color.name:
+                    i, ci = ci, ci + 1
+                    if i in wanted_c:
+                        colors[i] = (self._color(raw, conn, i), cstamps[i])
+                else:
+                    j, di = di, di + 1
+                    if j in wanted_d:
+                        depths[j] = (self._depth(raw, conn, j), dstamps[j])
+                while nxt < len(order) and order[nxt] in colors and wanted_c[order[nxt]] in depths:
+                    c = order[nxt]
+                    d = wanted_c[c]
+                    (color, cst), (depth, dst) = colors.pop(c), depths.pop(d)
+                    nxt += 1
+                    ahead.put(*self._frame(c, color, cst, d, depth, dst))
+                    yield from self._ready(ahead.ready())
+        except Exception:  # a damaged message: the frames read before it come first, as without the look-ahead
+            yield from self._ready(ahead.ready(everything=True))
+            raise
+        else:
+            yield from self._ready(ahead.ready(everything=True))
+        finally:
+            ahead.close()
+
+    def _ready(self, items: Iterator[tuple[Frame | None, tuple | None]]) -> Iterator[Frame]:
+        """The frames (and drops) that :class:`~depthfix.sources.alignahead.AlignAhead` hands back, in order."""
+        for frame, dropped in items:
+            if dropped is not None:
+                self.drop(*dropped)
             else:
-                j, di = di, di + 1
-                if j in wanted_d:
-                    depths[j] = (self._depth(raw, conn, j), dstamps[j])
-            while nxt < len(order) and order[nxt] in colors and wanted_c[order[nxt]] in depths:
-                c = order[nxt]
-                d = wanted_c[c]
-                (color, cst), (depth, dst) = colors.pop(c), depths.pop(d)
-                nxt += 1
-                frame = self._frame(c, color, cst, d, depth, dst)
-                if frame is not None:
-                    yield frame
+                assert frame is not None
+                yield frame
 
     def _color(self, raw: bytes, conn: Any, i: int) -> np.ndarray:
         msg = self._reader.deserialize(raw, conn.msgtype)
@@ -426,25 +444,23 @@ class RosBagSource(Source):
             return self._reprojector.depth_intrinsics.depth_scale
         return self.intrinsics.depth_scale
 
-    def _frame(self, c: int, color: np.ndarray, cst: int, d: int, depth: np.ndarray, dst: int) -> Frame | None:
+    def _frame(self, c: int, color: np.ndarray, cst: int, d: int, depth: np.ndarray,
+               dst: int) -> tuple[RawFrame | None, tuple | None]:
+        """The frame (its depth not yet aligned when depthfix aligns it), or why it is dropped."""
         k = self._color_k
         if color.shape[:2] != (k.height, k.width):
-            self.drop(c, _stamp_s(cst), f"colour is {color.shape[1]}x{color.shape[0]}, camera_info says "
-                                        f"{k.width}x{k.height}")
-            return None
+            return None, (c, _stamp_s(cst), f"colour is {color.shape[1]}x{color.shape[0]}, camera_info says "
+                                            f"{k.width}x{k.height}")
         if self._reprojector is not None:
             kd = self._reprojector.depth_intrinsics
             if depth.shape != (kd.height, kd.width):
-                self.drop(c, _stamp_s(cst), f"depth is {depth.shape[1]}x{depth.shape[0]}, its camera_info says "
-                                            f"{kd.width}x{kd.height}")
-                return None
-            depth = self._reprojector(depth)
+                return None, (c, _stamp_s(cst), f"depth is {depth.shape[1]}x{depth.shape[0]}, its camera_info "
+                                                f"says {kd.width}x{kd.height}")
         elif depth.shape != color.shape[:2]:
-            self.drop(c, _stamp_s(cst), f"aligned depth is {depth.shape[1]}x{depth.shape[0]} but colour is "
-                                        f"{color.shape[1]}x{color.shape[0]}")
-            return None
-        return Frame(color, depth, timestamp_s=_stamp_s(cst), index=c,
-                     metadata={"color_stamp_ns": cst, "depth_stamp_ns": dst, "depth_index": d})
+            return None, (c, _stamp_s(cst), f"aligned depth is {depth.shape[1]}x{depth.shape[0]} but colour is "
+                                            f"{color.shape[1]}x{color.shape[0]}")
+        return RawFrame(color, depth, _stamp_s(cst), c, {"color_stamp_ns": cst, "depth_stamp_ns": dst,
+                                                          "depth_index": d}), None
 
     def close(self) -> None:
         """Close the bag."""

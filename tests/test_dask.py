@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -39,6 +42,53 @@ def test_dask_matches_local(small_campaign: tuple[Path, Path], tmp_path: Path, j
     again = evaluate_batch(root, fixtures, tmp_path / "dask", BatchOptions(workers=2, executor="dask",
                                                                            progress=False))
     assert again.count("skipped") == 4  # resuming works the same on Dask
+
+
+def poisoned(task):
+    """Evaluate normally, except that the capture whose sample is ``poison-segv`` crashes its worker natively."""
+    from depthfix.campaign.batch import evaluate_task
+
+    if task.capture.groups["sample"] == "poison-segv":
+        os.kill(os.getpid(), signal.SIGSEGV)
+    evaluate_task(task)
+
+
+@pytest.mark.slow
+def test_dask_chunks_write_the_local_bytes_and_a_crash_is_charged_to_its_capture_alone(
+        small_campaign: tuple[Path, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import depthfix.campaign.cluster as cluster
+
+    root = tmp_path / "campaign"
+    shutil.copytree(small_campaign[0], root)
+    shutil.copytree(root / "D415" / "angled-plates" / "000", root / "D415" / "angled-plates" / "poison-segv")
+    fixtures = small_campaign[1]
+    monkeypatch.setattr(cluster, "CHUNKS_PER_WORKER", 1)  # 5 captures on 2 workers: chunks of 3 and 2
+    assert cluster.chunk_size(5, 2) == 3
+    local = evaluate_batch(root, fixtures, tmp_path / "local", BatchOptions(workers=2, progress=False),
+                           evaluate=poisoned)
+    dask = evaluate_batch(root, fixtures, tmp_path / "dask", BatchOptions(workers=2, executor="dask",
+                                                                          progress=False), evaluate=poisoned)
+    bad = "D415/angled-plates/poison-segv"
+    for s in (local, dask):
+        assert (s.count("ok"), s.count("failed")) == (4, 1) and s.failed[0].rel == bad
+    assert dask.failed[0].message.startswith("the Dask task failed: KilledWorker")
+    err = json.loads((tmp_path / "dask" / bad / "error.json").read_text(encoding="utf-8"))
+    assert err["error"]["kind"] == "worker"
+    for o in local.outcomes:
+        if o.status == "ok":  # the same evaluation, the same bytes, whichever executor ran it
+            for name in ("result.json", "errors.ply"):
+                assert (tmp_path / "dask" / o.rel / name).read_bytes() == (tmp_path / "local" / o.rel / name
+                                                                           ).read_bytes(), (o.rel, name)
+
+
+def test_a_chunk_is_a_few_captures_a_worker_and_each_capture_comes_back_alone() -> None:
+    from depthfix.campaign.cluster import CHUNK_MAX, CHUNKS_PER_WORKER, chunk_size, run_chunk
+
+    assert chunk_size(120, 2) == -(-120 // (2 * CHUNKS_PER_WORKER))  # 15: 8 chunks for 2 workers
+    assert chunk_size(1, 4) == 1 and chunk_size(10**6, 1) == CHUNK_MAX
+    sizes = [chunk_size(n, w) for n in range(1, 300) for w in (1, 2, 3, 8)]
+    assert min(sizes) == 1 and max(sizes) == CHUNK_MAX
+    assert run_chunk(str.upper, ["a", "b", "c"]) == ["A", "B", "C"]
 
 
 def test_dask_options() -> None:
