@@ -8,7 +8,16 @@ each run includes their start-up (importing the evaluator, loading each
 bundle once per worker); 1 worker runs in this process, with its imports
 and bundle cache warm after the first run.
 
-Run: ``.venv/bin/python benchmarks/campaign.py [--runs 3] [--workers 1,2,4]``
+Then, for ``--dask-workers`` (default 2) worker processes, it compares the
+local executor with the Dask one on a ``distributed.LocalCluster``
+(``processes=True``, ``threads_per_worker=1``) started once and reached by
+its address, as a running cluster is (each Dask run therefore excludes the
+workers' start-up, and its first run loads the bundles into them); each run
+prints wall time and the CPU time of this process and its children (the
+local workers; the LocalCluster's workers are not children of this process,
+so the Dask figure is wall time, and the overhead ratio is Dask / local).
+
+Run: ``.venv/bin/python benchmarks/campaign.py [--runs 5] [--workers 1,2,4] [--dask-workers 2]``
 """
 
 from __future__ import annotations
@@ -27,7 +36,8 @@ from machine import describe_machine
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--dask-workers", type=int, default=2, help="0: skip the Dask comparison")
     ap.add_argument("--workers", default="1,2,4")
     ap.add_argument("--keep", metavar="DIR", help="reuse or keep the simulated campaign in DIR")
     args = ap.parse_args()
@@ -55,7 +65,41 @@ def main() -> int:
         base_rate = base_rate or rate
         print(f"{w:>7} {med:>9.2f} {rate:>11.1f} {rate / base_rate:>8.2f}x   " + ", ".join(f"{x:.2f}" for x in times))
     print(f"(the machine has {os.cpu_count()} cores: more workers than cores only add start-up and contention)")
+    if args.dask_workers:
+        compare_dask(root, fixtures, base, args.dask_workers, args.runs)
+    print(describe_machine())
     return 0
+
+
+def compare_dask(root: Path, fixtures: Path, base: Path, workers: int, runs: int) -> None:
+    """Local executor against Dask on a LocalCluster, the same worker processes, median of ``runs``."""
+    import logging
+
+    from distributed import LocalCluster
+
+    from depthfix.campaign.batch import BatchOptions, evaluate_batch
+
+    n = 36
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                           silence_logs=logging.ERROR)
+    try:
+        walls: dict[str, list[float]] = {"local": [], "dask": []}
+        for _ in range(runs):  # alternated, so that both see the same load
+            for ex in ("local", "dask"):
+                opts = BatchOptions(workers=workers, executor=ex, force=True, progress=False,
+                                    scheduler=cluster.scheduler_address if ex == "dask" else None)
+                t = time.perf_counter()
+                s = evaluate_batch(root, fixtures, base / f"results-{ex}", opts)
+                walls[ex].append(time.perf_counter() - t)
+                assert s.count("ok") == n, s.text()
+    finally:
+        cluster.close()
+    med = {ex: statistics.median(v) for ex, v in walls.items()}
+    for ex, v in walls.items():
+        print(f"{ex:>5} executor, {workers} workers: {med[ex]:6.2f} s median for {n} captures "
+              f"({1000 * med[ex] / n:5.0f} ms a capture); runs " + ", ".join(f"{x:.2f}" for x in v))
+    print(f"Dask overhead over local workers: {med['dask'] / med['local'] - 1:+.0%} "
+          f"({1000 * (med['dask'] - med['local']) / n:+.0f} ms a capture, wall)")
 
 
 if __name__ == "__main__":

@@ -130,8 +130,14 @@ def run_dask(tasks: Sequence[Any], workers: int, scheduler: str | None, done: Ca
                                     hint="start one with `dask scheduler` and workers with `dask worker ADDRESS`, "
                                          "or omit --scheduler to use a LocalCluster") from None
         else:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                                   silence_logs=logging.ERROR)
+            import dask
+
+            from depthfix.campaign.workers import DEFAULT_ATTEMPTS
+
+            # a task is run as often as a local worker runs one (a one-off kill is survived)
+            with dask.config.set({"distributed.scheduler.allowed-failures": DEFAULT_ATTEMPTS - 1}):
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                       dashboard_address=None, silence_logs=logging.ERROR)
             client = Client(cluster)
         try:
             _run_chunks(client, tasks, chunk_size(len(tasks), _worker_count(client, workers)), done, work, record,

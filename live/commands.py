@@ -34,8 +34,9 @@ def register(subparsers: Any) -> None:
     view = p.add_mutually_exclusive_group()
     view.add_argument("--rerun", action="store_true", help="stream to a Rerun viewer (needs depthfix[live])")
     view.add_argument("--rerun-save", metavar="FILE.rrd", help="write a Rerun .rrd file instead of streaming")
-    p.add_argument("--workers", type=int, default=1, metavar="N",
-                   help="evaluate in N processes at once, one a core (default 1: in this process)")
+    p.add_argument("--workers", type=_workers, default="auto", metavar="N",
+                   help="evaluate in N processes at once, one a core; auto (default): two when two cores are free "
+                        "by the load average, else one, in this process (the choice is recorded in summary.json)")
     p.add_argument("--distance", choices=("analytic", "mesh"), default="analytic",
                    help="distances to the closed-form features (analytic, default) or to the reference mesh only")
     add_evaluation_options(p)
@@ -43,16 +44,31 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=_live)
 
 
+def _workers(text: str) -> int | str:
+    """``--workers``: ``auto`` or a whole number from 1 (checked by :func:`~depthfix.live.pool.choose_workers`)."""
+    if text == "auto":
+        return text
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not auto or a whole number") from None
+    if not 1 <= n <= 64:
+        raise argparse.ArgumentTypeError(f"{n} is not from 1 to 64")
+    return n
+
+
 def _live(args: argparse.Namespace) -> int:
     from depthfix.errors import DepthfixError
     from depthfix.evaluator.commands import evaluation_options
     from depthfix.live.loop import LiveOptions, run_live
     from depthfix.live.opening import is_camera, open_source
+    from depthfix.live.pool import choose_workers
     from depthfix.live.records import OutSink, RecordSink
     from depthfix.live.terminal import TerminalView
 
+    choice = choose_workers(args.workers)
     options = LiveOptions(frames=args.frames, realtime=args.realtime, window=args.window, distance=args.distance,
-                          workers=args.workers, evaluation=evaluation_options(args))
+                          workers=choice.workers, workers_reason=choice.reason, evaluation=evaluation_options(args))
     inputs = (args.fixture,) if is_camera(args.source) else (args.source, args.fixture)
     sinks: list[Any] = [TerminalView()]
     outputs = []

@@ -84,6 +84,9 @@ class LiveOptions:
     workers : int
         Evaluate in this many worker processes at once
         (:class:`~depthfix.live.pool.EvaluatorPool`); 1: in this process.
+    workers_reason : str
+        Why that many (:func:`~depthfix.live.pool.choose_workers`), recorded
+        in ``summary.json``.
     """
 
     frames: int | None = None
@@ -93,6 +96,7 @@ class LiveOptions:
     evaluation: EvaluateOptions = field(default_factory=EvaluateOptions)
     distance: str = "analytic"
     workers: int = 1
+    workers_reason: str = ""
 
     def __post_init__(self) -> None:
         if self.frames is not None:
@@ -105,7 +109,7 @@ class LiveOptions:
         """The options as ``summary.json`` records them."""
         return {"frames": self.frames, "realtime": self.realtime, "window": self.window,
                 "temporal_every": self.temporal_every, "evaluation": self.evaluation.to_json(),
-                "distance": self.distance, "workers": self.workers}
+                "distance": self.distance, "workers": self.workers, "workers_reason": self.workers_reason}
 
 
 @dataclass(frozen=True)

@@ -14,14 +14,30 @@ the last frame it saw (two frames back with two workers, a few pixels), and a
 windowed search finds the full-frame search's corners (see
 :mod:`depthfix.evaluator.tracking`). Workers ignore Ctrl-C, which the parent
 handles: it stops them and releases the shared memory however the run ends.
+
+Workers help only where cores are free: two workers and the parent's feed
+thread need about two cores, and on a shared machine they only add start-up
+(about 2 s to import and verify the bundle in each) and contention.
+:func:`choose_workers` is what ``depthfix live --workers auto`` (the default)
+runs: two workers when at least :data:`AUTO_FREE_CORES` of the cores this
+process may use are free by the 1-minute load average (``/proc/loadavg``),
+otherwise one process. ``benchmarks/live.py`` measures both and says which
+wins on the machine it runs on.
+
+>>> choose_workers("auto", cores=2, load=0.2).workers
+2
+>>> choose_workers("auto", cores=2, load=3.5).reason
+'auto: one process (2 cores, load average 3.50: 0.0 free; two workers need 1.5 free)'
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import os
 import signal
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from multiprocessing.shared_memory import SharedMemory
 from pathlib import Path
@@ -36,13 +52,83 @@ from depthfix.evaluator.session import FrameEvaluator, FrameRefused, FrameResult
 from depthfix.live.feed import FeedTimes, FrameFeed
 from depthfix.sequence import Frame
 
-__all__ = ["EvaluatorPool", "Outcome"]
+__all__ = ["AUTO_FREE_CORES", "AUTO_WORKERS", "EvaluatorPool", "Outcome", "WorkerChoice", "choose_workers",
+           "free_cores"]
 
 Outcome = tuple[Frame, FeedTimes | None, FrameResult | None, FrameRefused | None, float]
 """A frame, how it was read, its result or refusal, and the evaluation's wall time (s)."""
 
 _START_TIMEOUT_S = 120.0
 _STOP_TIMEOUT_S = 10.0
+
+AUTO_WORKERS = 2
+"""Workers ``auto`` starts when the cores are free (more than two only add start-up: one process keeps pace
+with a 30 frames/s camera, and the parent's reading is the next bottleneck)."""
+AUTO_FREE_CORES = 1.5
+"""Free cores (cores less the 1-minute load average) at which ``auto`` starts :data:`AUTO_WORKERS` workers."""
+
+
+@dataclass(frozen=True)
+class WorkerChoice:
+    """How many processes evaluate, and why (recorded in the live summary).
+
+    Attributes
+    ----------
+    workers : int
+        1: in this process.
+    reason : str
+    """
+
+    workers: int
+    reason: str
+
+
+def free_cores(cores: int | None = None, load: float | None = None) -> tuple[int, float, float]:
+    """``(cores, load, free)``: the cores this process may use, the 1-minute load average, and their difference.
+
+    Parameters
+    ----------
+    cores, load : optional
+        Given instead of read (``os.sched_getaffinity``, ``/proc/loadavg``).
+    """
+    if cores is None:
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except (AttributeError, OSError):
+            cores = os.cpu_count() or 1
+    if load is None:
+        try:
+            load = os.getloadavg()[0]  # /proc/loadavg on Linux
+        except (AttributeError, OSError):
+            load = float(cores)  # unknown: assume busy, so auto stays at one process
+    return cores, load, max(0.0, cores - load)
+
+
+def choose_workers(requested: int | str = "auto", *, cores: int | None = None,
+                   load: float | None = None) -> WorkerChoice:
+    """The worker count for ``--workers``: a number as given, or ``"auto"``'s choice from the free cores.
+
+    Parameters
+    ----------
+    requested : int or "auto"
+    cores, load : optional
+        See :func:`free_cores`.
+
+    Raises
+    ------
+    DepthfixError
+        For anything but ``auto`` or a whole number from 1 to 64.
+    """
+    if requested != "auto":
+        if isinstance(requested, bool) or not isinstance(requested, int) or not 1 <= requested <= 64:
+            raise DepthfixError(f"--workers {requested!r} must be auto or a whole number from 1 to 64")
+        return WorkerChoice(requested, f"--workers {requested}")
+    n, avg, free = free_cores(cores, load)
+    if n >= AUTO_WORKERS and free >= AUTO_FREE_CORES:
+        return WorkerChoice(AUTO_WORKERS, f"auto: {AUTO_WORKERS} workers ({n} cores, load average {avg:.2f}: "
+                                          f"{free:.1f} free)")
+    return WorkerChoice(1, f"auto: one process ({n} core{'s' if n != 1 else ''}, load average {avg:.2f}: "
+                           f"{free:.1f} free; two workers need {AUTO_FREE_CORES} free)")
 
 
 def _worker(conn: Connection, shm_name: str, bundle_root: str, intrinsics: Intrinsics, options: EvaluateOptions,

@@ -245,3 +245,14 @@ def _assert_same_results(now: dict, before: dict) -> None:
 def same_results():
     """``same_results(now, before)``: assert two evaluations' result.json agree (see :func:`_assert_same_results`)."""
     return _assert_same_results
+
+
+@pytest.fixture(autouse=True)
+def _live_auto_is_one_process(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``depthfix live``'s ``--workers auto`` keeps to one process in the live tests, whatever the machine's load.
+
+    (``auto`` reads the load average: on a free machine it would start workers, and the tests' timing and
+    start-up would depend on what else runs.) ``tests/test_workerchoice.py`` tests the choice itself.
+    """
+    if request.module.__name__.startswith("test_live"):
+        monkeypatch.setattr("depthfix.live.pool.AUTO_FREE_CORES", float("inf"))
