@@ -286,6 +286,8 @@ def main() -> int:
                 if stage != "total":
                     print(f"    {stage:<10} {_ms(v)} ms wall, {_ms(r['stages_cpu'][stage])} ms CPU")
 
+    print_worker_verdict(live, [name for name, _, _ in formats])
+
     fps = with_sinks(bag, bundle, data / "out")
     print(f"\nwith the terminal view and --out (live.jsonl, summary.json), on the ROS 2 bag: {fps:5.1f} frames/s")
 
@@ -343,6 +345,24 @@ def main() -> int:
     print(f"  {'the paper (re-implemented):':<43} {1 / paper_s:5.2f} frames/s = {_ms(paper_s)} ms a frame "
           f"({_ms(paper_c)} ms CPU)")
     return 0
+
+
+WIN = 1.1  # two workers "win" when they give at least 10 % more frames/s than one process
+
+
+def print_worker_verdict(live: dict, names: list[str]) -> None:
+    """Where two workers beat one process (measured here, and on two idle cores by CPU), and what auto picks."""
+    from depthfix.live.pool import choose_workers
+
+    print(f"\nwhen two workers win (at least {WIN:.1f}x one process's frames/s):")
+    for name in names:
+        one, two = live[name], live[f"{name}, --workers 2"]
+        measured, idle = two["fps"] / one["fps"], two["bound"] / one["bound"]
+        print(f"  {name}: two workers give {measured:.2f}x one process here (wall), {idle:.2f}x on two idle cores "
+              f"by CPU time: {'two win' if measured >= WIN else 'one process is as fast'} on this machine now, "
+              f"{'two would win' if idle >= WIN else 'one process would be as fast'} on an idle one")
+    choice = choose_workers("auto")
+    print(f"  --workers auto picks {choice.workers} on this machine now: {choice.reason}")
 
 
 if __name__ == "__main__":
