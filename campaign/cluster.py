@@ -12,7 +12,10 @@ every later chunk. Each capture of a chunk is evaluated by itself
 its own outcome). A chunk whose Dask task fails (its worker killed, by a crash
 in native code or from outside) is sent again one capture to a task, so that
 Dask charges a capture that keeps killing its workers to that capture alone
-(``KilledWorker``). On an interruption the tasks still queued are cancelled.
+(``KilledWorker``; on the LocalCluster started here each worker holds only the
+task it runs, so a death is charged to that task alone; a running scheduler
+should be started with ``distributed.scheduler.worker-saturation: 1.0`` for
+the same). On an interruption the tasks still queued are cancelled.
 
 >>> check_scheduler("tcp://10.0.0.5:8786")
 >>> check_scheduler("not a url")  # doctest: +ELLIPSIS
@@ -134,8 +137,11 @@ def run_dask(tasks: Sequence[Any], workers: int, scheduler: str | None, done: Ca
 
             from depthfix.campaign.workers import DEFAULT_ATTEMPTS
 
-            # a task is run as often as a local worker runs one (a one-off kill is survived)
-            with dask.config.set({"distributed.scheduler.allowed-failures": DEFAULT_ATTEMPTS - 1}):
+            # a task is run as often as a local worker runs one (a one-off kill is survived); a worker holds only
+            # the task it runs, so that a worker's death is charged to that task and no other (Dask counts it
+            # against every task a dead worker held)
+            with dask.config.set({"distributed.scheduler.allowed-failures": DEFAULT_ATTEMPTS - 1,
+                                  "distributed.scheduler.worker-saturation": 1.0}):
                 cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                        dashboard_address=None, silence_logs=logging.ERROR)
             client = Client(cluster)
