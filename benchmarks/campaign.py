@@ -52,7 +52,7 @@ def main() -> int:
     root, fixtures = base / "demo" / "captures", base / "demo" / "fixtures"
     print(f"{'workers':>7} {'median s':>9} {'captures/s':>11} {'speed-up':>9}   runs (s)")
     base_rate = None
-    for w in (int(x) for x in args.workers.split(",")):
+    for w in (int(x) for x in args.workers.split(",") if x):  # --workers "": the Dask comparison alone
         times = []
         for _ in range(args.runs):
             t = time.perf_counter()
