@@ -11,11 +11,12 @@ and bundle cache warm after the first run.
 Then, for ``--dask-workers`` (default 2) worker processes, it compares the
 local executor with the Dask one on a ``distributed.LocalCluster``
 (``processes=True``, ``threads_per_worker=1``) started once and reached by
-its address, as a running cluster is (each Dask run therefore excludes the
-workers' start-up, and its first run loads the bundles into them); each run
-prints wall time and the CPU time of this process and its children (the
-local workers; the LocalCluster's workers are not children of this process,
-so the Dask figure is wall time, and the overhead ratio is Dask / local).
+its address, as a running cluster is (those runs exclude the workers'
+start-up, and the first loads the bundles into them), and with a LocalCluster
+that the batch starts itself (``--executor dask`` without ``--scheduler``),
+which, like the local executor, pays its workers' start-up in every run. The
+three alternate, so that they see the same load; the overhead printed is the
+ratio of medians of wall times, Dask over local.
 
 Run: ``.venv/bin/python benchmarks/campaign.py [--runs 5] [--workers 1,2,4] [--dask-workers 2]``
 """
@@ -83,10 +84,10 @@ def compare_dask(root: Path, fixtures: Path, base: Path, workers: int, runs: int
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                            silence_logs=logging.ERROR)
     try:
-        walls: dict[str, list[float]] = {"local": [], "dask": []}
-        for _ in range(runs):  # alternated, so that both see the same load
-            for ex in ("local", "dask"):
-                opts = BatchOptions(workers=workers, executor=ex, force=True, progress=False,
+        walls: dict[str, list[float]] = {"local": [], "dask": [], "dask-new": []}
+        for _ in range(runs):  # alternated, so that all see the same load
+            for ex in walls:
+                opts = BatchOptions(workers=workers, executor=ex.removesuffix("-new"), force=True, progress=False,
                                     scheduler=cluster.scheduler_address if ex == "dask" else None)
                 t = time.perf_counter()
                 s = evaluate_batch(root, fixtures, base / f"results-{ex}", opts)
@@ -95,11 +96,15 @@ def compare_dask(root: Path, fixtures: Path, base: Path, workers: int, runs: int
     finally:
         cluster.close()
     med = {ex: statistics.median(v) for ex, v in walls.items()}
+    what = {"local": "local executor (workers started by the batch)",
+            "dask": "Dask, a running LocalCluster",
+            "dask-new": "Dask, a LocalCluster started by the batch (evaluate-batch --executor dask)"}
     for ex, v in walls.items():
-        print(f"{ex:>5} executor, {workers} workers: {med[ex]:6.2f} s median for {n} captures "
+        print(f"{what[ex]}, {workers} workers: {med[ex]:6.2f} s median for {n} captures "
               f"({1000 * med[ex] / n:5.0f} ms a capture); runs " + ", ".join(f"{x:.2f}" for x in v))
-    print(f"Dask overhead over local workers: {med['dask'] / med['local'] - 1:+.0%} "
-          f"({1000 * (med['dask'] - med['local']) / n:+.0f} ms a capture, wall)")
+    for ex in ("dask", "dask-new"):
+        print(f"{what[ex]}: overhead over local workers {med[ex] / med['local'] - 1:+.0%} "
+              f"({1000 * (med[ex] - med['local']) / n:+.0f} ms a capture, wall)")
 
 
 if __name__ == "__main__":
