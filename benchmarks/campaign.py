@@ -8,7 +8,17 @@ each run includes their start-up (importing the evaluator, loading each
 bundle once per worker); 1 worker runs in this process, with its imports
 and bundle cache warm after the first run.
 
-Run: ``.venv/bin/python benchmarks/campaign.py [--runs 3] [--workers 1,2,4]``
+Then, for ``--dask-workers`` (default 2) worker processes, it compares the
+local executor with the Dask one on a ``distributed.LocalCluster``
+(``processes=True``, ``threads_per_worker=1``) started once and reached by
+its address, as a running cluster is (those runs exclude the workers'
+start-up, and the first loads the bundles into them), and with a LocalCluster
+that the batch starts itself (``--executor dask`` without ``--scheduler``),
+which, like the local executor, pays its workers' start-up in every run. The
+three alternate, so that they see the same load; the overhead printed is the
+ratio of medians of wall times, Dask over local.
+
+Run: ``.venv/bin/python benchmarks/campaign.py [--runs 5] [--workers 1,2,4] [--dask-workers 2]``
 """
 
 from __future__ import annotations
@@ -27,7 +37,8 @@ from machine import describe_machine
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--dask-workers", type=int, default=2, help="0: skip the Dask comparison")
     ap.add_argument("--workers", default="1,2,4")
     ap.add_argument("--keep", metavar="DIR", help="reuse or keep the simulated campaign in DIR")
     args = ap.parse_args()
@@ -42,7 +53,7 @@ def main() -> int:
     root, fixtures = base / "demo" / "captures", base / "demo" / "fixtures"
     print(f"{'workers':>7} {'median s':>9} {'captures/s':>11} {'speed-up':>9}   runs (s)")
     base_rate = None
-    for w in (int(x) for x in args.workers.split(",")):
+    for w in (int(x) for x in args.workers.split(",") if x):  # --workers "": the Dask comparison alone
         times = []
         for _ in range(args.runs):
             t = time.perf_counter()
@@ -55,7 +66,45 @@ def main() -> int:
         base_rate = base_rate or rate
         print(f"{w:>7} {med:>9.2f} {rate:>11.1f} {rate / base_rate:>8.2f}x   " + ", ".join(f"{x:.2f}" for x in times))
     print(f"(the machine has {os.cpu_count()} cores: more workers than cores only add start-up and contention)")
+    if args.dask_workers:
+        compare_dask(root, fixtures, base, args.dask_workers, args.runs)
+    print(describe_machine())
     return 0
+
+
+def compare_dask(root: Path, fixtures: Path, base: Path, workers: int, runs: int) -> None:
+    """Local executor against Dask on a LocalCluster, the same worker processes, median of ``runs``."""
+    import logging
+
+    from distributed import LocalCluster
+
+    from depthfix.campaign.batch import BatchOptions, evaluate_batch
+
+    n = 36
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                           silence_logs=logging.ERROR)
+    try:
+        walls: dict[str, list[float]] = {"local": [], "dask": [], "dask-new": []}
+        for _ in range(runs):  # alternated, so that all see the same load
+            for ex in walls:
+                opts = BatchOptions(workers=workers, executor=ex.removesuffix("-new"), force=True, progress=False,
+                                    scheduler=cluster.scheduler_address if ex == "dask" else None)
+                t = time.perf_counter()
+                s = evaluate_batch(root, fixtures, base / f"results-{ex}", opts)
+                walls[ex].append(time.perf_counter() - t)
+                assert s.count("ok") == n, s.text()
+    finally:
+        cluster.close()
+    med = {ex: statistics.median(v) for ex, v in walls.items()}
+    what = {"local": "local executor (workers started by the batch)",
+            "dask": "Dask, a running LocalCluster",
+            "dask-new": "Dask, a LocalCluster started by the batch (evaluate-batch --executor dask)"}
+    for ex, v in walls.items():
+        print(f"{what[ex]}, {workers} workers: {med[ex]:6.2f} s median for {n} captures "
+              f"({1000 * med[ex] / n:5.0f} ms a capture); runs " + ", ".join(f"{x:.2f}" for x in v))
+    for ex in ("dask", "dask-new"):
+        print(f"{what[ex]}: overhead over local workers {med[ex] / med['local'] - 1:+.0%} "
+              f"({1000 * (med[ex] - med['local']) / n:+.0f} ms a capture, wall)")
 
 
 if __name__ == "__main__":
