@@ -1,8 +1,8 @@
 """The paper's Tables I and II beside the demo's: each simulated median with the published figure.
 
 The paper (Table I: three cameras at 610 mm, 3 samples, median; Table II: the
-D415 on horizontal and vertical cylinders) gives RMSE in m and density labelled
-"pixels / m^2" whose values, times 1000, are points per mm² (0.00144: 1.44, of
+D415 on horizontal and vertical cylinders) gives RMSE in m and a density labelled
+in square metres whose values, times 1000, are densities in 1/mm² (0.00144: 1.44, of
 the order of a D415's (f / z)² = 2.3 at 610 mm); both are converted here to the
 demo's ``rmse_mm`` and ``density_px_per_mm2``. Its "Cylinders" row is the
 vertical-cylinders fixture.
@@ -25,7 +25,7 @@ PAPER_TABLE1: dict[tuple[str, str], dict[str, float]] = {
     ("angled-plates", "rmse_mm"): {"D415": 2.23, "D435": 2.86, "ZEDM": 3.24},
     ("angled-plates", "density_px_per_mm2"): {"D415": 1.45, "D435": 1.40, "ZEDM": 2.23},
 }
-"""The paper's Table I, ``{(fixture, metric): {camera: value}}`` (mm; points per mm²)."""
+"""The paper's Table I, ``{(fixture, metric): {camera: value}}`` (mm; 1/mm²)."""
 
 PAPER_TABLE2: dict[tuple[str, str], float] = {
     ("horizontal-cylinders", "rmse_mm"): 3.43, ("horizontal-cylinders", "density_px_per_mm2"): 0.67,

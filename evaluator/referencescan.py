@@ -245,6 +245,8 @@ def _coverage(moved: trimesh.Trimesh, part: trimesh.Trimesh, samples: int, seed:
         the scan covers the part yet differs from its size by more than
         ``scan_size_tolerance_pct``.
     """
+    import trimesh  # a scan is rare: its library is imported when one is read
+
     limit, min_coverage = tolerances.scan_max_residual_mm, tolerances.scan_min_coverage
     pts, face = trimesh.sample.sample_surface(part, samples, seed=seed + 2)
     facing = np.asarray(part.face_normals)[face][:, 2] > _FACING_Z
@@ -328,6 +330,8 @@ class _ScanFit:
         self.normals_y = np.asarray(part.face_normals, dtype=np.float64)
         self.tree = igl.AABB()
         self.tree.init(self.vy, self.fy)
+        import trimesh
+
         sampled, sample_face = trimesh.sample.sample_surface(scan, samples, seed=seed)
         self.pts = np.asarray(sampled, dtype=np.float64)
         self.pts_normals = np.asarray(scan.face_normals, dtype=np.float64)[sample_face]

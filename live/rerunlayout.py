@@ -32,12 +32,12 @@ __all__ = ["FEATURE_PALETTE", "LABEL_WIDTH_PER_CHAR", "TOTALS", "colormap_rgb", 
            "legend_points", "live_blueprint", "place_labels"]
 
 TOTALS = (("rmse_mm", "total RMSE (mm)"), ("bias_mm", "total bias (mm)"),
-          ("density_px_per_mm2", "density (px/mm²)"), ("fill_rate", "fill rate"),
+          ("density_px_per_mm2", "density (1/mm²)"), ("fill_rate", "fill rate"),
           ("registration_rms_mm", "registration RMS (mm)"), ("temporal_sigma_mm", "temporal σ (mm)"))
 """The totals plotted, ``(entity name under metrics/total, pane title)``."""
 
 BY_FEATURE = (("rmse_mm", "RMSE by feature (mm)"), ("bias_mm", "bias by feature (mm)"),
-              ("density_px_per_mm2", "density by feature (px/mm²)"), ("completeness", "completeness by feature"))
+              ("density_px_per_mm2", "density by feature (1/mm²)"), ("completeness", "completeness by feature"))
 
 FEATURE_PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
                    (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207))

@@ -104,7 +104,7 @@ def test_the_rrd_holds_the_layout_the_depth_and_the_error_images(tmp_path, verti
     assert "Blueprint," in printed  # a StoreId(Blueprint, ...): the layout travels with the file
     for title in ("RMSE by feature (mm)", "depth (mm)", "signed error (±2 mm, as errors.ply)",
                   "temporal σ (mm, from 3 frames)", "3D: reference, error-coloured cloud, camera",
-                  "registration RMS (mm)", "fill rate", "total bias (mm)", "density (px/mm²)"):
+                  "registration RMS (mm)", "fill rate", "total bias (mm)", "density (1/mm²)"):
         assert title in printed, title
     cols = _columns(rrd)
     lines = [json.loads(x) for x in (out / "live.jsonl").read_text(encoding="utf-8").splitlines()]
