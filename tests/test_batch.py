@@ -290,7 +290,7 @@ def test_a_capture_folder_named_in_bytes_that_are_not_utf8(small_campaign, tmp_p
                        capture_output=True, encoding="utf-8", check=False)
     assert p.returncode == 0 and "Traceback" not in p.stderr, p.stderr
     rows = list(csv.DictReader(io.StringIO((tmp_path / "t" / "compare.csv").read_text(encoding="utf-8"))))
-    assert {r["samples"] for r in rows if r["fixture"] == "vertical-cylinders"} == {"000;s\\xff\\xfe"}
+    assert {r["sample"] for r in rows if r["fixture"] == "vertical-cylinders"} == {"000", "s\\xff\\xfe"}  # a line each
 
 
 def _link_campaign(small_campaign, tmp_path):
