@@ -52,8 +52,9 @@ is compared with the median frame's at the pattern's centre
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from collections.abc import Sequence as Seq
+from concurrent.futures import Future
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -65,6 +66,7 @@ from depthfix.capture import Capture
 from depthfix.errors import DepthfixError
 from depthfix.evaluator.absolute import absolute_accuracy
 from depthfix.evaluator.dqt import dqt_plane_metrics, dqt_regions
+from depthfix.evaluator.framestack import FrameStack
 from depthfix.evaluator.headline import frame_metrics, sequence_headline
 from depthfix.evaluator.metrology import render_fixture
 from depthfix.evaluator.options import EvaluateOptions
@@ -73,14 +75,13 @@ from depthfix.evaluator.result import Result
 from depthfix.evaluator.stages import Clock, evaluate_frame, shape_stages
 from depthfix.evaluator.temporal import (
     TemporalNoise,
-    min_valid_frames,
     summarize,
     summarize_frames,
-    temporal_median,
     temporal_noise,
 )
 from depthfix.limits import DEFAULT_LIMITS, Limits
 from depthfix.pose import Pose
+from depthfix.readahead import read_ahead
 from depthfix.sequence import Sequence
 
 __all__ = ["HEADLINE", "RECT_MARGIN", "SIGMA_FILE", "SIGMA_NONE", "FrameOutcome", "SequenceEvaluation",
@@ -288,55 +289,7 @@ def _centre(bundle: Bundle) -> np.ndarray:
     return (np.asarray(lo, float) + np.asarray(hi, float)) / 2
 
 
-class _Stack:
-    """The kept rectangle of each evaluated frame: depth (mm, NaN for none) and colour."""
-
-    def __init__(self, n: int, rect: tuple[int, int, int, int], first: Capture, limits: Limits) -> None:
-        u0, v0, u1, v1 = rect
-        colour_shape = first.color.shape[2:]
-        per_frame = (u1 - u0) * (v1 - v0) * (8 + int(np.prod(colour_shape, dtype=int)))
-        if n * per_frame > limits.max_sequence_bytes:
-            raise DepthfixError(f"the sequence's {n} frames need {n * per_frame / 1e9:.1f} GB for the temporal "
-                                f"statistics; at most {limits.max_sequence_bytes / 1e9:.1f} GB",
-                                hint="evaluate one frame with --frame K, or import fewer frames "
-                                     "(depthfix import --frames N)")
-        self.rect = rect
-        self.depth = np.full((n, v1 - v0, u1 - u0), np.nan)
-        self.color = np.zeros((n, v1 - v0, u1 - u0, *colour_shape), dtype=np.uint8)
-        self.first = first
-        self.kept: list[int] = []
-
-    def add(self, k: int, capture: Capture) -> None:
-        u0, v0, u1, v1 = self.rect
-        assert capture.depth_mm is not None
-        self.depth[k] = capture.depth_mm[v0:v1, u0:u1]
-        self.color[k] = capture.color[v0:v1, u0:u1]
-        self.kept.append(k)
-
-    def full_depth(self, k: int) -> np.ndarray:
-        """(h, w) float, mm: frame ``k``'s depth in the kept rectangle, NaN elsewhere."""
-        u0, v0, u1, v1 = self.rect
-        out = np.full(self.first.depth_mm.shape, np.nan)  # type: ignore[union-attr]
-        out[v0:v1, u0:u1] = self.depth[k]
-        return out
-
-    def median_capture(self, options: EvaluateOptions) -> Capture:
-        """The temporal-median frame over the kept frames (see the module docstring)."""
-        u0, v0, u1, _ = self.rect
-        d = self.depth[self.kept]
-        need = min(min_valid_frames(len(self.kept), options.tolerances), len(self.kept))
-        depth = np.full(self.first.depth_mm.shape, np.nan)  # type: ignore[union-attr]
-        color = self.first.color.copy()
-        rows = max(1, 4_000_000 // max(1, d.shape[0] * d.shape[2]))  # blocks of about 4 M values
-        for r in range(0, d.shape[1], rows):
-            e = min(r + rows, d.shape[1])
-            depth[v0 + r:v0 + e, u0:u1] = temporal_median(d[:, r:e], need)
-            color[v0 + r:v0 + e, u0:u1] = np.median(self.color[self.kept, r:e], axis=0).round().astype(np.uint8)
-        return Capture(color=color, depth_mm=depth, intrinsics=self.first.intrinsics, truth=self.first.truth,
-                       source=None, timestamp_s=self.first.timestamp_s)
-
-
-def _per_frame_planes(stack: _Stack, outcomes: list[FrameOutcome], result: Result, bundle: Bundle,
+def _per_frame_planes(stack: FrameStack, outcomes: list[FrameOutcome], result: Result, bundle: Bundle,
                       options: EvaluateOptions) -> list[FrameOutcome]:
     """Each evaluated frame's DQT and absolute figures under the median frame's colour pose."""
     met = result.metrology
@@ -378,10 +331,29 @@ def _pattern_mask(result: Result, capture: Capture, bundle: Bundle) -> np.ndarra
     return np.isin(labels, bundle.feature_face_labels) & (face >= 0)
 
 
+def _evaluate_one(k: int, sequence: Sequence, read: Future[Capture], bundle: Bundle, refs: References,
+                  options: EvaluateOptions) -> FrameOutcome:
+    """Frame ``k``'s shape stages and figures; a frame that fails (its reading included) is charged to it alone."""
+    name, ts = sequence.names[k], sequence.timestamp_s(k)
+    try:
+        cap = read.result()
+        st = shape_stages(cap, bundle, refs, options, Clock(), check=False)
+        figures = frame_metrics(st, bundle, refs, options)
+    except DepthfixError as exc:
+        return FrameOutcome(k, name, ts, error=exc.message.splitlines()[0])
+    reg = st.registration
+    pose_error = reg.pose.error_to(cap.truth.pose)[0] if cap.truth is not None else None
+    return FrameOutcome(k, name, ts, metrics=figures, registration_rms_mm=reg.rms_mm, pose=reg.pose,
+                        pose_error_mm=pose_error)
+
+
 def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, options: EvaluateOptions,
                       inputs: Mapping[str, Mapping[str, str]], notes: Seq[str] = (),
-                      limits: Limits = DEFAULT_LIMITS) -> Result:
+                      limits: Limits = DEFAULT_LIMITS, progress: Callable[[int, int], None] | None = None) -> Result:
     """Evaluate every frame of a sequence, its temporal noise and its temporal-median frame.
+
+    The frames are decoded in a thread of their own (:func:`depthfix.readahead.read_ahead`), each
+    while the one before it is evaluated.
 
     Parameters
     ----------
@@ -395,6 +367,8 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
         Notes of the loading.
     limits : Limits
         ``max_sequence_bytes``.
+    progress : callable, optional
+        ``progress(done, total)`` after each frame (evaluated or failed).
 
     Returns
     -------
@@ -409,23 +383,21 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
     """
     n = len(sequence)
     outcomes: list[FrameOutcome] = []
-    stack: _Stack | None = None
-    for k in range(n):
-        name, ts = sequence.names[k], sequence.timestamp_s(k)
-        try:
-            cap = sequence.frame(k)
-            st = shape_stages(cap, bundle, refs, options, Clock(), check=False)
-            figures = frame_metrics(st, bundle, refs, options)
-        except DepthfixError as exc:
-            outcomes.append(FrameOutcome(k, name, ts, error=exc.message.splitlines()[0]))
-            continue
-        if stack is None:
-            stack = _Stack(n, _rect(bundle, st.registration.pose, cap), cap, limits)
-        stack.add(k, cap)
-        reg = st.registration
-        pose_error = reg.pose.error_to(cap.truth.pose)[0] if cap.truth is not None else None
-        outcomes.append(FrameOutcome(k, name, ts, metrics=figures, registration_rms_mm=reg.rms_mm, pose=reg.pose,
-                                     pose_error_mm=pose_error))
+    stack: FrameStack | None = None
+    frames = read_ahead(sequence.frame, n)  # the next frames are decoded while this one is evaluated
+    try:
+        for k, read in enumerate(frames):
+            outcome = _evaluate_one(k, sequence, read, bundle, refs, options)
+            if outcome.ok:
+                cap = read.result()
+                if stack is None:
+                    stack = FrameStack(n, _rect(bundle, outcome.pose, cap), cap, limits)  # type: ignore[arg-type]
+                stack.add(k, cap)
+            outcomes.append(outcome)
+            if progress is not None:
+                progress(k + 1, n)
+    finally:
+        frames.close()
     failed = [o for o in outcomes if not o.ok]
     if stack is None:
         raise DepthfixError(f"no frame of the {n}-frame sequence {sequence.root} could be evaluated",
@@ -456,12 +428,11 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
                      f"than {limit:g} mm): the fixture or the camera may have moved, and the temporal noise then "
                      "includes the motion")
     temporal = sigma = None
-    d = stack.depth[stack.kept]
     u0, v0, u1, v1 = stack.rect
     if len(stack.kept) >= 2:
         mask = _pattern_mask(result, median, bundle)[v0:v1, u0:u1]
-        temporal = temporal_noise(d, mask, options.tolerances)
-        sigma = temporal_noise(d, None, options.tolerances).sigma_mm
+        temporal = temporal_noise(stack.kept_raw, mask, options.tolerances, scale_mm=stack.scale_mm)
+        sigma = temporal_noise(stack.kept_raw, None, options.tolerances, scale_mm=stack.scale_mm).sigma_mm
     else:
         extra.append("only one frame was evaluated: no temporal metrics")
     frames = tuple(_per_frame_planes(stack, outcomes, result, bundle, options))

@@ -114,11 +114,64 @@ def stack_depth(frames: Iterable[Capture]) -> np.ndarray:
     return np.stack(out)
 
 
+BLOCK_VALUES = 2_000_000
+"""The temporal statistics go through a stack in blocks of rows of about this many values (frames x pixels),
+so their working memory does not grow with the frames: a float64 block of 16 MB, a sorted uint16 one of 4 MB."""
+
+
 def _clean(depth_mm: np.ndarray) -> np.ndarray:
     d = np.asarray(depth_mm, dtype=float)
     if d.ndim != 3:
         raise ValueError(f"depth_mm must have shape (N, h, w), got {d.shape}")
     return np.where(np.isfinite(d) & (d > 0), d, np.nan)
+
+
+def _check_stack(depth: np.ndarray, scale_mm: float | None) -> np.ndarray:
+    d = np.asarray(depth)
+    if d.ndim != 3:
+        raise ValueError(f"depth_mm must have shape (N, h, w), got {d.shape}")
+    if scale_mm is not None and d.dtype != np.uint16:
+        raise ValueError(f"a stack with scale_mm must be raw uint16 depth units, got {d.dtype}")
+    return d
+
+
+def _blocks(depth: np.ndarray) -> Iterable[tuple[int, int]]:
+    """Row ranges ``(r, e)`` of about :data:`BLOCK_VALUES` values each."""
+    n, h, w = depth.shape
+    rows = max(1, BLOCK_VALUES // max(1, n * w))
+    for r in range(0, h, rows):
+        yield r, min(r + rows, h)
+
+
+def _block_mm(depth: np.ndarray, r: int, e: int, scale_mm: float | None) -> np.ndarray:
+    """(N, e - r, w) float, mm, NaN for no data: rows ``r:e`` of a stack (raw units times ``scale_mm``)."""
+    if scale_mm is None:
+        return _clean(depth[:, r:e])
+    raw = depth[:, r:e]
+    return np.where(raw > 0, raw.astype(np.float64) * scale_mm, np.nan)  # as depthfix.capture.depth_to_mm
+
+
+def _median_block(block: np.ndarray, min_frames: int, scale_mm: float | None) -> np.ndarray:
+    """The per-pixel median of one block, as :func:`numpy.nanmedian` gives it (see :func:`temporal_median`)."""
+    n = block.shape[0]
+    if scale_mm is None:
+        block = _clean(block)
+        valid = np.isfinite(block)
+    else:
+        valid = block > 0
+    count = np.count_nonzero(valid, axis=0)
+    srt = np.sort(block, axis=0)  # NaN sorts last, raw 0 first: the valid values are contiguous
+    first = np.zeros_like(count) if scale_mm is None else n - count
+    lo = np.minimum(first + np.maximum(count - 1, 0) // 2, n - 1)  # count 0: any index, masked below
+    hi = np.minimum(first + count // 2, n - 1)
+    a = np.take_along_axis(srt, lo[None], axis=0)[0]
+    b = np.take_along_axis(srt, hi[None], axis=0)[0]
+    if scale_mm is not None:
+        a, b = a.astype(np.float64) * scale_mm, b.astype(np.float64) * scale_mm
+    # numpy's median of an even count is the mean of the middle two, (a + b) / 2; of an odd count
+    # the middle value (a == b, and (a + a) / 2 == a exactly)
+    out = np.where(count % 2 == 0, (a + b) / 2, a)
+    return np.where(count >= max(int(min_frames), 1), out, np.nan)
 
 
 @dataclass(frozen=True, eq=False)
@@ -169,48 +222,61 @@ class TemporalNoise:
                 "min_valid_frames": self.min_valid_frames, "estimator": "sample standard deviation, ddof = 1"}
 
 
-def temporal_median(depth_mm: np.ndarray, min_frames: int = 1) -> np.ndarray:
+def temporal_median(depth_mm: np.ndarray, min_frames: int = 1, *, scale_mm: float | None = None) -> np.ndarray:
     """Per-pixel median of the valid depths of a stack.
+
+    Computed in blocks of rows (:data:`BLOCK_VALUES`) by sorting each
+    pixel's values, so its memory does not grow with the frames; the result
+    is :func:`numpy.nanmedian`'s over the valid values, bit for bit.
 
     Parameters
     ----------
-    depth_mm : (N, h, w) float, mm
-        0 or NaN for no data.
+    depth_mm : (N, h, w) float, mm, or (N, h, w) uint16, raw depth units
+        0 or NaN for no data. Raw units with ``scale_mm``.
     min_frames : int
         Pixels with fewer valid frames get NaN.
+    scale_mm : float, optional
+        Millimetres per raw unit (``depth_scale * 1000``): ``depth_mm`` holds
+        raw uint16 units and each is read as ``raw * scale_mm``, as
+        :func:`depthfix.capture.depth_to_mm` reads a depth image.
 
     Returns
     -------
     (h, w) float, mm
-        An even count takes the mean of the middle two.
+        An even count takes the mean of the middle two (scaled before they
+        are added, as the median of the scaled values is).
     """
-    d = _clean(depth_mm)
-    count = np.count_nonzero(np.isfinite(d), axis=0)
+    d = _check_stack(depth_mm, scale_mm)
     out = np.full(d.shape[1:], np.nan)
-    ok = count >= max(int(min_frames), 1)
-    if ok.any():
-        out[ok] = np.nanmedian(d[:, ok], axis=0)
+    for r, e in _blocks(d):
+        out[r:e] = _median_block(d[:, r:e], min_frames, scale_mm)
     return out
 
 
 def temporal_noise(depth_mm: np.ndarray, mask: np.ndarray | None = None,
-                   tolerances: Tolerances = DEFAULT_TOLERANCES) -> TemporalNoise:
+                   tolerances: Tolerances = DEFAULT_TOLERANCES, *, scale_mm: float | None = None) -> TemporalNoise:
     """Temporal noise of a static sequence (see the module docstring).
+
+    Computed in blocks of rows (:data:`BLOCK_VALUES`), so its memory does
+    not grow with the frames beyond the (h, w) maps it returns.
 
     Parameters
     ----------
-    depth_mm : (N, h, w) float, mm
-        z per pixel and frame; 0 or NaN for no data. N >= 2.
+    depth_mm : (N, h, w) float, mm, or (N, h, w) uint16, raw depth units
+        z per pixel and frame; 0 or NaN for no data. N >= 2. Raw units with
+        ``scale_mm``.
     mask : (h, w) bool, optional
         The pixels to summarise (the pattern's); default every pixel.
     tolerances : Tolerances
         ``temporal_min_valid_frames`` and ``temporal_min_valid_fraction``.
+    scale_mm : float, optional
+        Millimetres per raw unit (see :func:`temporal_median`).
 
     Returns
     -------
     TemporalNoise
     """
-    d = _clean(depth_mm)
+    d = _check_stack(depth_mm, scale_mm)
     n = d.shape[0]
     if n < 2:
         raise DepthfixError(f"temporal noise needs at least 2 frames, got {n}",
@@ -219,19 +285,25 @@ def temporal_noise(depth_mm: np.ndarray, mask: np.ndarray | None = None,
     if m.shape != d.shape[1:]:
         raise ValueError(f"mask must have shape {d.shape[1:]}, got {m.shape}")
     need = min(min_valid_frames(n, tolerances), n)
-    valid = np.isfinite(d)
-    count = np.count_nonzero(valid, axis=0)
-    enough = count >= need
-    sel = m & enough
+    count = np.zeros(d.shape[1:], dtype=np.intp)
     sigma = np.full(d.shape[1:], np.nan)
-    median = temporal_median(d, need)
-    pix = d[:, sel]  # (N, k)
-    if pix.shape[1]:
-        s1 = np.nanstd(pix, axis=0, ddof=1)
-        s0 = np.nanstd(pix, axis=0, ddof=0)
-        sigma[sel] = s1
-        noise = float(np.median(s1))
-        relative = float(np.median(s0 / median[sel]) * 100.0)
+    median = np.full(d.shape[1:], np.nan)
+    s1s, rels = [], []
+    for r, e in _blocks(d):
+        block = _block_mm(d, r, e, scale_mm)
+        count[r:e] = np.count_nonzero(np.isfinite(block), axis=0)
+        median[r:e] = _median_block(block, need, None)
+        sel = m[r:e] & (count[r:e] >= need)
+        pix = block[:, sel]  # (N, k) of this block's rows
+        if pix.shape[1]:
+            s1 = np.nanstd(pix, axis=0, ddof=1)
+            sigma[r:e][sel] = s1
+            s1s.append(s1)
+            rels.append(np.nanstd(pix, axis=0, ddof=0) / median[r:e][sel])
+    sel = m & (count >= need)
+    if s1s:
+        noise = float(np.median(np.concatenate(s1s)))
+        relative = float(np.median(np.concatenate(rels)) * 100.0)
     else:
         noise = relative = None
     p = int(m.sum())

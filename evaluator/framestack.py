@@ -1,0 +1,112 @@
+"""The kept pixels of a sequence's evaluated frames, compact, for its temporal statistics.
+
+:class:`FrameStack` keeps each evaluated frame's depth (raw 16-bit units, 0
+for none) and colour inside the kept rectangle (see
+:mod:`depthfix.evaluator.sequences`), in the order the frames are added, so
+the stack of the kept frames is a view and the temporal statistics
+(:mod:`depthfix.evaluator.temporal`) read it in blocks of rows without a
+copy. It holds :func:`stack_bytes_per_frame` bytes a frame: 5 a pixel for
+colour frames (2 of depth, 3 of colour), where a float64 depth stack held 11.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from depthfix.capture import Capture
+from depthfix.errors import DepthfixError
+from depthfix.evaluator.options import EvaluateOptions
+from depthfix.evaluator.temporal import min_valid_frames, temporal_median
+from depthfix.limits import Limits
+
+__all__ = ["FrameStack", "stack_bytes_per_frame"]
+
+
+class FrameStack:
+    """The kept rectangle of each evaluated frame: raw depth units (uint16, 0 for none) and colour.
+
+    Parameters
+    ----------
+    n : int
+        Frames of the sequence (the most it can keep).
+    rect : (u0, v0, u1, v1)
+        The kept rectangle, pixels.
+    first : Capture
+        The first frame evaluated: the image size, colour outside the
+        rectangle, intrinsics (the depth scale) and truth of the median frame.
+    limits : Limits
+        ``max_sequence_bytes``.
+
+    Raises
+    ------
+    DepthfixError
+        When ``n`` frames would exceed ``limits.max_sequence_bytes``.
+    """
+
+    def __init__(self, n: int, rect: tuple[int, int, int, int], first: Capture, limits: Limits) -> None:
+        u0, v0, u1, v1 = rect
+        colour_shape = first.color.shape[2:]
+        per_frame = stack_bytes_per_frame(rect, first.color)
+        if n * per_frame > limits.max_sequence_bytes:
+            raise DepthfixError(f"the sequence's {n} frames need {n * per_frame / 1e9:.1f} GB for the temporal "
+                                f"statistics; at most {limits.max_sequence_bytes / 1e9:.1f} GB",
+                                hint="evaluate one frame with --frame K, or import fewer frames "
+                                     "(depthfix import --frames N)")
+        self.rect = rect
+        self.scale_mm = first.intrinsics.depth_scale * 1000.0  # as depthfix.capture.depth_to_mm
+        self.raw = np.zeros((n, v1 - v0, u1 - u0), dtype=np.uint16)
+        self.color = np.zeros((n, v1 - v0, u1 - u0, *colour_shape), dtype=np.uint8)
+        self.first = first
+        self.kept: list[int] = []
+        self._slot: dict[int, int] = {}
+
+    def add(self, k: int, capture: Capture) -> None:
+        """Keep frame ``k``'s rectangle: its depth back in raw units (exact: it was ``raw x scale_mm``)."""
+        u0, v0, u1, v1 = self.rect
+        assert capture.depth_mm is not None
+        d = capture.depth_mm[v0:v1, u0:u1]
+        finite = np.isfinite(d)
+        raw = np.rint(np.divide(d, self.scale_mm, where=finite, out=np.zeros(d.shape))).astype(np.uint16)
+        if not np.array_equal(np.where(raw > 0, raw * self.scale_mm, np.nan), d, equal_nan=True):
+            raise DepthfixError(f"frame {k}'s depth is not a whole number of depth units of {self.scale_mm:g} mm",
+                                hint="sequence frames are 16-bit depth images times the depth scale")
+        slot = len(self.kept)
+        self.raw[slot] = raw
+        self.color[slot] = capture.color[v0:v1, u0:u1]
+        self._slot[k] = slot
+        self.kept.append(k)
+
+    @property
+    def kept_raw(self) -> np.ndarray:
+        """(m, h, w) uint16: the kept frames' raw depth (a view)."""
+        return self.raw[:len(self.kept)]
+
+    def full_depth(self, k: int) -> np.ndarray:
+        """(h, w) float, mm: frame ``k``'s depth in the kept rectangle, NaN elsewhere."""
+        u0, v0, u1, v1 = self.rect
+        out = np.full(self.first.depth_mm.shape, np.nan)  # type: ignore[union-attr]
+        raw = self.raw[self._slot[k]]
+        out[v0:v1, u0:u1] = np.where(raw > 0, raw * self.scale_mm, np.nan)
+        return out
+
+    def median_capture(self, options: EvaluateOptions) -> Capture:
+        """The temporal-median frame over the kept frames (see the module docstring)."""
+        u0, v0, u1, _ = self.rect
+        m = len(self.kept)
+        need = min(min_valid_frames(m, options.tolerances), m)
+        depth = np.full(self.first.depth_mm.shape, np.nan)  # type: ignore[union-attr]
+        color = self.first.color.copy()
+        rows, width = self.raw.shape[1:]
+        depth[v0:v0 + rows, u0:u1] = temporal_median(self.kept_raw, need, scale_mm=self.scale_mm)
+        step = max(1, 4_000_000 // max(1, m * width))  # blocks of about 4 M values
+        for r in range(0, rows, step):
+            e = min(r + step, rows)
+            color[v0 + r:v0 + e, u0:u1] = np.median(self.color[:m, r:e], axis=0).round().astype(np.uint8)
+        return Capture(color=color, depth_mm=depth, intrinsics=self.first.intrinsics, truth=self.first.truth,
+                       source=None, timestamp_s=self.first.timestamp_s)
+
+
+def stack_bytes_per_frame(rect: tuple[int, int, int, int], color: np.ndarray) -> int:
+    """Bytes a sequence keeps per frame: 2 of raw depth and the colour's per pixel of the kept rectangle."""
+    u0, v0, u1, v1 = rect
+    return (u1 - u0) * (v1 - v0) * (2 + int(np.prod(color.shape[2:], dtype=int)))
