@@ -15,6 +15,7 @@ import numpy as np
 
 from depthfix.capture import Capture
 from depthfix.errors import DepthfixError
+from depthfix.evaluator import temporal
 from depthfix.evaluator.options import EvaluateOptions
 from depthfix.evaluator.temporal import min_valid_frames, temporal_median
 from depthfix.limits import Limits
@@ -98,7 +99,8 @@ class FrameStack:
         color = self.first.color.copy()
         rows, width = self.raw.shape[1:]
         depth[v0:v0 + rows, u0:u1] = temporal_median(self.kept_raw, need, scale_mm=self.scale_mm)
-        step = max(1, 4_000_000 // max(1, m * width))  # blocks of about 4 M values
+        values = m * width * int(np.prod(self.color.shape[3:], dtype=int))  # a row of the colour stack
+        step = max(1, temporal.BLOCK_VALUES // max(1, values))  # blocks as the depth's
         for r in range(0, rows, step):
             e = min(r + step, rows)
             color[v0 + r:v0 + e, u0:u1] = np.median(self.color[:m, r:e], axis=0).round().astype(np.uint8)

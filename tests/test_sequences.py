@@ -264,3 +264,31 @@ def test_verdicts_judge_the_headline_not_the_temporal_median_frame(gaussian_sequ
     assert re.search(r'id="verdict">verdict: <span class="fail">fail</span>', page)
     assert main(["evaluate", str(seq), "--fixture", str(vertical_cylinders_bundle), "--max-rmse", f"{limit}"]) == 1
     assert f"verdict: fail: rmse_mm {headline:.4g} mm > {limit:g} mm" in capsys.readouterr().out
+
+
+def test_frames_are_read_ahead_in_order_and_an_unreadable_one_is_charged_to_it(capture_dir, vertical_cylinders_bundle,
+                                                                              tmp_path):
+    from depthfix.evaluator.options import EvaluateOptions
+    from depthfix.evaluator.references import load_references
+    from depthfix.evaluator.sequences import evaluate_sequence
+
+    cap_dir = capture_dir("vertical-cylinders")
+    cap = read_capture(cap_dir)
+    raw = read_image_file(cap_dir / "depth.png", depth=16)
+    folder = _sequence(tmp_path / "seq", [(cap.color, raw, cap.truth)] * 4, cap.intrinsics)
+    (folder / "frames" / "000002" / "color.png").write_bytes(b"\x89PNG\r\n\x1a\n truncated")
+    bundle = load_bundle(vertical_cylinders_bundle)
+    options = EvaluateOptions()
+    calls = []
+    result = evaluate_sequence(read_sequence(folder), bundle, load_references(bundle, options), options, {},
+                               progress=lambda done, total: calls.append((done, total)))
+    data = result.to_json()
+    assert calls == [(1, 4), (2, 4), (3, 4), (4, 4)]
+    assert [f["frame"] for f in data["sequence"]["failed"]] == ["000002"]
+    assert "color.png" in data["sequence"]["failed"][0]["error"]
+    assert [s["status"] for s in data["sequence"]["series"]] == ["ok", "ok", "failed", "ok"]
+    # each frame evaluated reads as the same capture evaluated alone
+    single = evaluate(cap_dir, vertical_cylinders_bundle)
+    for s in data["sequence"]["series"]:
+        if s["status"] == "ok":
+            np.testing.assert_allclose(s["rmse_mm"], single.totals["rmse_mm"], rtol=1e-12)

@@ -1,0 +1,189 @@
+"""Benchmark: ``evaluate`` of a whole 1280 x 720 sequence, at 10, 200 and 900 frames: time and peak memory.
+
+A few distinct frames are simulated once (vertical-cylinders, D415 at 610 mm,
+``stereo`` noise, seeds 0, 1, ...); each sequence repeats them in turn, every
+repeat with its depth perturbed by -1, 0 or +1 raw unit (0.1 mm) per pixel
+(seeded), written through :class:`depthfix.sequence.SequenceWriter`.
+
+Each run is a new process that imports the evaluator, opens the bundle and
+evaluates the sequence in process (``depthfix.evaluator.evaluate``, which
+decodes the frames, evaluates each with its per-frame headline, the temporal
+statistics and the temporal-median frame). It prints, as the median over the
+runs, frames per second of wall time and of CPU time (all threads of the
+process: on a loaded machine the CPU figure is the one to read, and frames/s
+on an idle core is about ``frames / CPU time``), and the peak RSS of the
+process, whole and per frame: ``(peak RSS - RSS before the evaluation) /
+frames``, where "before" follows a warm-up evaluation of frame 0 alone (lazy
+imports, the ray-tracing structures), and the slope between consecutive
+lengths, ``(peak RSS(n2) - peak RSS(n1)) / (n2 - n1)``. ``--stages`` adds the
+CPU time of each stage a frame (one run at the middle length): reading (in the
+read-ahead thread), shape stages, feature fits,
+the DQT and absolute figures under the colour pose, and the sequence's own
+steps. The machine and its load come first.
+
+Run: ``DEPTHFIX_SRC=$PWD .venv/bin/python benchmarks/sequence.py [--frames 10,200,900] [--runs 5]
+[--runs-long 3] [--distinct 5] [--stages]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from machine import describe_machine
+
+LONG = 900
+"""Sequences of at least this many frames get ``--runs-long`` runs."""
+
+_CHILD = r"""
+import json, resource, sys, threading, time
+from pathlib import Path
+
+def rss_mib():
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+seq, bundle_dir, stages = sys.argv[1], sys.argv[2], sys.argv[3] == "1"
+from depthfix.bundle import load_bundle
+from depthfix.evaluator import evaluate
+import depthfix.evaluator.sequences as S
+import depthfix.sequence as Q
+bundle = load_bundle(bundle_dir)
+cpu = {}
+if stages:
+    def timed(name, fn):
+        def run(*a, **k):
+            t0 = time.thread_time()
+            try:
+                return fn(*a, **k)
+            finally:
+                cpu[name] = cpu.get(name, 0.0) + time.thread_time() - t0
+        return run
+    Q.Sequence.frame = timed("read (PNG decode, checks)", Q.Sequence.frame)
+    for name, label in (("shape_stages", "shape stages"), ("frame_metrics", "feature fits and per-frame figures"),
+                        ("_per_frame_planes", "DQT and absolute under the colour pose"),
+                        ("evaluate_frame", "temporal-median frame, in full"), ("temporal_noise", "temporal noise"),
+                        ("_pattern_mask", "pattern mask")):
+        if hasattr(S, name):
+            setattr(S, name, timed(label, getattr(S, name)))
+    stack = getattr(S, "FrameStack", None) or getattr(S, "_Stack")
+    stack.median_capture = timed("temporal median (depth and colour)", stack.median_capture)
+    stack.add = timed("stacking", stack.add)
+from depthfix.capture import read_capture
+evaluate(read_capture(seq, frame=0), bundle)  # warm-up: lazy imports, ray-tracing structures, caches
+before = rss_mib()
+t0, c0 = time.perf_counter(), time.process_time()
+result = evaluate(seq, bundle)
+wall, cpu_s = time.perf_counter() - t0, time.process_time() - c0
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+print(json.dumps({"wall_s": wall, "cpu_s": cpu_s, "peak_mib": peak, "before_mib": before,
+                  "evaluated": len(result.sequence.evaluated), "stages": cpu,
+                  "rmse_mm": result.to_json()["metrics"]["totals"]["rmse_mm"]}))
+"""
+
+
+def write_sequence(distinct: list, intrinsics, folder: Path, frames: int, seed: int = 0) -> None:
+    """``frames`` frames repeating ``distinct`` (color, raw depth, truth) in turn, depth perturbed by -1..+1 unit."""
+    import numpy as np
+
+    from depthfix.atomic import atomic_directory
+    from depthfix.sequence import CaptureInfo, Frame, SequenceWriter
+
+    rng = np.random.default_rng(seed)
+    with atomic_directory(folder) as tmp:
+        writer = SequenceWriter(tmp, intrinsics, CaptureInfo(source={"kind": "benchmark", "seed": seed}))
+        for i in range(frames):
+            color, raw, truth = distinct[i % len(distinct)]
+            step = rng.integers(-1, 2, size=raw.shape, dtype=np.int32) if i >= len(distinct) else 0
+            depth = np.where(raw > 0, np.clip(raw.astype(np.int32) + step, 1, 65535), 0).astype(np.uint16)
+            writer.add(Frame(color, depth, timestamp_s=i / 30.0, index=i, truth=truth))
+        writer.close()
+
+
+def distinct_frames(bundle_dir: Path, tmp: Path, count: int) -> tuple[list, object]:
+    """Simulate ``count`` stereo-noise frames once; return their (color, raw depth, truth) and the intrinsics."""
+    from depthfix.capture import DEPTH_FILE
+    from depthfix.images import read_image_file
+    from depthfix.sequence import read_sequence
+    from depthfix.simulator.pipeline import simulate
+
+    out = tmp / "distinct"
+    simulate(bundle_dir, out, noise="stereo", n=count, seed=0, sequence=True)
+    seq = read_sequence(out)
+    frames = []
+    for k in range(len(seq)):
+        cap = seq.frame(k)
+        raw = read_image_file(out / "frames" / seq.names[k] / DEPTH_FILE, depth=16)
+        frames.append((cap.color, raw, cap.truth))
+    return frames, seq.intrinsics
+
+
+def run_child(seq: Path, bundle_dir: Path, stages: bool = False) -> dict:
+    out = subprocess.run([sys.executable, "-c", _CHILD, str(seq), str(bundle_dir), "1" if stages else "0"],
+                         check=True, capture_output=True, text=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", default="10,200,900", help="sequence lengths, comma-separated")
+    ap.add_argument("--runs", type=int, default=5, help="runs per length below 900 frames (default 5)")
+    ap.add_argument("--runs-long", type=int, default=3, help="runs at 900 frames and more (default 3)")
+    ap.add_argument("--distinct", type=int, default=5, help="distinct simulated frames (default 5)")
+    ap.add_argument("--bundle", help="a vertical-cylinders bundle folder (default: build one)")
+    ap.add_argument("--stages", action="store_true", help="CPU time of each stage a frame")
+    args = ap.parse_args()
+    lengths = [int(x) for x in args.frames.split(",")]
+
+    print(describe_machine())
+    with tempfile.TemporaryDirectory(prefix="depthfix-seq-bench-") as t:
+        tmp = Path(t)
+        if args.bundle:
+            bundle_dir = Path(args.bundle)
+        else:
+            from depthfix.generator import build_bundle
+
+            bundle_dir = Path(build_bundle("vertical-cylinders", tmp / "bundles"))
+        distinct, intr = distinct_frames(bundle_dir, tmp, args.distinct)
+        print(f"vertical-cylinders, D415 1280 x 720 at 610 mm, stereo noise; {args.distinct} distinct frames "
+              "repeated, each repeat perturbed by -1..+1 raw unit; a new process per run")
+        last: tuple[int, float] | None = None
+        for n in lengths:
+            seq = tmp / f"seq{n}"
+            write_sequence(distinct, intr, seq, n)
+            runs = args.runs if n < LONG else args.runs_long
+            rows = [run_child(seq, bundle_dir) for _ in range(runs)]
+            wall = statistics.median(r["wall_s"] for r in rows)
+            cpu = statistics.median(r["cpu_s"] for r in rows)
+            peak = statistics.median(r["peak_mib"] for r in rows)
+            per = statistics.median((r["peak_mib"] - r["before_mib"]) / n for r in rows)
+            print(f"  {n:4d} frames ({rows[0]['evaluated']} evaluated), median of {runs}: wall {wall:7.2f} s "
+                  f"= {n / wall:5.1f} frames/s ({1000 * wall / n:5.1f} ms a frame); CPU {cpu:7.2f} s = "
+                  f"{n / cpu:5.1f} frames/s ({1000 * cpu / n:5.1f} ms); peak RSS {peak:7.0f} MiB, "
+                  f"{per:5.2f} MiB a frame above the {rows[0]['before_mib']:.0f} MiB before; "
+                  f"rmse_mm {rows[0]['rmse_mm']:.4f}", flush=True)
+            if last is not None:
+                slope = (peak - last[1]) / (n - last[0])
+                print(f"       peak RSS slope from {last[0]} frames: {slope:.2f} MiB a frame")
+            last = (n, peak)
+            if args.stages and n == lengths[len(lengths) // 2]:
+                st = run_child(seq, bundle_dir, stages=True)
+                print(f"  stages at {n} frames, CPU ms a frame (one run; total {1000 * st['cpu_s'] / n:.1f}):")
+                for name, s in sorted(st["stages"].items(), key=lambda kv: -kv[1]):
+                    print(f"    {name:40s} {1000 * s / n:7.2f}")
+            import shutil
+
+            shutil.rmtree(seq)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
