@@ -11,7 +11,9 @@ decodes the frames, evaluates each with its per-frame headline, the temporal
 statistics and the temporal-median frame). It prints, as the median over the
 runs, frames per second of wall time and of CPU time (all threads of the
 process: on a loaded machine the CPU figure is the one to read, and frames/s
-on an idle core is about ``frames / CPU time``), and the peak RSS of the
+on an idle core is about ``frames / CPU time``; the CPU of the evaluating
+thread and of the others, the read-ahead thread, is given apart: on two idle
+cores a frame takes about the larger of the two), and the peak RSS of the
 process, whole and per frame: ``(peak RSS - RSS before the evaluation) /
 frames``, where "before" follows a warm-up evaluation of frame 0 alone (lazy
 imports, the ray-tracing structures), and the slope between consecutive
@@ -80,11 +82,11 @@ if stages:
 from depthfix.capture import read_capture
 evaluate(read_capture(seq, frame=0), bundle)  # warm-up: lazy imports, ray-tracing structures, caches
 before = rss_mib()
-t0, c0 = time.perf_counter(), time.process_time()
+t0, c0, m0 = time.perf_counter(), time.process_time(), time.thread_time()
 result = evaluate(seq, bundle)
-wall, cpu_s = time.perf_counter() - t0, time.process_time() - c0
+wall, cpu_s, main_s = time.perf_counter() - t0, time.process_time() - c0, time.thread_time() - m0
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-print(json.dumps({"wall_s": wall, "cpu_s": cpu_s, "peak_mib": peak, "before_mib": before,
+print(json.dumps({"wall_s": wall, "cpu_s": cpu_s, "main_s": main_s, "peak_mib": peak, "before_mib": before,
                   "evaluated": len(result.sequence.evaluated), "stages": cpu,
                   "rmse_mm": result.to_json()["metrics"]["totals"]["rmse_mm"]}))
 """
@@ -163,6 +165,8 @@ def main() -> int:
             rows = [run_child(seq, bundle_dir) for _ in range(runs)]
             wall = statistics.median(r["wall_s"] for r in rows)
             cpu = statistics.median(r["cpu_s"] for r in rows)
+            main_ms = statistics.median(1000 * r["main_s"] / n for r in rows)
+            other_ms = statistics.median(1000 * (r["cpu_s"] - r["main_s"]) / n for r in rows)
             peak = statistics.median(r["peak_mib"] for r in rows)
             per = statistics.median((r["peak_mib"] - r["before_mib"]) / n for r in rows)
             print(f"  {n:4d} frames ({rows[0]['evaluated']} evaluated), median of {runs}: wall {wall:7.2f} s "
@@ -170,6 +174,9 @@ def main() -> int:
                   f"{n / cpu:5.1f} frames/s ({1000 * cpu / n:5.1f} ms); peak RSS {peak:7.0f} MiB, "
                   f"{per:5.2f} MiB a frame above the {rows[0]['before_mib']:.0f} MiB before; "
                   f"rmse_mm {rows[0]['rmse_mm']:.4f}", flush=True)
+            print(f"       CPU a frame: {main_ms:.1f} ms in the evaluating thread, {other_ms:.1f} ms in the others "
+                  f"(the read-ahead); on two idle cores about {1000 / max(main_ms, other_ms):.1f} frames/s "
+                  f"(1 / the larger), on one {1000 / (main_ms + other_ms):.1f}")
             if last is not None:
                 slope = (peak - last[1]) / (n - last[0])
                 print(f"       peak RSS slope from {last[0]} frames: {slope:.2f} MiB a frame")
