@@ -51,9 +51,10 @@ class Limits:
         Most frames of one sequence capture, count.
     max_sequence_bytes : int
         Most memory a whole-sequence evaluation keeps for its temporal
-        statistics and median frame (each frame's depth and colour inside the
-        fixture's image rectangle, about 1.3 MB per frame for a D415 at
-        610 mm), bytes; a longer sequence is refused with a hint.
+        statistics and median frame (each frame's raw 16-bit depth and
+        colour inside the fixture's image rectangle, 5 bytes a pixel: 0.30 MB
+        per frame for a D415 at 610 mm), bytes; a longer sequence is refused
+        with a hint.
     """
 
     max_definition_bytes: int = 1_000_000

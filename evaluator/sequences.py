@@ -40,8 +40,13 @@ the headline.
 Memory: the frames' depth and colour are kept only inside the
 image rectangle of the backplate under the first frame's registration (grown
 by :data:`RECT_MARGIN`); outside it the median frame takes that frame's
-colour and no depth. A sequence whose kept pixels would exceed
-``Limits.max_sequence_bytes`` is refused.
+colour and no depth. They are kept compact
+(:class:`~depthfix.evaluator.framestack.FrameStack`: raw 16-bit depth units
+and 8-bit colour, 5 bytes a pixel, 0.30 MB a frame for a D415 at 610 mm),
+and the temporal statistics read them in blocks of rows, without a copy. A
+sequence whose kept pixels would exceed ``Limits.max_sequence_bytes`` is
+refused. The frames are decoded in a thread of their own
+(:func:`~depthfix.readahead.read_ahead`) while the one before is evaluated.
 
 The fixture must not move during the sequence: each frame's registered pose
 is compared with the median frame's at the pattern's centre

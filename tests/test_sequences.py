@@ -30,6 +30,8 @@ SINGLE_FRAMES = (0, 4, 9)  # frames of the 10-frame sequence evaluated alone, th
 README_HEADLINE_MM = 0.282  # the README: half-D415, 350 mm, stereo noise: headline rmse_mm at 10 and 50 frames
 README_SYSTEMATIC_MM = (0.109, 0.065)  # the README: its temporal-median frame's at 10 and 50 frames
 SYSTEMATIC_MARGIN_MM = 0.01  # about a tenth of the 10-frame figure, itself a median over noisy frames
+STACK_MB = 0.30  # evaluator/sequences.py and Limits: a D415 at 610 mm keeps 0.30 MB a frame (5 B a pixel)
+STACK_MARGIN_MB = 0.01  # three pixel rows or columns of the 320 x 188 rectangle
 
 
 def _data(result_dir: Path) -> dict:
@@ -287,6 +289,10 @@ def test_frames_are_read_ahead_in_order_and_an_unreadable_one_is_charged_to_it(c
     assert [f["frame"] for f in data["sequence"]["failed"]] == ["000002"]
     assert "color.png" in data["sequence"]["failed"][0]["error"]
     assert [s["status"] for s in data["sequence"]["series"]] == ["ok", "ok", "failed", "ok"]
+    from depthfix.evaluator.framestack import stack_bytes_per_frame
+
+    per_frame = stack_bytes_per_frame(tuple(data["sequence"]["kept_rect_px"]), cap.color)
+    np.testing.assert_allclose(per_frame / 1e6, STACK_MB, atol=STACK_MARGIN_MB)
     # each frame evaluated reads as the same capture evaluated alone
     single = evaluate(cap_dir, vertical_cylinders_bundle)
     for s in data["sequence"]["series"]:
