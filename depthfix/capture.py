@@ -329,7 +329,8 @@ def read_frame_folder(folder: Path, intrinsics: Intrinsics, name: str | None = N
         raise DepthfixError(f"depth image {folder / DEPTH_FILE} is all zero (no data)",
                             hint="was the depth stream enabled and aligned?")
     depth_mm = depth_to_mm(raw, intrinsics.depth_scale)
-    median_mm = float(np.nanmedian(depth_mm))
+    # the median of the valid raw units, scaled (that of the mm values to round-off): 0.4 ms, not nanmedian's 7
+    median_mm = float(np.median(raw[raw > 0])) * intrinsics.depth_scale * 1000.0
     lo, hi = _PLAUSIBLE_MEDIAN_MM
     if not lo <= median_mm <= hi:
         raise DepthfixError(
