@@ -24,13 +24,18 @@ the DQT and absolute figures under the colour pose, and the sequence's own
 steps. The machine and its load come first.
 
 Run: ``DEPTHFIX_SRC=$PWD .venv/bin/python benchmarks/sequence.py [--frames 10,200,900] [--runs 5]
-[--runs-long 3] [--distinct 5] [--stages]``
+[--runs-long 3] [--distinct 5] [--stages] [--against DIR]``
+
+``--against DIR`` runs another source tree (``DEPTHFIX_SRC=DIR``) alternately
+with this one, run for run, so that a before/after comparison sees the same
+load; its lines are marked ``--against``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -128,10 +133,31 @@ def distinct_frames(bundle_dir: Path, tmp: Path, count: int) -> tuple[list, obje
     return frames, seq.intrinsics
 
 
-def run_child(seq: Path, bundle_dir: Path, stages: bool = False) -> dict:
+def run_child(seq: Path, bundle_dir: Path, stages: bool = False, src: str | None = None) -> dict:
+    """One run in a new process; ``src``: the depthfix source tree it imports (``DEPTHFIX_SRC``)."""
+    env = {**os.environ, **({"DEPTHFIX_SRC": src} if src else {})}
     out = subprocess.run([sys.executable, "-c", _CHILD, str(seq), str(bundle_dir), "1" if stages else "0"],
-                         check=True, capture_output=True, text=True)
+                         check=True, capture_output=True, text=True, env=env)
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def report(label: str, rows: list[dict], n: int) -> float:
+    """Print the medians of one tree's runs at ``n`` frames; return the median peak RSS, MiB."""
+    wall = statistics.median(r["wall_s"] for r in rows)
+    cpu = statistics.median(r["cpu_s"] for r in rows)
+    main_ms = statistics.median(1000 * r["main_s"] / n for r in rows)
+    other_ms = statistics.median(1000 * (r["cpu_s"] - r["main_s"]) / n for r in rows)
+    peak = statistics.median(r["peak_mib"] for r in rows)
+    per = statistics.median((r["peak_mib"] - r["before_mib"]) / n for r in rows)
+    print(f"  {label}{n:4d} frames ({rows[0]['evaluated']} evaluated), median of {len(rows)}: wall {wall:7.2f} s "
+          f"= {n / wall:5.1f} frames/s ({1000 * wall / n:5.1f} ms a frame); CPU {cpu:7.2f} s = "
+          f"{n / cpu:5.1f} frames/s ({1000 * cpu / n:5.1f} ms); peak RSS {peak:7.0f} MiB, "
+          f"{per:5.2f} MiB a frame above the {rows[0]['before_mib']:.0f} MiB before; "
+          f"rmse_mm {rows[0]['rmse_mm']:.4f}", flush=True)
+    print(f"       CPU a frame: {main_ms:.1f} ms in the evaluating thread, {other_ms:.1f} ms in the others "
+          f"(the read-ahead); on two idle cores about {1000 / max(main_ms, other_ms):.1f} frames/s "
+          f"(1 / the larger), on one {1000 / (main_ms + other_ms):.1f}")
+    return peak
 
 
 def main() -> int:
@@ -142,6 +168,8 @@ def main() -> int:
     ap.add_argument("--distinct", type=int, default=5, help="distinct simulated frames (default 5)")
     ap.add_argument("--bundle", help="a vertical-cylinders bundle folder (default: build one)")
     ap.add_argument("--stages", action="store_true", help="CPU time of each stage a frame")
+    ap.add_argument("--against", metavar="DIR", help="another depthfix source tree (e.g. a git archive of the "
+                    "commit before a change), run alternately with this one")
     args = ap.parse_args()
     lengths = [int(x) for x in args.frames.split(",")]
 
@@ -162,21 +190,15 @@ def main() -> int:
             seq = tmp / f"seq{n}"
             write_sequence(distinct, intr, seq, n)
             runs = args.runs if n < LONG else args.runs_long
-            rows = [run_child(seq, bundle_dir) for _ in range(runs)]
-            wall = statistics.median(r["wall_s"] for r in rows)
-            cpu = statistics.median(r["cpu_s"] for r in rows)
-            main_ms = statistics.median(1000 * r["main_s"] / n for r in rows)
-            other_ms = statistics.median(1000 * (r["cpu_s"] - r["main_s"]) / n for r in rows)
-            peak = statistics.median(r["peak_mib"] for r in rows)
-            per = statistics.median((r["peak_mib"] - r["before_mib"]) / n for r in rows)
-            print(f"  {n:4d} frames ({rows[0]['evaluated']} evaluated), median of {runs}: wall {wall:7.2f} s "
-                  f"= {n / wall:5.1f} frames/s ({1000 * wall / n:5.1f} ms a frame); CPU {cpu:7.2f} s = "
-                  f"{n / cpu:5.1f} frames/s ({1000 * cpu / n:5.1f} ms); peak RSS {peak:7.0f} MiB, "
-                  f"{per:5.2f} MiB a frame above the {rows[0]['before_mib']:.0f} MiB before; "
-                  f"rmse_mm {rows[0]['rmse_mm']:.4f}", flush=True)
-            print(f"       CPU a frame: {main_ms:.1f} ms in the evaluating thread, {other_ms:.1f} ms in the others "
-                  f"(the read-ahead); on two idle cores about {1000 / max(main_ms, other_ms):.1f} frames/s "
-                  f"(1 / the larger), on one {1000 / (main_ms + other_ms):.1f}")
+            rows: list[dict] = []
+            against: list[dict] = []
+            for _ in range(runs):  # with --against, the two trees' runs alternate, under the same load
+                rows.append(run_child(seq, bundle_dir))
+                if args.against:
+                    against.append(run_child(seq, bundle_dir, src=args.against))
+            peak = report("", rows, n)
+            if against:
+                report("--against: ", against, n)
             if last is not None:
                 slope = (peak - last[1]) / (n - last[0])
                 print(f"       peak RSS slope from {last[0]} frames: {slope:.2f} MiB a frame")
