@@ -31,6 +31,8 @@ SINGLE_FRAMES = (0, 4, 9)  # frames of the 10-frame sequence evaluated alone, th
 README_HEADLINE_MM = 0.282  # the README: half-D415, 350 mm, stereo noise: headline rmse_mm at 10 and 50 frames
 README_SYSTEMATIC_MM = (0.109, 0.065)  # the README: its temporal-median frame's at 10 and 50 frames
 SYSTEMATIC_MARGIN_MM = 0.01  # about a tenth of the 10-frame figure, itself a median over noisy frames
+STACK_MB = 0.30  # evaluator/sequences.py and Limits: a D415 at 610 mm keeps 0.30 MB a frame (5 B a pixel)
+STACK_MARGIN_MB = 0.01  # three pixel rows or columns of the 320 x 188 rectangle
 
 
 def _data(result_dir: Path) -> dict:
@@ -269,3 +271,35 @@ def test_verdicts_judge_the_headline_not_the_temporal_median_frame(gaussian_sequ
     assert re.search(r'id="verdict">verdict: <span class="fail">fail</span>', page)
     assert main(["evaluate", str(seq), "--fixture", str(vertical_cylinders_bundle), "--max-rmse", f"{limit}"]) == 1
     assert f"verdict: fail: rmse_mm {headline:.4g} mm > {limit:g} mm" in capsys.readouterr().out
+
+
+def test_frames_are_read_ahead_in_order_and_an_unreadable_one_is_charged_to_it(capture_dir, vertical_cylinders_bundle,
+                                                                              tmp_path):
+    from depthfix.evaluator.options import EvaluateOptions
+    from depthfix.evaluator.references import load_references
+    from depthfix.evaluator.sequences import evaluate_sequence
+
+    cap_dir = capture_dir("vertical-cylinders")
+    cap = read_capture(cap_dir)
+    raw = read_image_file(cap_dir / "depth.png", depth=16)
+    folder = _sequence(tmp_path / "seq", [(cap.color, raw, cap.truth)] * 4, cap.intrinsics)
+    (folder / "frames" / "000002" / "color.png").write_bytes(b"\x89PNG\r\n\x1a\n truncated")
+    bundle = load_bundle(vertical_cylinders_bundle)
+    options = EvaluateOptions()
+    calls = []
+    result = evaluate_sequence(read_sequence(folder), bundle, load_references(bundle, options), options, {},
+                               progress=lambda step: calls.append((step.done, step.total)))
+    data = result.to_json()
+    assert calls == [(1, 4), (2, 4), (3, 4), (4, 4)]
+    assert [f["frame"] for f in data["sequence"]["failed"]] == ["000002"]
+    assert "color.png" in data["sequence"]["failed"][0]["error"]
+    assert [s["status"] for s in data["sequence"]["series"]] == ["ok", "ok", "failed", "ok"]
+    from depthfix.evaluator.framestack import stack_bytes_per_frame
+
+    per_frame = stack_bytes_per_frame(tuple(data["sequence"]["kept_rect_px"]), cap.color)
+    np.testing.assert_allclose(per_frame / 1e6, STACK_MB, atol=STACK_MARGIN_MB)
+    # each frame evaluated reads as the same capture evaluated alone
+    single = evaluate(cap_dir, vertical_cylinders_bundle)
+    for s in data["sequence"]["series"]:
+        if s["status"] == "ok":
+            np.testing.assert_allclose(s["rmse_mm"], single.totals["rmse_mm"], rtol=1e-12)
