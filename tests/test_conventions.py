@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -84,6 +85,14 @@ def test_no_module_imports_from_a_higher_layer():
     upward = [f"{path.relative_to(ROOT)}:{hit}" for pkg in LAYERS for path in sorted((ROOT / pkg).rglob("*.py"))
               for hit in _upward(pkg, path.read_text(encoding="utf-8"))]
     assert upward == []
+
+
+def test_the_readme_layout_is_the_layers_checked_here():
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    section = text[text.index("## The layout"):text.index("## Units and conventions")]
+    rows = re.findall(r"^\| (\d) \| ([^|]+) \|", section, re.M)
+    drawn = {pkg.strip("` "): int(layer) for layer, cell in rows for pkg in cell.split(",")}
+    assert drawn == LAYERS
 
 
 def test_the_layer_check_sees_imports_inside_functions():
