@@ -279,7 +279,7 @@ class SgbmNoise(NoiseModel):
 
 
 @dataclass(frozen=True)
-class WindowNoise(NoiseModel):
+class WindowNoise(StereoNoise):
     """The analytic stereo model with the matching window's effects (:mod:`depthfix.simulator.window`).
 
     The window, its left-right check, the texture-starved windows' noise and
@@ -291,23 +291,14 @@ class WindowNoise(NoiseModel):
     Attributes
     ----------
     grazing_start_deg, grazing_end_deg : float
-        As :class:`StereoNoise`'s.
+        As :class:`StereoNoise`'s (inherited, with its checks).
     occlusion : bool
         As :class:`StereoNoise`'s.
     """
 
-    grazing_start_deg: float = 70.0
-    grazing_end_deg: float = 85.0
-    occlusion: bool = True
     name: ClassVar[str] = "window"
     summary: ClassVar[str] = ("stereo with the matching window: depth smearing and edge fattening the left-right "
                               "check lets through on horizontal structure; calibrated to the paper")
-    rig: ClassVar[str | None] = "stereo"
-    uses_depth_range: ClassVar[bool] = True
-
-    def __post_init__(self) -> None:
-        check_number("grazing_start_deg", self.grazing_start_deg, low=0.0, high=90.0)
-        check_number("grazing_end_deg", self.grazing_end_deg, low=self.grazing_start_deg, high=90.0)
 
     def apply(self, rendering: Rendering, rng: np.random.Generator) -> np.ndarray:  # noqa: D102
         from depthfix.simulator.window import window_depth
