@@ -102,9 +102,10 @@ from depthfix.evaluator.cloud import PixelCloud
 from depthfix.evaluator.options import MatchLimits
 from depthfix.pose import Pose
 from depthfix.raycast import cast_rays, pixel_rays
+from depthfix.simulator.blur import gaussian_blur
 
 __all__ = ["PatternCheck", "PatternMismatchError", "backplate_errors", "blurred_depth_residuals", "check_pattern",
-           "gaussian_blur", "max_filter", "see_through_pixels", "spatial_spread_px"]
+           "max_filter", "see_through_pixels", "spatial_spread_px"]
 
 _FRONT_NORMAL_Z = math.cos(math.radians(1.0))
 _ON_FRONT_MM = 1e-3
@@ -490,20 +491,6 @@ def see_through_pixels(bundle: Bundle, pose: Pose, cloud: PixelCloud, pixels: np
     with np.errstate(invalid="ignore"):  # behind the surface the ray meets, and behind the back face
         through = ~open_near & (z_seen > np.maximum(back, surface) + beyond_mm)
     return int(np.count_nonzero(through))
-
-
-def gaussian_blur(image: np.ndarray, sigma_px: float) -> np.ndarray:
-    """A Gaussian of ``sigma_px`` (0: none), as :mod:`depthfix.simulator.blur` applies it (edges mirrored).
-
-    ``scipy.ndimage.gaussian_filter(image, sigma_px, mode="mirror")`` (its kernel truncated at 4 sigma), with
-    OpenCV's filter, so the evaluator does not import SciPy's ndimage.
-    """
-    if sigma_px <= 0:
-        return image
-    radius = int(4.0 * sigma_px + 0.5)
-    k = 2 * radius + 1
-    return cv2.GaussianBlur(np.ascontiguousarray(image, dtype=np.float64), (k, k), sigmaX=sigma_px, sigmaY=sigma_px,
-                            borderType=cv2.BORDER_REFLECT_101)
 
 
 def max_filter(image: np.ndarray, size: int) -> np.ndarray:

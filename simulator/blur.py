@@ -21,17 +21,40 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import cv2
 import numpy as np
-from scipy import ndimage
 
 from depthfix.bounds import check_number
 
-__all__ = ["MAX_BLUR_PX", "DepthBlur", "blur_depth"]
+__all__ = ["MAX_BLUR_PX", "DepthBlur", "blur_depth", "gaussian_blur"]
 
 MAX_BLUR_PX = 50.0
 """The largest blur accepted, pixels (a filter wider than this is no longer a camera's)."""
 
 _MIN_WEIGHT = 1e-6
+
+
+def gaussian_blur(image: np.ndarray, sigma_px: float) -> np.ndarray:
+    """A Gaussian of ``sigma_px`` pixels (0: none), edges mirrored: the filter :func:`blur_depth` applies.
+
+    ``scipy.ndimage.gaussian_filter(image, sigma_px, mode="mirror")`` (its kernel truncated at 4 sigma), with
+    OpenCV's filter; the evaluator's pattern check models a camera's blur with it too, and imports no SciPy.
+
+    Parameters
+    ----------
+    image : (h, w) float
+    sigma_px : float, pixels
+
+    Returns
+    -------
+    (h, w) float64
+    """
+    if sigma_px <= 0:
+        return image
+    radius = int(4.0 * sigma_px + 0.5)
+    k = 2 * radius + 1
+    return cv2.GaussianBlur(np.ascontiguousarray(image, dtype=np.float64), (k, k), sigmaX=sigma_px, sigmaY=sigma_px,
+                            borderType=cv2.BORDER_REFLECT_101)
 
 
 def blur_depth(depth_mm: np.ndarray, sigma_px: float) -> np.ndarray:
@@ -68,8 +91,8 @@ def blur_depth(depth_mm: np.ndarray, sigma_px: float) -> np.ndarray:
     if sigma == 0.0 or not valid.any():
         return np.where(valid, d, np.nan)
     w = valid.astype(float)
-    num = ndimage.gaussian_filter(np.where(valid, d, 0.0), sigma, mode="mirror")
-    den = ndimage.gaussian_filter(w, sigma, mode="mirror")
+    num = gaussian_blur(np.where(valid, d, 0.0), sigma)
+    den = gaussian_blur(w, sigma)
     with np.errstate(invalid="ignore", divide="ignore"):
         out = num / den
     return np.where(valid & (den > _MIN_WEIGHT), out, np.nan)

@@ -250,7 +250,8 @@ def test_the_blur_and_max_filter_are_scipys(rng, sigma_px):
     """Oracle: scipy.ndimage (the evaluator uses OpenCV's filters so that it does not import it)."""
     from scipy import ndimage
 
-    from depthfix.evaluator.matching import gaussian_blur, max_filter
+    from depthfix.evaluator.matching import max_filter
+    from depthfix.simulator.blur import gaussian_blur
 
     image = rng.normal(size=(61, 47))
     np.testing.assert_allclose(gaussian_blur(image, sigma_px), ndimage.gaussian_filter(image, sigma_px, mode="mirror"),
