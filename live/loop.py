@@ -336,10 +336,11 @@ class LiveRun:
             self.feed.start()
             outcomes = self.pool.outcomes(self.feed) if self.pool is not None else self._inline()
             for frame, read, result, refused, seconds in outcomes:
-                item = self._account(frame, len(self.taken), read, result, refused, seconds)
-                self.last = item
-                for sink in self.sinks:
-                    sink.frame(item, self)
+                with held_interrupts():  # counted and told to every sink, or neither: Ctrl-C waits for the pair
+                    item = self._account(frame, len(self.taken), read, result, refused, seconds)
+                    self.last = item
+                    for sink in self.sinks:
+                        sink.frame(item, self)
                 yield item
         except KeyboardInterrupt as exc:
             stop = describe(exc)

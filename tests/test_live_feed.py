@@ -123,6 +123,38 @@ def slow_recording(tmp_path_factory, vertical_cylinders_bundle):
     return write_sequence(folder, bundle, [caps[k % 2] for k in range(20)], timestamps_s=[0.25 * k for k in range(20)])
 
 
+def test_a_ctrl_c_while_the_sinks_are_told_of_a_frame_waits_until_every_sink_has_it(
+        slow_recording, vertical_cylinders_bundle, tmp_path):
+    """A signal inside one sink's ``frame`` is held until every sink has the frame: the counts and the lines agree.
+
+    CI once saw ``summary.json`` count 6 frames beside 5 lines of ``live.jsonl``: Ctrl-C had come after the
+    frame was counted and before the file sink was told of it.
+    """
+    from depthfix.interrupts import termination_as_interrupt
+    from depthfix.live.loop import LiveOptions, Sink, run_live
+    from depthfix.live.records import LIVE_FILE, SUMMARY_FILE, OutSink
+    from depthfix.sources.registry import open_recording
+
+    class CtrlCOnThirdFrame(Sink):
+        def frame(self, item, run):
+            if item.position == 2:
+                os.kill(os.getpid(), signal.SIGINT)  # delivered at once: the handler runs before the next line
+
+    out = tmp_path / "out"
+    seen = []
+    with termination_as_interrupt(), open_recording(slow_recording) as source:
+        run = run_live(source, load_bundle(vertical_cylinders_bundle), LiveOptions(),
+                       sinks=[CtrlCOnThirdFrame(), OutSink(out)])
+        with pytest.raises(KeyboardInterrupt):
+            for item in run:
+                seen.append(item.position)
+    summary = json.loads((out / SUMMARY_FILE).read_text(encoding="utf-8"))
+    lines = (out / LIVE_FILE).read_text(encoding="utf-8").splitlines()
+    assert summary["interrupted"] is True and summary["frames"] == 3  # frames 0, 1 and the one the signal came in
+    assert [json.loads(x)["position"] for x in lines] == [0, 1, 2]
+    assert seen == [0, 1]  # the held signal is raised before the third frame is handed to the caller
+
+
 @pytest.mark.parametrize("workers", ["1", "2"])
 def test_ctrl_c_stops_cleanly_and_saves_everything(slow_recording, vertical_cylinders_bundle, tmp_path, workers):
     out, rec = tmp_path / "out", tmp_path / "rec"
