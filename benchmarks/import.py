@@ -4,7 +4,7 @@ Prints the machine, then for each bag (aligned depth as realsense-ros records it
 align_depth.enable, and unaligned depth that depthfix aligns through /tf_static) the
 frames per second of ``import_recording`` in process (median of several runs: read,
 decode, align, write PNGs), and the time per frame of the depth alignment alone
-(depthfix.reproject, 1280 x 720 to 1280 x 720, both rules).
+(depthfix.sources.align.reproject, 1280 x 720 to 1280 x 720, both rules).
 
 Each import also prints its CPU time per frame (every thread of the process) and
 that of the main thread alone (reading, decoding, aligning, writing; the PNGs are
@@ -44,8 +44,8 @@ def main() -> int:
 
     from depthfix.camera import Intrinsics
     from depthfix.pose import Pose
-    from depthfix.reproject import DepthReprojector, ReprojectParams
     from depthfix.sources import import_recording
+    from depthfix.sources.align.reproject import DepthReprojector, ReprojectParams
 
     print(describe_machine())
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1

@@ -20,7 +20,7 @@ A sequence capture is evaluated whole: every frame, the temporal noise and
 the temporal-median frame (:mod:`depthfix.evaluator.sequences`). As-built
 files and reference scans (``EvaluateOptions.as_built``, ``reference``) are
 read, checked and registered once before the batch starts (a bad one stops it
-with one error), and apply per fixture (:mod:`depthfix.evaluator.references`);
+with one error), and apply per fixture (:mod:`depthfix.evaluator.references.loading`);
 their hashes are among each capture's inputs.
 
 Executors:
@@ -271,7 +271,7 @@ def input_files(capture: CaptureRef, references: Mapping[str, Path] | None = Non
         A sequence contributes every frame's files (it is evaluated whole).
     references : mapping, optional
         ``{role: path}`` of the as-built file and scan that apply to its
-        bundle (:func:`depthfix.evaluator.references.reference_files`).
+        bundle (:func:`depthfix.evaluator.references.loading.reference_files`).
 
     Raises
     ------
@@ -292,7 +292,7 @@ def _reference_inputs(camp: Campaign, options: EvaluateOptions) -> dict[Path, di
     """
     if not (options.as_built or options.reference):
         return {}
-    from depthfix.evaluator.references import check_reference_options, load_references, reference_files
+    from depthfix.evaluator.references.loading import check_reference_options, load_references, reference_files
 
     bundles = {p: load_bundle(p) for p in dict.fromkeys(c.bundle for c in camp.captures)}
     check_reference_options(options, [b.name for b in bundles.values()])

@@ -3,7 +3,7 @@
 One frame cannot measure a depth scale error to better than about half a
 percent: its slope comes from the fixture's own 16 to 23 mm of range span,
 which a 0.2 deg error of the colour pose tilts (``docs/metrics.md``, and
-:mod:`depthfix.evaluator.poseuncertainty`). Captures at several distances
+:mod:`depthfix.evaluator.metrology.poseuncertainty`). Captures at several distances
 span hundreds of mm, over which the pose's error is a fraction of a mm. So
 for each column of ``compare`` (``--by``, e.g. each camera), over every
 capture of it whose result has ``metrics.absolute.range_mm`` and ``bias_mm``
@@ -17,7 +17,7 @@ the capture itself, not from a label):
     ``r_true + bias_mm`` (the median range error added);
 fit
     ``r_meas ~ a r_true + b`` by ordinary least squares
-    (:func:`depthfix.evaluator.absolute.line_fit`); ``scale_error_pct =
+    (:func:`depthfix.evaluator.metrology.absolute.line_fit`); ``scale_error_pct =
     100 (a - 1)``, ``offset_mm = b``.
 
 Standard errors: the larger of two estimates of one thing, not their sum.
@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from depthfix.campaign.results import Record
-from depthfix.evaluator.absolute import line_fit
+from depthfix.evaluator.metrology.absolute import line_fit
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
 __all__ = ["DISTINCT_FRACTION", "MIN_DISTANCES", "DepthScaleFit", "depth_scale_fits", "html_section",

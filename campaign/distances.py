@@ -12,7 +12,7 @@ The noise model is fitted to each series' per-capture headline ``rmse_mm``
 
 ``rmse(z) ≈ a + b z²``
     ordinary least squares of ``rmse_mm`` on ``x = z²``
-    (:func:`depthfix.evaluator.absolute.line_fit`), ``z`` in mm, so ``a`` is
+    (:func:`depthfix.evaluator.metrology.absolute.line_fit`), ``z`` in mm, so ``a`` is
     in mm and ``b`` in 1/mm. ``a`` is the floor a close camera cannot beat
     (the systematic error left in the RMSE); ``b z²`` is a stereo camera's
     disparity noise, which grows with the square of the range.
@@ -40,7 +40,7 @@ from depthfix.campaign.comparison import RESULT_FIELDS, UNKNOWN
 from depthfix.campaign.depthscale import DISTINCT_FRACTION, MIN_DISTANCES
 from depthfix.campaign.results import Record
 from depthfix.evaluator import catalog
-from depthfix.evaluator.absolute import line_fit
+from depthfix.evaluator.metrology.absolute import line_fit
 
 __all__ = ["DISTANCE_METRICS", "NOISE_METRIC", "DistanceSeries", "NoiseFit", "distance_of", "distance_png",
            "distance_series", "has_distances", "html_table", "lines_for", "noise_fit"]

@@ -128,7 +128,7 @@ class Tolerances:
         Floor on the corner error per image coordinate that the colour-only
         pose's covariance is computed with, px: the residuals cannot see a
         corner error that looks like a pose, and corner detection on real
-        images is not better than this (:mod:`depthfix.evaluator.poseuncertainty`).
+        images is not better than this (:mod:`depthfix.evaluator.metrology.poseuncertainty`).
     absolute_max_se_pct : float
         ``depth_scale_error_pct``, ``z_accuracy_pct`` and ``bias_mm`` are
         withheld (null, with a note) when their standard error, the colour

@@ -103,7 +103,7 @@ def register(subparsers: Any) -> None:
 def _evaluate(args: argparse.Namespace) -> int:
     from depthfix.atomic import check_target
     from depthfix.evaluator.pipeline import evaluate, load
-    from depthfix.evaluator.references import check_reference_options, reference_files
+    from depthfix.evaluator.references.loading import check_reference_options, reference_files
     from depthfix.evaluator.result import input_paths, write_result
     from depthfix.evaluator.verdict import Acceptance
 

@@ -4,7 +4,7 @@
 for none) and colour inside the kept rectangle (see
 :mod:`depthfix.evaluator.sequences`), in the order the frames are added, so
 the stack of the kept frames is a view and the temporal statistics
-(:mod:`depthfix.evaluator.temporal`) read it in blocks of rows without a
+(:mod:`depthfix.evaluator.metrology.temporal`) read it in blocks of rows without a
 copy. It holds :func:`stack_bytes_per_frame` bytes a frame: 5 a pixel for
 colour frames (2 of depth, 3 of colour), where a float64 depth stack held 11.
 """
@@ -15,9 +15,9 @@ import numpy as np
 
 from depthfix.capture import Capture
 from depthfix.errors import DepthfixError
-from depthfix.evaluator import temporal
+from depthfix.evaluator.metrology import temporal
+from depthfix.evaluator.metrology.temporal import min_valid_frames, temporal_median
 from depthfix.evaluator.options import EvaluateOptions
-from depthfix.evaluator.temporal import min_valid_frames, temporal_median
 from depthfix.limits import Limits
 
 __all__ = ["FrameStack", "stack_bytes_per_frame"]

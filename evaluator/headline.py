@@ -11,7 +11,7 @@ headline is what one frame gives (:func:`sequence_headline`):
 - ``metrics.totals``, ``metrics.features``, ``metrics.other``,
   ``metrics.dqt`` and ``metrics.absolute`` hold each figure's median over
   the frames evaluated (``metrics.per_frame``'s ``median``, from
-  :func:`~depthfix.evaluator.temporal.summarize`; counts rounded to
+  :func:`~depthfix.evaluator.metrology.temporal.summarize`; counts rounded to
   integers);
 - each frame's features are fitted too (:func:`frame_metrics`), so
   ``features[i].fit`` holds each fit figure's median over the frames and
@@ -41,7 +41,7 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:  # the module is light: compare and report read old results through it
     from depthfix.bundle import Bundle
     from depthfix.evaluator.options import EvaluateOptions
-    from depthfix.evaluator.references import References
+    from depthfix.evaluator.references.loading import References
     from depthfix.evaluator.stages import FrameStages
 
 __all__ = ["OLD_SCHEMAS", "frame_metrics", "medians_over_frames", "sequence_headline", "upgrade_headline"]
@@ -71,7 +71,7 @@ def medians_over_frames(frames: Sequence[Mapping[str, Any]], template: Mapping[s
     dict
         An integer of the template (a count) becomes the rounded median.
     """
-    from depthfix.evaluator.temporal import summarize
+    from depthfix.evaluator.metrology.temporal import summarize
 
     out: dict[str, Any] = {}
     for key, value in template.items():
@@ -96,7 +96,7 @@ def frame_metrics(stages: FrameStages, bundle: Bundle, refs: References, options
     options : EvaluateOptions
         The inlier tolerance and the tolerances of the fits.
     """
-    from depthfix.evaluator.featurefits import fit_features
+    from depthfix.evaluator.metrology.featurefits import fit_features
 
     m = stages.metrics.to_json()
     fits = fit_features(stages.crop.points_mm, stages.distances, bundle, tolerance_mm=options.t_mm,

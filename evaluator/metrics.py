@@ -34,7 +34,7 @@ from depthfix.bundle import Bundle
 from depthfix.camera import Intrinsics
 from depthfix.evaluator.cloud import Rect
 from depthfix.evaluator.cropping import CropBox, projected_rect
-from depthfix.evaluator.distance import Distances
+from depthfix.evaluator.references.distance import Distances
 from depthfix.pose import Pose
 from depthfix.raycast import cast_rays, pixel_rays
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
@@ -385,7 +385,7 @@ def measure(distances: Distances, bundle: Bundle, pose: Pose, expected_per_label
     and one 3 mm behind, where four pixels should see it:
 
     >>> from depthfix.bundle import load_bundle
-    >>> from depthfix.evaluator.distance import Distances
+    >>> from depthfix.evaluator.references.distance import Distances
     >>> bundle = load_bundle(bundle_path)
     >>> cyl = bundle.features[0].face_label
     >>> d = Distances(np.array([0.5, 0.5, -3.0]), np.zeros((3, 3)), np.zeros(3, int), np.full(3, cyl))

@@ -127,7 +127,7 @@ class EvaluateOptions:
         ``pattern_check``).
     as_built : tuple of str
         As-built TOML files (caliper or CMM values), each ``PATH`` or
-        ``FIXTURE=PATH`` (:mod:`depthfix.evaluator.references`); a single
+        ``FIXTURE=PATH`` (:mod:`depthfix.evaluator.references.loading`); a single
         path is taken as a one-element tuple.
     reference : tuple of str
         Metrology scans of the printed part (``.stl`` or ``.ply``), each

@@ -10,11 +10,11 @@
 :func:`evaluate` runs detection, 3D corners, registration, crop, distances,
 the pattern check and the metrics (:mod:`depthfix.evaluator.stages`), then
 the colour-only pose, absolute accuracy, the DQT's plane metrics and the
-feature fits (:mod:`depthfix.evaluator.metrology`); a sequence capture is
+feature fits (:mod:`depthfix.evaluator.metrology.stage`); a sequence capture is
 evaluated frame by frame and through its temporal-median frame
 (:mod:`depthfix.evaluator.sequences`). It takes paths, an :class:`Inputs` or
 loaded objects, and always records the input files (and the as-built and
-scan files of :mod:`depthfix.evaluator.references`). It computes on one
+scan files of :mod:`depthfix.evaluator.references.loading`). It computes on one
 BLAS thread (:mod:`depthfix.blas`). Computing ends with a
 :class:`~depthfix.evaluator.result.Result`; serialising is the result's
 (:meth:`~depthfix.evaluator.result.Result.to_json`,
@@ -35,7 +35,7 @@ from depthfix.capture import CAPTURE_FILE, FRAMES_DIR, Capture, capture_files, c
 from depthfix.errors import DepthfixError, ParameterError
 from depthfix.evaluator.options import EvaluateOptions
 from depthfix.evaluator.provenance import provenance
-from depthfix.evaluator.references import load_references
+from depthfix.evaluator.references.loading import load_references
 from depthfix.evaluator.result import Result
 from depthfix.evaluator.stages import Clock, evaluate_frame
 from depthfix.jsonio import read_object

@@ -223,7 +223,7 @@ def _f(x: float) -> float | None:
 
 MarkerCorners = Mapping[int, np.ndarray]
 """``{marker id: (4, 3) corners, mm}`` in the fixture frame, OpenCV corner order (as placed, e.g.
-:func:`depthfix.evaluator.asbuilt.marker_corners`)."""
+:func:`depthfix.evaluator.references.asbuilt.marker_corners`)."""
 
 
 def _model_corners(bundle: Bundle, ids: np.ndarray, cidx: np.ndarray,
@@ -459,7 +459,7 @@ def register(detection: Detection, corners: CornerPoints, bundle: Bundle, intrin
         ``registration_max_rms_mm`` and ``pnp_max_reprojection_px``.
     marker_corners : mapping, optional
         ``{marker id: (4, 3) mm}``: where the stickers' corners are on the
-        fixture as placed (:func:`depthfix.evaluator.asbuilt.marker_corners`
+        fixture as placed (:func:`depthfix.evaluator.references.asbuilt.marker_corners`
         of an as-built file's sticker offsets); the bundle's etched squares
         for ids not given.
 

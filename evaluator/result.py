@@ -52,19 +52,19 @@ import numpy as np
 from depthfix import __version__
 from depthfix.atomic import atomic_directory, atomic_write_json
 from depthfix.evaluator.cropping import Crop
-from depthfix.evaluator.distance import Distances
 from depthfix.evaluator.errorsply import write_errors_ply
 from depthfix.evaluator.matching import PatternCheck
 from depthfix.evaluator.metrics import Metrics
 from depthfix.evaluator.options import EvaluateOptions
+from depthfix.evaluator.references.distance import Distances
 from depthfix.evaluator.registration import RegistrationResult
 from depthfix.images import write_png
 from depthfix.jsonio import plain
 from depthfix.pose import Pose
 
 if TYPE_CHECKING:
-    from depthfix.evaluator.metrology import Metrology
-    from depthfix.evaluator.references import References
+    from depthfix.evaluator.metrology.stage import Metrology
+    from depthfix.evaluator.references.loading import References
     from depthfix.evaluator.sequences import SequenceEvaluation
 
 __all__ = ["ERRORS_FILE", "READABLE_SCHEMAS", "RESULT_FILE", "RESULT_SCHEMA", "Result", "input_paths",
@@ -290,7 +290,7 @@ def write_result(result: Result, out_dir: str | Path, force: bool = False) -> Pa
     Path
         ``out_dir``.
     """
-    from depthfix.evaluator.references import AS_BUILT_ROLE, SCAN_ROLE
+    from depthfix.evaluator.references.loading import AS_BUILT_ROLE, SCAN_ROLE
 
     out = Path(out_dir)
     recorded = {role: v["path"] for role, v in result.inputs.items() if isinstance(v, Mapping) and "path" in v}

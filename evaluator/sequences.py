@@ -8,7 +8,7 @@ is evaluated in three parts (:func:`evaluate_sequence`):
    registration, crop, distances, shape metrics; no pattern check) and the
    feature fits. Its
    figures are summarised over the frames as median, 5th and 95th percentile
-   (``metrics.per_frame``, :func:`~depthfix.evaluator.temporal.summarize_frames`),
+   (``metrics.per_frame``, :func:`~depthfix.evaluator.metrology.temporal.summarize_frames`),
    and listed frame by frame in ``sequence.series``. The DQT plane metrics
    and the absolute accuracy of each frame are measured too, under the
    sequence's one colour-only pose (that of the temporal-median frame), so
@@ -17,10 +17,10 @@ is evaluated in three parts (:func:`evaluate_sequence`):
    out of everything that follows; only when every frame fails is the
    sequence refused.
 2. **The temporal noise** (``metrics.temporal``,
-   :func:`~depthfix.evaluator.temporal.temporal_noise`) over the pattern's
+   :func:`~depthfix.evaluator.metrology.temporal.temporal_noise`) over the pattern's
    pixels: those whose ray under the colour-only pose first hits a feature.
 3. **The temporal-median frame** (per pixel, the median of the frames'
-   depths and colours, :func:`~depthfix.evaluator.temporal.temporal_median`)
+   depths and colours, :func:`~depthfix.evaluator.metrology.temporal.temporal_median`)
    is evaluated in full (pattern check and metrology included). Its figures
    go to ``metrics.systematic`` (the ``metrics`` of a single frame:
    totals, features with their fits, absolute, DQT, spacing, resolved);
@@ -69,22 +69,22 @@ import numpy as np
 from depthfix.bundle import Bundle
 from depthfix.capture import Capture
 from depthfix.errors import DepthfixError
-from depthfix.evaluator.absolute import absolute_accuracy
-from depthfix.evaluator.dqt import dqt_plane_metrics, dqt_regions
 from depthfix.evaluator.framestack import FrameStack
 from depthfix.evaluator.headline import frame_metrics, sequence_headline
-from depthfix.evaluator.metrology import render_fixture
-from depthfix.evaluator.options import EvaluateOptions
-from depthfix.evaluator.references import References
-from depthfix.evaluator.result import Result
-from depthfix.evaluator.sigmaimage import SIGMA_FILE, SIGMA_NONE, SIGMA_PICTURE, sigma_um
-from depthfix.evaluator.stages import Clock, evaluate_frame, shape_stages
-from depthfix.evaluator.temporal import (
+from depthfix.evaluator.metrology.absolute import absolute_accuracy
+from depthfix.evaluator.metrology.dqt import dqt_plane_metrics, dqt_regions
+from depthfix.evaluator.metrology.stage import render_fixture
+from depthfix.evaluator.metrology.temporal import (
     TemporalNoise,
     summarize,
     summarize_frames,
     temporal_noise,
 )
+from depthfix.evaluator.options import EvaluateOptions
+from depthfix.evaluator.references.loading import References
+from depthfix.evaluator.result import Result
+from depthfix.evaluator.sigmaimage import SIGMA_FILE, SIGMA_NONE, SIGMA_PICTURE, sigma_um
+from depthfix.evaluator.stages import Clock, evaluate_frame, shape_stages
 from depthfix.limits import DEFAULT_LIMITS, Limits
 from depthfix.pose import Pose
 from depthfix.progress import Bar, ProgressLike, progress_bar

@@ -9,7 +9,7 @@ frames:
   hashed per frame;
 - the crop box, the closed-form features, the AABB trees, the pseudonormals
   and the lower bounds of the distance to the mesh-only faces are prepared
-  once (:func:`~depthfix.evaluator.distance.reference_surfaces`), and the
+  once (:func:`~depthfix.evaluator.references.distance.reference_surfaces`), and the
   ray-casting structure on first use;
 - markers are tracked (:class:`~depthfix.evaluator.tracking.MarkerTracker`):
   searched near the last frame's, the whole frame only when one is lost;
@@ -48,12 +48,12 @@ from depthfix.errors import DepthfixError
 from depthfix.evaluator.cloud import PixelCloud, Rect
 from depthfix.evaluator.corners import PAPER_WINDOW_PX, corner_points
 from depthfix.evaluator.cropping import crop, crop_box, projected_rect
-from depthfix.evaluator.distance import DISTANCE_METHODS, reference_surfaces, signed_distances
 from depthfix.evaluator.matching import PatternCheck, PatternMismatchError, check_pattern
 from depthfix.evaluator.metrics import expected_pixels, measure
+from depthfix.evaluator.metrology.resolution import measure_resolution
 from depthfix.evaluator.options import EvaluateOptions
+from depthfix.evaluator.references.distance import DISTANCE_METHODS, reference_surfaces, signed_distances
 from depthfix.evaluator.registration import register
-from depthfix.evaluator.resolution import measure_resolution
 from depthfix.evaluator.tracking import MarkerTracker, TrackingStep
 from depthfix.jsonio import plain
 from depthfix.pose import Pose
@@ -203,7 +203,7 @@ class FrameEvaluator:
     options : EvaluateOptions, optional
         As for :func:`~depthfix.evaluator.pipeline.evaluate`.
     distance : {"analytic", "mesh"}
-        See :func:`~depthfix.evaluator.distance.signed_distances`.
+        See :func:`~depthfix.evaluator.references.distance.signed_distances`.
     track : bool
         Track the markers between frames (else detect every frame whole).
     """

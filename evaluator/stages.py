@@ -2,7 +2,7 @@
 
 :func:`shape_stages` runs detection, 3D corners, registration, crop,
 distances, the pattern check and the shape metrics; :func:`evaluate_frame`
-adds the metrology stage (:mod:`depthfix.evaluator.metrology`) and returns a
+adds the metrology stage (:mod:`depthfix.evaluator.metrology.stage`) and returns a
 :class:`~depthfix.evaluator.result.Result`. :func:`depthfix.evaluator.pipeline.evaluate`
 is the entry point that loads inputs and calls these.
 """
@@ -21,13 +21,13 @@ from depthfix.errors import DepthfixError
 from depthfix.evaluator.cloud import PixelCloud
 from depthfix.evaluator.corners import corner_points
 from depthfix.evaluator.cropping import Crop, CropBox, crop, crop_box
-from depthfix.evaluator.distance import Distances, signed_distances
 from depthfix.evaluator.markers import detect_markers
 from depthfix.evaluator.matching import PatternCheck, PatternMismatchError, check_pattern
 from depthfix.evaluator.metrics import Metrics, expected_pixels, measure
-from depthfix.evaluator.metrology import measure_metrology
+from depthfix.evaluator.metrology.stage import measure_metrology
 from depthfix.evaluator.options import EvaluateOptions
-from depthfix.evaluator.references import References
+from depthfix.evaluator.references.distance import Distances, signed_distances
+from depthfix.evaluator.references.loading import References
 from depthfix.evaluator.registration import RegistrationResult, register
 from depthfix.evaluator.result import Result
 

@@ -39,9 +39,9 @@ from depthfix.bounds import check_int
 from depthfix.bundle import Bundle, load_bundle
 from depthfix.camera import Intrinsics
 from depthfix.errors import DepthfixError
+from depthfix.evaluator.metrology.temporal import TemporalNoise, summarize_frames
 from depthfix.evaluator.pipeline import EvaluateOptions
 from depthfix.evaluator.session import FrameEvaluator, FrameRefused, FrameResult
-from depthfix.evaluator.temporal import TemporalNoise, summarize_frames
 from depthfix.interrupts import describe, held_interrupts
 from depthfix.jsonio import plain
 from depthfix.live.feed import FeedTimes, FrameFeed
@@ -77,7 +77,7 @@ class LiveOptions:
     evaluation : EvaluateOptions
         As ``depthfix evaluate`` takes them.
     distance : {"analytic", "mesh"}
-        See :func:`~depthfix.evaluator.distance.signed_distances`.
+        See :func:`~depthfix.evaluator.references.distance.signed_distances`.
     workers : int
         Evaluate in this many worker processes at once
         (:class:`~depthfix.live.pool.EvaluatorPool`); 1: in this process.

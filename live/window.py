@@ -3,7 +3,7 @@
 :class:`TemporalWindow` keeps the raw depth of the last ``size`` evaluated
 frames, each over the pixel rectangle its pattern occupied, and
 :meth:`TemporalWindow.noise` hands the pattern pixels of the latest frame to
-:func:`depthfix.evaluator.temporal.temporal_noise`: per pixel the sample
+:func:`depthfix.evaluator.metrology.temporal.temporal_noise`: per pixel the sample
 standard deviation over the frames with depth there, the median over the
 pixels. Only the pixels are passed (as an ``(N, 1, k)`` stack), never the
 whole frame, so a window of 30 frames costs a few milliseconds.
@@ -15,7 +15,7 @@ whole frame, so a window of 30 frames costs a few milliseconds.
 >>> for _ in range(10):
 ...     w.add(np.rint(6000 + rng.normal(0, 10, (40, 60))).astype(np.uint16), uv)
 >>> t = w.noise()      # sigma 1 mm; the median sample sd of 10 values is 0.963 sigma
->>> from depthfix.evaluator.temporal import median_sd_factor
+>>> from depthfix.evaluator.metrology.temporal import median_sd_factor
 >>> t.frames, t.pixels, round(t.noise_median_mm / median_sd_factor(10), 1)
 (10, 600, 1.0)
 """
@@ -27,7 +27,7 @@ from collections import deque
 import numpy as np
 
 from depthfix.bounds import check_int
-from depthfix.evaluator.temporal import TemporalNoise, temporal_noise
+from depthfix.evaluator.metrology.temporal import TemporalNoise, temporal_noise
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
 __all__ = ["TEMPORAL_MIN_FRAMES", "TemporalWindow", "fill_rate", "temporal_due"]

@@ -9,7 +9,7 @@ metric_radius``, pixel corners at 0); the Azure Kinect SDK's mode-specific
 rule (binning, crop, half-pixel shift; ``mode_specific_calibration.c``) turns
 it into the intrinsics of the recorded modes, and the colour camera's ``Rt``
 is the depth-to-colour transform (metres). Depth is aligned to colour with
-:mod:`depthfix.reproject` through the ``rational_polynomial`` lens model,
+:mod:`depthfix.sources.align.reproject` through the ``rational_polynomial`` lens model,
 the Azure Kinect's Brown-Conrady model with six radial terms.
 
 Exact alignment needs that model; a recording whose calibration uses another
@@ -35,8 +35,8 @@ from depthfix.camera import Intrinsics
 from depthfix.errors import DepthfixError
 from depthfix.jsonio import loads_object
 from depthfix.pose import Pose
-from depthfix.reproject import ALIGNED_DEPTH_SCALE, DepthReprojector
 from depthfix.sequence import CaptureInfo, Frame
+from depthfix.sources.align.reproject import ALIGNED_DEPTH_SCALE, DepthReprojector
 from depthfix.sources.base import Listing, Source, Stream
 
 __all__ = ["DEPTH_MODES", "KinectSource", "kinect_calibration", "list_recording", "open_recording", "sniff"]
@@ -209,13 +209,13 @@ class KinectSource(Source):
     ----------
     path : Path
     alignment : str
-        ``nearest`` (the default) or ``rs_align`` (:mod:`depthfix.reproject`).
+        ``nearest`` (the default) or ``rs_align`` (:mod:`depthfix.sources.align.reproject`).
     """
 
     kind = "kinect-mkv"
 
     def __init__(self, path: Path, alignment: str = "nearest") -> None:
-        from depthfix.reproject import ReprojectParams
+        from depthfix.sources.align.reproject import ReprojectParams
 
         self.path = path
         self._params = ReprojectParams(alignment)

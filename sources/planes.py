@@ -1,6 +1,6 @@
 """The Depth Quality Tool's flat-target measurement of any capture, sequence or recording.
 
-:func:`depthfix.evaluator.flatplane.measure_plane` reads capture and
+:func:`depthfix.evaluator.metrology.flatplane.measure_plane` reads capture and
 sequence folders; this adds every recording :mod:`depthfix.sources.registry`
 reads (RealSense, ROS, Azure Kinect), its depth aligned to colour, with the
 depth stream's focal length and baseline where the reader knows them.
@@ -12,14 +12,14 @@ from pathlib import Path
 from typing import Any
 
 from depthfix.errors import DepthfixError
-from depthfix.evaluator.flatplane import PlaneMeasurement, measure_plane, measure_plane_frames
+from depthfix.evaluator.metrology.flatplane import PlaneMeasurement, measure_plane, measure_plane_frames
 from depthfix.sources.registry import open_recording
 
 __all__ = ["measure_source_plane"]
 
 
 def measure_source_plane(path: str | Path, **options: Any) -> PlaneMeasurement:
-    """:func:`~depthfix.evaluator.flatplane.measure_plane` of a capture folder, sequence or recording.
+    """:func:`~depthfix.evaluator.metrology.flatplane.measure_plane` of a capture folder, sequence or recording.
 
     Parameters
     ----------
@@ -28,7 +28,7 @@ def measure_source_plane(path: str | Path, **options: Any) -> PlaneMeasurement:
         folder, or a recording file (or ROS 2 bag folder).
     **options
         ``roi``, ``roi_percent``, ``ground_truth_mm``, ``baseline_mm``,
-        ``tolerances`` (see :func:`~depthfix.evaluator.flatplane.measure_plane_frames`).
+        ``tolerances`` (see :func:`~depthfix.evaluator.metrology.flatplane.measure_plane_frames`).
 
     Raises
     ------

@@ -6,9 +6,9 @@ finds and configures it). Both go through the same code: choose the depth
 and colour stream profiles, open the two sensors into one callback, pair
 the frames (:mod:`~depthfix.sources.pairing`), align depth to colour with
 ``rs.align`` and convert its depth-camera z to colour-camera z
-(:meth:`~depthfix.reproject.DepthReprojector.target_z`). Where ``rs.align``
-would ignore a stream's lens model (:func:`~depthfix.sources.rsalign.librealsense_aligns`),
-and on request (``alignment``), depth is aligned by :mod:`depthfix.reproject`
+(:meth:`~depthfix.sources.align.reproject.DepthReprojector.target_z`). Where ``rs.align``
+would ignore a stream's lens model (:func:`~depthfix.sources.align.rsalign.librealsense_aligns`),
+and on request (``alignment``), depth is aligned by :mod:`depthfix.sources.align.reproject`
 instead.
 
 Measured with pyrealsense2 2.59.1 (``.db3``) and 2.57.7-written ``.bag``
@@ -57,16 +57,16 @@ from depthfix.errors import DepthfixError
 from depthfix.limits import DEFAULT_LIMITS, Limits
 from depthfix.sequence import CaptureInfo, Frame
 from depthfix.sources import rsfile
-from depthfix.sources.base import Listing, Source
-from depthfix.sources.pairing import Arrival, Pairer, WarmUp
-from depthfix.sources.pathlinks import openable
-from depthfix.sources.rsalign import (
+from depthfix.sources.align.rsalign import (
     alignment_record,
     check_alignment,
     check_extrinsic,
     librealsense_aligns,
     realsense_reprojector,
 )
+from depthfix.sources.base import Listing, Source
+from depthfix.sources.pairing import Arrival, Pairer, WarmUp
+from depthfix.sources.pathlinks import openable
 from depthfix.sources.rsbag import COLOR_FORMATS, missing_stream, stream_intrinsics, stream_record
 from depthfix.sources.rsbag import list_recording as _list_with_rosbags
 
@@ -237,7 +237,7 @@ class RealSenseSource(Source):
     alignment : str
         ``rs.align`` (the default: librealsense's own, where it applies both
         lens models, else depthfix's ``rs_align``, the same rule with the
-        lenses), ``rs_align`` or ``nearest`` (:mod:`depthfix.reproject`).
+        lenses), ``rs_align`` or ``nearest`` (:mod:`depthfix.sources.align.reproject`).
 
     Raises
     ------
@@ -282,8 +282,8 @@ class RealSenseSource(Source):
         if alignment == "rs.align" and not librealsense_aligns(self._depth_k, color_k):
             alignment = "rs_align"
             extra["note"] = (f"librealsense's rs.align does not apply the lens models of these streams (depth "
-                             f"{self._depth_k.model}, colour {color_k.model}): depth aligned by depthfix.reproject "
-                             f"with the same rule, through the lenses")
+                             f"{self._depth_k.model}, colour {color_k.model}): depth aligned by "
+                             f"depthfix.sources.align.reproject with the same rule, through the lenses")
         self._reprojector = realsense_reprojector(self._depth_k, color_k, rotation, translation,
                                                   "rs_align" if alignment == "rs.align" else alignment)
         self._librealsense = alignment == "rs.align" and not self._reprojector.is_identity

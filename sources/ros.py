@@ -14,7 +14,7 @@ aligned to colour (``aligned_depth_to_color``, ``depth_registered``, or
 depth in the colour camera's frame at its size). ``topics=(COLOR, DEPTH)``
 overrides. Depth in its own frame is aligned with both ``CameraInfo``
 messages and the ``/tf_static`` transform between the two optical frames,
-through :mod:`depthfix.reproject`. Colour and depth are paired by header
+through :mod:`depthfix.sources.align.reproject`. Colour and depth are paired by header
 stamp within half a colour frame period; unpaired frames are dropped with
 the reason.
 
@@ -34,9 +34,9 @@ from typing import Any
 import numpy as np
 
 from depthfix.errors import DepthfixError, one_line
-from depthfix.reproject import DepthReprojector
 from depthfix.sequence import CaptureInfo, Frame
-from depthfix.sources.alignahead import AlignAhead, RawFrame
+from depthfix.sources.align.ahead import AlignAhead, RawFrame
+from depthfix.sources.align.reproject import DepthReprojector
 from depthfix.sources.base import Listing, Source, Stream
 from depthfix.sources.pathlinks import openable
 from depthfix.sources.rosmessages import (
@@ -338,11 +338,11 @@ class RosBagSource(Source):
     topics : (color, depth), optional
     alignment : str
         How depth in its own frame is aligned: ``nearest`` (the default) or
-        ``rs_align`` (:mod:`depthfix.reproject`).
+        ``rs_align`` (:mod:`depthfix.sources.align.reproject`).
     """
 
     def __init__(self, path: Path, topics: tuple[str, str] | None = None, alignment: str = "nearest") -> None:
-        from depthfix.reproject import ReprojectParams
+        from depthfix.sources.align.reproject import ReprojectParams
 
         self.path = path
         self._params = ReprojectParams(alignment)
@@ -354,7 +354,7 @@ class RosBagSource(Source):
             raise
 
     def _setup(self, topics: tuple[str, str] | None) -> None:
-        from depthfix.sources.rosalign import alignment_for, camera_infos, driver_parameters
+        from depthfix.sources.align.rosalign import alignment_for, camera_infos, driver_parameters
 
         survey = _survey(self._reader)
         plan = _plan(survey, topics)
@@ -401,7 +401,7 @@ class RosBagSource(Source):
                                 hint=_damaged_hint(self.path)) from None
 
     def _frames(self) -> Iterator[Frame]:
-        from depthfix.sources.rosalign import pair_stamps
+        from depthfix.sources.align.rosalign import pair_stamps
 
         plan = self.plan
         cstamps, dstamps = self._stamps(plan.color), self._stamps(plan.depth)
@@ -442,7 +442,7 @@ class RosBagSource(Source):
             ahead.close()
 
     def _ready(self, items: Iterator[tuple[Frame | None, tuple | None]]) -> Iterator[Frame]:
-        """The frames (and drops) that :class:`~depthfix.sources.alignahead.AlignAhead` hands back, in order."""
+        """The frames (and drops) that :class:`~depthfix.sources.align.ahead.AlignAhead` hands back, in order."""
         for frame, dropped in items:
             if dropped is not None:
                 self.drop(*dropped)

@@ -15,7 +15,7 @@ orbbec_camera, depthai-ros, zed-ros2-wrapper...), ROS 1 and ROS 2 alike
   ``v = A / z + B`` (z = A / (v - B), 0 = no data).
 - ``sensor_msgs/CameraInfo``: K and D with ``plumb_bob`` ->
   ``brown_conrady``, ``rational_polynomial`` -> ``rational_polynomial``,
-  ``equidistant`` -> ``kannala_brandt4`` (depthfix.reproject's lens models).
+  ``equidistant`` -> ``kannala_brandt4`` (depthfix.sources.align.reproject's lens models).
 - ``tf2_msgs/TFMessage``: the transform between two frames, composed along
   the TF tree.
 

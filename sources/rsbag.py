@@ -5,10 +5,10 @@ same frames: the raw depth and colour bit for bit, the same intrinsics,
 depth scale, options and device record, and frames paired the same way
 (:mod:`~depthfix.sources.pairing`). Where depth and colour are one camera
 (identity extrinsic, equal intrinsics) depth passes through unchanged, as
-there; otherwise it is aligned by :mod:`depthfix.reproject`'s ``rs_align``
+there; otherwise it is aligned by :mod:`depthfix.sources.align.reproject`'s ``rs_align``
 rule (``rs.align``'s, bit for bit on undistorted streams, with the lens
 models applied where librealsense ignores them; see
-:mod:`~depthfix.sources.rsalign`) and converted to colour-camera z, or by
+:mod:`~depthfix.sources.align.rsalign`) and converted to colour-camera z, or by
 its ``nearest`` rule (``alignment="nearest"``).
 
 >>> sniff(Path("no/such.db3"))
@@ -30,9 +30,9 @@ from depthfix.errors import DepthfixError
 from depthfix.limits import DEFAULT_LIMITS, Limits
 from depthfix.sequence import CaptureInfo, Frame
 from depthfix.sources import rsfile
+from depthfix.sources.align.rsalign import alignment_record, check_alignment, check_extrinsic, realsense_reprojector
 from depthfix.sources.base import Listing, Source, Stream
 from depthfix.sources.pairing import Arrival, Pairer
-from depthfix.sources.rsalign import alignment_record, check_alignment, check_extrinsic, realsense_reprojector
 
 __all__ = [
     "COLOR_FORMATS",
@@ -119,7 +119,7 @@ class RosbagRealSenseSource(Source):
     limits : Limits
     alignment : str
         ``rs_align`` (the default: librealsense's rule, as the pyrealsense2
-        reader aligns) or ``nearest`` (:mod:`depthfix.reproject`).
+        reader aligns) or ``nearest`` (:mod:`depthfix.sources.align.reproject`).
 
     Raises
     ------

@@ -67,7 +67,7 @@ def distance_method_of(result, bundle) -> str:
     """Which distance method (analytic or mesh) a full evaluation used: the pipeline picks it, and a fast path
     must use the same one to agree with it."""
     from depthfix.evaluator.cropping import crop_box
-    from depthfix.evaluator.distance import signed_distances
+    from depthfix.evaluator.references.distance import signed_distances
 
     box = crop_box(bundle, 3.0)
     for method in ("analytic", "mesh"):

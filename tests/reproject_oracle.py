@@ -1,8 +1,9 @@
-"""The vectorised implementation of the ``nearest`` rule that ``depthfix.reproject`` replaced, kept as the oracle
-of its compiled passes (``tests/test_reproject.py`` checks that both give the same images).
+"""The vectorised ``nearest`` rule that ``depthfix.sources.align.reproject`` replaced, kept as the oracle of
+its compiled passes (``tests/test_reproject.py`` checks that both give the same images).
 
-This is ``depthfix/reproject.py`` as merged before the compiled passes (h-ros, commit f945aba), the
-``rs_align`` rule removed; it is slow (0.6 s a 1280 x 720 frame) and is not used by depthfix itself.
+This is ``depthfix/reproject.py`` (now ``sources/align/reproject.py``) as merged before the compiled passes
+(h-ros, commit f945aba), the ``rs_align`` rule removed; it is slow (0.6 s a 1280 x 720 frame) and is not used
+by depthfix itself.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import numpy as np
 
 from depthfix.camera import Intrinsics
 from depthfix.pose import Pose
-from depthfix.reproject import ReprojectParams
+from depthfix.sources.align.reproject import ReprojectParams
 
 _MAX_BLOCK = 9  # target pixels per axis one sample may fill (a 9x magnification)
 _MARGIN_PX = 0.05  # a sample's cell grows by this much, so cells meet despite rounding

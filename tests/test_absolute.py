@@ -12,8 +12,8 @@ from conftest import COLOUR_POSE_MM
 from depthfix.bundle import load_bundle
 from depthfix.errors import DepthfixError
 from depthfix.evaluator import evaluate, signed_distances
-from depthfix.evaluator.absolute import absolute_accuracy, absolute_from_detection, line_fit, range_fit
 from depthfix.evaluator.markers import detect_markers
+from depthfix.evaluator.metrology.absolute import absolute_accuracy, absolute_from_detection, line_fit, range_fit
 from depthfix.tolerances import DEFAULT_TOLERANCES
 
 SCALE_PCT = 0.15  # issue 10: depth_scale_error_pct +1.00 +- 0.15

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from depthfix.evaluator.analytic import Box, Sphere, solid_from_params
+from depthfix.evaluator.references.analytic import Box, Sphere, solid_from_params
 
 EXACT_MM = 1e-9
 SAMPLED_MM = 0.08  # half the diagonal of the oracle's coarsest sample cell (1000 x 400 on a 16 mm ring), mm

@@ -10,8 +10,8 @@ import pytest
 from depthfix.bundle import load_bundle
 from depthfix.errors import DepthfixError
 from depthfix.evaluator import signed_distances
-from depthfix.evaluator.asbuilt import marker_corners, nominal_references, read_as_built, references
-from depthfix.evaluator.featurefits import fit_features
+from depthfix.evaluator.metrology.featurefits import fit_features
+from depthfix.evaluator.references.asbuilt import marker_corners, nominal_references, read_as_built, references
 from depthfix.limits import Limits
 
 EXACT_MM = 1e-6

@@ -65,10 +65,10 @@ def test_names_units_and_directions_are_consistent():
 def _wired(rng):
     """A result shaped as the wiring will write it, from the new modules' own objects."""
     from depthfix.camera import Intrinsics
-    from depthfix.evaluator.asbuilt import FeatureReference
-    from depthfix.evaluator.dqt import dqt_plane_metrics
-    from depthfix.evaluator.featurefits import FeatureFits, Resolved, Spacing, fit_feature
-    from depthfix.evaluator.temporal import temporal_noise
+    from depthfix.evaluator.metrology.dqt import dqt_plane_metrics
+    from depthfix.evaluator.metrology.featurefits import FeatureFits, Resolved, Spacing, fit_feature
+    from depthfix.evaluator.metrology.temporal import temporal_noise
+    from depthfix.evaluator.references.asbuilt import FeatureReference
 
     t = temporal_noise(600 + rng.normal(size=(5, 8, 8)))
     intr = Intrinsics(width=64, height=48, fx=60.0, fy=60.0, ppx=31.5, ppy=23.5)
@@ -93,7 +93,7 @@ def _wired(rng):
                      resolved={"sphere": Resolved("sphere", 10.0, "s", 0.2, ("s",), ()),
                                "cylinder": Resolved("cylinder", 2.0, "c", 0.2, ("c",), ())})
     fj = ff.to_json()
-    from depthfix.evaluator.absolute import AbsoluteAccuracy
+    from depthfix.evaluator.metrology.absolute import AbsoluteAccuracy
     from depthfix.pose import Pose
 
     a = AbsoluteAccuracy(Pose.identity(), 0.1, 10, 9, 5, 4, 6.1, 1.0, 1.0, 0.01, 0.0, 16.0, np.zeros(9), np.ones(9),

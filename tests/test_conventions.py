@@ -7,17 +7,19 @@ import re
 from pathlib import Path
 
 import pytest
+from sourcetree import folders, modules, unlisted_packages
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ["depthfix", "generator", "simulator", "evaluator", "campaign", "sources", "live"]
 MAX_LINES = 600  # "no 3,000-line files": a module past this wants splitting by role
-MODULES = sorted(p for pkg in PACKAGES for p in (ROOT / pkg).glob("*.py"))
+MODULES = sorted(p for name, p in modules().items() if not name.startswith("depthfix.fixtures"))
 
 
-@pytest.mark.parametrize("path", MODULES, ids=lambda p: f"{p.parent.name}/{p.name}")
+@pytest.mark.parametrize("path", MODULES, ids=lambda p: p.relative_to(ROOT).as_posix())
 def test_every_module_declares_all_and_stays_small(path):
     tree = ast.parse(path.read_text(encoding="utf-8"))
-    targets = [t for node in tree.body if isinstance(node, ast.Assign) for t in node.targets]
+    targets = [t for node in tree.body if isinstance(node, ast.Assign | ast.AnnAssign)
+               for t in (node.targets if isinstance(node, ast.Assign) else [node.target])]
     names = {n.id for t in targets for n in ([t] if isinstance(t, ast.Name) else getattr(t, "elts", []))
              if isinstance(n, ast.Name)}
     assert "__all__" in names, f"{path} has no __all__"
@@ -25,9 +27,14 @@ def test_every_module_declares_all_and_stays_small(path):
     assert len(path.read_text(encoding="utf-8").splitlines()) <= MAX_LINES
 
 
-@pytest.mark.parametrize("pkg", PACKAGES)
+@pytest.mark.parametrize("pkg", sorted({p.parent.relative_to(ROOT).as_posix() for p in MODULES}))
 def test_every_package_ships_py_typed(pkg):
     assert (ROOT / pkg / "py.typed").is_file()
+
+
+def test_every_subpackage_is_installed():
+    # a folder with an __init__.py that pyproject.toml's packages does not list would be missing from a wheel
+    assert unlisted_packages() == []
 
 
 def test_no_catch_all_modules():
@@ -93,6 +100,16 @@ def test_the_readme_layout_is_the_layers_checked_here():
     rows = re.findall(r"^\| (\d) \| ([^|]+) \|", section, re.M)
     drawn = {pkg.strip("` "): int(layer) for layer, cell in rows for pkg in cell.split(",")}
     assert drawn == LAYERS
+    # the drawing names each subpackage under its package
+    block = section[section.index("```"):section.rindex("```")]
+    subpackages, parent = set(), None
+    for line in block.splitlines()[1:]:
+        if m := re.match(r"^\d  (\w+)/", line):
+            parent = m.group(1)
+        elif m := re.match(r"^ {5}(\w+)/", line):
+            subpackages.add(f"{parent}/{m.group(1)}")
+    installed = {f for f in folders().values() if "/" in f and not f.startswith("fixtures")}
+    assert subpackages == installed
 
 
 def test_the_layer_check_sees_imports_inside_functions():

@@ -104,8 +104,8 @@ def test_a_campaign_at_400_600_800_mm_reads_one_percent(vertical_cylinders_bundl
     """
     from depthfix.blas import one_blas_thread
     from depthfix.bundle import load_bundle
-    from depthfix.evaluator.absolute import absolute_from_detection
     from depthfix.evaluator.markers import detect_markers
+    from depthfix.evaluator.metrology.absolute import absolute_from_detection
     from depthfix.simulator.pipeline import render_capture
 
     bundle = load_bundle(vertical_cylinders_bundle)

@@ -5,7 +5,7 @@ import trimesh
 
 from depthfix import load_bundle
 from depthfix.evaluator.cropping import CropBox, crop_box
-from depthfix.evaluator.distance import reference_surfaces, signed_distances
+from depthfix.evaluator.references.distance import reference_surfaces, signed_distances
 
 DIST_MM = 1e-9
 VERTEX_MM = 1e-5  # float32 vertices of reference.ply

@@ -14,19 +14,15 @@ import os
 from pathlib import Path
 
 import pytest
+from sourcetree import modules
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = {"depthfix": "depthfix", "generator": "depthfix.generator", "simulator": "depthfix.simulator",
-            "evaluator": "depthfix.evaluator", "campaign": "depthfix.campaign", "sources": "depthfix.sources",
-            "live": "depthfix.live"}
-MODULES = sorted(f"{full}.{p.stem}" if p.stem != "__init__" else full
-                 for folder, full in PACKAGES.items() for p in (ROOT / folder).glob("*.py")
-                 if ">>>" in p.read_text(encoding="utf-8"))
+MODULES = sorted(name for name, p in modules().items()
+                 if not name.startswith("depthfix.fixtures") and ">>>" in p.read_text(encoding="utf-8"))
 
 
 def test_no_example_is_skipped():
-    skipped = [p for folder in PACKAGES for p in (ROOT / folder).glob("*.py")
-               if "doctest: +SKIP" in p.read_text(encoding="utf-8")]
+    skipped = [p for p in modules().values() if "doctest: +SKIP" in p.read_text(encoding="utf-8")]
     assert skipped == []
 
 

@@ -1,4 +1,4 @@
-"""The DQT's plane metrics (exact, depthfix.evaluator.dqt) against closed forms and the stereo model."""
+"""The DQT's plane metrics (exact, depthfix.evaluator.metrology.dqt) against closed forms and the stereo model."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import pytest
 from scipy import ndimage, stats
 
 from depthfix.camera import Intrinsics
-from depthfix.evaluator.dqt import dqt_metrics, dqt_plane_metrics, dqt_regions, erode_disk, plane_from_points
-from depthfix.evaluator.dqttool import dqt_tool_figures
+from depthfix.evaluator.metrology.dqt import dqt_metrics, dqt_plane_metrics, dqt_regions, erode_disk, plane_from_points
+from depthfix.evaluator.metrology.dqttool import dqt_tool_figures
 
 NOISE_REL = 0.03  # plane-fit and subpixel RMS against the stereo model's prediction
 SE_MARGIN = 5.0  # closed forms of a planted plane: within 5 standard errors of the noise

@@ -15,8 +15,8 @@ from scipy.spatial import ConvexHull
 
 from depthfix.bundle import load_bundle
 from depthfix.evaluator import evaluate
-from depthfix.evaluator.asbuilt import FeatureReference
-from depthfix.evaluator.featurefits import fit_feature, hull_lines
+from depthfix.evaluator.metrology.featurefits import fit_feature, hull_lines
+from depthfix.evaluator.references.asbuilt import FeatureReference
 from depthfix.tolerances import DEFAULT_TOLERANCES
 
 SIZE_MM = 0.03  # issue 10: size_error_mm +0.20 +- 0.03 for d >= 10 mm, noise-free

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from depthfix.evaluator.fits import (
+from depthfix.evaluator.metrology.fits import (
     arc_half_angle_deg,
     fit_cylinder,
     fit_plane,

@@ -16,8 +16,8 @@ from scipy import stats
 
 from depthfix.camera import Intrinsics
 from depthfix.cli import main
-from depthfix.evaluator.dqttool import TOOL_TEMPORAL_FRAMES, tool_roi
-from depthfix.evaluator.flatplane import DQT_FIGURES, measure_plane
+from depthfix.evaluator.metrology.dqttool import TOOL_TEMPORAL_FRAMES, tool_roi
+from depthfix.evaluator.metrology.flatplane import DQT_FIGURES, measure_plane
 from depthfix.images import read_image_file, write_png
 
 REFERENCE = Path(__file__).parent / "data" / "dqt-reference"

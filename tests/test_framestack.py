@@ -12,10 +12,10 @@ import pytest
 from depthfix.camera import Intrinsics
 from depthfix.capture import Capture, depth_to_mm
 from depthfix.errors import DepthfixError
-from depthfix.evaluator import temporal
 from depthfix.evaluator.framestack import FrameStack, stack_bytes_per_frame
+from depthfix.evaluator.metrology import temporal
+from depthfix.evaluator.metrology.temporal import temporal_median, temporal_noise
 from depthfix.evaluator.options import EvaluateOptions
-from depthfix.evaluator.temporal import temporal_median, temporal_noise
 from depthfix.limits import DEFAULT_LIMITS
 from depthfix.readahead import read_ahead
 

@@ -18,22 +18,15 @@ import ast
 from pathlib import Path
 
 import networkx as nx
+from sourcetree import folders, modules
 
 ROOT = Path(__file__).resolve().parents[1]
-# import name -> folder, as pyproject.toml's package-dir installs them
-FOLDERS = {"depthfix": "depthfix", "depthfix.generator": "generator", "depthfix.evaluator": "evaluator",
-           "depthfix.simulator": "simulator", "depthfix.fixtures": "fixtures",
-           "depthfix.fixtures.examples": "fixtures/examples", "depthfix.campaign": "campaign",
-           "depthfix.sources": "sources", "depthfix.live": "live"}
+FOLDERS = folders()  # import name -> folder, as pyproject.toml installs them
 
 
 def _modules() -> dict[str, Path]:
     """Every module's import name and its file (a package's is its ``__init__.py``)."""
-    found = {}
-    for package, folder in FOLDERS.items():
-        for path in sorted((ROOT / folder).glob("*.py")):
-            found[package if path.stem == "__init__" else f"{package}.{path.stem}"] = path
-    return found
+    return modules()
 
 
 def _stub_exports(package: str) -> dict[str, str]:

@@ -112,7 +112,8 @@ def test_an_evaluate_of_a_built_in_fixture_imports_neither_trimesh_nor_networkx_
     cap = capture_dir(name, "gaussian:0.5")
     modules = _modules_of_a_command(["evaluate", str(cap), "--fixture", str(bundle_dir(name)),
                                      "--out", str(tmp_path / "out")])
-    assert (tmp_path / "out" / "result.json").is_file() and "depthfix.evaluator.dqt" in modules  # it ran in full
+    assert (tmp_path / "out" / "result.json").is_file()
+    assert "depthfix.evaluator.metrology.dqt" in modules  # it ran in full
     assert not _tops(modules) & {"trimesh", "networkx", "numba", "PIL", "shapely", "rtree", "manifold3d", "lxml"}
     # libigl's compiled core imports scipy.sparse itself; nothing else of SciPy loads
     scipy = {m.split(".")[1] for m in modules if m.startswith("scipy.") and not m.split(".")[1].startswith("_")}

@@ -116,7 +116,7 @@ def test_summary_holds_the_medians_of_the_lines_and_the_counts(steady, vertical_
 
 def test_temporal_sigma_of_the_window_is_the_sequence_metric_of_those_frames(steady, bundle, tmp_path):
     """The live temporal noise over the last frames equals temporal_noise over the same frames' pattern pixels."""
-    from depthfix.evaluator.temporal import temporal_noise
+    from depthfix.evaluator.metrology.temporal import temporal_noise
 
     seq = read_sequence(steady)
     with open_recording(steady) as source:
@@ -277,7 +277,7 @@ def test_the_summary_headline_is_a_sequence_results_headline(steady, vertical_cy
 def test_sigma_appears_from_the_third_frame_on_a_recording_shorter_than_the_window(steady, bundle):
     """Issue 20: at frame 22 the terminal said 'over the last 0 of a 10-frame window'; now sigma is computed at 3
     and 6 frames (the window of 30 never fills), each over the frames taken so far, and the lines say so."""
-    from depthfix.evaluator.temporal import temporal_noise
+    from depthfix.evaluator.metrology.temporal import temporal_noise
     from depthfix.live.terminal import format_block, format_summary
 
     seq = read_sequence(steady)

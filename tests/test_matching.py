@@ -165,7 +165,7 @@ SPREAD_TOL_PX = 0.5  # the measured edge spread against the blur applied (a step
 
 
 def _check_of(capture, bundle, bundle_name: str):
-    from depthfix.evaluator.references import load_references
+    from depthfix.evaluator.references.loading import load_references
     from depthfix.evaluator.stages import Clock, shape_stages
 
     opt = EvaluateOptions(allow_mismatch=True)

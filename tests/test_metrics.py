@@ -1,8 +1,8 @@
 import numpy as np
 
 from depthfix import load_bundle
-from depthfix.evaluator.distance import Distances
 from depthfix.evaluator.metrics import error_stats, facing_area_mm2, measure
+from depthfix.evaluator.references.distance import Distances
 from depthfix.pose import Pose
 
 STAT = 1e-12

@@ -10,9 +10,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from depthfix.bundle import load_bundle
-from depthfix.evaluator.absolute import absolute_from_detection
 from depthfix.evaluator.markers import detect_markers
-from depthfix.evaluator.poseuncertainty import pnp_covariance, range_jacobian
+from depthfix.evaluator.metrology.absolute import absolute_from_detection
+from depthfix.evaluator.metrology.poseuncertainty import pnp_covariance, range_jacobian
 from depthfix.evaluator.registration import pnp_correspondences, pnp_pose
 from depthfix.pose import Pose
 from depthfix.raycast import render_depth

@@ -13,8 +13,8 @@ from depthfix.bundle import load_bundle
 from depthfix.cli import main
 from depthfix.errors import DepthfixError
 from depthfix.evaluator import EvaluateOptions, evaluate
-from depthfix.evaluator.references import check_reference_options, reference_paths, split_entry
-from depthfix.evaluator.referencescan import printed_part_labels
+from depthfix.evaluator.references.loading import check_reference_options, reference_paths, split_entry
+from depthfix.evaluator.references.scan import printed_part_labels
 
 SIZE_MM = 0.03  # issue 10's size acceptance, here against the caliper values
 FLOOR_MM = 0.03  # the RMSE of a noise-free capture against its own geometry: 0.1 mm depth steps, 0.1 / sqrt(12)

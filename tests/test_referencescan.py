@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 from depthfix.bundle import load_bundle
 from depthfix.errors import DepthfixError
 from depthfix.evaluator import signed_distances
-from depthfix.evaluator.referencescan import printed_part_labels, read_scan, register_scan
+from depthfix.evaluator.references.scan import printed_part_labels, read_scan, register_scan
 from depthfix.limits import Limits
 
 OFFSET_MM = 0.005  # the residual of a scan offset by 0.1 mm

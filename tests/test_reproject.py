@@ -1,5 +1,5 @@
-"""depthfix.reproject: planes against closed form, lens models against OpenCV, rs.align against librealsense, and the
-compiled passes against the vectorised implementation they replaced (tests/reproject_oracle.py)."""
+"""depthfix.sources.align.reproject: planes against closed form, lens models against OpenCV, rs.align against
+librealsense, and the compiled passes against the vectorised ones they replaced (tests/reproject_oracle.py)."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ from scipy.spatial.transform import Rotation
 from depthfix.camera import Intrinsics
 from depthfix.errors import DepthfixError
 from depthfix.pose import Pose
-from depthfix.reproject import DepthReprojector, ReprojectParams, reproject_depth
-from depthfix.splat import span_median
-from depthfix.tangents import median32
+from depthfix.sources.align.reproject import DepthReprojector, ReprojectParams, reproject_depth
+from depthfix.sources.align.splat import span_median
+from depthfix.sources.align.tangents import median32
 
 UNIT_MM = 0.01  # depth_scale 1e-5 m: 10 um units, so the rounding of the input and output is visible, not dominant
 LENS_PX = 1e-6  # lens round trips, px

@@ -15,7 +15,7 @@ from depthfix.camera import Intrinsics
 from depthfix.pose import Pose
 from depthfix.sequence import read_sequence
 from depthfix.sources import import_recording, list_recording, open_recording
-from depthfix.sources.rosalign import pair_stamps
+from depthfix.sources.align.rosalign import pair_stamps
 
 KC = Intrinsics(64, 48, 60.123456789, 61.0, 31.7, 23.2, depth_scale=0.001)
 KD = Intrinsics(56, 40, 50.5, 50.25, 27.5, 19.5, depth_scale=0.001)

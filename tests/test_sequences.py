@@ -16,7 +16,7 @@ from depthfix.capture import read_capture
 from depthfix.cli import main
 from depthfix.errors import DepthfixError
 from depthfix.evaluator import evaluate
-from depthfix.evaluator.temporal import median_sd_factor
+from depthfix.evaluator.metrology.temporal import median_sd_factor
 from depthfix.images import read_image_file
 from depthfix.sequence import read_sequence
 
@@ -44,7 +44,7 @@ def _cos(seq: Path, bundle_dir: Path, region: str) -> np.ndarray:
 
     Noise along the ray of sigma is sigma cos(theta) in z, and as much across a plane facing the camera.
     """
-    from depthfix.evaluator.dqt import dqt_regions
+    from depthfix.evaluator.metrology.dqt import dqt_regions
     from depthfix.raycast import render_depth
 
     bundle = load_bundle(bundle_dir)
@@ -276,7 +276,7 @@ def test_verdicts_judge_the_headline_not_the_temporal_median_frame(gaussian_sequ
 def test_frames_are_read_ahead_in_order_and_an_unreadable_one_is_charged_to_it(capture_dir, vertical_cylinders_bundle,
                                                                               tmp_path):
     from depthfix.evaluator.options import EvaluateOptions
-    from depthfix.evaluator.references import load_references
+    from depthfix.evaluator.references.loading import load_references
     from depthfix.evaluator.sequences import evaluate_sequence
 
     cap_dir = capture_dir("vertical-cylinders")

@@ -5,18 +5,19 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+from sourcetree import folders
+
 ROOT = Path(__file__).resolve().parents[1]
-FOLDERS = ["depthfix", "generator", "simulator", "evaluator", "campaign", "sources", "live", "fixtures",
-           "fixtures/examples"]
+FOLDERS = sorted(set(folders().values()))  # every installed folder, subpackages included
 MAX_FUNCTION_LINES = 80  # from `def` to the last line, docstring included
 
 # The functions still over the limit. An entry whose function has come under it fails the test below,
 # so it must be removed: this list can only shrink.
 ALLOWED = {
     # a numba kernel: one loop nest the compiler sees whole (splitting it costs a call per pixel)
-    "depthfix/splat.py::splat_nearest",
+    "sources/align/splat.py::splat_nearest",
     # deferred to the session that groups evaluator/ by domain; other helpers edit these now
-    "evaluator/dqt.py::dqt_plane_metrics",
+    "evaluator/metrology/dqt.py::dqt_plane_metrics",
     "campaign/batch.py::evaluate_batch",
 }
 

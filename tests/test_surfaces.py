@@ -6,9 +6,9 @@ import numpy as np
 
 from depthfix import load_bundle
 from depthfix.bundle import Bundle
-from depthfix.evaluator.cells import CellGrid
 from depthfix.evaluator.cropping import crop_box
-from depthfix.evaluator.surfaces import NearestCandidates, WindowFrame, analytic_surfaces
+from depthfix.evaluator.references.cells import CellGrid
+from depthfix.evaluator.references.surfaces import NearestCandidates, WindowFrame, analytic_surfaces
 
 
 def test_window_frame_holds_the_walls_not_the_opening():

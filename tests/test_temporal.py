@@ -11,7 +11,7 @@ from scipy import stats
 from depthfix.camera import Intrinsics
 from depthfix.capture import Capture
 from depthfix.errors import DepthfixError
-from depthfix.evaluator.temporal import (
+from depthfix.evaluator.metrology.temporal import (
     median_capture,
     median_sd_factor,
     min_valid_frames,

@@ -2,7 +2,7 @@
 
 Helpers of :mod:`depthfix.sources.ros`: the colour and depth intrinsics from
 their ``CameraInfo`` topics, the depth-to-colour transform composed along
-``/tf_static`` into a :class:`~depthfix.reproject.DepthReprojector`, the
+``/tf_static`` into a :class:`~depthfix.sources.align.reproject.DepthReprojector`, the
 pairing of colour and depth by header stamp, and the driver's parameters
 when the bag recorded ``/parameter_events``.
 
@@ -20,7 +20,7 @@ import numpy as np
 
 from depthfix.camera import Intrinsics
 from depthfix.errors import DepthfixError
-from depthfix.reproject import ALIGNED_DEPTH_SCALE, DepthReprojector, ReprojectParams
+from depthfix.sources.align.reproject import ALIGNED_DEPTH_SCALE, DepthReprojector, ReprojectParams
 from depthfix.sources.rosmessages import (
     FLOAT_DEPTH_SCALE,
     MM_DEPTH_SCALE,

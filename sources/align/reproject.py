@@ -19,7 +19,7 @@ camera's lens model. How the target pixels are then filled is the
     with a relative ``occlusion_fraction``) whose projected cell, grown by
     half a target pixel, covers it. The value is not the sample's own z but
     the z at the *target pixel's* ray of the sample's tangent plane
-    (:mod:`depthfix.tangents`): exact on a plane, wherever the plane is
+    (:mod:`depthfix.sources.align.tangents`): exact on a plane, wherever the plane is
     valid, with any lens models. Every target pixel carries one camera
     sample (nothing is averaged), so the camera's noise is kept: a
     barycentric interpolation between samples would lower the measured
@@ -44,7 +44,7 @@ Output values are raw depth units of ``output_depth_scale`` in the target
 camera (0 = no data; depth beyond the 16-bit range is no data too). Where
 depth and target are one camera (equal intrinsics, identity transform) the
 depth passes through, in the output's units. The per-pixel passes are
-compiled with numba (:mod:`depthfix.splat`).
+compiled with numba (:mod:`depthfix.sources.align.splat`).
 
 >>> import numpy as np
 >>> from depthfix.camera import Intrinsics
@@ -223,7 +223,7 @@ class DepthReprojector:
         if self.is_identity:
             return
         if self.params.method == "nearest":
-            from depthfix.tangents import tangent_tables
+            from depthfix.sources.align.tangents import tangent_tables
 
             rays = kd.normalized(_grid(kd.width, kd.height)).reshape(kd.height, kd.width, 2)
             self._rx, self._ry = np.ascontiguousarray(rays[..., 0]), np.ascontiguousarray(rays[..., 1])
@@ -261,7 +261,8 @@ class DepthReprojector:
             return alignment_record("none", self.color_from_depth, self.depth_intrinsics,
                                     note="depth and colour are one camera (same intrinsics, identity transform)")
         return alignment_record(**self.params.to_json(), color_from_depth=self.color_from_depth,
-                                depth_intrinsics=self.depth_intrinsics, implementation="depthfix.reproject",
+                                depth_intrinsics=self.depth_intrinsics,
+                                implementation="depthfix.sources.align.reproject",
                                 output_depth_scale=self.output_depth_scale)
 
     def __call__(self, depth: np.ndarray) -> np.ndarray:
@@ -317,7 +318,7 @@ class DepthReprojector:
             Rounded to the nearest output unit; 0 where there is no data or
             z leaves the 16-bit range.
         """
-        from depthfix.splat import to_target_z
+        from depthfix.sources.align.splat import to_target_z
 
         kt = self.target_intrinsics
         source_z = np.asarray(source_z)
@@ -337,8 +338,8 @@ class DepthReprojector:
 
     # -- the nearest-sample rule -------------------------------------------------------------
     def _nearest(self, depth: np.ndarray) -> np.ndarray:
-        from depthfix.splat import project_samples, reach, span_median, splat_nearest
-        from depthfix.tangents import tangent_planes
+        from depthfix.sources.align.splat import project_samples, reach, span_median, splat_nearest
+        from depthfix.sources.align.tangents import tangent_planes
 
         kd, kt, p = self.depth_intrinsics, self.target_intrinsics, self.params
         pinhole = not kt.distorted
@@ -364,7 +365,7 @@ class DepthReprojector:
     # -- librealsense's rule -------------------------------------------------------------------
     def _rs_align(self, depth: np.ndarray) -> np.ndarray:
         """Depth-camera z (input units) at target pixels, by librealsense's footprint rule."""
-        from depthfix.splat import fill_footprints, footprint_corners
+        from depthfix.sources.align.splat import fill_footprints, footprint_corners
 
         kd, kt = self.depth_intrinsics, self.target_intrinsics
         pinhole = not kt.distorted

@@ -1,4 +1,6 @@
-"""The per-sample passes of depth reprojection, compiled with numba (single-threaded; for :mod:`depthfix.reproject`).
+"""The per-sample passes of depth reprojection, compiled with numba.
+
+Single-threaded; for :mod:`depthfix.sources.align.reproject`.
 
 - :func:`project_samples`: each valid depth pixel, deprojected at its centre,
   moved into the target camera; its normalised coordinates there (and its
@@ -132,7 +134,7 @@ def reach(u: np.ndarray, v: np.ndarray, same_u: np.ndarray, same_v: np.ndarray) 
     u, v : (h, w) float32, px
         The samples' target pixels (NaN: no sample).
     same_u, same_v : (h, w) bool
-        Surface neighbours (:class:`depthfix.tangents.Surfaces`).
+        Surface neighbours (:class:`depthfix.sources.align.tangents.Surfaces`).
 
     Returns
     -------

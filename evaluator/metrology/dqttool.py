@@ -1,6 +1,6 @@
 """The RealSense Depth Quality Tool's figures as the tool itself prints them.
 
-:mod:`depthfix.evaluator.dqt` computes the DQT's plane metrics exactly. This
+:mod:`depthfix.evaluator.metrology.dqt` computes the DQT's plane metrics exactly. This
 module reproduces what librealsense's ``tools/depth-quality`` (read at commit
 cacc8e70: ``depth-metrics.h``'s ``analyze_depth_image`` and the metric
 callback and ``calculate_temporal_noise`` of ``rs-depth-quality.cpp``) prints
@@ -22,7 +22,7 @@ read off the tool. What the tool does that an exact computation would not:
 
 The 0.5 % trim sorts with ``std::sort``, which is unstable: which of several
 equal depths are dropped depends on its steps, and moves the RMS figures by
-up to 3e-3 relative on a tilted plane, so :mod:`depthfix.evaluator.introsort`
+up to 3e-3 relative on a tilted plane, so :mod:`depthfix.evaluator.metrology.introsort`
 performs GCC's sort step for step.
 """
 
@@ -200,7 +200,9 @@ def dqt_tool_figures(raw: np.ndarray, intrinsics: Intrinsics, roi: tuple[int, in
     cx, cy = _normalized32(intrinsics, np.array([intrinsics.width / 2.0]), np.array([intrinsics.height / 2.0]))
     distance = _F(_F(-d) * _F(1000))
     angle = float(_F(float(np.arccos(np.abs(c))) / math.pi * 180.0))
-    from depthfix.evaluator.introsort import std_sort_order  # numba: compiled code loads only where it is used
+    from depthfix.evaluator.metrology.introsort import (
+        std_sort_order,  # numba: compiled code loads only where it is used
+    )
 
     kept = pts[std_sort_order(pts[:, 2])]
     k = len(kept) // 200

@@ -35,7 +35,7 @@ Range Jacobian
     ``dr = n . (omega x p + tau) / (n . d) = ((p x n) . omega + n . tau) / (n . d)``
     (the ray is fixed, the face moves; exact while the pixel stays on its
     face). :func:`range_jacobian` gives these rows; the figures of
-    :mod:`depthfix.evaluator.absolute` are recomputed with the true ranges
+    :mod:`depthfix.evaluator.metrology.absolute` are recomputed with the true ranges
     moved one standard deviation along each principal axis of ``C``
     (:meth:`PoseCovariance.steps`), which carries the pose's uncertainty
     through the median and the fit as they are.

@@ -1,4 +1,6 @@
-"""Tangent planes of a depth image, and which neighbouring pixels share a surface (for :mod:`depthfix.reproject`).
+"""Tangent planes of a depth image, and which neighbouring pixels share a surface.
+
+For :mod:`depthfix.sources.align.reproject`.
 
 Each valid pixel gets the plane ``1/z = a x + b y + c`` of its surface, over
 the depth camera's normalised rays ``(x, y)`` (so ``a X + b Y + c Z = 1`` in

@@ -19,7 +19,7 @@ module measures to the exact surface instead, one closed form per kind:
 
 Signs follow the evaluator's convention: ``+`` outside the solid, along the
 outward normal. Each solid's distance is to its *whole* surface; which parts
-of it survive the generator's fusion is :mod:`depthfix.evaluator.surfaces`'s
+of it survive the generator's fusion is :mod:`depthfix.evaluator.references.surfaces`'s
 business.
 
 >>> s = Sphere(label="ball", face_label=7, center_mm=np.zeros(3), radius_mm=5.0)

@@ -26,7 +26,7 @@ built:
     errors, and :func:`marker_corners` the sticker corners as placed.
 
 Scans of the printed part (``--reference``) are registered by
-:mod:`depthfix.evaluator.referencescan`.
+:mod:`depthfix.evaluator.references.scan`.
 """
 
 from __future__ import annotations
@@ -196,7 +196,7 @@ def read_as_built(path: str | Path, bundle: Bundle, limits: Limits = DEFAULT_LIM
         raise DepthfixError(f"as-built file {path} not found") from None
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise DepthfixError(f"cannot read as-built file {path}: {exc}",
-                            hint="it must be TOML; see depthfix.evaluator.asbuilt for the format") from None
+                            hint="it must be TOML; see depthfix.evaluator.references.asbuilt for the format") from None
     try:
         return _parse(path, doc, bundle)
     except ParameterError as exc:

@@ -1,18 +1,18 @@
 """What an evaluation measures against: the nominal bundle, an as-built file, a scan of the print.
 
 By default every reference value is the bundle's (nominal) and distances go
-to its exact surfaces (:func:`~depthfix.evaluator.distance.signed_distances`).
+to its exact surfaces (:func:`~depthfix.evaluator.references.distance.signed_distances`).
 Two options replace parts of it (:class:`~depthfix.evaluator.options.EvaluateOptions`,
 ``--as-built`` and ``--reference`` on the command line):
 
 ``as_built``
-    TOML files of caliper or CMM values (:mod:`depthfix.evaluator.asbuilt`).
+    TOML files of caliper or CMM values (:mod:`depthfix.evaluator.references.asbuilt`).
     Sphere and cylinder diameters, plate angles and sphere spacings replace
     the nominal values in the fits' size, spacing and angle errors, and
     sticker offsets move the marker corners that both poses (the
     registration and the colour-only pose) are computed from.
 ``reference``
-    A metrology scan of the printed part (:mod:`depthfix.evaluator.referencescan`),
+    A metrology scan of the printed part (:mod:`depthfix.evaluator.references.scan`),
     registered to the nominal part by ICP; distances (the shape metrics, the
     pattern check's explained points and the fits' point selection) are then
     measured to the scan instead of the nominal surfaces.
@@ -49,10 +49,10 @@ import numpy as np
 
 from depthfix.bundle import Bundle
 from depthfix.errors import DepthfixError
-from depthfix.evaluator.asbuilt import AsBuilt, marker_corners, read_as_built
-from depthfix.evaluator.distance import ReferenceSurfaces
 from depthfix.evaluator.options import EvaluateOptions
-from depthfix.evaluator.referencescan import ScanReference, read_scan, register_scan
+from depthfix.evaluator.references.asbuilt import AsBuilt, marker_corners, read_as_built
+from depthfix.evaluator.references.distance import ReferenceSurfaces
+from depthfix.evaluator.references.scan import ScanReference, read_scan, register_scan
 from depthfix.hashing import sha256_file
 from depthfix.limits import DEFAULT_LIMITS, Limits
 
@@ -179,7 +179,7 @@ class References:
 
     @property
     def distance_reference(self) -> Bundle | ReferenceSurfaces:
-        """What :func:`~depthfix.evaluator.distance.signed_distances` measures to."""
+        """What :func:`~depthfix.evaluator.references.distance.signed_distances` measures to."""
         return self.surfaces if self.surfaces is not None else self.bundle
 
     @property

@@ -3,7 +3,7 @@
 The generator fuses the features with the pattern plate and with each other,
 and the fusion removes every part of a surface that lies inside another solid
 (a cylinder's ends against the window's walls, the joint where a sphere sinks
-into its rod). So a closed-form closest point (:mod:`depthfix.evaluator.analytic`)
+into its rod). So a closed-form closest point (:mod:`depthfix.evaluator.references.analytic`)
 is only trusted when it is *exposed*: not inside, nor on, the window frame
 (backplate and pattern plate) or another feature. The generator refuses
 features outside the window, so near the pattern the frame is the solid
@@ -33,8 +33,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from depthfix.bundle import Bundle, FeatureSpec
-from depthfix.evaluator.analytic import AnalyticSolid, plate_y_candidates, solid_from_params
-from depthfix.evaluator.cells import CellGrid
+from depthfix.evaluator.references.analytic import AnalyticSolid, plate_y_candidates, solid_from_params
+from depthfix.evaluator.references.cells import CellGrid
 
 __all__ = ["BURIED_MM", "AnalyticSurfaces", "NearestCandidates", "WindowFrame", "analytic_surfaces"]
 

@@ -9,18 +9,18 @@ a depthfix capture (colour optional: a folder with ``depth.png`` and
 reads, and reports each figure twice:
 
 - ``metrics.dqt``: the DQT's figures computed exactly
-  (:func:`depthfix.evaluator.dqt.dqt_plane_metrics`, the code the fixture
+  (:func:`depthfix.evaluator.metrology.dqt.dqt_plane_metrics`, the code the fixture
   evaluation's ``metrics.dqt`` uses): double precision, the fitted plane's
   depth on the centre ray in closed form, the subpixel RMS in the stream's
   real units;
 - ``metrics.dqt_tool``: what the tool prints for the same pixels
-  (:mod:`depthfix.evaluator.dqttool`).
+  (:mod:`depthfix.evaluator.metrology.dqttool`).
 
 For a sequence each figure is the median over the frames (what one frame
 gives), ``metrics.per_frame`` holds its median, p5 and p95, and the DQT's
 temporal noise is added to both. The ROI follows the tool's convention,
 ``min <= u < max`` and ``min <= v < max``; by default it is the tool's, the
-centred 40 % of each side (:func:`depthfix.evaluator.dqttool.tool_roi`).
+centred 40 % of each side (:func:`depthfix.evaluator.metrology.dqttool.tool_roi`).
 """
 
 from __future__ import annotations
@@ -36,8 +36,8 @@ from depthfix.bounds import check_int, check_number
 from depthfix.camera import Intrinsics, load_intrinsics
 from depthfix.capture import DEPTH_FILE, FRAMES_DIR, INTRINSICS_FILE
 from depthfix.errors import DepthfixError, ParameterError
-from depthfix.evaluator.dqt import dqt_plane_metrics, temporal_noise_pct
-from depthfix.evaluator.dqttool import dqt_tool_figures, tool_roi, tool_temporal_noise_pct
+from depthfix.evaluator.metrology.dqt import dqt_plane_metrics, temporal_noise_pct
+from depthfix.evaluator.metrology.dqttool import dqt_tool_figures, tool_roi, tool_temporal_noise_pct
 from depthfix.images import read_image_file
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 

@@ -40,7 +40,7 @@ Standard errors (``bias_se_mm``, ``z_accuracy_se_pct``,
 scatter (a median's ``1.2533 * 1.4826 MAD / sqrt(n)``; the slope's
 ``s / sqrt(Sxx)`` with ``n - 2`` degrees of freedom) and the colour pose's
 own uncertainty, its PnP covariance carried through the median and the fit
-(:mod:`depthfix.evaluator.poseuncertainty`). A PnP range error of dz mm moves
+(:mod:`depthfix.evaluator.metrology.poseuncertainty`). A PnP range error of dz mm moves
 ``bias_mm`` by -dz and ``z_accuracy_pct`` by -100 dz / z; a rotation tilts
 the true ranges across the fixture, which is what limits one frame's slope
 (0.5 to 0.8 % at 610 mm). A figure whose standard error exceeds
@@ -68,7 +68,7 @@ from depthfix.camera import Intrinsics
 from depthfix.capture import Capture
 from depthfix.errors import DepthfixError
 from depthfix.evaluator.markers import Detection
-from depthfix.evaluator.poseuncertainty import PoseCovariance, pnp_covariance, range_jacobian
+from depthfix.evaluator.metrology.poseuncertainty import PoseCovariance, pnp_covariance, range_jacobian
 from depthfix.evaluator.registration import pnp_pose
 from depthfix.pose import Pose
 from depthfix.raycast import hit_window, render_depth
@@ -349,7 +349,7 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
     pose : Pose
         The colour-only pose (:func:`~depthfix.evaluator.registration.pnp_pose`).
     pose_covariance : PoseCovariance or None
-        Its covariance (:func:`~depthfix.evaluator.poseuncertainty.pnp_covariance`),
+        Its covariance (:func:`~depthfix.evaluator.metrology.poseuncertainty.pnp_covariance`),
         carried into every standard error; ``None`` only for a pose known
         exactly (a simulation's truth), and then a note says so.
     reprojection_rms_px : float, optional, px

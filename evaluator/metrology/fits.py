@@ -47,7 +47,7 @@ cylinder) is seen. The half-angle of the cap is the largest angle (99th
 percentile) between a point's radial direction and their mean; under
 ``Tolerances.fit_min_arc_deg`` the radius cannot be told from the centre's
 distance and the fit reports no size. The per-feature orchestration and the
-figures VDI/VDE 2634-2 defines live in :mod:`depthfix.evaluator.featurefits`.
+figures VDI/VDE 2634-2 defines live in :mod:`depthfix.evaluator.metrology.featurefits`.
 
 >>> import numpy as np
 >>> rng = np.random.default_rng(0)

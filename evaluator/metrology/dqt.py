@@ -35,7 +35,7 @@ negative and its Z accuracy flips sign; and GT is a float computed from the
 fixture's true plane under a pose, not an integer typed in. The DQT's
 ``bf_factor`` (``baseline_mm * fx * depth_scale``) is right only for 1 mm
 depth units; here everything is in mm already, so the figure is right for
-any unit. What the tool itself prints is :mod:`depthfix.evaluator.dqttool`'s
+any unit. What the tool itself prints is :mod:`depthfix.evaluator.metrology.dqttool`'s
 (``depthfix plane`` reports both).
 
 The regions (:func:`dqt_regions`): ``backplate`` (the backplate's front
@@ -280,7 +280,7 @@ def temporal_noise_pct(depth_mm: np.ndarray) -> float | None:
 
     Per pixel, the population standard deviation of its readings over their
     median; the median of that over the pixels with at least two readings;
-    times 100. The tool (:func:`depthfix.evaluator.dqttool.tool_temporal_noise_pct`)
+    times 100. The tool (:func:`depthfix.evaluator.metrology.dqttool.tool_temporal_noise_pct`)
     uses only its last 39 frames and counts pixels without readings as zero
     noise, which pulls its median down as the fill rate drops.
 

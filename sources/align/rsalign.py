@@ -1,11 +1,11 @@
 """What the two RealSense readers share about alignment: the extrinsic, the reprojector and which rule aligns.
 
-Depth is aligned by :mod:`depthfix.reproject` (the one home of alignment);
+Depth is aligned by :mod:`depthfix.sources.align.reproject` (the one home of alignment);
 this module holds only what is RealSense-specific:
 
 - :func:`check_extrinsic`: the recorded depth-to-colour extrinsic must be a
   rigid motion;
-- :func:`realsense_reprojector`: the :class:`~depthfix.reproject.DepthReprojector`
+- :func:`realsense_reprojector`: the :class:`~depthfix.sources.align.reproject.DepthReprojector`
   of a recording's streams, in the depth units the device recorded;
 - :func:`librealsense_aligns`: whether librealsense's own ``rs.align``
   aligns the streams correctly. Its x86 build (measured: pyrealsense2
@@ -37,14 +37,14 @@ import numpy as np
 from depthfix.camera import Intrinsics
 from depthfix.errors import DepthfixError
 from depthfix.pose import Pose
-from depthfix.reproject import ALIGNED_DEPTH_SCALE, DepthReprojector, ReprojectParams
+from depthfix.sources.align.reproject import ALIGNED_DEPTH_SCALE, DepthReprojector, ReprojectParams
 
 __all__ = ["ALIGNMENTS", "alignment_record", "check_alignment", "check_extrinsic", "librealsense_aligns",
            "realsense_reprojector"]
 
 ALIGNMENTS = ("rs.align", "rs_align", "nearest")
 """How a RealSense recording's depth is aligned: librealsense's ``rs.align`` (pyrealsense2 only), or depthfix's
-rules (:mod:`depthfix.reproject`)."""
+rules (:mod:`depthfix.sources.align.reproject`)."""
 
 
 def check_extrinsic(rotation: np.ndarray, translation_m: np.ndarray, where: str) -> None:
@@ -123,8 +123,9 @@ def alignment_record(reprojector: DepthReprojector, method: str, **extra: Any) -
     if reprojector.is_identity:
         return {**record, **extra}
     if method == "rs.align":
-        record.update(method="rs.align", implementation="librealsense rs.align (pyrealsense2), then depth-camera z "
-                                                        "converted to colour-camera z by depthfix.reproject")
+        record.update(method="rs.align",
+                      implementation="librealsense rs.align (pyrealsense2), then depth-camera z "
+                                     "converted to colour-camera z by depthfix.sources.align.reproject")
         for key in ("occlusion_fraction", "edge_angle_deg"):
             record.pop(key, None)
     return {**record, **extra}

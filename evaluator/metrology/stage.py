@@ -7,17 +7,17 @@ also measures (definitions in ``docs/metrics.md``):
   (:func:`~depthfix.evaluator.registration.pnp_pose`, with as-built sticker
   corners when given); the registration's own pose when it is PnP already;
 - under that pose, the reference mesh rendered once, which gives both the
-  absolute accuracy (:mod:`depthfix.evaluator.absolute`, ``metrics.absolute``)
-  and the DQT's plane metrics (:mod:`depthfix.evaluator.dqt`,
+  absolute accuracy (:mod:`depthfix.evaluator.metrology.absolute`, ``metrics.absolute``)
+  and the DQT's plane metrics (:mod:`depthfix.evaluator.metrology.dqt`,
   ``metrics.dqt.{backplate, pattern-plate}`` and ``features[i].dqt`` for
   plates), so depth bias is measured against a pose depth does not enter;
 - the VDI/VDE 2634-2 style fit of each sphere, cylinder and plate
-  (:mod:`depthfix.evaluator.featurefits`, ``features[i].fit``,
+  (:mod:`depthfix.evaluator.metrology.featurefits`, ``features[i].fit``,
   ``metrics.spacing``, ``metrics.spacing_max_abs_error_mm``,
   ``metrics.resolved``), on the registered points, against the nominal or
   as-built references;
 - on a bundle with a Siemens star, its depth MTF and lateral resolution
-  (:mod:`depthfix.evaluator.resolution`, ``metrics.resolution``), from the
+  (:mod:`depthfix.evaluator.metrology.resolution`, ``metrics.resolution``), from the
   registered points.
 
 What cannot be measured says why, in ``notes``, and gives no number: a
@@ -38,16 +38,16 @@ from depthfix.bundle import Bundle
 from depthfix.camera import Intrinsics
 from depthfix.capture import Capture
 from depthfix.errors import DepthfixError
-from depthfix.evaluator.absolute import AbsoluteAccuracy, absolute_accuracy
 from depthfix.evaluator.cropping import CropBox, projected_rect
-from depthfix.evaluator.distance import Distances
-from depthfix.evaluator.dqt import DqtPlane, dqt_metrics
-from depthfix.evaluator.featurefits import FeatureFits, fit_features
+from depthfix.evaluator.metrology.absolute import AbsoluteAccuracy, absolute_accuracy
+from depthfix.evaluator.metrology.dqt import DqtPlane, dqt_metrics
+from depthfix.evaluator.metrology.featurefits import FeatureFits, fit_features
+from depthfix.evaluator.metrology.poseuncertainty import pnp_covariance
+from depthfix.evaluator.metrology.resolution import Resolution, measure_resolution
 from depthfix.evaluator.options import EvaluateOptions
-from depthfix.evaluator.poseuncertainty import pnp_covariance
-from depthfix.evaluator.references import References
+from depthfix.evaluator.references.distance import Distances
+from depthfix.evaluator.references.loading import References
 from depthfix.evaluator.registration import RegistrationResult, pnp_pose
-from depthfix.evaluator.resolution import Resolution, measure_resolution
 from depthfix.pose import Pose
 from depthfix.raycast import cast_rays, pixel_rays
 

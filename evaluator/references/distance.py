@@ -8,12 +8,12 @@ sag (``reference_mesh.max_sag_mm``):
 
 ``analytic`` (the default)
     Every feature with a closed form (cylinder, sphere, cone, torus, box,
-    plate: :mod:`depthfix.evaluator.analytic`) is measured to its exact
+    plate: :mod:`depthfix.evaluator.references.analytic`) is measured to its exact
     surface. The mesh is kept for everything else: ``mesh`` features and the
     faces outside any feature (the window's walls, the plates), found with
     libigl's AABB tree. A point whose nearest closed-form point lies where the
     fusion removed that surface (inside the window frame or another feature,
-    at a joint: :mod:`depthfix.evaluator.surfaces`) takes the whole mesh's
+    at a joint: :mod:`depthfix.evaluator.references.surfaces`) takes the whole mesh's
     answer instead.
 ``mesh``
     libigl's closest point on the whole reference mesh (an AABB tree), as the
@@ -48,9 +48,9 @@ import igl
 import numpy as np
 
 from depthfix.bundle import Bundle
-from depthfix.evaluator.cells import CellGrid
 from depthfix.evaluator.cropping import CropBox
-from depthfix.evaluator.surfaces import AnalyticSurfaces, NearestCandidates, analytic_surfaces
+from depthfix.evaluator.references.cells import CellGrid
+from depthfix.evaluator.references.surfaces import AnalyticSurfaces, NearestCandidates, analytic_surfaces
 
 if TYPE_CHECKING:
     import trimesh
@@ -64,7 +64,10 @@ DISTANCE_METHODS = ("analytic", "mesh")
 """``analytic``: closed forms where the bundle has them, the mesh elsewhere; ``mesh``: the reference mesh only."""
 
 GRID_CELL_MM = 2.0
-"""Side of the cells on which the distance speed-ups are memoised, mm (speed only, see depthfix.evaluator.cells)."""
+"""Side of the cells on which the distance speed-ups are memoised, mm.
+
+Speed only, see :mod:`depthfix.evaluator.references.cells`.
+"""
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """Depth aligned to colour a few frames ahead, in threads, handed back in the recording's order.
 
 Aligning a 1280 x 720 depth image by the ``nearest`` rule
-(:class:`~depthfix.reproject.DepthReprojector`) costs about 50 ms of one
+(:class:`~depthfix.sources.align.reproject.DepthReprojector`) costs about 50 ms of one
 core, more than reading and decoding the frame, and its kernels release the
 GIL (Numba ``nogil``, NumPy, OpenCV). :class:`AlignAhead` therefore aligns up
 to :data:`ALIGN_AHEAD_FRAMES` frames at once in a small thread pool while the
@@ -30,8 +30,8 @@ from typing import Any
 import numpy as np
 
 from depthfix.pngwriter import encode_threads
-from depthfix.reproject import DepthReprojector
 from depthfix.sequence import Frame
+from depthfix.sources.align.reproject import DepthReprojector
 
 __all__ = ["ALIGN_AHEAD_FRAMES", "AlignAhead", "RawFrame"]
 

@@ -6,8 +6,8 @@ belongs to the feature and that lie within ``tolerance_mm`` of it (plates:
 within ``tolerance_mm`` of the nominal front plane and farther than
 ``Tolerances.fit_edge_margin_mm`` inside its edge, the front face being the
 plate's faces whose normal is within ``fit_normal_tolerance_deg`` of the
-plate's), fits it (:mod:`depthfix.evaluator.fits`) and compares it with the
-feature's reference (:mod:`depthfix.evaluator.asbuilt`: nominal or as built).
+plate's), fits it (:mod:`depthfix.evaluator.metrology.fits`) and compares it with the
+feature's reference (:mod:`depthfix.evaluator.references.asbuilt`: nominal or as built).
 Lengths in mm, angles in degrees:
 
 sphere
@@ -52,9 +52,16 @@ import cv2
 import numpy as np
 
 from depthfix.bundle import Bundle, FeatureSpec
-from depthfix.evaluator.asbuilt import AsBuilt, FeatureReference, references
-from depthfix.evaluator.distance import Distances
-from depthfix.evaluator.fits import RadialFit, fit_cylinder, fit_plane, fit_sphere, form_range, orthonormal_basis
+from depthfix.evaluator.metrology.fits import (
+    RadialFit,
+    fit_cylinder,
+    fit_plane,
+    fit_sphere,
+    form_range,
+    orthonormal_basis,
+)
+from depthfix.evaluator.references.asbuilt import AsBuilt, FeatureReference, references
+from depthfix.evaluator.references.distance import Distances
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
 __all__ = ["FITTED_KINDS", "FeatureFit", "FeatureFits", "Resolved", "Spacing", "fit_feature", "fit_features",
@@ -192,7 +199,7 @@ def select_points(points_mm: np.ndarray, distances: Distances, bundle: Bundle, f
         Registered points, fixture frame.
     distances : Distances
         Their distances to the reference mesh: the bundle's, or a registered
-        scan's (:meth:`~depthfix.evaluator.referencescan.ScanReference.reference_mesh`,
+        scan's (:meth:`~depthfix.evaluator.references.scan.ScanReference.reference_mesh`,
         labelled with the bundle's face labels). Plate regions always come
         from the nominal mesh, so a scan's print error does not move them.
     bundle : Bundle
@@ -457,7 +464,7 @@ def fit_features(points_mm: np.ndarray, distances: Distances, bundle: Bundle, *,
     points_mm : (n, 3) float, mm
         Registered, cropped points, fixture frame.
     distances : Distances
-        Their distances to the reference mesh (:func:`~depthfix.evaluator.distance.signed_distances`;
+        Their distances to the reference mesh (:func:`~depthfix.evaluator.references.distance.signed_distances`;
         see :func:`select_points`).
     bundle : Bundle
     tolerance_mm : float, mm
