@@ -33,6 +33,7 @@ from typing import Any
 from depthfix.atomic import MARKER_FILE
 from depthfix.errors import DepthfixError
 from depthfix.evaluator.headline import upgrade_headline
+from depthfix.evaluator.sigmaimage import SIGMA_FILE, SIGMA_PICTURE
 from depthfix.jsonio import read_object
 from depthfix.progress import Bar, ProgressLike, progress_bar
 
@@ -61,11 +62,6 @@ RESULT_SCHEMA = "depthfix.result/3"
 RESULT_SCHEMAS = ("depthfix.result/1", "depthfix.result/2", RESULT_SCHEMA)
 """The schemas read (:data:`depthfix.evaluator.result.READABLE_SCHEMAS`): ``/1`` lacks the metrology, which reads
 as missing values."""
-SIGMA_FILE = "temporal_sigma_um.png"
-"""A sequence result's map of temporal sigma, 16-bit µm (:data:`depthfix.evaluator.sigmaimage.SIGMA_FILE`)."""
-SIGMA_PICTURE = "temporal_sigma.png"
-"""Its picture with a colour bar (:data:`depthfix.evaluator.sigmaimage.SIGMA_PICTURE`); an older result held the
-16-bit data under this name, as its ``sequence.sigma_map.file`` says (and is read so)."""
 ERROR_FILE = "error.json"
 ERRORS_FILE = "errors.ply"
 ERROR_SCHEMA = "depthfix.campaign-error/1"

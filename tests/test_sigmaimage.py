@@ -9,7 +9,6 @@ import cv2
 import numpy as np
 import pytest
 
-from depthfix.campaign import results
 from depthfix.evaluator import sigmaimage
 from depthfix.images import write_png
 
@@ -38,9 +37,8 @@ def test_the_data_file_decodes_bit_exact_to_the_map_in_micrometres(tmp_path, rng
     assert got.dtype == np.uint16 and got.shape == mm.shape
     np.testing.assert_array_equal(got, um)
     assert sigmaimage.SIGMA_NONE == 65535 and (got[10:20, 30:50] == 65535).all()
-    # the campaign's readers name the same files (they do not import the evaluator)
-    assert (results.SIGMA_FILE, results.SIGMA_PICTURE) == (sigmaimage.SIGMA_FILE, sigmaimage.SIGMA_PICTURE)
-    assert (results.SIGMA_FILE, results.SIGMA_PICTURE) == ("temporal_sigma_um.png", "temporal_sigma.png")
+    # the file names are a contract with every reader of older results
+    assert (sigmaimage.SIGMA_FILE, sigmaimage.SIGMA_PICTURE) == ("temporal_sigma_um.png", "temporal_sigma.png")
 
 
 def test_the_picture_is_colour_with_a_bar_and_grey_where_there_is_no_value(rng):
