@@ -3,7 +3,7 @@
 Simulates the vertical cylinders (noise-free, 610 mm) through a D415 without
 distortion and through the same camera with a Brown-Conrady, a RealSense
 inverse Brown-Conrady and a Kannala-Brandt lens, detects the markers once
-without refinement, and times :func:`~depthfix.evaluator.markers.refine_quads`
+without refinement, and times :func:`~depthfix.evaluator.edgerefine.refine_quads`
 on the four quads (the frame converted to float32 once, as ``detect_markers``
 does): median of several runs, in ms. ``pinhole`` is the refinement without
 intrinsics (the path every undistorted camera takes).
@@ -41,7 +41,8 @@ def main() -> int:
     from depthfix.aruco import dictionary
     from depthfix.bundle import load_bundle
     from depthfix.capture import read_capture
-    from depthfix.evaluator.markers import detect_markers, refine_quads
+    from depthfix.evaluator.edgerefine import refine_quads
+    from depthfix.evaluator.markers import detect_markers
     from depthfix.generator import build_bundle
     from depthfix.simulator.cameras import PRESETS
     from depthfix.simulator.pipeline import simulate

@@ -41,7 +41,8 @@ from depthfix.aruco import dictionary
 from depthfix.bundle import Bundle
 from depthfix.camera import Intrinsics
 from depthfix.errors import DepthfixError
-from depthfix.evaluator.markers import DetectedMarker, Detection, detect_markers, refine_quads, require_markers
+from depthfix.evaluator.edgerefine import refine_quads
+from depthfix.evaluator.markers import DetectedMarker, Detection, detect_markers, require_markers
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
 __all__ = ["MIN_MARGIN_PX", "MOTION_FRACTION", "MarkerTracker", "TrackingStep"]

@@ -179,6 +179,7 @@ def test_vectorised_refinement_equals_the_per_edge_loop(source, bundle_dir, capt
     import depthfix.evaluator.markers as markers
     from depthfix.capture import read_capture
     from depthfix.evaluator import evaluate
+    from depthfix.evaluator.edgerefine import refine_quad
 
     name = "angled-plates" if "angled" in source else "vertical-cylinders"
     b = load_bundle(bundle_dir(name))
@@ -191,7 +192,7 @@ def test_vectorised_refinement_equals_the_per_edge_loop(source, bundle_dir, capt
     gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
     refined = 0
     for m in plain.markers:
-        new = markers.refine_quad(gray, m.corners_px, cells)
+        new = refine_quad(gray, m.corners_px, cells)
         old = _refine_quad_per_edge(gray, m.corners_px, cells)
         np.testing.assert_allclose(new, old, atol=SAME_REFINED_PX, rtol=0)
         refined += bool(np.abs(new - m.corners_px).max() > 1e-3)  # else returned unchanged, by both
@@ -275,7 +276,7 @@ def _lens_marker_image(bundle, model, coeffs, focal, scale=6):
 @pytest.mark.parametrize("model", list(LENS_CASES))
 def test_edge_refinement_through_the_lens_removes_the_curvature_bias(vertical_cylinders_bundle, model):
     """Under distortion the square's edges are curves: fitted in ideal coordinates, the corners are the truth."""
-    from depthfix.evaluator.markers import refine_quad
+    from depthfix.evaluator.edgerefine import refine_quad
 
     b = load_bundle(vertical_cylinders_bundle)
     coeffs, focal = LENS_CASES[model]

@@ -7,7 +7,8 @@ from depthfix.camera import Intrinsics
 from depthfix.errors import DepthfixError, ParameterError
 from depthfix.evaluator.corners import CornerPoints
 from depthfix.evaluator.markers import DetectedMarker, Detection
-from depthfix.evaluator.registration import diagnose_markers, pnp_pose, register, umeyama
+from depthfix.evaluator.registration import pnp_pose, register, umeyama
+from depthfix.evaluator.stickerdiagnosis import diagnose_markers
 from depthfix.pose import Pose
 
 EXACT_MM = 1e-9

@@ -17,7 +17,6 @@ ALLOWED = {
     # a numba kernel: one loop nest the compiler sees whole (splitting it costs a call per pixel)
     "sources/align/splat.py::splat_nearest",
     # deferred to the session that groups evaluator/ by domain; other helpers edit these now
-    "evaluator/metrology/dqt.py::dqt_plane_metrics",
     "campaign/batch.py::evaluate_batch",
 }
 

@@ -184,6 +184,26 @@ def _centre_ray(intrinsics: Intrinsics) -> np.ndarray:
     return intrinsics.rays(np.array([[intrinsics.width / 2.0, intrinsics.height / 2.0]]))[0]
 
 
+def _z_accuracy_pct(z_fit: float, dist: np.ndarray, gt_mm: float) -> float | None:
+    """The DQT's Z accuracy: the upper median of ``z_fit - GT + d_i`` over GT, %; None off the centre ray."""
+    if not (math.isfinite(z_fit) and gt_mm > 0):
+        return None
+    errors = np.sort(z_fit - gt_mm + dist)
+    return 100.0 * float(errors[len(errors) // 2]) / gt_mm
+
+
+def _subpixel_rms_px(kept: np.ndarray, dist: np.ndarray, n: np.ndarray, bf: float) -> float:
+    """The DQT's subpixel RMS: each point's disparity ``bf / |p|`` against its foot's on the plane, px.
+
+    ``kept`` (m, 3) mm are the trimmed points, ``dist`` (m,) mm their signed
+    distances along the unit normal ``n``, and ``bf`` the baseline times the
+    focal length, mm px.
+    """
+    foot = kept - dist[:, None] * n
+    diff = bf / np.linalg.norm(kept, axis=1) - bf / np.linalg.norm(foot, axis=1)
+    return float(np.sqrt(np.mean(diff**2)))
+
+
 def dqt_plane_metrics(pixels: np.ndarray, depth_mm: np.ndarray, intrinsics: Intrinsics, *, region: str = "roi",
                       ground_truth_mm: float | None = None, baseline_mm: float | None = None,
                       focal_px: float | None = None,
@@ -240,35 +260,23 @@ def dqt_plane_metrics(pixels: np.ndarray, depth_mm: np.ndarray, intrinsics: Intr
     n, d = plane
     distance = -d
     angle = math.degrees(math.acos(min(1.0, abs(float(n[2])))))
-    ray = _centre_ray(intrinsics)
-    denom = float(n @ ray)
+    denom = float(n @ _centre_ray(intrinsics))
     z_fit = -d / denom if abs(denom) > 1e-12 else float("nan")
-    order = np.argsort(pts[:, 2], kind="stable")
-    k = len(pts) // 200
-    kept = pts[order[k:len(pts) - k]]
+    k = len(pts) // 200  # the 0.5 % trim at each end of z
+    kept = pts[np.argsort(pts[:, 2], kind="stable")[k:len(pts) - k]]
     dist = kept @ n + d
     rms = float(np.sqrt(np.mean(dist**2)))
     notes: list[str] = []
-    z_acc = None
-    gt = None
-    if ground_truth_mm is not None:
-        gt = float(ground_truth_mm)
-        if math.isfinite(z_fit) and gt > 0:
-            errors = np.sort(z_fit - gt + dist)
-            z_acc = 100.0 * float(errors[len(errors) // 2]) / gt
-        else:
-            notes.append("the fitted plane does not cross the centre ray; no Z accuracy")
+    gt = None if ground_truth_mm is None else float(ground_truth_mm)
+    z_acc = None if gt is None else _z_accuracy_pct(z_fit, dist, gt)
+    if gt is not None and z_acc is None:
+        notes.append("the fitted plane does not cross the centre ray; no Z accuracy")
     sub = None
-    f = None
     if baseline_mm is not None:
-        f = float(focal_px) if focal_px is not None else float(intrinsics.fx)
-        bf = float(baseline_mm) * f
-        foot = kept - dist[:, None] * n
-        diff = bf / np.linalg.norm(kept, axis=1) - bf / np.linalg.norm(foot, axis=1)
-        sub = float(np.sqrt(np.mean(diff**2)))
+        base["focal_px"] = f = float(focal_px) if focal_px is not None else float(intrinsics.fx)
+        sub = _subpixel_rms_px(kept, dist, n, float(baseline_mm) * f)
     else:
         notes.append("no baseline_mm: subpixel RMS needs the stereo baseline")
-    base["focal_px"] = f
     return DqtPlane(**base, points_used=len(kept), trimmed_each_end=k, fill_rate_pct=fill, plane_normal=n,
                     distance_mm=distance, angle_deg=angle, plane_fit_rms_mm=rms,
                     plane_fit_rms_pct=100.0 * rms / distance, ground_truth_mm=gt, z_accuracy_pct=z_acc,

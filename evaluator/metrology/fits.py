@@ -17,21 +17,11 @@ plane
     centred points with the smallest singular value (closed form).
 
 Solver (sphere and cylinder): Newton's method on the analytic residuals,
-vectorised over the points. Each step solves ``(J^T J + S) dx = -J^T f``
-with the analytic Jacobian J and the second-order term
-``S = sum f_i Hess(f_i)``; the cylinder is re-parameterised about the
-current axis at every step (two turns of the axis across it, two shifts of
-its point, the radius). Where ``J^T J + S`` is not positive definite, or a
-step raises the cost, a Levenberg-Marquardt step ``(J^T J + lambda
-diag(J^T J)) dx = -J^T f`` is taken instead, lambda growing tenfold until
-the cost falls. The fit converged when a step's length falls under
-``1e-10 (1e-10 + |x|)`` (x: the centre and radius, or the radius) within
-200 evaluations, with finite parameters. Newton converges quadratically
-where Gauss-Newton crawls (a thin cylinder in noise of its own size): the
-step after one of 1e-10 would be of order 1e-20, so the fit ends at the
-least-squares minimum to round-off, and the threshold lies far from the
-round-off floor (about 1e-13), so the evaluation count does not change
-with round-off either.
+Levenberg-Marquardt where it fails, to round-off
+(:func:`~depthfix.evaluator.metrology.fitsolver.minimise`); the cylinder is
+re-parameterised about the current axis at every step (two turns of the axis
+across it, two shifts of its point, the radius). A fit converged when the
+solver did, with finite parameters.
 Residuals are signed, + outside the sphere or cylinder (or in
 front of the plane, along its normal).
 
@@ -62,18 +52,16 @@ figures VDI/VDE 2634-2 defines live in :mod:`depthfix.evaluator.metrology.featur
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from depthfix.evaluator.metrology.fitsolver import Model, minimise, standard_error
+
 __all__ = ["CylinderFit", "PlaneFit", "RadialFit", "SphereFit", "arc_half_angle_deg", "fit_cylinder", "fit_plane",
            "fit_sphere", "form_range", "orthonormal_basis"]
 
-_XTOL = 1e-10  # with quadratic convergence the next step would be ~1e-20: the state is exact to round-off
-_MAX_EVALUATIONS = 200
-_COST_ROUNDOFF = 1e-14  # relative: a sum of squares of n residuals, each to 1e-16
 
 
 def _points(points_mm: Any, minimum: int) -> np.ndarray:
@@ -192,90 +180,7 @@ class SphereFit(RadialFit):
     center_mm: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
-def _se(jac: np.ndarray, residuals: np.ndarray, index: int) -> float:
-    dof = len(residuals) - jac.shape[1]
-    if dof <= 0:
-        return float("nan")
-    try:
-        cov = np.linalg.inv(jac.T @ jac) * float(residuals @ residuals) / dof
-    except np.linalg.LinAlgError:
-        return float("nan")
-    v = cov[index, index]
-    return math.sqrt(v) if v >= 0 else float("nan")
-
-
-@dataclass(frozen=True, eq=False)
-class _Solution:
-    """Where :func:`_newton` stopped: the state, its residuals and Jacobian, and why."""
-
-    state: Any
-    residuals: np.ndarray
-    jac: np.ndarray
-    evaluations: int
-    converged: bool
-    message: str
-
-
-_Model = Callable[[Any], tuple[np.ndarray, np.ndarray, np.ndarray]]
-
-
-def _newton(model: _Model, state: Any, retract: Callable[[Any, np.ndarray], Any],
-            size: Callable[[Any], float]) -> _Solution:
-    """Minimise ``|f|^2`` by Newton steps, Levenberg-Marquardt where they fail (see the module docstring).
-
-    Parameters
-    ----------
-    model : callable
-        ``state -> (f (n,), J (n, k), S (k, k))``: residuals, their Jacobian
-        and the second-order term ``sum f_i Hess(f_i)`` about ``state``.
-    state : object
-        The start.
-    retract : callable
-        ``(state, dx (k,)) -> state``: the state moved by a step.
-    size : callable
-        ``state -> |x|``, the scale of the step tolerance.
-    """
-    f, j, s2 = model(state)
-    evaluations, lam = 1, 0.0
-    cost = float(f @ f)
-    if not math.isfinite(cost):
-        return _Solution(state, f, j, evaluations, False, "the start gives non-finite residuals")
-    while evaluations < _MAX_EVALUATIONS:
-        jtj, g = j.T @ j, j.T @ f
-        step = None
-        if lam == 0.0:
-            try:
-                np.linalg.cholesky(jtj + s2)  # Newton only where its model has a minimum
-                step = np.linalg.solve(jtj + s2, -g)
-            except np.linalg.LinAlgError:
-                lam = 1e-6
-        if step is None:
-            d = np.diag(jtj).copy()
-            d[d <= 0] = 1.0
-            try:
-                step = np.linalg.solve(jtj + lam * np.diag(d), -g)
-            except np.linalg.LinAlgError:
-                return _Solution(state, f, j, evaluations, False, "a singular Jacobian")
-        small = float(np.linalg.norm(step)) <= _XTOL * (_XTOL + size(state))
-        new = retract(state, step)
-        fn, jn, sn = model(new)
-        evaluations += 1
-        cn = float(fn @ fn)
-        # near the minimum the decrease a step makes is below the cost's round-off: a cost equal to
-        # round-off is no rise (else the wandering that follows would depend on the last bits)
-        if math.isfinite(cn) and cn <= cost * (1.0 + _COST_ROUNDOFF):
-            state, f, j, s2, cost = new, fn, jn, sn, cn
-            lam = 0.0 if lam <= 1e-5 else lam / 10.0
-            if small:
-                return _Solution(state, f, j, evaluations, True, "the step fell under xtol")
-            continue
-        if small:  # a step this small that does not lower the cost is round-off: the minimum
-            return _Solution(state, f, j, evaluations, True, "the step fell under xtol")
-        lam = 1e-6 if lam == 0.0 else lam * 10.0
-    return _Solution(state, f, j, evaluations, False, f"no convergence within {_MAX_EVALUATIONS} evaluations")
-
-
-def _sphere_model(p: np.ndarray) -> _Model:
+def _sphere_model(p: np.ndarray) -> Model:
     """Residuals ``|p - c| - r``, their Jacobian in ``(c, r)`` and ``sum f Hess(f)``, of a state ``(c, r)``."""
     def model(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         d = p - x[:3]
@@ -315,14 +220,14 @@ def fit_sphere(points_mm: Any, start: tuple[np.ndarray, float] | None = None) ->
     else:
         c0, r0 = np.asarray(start[0], dtype=float), float(start[1])
 
-    sol = _newton(_sphere_model(p), np.r_[c0, r0], lambda x, dx: x + dx, lambda x: float(np.linalg.norm(x)))
+    sol = minimise(_sphere_model(p), np.r_[c0, r0], lambda x, dx: x + dx, lambda x: float(np.linalg.norm(x)))
     c, r = sol.state[:3], float(sol.state[3])
     if r < 0:  # the same sphere; keep the radius positive
         r = -r
     ok = bool(sol.converged and np.isfinite(sol.state).all())
     resid = np.linalg.norm(p - c, axis=1) - r
     return SphereFit(center_mm=c, radius_mm=r, residuals_mm=resid, converged=ok, message=sol.message,
-                     evaluations=sol.evaluations, radius_se_mm=_se(sol.jac, sol.residuals, 3),
+                     evaluations=sol.evaluations, radius_se_mm=standard_error(sol.jac, sol.residuals, 3),
                      arc_half_angle_deg=arc_half_angle_deg(p - c))
 
 
@@ -361,7 +266,7 @@ def _axis_frame(a: np.ndarray) -> np.ndarray:
     return np.column_stack((e1, e2, a))
 
 
-def _cylinder_model(p: np.ndarray) -> _Model:
+def _cylinder_model(p: np.ndarray) -> Model:
     """The cylinder's residuals about a state ``(p0, a, r)``, in its local parameters.
 
     The parameters are ``(alpha, beta, s, t, r)``: the axis turned to
@@ -441,7 +346,7 @@ def fit_cylinder(points_mm: Any, start: tuple[np.ndarray, np.ndarray, float] | N
     else:
         p0, a0, r0 = np.asarray(start[0], float), np.asarray(start[1], float), float(start[2])
         a0 = a0 / np.linalg.norm(a0)
-    sol = _newton(_cylinder_model(p), (p0, a0, r0), _cylinder_retract, lambda st: abs(st[2]))
+    sol = minimise(_cylinder_model(p), (p0, a0, r0), _cylinder_retract, lambda st: abs(st[2]))
     q0, a, r = sol.state
     r = abs(r)
     q0 = q0 + ((centroid - q0) @ a) * a  # the axis point nearest the centroid
@@ -450,8 +355,8 @@ def fit_cylinder(points_mm: Any, start: tuple[np.ndarray, np.ndarray, float] | N
     ok = bool(sol.converged and np.isfinite(q0).all() and np.isfinite(a).all() and math.isfinite(r))
     radial = _radial(p, q0, a)
     resid = np.linalg.norm(radial, axis=1) - r
-    return CylinderFit(point_mm=q0, axis=a, radius_mm=r, residuals_mm=resid, converged=ok,
-                       message=sol.message, evaluations=sol.evaluations, radius_se_mm=_se(sol.jac, sol.residuals, 4),
+    return CylinderFit(point_mm=q0, axis=a, radius_mm=r, residuals_mm=resid, converged=ok, message=sol.message,
+                       evaluations=sol.evaluations, radius_se_mm=standard_error(sol.jac, sol.residuals, 4),
                        arc_half_angle_deg=arc_half_angle_deg(radial))
 
 
