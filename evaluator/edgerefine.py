@@ -300,5 +300,17 @@ def refine_quad(gray: np.ndarray, quad: np.ndarray, cells: int, iterations: int 
     (4, 2) float, px
         Refined corners, or ``quad`` unchanged when an edge has too little
         contrast or a corner would move more than 1.5 px.
+
+    Examples
+    --------
+    A black square over pixels 30 to 69: its outer corners are at 29.5 and
+    69.5 (pixel-centre convention), found from a start up to 0.7 px off:
+
+    >>> img = np.full((100, 100), 255, np.uint8)
+    >>> img[30:70, 30:70] = 0
+    >>> start = np.array([[29.9, 29.2], [69.1, 29.8], [69.8, 69.9], [29.3, 69.4]])
+    >>> truth = np.array([[29.5, 29.5], [69.5, 29.5], [69.5, 69.5], [29.5, 69.5]])
+    >>> bool(np.abs(refine_quad(img, start, cells=6) - truth).max() < 1e-4)
+    True
     """
     return refine_quads([gray], [quad], cells, iterations, intrinsics=intrinsics, origins=np.array([origin]))[0]

@@ -4,8 +4,8 @@
   absolute accuracy, DQT plane metrics, feature fits), :class:`Metrology`;
 - :mod:`~depthfix.evaluator.metrology.poseuncertainty`: the colour-only pose's own uncertainty;
 - :mod:`~depthfix.evaluator.metrology.absolute`: depth against a pose that depth does not enter;
-- :mod:`~depthfix.evaluator.metrology.fits` and :mod:`~depthfix.evaluator.metrology.featurefits`:
-  VDI/VDE 2634 part 2 fits and figures (PS, PF, SD, F);
+- :mod:`~depthfix.evaluator.metrology.fits` (its solver :mod:`~depthfix.evaluator.metrology.fitsolver`) and
+  :mod:`~depthfix.evaluator.metrology.featurefits`: VDI/VDE 2634 part 2 fits and figures (PS, PF, SD, F);
 - :mod:`~depthfix.evaluator.metrology.dqt`, :mod:`~depthfix.evaluator.metrology.dqttool`,
   :mod:`~depthfix.evaluator.metrology.introsort` and :mod:`~depthfix.evaluator.metrology.flatplane`:
   the RealSense Depth Quality Tool's plane metrics, exact and as the tool prints them;

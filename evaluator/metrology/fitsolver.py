@@ -15,6 +15,20 @@ ends at the least-squares minimum to round-off, and the threshold lies far
 from the round-off floor (about 1e-13), so the evaluation count does not
 change with round-off either. :func:`standard_error` gives a parameter's
 standard error at the minimum.
+
+A straight line (linear residuals, ``S = 0``: one Newton step lands on the
+minimum), against NumPy's ``polyfit`` and its covariance:
+
+>>> x = np.array([0.0, 1, 2, 3])
+>>> y = 2 * x + 1 + np.array([0.1, -0.1, -0.1, 0.1])
+>>> def line(s):
+...     return s[0] * x + s[1] - y, np.column_stack((x, np.ones_like(x))), np.zeros((2, 2))
+>>> sol = minimise(line, np.zeros(2), lambda s, dx: s + dx, lambda s: float(np.linalg.norm(s)))
+>>> sol.converged, sol.evaluations, np.allclose(sol.state, np.polyfit(x, y, 1), rtol=0, atol=1e-12)
+(True, 3, True)
+>>> slope_cov = np.polyfit(x, y, 1, cov=True)[1][0, 0]
+>>> bool(np.isclose(standard_error(sol.jac, sol.residuals, 0), np.sqrt(slope_cov), rtol=1e-9))
+True
 """
 
 from __future__ import annotations
