@@ -28,7 +28,7 @@ from depthfix.errors import DepthfixError
 from depthfix.evaluator.edgerefine import refine_quads
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
-__all__ = ["DetectedMarker", "Detection", "detect_markers", "require_markers"]
+__all__ = ["DetectedMarker", "Detection", "detect_markers", "gray_image", "require_markers"]
 
 
 @dataclass(frozen=True)
@@ -114,7 +114,22 @@ def _ids(ids: Iterable[int]) -> str:
     return ", ".join(str(i) for i in ids) or "none"
 
 
-def _gray(image: np.ndarray) -> np.ndarray:
+def gray_image(image: np.ndarray) -> np.ndarray:
+    """An image as contiguous 8-bit gray: (h, w), (h, w, 1), RGB (h, w, 3) or RGBA (h, w, 4) in.
+
+    Parameters
+    ----------
+    image : (h, w) or (h, w, c) uint8 array
+
+    Returns
+    -------
+    (h, w) uint8 array
+
+    Raises
+    ------
+    DepthfixError
+        For another shape or a dtype other than uint8.
+    """
     img = np.asarray(image)
     if img.ndim == 3 and img.shape[2] == 1:
         img = img[:, :, 0]
@@ -211,7 +226,7 @@ def detect_markers(image: np.ndarray, bundle: Bundle, tolerances: Tolerances = D
     ...
     depthfix.errors.DepthfixError: only 0 of the 4 markers of fixture 'vertical-cylinders' are usable; ...
     """
-    gray = _gray(image)
+    gray = gray_image(image)
     if intrinsics is not None and (intrinsics.width, intrinsics.height) != (gray.shape[1], gray.shape[0]):
         raise DepthfixError(f"the image is {gray.shape[1]}x{gray.shape[0]} but the intrinsics say "
                             f"{intrinsics.width}x{intrinsics.height}", hint="give the intrinsics of this image")

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from depthfix.aruco import dictionary
@@ -42,7 +41,7 @@ from depthfix.bundle import Bundle
 from depthfix.camera import Intrinsics
 from depthfix.errors import DepthfixError
 from depthfix.evaluator.edgerefine import refine_quads
-from depthfix.evaluator.markers import DetectedMarker, Detection, detect_markers, require_markers
+from depthfix.evaluator.markers import DetectedMarker, Detection, detect_markers, gray_image, require_markers
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
 __all__ = ["MIN_MARGIN_PX", "MOTION_FRACTION", "MarkerTracker", "TrackingStep"]
@@ -73,15 +72,6 @@ class TrackingStep:
     detection: Detection
     full_frame: bool
     reason: str | None = None
-
-
-def _gray(image: np.ndarray) -> np.ndarray:
-    img = np.asarray(image)
-    if img.ndim == 3 and img.shape[2] == 1:
-        img = img[:, :, 0]
-    if img.ndim == 3 and img.shape[2] in (3, 4):
-        return cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY if img.shape[2] == 3 else cv2.COLOR_RGBA2GRAY)
-    return img
 
 
 class MarkerTracker:
@@ -133,7 +123,7 @@ class MarkerTracker:
         windows, grays, quads, lost = [], [], [], []
         for m in previous.markers:
             u0, v0, u1, v1 = self._window(m.corners_px, w, h)
-            gray = np.ascontiguousarray(_gray(image[v0:v1, u0:u1]))
+            gray = gray_image(image[v0:v1, u0:u1])
             det = detect_markers(gray, self.bundle, self.tolerances, require=False, refine=False)
             found = [d.corners_px for d in det.markers if d.id == m.id]
             if not found or m.id in det.duplicate_ids:
