@@ -4,7 +4,8 @@ A sequence folder holds ``intrinsics.json`` (the colour camera; depth is
 aligned to colour), ``capture.json`` and one folder per frame,
 ``frames/000000/color.png`` and ``depth.png`` (and ``truth.json`` for a
 synthetic frame). :func:`depthfix.capture.capture_files` says which files that
-is; this module writes and reads them.
+is; this module writes and reads them (:mod:`depthfix.capturerecord` checks
+``capture.json``).
 
 ``capture.json`` (schema ``depthfix.capture/1``) records the measurement's
 conditions, because a setting nobody wrote down (a hole-filling filter left
@@ -75,6 +76,7 @@ from depthfix.captureformat import (
     depth_to_mm,
     read_frame_folder,
 )
+from depthfix.capturerecord import disk_disagreement, finite_number, validate_record
 from depthfix.errors import DepthfixError
 from depthfix.jsonio import plain, read_object, write_json
 from depthfix.limits import DEFAULT_LIMITS, Limits
@@ -82,9 +84,10 @@ from depthfix.pngwriter import PngWriter
 from depthfix.pose import Truth
 
 __all__ = ["CAPTURE_SCHEMA", "SEQUENCE_LAYOUT", "CaptureInfo", "Dropped", "Frame", "Sequence", "SequenceWriter",
-           "frame_name", "open_sequence", "read_sequence", "sequence_files", "validate_record"]
+           "frame_name", "open_sequence", "read_sequence", "sequence_files"]
 
 CAPTURE_SCHEMA = "depthfix.capture/1"
+_FIX_RECORD = "re-import the recording (depthfix import) rather than editing capture.json"
 _NAME_DIGITS = 6
 
 
@@ -314,7 +317,7 @@ class Sequence:
     def timestamp_s(self, k: int) -> float | None:
         """The recorded timestamp of frame ``k`` (found by its folder name), seconds."""
         t = self._times.get(self.names[k]) if 0 <= k < len(self.names) else None
-        return float(t) if _is_number(t) else None
+        return float(t) if finite_number(t) else None
 
     @functools.cached_property
     def _times(self) -> dict[str, Any]:
@@ -334,99 +337,6 @@ class Sequence:
             yield self.frame(k)
 
 
-_RECORD_KINDS: dict[str, tuple[type, ...]] = {
-    "source": (dict,), "device": (dict,), "streams": (list,), "options": (dict,), "filters": (list,),
-    "alignment": (dict,), "frames": (list,), "dropped": (list,), "selection": (dict,)}
-_FIX_RECORD = "re-import the recording (depthfix import) rather than editing capture.json"
-
-
-def _is_number(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _frame_problems(frames: list[Any], limits: Limits) -> list[str]:
-    if len(frames) > limits.max_frames:
-        return [f"frames lists {len(frames):,} frames; a sequence holds at most {limits.max_frames:,}"]
-    out: list[str] = []
-    names: list[str] = []
-    for i, f in enumerate(frames):
-        if not isinstance(f, dict):
-            out.append(f"frames[{i}] must be an object {{name, index, timestamp_s}}, not {type(f).__name__}")
-            continue
-        name = f.get("name")
-        if not (isinstance(name, str) and name.isdigit() and name.isascii()):
-            out.append(f"frames[{i}].name must be a frame folder name of digits (000000), not {name!r}")
-        else:
-            names.append(name)
-        t = f.get("timestamp_s")
-        if t is not None and not _is_number(t):
-            out.append(f"frames[{i}].timestamp_s must be a finite number of seconds or null, not {t!r}")
-        index = f.get("index")
-        if index is not None and not (isinstance(index, int) and not isinstance(index, bool) and index >= 0):
-            out.append(f"frames[{i}].index must be a whole number of 0 or more or null, not {index!r}")
-        if len(out) >= 10:
-            return [*out, "..."]
-    repeated = sorted({n for n in names if names.count(n) > 1}) if len(set(names)) != len(names) else []
-    if repeated:
-        out.append(f"frames names {', '.join(repeated[:5])} more than once")
-    return out
-
-
-def validate_record(record: Mapping[str, Any], limits: Limits = DEFAULT_LIMITS) -> list[str]:
-    """What is malformed in a ``capture.json`` object, one message per key path; empty if fine.
-
-    Parameters
-    ----------
-    record : mapping
-        The parsed ``capture.json``.
-    limits : Limits
-        ``max_frames``: a longer frame list is refused before it is walked.
-
-    Returns
-    -------
-    list of str
-
-    Examples
-    --------
-    >>> validate_record({"schema": CAPTURE_SCHEMA, "source": {}, "device": {}, "streams": [], "options": {},
-    ...                  "filters": [], "alignment": {}, "depth_scale": -1, "frames": "lots", "dropped": [],
-    ...                  "selection": {}})
-    ['depth_scale must be a positive finite number of metres per unit, not -1', 'frames must be a list, not str']
-    """
-    missing = [k for k in ("schema", *_RECORD_KINDS, "depth_scale") if k not in record]
-    if missing:
-        return [f"lacks {', '.join(missing)}"]
-    out = []
-    ds = record["depth_scale"]
-    if not (_is_number(ds) and 0 < ds < 1):
-        out.append(f"depth_scale must be a positive finite number of metres per unit, not {ds!r}")
-    for key, kinds in _RECORD_KINDS.items():
-        if not isinstance(record[key], kinds):
-            out.append(f"{key} must be {'an object' if kinds == (dict,) else 'a list'}, not "
-                       f"{type(record[key]).__name__}")
-    if isinstance(record["frames"], list):
-        out += _frame_problems(record["frames"], limits)
-    return out
-
-
-def _disk_disagreement(record: Mapping[str, Any], names: tuple[str, ...]) -> list[str]:
-    """Notes where the frames ``capture.json`` lists and the folders on disk differ."""
-    listed = [f["name"] for f in record["frames"]]
-    on_disk = set(names)
-    missing = [n for n in listed if n not in on_disk]
-    unlisted = sorted(on_disk - set(listed))
-    notes = []
-    if missing:
-        notes.append(f"capture.json lists {len(listed)} frames but {len(missing)} of them are not on disk "
-                     f"({', '.join(f'{FRAMES_DIR}/{n}' for n in missing[:5])}{', ...' if len(missing) > 5 else ''}): "
-                     f"the {len(names)} frames found are evaluated")
-    if unlisted:
-        notes.append(f"{len(unlisted)} frame folders are not listed in capture.json "
-                     f"({', '.join(f'{FRAMES_DIR}/{n}' for n in unlisted[:5])}{', ...' if len(unlisted) > 5 else ''}):"
-                     " they have no recorded timestamp")
-    return notes
-
-
 def read_sequence(folder: str | Path, depth_scale: float | None = None, limits: Limits = DEFAULT_LIMITS) -> Sequence:
     """Open a sequence capture.
 
@@ -442,7 +352,8 @@ def read_sequence(folder: str | Path, depth_scale: float | None = None, limits: 
     ------
     DepthfixError
         A folder that is no sequence, an unreadable ``capture.json``, an
-        unknown schema, a malformed record (:func:`validate_record`), or a
+        unknown schema, a malformed record
+        (:func:`~depthfix.capturerecord.validate_record`), or a
         record whose ``depth_scale`` differs from ``intrinsics.json``'s while
         no ``depth_scale`` is given (which one is right decides every depth).
         Frames listed but missing, or present but not listed, become
@@ -483,7 +394,7 @@ def open_sequence(found: CaptureFiles, depth_scale: float | None = None, limits:
         raise DepthfixError(f"{path} is malformed ({len(problems)} problem{'s' if len(problems) > 1 else ''})",
                             problems=problems, hint=_FIX_RECORD)
     intr = load_intrinsics(found.root / INTRINSICS_FILE)
-    notes = _disk_disagreement(record, found.frames)
+    notes = disk_disagreement(record, found.frames)
     recorded = float(record["depth_scale"])
     if not math.isclose(recorded, intr.depth_scale, rel_tol=1e-6):
         said = (f"capture.json records depth_scale {recorded:g} m per unit but intrinsics.json says "

@@ -1,7 +1,8 @@
 """Data-only pattern specs: a TOML file of primitives, or of a mesh and its placement.
 
 A spec runs no code. It is parsed by :mod:`tomllib`, checked against the
-schema below by an explicit validator, and turned into the same labelled
+schema below by an explicit validator (each problem at its line,
+:mod:`~depthfix.generator.tomllines`), and turned into the same labelled
 :class:`~depthfix.generator.features.Feature` list that a script's ``build``
 returns, so it goes through the same fusion, checks, meshing and bundle. A
 hostile file can only fail validation: its size, the number of features,
@@ -59,10 +60,10 @@ from depthfix.generator.definitiontype import Definition
 from depthfix.generator.features import Feature
 from depthfix.generator.params import FixtureParams
 from depthfix.generator.primitives import make_primitive
+from depthfix.generator.tomllines import dotted, key_line, key_lines, long_number_line
 from depthfix.limits import DEFAULT_LIMITS, Limits
 
-__all__ = ["MESH_SUFFIXES", "PRIMITIVES", "PatternSpec", "key_lines", "load_spec",
-           "spec_definition"]
+__all__ = ["MESH_SUFFIXES", "PRIMITIVES", "PatternSpec", "load_spec", "spec_definition"]
 
 MESH_SUFFIXES = (".stl", ".obj", ".3mf")
 
@@ -124,7 +125,7 @@ class PatternSpec:
 
     def where(self, *path: Any) -> str:
         """``file:line: dotted.path`` for a key path (the nearest enclosing key's line)."""
-        return f"{self.path.name}:{_line(self.lines, path)}: {_dotted(path)}"
+        return f"{self.path.name}:{key_line(self.lines, path)}: {dotted(path)}"
 
     def _resolved(self, i: int, table: dict[str, Any], params: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
         problems: list[str] = []
@@ -158,100 +159,6 @@ class PatternSpec:
             raise DepthfixError(f"{self.path.name}: {len(problems)} value(s) out of range", problems=problems,
                                 hint="fix the values or the --set parameters they refer to")
         return out
-
-
-# --------------------------------------------------------------------------- line numbers
-_HEADER = re.compile(r"^\[\[\s*([^\]]+?)\s*\]\]|^\[\s*([^\]]+?)\s*\]")
-_KEY = re.compile(r"""^((?:[A-Za-z0-9_-]+|"[^"]*"|'[^']*')(?:\s*\.\s*(?:[A-Za-z0-9_-]+|"[^"]*"|'[^']*'))*)\s*=""")
-
-
-def _split_key(text: str) -> tuple[str, ...]:
-    parts = re.findall(r"""[A-Za-z0-9_-]+|"[^"]*"|'[^']*'""", text)
-    return tuple(p.strip("\"'") for p in parts)
-
-
-def key_lines(text: str) -> dict[tuple[Any, ...], int]:
-    """Map each key path of a TOML document to the line it is written on (1-based).
-
-    Array-of-tables entries are numbered from 0 (``("feature", 2, "radius_mm")``).
-    Values that span lines (arrays, multi-line strings) are skipped over.
-    """
-    lines: dict[tuple[Any, ...], int] = {}
-    prefix: tuple[Any, ...] = ()
-    counters: dict[tuple[str, ...], int] = {}
-    depth = 0
-    in_triple: str | None = None
-    for n, raw in enumerate(text.splitlines(), 1):
-        rest = raw.strip()
-        if in_triple is None and depth == 0:
-            if not rest or rest.startswith("#"):
-                continue
-            m = _HEADER.match(rest)
-            if m:
-                if m.group(1):
-                    name = _split_key(m.group(1))
-                    idx = counters.get(name, 0)
-                    counters[name] = idx + 1
-                    prefix = (*name, idx)
-                else:
-                    prefix = _split_key(m.group(2))
-                lines.setdefault(prefix, n)
-                continue
-            k = _KEY.match(rest)
-            if not k:
-                continue
-            lines.setdefault((*prefix, *_split_key(k.group(1))), n)
-            rest = rest[k.end():]
-        depth, in_triple = _scan(rest, depth, in_triple)
-    return lines
-
-
-def _scan(text: str, depth: int, in_triple: str | None) -> tuple[int, str | None]:
-    """Bracket depth and open triple-quote after ``text`` (strings and comments skipped)."""
-    i = 0
-    while i < len(text):
-        if in_triple:
-            j = text.find(in_triple, i)
-            if j < 0:
-                return depth, in_triple
-            i, in_triple = j + 3, None
-            continue
-        c = text[i]
-        if text.startswith(('"""', "'''"), i):
-            in_triple = text[i:i + 3]
-            i += 3
-            continue
-        if c in "\"'":
-            j = i + 1
-            while j < len(text) and text[j] != c:
-                j += 2 if c == '"' and text[j] == "\\" else 1
-            i = j + 1
-            continue
-        if c == "#":
-            break
-        depth += (c in "[{") - (c in "]}")
-        i += 1
-    return max(depth, 0), in_triple
-
-
-def _long_number_line(text: str) -> int:
-    """The line of the first run of more than 4300 digits (what Python's ``int()`` refuses), or 1."""
-    m = re.search(r"\d{4301,}", text.replace("_", ""))
-    return text.replace("_", "").count("\n", 0, m.start()) + 1 if m else 1
-
-
-def _line(lines: dict[tuple[Any, ...], int], path: tuple[Any, ...]) -> int:
-    for n in range(len(path), 0, -1):
-        if path[:n] in lines:
-            return lines[path[:n]]
-    return 1
-
-
-def _dotted(path: tuple[Any, ...]) -> str:
-    out = ""
-    for p in path:
-        out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else str(p))
-    return out or "(top level)"
 
 
 # --------------------------------------------------------------------------- validation
@@ -478,14 +385,14 @@ def load_spec(path: str | Path, limits: Limits = DEFAULT_LIMITS) -> PatternSpec:
     except tomllib.TOMLDecodeError as exc:
         raise DepthfixError(f"{path.name}: not valid TOML: {exc}", hint="see https://toml.io") from None
     except ValueError:  # tomllib's int(): Python refuses integers of more than 4300 digits
-        raise DepthfixError(f"{path.name}:{_long_number_line(text)}: a number has more than 4300 digits",
+        raise DepthfixError(f"{path.name}:{long_number_line(text)}: a number has more than 4300 digits",
                             hint="lengths are mm within +-1000; write them as ordinary numbers") from None
     except RecursionError:
         raise DepthfixError(f"{path.name}: nested too deeply", hint="a pattern spec needs two levels") from None
     lines = key_lines(text)
 
     def where(*p: Any) -> str:
-        return f"{path.name}:{_line(lines, p)}: {_dotted(p)}"
+        return f"{path.name}:{key_line(lines, p)}: {dotted(p)}"
 
     problems = [f"{where(k)}: unknown key {k!r}; known: {', '.join(sorted(_TOP_KEYS))}"
                 for k in doc if k not in _TOP_KEYS]

@@ -52,7 +52,6 @@ from typing import Any
 
 import numpy as np
 
-from depthfix.camera import Intrinsics
 from depthfix.errors import DepthfixError
 from depthfix.limits import DEFAULT_LIMITS, Limits
 from depthfix.sequence import CaptureInfo, Frame
@@ -67,10 +66,20 @@ from depthfix.sources.align.rsalign import (
 from depthfix.sources.base import Listing, Source
 from depthfix.sources.pairing import Arrival, Pairer, WarmUp
 from depthfix.sources.pathlinks import openable
-from depthfix.sources.rsbag import COLOR_FORMATS, missing_stream, stream_intrinsics, stream_record
 from depthfix.sources.rsbag import list_recording as _list_with_rosbags
+from depthfix.sources.rsdevice import (
+    camera_info,
+    db3_depth_units_text,
+    profile_intrinsics,
+    profile_record,
+    recorded_profiles,
+    sensor_filters,
+    sensor_of,
+    sensor_options,
+    stream_name,
+)
 
-__all__ = ["RealSenseSource", "enum_name", "list_recording", "open_recording", "sdk_version", "sniff", "stream_name"]
+__all__ = ["RealSenseSource", "list_recording", "open_recording", "sdk_version", "sniff"]
 
 _QUEUE = 8
 _POLL_S = 0.05
@@ -93,84 +102,6 @@ def sdk_version() -> str:
 def sniff(path: Path) -> bool:
     """Whether ``path`` is a RealSense ``.bag`` or ``.db3`` (see :func:`depthfix.sources.rsfile.sniff`)."""
     return rsfile.sniff(path)
-
-
-def enum_name(value: Any) -> str:
-    """The member name of a pyrealsense2 enum value (``rs.option.laser_power`` -> ``laser_power``).
-
-    ``str()`` rather than ``.name``: ``rs.camera_info`` has a member called ``name``, which shadows the
-    attribute.
-    """
-    return str(value).split(".", 1)[-1]
-
-
-def _camera_info(rs: Any, obj: Any) -> dict[str, str]:
-    return {enum_name(k): obj.get_info(k) for k in rs.camera_info.__members__.values() if obj.supports(k)}
-
-
-def _intrinsics(profile: Any, depth_scale: float) -> Intrinsics:
-    i = profile.as_video_stream_profile().get_intrinsics()
-    return stream_intrinsics(stream_name(profile), width=i.width, height=i.height, fx=rsfile.float32(i.fx),
-                             fy=rsfile.float32(i.fy), ppx=rsfile.float32(i.ppx), ppy=rsfile.float32(i.ppy),
-                             depth_scale=depth_scale, model=i.model.name, coeffs=tuple(map(rsfile.float32, i.coeffs)))
-
-
-def stream_name(profile: Any) -> str:
-    """A profile's name as librealsense's recordings spell it (``Depth_0``, ``Color_0``, ``Infrared_1``)."""
-    return f"{profile.stream_type().name.capitalize()}_{profile.stream_index()}"
-
-
-def _stream_record(profile: Any, k: Intrinsics, sensor: str, counts: Mapping[str, int]) -> dict[str, Any]:
-    name = stream_name(profile)
-    st = rsfile.RsStream(sensor=0, name=name, kind=profile.stream_type().name, encoding=profile.format().name,
-                         fps=float(profile.fps()), width=k.width, height=k.height,
-                         intrinsics={"fx": k.fx, "fy": k.fy, "ppx": k.ppx, "ppy": k.ppy, "model": k.model,
-                                     "coeffs": list(k.coeffs)}, topic="", count=counts.get(name))
-    return stream_record(st, sensor)
-
-
-def _options(sensor: Any) -> tuple[dict[str, float], dict[str, str]]:
-    values, meanings = {}, {}
-    for opt in sensor.get_supported_options():
-        try:
-            v = sensor.get_option(opt)
-        except RuntimeError:
-            continue
-        values[opt.name] = rsfile.float32(v)
-        try:
-            text = sensor.get_option_value_description(opt, v)
-        except RuntimeError:
-            text = None
-        if text:
-            meanings[opt.name] = text
-    return values, meanings
-
-
-def _filters(rs: Any, sensor: Any) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
-    """(filters the camera applies itself, filters librealsense recommends but nobody applied)."""
-    def describe(block: Any) -> dict[str, Any]:
-        opts = {}
-        for o in block.get_supported_options():
-            try:
-                opts[o.name] = rsfile.float32(block.get_option(o))
-            except RuntimeError:
-                continue
-        name = block.get_info(rs.camera_info.name) if block.supports(rs.camera_info.name) else type(block).__name__
-        return {"name": name, "sensor": sensor.name, "options": opts}
-
-    applied, recommended = [], []
-    try:
-        for f in sensor.query_embedded_filters():
-            d = describe(f)
-            if d["options"].get("enabled", 1):
-                applied.append({**d, "where": "on the camera"})
-    except (RuntimeError, AttributeError):
-        pass
-    try:
-        recommended = [describe(f) for f in sensor.get_recommended_filters()]
-    except RuntimeError:
-        pass
-    return applied, recommended
 
 
 def _color_image(rs: Any, frame: Any) -> np.ndarray:
@@ -262,13 +193,13 @@ class RealSenseSource(Source):
         self._overflow: list[Any] = []
         self.warmup_s = float(warmup_s)
         name = str(source.get("file") if source else "") or "the camera"
-        depth_p, color_p = profiles or _recorded_profiles(rs, device, name)
+        depth_p, color_p = profiles or recorded_profiles(rs, device, name)
         self._profiles = (depth_p, color_p)
-        self._depth_sensor = _owner(device, depth_p)
-        self._color_sensor = _owner(device, color_p)
+        self._depth_sensor = sensor_of(device, depth_p)
+        self._color_sensor = sensor_of(device, color_p)
         scale = rsfile.float32(self._depth_sensor.get_option(rs.option.depth_units))
-        self._depth_k = _intrinsics(depth_p, scale)
-        color_k = _intrinsics(color_p, scale)
+        self._depth_k = profile_intrinsics(depth_p, scale)
+        color_k = profile_intrinsics(color_p, scale)
         try:
             ext = depth_p.get_extrinsics_to(color_p)
         except RuntimeError:
@@ -290,28 +221,28 @@ class RealSenseSource(Source):
         options, meanings, applied, recommended = {}, {}, [], []
         described = described if described is not None else device
         for s in described.query_sensors():
-            options[s.name], m = _options(s)
+            options[s.name], m = sensor_options(s)
             if m:
                 meanings[s.name] = m
-            a, r = _filters(rs, s)
+            a, r = sensor_filters(rs, s)
             applied += a
             recommended += r
-        info = _camera_info(rs, described)
+        info = camera_info(rs, described)
         rec = dict(source or {})
         rec.setdefault("kind", kind)
         rec.update(reader=f"pyrealsense2 {sdk_version()}", streams={"depth": stream_name(depth_p),
                                                                     "color": stream_name(color_p)},
                    option_meanings=meanings, recommended_filters=recommended, warmup_s=self.warmup_s)
         if kind == "realsense-db3":
-            rec["depth_units"] = rsfile.depth_units_record(scale, _db3_depth_units_text(rec.get("file")))
+            rec["depth_units"] = rsfile.depth_units_record(scale, db3_depth_units_text(rec.get("file")))
         stereo = rsfile.stereo_fields(options, self._depth_k.fx)  # the baseline, for the DQT's subpixel RMS
         super().__init__(replace(color_k, depth_scale=self._reprojector.output_depth_scale, **stereo), CaptureInfo(
             source=rec,
             device={"name": info.get("name"), "serial": info.get("serial_number"),
                     "firmware": info.get("firmware_version"),
                     "sdk": sdk_version() if kind == "realsense-live" else None, "info": info},
-            streams=(_stream_record(depth_p, self._depth_k, self._depth_sensor.name, counts or {}),
-                     _stream_record(color_p, color_k, self._color_sensor.name, counts or {})),
+            streams=(profile_record(depth_p, self._depth_k, self._depth_sensor.name, counts or {}),
+                     profile_record(color_p, color_k, self._color_sensor.name, counts or {})),
             options=options, filters=tuple(applied),
             alignment=alignment_record(self._reprojector, alignment, **extra)))
         self.limits = limits
@@ -446,39 +377,6 @@ class RealSenseSource(Source):
         self._profiles = (None, None)  # type: ignore[assignment]
         self._depth_sensor = self._color_sensor = self._device = self._playback = None
         gc.collect()
-
-
-def _owner(device: Any, profile: Any) -> Any:
-    for s in device.query_sensors():
-        if any(p.unique_id() == profile.unique_id() for p in s.get_stream_profiles()):
-            return s
-    raise DepthfixError(f"no sensor of the device streams {profile.stream_name()}")
-
-
-def _recorded_profiles(rs: Any, device: Any, name: str) -> tuple[Any, Any]:
-    """The recording's depth and colour profiles (the first of each), refusing what cannot be read."""
-    found = [(s, p) for s in device.query_sensors() for p in s.get_stream_profiles() if p.is_video_stream_profile()]
-    depth = [p for _, p in found if p.stream_type() == rs.stream.depth]
-    color = [p for _, p in found if p.stream_type() == rs.stream.color]
-    streams = [f"{stream_name(p)} ({p.format().name} {p.as_video_stream_profile().width()}x"
-               f"{p.as_video_stream_profile().height()} {p.fps():g} fps)" for _, p in found]
-    for kind, profs in (("depth", depth), ("colour", color)):
-        if not profs:
-            raise missing_stream(name, kind, streams)
-    if depth[0].format() != rs.format.z16:
-        raise DepthfixError(f"{name}: depth in format {depth[0].format().name}, which depthfix does not read",
-                            hint="record depth as z16")
-    if color[0].format().name not in COLOR_FORMATS:
-        raise DepthfixError(f"{name}: colour in format {color[0].format().name}, which depthfix does not read",
-                            hint="record colour as " + ", ".join(COLOR_FORMATS))
-    return depth[0], color[0]
-
-
-def _db3_depth_units_text(file: Any) -> str | None:
-    if not file:
-        return None
-    _, text = rsfile.read_recording(Path(file)).depth_units()
-    return text
 
 
 def open_recording(path: Path, *, topics: tuple[str, str] | None = None,

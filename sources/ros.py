@@ -8,7 +8,7 @@ depthai-ros, zed-ros2-wrapper or any driver that publishes
 :mod:`depthfix.sources.rosmessages`). Files written by the RealSense SDK
 itself (``/device_0/...`` topics) are left to the RealSense reader.
 
-Topics are chosen automatically: a colour topic (``color``, ``rgb``...; raw
+Topics are chosen automatically (:mod:`depthfix.sources.rostopics`): a colour topic (``color``, ``rgb``...; raw
 before compressed; infrared last) and a depth topic, preferring one already
 aligned to colour (``aligned_depth_to_color``, ``depth_registered``, or
 depth in the colour camera's frame at its size). ``topics=(COLOR, DEPTH)``
@@ -25,9 +25,7 @@ False
 from __future__ import annotations
 
 import dataclasses
-import re
 from collections.abc import Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -37,30 +35,18 @@ from depthfix.errors import DepthfixError, one_line
 from depthfix.sequence import CaptureInfo, Frame
 from depthfix.sources.align.ahead import AlignAhead, RawFrame
 from depthfix.sources.align.reproject import DepthReprojector
-from depthfix.sources.base import Listing, Source, Stream
+from depthfix.sources.base import Listing, Source
 from depthfix.sources.pathlinks import openable
 from depthfix.sources.rosmessages import (
-    COLOR_ENCODINGS,
-    DEPTH_ENCODINGS,
     decode_color_image,
     decode_compressed_color,
     decode_depth_bytes,
     decode_depth_image,
 )
+from depthfix.sources.rostopics import IMAGE_TYPES, Topic, check_encodings, plan_topics, survey
 
 __all__ = ["RosBagSource", "list_recording", "open_recording", "sniff"]
 
-_IMAGE = ("sensor_msgs/msg/Image", "sensor_msgs/Image")
-_COMPRESSED = ("sensor_msgs/msg/CompressedImage", "sensor_msgs/CompressedImage")
-_INFO = ("sensor_msgs/msg/CameraInfo", "sensor_msgs/CameraInfo")
-_TF = ("tf2_msgs/msg/TFMessage", "tf2_msgs/TFMessage")
-_PARAMS = ("rcl_interfaces/msg/ParameterEvent",)
-_ALIGNED = re.compile(r"aligned_depth_to_(color|colour|rgb)|depth_registered|registered_depth|/registered")
-_COLOR_WORDS = re.compile(r"colou?r|rgb|/left/|image_color")
-_IR_WORDS = re.compile(r"infra|/ir/|/ir$|mono|confidence|disparity")
-_INFRARED = re.compile(r"infra|/ir/|/ir$|/ir_")
-_IMAGE_KINDS = ("color", "infrared", "depth")
-_TRANSPORT = re.compile(r"/(compressed|compressedDepth|theora|zstd)$")
 
 
 def _is_bag_path(path: Path) -> bool:
@@ -106,185 +92,6 @@ def sniff(path: Path) -> bool:
     return not any(t.startswith("/device_") or t == "/file_version" for t in topics)
 
 
-@dataclass
-class _Topic:
-    name: str
-    msgtype: str
-    count: int
-    connections: list[Any] = field(default_factory=list)
-    first: Any = None
-    kind: str = "other"
-    encoding: str = ""
-    frame_id: str = ""
-    width: int | None = None
-    height: int | None = None
-    fps: float | None = None
-
-    def stream(self) -> Stream:
-        return Stream(self.name, self.kind, self.encoding or self.msgtype.rsplit("/", 1)[-1], self.width,
-                      self.height, self.fps, self.count)
-
-
-def _first(reader: Any, conns: list[Any]) -> Any:
-    for conn, _, raw in reader.messages(connections=conns):
-        return reader.deserialize(raw, conn.msgtype)
-    return None
-
-
-def _survey(reader: Any) -> dict[str, _Topic]:
-    """Every topic, with the image topics' encoding, size and frame from their first message."""
-    topics: dict[str, _Topic] = {}
-    for name, info in reader.topics.items():
-        t = _Topic(name, str(info.msgtype), int(info.msgcount or 0), list(info.connections))
-        topics[name] = t
-        if t.msgtype in _INFO:
-            t.kind = "camera_info"
-        elif t.msgtype in _TF:
-            t.kind = "tf"
-        elif t.msgtype in _IMAGE + _COMPRESSED and t.count:
-            msg = _first(reader, t.connections)
-            if msg is None:
-                continue
-            t.first = msg
-            t.frame_id = str(msg.header.frame_id).lstrip("/")
-            t.kind = _image_kind(t, msg)
-    _rates(reader, topics)
-    return topics
-
-
-def _image_kind(t: _Topic, msg: Any) -> str:
-    """``depth``, ``infrared``, ``color``, or ``other`` for an encoding depthfix reads as neither (set on ``t``)."""
-    if t.msgtype in _IMAGE:
-        t.encoding, t.width, t.height = str(msg.encoding), int(msg.width), int(msg.height)
-        if t.encoding in ("16UC1", "32FC1") or (t.encoding == "mono16" and "depth" in t.name):
-            return "depth"
-        if t.encoding not in COLOR_ENCODINGS:
-            return "other"
-    else:
-        t.encoding = str(msg.format)
-        if "compresseddepth" in t.encoding.lower() or t.name.endswith("/compressedDepth"):
-            return "depth"
-    return "infrared" if _INFRARED.search(t.name.lower()) else "color"
-
-
-def _rates(reader: Any, topics: dict[str, _Topic]) -> None:
-    """Each image topic's rate from the bag's message times (median period)."""
-    for t in topics.values():
-        if t.kind in _IMAGE_KINDS and t.count > 1:
-            times = [ts for _, ts, _ in _limited(reader.messages(connections=t.connections), 30)]
-            if len(times) > 1:
-                period = float(np.median(np.diff(times)))
-                t.fps = 1e9 / period if period > 0 else None
-
-
-def _limited(it: Iterator[Any], n: int) -> Iterator[Any]:
-    for i, x in enumerate(it):
-        if i >= n:
-            return
-        yield x
-
-
-def _base(name: str) -> str:
-    return _TRANSPORT.sub("", name)
-
-
-def _info_for(topics: dict[str, _Topic], image: _Topic) -> _Topic | None:
-    """The CameraInfo of an image topic: ``<namespace>/camera_info`` walking up, else the same frame."""
-    ns = _base(image.name).rsplit("/", 1)[0]
-    while ns:
-        cand = topics.get(f"{ns}/camera_info")
-        if cand is not None and cand.kind == "camera_info" and cand.count:
-            return cand
-        ns = ns.rsplit("/", 1)[0]
-    return None
-
-
-def _color_score(t: _Topic) -> tuple[int, ...]:
-    n = t.name.lower()
-    return (0 if _IR_WORDS.search(n) else 1, 1 if _COLOR_WORDS.search(n) else 0,
-            1 if t.msgtype in _IMAGE else 0, 0 if "rect" in n else 1, t.count)
-
-
-def _depth_score(t: _Topic, color: _Topic | None) -> tuple[int, ...]:
-    aligned = _is_aligned(t, color)
-    return (1 if aligned else 0, 1 if t.msgtype in _IMAGE else 0, 1 if "depth" in t.name.lower() else 0, t.count)
-
-
-def _is_aligned(depth: _Topic, color: _Topic | None) -> bool:
-    if _ALIGNED.search(depth.name.lower()):
-        return True
-    return (color is not None and bool(depth.frame_id) and depth.frame_id == color.frame_id
-            and (depth.width, depth.height) == (color.width, color.height))
-
-
-def _choose(topics: dict[str, _Topic], override: tuple[str, str] | None) -> tuple[_Topic, _Topic, list[str]]:
-    notes: list[str] = []
-    images = [t for t in topics.values() if t.kind in _IMAGE_KINDS]
-    if override is not None:
-        chosen = []
-        for role, name in zip(("colour", "depth"), override, strict=True):
-            t = topics.get(name)
-            if t is None or t.first is None:
-                raise DepthfixError(f"--topics: the bag has no {role} image topic {name}",
-                                    problems=[f"{x.name} ({x.msgtype.rsplit('/', 1)[-1]}, {x.encoding})"
-                                              for x in images] or ["(no image topics)"],
-                                    hint="give two of the image topics listed, COLOR,DEPTH")
-            chosen.append(t)
-        notes.append("topics given with --topics")
-        return chosen[0], chosen[1], notes
-    colors = sorted((t for t in images if t.kind != "depth"), key=_color_score, reverse=True)
-    depths = [t for t in images if t.kind == "depth"]
-    if not colors or not depths:
-        _refuse_missing("colour" if not colors else "depth", topics)
-    color = colors[0]
-    depth = max(depths, key=lambda t: _depth_score(t, color))
-    if len(colors) > 1:
-        notes.append(f"colour: {color.name} chosen of {len(colors)} colour topics")
-    if len(depths) > 1:
-        notes.append(f"depth: {depth.name} chosen of {len(depths)} depth topics"
-                     + (" (aligned to colour)" if _is_aligned(depth, color) else ""))
-    return color, depth, notes
-
-
-def _refuse_missing(missing: str, topics: dict[str, _Topic]) -> None:
-    """Refuse a bag without a usable colour or depth topic, saying what its image topics hold."""
-    listing = [f"{t.name} ({t.msgtype.rsplit('/', 1)[-1]}, {t.count} messages{', ' * bool(t.encoding)}{t.encoding})"
-               for t in topics.values()] or ["(no topics)"]
-    unread = [t for t in topics.values() if t.kind == "other" and t.first is not None  # meant as depth, or not:
-              and ("depth" in t.name.lower() or bool(re.search(r"16|32|64", t.encoding))) == (missing == "depth")]
-    empty = [t.name for t in topics.values() if t.msgtype in _IMAGE + _COMPRESSED and not t.count]
-    if unread:
-        raise DepthfixError(f"the bag has no {missing} image topic depthfix reads: "
-                            + ", ".join(f"{t.name} has encoding {t.encoding!r}" for t in unread), problems=listing,
-                            hint=f"depth must be {', '.join(DEPTH_ENCODINGS)} (16UC1 in mm, 32FC1 in m) and colour "
-                                 f"one of {', '.join(COLOR_ENCODINGS)}; record the driver's raw topics")
-    if empty:
-        raise DepthfixError(f"the bag has no {missing} image topic with messages: {', '.join(empty)} "
-                            f"{'holds' if len(empty) == 1 else 'hold'} 0 messages", problems=listing,
-                            hint="the recording ended before the camera published a frame; record again for longer")
-    raise DepthfixError(f"the bag has no {missing} image topic", problems=listing,
-                        hint="record the camera's colour and depth image topics (with their camera_info), "
-                             "or name them with --topics COLOR,DEPTH")
-
-
-@dataclass
-class _Plan:
-    color: _Topic
-    depth: _Topic
-    color_info: _Topic | None
-    depth_info: _Topic | None
-    aligned: bool
-    notes: list[str]
-
-
-def _plan(topics: dict[str, _Topic], override: tuple[str, str] | None) -> _Plan:
-    color, depth, notes = _choose(topics, override)
-    aligned = _is_aligned(depth, color)
-    if not aligned and override is not None and depth.frame_id == color.frame_id and depth.frame_id:
-        aligned = (depth.width, depth.height) == (color.width, color.height)
-    return _Plan(color, depth, _info_for(topics, color), _info_for(topics, depth), aligned, notes)
-
-
 def _kind(path: Path) -> str:
     if path.suffix == ".bag":
         return "ros1-bag"
@@ -297,12 +104,12 @@ def list_recording(path: Path) -> Listing:
     """The bag's topics and the colour, depth and camera_info topics that would be read."""
     reader = _reader(path)
     try:
-        topics = _survey(reader)
+        topics = survey(reader)
     finally:
         reader.close()
     streams = tuple(t.stream() for t in sorted(topics.values(), key=lambda t: t.name))
     try:
-        plan = _plan(topics, None)
+        plan = plan_topics(topics, None)
     except DepthfixError as exc:
         return Listing(_kind(path), streams, {"color": None, "depth": None}, (str(exc).split("\n")[0],))
     notes = [*plan.notes, "depth is aligned to colour" if plan.aligned else
@@ -311,17 +118,6 @@ def list_recording(path: Path) -> Listing:
                                           "color_info": plan.color_info.name if plan.color_info else None,
                                           "depth_info": plan.depth_info.name if plan.depth_info else None},
                    tuple(notes))
-
-
-def _check_encodings(plan: _Plan) -> None:
-    """Refuse, before reading frames, a colour or depth topic whose encoding depthfix cannot decode."""
-    c, d = plan.color, plan.depth
-    if c.msgtype in _IMAGE and c.encoding not in COLOR_ENCODINGS:
-        raise DepthfixError(f"the colour topic {c.name} has encoding {c.encoding!r}, which depthfix does not read",
-                            hint=f"colour must be one of {', '.join(COLOR_ENCODINGS)}; pick a topic with --topics")
-    if d.msgtype in _IMAGE and d.encoding not in DEPTH_ENCODINGS:
-        raise DepthfixError(f"the depth topic {d.name} has encoding {d.encoding!r}, which is not a depth encoding "
-                            "depthfix reads", hint="depth must be 16UC1 (mm) or 32FC1 (m); pick a topic with --topics")
 
 
 def _stamp_s(ns: int) -> float:
@@ -356,17 +152,17 @@ class RosBagSource(Source):
     def _setup(self, topics: tuple[str, str] | None) -> None:
         from depthfix.sources.align.rosalign import alignment_for, camera_infos, driver_parameters
 
-        survey = _survey(self._reader)
-        plan = _plan(survey, topics)
+        surveyed = survey(self._reader)
+        plan = plan_topics(surveyed, topics)
         self.plan = plan
-        _check_encodings(plan)
-        params = driver_parameters(self._reader, survey)
+        check_encodings(plan)
+        params = driver_parameters(self._reader, surveyed)
         color_k, depth_k, infos = camera_infos(self._reader, plan, params)
         self._reprojector: DepthReprojector | None = None
         alignment = {"method": "none", "note": "the depth topic is aligned to colour by the driver",
                      "depth_topic": plan.depth.name}
         if not plan.aligned:
-            self._reprojector, alignment = alignment_for(self._reader, survey, plan, color_k, depth_k, self._params)
+            self._reprojector, alignment = alignment_for(self._reader, surveyed, plan, color_k, depth_k, self._params)
             color_k = dataclasses.replace(color_k, depth_scale=self._reprojector.output_depth_scale)
         self._color_k = color_k
         self.kind = _kind(self.path)
@@ -386,7 +182,7 @@ class RosBagSource(Source):
         """The colour topic's rate from the bag's message times."""
         return self.plan.color.fps
 
-    def _stamps(self, topic: _Topic) -> list[int]:
+    def _stamps(self, topic: Topic) -> list[int]:
         msgs = self._messages(topic.connections)
         return [_raw_stamp_ns(raw, self._reader.is2) for _, _, raw in msgs]
 
@@ -453,12 +249,12 @@ class RosBagSource(Source):
     def _color(self, raw: bytes, conn: Any, i: int) -> np.ndarray:
         msg = self._reader.deserialize(raw, conn.msgtype)
         what = f"{conn.topic} message {i}"
-        return decode_color_image(msg, what) if conn.msgtype in _IMAGE else decode_compressed_color(msg, what)
+        return decode_color_image(msg, what) if conn.msgtype in IMAGE_TYPES else decode_compressed_color(msg, what)
 
     def _depth(self, raw: bytes, conn: Any, j: int) -> np.ndarray:
         msg = self._reader.deserialize(raw, conn.msgtype)
         what = f"{conn.topic} message {j}"
-        if conn.msgtype in _IMAGE:
+        if conn.msgtype in IMAGE_TYPES:
             depth, scale, _ = decode_depth_image(msg, what)
         else:
             depth, scale, _ = decode_depth_bytes(bytes(np.asarray(msg.data, np.uint8)), str(msg.format), what)

@@ -29,7 +29,7 @@ from depthfix.camera import Intrinsics
 from depthfix.errors import DepthfixError
 from depthfix.limits import DEFAULT_LIMITS, Limits
 from depthfix.sequence import CaptureInfo, Frame
-from depthfix.sources import rsfile
+from depthfix.sources import rsfile, rsframes
 from depthfix.sources.align.rsalign import alignment_record, check_alignment, check_extrinsic, realsense_reprojector
 from depthfix.sources.base import Listing, Source, Stream
 from depthfix.sources.pairing import Arrival, Pairer
@@ -171,7 +171,7 @@ class RosbagRealSenseSource(Source):
     def _frames(self) -> Iterator[Frame]:
         pairer = Pairer(1000.0 / max(self._depth.fps or 30.0, self._color.fps or 30.0))
         reported = 0
-        for raw in rsfile.iter_frames(self.rec, (self._depth, self._color), self.limits):
+        for raw in rsframes.iter_frames(self.rec, (self._depth, self._color), self.limits):
             kind = "depth" if raw.stream is self._depth else "color"
             pairs = pairer.add(Arrival(kind, raw.number, raw.timestamp_ms, raw, raw.domain))
             for u in pairer.dropped[reported:]:
@@ -183,7 +183,7 @@ class RosbagRealSenseSource(Source):
         for u in pairer.dropped[reported:]:
             self.drop(u.arrival.number, u.arrival.timestamp_ms / 1000.0, u.reason)
 
-    def _frame(self, d: rsfile.RawFrame, c: rsfile.RawFrame) -> Frame:
+    def _frame(self, d: rsframes.RawFrame, c: rsframes.RawFrame) -> Frame:
         k = self.intrinsics
         for f, kk in ((d, self._depth_k), (c, k)):
             if f.image.shape[:2] != (kk.height, kk.width):

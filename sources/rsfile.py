@@ -4,8 +4,9 @@ librealsense records to ROS files: ROS 1 ``.bag`` up to SDK 2.57, a bare ROS 2
 sqlite3 ``.db3`` from 2.58. Both use the same topic tree
 (``/device_0/sensor_N/<Stream>_<index>/...``) with different message types.
 This module reads the tree: the device, each sensor's options, the stream
-profiles with their intrinsics, the extrinsics, and the frames. It imports
-no pyrealsense2, so it works where pyrealsense2 has no wheel (macOS).
+profiles with their intrinsics and the extrinsics; :mod:`depthfix.sources.rsframes`
+decodes the frames. Neither imports pyrealsense2, so they work where
+pyrealsense2 has no wheel (macOS).
 
 Measured quirks it handles (pyrealsense2 2.57.7 and 2.59.1 writing,
 rosbags 0.11.9 reading):
@@ -31,7 +32,7 @@ from __future__ import annotations
 
 import math
 import sqlite3
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -39,22 +40,18 @@ from typing import Any
 import numpy as np
 
 from depthfix.errors import DepthfixError
-from depthfix.images import decode_image
-from depthfix.limits import DEFAULT_LIMITS, Limits
 from depthfix.sources.pathlinks import openable
 
-__all__ = ["RawFrame", "RsRecording", "RsStream", "depth_units_record", "float32", "iter_frames",
-           "read_recording", "rs_name", "sniff", "stereo_fields"]
+__all__ = ["ENCODINGS", "RsRecording", "RsStream", "corrupt", "depth_units_record", "float32", "kv_text",
+           "open_reader", "read_recording", "rs_name", "sniff", "stereo_fields", "text_number"]
 
 BAG_MAGIC = b"#ROSBAG V2.0\n"
 SQLITE_MAGIC = b"SQLite format 3\x00"
 _SNIFF_BYTES = 1 << 20
-_COMPRESSED_DEPTH_HEADER = 12
-_BAG_IMAGE_TRAILER = 4
-# ROS image encodings and librealsense's text names -> rs.format names.
-_ENCODINGS = {"mono16": "z16", "16uc1": "z16", "z16": "z16", "rgb8": "rgb8", "bgr8": "bgr8", "rgba8": "rgba8",
+ENCODINGS = {"mono16": "z16", "16uc1": "z16", "z16": "z16", "rgb8": "rgb8", "bgr8": "bgr8", "rgba8": "rgba8",
               "bgra8": "bgra8", "mono8": "y8", "8uc1": "y8", "y8": "y8", "y16": "y16", "yuyv": "yuyv",
               "yuv422": "yuyv", "uyvy": "uyvy", "raw16": "raw16", "raw10": "raw10", "raw8": "raw8"}
+"""ROS image encodings and librealsense's text names (lower case) -> rs.format names."""
 
 
 def rs_name(text: str) -> str:
@@ -225,12 +222,20 @@ def sniff(path: Path) -> bool:
     return False
 
 
-def _corrupt(path: Path, exc: BaseException) -> DepthfixError:
+def corrupt(path: Path, exc: BaseException) -> DepthfixError:
+    """The refusal of a recording that rosbags cannot read (``exc``: what rosbags raised)."""
     return DepthfixError(f"recording {path} is truncated or corrupt ({type(exc).__name__}: {exc})",
                          hint="copy or record it again; a .bag is complete only once the recorder has closed it")
 
 
-def _open(path: Path) -> Any:
+def open_reader(path: Path) -> Any:
+    """An open rosbags ``AnyReader`` of the recording, with the type store of its container.
+
+    Raises
+    ------
+    DepthfixError
+        A truncated or corrupt file (:func:`corrupt`).
+    """
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
@@ -239,7 +244,7 @@ def _open(path: Path) -> Any:
     try:
         reader.open()
     except Exception as exc:  # rosbags raises many types for a damaged file
-        raise _corrupt(path, exc) from None
+        raise corrupt(path, exc) from None
     return reader
 
 
@@ -248,7 +253,12 @@ def _is_bag(path: Path) -> bool:
         return fh.read(len(BAG_MAGIC)) == BAG_MAGIC
 
 
-def _kv_text(text: str) -> dict[str, str]:
+def kv_text(text: str) -> dict[str, str]:
+    """The ``key=value;key=value`` text of a ``.db3`` message as a dict (values stripped).
+
+    >>> kv_text("fps=30; encoding=z16;junk")
+    {'fps': '30', 'encoding': 'z16'}
+    """
     out = {}
     for part in text.split(";"):
         if "=" in part:
@@ -257,7 +267,8 @@ def _kv_text(text: str) -> dict[str, str]:
     return out
 
 
-def _number(text: str) -> float | str:
+def text_number(text: str) -> float | str:
+    """``text`` as a float, or the text itself where it is none (``"Auto"``)."""
     try:
         return float(text)
     except ValueError:
@@ -283,13 +294,13 @@ def read_recording(path: str | Path) -> RsRecording:
         A truncated or corrupt file, or one that is no RealSense recording.
     """
     path = Path(path)
-    reader = _open(path)
+    reader = open_reader(path)
     try:
         return _read(path, reader)
     except DepthfixError:
         raise
     except Exception as exc:
-        raise _corrupt(path, exc) from None
+        raise corrupt(path, exc) from None
     finally:
         reader.close()
 
@@ -324,16 +335,16 @@ def _read(path: Path, reader: Any) -> RsRecording:
                 # stream -> reference; invert to reference -> stream
                 tf_static[tr.child_frame_id] = (r.T, -r.T @ t)
         elif parts == ["device_0", "info"]:
-            device.update({rs_name(k): v for k, v in (_kv_text(msg.data).items() if hasattr(msg, "data")
+            device.update({rs_name(k): v for k, v in (kv_text(msg.data).items() if hasattr(msg, "data")
                                                        else [(msg.key, msg.value)])})
         elif len(parts) == 3 and parts[2] == "info" and parts[1].startswith("sensor_"):
             text = msg.data if hasattr(msg, "data") else f"{msg.key}={msg.value}"
-            sensors[int(parts[1][7:])] = _kv_text(text).get("Name", text)
+            sensors[int(parts[1][7:])] = kv_text(text).get("Name", text)
         elif len(parts) == 5 and parts[2] == "option" and parts[4] == "value":
             s, name = int(parts[1][7:]), rs_name(parts[3])
             if isinstance(msg.data, str):
                 opt_text.setdefault(s, {})[name] = msg.data
-                v = _number(msg.data)
+                v = text_number(msg.data)
                 opt_values.setdefault(s, {})[name] = v if isinstance(v, str) else float(v)
             else:
                 opt_values.setdefault(s, {})[name] = float32(msg.data)
@@ -345,7 +356,7 @@ def _read(path: Path, reader: Any) -> RsRecording:
             elif hasattr(msg, "fps"):  # realsense_msgs/StreamInfo (.bag)
                 d.update(fps=float(msg.fps), encoding=msg.encoding)
             else:
-                kv = _kv_text(msg.data)
+                kv = kv_text(msg.data)
                 d.update(fps=float(kv["fps"]) if "fps" in kv else None, encoding=kv.get("encoding", ""))
         elif len(parts) == 5 and parts[3] == "tf":
             tf_text[parts[2]] = _tf(msg)
@@ -369,7 +380,7 @@ def _streams(counts: Mapping[str, int], info: Mapping[tuple[int, str], Mapping[s
             continue
         kind = rs_name(name.rsplit("_", 1)[0])
         enc = str(d.get("encoding", ""))
-        streams.append(RsStream(sensor=s, name=name, kind=kind, encoding=_ENCODINGS.get(enc.lower(), enc),
+        streams.append(RsStream(sensor=s, name=name, kind=kind, encoding=ENCODINGS.get(enc.lower(), enc),
                                 fps=d.get("fps"), width=d.get("width"), height=d.get("height"),
                                 intrinsics={k: d[k] for k in ("fx", "fy", "ppx", "ppy", "model", "coeffs") if k in d},
                                 topic=topic, count=counts.get(topic, 0)))
@@ -401,7 +412,7 @@ def _image_topic(counts: Mapping[str, int], sensor: int, name: str) -> str | Non
 
 def _camera_info(msg: Any) -> dict[str, Any]:
     if hasattr(msg, "data"):  # .db3: "width=..;height=..;fx=..;ppx=..;fy=..;ppy=..;model=..;coeffs=a,b,c,d,e"
-        kv = _kv_text(msg.data)
+        kv = kv_text(msg.data)
         return {"width": int(kv["width"]), "height": int(kv["height"]), "fx": float32(float(kv["fx"])),
                 "fy": float32(float(kv["fy"])), "ppx": float32(float(kv["ppx"])), "ppy": float32(float(kv["ppy"])),
                 "model": rs_name(kv.get("model", "none")),
@@ -415,133 +426,11 @@ def _camera_info(msg: Any) -> dict[str, Any]:
 
 def _tf(msg: Any) -> tuple[np.ndarray, np.ndarray]:
     if hasattr(msg, "data"):  # .db3 text: rotation column-major, 6 decimals
-        kv = _kv_text(msg.data)
+        kv = kv_text(msg.data)
         r = np.array([float(x) for x in kv["rotation"].split(",")]).reshape(3, 3).T
         return r, np.array([float(x) for x in kv["translation"].split(",")])
     q = msg.rotation
     return _quat_matrix(q.x, q.y, q.z, q.w), np.array([msg.translation.x, msg.translation.y, msg.translation.z])
-
-
-@dataclass(frozen=True, eq=False)
-class RawFrame:
-    """One recorded frame of one stream, decoded.
-
-    Attributes
-    ----------
-    stream : RsStream
-    number : int
-    timestamp_ms : float
-    domain : str
-    image : (h, w) uint16 depth, (h, w, 3) uint8 RGB colour or (h, w) uint8
-    metadata : dict
-    """
-
-    stream: RsStream
-    number: int
-    timestamp_ms: float
-    domain: str
-    image: np.ndarray = field(repr=False)
-    metadata: Mapping[str, Any] = field(default_factory=dict)
-
-
-def iter_frames(rec: RsRecording, streams: tuple[RsStream, ...], limits: Limits = DEFAULT_LIMITS
-                ) -> Iterator[RawFrame]:
-    """The frames of ``streams`` in recorded order, decoded (see the module docstring for the quirks)."""
-    reader = _open(rec.path)
-    try:
-        yield from _iter(rec, reader, streams, limits)
-    except DepthfixError:
-        raise
-    except Exception as exc:
-        raise _corrupt(rec.path, exc) from None
-    finally:
-        reader.close()
-
-
-def _iter(rec: RsRecording, reader: Any, streams: tuple[RsStream, ...], limits: Limits) -> Iterator[RawFrame]:
-    by_topic: dict[str, tuple[RsStream, str]] = {}
-    for st in streams:
-        prefix = f"/device_0/sensor_{st.sensor}/{st.name}/image/"
-        by_topic[st.topic] = (st, "image")
-        by_topic[prefix + "metadata"] = (st, "metadata")
-    conns = [c for c in reader.connections if c.topic in by_topic]
-    groups: dict[str, dict[str, Any]] = {}
-    for conn, t, raw in reader.messages(connections=conns):
-        st, role = by_topic[conn.topic]
-        g = groups.get(st.name)
-        if g is not None and g["t"] != t:
-            if "image" in g:
-                yield _frame(rec, reader, st, g, limits)
-            g = None
-        if g is None:
-            g = groups[st.name] = {"t": t, "meta": {}}
-        if role == "image":
-            g["image"] = (conn, raw)
-        else:
-            msg = reader.deserialize(raw, conn.msgtype)
-            if hasattr(msg, "key"):
-                g["meta"][msg.key] = msg.value
-            else:
-                g["meta"].update(_kv_text(msg.data))
-    for name, g in groups.items():
-        if "image" in g:
-            yield _frame(rec, reader, next(s for s in streams if s.name == name), g, limits)
-    groups.clear()
-
-
-def _frame(rec: RsRecording, reader: Any, st: RsStream, g: dict[str, Any], limits: Limits) -> RawFrame:
-    conn, raw = g["image"]
-    meta = {rs_name(k): _number(v) for k, v in g["meta"].items()}
-    store = reader.typestore
-    if conn.msgtype.endswith("CompressedImage"):
-        msg = store.deserialize_cdr(bytes(raw), conn.msgtype)
-        data, fmt = bytes(msg.data), msg.format.lower()
-        if "compresseddepth" in fmt:
-            image = decode_image(data[_COMPRESSED_DEPTH_HEADER:], f"{st.topic} frame", depth=16, limits=limits)
-        else:
-            image = decode_image(data, f"{st.topic} frame", depth=8, limits=limits)
-        header = msg.header
-        stamp_ms = None
-    else:
-        if rec.container == "bag":
-            msg = store.deserialize_ros1(bytes(raw[:-_BAG_IMAGE_TRAILER]), conn.msgtype)
-        else:
-            msg = store.deserialize_cdr(bytes(raw), conn.msgtype)
-        image = _raw_image(st, msg, limits)
-        header = msg.header
-        stamp_ms = header.stamp.sec * 1e3 + header.stamp.nanosec * 1e-6
-    number = int(meta.pop("frame_number", getattr(header, "seq", 0)))
-    ts = meta.pop("timestamp", None)
-    timestamp_ms = float(ts) if isinstance(ts, float) else (stamp_ms if stamp_ms is not None else 0.0)
-    domain = rs_name(str(meta.pop("timestamp_domain", "")))
-    return RawFrame(stream=st, number=number, timestamp_ms=timestamp_ms, domain=domain, image=image, metadata=meta)
-
-
-def _raw_image(st: RsStream, msg: Any, limits: Limits) -> np.ndarray:
-    enc = _ENCODINGS.get(msg.encoding.lower(), msg.encoding)
-    h, w, step = int(msg.height), int(msg.width), int(msg.step)
-    if h * w > limits.max_image_pixels or h <= 0 or w <= 0:
-        raise DepthfixError(f"{st.topic}: a frame of {w}x{h} px, outside 1 to {limits.max_image_pixels:,} pixels")
-    channels = {"z16": (np.uint16, 1), "y16": (np.uint16, 1), "rgb8": (np.uint8, 3), "bgr8": (np.uint8, 3),
-                "rgba8": (np.uint8, 4), "bgra8": (np.uint8, 4), "y8": (np.uint8, 1)}
-    if enc not in channels:
-        raise DepthfixError(f"{st.topic}: frames in encoding {msg.encoding!r}, which depthfix does not read",
-                            hint="record colour as rgb8, bgr8, rgba8, bgra8 or y8 and depth as z16")
-    dtype, c = channels[enc]
-    row = w * c * np.dtype(dtype).itemsize
-    data = np.frombuffer(bytes(msg.data), dtype=np.uint8)
-    if step < row or data.size < step * h:
-        raise DepthfixError(f"{st.topic}: a frame holds {data.size} bytes, not {step * h} for {w}x{h} {enc}",
-                            hint="the recording is truncated or corrupt")
-    rows = data[: step * h].reshape(h, step)[:, :row]
-    img = rows.copy().view(dtype).reshape((h, w) if c == 1 else (h, w, c))
-    if dtype is np.uint16 and msg.is_bigendian:
-        img = img.byteswap()
-    if enc in ("bgr8", "bgra8"):
-        img = img[..., 2::-1]
-    elif enc == "rgba8":
-        img = img[..., :3]
-    return np.ascontiguousarray(img)
 
 
 def stereo_fields(options: Mapping[str, Mapping[str, float]], depth_focal_px: float) -> dict[str, float]:

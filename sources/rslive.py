@@ -28,8 +28,9 @@ from depthfix.atomic import check_output, check_target
 from depthfix.bounds import check_int, check_number
 from depthfix.errors import DepthfixError, ParameterError
 from depthfix.sources.pathlinks import openable, plain_name
-from depthfix.sources.realsense import RealSenseSource, enum_name, sdk_version, stream_name
+from depthfix.sources.realsense import RealSenseSource, sdk_version
 from depthfix.sources.rsbag import COLOR_FORMATS
+from depthfix.sources.rsdevice import enum_name, stream_name
 
 __all__ = ["NO_CAMERA", "CameraSettings", "apply_settings", "capture", "choose_profiles", "find_camera",
            "open_device", "parse_option", "visual_presets"]

@@ -13,9 +13,8 @@ from scipy.spatial.transform import Rotation
 from depthfix.camera import Intrinsics
 from depthfix.errors import DepthfixError
 from depthfix.pose import Pose
+from depthfix.sources.align.medians import median32, span_median
 from depthfix.sources.align.reproject import DepthReprojector, ReprojectParams, reproject_depth
-from depthfix.sources.align.splat import span_median
-from depthfix.sources.align.tangents import median32
 
 UNIT_MM = 0.01  # depth_scale 1e-5 m: 10 um units, so the rounding of the input and output is visible, not dominant
 LENS_PX = 1e-6  # lens round trips, px

@@ -11,7 +11,8 @@ import pytest
 from depthfix.errors import DepthfixError
 from depthfix.generator import build_fixture, load_definition
 from depthfix.generator.primitives import rotation_matrix
-from depthfix.generator.spec import key_lines, load_spec
+from depthfix.generator.spec import load_spec
+from depthfix.generator.tomllines import key_lines
 
 CYL = """
 [[feature]]

@@ -338,7 +338,8 @@ class DepthReprojector:
 
     # -- the nearest-sample rule -------------------------------------------------------------
     def _nearest(self, depth: np.ndarray) -> np.ndarray:
-        from depthfix.sources.align.splat import project_samples, reach, span_median, splat_nearest
+        from depthfix.sources.align.medians import span_median
+        from depthfix.sources.align.splat import project_samples, reach, splat_nearest
         from depthfix.sources.align.tangents import tangent_planes
 
         kd, kt, p = self.depth_intrinsics, self.target_intrinsics, self.params

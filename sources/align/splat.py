@@ -6,7 +6,8 @@ Single-threaded; for :mod:`depthfix.sources.align.reproject`.
   moved into the target camera; its normalised coordinates there (and its
   pixel, for a pinhole target).
 - :func:`reach`: how far each sample's cell reaches toward its neighbours on
-  the same surface, in target pixels.
+  the same surface, in target pixels (their median span is
+  :func:`~depthfix.sources.align.medians.span_median`).
 - :func:`splat_nearest`: the ``nearest`` rule's two z-buffer passes.
 - :func:`footprint_corners`, :func:`fill_footprints`: librealsense's
   ``rs.align`` rule, in float32 and in the order of its SSE build.
@@ -24,8 +25,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["fill_footprints", "footprint_corners", "project_samples", "reach", "span_median",
-           "splat_nearest", "to_target_z"]
+__all__ = ["fill_footprints", "footprint_corners", "project_samples", "reach", "splat_nearest", "to_target_z"]
 
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 _CLAMP_PX = 1e9  # pixel coordinates are clamped to this before they are made integers
@@ -177,66 +177,6 @@ def reach(u: np.ndarray, v: np.ndarray, same_u: np.ndarray, same_v: np.ndarray) 
 
 
 @numba.njit(**_JIT)
-def _pick(count: np.ndarray, k: int) -> tuple[int, int]:
-    """The bin holding the k-th smallest, and k within it."""
-    acc = 0
-    for i in range(count.size):
-        if acc + count[i] > k:
-            return i, k - acc
-        acc += count[i]
-    return count.size - 1, 0
-
-
-@numba.njit(**_JIT)
-def span_median(minus: np.ndarray, plus: np.ndarray) -> np.float32:
-    """``np.median((plus + minus)[(plus > 0) & (minus > 0)])``, bit for bit; 0.5 where no sample reaches both ways.
-
-    A radix selection of both middle values over the float32 bits (two passes, no sort).
-
-    Parameters
-    ----------
-    minus, plus : (h, w) float32, px
-        Non-negative.
-
-    Returns
-    -------
-    numpy.float32
-    """
-    m_flat, p_flat = minus.ravel(), plus.ravel()
-    span = np.empty(m_flat.size, np.float32)
-    for q in range(m_flat.size):  # negative: not counted
-        span[q] = p_flat[q] + m_flat[q] if (p_flat[q] > 0) & (m_flat[q] > 0) else np.float32(-1.0)
-    bits = span.view(np.int32)
-    hi_count = np.zeros(1 << 16, np.int64)
-    n = 0
-    for q in range(bits.size):
-        b = bits[q]
-        if b >= 0:
-            hi_count[b >> 15] += 1
-            n += 1
-    if n == 0:
-        return np.float32(0.5)
-    k1, k2 = (n - 1) // 2, n // 2  # the two middle ranks (equal when n is odd)
-    hi1, r1 = _pick(hi_count, k1)
-    hi2, r2 = _pick(hi_count, k2)
-    lo1 = np.zeros(1 << 15, np.int64)
-    lo2 = np.zeros(1 << 15, np.int64)
-    for q in range(bits.size):
-        b = bits[q]
-        if b >= 0 and b >> 15 == hi1:
-            lo1[b & 0x7FFF] += 1
-        if b >= 0 and b >> 15 == hi2:
-            lo2[b & 0x7FFF] += 1
-    out = np.empty(2, np.int32)
-    out[0] = (hi1 << 15) | _pick(lo1, r1)[0]
-    out[1] = (hi2 << 15) | _pick(lo2, r2)[0]
-    a, b_ = out.view(np.float32)
-    if n % 2:
-        return a
-    return (a + b_) / np.float32(2)
-
-
-@numba.njit(**_JIT)
 def _block(x: np.float32, r_minus: np.float32, r_plus: np.float32, size: int) -> tuple[int, int]:
     """The first target pixel and the count of target pixels whose centres lie in ``(x - r_minus, x + r_plus)``."""
     lo_f = np.floor(min(max(x - r_minus, np.float32(-_CLAMP_PX)), np.float32(_CLAMP_PX)))
@@ -264,7 +204,7 @@ def splat_nearest(u: np.ndarray, v: np.ndarray, qz: np.ndarray, planes: np.ndarr
         ``minus_u, plus_u, minus_v, plus_v`` (:func:`reach`).
     lone_px : (2,) float, px
         The reach both ways of a sample with none along u, and along v (half
-        the frame's median span, :func:`span_median`).
+        the frame's median span, :func:`~depthfix.sources.align.medians.span_median`).
     trx, try_ : (H * W,) float32
         The target pixels' normalised rays.
     shape : (H, W)

@@ -23,11 +23,8 @@ residual RMS at the eight neighbours along the axes, through their own rays
 (exact for a plane under any lens model), exceeds twice the frame's median.
 
 The per-pixel passes are compiled with numba (single-threaded); the 5 x 5
-least-squares slopes are OpenCV's ``sepFilter2D``.
-
->>> import numpy as np
->>> bool(median32(np.array([3.0, 1.0, 2.0, 5.0], np.float32)) == np.median([3.0, 1.0, 2.0, 5.0]))
-True
+least-squares slopes are OpenCV's ``sepFilter2D``; the frame's medians are
+:func:`~depthfix.sources.align.medians.median32`.
 """
 
 from __future__ import annotations
@@ -38,7 +35,9 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-__all__ = ["Surfaces", "TangentTables", "median32", "tangent_planes", "tangent_tables"]
+from depthfix.sources.align.medians import median32
+
+__all__ = ["Surfaces", "TangentTables", "tangent_planes", "tangent_tables"]
 
 PLANE_FIT_SIGMAS = 2.0  # a clean window's plane fits when its RMS residual is below 2 x the frame's median
 _LS_SLOPE = np.array([-2, -1, 0, 1, 2], np.float32) / np.float32(10.0)  # least-squares slope over 5 pixels
@@ -119,56 +118,6 @@ class Surfaces:
     planes: np.ndarray = field(repr=False)
     same_u: np.ndarray = field(repr=False)
     same_v: np.ndarray = field(repr=False)
-
-
-# -- an exact median of non-negative float32 values (numpy's np.median, bit for bit, in linear time) ---------
-
-@numba.njit(**_JIT)
-def _kth_bits(bits: np.ndarray, k: int) -> np.int32:
-    """The k-th smallest (0-based) of non-negative float32 values given by their bits (radix select)."""
-    hi_count = np.zeros(1 << 16, np.int64)
-    for b in bits:
-        hi_count[b >> 15] += 1
-    acc = 0
-    hi = 0
-    for hi in range(1 << 16):
-        if acc + hi_count[hi] > k:
-            break
-        acc += hi_count[hi]
-    k -= acc
-    lo_count = np.zeros(1 << 15, np.int64)
-    for b in bits:
-        if (b >> 15) == hi:
-            lo_count[b & 0x7FFF] += 1
-    acc = 0
-    lo = 0
-    for lo in range(1 << 15):
-        if acc + lo_count[lo] > k:
-            break
-        acc += lo_count[lo]
-    return np.int32((hi << 15) | lo)
-
-
-def median32(values: np.ndarray) -> np.float32:
-    """``np.median`` of non-negative, finite float32 values, bit for bit, by radix selection (no sort).
-
-    Parameters
-    ----------
-    values : (n,) float32
-        Non-negative and finite; n > 0.
-
-    Returns
-    -------
-    numpy.float32
-    """
-    v = np.ascontiguousarray(values, np.float32)
-    bits = np.where(v == 0, np.float32(0), v).view(np.int32)  # -0.0 sorts as +0.0
-    n = len(bits)
-    if n % 2:
-        return np.int32(_kth_bits(bits, n // 2)).view(np.float32)
-    lo = np.int32(_kth_bits(bits, n // 2 - 1)).view(np.float32)
-    hi = np.int32(_kth_bits(bits, n // 2)).view(np.float32)
-    return np.float32(np.float32(lo + hi) / np.float32(2))
 
 
 # -- the passes ---------------------------------------------------------------------------------------------
