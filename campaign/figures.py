@@ -53,7 +53,6 @@ HISTOGRAM_PERCENTILE = 99.5
 """The error histogram spans +-this percentile of |error|; the points beyond are counted, not drawn."""
 
 
-
 def pyplot():
     """The pyplot module of matplotlib on the Agg backend (imported on first use: the report's plots only)."""
     import matplotlib

@@ -3,7 +3,8 @@
 One :class:`RealSenseSource` reads a librealsense *device*: the playback
 device of a ``.bag`` / ``.db3`` file, or a live camera (:mod:`depthfix.sources.rslive`
 finds and configures it). Both go through the same code: choose the depth
-and colour stream profiles, open the two sensors into one callback, pair
+and colour stream profiles (the device's info, options, filters and profiles
+are read by :mod:`depthfix.sources.rsdevice`), open the two sensors into one callback, pair
 the frames (:mod:`~depthfix.sources.pairing`), align depth to colour with
 ``rs.align`` and convert its depth-camera z to colour-camera z
 (:meth:`~depthfix.sources.align.reproject.DepthReprojector.target_z`). Where ``rs.align``

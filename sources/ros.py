@@ -48,7 +48,6 @@ from depthfix.sources.rostopics import IMAGE_TYPES, Topic, check_encodings, plan
 __all__ = ["RosBagSource", "list_recording", "open_recording", "sniff"]
 
 
-
 def _is_bag_path(path: Path) -> bool:
     if path.is_dir():
         return (path / "metadata.yaml").is_file()

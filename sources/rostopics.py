@@ -25,6 +25,7 @@ from depthfix.sources.rosmessages import COLOR_ENCODINGS, DEPTH_ENCODINGS
 __all__ = ["IMAGE_TYPES", "Plan", "Topic", "check_encodings", "plan_topics", "survey"]
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/Image")
+"""The raw image message types, ROS 2 and ROS 1 (the compressed ones are decoded otherwise)."""
 _COMPRESSED = ("sensor_msgs/msg/CompressedImage", "sensor_msgs/CompressedImage")
 _INFO = ("sensor_msgs/msg/CameraInfo", "sensor_msgs/CameraInfo")
 _TF = ("tf2_msgs/msg/TFMessage", "tf2_msgs/TFMessage")
@@ -34,7 +35,6 @@ _IR_WORDS = re.compile(r"infra|/ir/|/ir$|mono|confidence|disparity")
 _INFRARED = re.compile(r"infra|/ir/|/ir$|/ir_")
 _IMAGE_KINDS = ("color", "infrared", "depth")
 _TRANSPORT = re.compile(r"/(compressed|compressedDepth|theora|zstd)$")
-
 
 
 @dataclass
