@@ -8,7 +8,8 @@ squares go (never kerf-offset: the etch is a line, not a cut edge).
 The file is deterministic: the same layout gives the same bytes. ezdxf's
 creation/update dates and GUIDs are pinned with its
 ``write_fixed_meta_data_for_testing`` option (dates 2000-01-01, GUIDs all
-zero) for the duration of the write.
+zero) for the duration of the write, and the CLASSES section is written in a
+fixed order (ezdxf's own follows the hash seed).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from collections.abc import Iterator
 
 import ezdxf
 from ezdxf import bbox, units
+from ezdxf.document import Drawing
 
 from depthfix.generator.layout import BackplateLayout, rounded_rect_outline
 
@@ -62,6 +64,22 @@ def _fixed_metadata() -> Iterator[None]:
         yield
     finally:
         ezdxf.options.write_fixed_meta_data_for_testing = previous
+
+
+def _classes_in_a_fixed_order(doc: Drawing) -> None:
+    """Add the CLASSES section's entries before ezdxf does, in an order that does not depend on the hash seed.
+
+    When it saves, ezdxf adds a CLASS for every entity type in use by iterating a ``set`` of type
+    names, so two processes with different ``PYTHONHASHSEED`` wrote ``LAYOUT`` and ``ACDBPLACEHOLDER``
+    in either order. Entries already present keep their place, so adding the required ones and then
+    the types in use, sorted, fixes the bytes.
+    """
+    from ezdxf.sections.classes import REQ_R2004, REQUIRED_CLASSES
+
+    for name in REQUIRED_CLASSES.get(doc.dxfversion, REQ_R2004):
+        doc.classes.add_class(name)
+    for dxftype in sorted(doc.entitydb.dxf_types_in_use()):
+        doc.classes.add_class(dxftype)
 
 
 def write_backplate_dxf(layout: BackplateLayout, path: str | os.PathLike[str]) -> None:
@@ -124,4 +142,5 @@ def write_backplate_dxf(layout: BackplateLayout, path: str | os.PathLike[str]) -
         # ezdxf writes the modelspace layout's extents into $EXTMIN / $EXTMAX when it saves
         msp.reset_extents(tuple(round(float(v), EXTENT_DECIMALS) + 0.0 for v in box.extmin),
                           tuple(round(float(v), EXTENT_DECIMALS) + 0.0 for v in box.extmax))
+        _classes_in_a_fixed_order(doc)
         doc.saveas(os.fspath(path))

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 
 import ezdxf
 import numpy as np
@@ -121,6 +124,25 @@ def test_deterministic_bytes(tmp_path, kerf_mm):
     assert a.read_bytes() == b.read_bytes()
     text = a.read_text()
     assert "{00000000-0000-0000-0000-000000000000}" in text  # pinned GUIDs
+
+
+HASH_SEEDS = range(8)  # ezdxf iterates a set of type names: before the fix, seeds 4 and 7 of these wrote another order
+
+
+def test_the_bytes_do_not_depend_on_the_hash_seed(tmp_path):
+    """The same layout in processes with different ``PYTHONHASHSEED`` gives the same file."""
+    script = ("import sys\n"
+              "from depthfix.generator.dxf import write_backplate_dxf\n"
+              "from depthfix.generator.layout import BackplateLayout\n"
+              "from depthfix.generator.params import FixtureParams\n"
+              "for path in sys.argv[1:]:\n"
+              "    write_backplate_dxf(BackplateLayout.from_params(FixtureParams()), path)\n")
+    paths = [tmp_path / f"seed{seed}.dxf" for seed in HASH_SEEDS]
+    for seed, path in zip(HASH_SEEDS, paths, strict=True):
+        subprocess.run([sys.executable, "-c", script, str(path)], check=True,
+                       env={**os.environ, "PYTHONHASHSEED": str(seed)})
+    files = {path.read_bytes() for path in paths}
+    assert len(files) == 1
 
 
 def test_bundle_dxf_etch_matches_its_fixture_json(vertical_cylinders_bundle):
