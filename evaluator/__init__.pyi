@@ -41,8 +41,8 @@ from .registration import register as register
 from .result import Result as Result
 from .result import write_result as write_result
 from .sequences import SequenceEvaluation as SequenceEvaluation
-from .session import FrameEvaluator as FrameEvaluator
-from .session import FrameResult as FrameResult
+from .stages import FrameEvaluator as FrameEvaluator
+from .stages import FrameRefused as FrameRefused
 from .tracking import MarkerTracker as MarkerTracker
 from .verdict import Acceptance as Acceptance
 from .verdict import Verdict as Verdict

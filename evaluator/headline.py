@@ -44,7 +44,8 @@ if TYPE_CHECKING:  # the module is light: compare and report read old results th
     from depthfix.evaluator.references.loading import References
     from depthfix.evaluator.stages import FrameStages
 
-__all__ = ["OLD_SCHEMAS", "frame_metrics", "medians_over_frames", "sequence_headline", "upgrade_headline"]
+__all__ = ["OLD_SCHEMAS", "frame_metrics", "medians_over_frames", "metrology_figures", "sequence_headline",
+           "upgrade_headline"]
 
 
 def _is_number(v: Any) -> bool:
@@ -111,6 +112,48 @@ def frame_metrics(stages: FrameStages, bundle: Bundle, refs: References, options
         feats[f["label"]] = entry
     return {"totals": m["totals"], "features": feats, "other": m["other"],
             "spacing": {"spacing_max_abs_error_mm": fits.spacing_max_abs_error_mm}}
+
+
+def metrology_figures(metrics: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+    """One frame's metrology figures, flat, each named by its path in ``metrics`` (what ``live`` summarises).
+
+    Parameters
+    ----------
+    metrics : mapping
+        ``result.json``'s ``metrics`` of one frame.
+
+    Returns
+    -------
+    capture : dict
+        ``absolute.<figure>``, ``dqt.<region>.<figure>`` and
+        ``spacing_max_abs_error_mm``: the numbers (and nulls: withheld) of
+        ``metrics.absolute`` and ``metrics.dqt``; notes, statuses and the
+        pose are left out.
+    features : dict
+        ``{label: {"fit.<figure>": value, "dqt.<figure>": value}}``.
+
+    Both are empty for a frame evaluated without the metrology stage.
+
+    Examples
+    --------
+    >>> metrology_figures({"absolute": {"bias_mm": 0.4, "notes": []}, "dqt": {"backplate": {"fill_rate_pct": 99.0}},
+    ...                    "features": [{"label": "s1", "fit": {"size_error_mm": 0.1, "status": "ok"}}]})
+    ({'absolute.bias_mm': 0.4, 'dqt.backplate.fill_rate_pct': 99.0}, {'s1': {'fit.size_error_mm': 0.1}})
+    """
+    def numbers(prefix: str, obj: Any) -> dict[str, Any]:
+        if not isinstance(obj, Mapping):
+            return {}
+        return {f"{prefix}.{k}": v for k, v in obj.items() if _is_number(v) or v is None}
+
+    capture = numbers("absolute", metrics.get("absolute"))
+    dqt = metrics.get("dqt")
+    for region, obj in (dqt.items() if isinstance(dqt, Mapping) else ()):
+        capture.update(numbers(f"dqt.{region}", obj))
+    if "spacing_max_abs_error_mm" in metrics:
+        capture["spacing_max_abs_error_mm"] = metrics["spacing_max_abs_error_mm"]
+    features = {str(f["label"]): {**numbers("fit", f.get("fit")), **numbers("dqt", f.get("dqt"))}
+                for f in metrics.get("features", []) if isinstance(f, Mapping) and ("fit" in f or "dqt" in f)}
+    return capture, features
 
 
 def sequence_headline(frames: Sequence[Mapping[str, Any]], systematic: Mapping[str, Any],

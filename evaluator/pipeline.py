@@ -7,10 +7,10 @@
 >>> evaluate(inputs, options=EvaluateOptions(corners="paper")).registration.corners.method
 'paper'
 
-:func:`evaluate` runs detection, 3D corners, registration, crop, distances,
-the pattern check and the metrics (:mod:`depthfix.evaluator.stages`), then
-the colour-only pose, absolute accuracy, the DQT's plane metrics and the
-feature fits (:mod:`depthfix.evaluator.metrology.stage`); a sequence capture is
+:func:`evaluate` runs the frame engine (:class:`~depthfix.evaluator.stages.FrameEvaluator`):
+detection, 3D corners, registration, crop, distances, the pattern check and
+the metrics, then the colour-only pose, absolute accuracy, the DQT's plane
+metrics and the feature fits (:mod:`depthfix.evaluator.metrology.stage`); a sequence capture is
 evaluated frame by frame and through its temporal-median frame
 (:mod:`depthfix.evaluator.sequences`). It takes paths, an :class:`Inputs` or
 loaded objects, and always records the input files (and the as-built and
@@ -37,7 +37,7 @@ from depthfix.evaluator.options import EvaluateOptions
 from depthfix.evaluator.provenance import provenance
 from depthfix.evaluator.references.loading import load_references
 from depthfix.evaluator.result import Result
-from depthfix.evaluator.stages import Clock, evaluate_frame
+from depthfix.evaluator.stages import Clock, FrameEvaluator, FrameRefused
 from depthfix.jsonio import read_object
 from depthfix.progress import ProgressLike
 from depthfix.sequence import Sequence, open_sequence
@@ -228,7 +228,11 @@ def evaluate(capture: Inputs | Capture | str | os.PathLike[str], bundle: Bundle 
 
             result = evaluate_sequence(inp.sequence, inp.bundle, refs, opt, inputs, inp.notes, progress=progress)
         else:
-            result = evaluate_frame(inp.capture, inp.bundle, refs, opt, inputs, inp.notes, clock)
+            engine = FrameEvaluator(inp.bundle, options=opt, references=refs, track=False)
+            try:
+                result = engine.evaluate(inp.capture, inputs=inputs, notes=inp.notes, clock=clock)
+            except FrameRefused as exc:  # the stage's own error, as a library caller knows it
+                raise exc.error from exc.error.__cause__
     device, settings = provenance(_capture_record(inp))
     return replace(result, device=device, settings=settings)
 

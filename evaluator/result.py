@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -63,9 +63,11 @@ from depthfix.jsonio import plain
 from depthfix.pose import Pose
 
 if TYPE_CHECKING:
+    from depthfix.evaluator.metrology.resolution import Resolution
     from depthfix.evaluator.metrology.stage import Metrology
     from depthfix.evaluator.references.loading import References
     from depthfix.evaluator.sequences import SequenceEvaluation
+    from depthfix.evaluator.tracking import TrackingStep
 
 __all__ = ["ERRORS_FILE", "READABLE_SCHEMAS", "RESULT_FILE", "RESULT_SCHEMA", "Result", "input_paths",
            "write_result"]
@@ -101,6 +103,11 @@ def _definitions(data: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
 @dataclass(frozen=True, eq=False)
 class Result:
     """An evaluation's outcome: each stage's typed result, at full precision.
+
+    The one result of every evaluation of a frame
+    (:class:`~depthfix.evaluator.stages.FrameEvaluator`): ``depthfix
+    evaluate``'s, a batch item's, a sequence's and each frame of ``depthfix
+    live``.
 
     Attributes
     ----------
@@ -141,6 +148,18 @@ class Result:
         ``{resolution, fps, preset, options, filters, alignment, streams}``.
     version : str
         depthfix's version.
+    tracking : TrackingStep or None
+        The markers and whether the whole frame was searched for them.
+    expected_uv : (k, 2) int or None, px
+        The pixels whose ray from the registered camera hits the reference
+        mesh inside the crop box (:func:`~depthfix.evaluator.metrics.expected_pixels`):
+        the pattern as this frame's pose sees it.
+    cpu_s : dict
+        CPU seconds of the evaluating thread per stage (not written).
+    resolution : Resolution or None
+        A Siemens star's depth MTF when the metrology stage did not run
+        (``depthfix live`` without ``--metrology``; otherwise it is the
+        metrology's).
     """
 
     fixture: str
@@ -160,6 +179,10 @@ class Result:
     device: Mapping[str, Any] | None = None
     settings: Mapping[str, Any] | None = field(default=None, repr=False)
     version: str = __version__
+    tracking: TrackingStep | None = field(default=None, repr=False)
+    expected_uv: np.ndarray | None = field(default=None, repr=False)
+    cpu_s: dict[str, float] = field(default_factory=dict, repr=False)
+    resolution: Resolution | None = field(default=None, repr=False)
 
     @property
     def pose(self) -> Pose:
@@ -186,6 +209,18 @@ class Result:
         """Translation (mm) and rotation (degrees) from the true pose, when there is one."""
         return None if self.truth is None else self.pose.error_to(self.truth)
 
+    def portable(self) -> Result:
+        """A copy to send to another process (:mod:`depthfix.live.pool`'s workers): the same figures and points.
+
+        It leaves out what cannot or need not travel: the references (they
+        hold the bundle and its ray-casting structures, which every process
+        loads itself; :meth:`to_json` then has no ``references``) and the
+        metrology's rendered mesh depth and faces (15 MB for a 1280 x 720
+        frame).
+        """
+        metrology = replace(self.metrology, rendered=None) if self.metrology is not None else None
+        return replace(self, references=None, metrology=metrology)
+
     def _metrics_json(self) -> dict[str, Any]:
         """``metrics``: the shape metrics, each feature's fit (and DQT), the metrology; a sequence's headline."""
         metrics = self.measurements.to_json()
@@ -193,6 +228,8 @@ class Result:
             for f in metrics["features"]:
                 f.update(plain(self.metrology.feature_json(f["label"]), _JSON_DIGITS))
             metrics.update(plain(self.metrology.capture_json(), _JSON_DIGITS))
+        elif self.resolution is not None:
+            metrics["resolution"] = plain(self.resolution.to_json(), _JSON_DIGITS)
         if self.sequence is not None:
             return plain(self.sequence.headline_json(metrics), _JSON_DIGITS)
         return metrics
@@ -236,15 +273,29 @@ class Result:
         """
         return self.to_json()
 
-    @property
+    @cached_property
     def metrics(self) -> dict[str, Any]:
-        """``result.json``'s ``metrics``: ``totals``, ``features``, ``other`` (a sequence: medians over frames)."""
-        return self.data["metrics"]
+        """``result.json``'s ``metrics``: ``totals``, ``features``, ``other`` (a sequence: medians over frames).
+
+        Made on first use and kept, without the rest of :attr:`data`.
+        """
+        return self._metrics_json()
 
     @property
     def totals(self) -> dict[str, Any]:
         """``result.json``'s metrics over every cropped point (a sequence: each one's median over its frames)."""
-        return self.data["metrics"]["totals"]
+        return self.metrics["totals"]
+
+    def registration_json(self) -> dict[str, Any]:
+        """The registration in brief, as a ``live.jsonl`` line holds it.
+
+        ``method``, ``rms_mm``, ``reprojection_rms_px``, ``markers_used``,
+        ``markers_missing``; rounded as ``result.json``.
+        """
+        reg = self.registration
+        return plain({"method": reg.method, "rms_mm": reg.rms_mm, "reprojection_rms_px": reg.reprojection_rms_px,
+                      "markers_used": list(reg.markers_used), "markers_missing": list(reg.detection.missing_ids)},
+                     _JSON_DIGITS)
 
     def figure(self, name: str, *, feature: str | None = None, pair: tuple[str, str] | None = None) -> float | None:
         """A figure by its name in the metric table (``rmse_mm``, ``per_frame.rmse_mm``, ``fit.size_error_mm``).

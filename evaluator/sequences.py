@@ -3,8 +3,8 @@
 A sequence (``frames/NNNNNN/``, :mod:`depthfix.sequence`) of one static pose
 is evaluated in three parts (:func:`evaluate_sequence`):
 
-1. **Every frame** goes through the shape stages
-   (:func:`~depthfix.evaluator.stages.shape_stages`: markers, corners,
+1. **Every frame** goes through the shape stages of the sequence's frame engine
+   (:meth:`~depthfix.evaluator.stages.FrameEvaluator.stages`: markers, corners,
    registration, crop, distances, shape metrics; no pattern check) and the
    feature fits. Its
    figures are summarised over the frames as median, 5th and 95th percentile
@@ -21,7 +21,7 @@ is evaluated in three parts (:func:`evaluate_sequence`):
    pixels: those whose ray under the colour-only pose first hits a feature.
 3. **The temporal-median frame** (per pixel, the median of the frames'
    depths and colours, :func:`~depthfix.evaluator.metrology.temporal.temporal_median`)
-   is evaluated in full (pattern check and metrology included). Its figures
+   is evaluated in full by the same engine (pattern check and metrology included). Its figures
    go to ``metrics.systematic`` (the ``metrics`` of a single frame:
    totals, features with their fits, absolute, DQT, spacing, resolved);
    ``registration`` and ``errors.ply`` are its too. The median keeps a
@@ -84,7 +84,7 @@ from depthfix.evaluator.options import EvaluateOptions
 from depthfix.evaluator.references.loading import References
 from depthfix.evaluator.result import Result
 from depthfix.evaluator.sigmaimage import SIGMA_FILE, SIGMA_NONE, SIGMA_PICTURE, sigma_um
-from depthfix.evaluator.stages import Clock, evaluate_frame, shape_stages
+from depthfix.evaluator.stages import FrameEvaluator
 from depthfix.limits import DEFAULT_LIMITS, Limits
 from depthfix.pose import Pose
 from depthfix.progress import Bar, ProgressLike, progress_bar
@@ -331,14 +331,13 @@ def _pattern_mask(result: Result, capture: Capture, bundle: Bundle) -> np.ndarra
     return np.isin(labels, bundle.feature_face_labels) & (face >= 0)
 
 
-def _evaluate_one(k: int, sequence: Sequence, read: Future[Capture], bundle: Bundle, refs: References,
-                  options: EvaluateOptions) -> FrameOutcome:
+def _evaluate_one(k: int, sequence: Sequence, read: Future[Capture], engine: FrameEvaluator) -> FrameOutcome:
     """Frame ``k``'s shape stages and figures; a frame that fails (its reading included) is charged to it alone."""
     name, ts = sequence.names[k], sequence.timestamp_s(k)
     try:
         cap = read.result()
-        st = shape_stages(cap, bundle, refs, options, Clock(), check=False)
-        figures = frame_metrics(st, bundle, refs, options)
+        st = engine.stages(cap, check=False)
+        figures = frame_metrics(st, engine.bundle, engine.references, engine.options)
     except DepthfixError as exc:
         return FrameOutcome(k, name, ts, error=exc.message.splitlines()[0])
     reg = st.registration
@@ -347,7 +346,7 @@ def _evaluate_one(k: int, sequence: Sequence, read: Future[Capture], bundle: Bun
                         pose_error_mm=pose_error)
 
 
-def _each_frame(sequence: Sequence, bundle: Bundle, refs: References, options: EvaluateOptions, limits: Limits,
+def _each_frame(sequence: Sequence, engine: FrameEvaluator, limits: Limits,
                 bar: Bar) -> tuple[list[FrameOutcome], FrameStack | None]:
     """Evaluate each frame alone, decoded ahead in a thread: the outcomes, and the stack of the evaluated frames."""
     n = len(sequence)
@@ -356,12 +355,12 @@ def _each_frame(sequence: Sequence, bundle: Bundle, refs: References, options: E
     frames = read_ahead(sequence.frame, n)  # the next frames are decoded while this one is evaluated
     try:
         for k, read in enumerate(frames):
-            outcome = _evaluate_one(k, sequence, read, bundle, refs, options)
+            outcome = _evaluate_one(k, sequence, read, engine)
             outcomes.append(outcome)
             if outcome.ok:
                 cap = read.result()
                 if stack is None:
-                    stack = FrameStack(n, _rect(bundle, outcome.pose, cap), cap, limits)  # type: ignore[arg-type]
+                    stack = FrameStack(n, _rect(engine.bundle, outcome.pose, cap), cap, limits)  # type: ignore[arg-type]
                 stack.add(k, cap)
             else:
                 bar.set_note(f"failed {sum(not o.ok for o in outcomes)}")
@@ -406,8 +405,9 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
         kept pixels exceed the limit, or the temporal-median frame fails.
     """
     n = len(sequence)
+    engine = FrameEvaluator(bundle, options=options, references=refs, track=False)  # each frame detected whole
     with progress_bar(progress, n, "evaluate", "frame") as bar:
-        outcomes, stack = _each_frame(sequence, bundle, refs, options, limits, bar)
+        outcomes, stack = _each_frame(sequence, engine, limits, bar)
     failed = [o for o in outcomes if not o.ok]
     if stack is None:
         raise DepthfixError(f"no frame of the {n}-frame sequence {sequence.root} could be evaluated",
@@ -422,7 +422,7 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
                          + "; ".join(f"frame {o.name}: {o.error}" for o in failed[:_MAX_PROBLEMS])
                          + ("; ..." if len(failed) > _MAX_PROBLEMS else ""))
     try:
-        result = evaluate_frame(median, bundle, refs, options, inputs, (*notes, *seq_notes))
+        result = engine.evaluate(median, inputs=inputs, notes=(*notes, *seq_notes))
     except DepthfixError as exc:
         raise DepthfixError(f"the temporal-median frame of the sequence {sequence.root} failed: {exc.message}",
                             problems=exc.problems, hint=exc.hint) from None

@@ -38,6 +38,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--workers", type=_workers, default="auto", metavar="N",
                    help="evaluate in N processes at once, one a core; auto (default): two when two cores are free "
                         "by the load average, else one, in this process (the choice is recorded in summary.json)")
+    p.add_argument("--metrology", action="store_true",
+                   help="also run depthfix evaluate's metrology stage on every frame (the colour-only pose's absolute "
+                        "accuracy, the DQT plane metrics, the feature fits) into live.jsonl and summary.json's "
+                        "medians; slower (default: off, the shape metrics alone)")
     p.add_argument("--distance", choices=("analytic", "mesh"), default="analytic",
                    help="distances to the closed-form features (analytic, default) or to the reference mesh only")
     add_evaluation_options(p)
@@ -93,7 +97,8 @@ def _live(args: argparse.Namespace) -> int:
 
     choice = choose_workers(args.workers)
     options = LiveOptions(frames=args.frames, realtime=args.realtime, window=args.window, distance=args.distance,
-                          workers=choice.workers, workers_reason=choice.reason, evaluation=evaluation_options(args))
+                          workers=choice.workers, workers_reason=choice.reason, evaluation=evaluation_options(args),
+                          metrology=args.metrology)
     inputs = (args.fixture,) if is_camera(args.source) else (args.source, args.fixture)
     sinks: list[Any] = [TerminalView()]
     if args.out:

@@ -2,10 +2,11 @@
 
 :func:`run_live` takes an opened :class:`~depthfix.sources.base.Source` (a
 camera or any recording ``depthfix import`` reads) and a bundle, and yields
-one :class:`LiveFrame` per frame it takes from the source: evaluated by a
-:class:`~depthfix.evaluator.session.FrameEvaluator` (the same stages as
-``depthfix evaluate``), or refused with the stage and reason (too few markers,
-a refused registration), after which the loop goes on. Frames are read in a
+one :class:`LiveFrame` per frame it takes from the source: evaluated by the
+frame engine of ``depthfix evaluate`` (:class:`~depthfix.evaluator.stages.FrameEvaluator`,
+into its :class:`~depthfix.evaluator.result.Result`; the metrology stage only
+with ``LiveOptions.metrology``), or refused with the stage and reason (too
+few markers, a refused registration), after which the loop goes on. Frames are read in a
 second thread (:class:`~depthfix.live.feed.FrameFeed`): a recording plays as
 fast as it is evaluated, or paced at its timestamps with ``realtime``, when
 frames that arrive during an evaluation are dropped and counted, as with a
@@ -39,20 +40,21 @@ from depthfix.bounds import check_int
 from depthfix.bundle import Bundle, load_bundle
 from depthfix.camera import Intrinsics
 from depthfix.errors import DepthfixError
+from depthfix.evaluator.headline import metrology_figures
 from depthfix.evaluator.metrology.temporal import TemporalNoise, summarize_frames
-from depthfix.evaluator.pipeline import EvaluateOptions
-from depthfix.evaluator.session import FrameEvaluator, FrameRefused, FrameResult
+from depthfix.evaluator.options import EvaluateOptions
+from depthfix.evaluator.result import Result
+from depthfix.evaluator.stages import FrameEvaluator, FrameRefused
 from depthfix.interrupts import describe, held_interrupts
 from depthfix.jsonio import plain
 from depthfix.live.feed import FeedTimes, FrameFeed
+from depthfix.live.summary import LiveSummary
 from depthfix.live.window import TEMPORAL_MIN_FRAMES, TemporalWindow, fill_rate, temporal_due
 from depthfix.sequence import CaptureInfo, Dropped, Frame
 from depthfix.sources.base import Source
 
-__all__ = ["SUMMARY_SCHEMA", "LiveContext", "LiveFrame", "LiveOptions", "LiveRun", "LiveSummary", "Sink",
-           "run_live"]
+__all__ = ["LiveContext", "LiveFrame", "LiveOptions", "LiveRun", "Sink", "run_live"]
 
-SUMMARY_SCHEMA = "depthfix.live-summary/1"
 _DIGITS = 9
 _FPS_SPAN_S = 2.0  # the terminal's frames/s: over the last two seconds
 
@@ -84,6 +86,10 @@ class LiveOptions:
     workers_reason : str
         Why that many (:func:`~depthfix.live.pool.choose_workers`), recorded
         in ``summary.json``.
+    metrology : bool
+        Also run the metrology stage on every frame (``--metrology``): the
+        colour-only pose's absolute accuracy, the DQT plane metrics and the
+        feature fits, in each ``live.jsonl`` line and ``summary.json``'s medians.
     """
 
     frames: int | None = None
@@ -94,6 +100,7 @@ class LiveOptions:
     distance: str = "analytic"
     workers: int = 1
     workers_reason: str = ""
+    metrology: bool = False
 
     def __post_init__(self) -> None:
         if self.frames is not None:
@@ -106,7 +113,8 @@ class LiveOptions:
         """The options as ``summary.json`` records them."""
         return {"frames": self.frames, "realtime": self.realtime, "window": self.window,
                 "temporal_every": self.temporal_every, "evaluation": self.evaluation.to_json(),
-                "distance": self.distance, "workers": self.workers, "workers_reason": self.workers_reason}
+                "distance": self.distance, "workers": self.workers, "workers_reason": self.workers_reason,
+                "metrology": self.metrology}
 
 
 @dataclass(frozen=True)
@@ -141,7 +149,7 @@ class LiveFrame:
         0 for the first frame taken, then 1, 2...
     frame : Frame
         The source's frame (raw depth).
-    result : FrameResult or None
+    result : Result or None
         The evaluation; ``None`` when refused.
     refused : FrameRefused or None
         Why the frame was refused.
@@ -160,7 +168,7 @@ class LiveFrame:
 
     position: int
     frame: Frame = field(repr=False)
-    result: FrameResult | None = field(default=None, repr=False)
+    result: Result | None = field(default=None, repr=False)
     refused: FrameRefused | None = None
     read: FeedTimes | None = None
     evaluate_s: float = 0.0
@@ -174,90 +182,30 @@ class LiveFrame:
         return self.result is not None
 
     def to_json(self) -> dict[str, Any]:
-        """The ``live.jsonl`` line: frame number, timestamp, totals, per-feature metrics, registration (resolution)."""
+        """The ``live.jsonl`` line: frame number, timestamp, totals, per-feature metrics, registration.
+
+        Then ``metrics``' other entries, named as in ``result.json``: a Siemens
+        star's ``resolution``, and with the metrology stage ``absolute``,
+        ``dqt``, ``spacing``, ``spacing_max_abs_error_mm`` and ``resolved``
+        (each feature then has its ``fit``, a plate its ``dqt``).
+        """
         out: dict[str, Any] = {"position": self.position, "index": self.frame.index,
                                "timestamp_s": self.frame.timestamp_s, "lost_markers": list(self.lost_markers)}
         if self.result is None:
             assert self.refused is not None
             out.update(status="refused", stage=self.refused.stage, reason=self.refused.reason)
         else:
-            r = self.result
-            features = [{k: v for k, v in f.items() if k != "params"} for f in r.metrics["features"]]
-            out.update(status="ok", totals=r.metrics["totals"], features=features, other=r.metrics["other"],
-                       registration=r.registration, fill_rate=self.fill_rate, truth=r.truth,
-                       full_frame_search=r.tracking.full_frame)
-            if "resolution" in r.metrics:  # a Siemens star's depth MTF
-                out["resolution"] = r.metrics["resolution"]
+            r, m = self.result, self.result.metrics
+            features = [{k: v for k, v in f.items() if k != "params"} for f in m["features"]]
+            err = r.pose_error
+            out.update(status="ok", totals=m["totals"], features=features, other=m["other"],
+                       registration=r.registration_json(), fill_rate=self.fill_rate,
+                       truth=None if err is None else {"pose_error_mm": err[0], "pose_error_deg": err[1]},
+                       full_frame_search=r.tracking is not None and r.tracking.full_frame)
+            out.update({k: v for k, v in m.items() if k not in ("totals", "features", "other")})
         if self.temporal is not None:
             out["temporal"] = self.temporal.to_json()
         return plain(out, _DIGITS)
-
-
-@dataclass(frozen=True)
-class LiveSummary:
-    """The run so far, as ``summary.json`` holds it.
-
-    Attributes
-    ----------
-    frames : int
-        Frames taken from the source.
-    evaluated : int
-    refused : dict
-        ``{stage: count}``.
-    refused_reasons : dict
-        ``{reason: count}``.
-    dropped : list of dict
-        ``{reason, count}``: frames dropped by the feed (late) or the source.
-    elapsed_s : float, s
-        From the start of the loop to its last frame.
-    frames_per_s : float or None
-        Frames taken per second after the first (steady state).
-    medians : dict
-        ``{metric: {median, p5, p95, frames}}`` of the evaluated frames' totals;
-        ``summary.json``'s ``totals`` is each ``median``: the run's headline,
-        what one frame gives, as a sequence's ``result.json`` ``metrics.totals``.
-    features : dict
-        ``{label: {metric: {median, ...}}}``.
-    temporal : dict or None
-        The last window's temporal noise.
-    ended : str
-        Why the loop stopped.
-    error : str or None
-        The source's error, when it ended in one.
-    pattern_check : str or None
-        The first evaluated frame's pattern check (the capture shows the
-        bundle's pattern), as ``result.json`` notes describe it.
-    """
-
-    frames: int
-    evaluated: int
-    refused: dict[str, int]
-    refused_reasons: dict[str, int]
-    dropped: list[dict[str, Any]]
-    elapsed_s: float
-    frames_per_s: float | None
-    medians: dict[str, Any]
-    features: dict[str, Any]
-    temporal: dict[str, Any] | None
-    ended: str
-    error: str | None = None
-    pattern_check: str | None = None
-
-    @property
-    def dropped_total(self) -> int:
-        """Frames dropped, for every reason."""
-        return sum(int(d["count"]) for d in self.dropped)
-
-    def to_json(self) -> dict[str, Any]:
-        """The ``summary.json`` content (without the source's record, which the writer adds)."""
-        return plain({"schema": SUMMARY_SCHEMA, "frames": self.frames, "evaluated": self.evaluated,
-                      "refused": sum(self.refused.values()), "refused_by_stage": self.refused,
-                      "refused_reasons": self.refused_reasons, "dropped": self.dropped_total,
-                      "dropped_reasons": self.dropped, "elapsed_s": self.elapsed_s,
-                      "frames_per_s": self.frames_per_s, "medians": self.medians, "features": self.features,
-                      "totals": {k: v.get("median") for k, v in self.medians.items()},
-                      "temporal": self.temporal, "ended": self.ended, "error": self.error,
-                      "pattern_check": self.pattern_check}, _DIGITS)
 
 
 class Sink:
@@ -283,6 +231,7 @@ class LiveRun:
     Attributes
     ----------
     evaluator : FrameEvaluator
+        The frame engine (in this process; each worker has its own).
     window : TemporalWindow
     context : LiveContext
     taken : list of float
@@ -294,7 +243,8 @@ class LiveRun:
         self.source = source
         self.options = options or LiveOptions()
         b = bundle if isinstance(bundle, Bundle) else load_bundle(bundle)
-        self.evaluator = FrameEvaluator(b, source.intrinsics, self.options.evaluation, distance=self.options.distance)
+        self.evaluator = FrameEvaluator(b, source.intrinsics, self.options.evaluation, distance=self.options.distance,
+                                        metrology=self.options.metrology)
         self.window = TemporalWindow(self.options.window, source.intrinsics.depth_scale * 1000.0,
                                      self.options.evaluation.tolerances)
         self.sinks = list(sinks)
@@ -302,6 +252,7 @@ class LiveRun:
         self.taken: list[float] = []
         self.rows: list[Mapping[str, Any]] = []
         self.feature_rows: dict[str, list[Mapping[str, Any]]] = {f.label: [] for f in b.features}
+        self.feature_figures: dict[str, list[Mapping[str, Any]]] = {f.label: [] for f in b.features}  # metrology
         self.refused: Counter[str] = Counter()
         self.refused_reasons: Counter[str] = Counter()
         self.temporal: TemporalNoise | None = None
@@ -332,7 +283,7 @@ class LiveRun:
                 from depthfix.live.pool import EvaluatorPool
 
                 self.pool = EvaluatorPool(self.context.bundle.root, self.source.intrinsics, self.options.evaluation,
-                                          self.options.distance, self.options.workers)
+                                          self.options.distance, self.options.workers, metrology=self.options.metrology)
             self.feed.start()
             outcomes = self.pool.outcomes(self.feed) if self.pool is not None else self._inline()
             for frame, read, result, refused, seconds in outcomes:
@@ -376,7 +327,7 @@ class LiveRun:
                         sink.close(self.summary, False)
             raise
 
-    def _inline(self) -> Iterator[tuple[Frame, FeedTimes | None, FrameResult | None, FrameRefused | None, float]]:
+    def _inline(self) -> Iterator[tuple[Frame, FeedTimes | None, Result | None, FrameRefused | None, float]]:
         """The feed's frames evaluated in this process, one after the other."""
         assert self.feed is not None
         while (frame := self.feed.get()) is not None:
@@ -388,7 +339,7 @@ class LiveRun:
                 result, refused = None, exc
             yield frame, read, result, refused, time.perf_counter() - t0
 
-    def _account(self, frame: Frame, position: int, read: FeedTimes | None, result: FrameResult | None,
+    def _account(self, frame: Frame, position: int, read: FeedTimes | None, result: Result | None,
                  refused: FrameRefused | None, seconds: float) -> LiveFrame:
         """Count an outcome in the run's statistics and make its :class:`LiveFrame`."""
         self.taken.append(time.monotonic())
@@ -399,17 +350,21 @@ class LiveRun:
             lost = tuple(m.id for m in self.context.bundle.markers) if refused.stage == "markers" else ()
             return LiveFrame(position, frame, refused=refused, read=read, evaluate_s=seconds,
                              lost_markers=self._lost_from(refused, lost))
+        assert result.expected_uv is not None
         fill = fill_rate(frame.depth, result.expected_uv)
         self.window.add(frame.depth, result.expected_uv)
-        self.rows.append({**result.totals, "fill_rate": fill, "registration_rms_mm": result.registration["rms_mm"]})
+        registration = result.registration_json()
+        figures, per_feature = metrology_figures(result.metrics)
+        self.rows.append({**result.totals, "fill_rate": fill, "registration_rms_mm": registration["rms_mm"], **figures})
         for f in result.metrics["features"]:
             self.feature_rows[f["label"]].append(f)
+            self.feature_figures[f["label"]].append(per_feature.get(f["label"], {}))
         temporal = None
         if temporal_due(len(self.rows), self.options.window, self.options.temporal_every):
             temporal = self.temporal = self.window.noise()
             self.temporal_at = position
         return LiveFrame(position, frame, result=result, read=read, evaluate_s=seconds, fill_rate=fill,
-                         lost_markers=tuple(result.registration["markers_missing"]), temporal=temporal)
+                         lost_markers=tuple(registration["markers_missing"]), temporal=temporal)
 
     def _lost_from(self, exc: FrameRefused, default: tuple[int, ...]) -> tuple[int, ...]:
         """The markers a refusal at the markers stage names as not detected."""
@@ -461,7 +416,8 @@ class LiveRun:
     def summary(self) -> LiveSummary:
         """The run so far (final once the iteration has ended)."""
         dropped = Counter(d.reason for d in self.dropped())
-        features = {label: summarize_frames(rows, ("rmse_mm", "bias_mm", "density_px_per_mm2", "completeness"))
+        features = {label: {**summarize_frames(rows, ("rmse_mm", "bias_mm", "density_px_per_mm2", "completeness")),
+                            **summarize_frames(self.feature_figures[label])}
                     for label, rows in self.feature_rows.items()}
         error = None
         if self.error is not None:

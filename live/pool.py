@@ -3,7 +3,7 @@
 One evaluation runs on one core (NumPy, libigl and Embree here are single
 threaded, and the GIL serialises the rest), so on a machine with two cores
 :class:`EvaluatorPool` runs ``workers`` processes, each with its own
-:class:`~depthfix.evaluator.session.FrameEvaluator` (bundle loaded and
+:class:`~depthfix.evaluator.stages.FrameEvaluator` (bundle loaded and
 verified once per worker), and gives each frame to the next idle one. Frames
 travel through one shared-memory slot per worker (a copy, no pickling of the
 images); results come back pickled, and are yielded in the order the frames
@@ -48,14 +48,15 @@ import numpy as np
 from depthfix.camera import Intrinsics
 from depthfix.errors import DepthfixError
 from depthfix.evaluator.options import EvaluateOptions
-from depthfix.evaluator.session import FrameEvaluator, FrameRefused, FrameResult
+from depthfix.evaluator.result import Result
+from depthfix.evaluator.stages import FrameEvaluator, FrameRefused
 from depthfix.live.feed import FeedTimes, FrameFeed
 from depthfix.sequence import Frame
 
 __all__ = ["AUTO_FREE_CORES", "AUTO_WORKERS", "EvaluatorPool", "Outcome", "WorkerChoice", "choose_workers",
            "free_cores"]
 
-Outcome = tuple[Frame, FeedTimes | None, FrameResult | None, FrameRefused | None, float]
+Outcome = tuple[Frame, FeedTimes | None, Result | None, FrameRefused | None, float]
 """A frame, how it was read, its result or refusal, and the evaluation's wall time (s)."""
 
 _START_TIMEOUT_S = 120.0
@@ -132,12 +133,12 @@ def choose_workers(requested: int | str = "auto", *, cores: int | None = None,
 
 
 def _worker(conn: Connection, shm_name: str, bundle_root: str, intrinsics: Intrinsics, options: EvaluateOptions,
-            distance: str) -> None:
+            distance: str, metrology: bool = False) -> None:
     """A worker process: evaluate the frames put in its slot until told to stop."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops the workers
     try:
         shm = SharedMemory(shm_name)
-        evaluator = FrameEvaluator(Path(bundle_root), intrinsics, options, distance=distance)
+        evaluator = FrameEvaluator(Path(bundle_root), intrinsics, options, distance=distance, metrology=metrology)
     except BaseException as exc:
         conn.send(("failed", str(exc)))
         return
@@ -149,7 +150,7 @@ def _worker(conn: Connection, shm_name: str, bundle_root: str, intrinsics: Intri
             depth = np.ndarray((intrinsics.height, intrinsics.width), np.uint16, shm.buf, color.nbytes)
             first = evaluator.pattern_check is None
             try:
-                result = evaluator.evaluate(Frame(color, depth, ts, index, truth=truth))
+                result = evaluator.evaluate(Frame(color, depth, ts, index, truth=truth)).portable()
                 check = evaluator.pattern_check.describe() if first and evaluator.pattern_check else None
                 out: tuple[Any, ...] = ("ok", seq, result, check)
             except FrameRefused as exc:
@@ -179,6 +180,8 @@ class EvaluatorPool:
     distance : {"analytic", "mesh"}
     workers : int
         Processes (2 or more).
+    metrology : bool
+        Run the metrology stage too (``LiveOptions.metrology``).
 
     Attributes
     ----------
@@ -187,7 +190,7 @@ class EvaluatorPool:
     """
 
     def __init__(self, bundle_root: str | Path, intrinsics: Intrinsics, options: EvaluateOptions, distance: str,
-                 workers: int) -> None:
+                 workers: int, *, metrology: bool = False) -> None:
         self.intrinsics = intrinsics
         self.pattern_check: str | None = None
         ctx = multiprocessing.get_context("spawn")  # never fork a process that holds OpenCV's or a feed's threads
@@ -202,7 +205,7 @@ class EvaluatorPool:
                 self._shms.append(shm)
                 parent, child = ctx.Pipe()
                 proc = ctx.Process(target=_worker, args=(child, shm.name, str(bundle_root), intrinsics, options,
-                                                         distance), daemon=True, name="depthfix-live-worker")
+                                                         distance, metrology), daemon=True, name="depthfix-live-worker")
                 proc.start()
                 child.close()
                 self._conns.append(parent)

@@ -28,7 +28,8 @@ from typing import IO, Any
 from depthfix.atomic import atomic_directory, check_target
 from depthfix.errors import DepthfixError
 from depthfix.jsonio import dumps, plain
-from depthfix.live.loop import LiveContext, LiveFrame, LiveRun, LiveSummary, Sink
+from depthfix.live.loop import LiveContext, LiveFrame, LiveRun, Sink
+from depthfix.live.summary import LiveSummary
 from depthfix.sequence import Frame, SequenceWriter
 
 __all__ = ["LIVE_FILE", "RECORD_QUEUE_FRAMES", "SUMMARY_FILE", "OutSink", "RecordSink"]

@@ -1,4 +1,4 @@
-"""The live path (FrameEvaluator) gives each frame the numbers of a full evaluation of that frame."""
+"""The frame engine on the live path (tracked, raw frames) gives each frame the numbers of a full evaluation of it."""
 
 import numpy as np
 import pytest
@@ -8,7 +8,7 @@ from depthfix import load_bundle
 from depthfix.atomic import atomic_directory
 from depthfix.errors import DepthfixError
 from depthfix.evaluator import evaluate, load
-from depthfix.evaluator.session import FrameEvaluator
+from depthfix.evaluator.stages import FrameEvaluator, FrameRefused
 from depthfix.sequence import CaptureInfo, Frame, SequenceWriter
 from depthfix.sources.folder import FolderSource
 
@@ -51,7 +51,7 @@ def test_each_frame_equals_a_full_evaluation_of_it(recorded, vertical_cylinders_
     fulls = [evaluate(*(lambda i: (i.capture, i.bundle))(load(folder, vertical_cylinders_bundle, frame=k)))
              for k in range(len(frames))]
     method = distance_method_of(fulls[0], bundle)
-    session = FrameEvaluator(vertical_cylinders_bundle, intrinsics, distance=method)
+    session = FrameEvaluator(vertical_cylinders_bundle, intrinsics, distance=method, metrology=False)
     results = [session.evaluate(f) for f in frames]
     assert [r.tracking.full_frame for r in results] == [True] + [False] * 3  # tracked after the first
     for r, full, noise in zip(results, fulls, noises, strict=True):
@@ -65,8 +65,8 @@ def test_each_frame_equals_a_full_evaluation_of_it(recorded, vertical_cylinders_
             assert f["label"] == ff["label"]
             np.testing.assert_allclose(f["rmse_mm"], ff["rmse_mm"], rtol=rel)
             np.testing.assert_allclose(f["density_px_per_mm2"], ff["density_px_per_mm2"], rtol=COUNT_REL)
-        np.testing.assert_allclose(r.registration["rms_mm"], full.data["registration"]["rms_mm"], atol=1e-6)  # 6 digits
-        assert r.truth["pose_error_mm"] < 0.2
+        np.testing.assert_allclose(r.registration_json()["rms_mm"], full.data["registration"]["rms_mm"], atol=1e-6)
+        assert r.pose_error[0] < 0.2
     # the noise-free frames are the known answer: the README's 0.023 mm, to the mesh the simulator rendered
     assert all(r.totals["rmse_mm"] < 0.035 for r, n in zip(results, noises, strict=True) if n == "none")
     assert results[1].to_json()["metrics"]["totals"]["points"] == results[1].totals["points"]
@@ -80,8 +80,8 @@ def test_analytic_and_mesh_sessions_differ_by_no_more_than_the_sag(recorded, ver
     with FolderSource(folder) as src:
         frames = list(src.frames())
         intrinsics = src.intrinsics
-    exact = FrameEvaluator(bundle, intrinsics)
-    meshed = FrameEvaluator(bundle, intrinsics, distance="mesh")
+    exact = FrameEvaluator(bundle, intrinsics, metrology=False)
+    meshed = FrameEvaluator(bundle, intrinsics, distance="mesh", metrology=False)
     for f in frames:
         a, m = exact.evaluate(f), meshed.evaluate(f)
         np.testing.assert_array_equal(a.points_mm, m.points_mm)
@@ -93,7 +93,7 @@ def test_raw_frames_and_captures_give_the_same_numbers(capture_dir, vertical_cyl
     from depthfix.capture import read_capture
 
     cap = read_capture(capture_dir("vertical-cylinders", "none"))
-    session = FrameEvaluator(vertical_cylinders_bundle, cap.intrinsics, track=False)
+    session = FrameEvaluator(vertical_cylinders_bundle, cap.intrinsics, track=False, metrology=False)
     as_capture = session.evaluate(cap)
     as_frame = session.evaluate(Frame(cap.color, _raw(cap), truth=cap.truth))
     np.testing.assert_array_equal(as_frame.signed_mm, as_capture.signed_mm)
