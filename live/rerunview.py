@@ -396,7 +396,7 @@ class RerunSink(Sink):
             for f in r.metrics["features"]:
                 self._scalar(f"metrics/by_feature/{name}/{f['label']}", f.get(name))
         self._scalar("metrics/total/fill_rate", item.fill_rate)
-        self._scalar("metrics/total/registration_rms_mm", r.registration["rms_mm"])
+        self._scalar("metrics/total/registration_rms_mm", r.registration_json()["rms_mm"])
         if item.temporal is not None:
             self._scalar("metrics/total/temporal_sigma_mm", item.temporal.noise_median_mm)
         res = r.metrics.get("resolution")

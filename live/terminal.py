@@ -72,7 +72,7 @@ def format_block(run: LiveRun) -> list[str]:
             lines.append(f"{f['label']:<18} {_f(f['rmse_mm'], '8.3f')} {_f(f['bias_mm'], '8.3f')} "
                          f"{_f(f['density_px_per_mm2'], '15.3f')} {f['points']:>7d}")
         lines.append(f"fill rate {_f(last.fill_rate, '.3f')}, registration rms "
-                     f"{_f(result.registration['rms_mm'], '.3f')} mm")
+                     f"{_f(result.registration.rms_mm, '.3f')} mm")
         res = result.metrics.get("resolution")
         if res is not None:  # a Siemens star: half the MTF50 period, or why it is withheld
             lines.append(f"lateral_resolution_mm {_f(res['lateral_resolution_mm'], '.3f')} "
