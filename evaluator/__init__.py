@@ -12,6 +12,9 @@ The stages, each callable on its own:
   :class:`Metrics`;
 - or all at once: :func:`evaluate` gives a :class:`Result`, and
   :func:`write_result` writes ``result.json`` and ``errors.ply``.
+- frame after frame (a recording, a camera): :class:`FrameEvaluator`, the
+  engine :func:`evaluate` and ``depthfix live`` run, prepared once, gives one
+  :class:`Result` a frame (or raises :class:`FrameRefused` naming the stage).
 """
 
 from __future__ import annotations

@@ -72,7 +72,7 @@ class TemporalWindow:
         depth : (h, w) uint16
             Raw depth units; 0 = no data.
         uv : (k, 2) int, px
-            The pattern's pixels in this frame (``FrameResult.expected_uv``).
+            The pattern's pixels in this frame (``Result.expected_uv``).
         """
         uv = np.asarray(uv, dtype=np.int64).reshape(-1, 2)
         if len(uv):
