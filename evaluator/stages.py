@@ -49,10 +49,10 @@ False
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TypeVar
 
 import numpy as np
 
@@ -66,7 +66,7 @@ from depthfix.evaluator.cropping import Crop, CropBox, crop, crop_box, projected
 from depthfix.evaluator.markers import detect_markers
 from depthfix.evaluator.matching import PatternCheck, PatternMismatchError, check_pattern
 from depthfix.evaluator.metrics import Metrics, expected_pixels, measure
-from depthfix.evaluator.metrology.resolution import measure_resolution
+from depthfix.evaluator.metrology.resolution import Resolution, measure_resolution
 from depthfix.evaluator.metrology.stage import Metrology, measure_metrology
 from depthfix.evaluator.options import EvaluateOptions
 from depthfix.evaluator.references.distance import DISTANCE_METHODS, Distances, signed_distances
@@ -81,6 +81,8 @@ __all__ = ["STAGES", "Clock", "FrameEvaluator", "FrameRefused", "FrameStages", "
 
 STAGES = ("input", "markers", "corners", "registration", "crop", "distance", "metrics", "metrology")
 """The stages of a frame's evaluation, in order; a refused frame names the one that refused it."""
+
+_T = TypeVar("_T")
 
 
 class Clock:
@@ -315,7 +317,7 @@ class FrameEvaluator:
         clock.lap("metrics")
         return FrameStages(cloud, reg, self.box, cropped, dist, pattern, per_label, metrics, step, expected_uv)
 
-    def _refusing(self, frame: Frame | Capture, run: Any) -> Any:
+    def _refusing(self, frame: Frame | Capture, run: Callable[[Frame | Capture, Intrinsics, list[str]], _T]) -> _T:
         """``run(frame, intrinsics, stage)``, a refusal raised as :class:`FrameRefused` naming its stage."""
         intr = self._intrinsics(frame)
         stage = ["input"]
@@ -411,7 +413,8 @@ class FrameEvaluator:
                       timings_s=timings, references=self.references, metrology=metrology, tracking=s.tracking,
                       expected_uv=s.expected_uv, cpu_s=cpu, resolution=resolution)
 
-    def _metrology(self, frame: Frame | Capture, s: FrameStages, clock: Clock) -> tuple[Metrology | None, Any]:
+    def _metrology(self, frame: Frame | Capture, s: FrameStages,
+                   clock: Clock) -> tuple[Metrology | None, Resolution | None]:
         """The metrology stage, or without it a Siemens star's depth MTF alone (``(None, resolution)``)."""
         if self.metrology:
             assert isinstance(frame, Capture)
