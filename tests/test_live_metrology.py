@@ -42,20 +42,17 @@ def _close(a, b, atol):
     return math.isclose(a, b, rel_tol=0.0, abs_tol=atol)
 
 
-def test_live_metrology_equals_evaluate_of_each_recorded_frame(recording, vertical_cylinders_bundle, tmp_path):
-    out = tmp_path / "out"
-    assert main(["live", str(recording), "--fixture", str(vertical_cylinders_bundle), "--out", str(out),
-                 "--metrology", "--workers", "1"]) == 0
-    lines = _lines(out / "live.jsonl")
+def _assert_evaluates_metrology(lines, recording, bundle_dir):
+    """Each line's metrology figures against ``depthfix evaluate`` of its recorded frame."""
     assert [x["status"] for x in lines] == ["ok"] * FRAMES
     for k, line in enumerate(lines):
-        full = evaluate(load(recording, vertical_cylinders_bundle, frame=k)).metrics
+        full = evaluate(load(recording, bundle_dir, frame=k)).metrics
         assert full["absolute"]["bias_mm"] is not None and full["dqt"]["backplate"]["plane_fit_rms_mm"] is not None
         ours, ours_features = metrology_figures(line)
         theirs, their_features = metrology_figures(full)
         assert sorted(ours) == sorted(theirs) and sorted(ours_features) == sorted(their_features)
         assert any(key.startswith("fit.") for key in their_features[full["features"][0]["label"]])
-        if k == 0:  # searched whole, as evaluate searches: the same figures
+        if line["full_frame_search"]:  # searched whole, as evaluate searches: the same figures
             assert line["absolute"] == full["absolute"] and line["dqt"] == full["dqt"]
             assert [f["fit"] for f in line["features"]] == [f["fit"] for f in full["features"]]
             assert line["spacing"] == full["spacing"] and line["resolved"] == full["resolved"]
@@ -63,6 +60,15 @@ def test_live_metrology_equals_evaluate_of_each_recorded_frame(recording, vertic
         wrong.update({f"{lab}.{key}": (ours_features[lab][key], v) for lab, row in their_features.items()
                       for key, v in row.items() if not _close(ours_features[lab][key], v, TRACKED_ATOL)})
         assert not wrong, f"frame {k}: live (first) and evaluate differ: {wrong}"
+
+
+def test_live_metrology_equals_evaluate_of_each_recorded_frame(recording, vertical_cylinders_bundle, tmp_path):
+    out = tmp_path / "out"
+    assert main(["live", str(recording), "--fixture", str(vertical_cylinders_bundle), "--out", str(out),
+                 "--metrology", "--workers", "1"]) == 0
+    lines = _lines(out / "live.jsonl")
+    assert [x["full_frame_search"] for x in lines] == [True] + [False] * (FRAMES - 1)  # then tracked
+    _assert_evaluates_metrology(lines, recording, vertical_cylinders_bundle)
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     assert summary["options"]["metrology"] is True
     for key in ("absolute.bias_mm", "absolute.z_accuracy_pct", "dqt.backplate.plane_fit_rms_mm"):
@@ -85,3 +91,13 @@ def test_without_metrology_a_line_has_the_shape_metrics_alone(recording, vertica
     assert all("fit" not in f for f in line["features"])
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     assert summary["options"]["metrology"] is False and not any(k.startswith("absolute.") for k in summary["medians"])
+
+
+@pytest.mark.slow
+def test_two_workers_send_back_the_metrology_of_evaluate(recording, vertical_cylinders_bundle, tmp_path):
+    out = tmp_path / "out"
+    assert main(["live", str(recording), "--fixture", str(vertical_cylinders_bundle), "--out", str(out),
+                 "--metrology", "--workers", "2"]) == 0
+    lines = _lines(out / "live.jsonl")
+    assert lines[0]["full_frame_search"]  # each worker searches its first frame whole, then tracks
+    _assert_evaluates_metrology(lines, recording, vertical_cylinders_bundle)
