@@ -103,3 +103,21 @@ def test_raw_frames_and_captures_give_the_same_numbers(capture_dir, vertical_cyl
         FrameEvaluator(session.bundle).evaluate(Frame(cap.color, _raw(cap)))
     with pytest.raises(DepthfixError, match="distance method"):
         FrameEvaluator(session.bundle, distance="exact")
+
+
+def test_a_refusal_names_its_stage_and_evaluate_raises_the_stages_own_error(capture_dir, vertical_cylinders_bundle):
+    from dataclasses import replace
+
+    from depthfix.capture import read_capture
+
+    cap = read_capture(capture_dir("vertical-cylinders", "none"))
+    blank = replace(cap, color=np.full(cap.depth_mm.shape, 128, np.uint8))  # grey: no marker to find
+    engine = FrameEvaluator(vertical_cylinders_bundle, metrology=False)
+    with pytest.raises(FrameRefused) as refused:
+        engine.evaluate(blank)
+    assert refused.value.stage == "markers" and refused.value.reason.startswith("markers: ")
+    assert refused.value.message == refused.value.error.message
+    assert engine.frames == 0 and engine.pattern_check is None  # the next frame is checked
+    with pytest.raises(DepthfixError) as direct:  # depthfix evaluate (and the batch's error.json) see the stage's own
+        evaluate(blank, engine.bundle)
+    assert type(direct.value) is type(refused.value.error) and direct.value.message == refused.value.message
