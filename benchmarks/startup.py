@@ -14,12 +14,18 @@ own included). The commands:
   per-frame algorithm: the whole-frame deprojection, the per-point corner loop, Umeyama, libigl's
   point-to-mesh distance, Eq. 3's density), reading the same capture and writing its figures as JSON.
 
+Each child compiles its modules once and then reads them from a bytecode cache (``PYTHONPYCACHEPREFIX``,
+a folder of the benchmark's own, after a warm-up round that is not counted), as an installed package
+does: ``pip install`` writes the bytecode, and ``PYTHONDONTWRITEBYTECODE`` (set on some machines) would
+make every run compile depthfix again, about 0.1 s of CPU. ``--no-bytecode-cache`` measures that instead.
+
 With ``--compare-src DIR`` (another checkout of depthfix, e.g. a ``git worktree`` of an older commit) every
 depthfix command is also run from that tree (``DEPTHFIX_SRC=DIR``), side by side: before and after.
 The heavy modules each command imports are listed too (trimesh, SciPy and which of its subpackages,
 networkx, numba, Pillow, OpenCV, libigl).
 
-Run: ``.venv/bin/python benchmarks/startup.py [--runs 7] [--compare-src DIR] [--keep DIR]``
+Run: ``.venv/bin/python benchmarks/startup.py [--runs 7] [--compare-src DIR] [--keep DIR]
+[--no-bytecode-cache]``
 """
 
 from __future__ import annotations
@@ -92,6 +98,8 @@ def measure(cases: dict[str, tuple[list[str], dict[str, str]]], runs: int) -> di
     """
     times: dict[str, list[tuple[float, float]]] = {k: [] for k in cases}
     imports: dict[str, list[float]] = {k: [] for k in cases}
+    for cmd, env in cases.values():  # a warm-up round, not counted: bytecode written, files in the page cache
+        _timed(cmd, env)
     for _ in range(runs):
         for key, (cmd, env) in cases.items():
             times[key].append(_timed(cmd, env))
@@ -136,6 +144,8 @@ def main() -> int:
     ap.add_argument("--runs", type=int, default=7)
     ap.add_argument("--compare-src", type=Path, metavar="DIR", help="another depthfix checkout, run side by side")
     ap.add_argument("--keep", type=Path, metavar="DIR", help="build the bundle and capture here and keep them")
+    ap.add_argument("--no-bytecode-cache", action="store_true",
+                    help="compile every module in every run (as with PYTHONDONTWRITEBYTECODE), no cache")
     ap.add_argument("--paper-process", nargs=3, type=Path, metavar=("CAPTURE", "BUNDLE", "OUT"),
                     help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -155,14 +165,20 @@ def main() -> int:
         "depthfix evaluate (one frame, --out)": [py, exe, "evaluate", str(capture_dir), "--fixture",
                                                  str(bundle_dir), "--out", str(out), "--force"],
     }
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONDONTWRITEBYTECODE", "PYTHONPYCACHEPREFIX")}
+    if args.no_bytecode_cache:
+        env["PYTHONDONTWRITEBYTECODE"] = "1"
+    else:
+        env["PYTHONPYCACHEPREFIX"] = str(root / "bytecode")
+    print("bytecode: " + ("compiled in every run" if args.no_bytecode_cache else f"cached in {root / 'bytecode'}"))
     trees = {"this tree": os.environ.get("DEPTHFIX_SRC", str(Path(__file__).resolve().parents[1]))}
     if args.compare_src:
         trees = {"compared": str(args.compare_src.resolve()), **trees}
-    cases = {(name, label): (cmd, {**os.environ, "DEPTHFIX_SRC": src})
+    cases = {(name, label): (cmd, {**env, "DEPTHFIX_SRC": src})
              for label, src in trees.items() for name, cmd in commands.items()}
     paper_cmd = [py, str(Path(__file__).resolve()), "--paper-process", str(capture_dir), str(bundle_dir),
                  str(root / "paper")]
-    cases[("the paper's algorithm as a process", "")] = (paper_cmd, dict(os.environ))
+    cases[("the paper's algorithm as a process", "")] = (paper_cmd, dict(env))
     results = measure(cases, args.runs)
     paper = results[("the paper's algorithm as a process", "")]
     rows = [(name, label, m) for (name, label), m in results.items()]

@@ -12,6 +12,14 @@ the command that was run (``--distance``): the flag whose destination is the
 parameter's name, with or without its unit suffix, or the one a command
 declares with ``set_defaults(param_flags={...})``. A failure to write an
 output (no permission, a read-only or full disk) is an error too.
+
+Start-up and shut-down are part of what a user waits for (``benchmarks/startup.py``).
+A command that computes on one BLAS thread anyway (:mod:`depthfix.blas`) declares
+``set_defaults(one_blas_thread=True)``: OpenBLAS then starts with one thread
+(``OPENBLAS_NUM_THREADS=1`` unless the user set it), not a pool it would never
+use (about 0.05 s of CPU). Once the process's own command has ended, the objects
+it made are frozen (:func:`gc.freeze`), so the interpreter's exit does not walk
+every one of them for reference cycles (about 0.08 s of CPU after an evaluate).
 """
 
 from __future__ import annotations
@@ -19,6 +27,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import errno
+import gc
 import importlib
 import os
 import sys
@@ -116,6 +125,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if argv is None:
         exit_on_signal(outcome)
     outcome.append(_main(argv))
+    if argv is None:  # the process ends now: its exit need not search what it made for cycles
+        gc.freeze()
     return outcome[0]
 
 
@@ -131,6 +142,8 @@ def _main(argv: Sequence[str] | None) -> int:
                 return 1
             if getattr(args, "quiet", False):
                 warnings.simplefilter("ignore")  # standard error holds errors only
+            if getattr(args, "one_blas_thread", False):
+                os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before NumPy loads: no pool it would not use
             code = _run(parser, args)
         return code
     except KeyboardInterrupt as exc:  # also one held until an import ended, or raised as the block closed
