@@ -78,7 +78,6 @@ from depthfix.captureformat import (
 from depthfix.errors import DepthfixError
 from depthfix.jsonio import plain, read_object, write_json
 from depthfix.limits import DEFAULT_LIMITS, Limits
-from depthfix.pngwriter import PngWriter
 from depthfix.pose import Truth
 
 __all__ = ["CAPTURE_SCHEMA", "SEQUENCE_LAYOUT", "CaptureInfo", "Dropped", "Frame", "Sequence", "SequenceWriter",
@@ -222,6 +221,8 @@ class SequenceWriter:
         self.frames: list[dict[str, Any]] = []
         self.dropped: list[Dropped] = []
         self.closed = False
+        from depthfix.pngwriter import PngWriter  # a writer's only: reading needs no thread pool
+
         self._png = PngWriter()
         (self.folder / FRAMES_DIR).mkdir(parents=True, exist_ok=True)
         write_json(self.folder / INTRINSICS_FILE, intrinsics.to_json())

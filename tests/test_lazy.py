@@ -80,21 +80,44 @@ def test_no_exported_name_is_also_a_module_of_its_package(folder):
     assert not set(_stub_exports(folder)) & modules
 
 
-_MODULES_AT_EXIT = ("import atexit, json, sys\n"
-                    "atexit.register(lambda: print('MODULES ' + json.dumps(sorted(sys.modules)), file=sys.stderr))\n"
+_MODULES_AT_EXIT = ("import atexit, gc, json, os, sys\n"
+                    "def _report():\n"
+                    "    blas = []\n"
+                    "    if 'numpy' in sys.modules:\n"
+                    "        from threadpoolctl import threadpool_info\n"
+                    "        blas = [i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas']\n"
+                    "    print('MODULES ' + json.dumps(sorted(sys.modules)), file=sys.stderr)\n"
+                    "    print('EXIT ' + json.dumps({{'frozen': gc.get_freeze_count(), 'blas_threads': blas, "
+                    "'env': os.environ.get('OPENBLAS_NUM_THREADS')}}), file=sys.stderr)\n"
+                    "atexit.register(_report)\n"
+                    "sys.argv = ['depthfix', *{argv!r}]\n"
                     "from depthfix.cli import main\n"
-                    "sys.exit(main({argv!r}))\n")
+                    "sys.exit(main())\n")  # the process's own command line, as the depthfix script runs it
+
+
+def _run_a_command(argv: list[str], env: dict[str, str] | None = None) -> tuple[set[str], dict]:
+    """Every module a ``depthfix`` command has imported when its process exits, and the state it exits in.
+
+    The state: objects frozen (``gc.get_freeze_count()``), the threads of each BLAS loaded and
+    ``OPENBLAS_NUM_THREADS``. The process runs without the caller's ``OPENBLAS_NUM_THREADS``
+    unless ``env`` gives one.
+    """
+    import json
+    import os
+
+    base = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    proc = subprocess.run([sys.executable, "-c", _MODULES_AT_EXIT.format(argv=argv)], capture_output=True,
+                          encoding="utf-8", cwd="/", env={**base, **(env or {})})
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stderr.splitlines()
+    modules = [x for x in lines if x.startswith("MODULES ")][-1]
+    state = [x for x in lines if x.startswith("EXIT ")][-1]
+    return set(json.loads(modules[len("MODULES "):])), json.loads(state[len("EXIT "):])
 
 
 def _modules_of_a_command(argv: list[str]) -> set[str]:
     """Every module a ``depthfix`` command has imported when its process exits."""
-    import json
-
-    proc = subprocess.run([sys.executable, "-c", _MODULES_AT_EXIT.format(argv=argv)], capture_output=True,
-                          encoding="utf-8", cwd="/")
-    assert proc.returncode == 0, proc.stderr
-    line = [x for x in proc.stderr.splitlines() if x.startswith("MODULES ")][-1]
-    return set(json.loads(line[len("MODULES "):]))
+    return _run_a_command(argv)[0]
 
 
 def _tops(modules: set[str]) -> set[str]:
@@ -110,11 +133,15 @@ def test_help_imports_no_numpy(argv):
 def test_an_evaluate_of_a_built_in_fixture_imports_neither_trimesh_nor_networkx_numba_pillow_nor_most_of_scipy(
         bundle_dir, capture_dir, tmp_path, name):
     cap = capture_dir(name, "gaussian:0.5")
-    modules = _modules_of_a_command(["evaluate", str(cap), "--fixture", str(bundle_dir(name)),
+    modules, state = _run_a_command(["evaluate", str(cap), "--fixture", str(bundle_dir(name)),
                                      "--out", str(tmp_path / "out")])
     assert (tmp_path / "out" / "result.json").is_file()
     assert "depthfix.evaluator.metrology.dqt" in modules  # it ran in full
     assert not _tops(modules) & {"trimesh", "networkx", "numba", "PIL", "shapely", "rtree", "manifold3d", "lxml"}
+    assert "depthfix.pngwriter" not in modules  # a sequence writer's thread pool: reading needs none
+    # OpenBLAS started with one thread (no pool: evaluate computes on one), and the exit freezes what it made
+    assert state["env"] == "1" and state["blas_threads"] and set(state["blas_threads"]) == {1}
+    assert state["frozen"] > 0
     # libigl's compiled core imports scipy.sparse itself; nothing else of SciPy loads
     scipy = {m.split(".")[1] for m in modules if m.startswith("scipy.") and not m.split(".")[1].startswith("_")}
     assert scipy <= {"sparse", "version"}
@@ -133,3 +160,32 @@ def test_the_help_texts_made_when_printed_list_every_registry_entry(capsys):
     assert all(f"{name}:" in text for name in NOISE_MODELS)
     assert ", ".join(PRESETS) in text
     assert all(" ".join(f.description.split()) in text for f in FORMATS)
+
+
+def test_a_users_openblas_threads_win_and_other_commands_keep_the_default(tmp_path):
+    # evaluate fails at once here (no capture): what matters is the environment the command ran with
+    missing = str(tmp_path / "nothing")
+    code = ("import sys\nfrom depthfix.cli import main\nsys.argv = ['depthfix', 'evaluate', {missing!r}, "
+            "'--fixture', {missing!r}]\nmain()\nimport os, gc\nprint(os.environ.get('OPENBLAS_NUM_THREADS'), "
+            "gc.get_freeze_count() > 0)\n")
+    import os
+
+    base = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    for env, expected in (({"OPENBLAS_NUM_THREADS": "2"}, "2"), ({}, "1")):
+        out = subprocess.run([sys.executable, "-c", code.format(missing=missing)], capture_output=True,
+                             encoding="utf-8", cwd="/", env={**base, **env}, check=True)
+        assert out.stdout.split() == [expected, "True"]
+    _, state = _run_a_command(["--help"])
+    assert state["env"] is None  # only a command that declares it starts BLAS with one thread
+
+
+def test_main_called_in_a_process_that_goes_on_freezes_nothing(capsys):
+    import gc
+
+    from depthfix.cli import main
+
+    before = gc.get_freeze_count()
+    with pytest.raises(SystemExit):
+        main(["--version"])
+    assert main(["evaluate", "/nonexistent-capture", "--fixture", "/nonexistent-bundle"]) == 2
+    assert gc.get_freeze_count() == before
