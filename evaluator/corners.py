@@ -177,9 +177,10 @@ def fit_plane(points_mm: np.ndarray, rng: np.random.Generator,
     if ok.any():
         nrm = nrm[ok] / length[ok, None]
         off = np.einsum("ij,ij->i", nrm, a[ok])
-        res = np.abs((nrm @ np.ascontiguousarray(p.T)).T - off[None, :])  # (m, 3) @ (3, n): numpy's fast layout
-        counts = (res < floor).sum(axis=0)
-        best_mask = res[:, int(np.argmax(counts))] < floor
+        res = nrm @ np.ascontiguousarray(p.T)  # (m, n), one row a hypothesis; in place: no (m, n) temporaries
+        res -= off[:, None]
+        inlier = np.abs(res, out=res) < floor
+        best_mask = inlier[int(np.argmax(inlier.sum(axis=1)))]
         if best_mask.sum() < 3:
             best_mask = np.ones(n_pts, dtype=bool)
     mask = best_mask
