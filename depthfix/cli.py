@@ -17,7 +17,7 @@ Start-up and shut-down are part of what a user waits for (``benchmarks/startup.p
 A command that computes on one BLAS thread anyway (:mod:`depthfix.blas`) declares
 ``set_defaults(one_blas_thread=True)``: OpenBLAS then starts with one thread
 (``OPENBLAS_NUM_THREADS=1`` unless the user set it), not a pool it would never
-use (about 0.05 s of CPU). Once the process's own command has ended, the objects
+use (0.05-0.08 s of CPU). Once the process's own command has ended, the objects
 it made are frozen (:func:`gc.freeze`), so the interpreter's exit does not walk
 every one of them for reference cycles (about 0.08 s of CPU after an evaluate).
 """
