@@ -147,10 +147,14 @@ def decode_image(data: bytes, name: str, *, depth: int = 8, limits: Limits = DEF
         raise DepthfixError(f"image {name} is {w}x{h} px, outside 1 to {limits.max_image_pixels:,} pixels",
                             hint="depthfix reads camera frames; is this the right file?")
     cv2 = _cv2()
+    # an 8-bit RGB PNG (IHDR bit depth 8, colour type 2) is decoded straight to RGB (the same bytes, no swap)
+    rgb = depth == 8 and data[:8] == _PNG_SIGNATURE and data[24:26] == b"\x08\x02"
     with quiet_native_stderr():
-        img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+        img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR_RGB if rgb else cv2.IMREAD_UNCHANGED)
     if img is None:
         raise DepthfixError(f"cannot decode image {name}", hint="the file is truncated or corrupt")
+    if rgb:
+        return img
     if depth == 16:
         if img.dtype != np.uint16 or img.ndim != 2:
             raise DepthfixError(f"depth image {name} must be single-channel 16-bit, "

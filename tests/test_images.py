@@ -95,3 +95,30 @@ def test_rgb_survives_a_round_trip_in_rgb_order(rng):
     # and OpenCV, an independent reader, sees BGR on disk
     np.testing.assert_array_equal(cv2.imdecode(np.frombuffer(encode_png(img), np.uint8), cv2.IMREAD_COLOR),
                                   img[:, :, ::-1])
+
+
+@pytest.mark.parametrize("variant", ["plain", "interlaced", "transparent colour"])
+def test_an_8_bit_rgb_png_decodes_to_what_pillow_reads(rng, tmp_path, variant):
+    # decoded straight to RGB (no channel swap afterwards): Pillow, another PNG reader, is the oracle
+    from PIL import Image
+
+    img = rng.integers(0, 256, (37, 53, 3), dtype=np.uint8)
+    path = tmp_path / "c.png"
+    extra = {"interlaced": {"interlace": 1}, "transparent colour": {"transparency": tuple(int(x) for x in img[0, 0])}}
+    Image.fromarray(img, "RGB").save(path, **extra.get(variant, {}))
+    data = path.read_bytes()
+    assert data[24:26] == b"\x08\x02"  # IHDR: 8 bits, colour type 2 (RGB)
+    assert (b"tRNS" in data) == (variant == "transparent colour")
+    with Image.open(path) as im:
+        expected = np.asarray(im.convert("RGB"))
+    out = decode_image(data, "c.png")
+    assert out.dtype == np.uint8 and out.flags.c_contiguous
+    np.testing.assert_array_equal(out, expected)
+    np.testing.assert_array_equal(out, img)
+
+
+def test_a_16_bit_rgb_png_is_still_refused_as_not_8_bit():
+    data = cv2.imencode(".png", np.zeros((4, 5, 3), np.uint16))[1].tobytes()
+    assert data[24:26] == b"\x10\x02"
+    with pytest.raises(DepthfixError, match="not 8-bit"):
+        decode_image(data, "color.png")
