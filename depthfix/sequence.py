@@ -80,7 +80,6 @@ from depthfix.capturerecord import disk_disagreement, finite_number, validate_re
 from depthfix.errors import DepthfixError
 from depthfix.jsonio import plain, read_object, write_json
 from depthfix.limits import DEFAULT_LIMITS, Limits
-from depthfix.pngwriter import PngWriter
 from depthfix.pose import Truth
 
 __all__ = ["CAPTURE_SCHEMA", "SEQUENCE_LAYOUT", "CaptureInfo", "Dropped", "Frame", "Sequence", "SequenceWriter",
@@ -225,6 +224,8 @@ class SequenceWriter:
         self.frames: list[dict[str, Any]] = []
         self.dropped: list[Dropped] = []
         self.closed = False
+        from depthfix.pngwriter import PngWriter  # a writer's only: reading needs no thread pool
+
         self._png = PngWriter()
         (self.folder / FRAMES_DIR).mkdir(parents=True, exist_ok=True)
         write_json(self.folder / INTRINSICS_FILE, intrinsics.to_json())
