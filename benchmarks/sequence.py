@@ -75,17 +75,20 @@ if stages:
                 cpu[name] = cpu.get(name, 0.0) + time.thread_time() - t0
         return run
     Q.Sequence.frame = timed("read (PNG decode, checks)", Q.Sequence.frame)
-    for name, label in (("shape_stages", "shape stages"), ("frame_metrics", "feature fits and per-frame figures"),
+    from depthfix.evaluator.stages import FrameEvaluator
+
+    FrameEvaluator.stages = timed("shape stages", FrameEvaluator.stages)
+    FrameEvaluator.evaluate = timed("temporal-median frame, in full", FrameEvaluator.evaluate)
+    for name, label in (("frame_metrics", "feature fits and per-frame figures"),
                         ("_per_frame_planes", "DQT and absolute under the colour pose"),
-                        ("evaluate_frame", "temporal-median frame, in full"), ("temporal_noise", "temporal noise"),
-                        ("_pattern_mask", "pattern mask")):
-        if hasattr(S, name):
-            setattr(S, name, timed(label, getattr(S, name)))
+                        ("temporal_noise", "temporal noise"), ("_pattern_mask", "pattern mask")):
+        setattr(S, name, timed(label, getattr(S, name)))  # a name that is gone fails here, not silently
     stack = getattr(S, "FrameStack", None) or getattr(S, "_Stack")
     stack.median_capture = timed("temporal median (depth and colour)", stack.median_capture)
     stack.add = timed("stacking", stack.add)
 from depthfix.capture import read_capture
 evaluate(read_capture(seq, frame=0), bundle)  # warm-up: lazy imports, ray-tracing structures, caches
+cpu.clear()  # the stages' times are the sequence's alone
 before = rss_mib()
 t0, c0, m0 = time.perf_counter(), time.process_time(), time.thread_time()
 result = evaluate(seq, bundle)
