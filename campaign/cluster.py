@@ -151,7 +151,7 @@ def run_dask(tasks: Sequence[Any], workers: int, scheduler: str | None, done: Ca
         else:
             import dask
 
-            from depthfix.campaign.workers import DEFAULT_ATTEMPTS
+            from depthfix.workerprocess import DEFAULT_ATTEMPTS
 
             # a task is run as often as a local worker runs one (a one-off kill is survived); a worker holds only
             # the task it runs, so that a worker's death is charged to that task and no other (Dask counts it

@@ -365,7 +365,7 @@ def _prepare(plan: DemoPlan, opt: DemoOptions, force: bool, workers: int,
 
 
 def _pool(workers: int) -> ProcessPoolExecutor:
-    from depthfix.campaign.workers import die_with_parent
+    from depthfix.workerprocess import die_with_parent
 
     return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
                                initializer=die_with_parent, initargs=(os.getpid(),))

@@ -6,14 +6,24 @@ threaded, and the GIL serialises the rest), so on a machine with two cores
 :class:`~depthfix.evaluator.session.FrameEvaluator` (bundle loaded and
 verified once per worker), and gives each frame to the next idle one. Frames
 travel through one shared-memory slot per worker (a copy, no pickling of the
-images); results come back pickled, and are yielded in the order the frames
-were taken, whichever worker finished first.
+images: an anonymous ``memfd`` on Linux, elsewhere an unlinked temporary
+file, mapped by both processes and freed with the last of them, however they
+end); the frame's header and the results go pickled over the worker's pipes
+(:mod:`depthfix.workerprocess`, the worker core the campaign's workers use
+too), and are yielded in the order the frames were taken, whichever worker
+finished first. ``multiprocessing.shared_memory`` is not used: on Python 3.11
+a process that attaches a segment it did not create starts a resource tracker
+that unlinks the segment when that process exits.
 
 The numbers are those of one evaluator: each worker tracks the markers from
 the last frame it saw (two frames back with two workers, a few pixels), and a
 windowed search finds the full-frame search's corners (see
 :mod:`depthfix.evaluator.tracking`). Workers ignore Ctrl-C, which the parent
-handles: it stops them and releases the shared memory however the run ends.
+handles: it stops them and releases the shared memory however the run ends;
+they die with it. A worker that dies while it evaluates a frame (a crash in
+native code, a ``kill -9``) costs that frame alone: it is refused at stage
+``worker``, the message naming the frame and how the worker ended, a new
+worker takes the slot (loading the bundle again) and the run goes on.
 
 Workers help only where cores are free: two workers and the parent's feed
 thread need about two cores, and on a shared machine they only add start-up
@@ -32,14 +42,12 @@ wins on the machine it runs on.
 
 from __future__ import annotations
 
-import multiprocessing
+import mmap
 import os
-import signal
+import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from multiprocessing.connection import Connection, wait
-from multiprocessing.shared_memory import SharedMemory
 from pathlib import Path
 from typing import Any
 
@@ -51,15 +59,16 @@ from depthfix.evaluator.options import EvaluateOptions
 from depthfix.evaluator.session import FrameEvaluator, FrameRefused, FrameResult
 from depthfix.live.feed import FeedTimes, FrameFeed
 from depthfix.sequence import Frame
+from depthfix.workerprocess import Finished, WorkerPool, WorkerSpec
 
-__all__ = ["AUTO_FREE_CORES", "AUTO_WORKERS", "EvaluatorPool", "Outcome", "WorkerChoice", "choose_workers",
-           "free_cores"]
+__all__ = ["AUTO_FREE_CORES", "AUTO_WORKERS", "WORKER_STAGE", "EvaluatorPool", "Outcome", "WorkerChoice",
+           "choose_workers", "free_cores"]
 
 Outcome = tuple[Frame, FeedTimes | None, FrameResult | None, FrameRefused | None, float]
 """A frame, how it was read, its result or refusal, and the evaluation's wall time (s)."""
 
 _START_TIMEOUT_S = 120.0
-_STOP_TIMEOUT_S = 10.0
+WORKER_STAGE = "worker"
 
 AUTO_WORKERS = 2
 """Workers ``auto`` starts when the cores are free (more than two only add start-up: one process keeps pace
@@ -131,39 +140,55 @@ def choose_workers(requested: int | str = "auto", *, cores: int | None = None,
                            f"{free:.1f} free; two workers need {AUTO_FREE_CORES} free)")
 
 
-def _worker(conn: Connection, shm_name: str, bundle_root: str, intrinsics: Intrinsics, options: EvaluateOptions,
-            distance: str) -> None:
-    """A worker process: evaluate the frames put in its slot until told to stop."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops the workers
+def _frame_evaluator(bundle_root: str, intrinsics: Intrinsics, options: EvaluateOptions,
+                     distance: str) -> FrameEvaluator:
+    """The worker's evaluator (bundle loaded and verified once)."""
+    return FrameEvaluator(Path(bundle_root), intrinsics, options, distance=distance)
+
+
+def _evaluate(evaluator: FrameEvaluator, frame: Frame) -> tuple[Any, ...]:
+    """One frame's evaluation in a worker, as the message the parent reads (:meth:`EvaluatorPool._outcome`)."""
+    first = evaluator.pattern_check is None
     try:
-        shm = SharedMemory(shm_name)
-        evaluator = FrameEvaluator(Path(bundle_root), intrinsics, options, distance=distance)
-    except BaseException as exc:
-        conn.send(("failed", str(exc)))
-        return
-    conn.send(("ready", None))
+        result = evaluator.evaluate(frame)
+        check = evaluator.pattern_check.describe() if first and evaluator.pattern_check else None
+        return ("ok", result, check)
+    except FrameRefused as exc:
+        return ("refused", exc.stage, exc.message, exc.hint, exc.problems)
+    except DepthfixError as exc:
+        return ("error", exc.message, exc.hint, exc.problems)
+    except Exception as exc:
+        return ("error", f"the evaluation failed: {type(exc).__name__}: {exc}", None, [])
+
+
+def _start_worker(fd: int, size: int, bundle_root: str, intrinsics: Intrinsics, options: EvaluateOptions,
+                  distance: str) -> Callable[[tuple[Any, ...]], tuple[Any, ...]]:
+    """A worker's start: map its slot, make its evaluator; return what evaluates the frame in the slot."""
+    slot = mmap.mmap(fd, size)
+    evaluator = _frame_evaluator(bundle_root, intrinsics, options, distance)
+
+    def handle(header: tuple[Any, ...]) -> tuple[Any, ...]:
+        cshape, ts, index, truth = header
+        color = np.ndarray(cshape, np.uint8, slot, 0)
+        depth = np.ndarray((intrinsics.height, intrinsics.width), np.uint16, slot, color.nbytes)
+        return _evaluate(evaluator, Frame(color, depth, ts, index, truth=truth))
+
+    return handle
+
+
+def _shared_slot(size: int) -> tuple[int, mmap.mmap]:
+    """``(fd, mapping)`` of ``size`` bytes of memory a worker maps too (see the module docstring)."""
+    if hasattr(os, "memfd_create"):
+        fd = os.memfd_create("depthfix-live-frame")
+    else:
+        fd, path = tempfile.mkstemp(prefix="depthfix-live-frame-")
+        os.unlink(path)
     try:
-        while (msg := conn.recv())[0] == "frame":
-            _, seq, cshape, ts, index, truth = msg
-            color = np.ndarray(cshape, np.uint8, shm.buf, 0)
-            depth = np.ndarray((intrinsics.height, intrinsics.width), np.uint16, shm.buf, color.nbytes)
-            first = evaluator.pattern_check is None
-            try:
-                result = evaluator.evaluate(Frame(color, depth, ts, index, truth=truth))
-                check = evaluator.pattern_check.describe() if first and evaluator.pattern_check else None
-                out: tuple[Any, ...] = ("ok", seq, result, check)
-            except FrameRefused as exc:
-                out = ("refused", seq, exc.stage, exc.message, exc.hint, exc.problems)
-            except DepthfixError as exc:
-                out = ("error", seq, exc.message, exc.hint, exc.problems)
-            except Exception as exc:
-                out = ("error", seq, f"the evaluation failed: {type(exc).__name__}: {exc}", None, [])
-            del color, depth
-            conn.send(out)
-    except (EOFError, OSError):  # the parent went away
-        pass
-    finally:
-        shm.close()
+        os.ftruncate(fd, size)
+        return fd, mmap.mmap(fd, size)
+    except BaseException:
+        os.close(fd)
+        raise
 
 
 class EvaluatorPool:
@@ -184,55 +209,51 @@ class EvaluatorPool:
     ----------
     pattern_check : str or None
         The first worker's pattern check on its first frame, described.
+
+    Raises
+    ------
+    DepthfixError
+        A worker's evaluator could not be made (its error, as one process
+        would give it), or the workers did not start.
     """
 
     def __init__(self, bundle_root: str | Path, intrinsics: Intrinsics, options: EvaluateOptions, distance: str,
                  workers: int) -> None:
         self.intrinsics = intrinsics
         self.pattern_check: str | None = None
-        ctx = multiprocessing.get_context("spawn")  # never fork a process that holds OpenCV's or a feed's threads
         k = intrinsics
-        self._slot_bytes = k.width * k.height * (3 + 2)
-        self._shms: list[SharedMemory] = []
-        self._conns: list[Connection] = []
-        self._procs: list[Any] = []
+        size = k.width * k.height * (3 + 2)
+        self._slots: list[tuple[int, mmap.mmap]] = []
+        self._pool: WorkerPool | None = None
         try:
             for _ in range(workers):
-                shm = SharedMemory(create=True, size=self._slot_bytes)
-                self._shms.append(shm)
-                parent, child = ctx.Pipe()
-                proc = ctx.Process(target=_worker, args=(child, shm.name, str(bundle_root), intrinsics, options,
-                                                         distance), daemon=True, name="depthfix-live-worker")
-                proc.start()
-                child.close()
-                self._conns.append(parent)
-                self._procs.append(proc)
-            for conn in self._conns:
-                if not conn.poll(_START_TIMEOUT_S):
-                    raise DepthfixError("a worker process did not start", hint="use --workers 1")
-                try:
-                    status, text = conn.recv()
-                except EOFError:  # it exited first: typically a script without a __main__ guard, re-run by spawn
-                    raise DepthfixError("a worker process exited while starting",
-                                        hint="call run_live with workers > 1 under `if __name__ == \"__main__\":` "
-                                             "in a script, or use --workers 1") from None
-                if status != "ready":
-                    raise DepthfixError(f"a worker process could not start: {text}", hint="use --workers 1")
+                self._slots.append(_shared_slot(size))
+            self._pool = WorkerPool([WorkerSpec(_start_worker, (fd, size, str(bundle_root), intrinsics, options,
+                                                                distance), fds=(fd,)) for fd, _ in self._slots],
+                                    attempts=1)  # a frame that crashed its worker is not run again
+            self._pool.wait_ready(_START_TIMEOUT_S)
         except BaseException:
             self.close()
             raise
 
-    def _send(self, w: int, seq: int, frame: Frame) -> None:
+    @property
+    def pids(self) -> list[int | None]:
+        """Each worker's process id now."""
+        return self._pool.pids if self._pool is not None else []
+
+    def _send(self, slot: int, seq: int, frame: Frame) -> None:
         color, depth = np.ascontiguousarray(frame.color), np.ascontiguousarray(frame.depth)
-        buf = self._shms[w].buf
+        buf = self._slots[slot][1]
         np.ndarray(color.shape, np.uint8, buf, 0)[...] = color
         np.ndarray(depth.shape, np.uint16, buf, color.nbytes)[...] = depth
-        self._conns[w].send(("frame", seq, color.shape, frame.timestamp_s, frame.index, frame.truth))
+        assert self._pool is not None
+        self._pool.give(slot, seq, (color.shape, frame.timestamp_s, frame.index, frame.truth))
 
     def outcomes(self, feed: FrameFeed) -> Iterator[Outcome]:
         """Evaluate the feed's frames; yield each frame's outcome in the order the frames were taken."""
-        idle = list(range(len(self._conns)))
-        inflight: dict[int, tuple[int, Frame, FeedTimes | None, float]] = {}
+        assert self._pool is not None
+        idle = list(range(len(self._slots)))
+        inflight: dict[int, tuple[Frame, FeedTimes | None, float]] = {}
         done: dict[int, Outcome] = {}
         taken = emitted = 0
         exhausted = False
@@ -242,55 +263,44 @@ class EvaluatorPool:
                 if frame is None:
                     exhausted = feed.exhausted
                     break
-                w = idle.pop(0)
-                self._send(w, taken, frame)
-                inflight[w] = (taken, frame, feed.last_times, time.perf_counter())
+                self._send(idle.pop(0), taken, frame)
+                inflight[taken] = (frame, feed.last_times, time.perf_counter())
                 taken += 1
             if not inflight:
                 if exhausted:
                     return
                 continue
-            ready = wait([self._conns[w] for w in inflight], timeout=0.002 if idle and not exhausted else 0.1)
-            for conn in ready:
-                w = self._conns.index(conn)  # type: ignore[arg-type]
-                try:
-                    msg = conn.recv()  # type: ignore[union-attr]
-                except EOFError:
-                    raise DepthfixError("a worker process stopped unexpectedly", hint="use --workers 1") from None
-                seq, frame, read, t0 = inflight.pop(w)
-                idle.append(w)
-                done[seq] = self._outcome(msg, frame, read, time.perf_counter() - t0)
+            for item in self._pool.wait(timeout=0.002 if idle and not exhausted else 0.1):
+                frame, read, t0 = inflight.pop(item.key)
+                idle.append(item.slot)
+                done[item.key] = self._outcome(item, frame, read, time.perf_counter() - t0)
             while emitted in done:
                 yield done.pop(emitted)
                 emitted += 1
 
-    def _outcome(self, msg: tuple[Any, ...], frame: Frame, read: FeedTimes | None, seconds: float) -> Outcome:
+    def _outcome(self, item: Finished, frame: Frame, read: FeedTimes | None, seconds: float) -> Outcome:
+        if item.status == "lost":
+            why = DepthfixError(f"frame {frame.index}: {item.value}", hint="a new worker took its place; if it "
+                                "happens again, use --workers 1 to see the crash")
+            return frame, read, None, FrameRefused(WORKER_STAGE, why), seconds
+        if item.status == "raised":
+            raise DepthfixError(f"the evaluation failed: {item.value.splitlines()[0]}")
+        msg = item.value
         if msg[0] == "ok":
-            if msg[3] is not None and self.pattern_check is None:
-                self.pattern_check = msg[3]
-            return frame, read, msg[2], None, seconds
+            if msg[2] is not None and self.pattern_check is None:
+                self.pattern_check = msg[2]
+            return frame, read, msg[1], None, seconds
         if msg[0] == "refused":
-            _, _, stage, message, hint, problems = msg
+            _, stage, message, hint, problems = msg
             return frame, read, None, FrameRefused(stage, DepthfixError(message, hint, problems)), seconds
-        _, _, message, hint, problems = msg
+        _, message, hint, problems = msg
         raise DepthfixError(message, hint=hint, problems=problems)
 
     def close(self) -> None:
         """Stop the workers and release the shared memory."""
-        for conn in self._conns:
-            try:
-                conn.send(("stop",))
-            except (OSError, ValueError):
-                pass
-        deadline = time.monotonic() + _STOP_TIMEOUT_S
-        for proc in self._procs:
-            proc.join(max(0.0, deadline - time.monotonic()))
-            if proc.is_alive():
-                proc.terminate()
-                proc.join(1.0)
-        for conn in self._conns:
-            conn.close()
-        for shm in self._shms:
-            shm.close()
-            shm.unlink()
-        self._conns, self._procs, self._shms = [], [], []
+        if self._pool is not None:
+            self._pool.close()
+        for fd, mapping in self._slots:
+            mapping.close()
+            os.close(fd)
+        self._pool, self._slots = None, []

@@ -175,7 +175,7 @@ def _workers_of(pid: int) -> list[int]:
             cmd = Path(f"/proc/{c}/cmdline").read_bytes().replace(b"\0", b" ").decode()
         except OSError:
             continue
-        if "depthfix.campaign.workers import serve" in cmd:
+        if "depthfix.workerprocess import serve" in cmd:
             out.append(c)
     return out
 

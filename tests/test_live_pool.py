@@ -1,4 +1,8 @@
-"""Frames evaluated in two worker processes: the numbers of one evaluator, in frame order, refusals included."""
+"""Frames evaluated in two worker processes: the numbers of one evaluator, in frame order, refusals included;
+a worker killed mid-frame costs that frame alone."""
+
+import os
+import signal
 
 import numpy as np
 import pytest
@@ -6,7 +10,9 @@ from live_recordings import render_frames, write_sequence
 
 from depthfix import load_bundle
 from depthfix.errors import DepthfixError
+from depthfix.live.feed import FrameFeed
 from depthfix.live.loop import LiveOptions, run_live
+from depthfix.live.pool import WORKER_STAGE, EvaluatorPool
 from depthfix.sources.registry import open_recording
 
 SAME_REL = 1e-6  # a worker's first frame is searched whole, the others tracked: corners agree to 1e-9 px
@@ -52,23 +58,67 @@ def test_a_worker_s_wrong_bundle_stops_the_run(recording, horizontal_cylinders_b
     assert run.summary.ended in ("stopped", "--frames reached", "end of the recording")
 
 
-def test_a_script_without_a_main_guard_gets_one_error_not_a_hang(recording, tmp_path):
-    # spawned workers re-run the caller's script; without the guard each exits while starting
+def test_a_script_without_a_main_guard_runs_two_workers(recording, tmp_path):
+    # workers are fresh interpreters (depthfix.workerprocess): they never re-run the caller's script
     import subprocess
     import sys
 
     bundle, folder = recording
     script = tmp_path / "no_guard.py"
     script.write_text(
-        "from depthfix.errors import DepthfixError\n"
         "from depthfix.live.loop import LiveOptions, run_live\n"
         "from depthfix.sources.registry import open_recording\n"
-        "try:\n"
-        f"    with open_recording({str(folder)!r}) as source:\n"
-        f"        list(run_live(source, {str(bundle.root)!r}, LiveOptions(workers=2, frames=2)))\n"
-        "except DepthfixError as exc:\n"
-        "    print('error:', exc.message, '|', exc.hint)\n", encoding="utf-8")
-    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+        f"with open_recording({str(folder)!r}) as source:\n"
+        f"    run = run_live(source, {str(bundle.root)!r}, LiveOptions(workers=2, frames=2))\n"
+        "    print([f.frame.index for f in run], run.summary.evaluated)\n", encoding="utf-8")
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.startswith("error: a worker process exited while starting"), out.stdout
-    assert "__main__" in out.stdout
+    assert out.stdout == "[0, 1] 2\n"
+
+
+class KillingFeed:
+    """The recording's real feed, except that asking for frame ``at`` first kills the worker of slot 0 with
+    SIGKILL: it holds frame ``at - 1``, given to it a moment before (an evaluation takes tens of ms)."""
+
+    def __init__(self, feed: FrameFeed, pool: EvaluatorPool, at: int) -> None:
+        self.feed, self.pool, self.at, self.asked, self.killed = feed, pool, at, 0, None
+
+    def get(self, timeout=None):
+        if self.asked == self.at and self.killed is None:
+            self.killed = self.pool.pids[0]
+            os.kill(self.killed, signal.SIGKILL)
+        frame = self.feed.get(timeout)
+        self.asked += frame is not None
+        return frame
+
+    @property
+    def exhausted(self):
+        return self.feed.exhausted
+
+    @property
+    def last_times(self):
+        return self.feed.last_times
+
+
+def test_a_worker_killed_mid_frame_costs_that_frame_alone(recording):
+    bundle, folder = recording
+    with open_recording(folder) as source:
+        one = list(run_live(source, bundle, LiveOptions(workers=1)))
+    with open_recording(folder) as source, FrameFeed(source) as feed:
+        pool = EvaluatorPool(bundle.root, source.intrinsics, LiveOptions().evaluation, LiveOptions().distance, 2)
+        try:
+            killing = KillingFeed(feed, pool, at=1)
+            got = list(pool.outcomes(killing))
+            assert pool.pids[0] != killing.killed and all(pool.pids)  # slot 0 has a new worker
+        finally:
+            pool.close()
+    assert [frame.index for frame, *_ in got] == list(range(6))
+    refused = got[0][3]
+    assert got[0][2] is None and refused.stage == WORKER_STAGE
+    assert refused.message == "frame 0: its worker process was killed by SIGKILL while evaluating it, once (a crash " \
+                              "in native code, or killed from outside)"
+    for (_, _, result, why, _), base in zip(got[1:], one[1:], strict=True):  # the rest as one process gives
+        assert (result is None, why.stage if why else None) == (not base.ok, base.refused.stage if base.refused
+                                                                else None)
+        if result is not None:
+            np.testing.assert_allclose(result.totals["rmse_mm"], base.result.totals["rmse_mm"], rtol=SAME_REL)
