@@ -50,16 +50,14 @@ import functools
 import os
 import signal
 import time
-import traceback
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
-from depthfix.atomic import atomic_directory, atomic_write_json, check_output, unwritable
-from depthfix.bundle import FIXTURE_FILE, Bundle, load_bundle
-from depthfix.campaign.discovery import Campaign, CaptureRef, discover
-from depthfix.campaign.results import CAMPAIGN_KEY, ERROR_FILE, ERROR_SCHEMA, INDEX_FILE, RESULT_FILE, printable
+from depthfix.atomic import atomic_write_json, check_output, unwritable
+from depthfix.bundle import load_bundle
+from depthfix.campaign.discovery import Campaign, discover
+from depthfix.campaign.results import ERROR_FILE, INDEX_FILE, RESULT_FILE, printable
 from depthfix.campaign.resume import (
     INDEX_SCHEMA,
     batch_lock,
@@ -67,14 +65,14 @@ from depthfix.campaign.resume import (
     is_results_folder,
     result_state,
 )
-from depthfix.capture import capture_files, hash_inputs
+from depthfix.campaign.task import Outcome, Task, input_files, record_lost, run_task
+from depthfix.capture import hash_inputs
 from depthfix.errors import DepthfixError
 from depthfix.evaluator import EvaluateOptions
 from depthfix.interrupts import Interrupted, describe, termination_as_interrupt
 from depthfix.progress import Bar, ProgressLike, progress_bar
 
-__all__ = ["EXECUTORS", "BatchInterrupted", "BatchOptions", "BatchSummary", "Outcome", "Task", "evaluate_batch",
-           "evaluate_task", "input_files", "make_folder", "run_task"]
+__all__ = ["EXECUTORS", "BatchInterrupted", "BatchOptions", "BatchSummary", "evaluate_batch", "make_folder"]
 
 EXECUTORS = ("local", "dask")
 
@@ -122,65 +120,6 @@ class BatchOptions:
     def n_workers(self) -> int:
         """The worker count in effect."""
         return self.workers or os.cpu_count() or 1
-
-
-@dataclass(frozen=True)
-class Task:
-    """One capture to evaluate (picklable; sent to the workers).
-
-    Attributes
-    ----------
-    capture : CaptureRef
-    out : Path
-        Its result folder.
-    options : EvaluateOptions
-    inputs : dict
-        ``{role: {path, sha256}}`` of its input files (and reference files),
-        as hashed when queued.
-    layout : tuple of str
-        The campaign's layout fields.
-    """
-
-    capture: CaptureRef
-    out: Path
-    options: EvaluateOptions
-    inputs: dict[str, dict[str, str]]
-    layout: tuple[str, ...]
-
-    @property
-    def rel(self) -> str:
-        """The capture's path below the campaign root."""
-        return str(self.capture.rel)
-
-    def campaign_json(self) -> dict[str, Any]:
-        """The ``campaign`` key written into the result."""
-        return {"groups": dict(self.capture.groups), "capture": self.rel, "layout": list(self.layout)}
-
-
-@dataclass(frozen=True)
-class Outcome:
-    """What happened to one capture.
-
-    Attributes
-    ----------
-    rel : str
-        The capture's path below the campaign root.
-    status : str
-        ``"ok"`` (evaluated now), ``"skipped"`` (result up to date) or
-        ``"failed"``.
-    message : str
-        The error, for a failure.
-    seconds : float
-        Wall time of the evaluation in its worker, s.
-    earlier : bool
-        The failure was recorded by an earlier run and the inputs are unchanged.
-    """
-
-    rel: str
-    status: str
-    message: str = ""
-    seconds: float = 0.0
-    earlier: bool = False
 
 
 @dataclass(frozen=True)
@@ -262,25 +201,6 @@ class BatchInterrupted(Interrupted):
         self.summary = summary
 
 
-def input_files(capture: CaptureRef, references: Mapping[str, Path] | None = None) -> dict[str, Path]:
-    """``{role: path}`` of a capture's input files, with the roles the evaluator records.
-
-    Parameters
-    ----------
-    capture : CaptureRef
-        A sequence contributes every frame's files (it is evaluated whole).
-    references : mapping, optional
-        ``{role: path}`` of the as-built file and scan that apply to its
-        bundle (:func:`depthfix.evaluator.references.loading.reference_files`).
-
-    Raises
-    ------
-    DepthfixError
-        For a published-layout folder whose files cannot be found.
-    """
-    return {**capture_files(capture.path).files, FIXTURE_FILE: capture.bundle / FIXTURE_FILE, **(references or {})}
-
-
 def _reference_inputs(camp: Campaign, options: EvaluateOptions) -> dict[Path, dict[str, Path]]:
     """``{bundle folder: {role: path}}`` of the reference files, each read, checked and registered once, here.
 
@@ -303,90 +223,6 @@ def _reference_inputs(camp: Campaign, options: EvaluateOptions) -> dict[Path, di
     return out
 
 
-_BUNDLES: dict[Path, tuple[tuple[int, int], Bundle]] = {}
-
-
-def _bundle(path: Path) -> Bundle:
-    """A bundle loaded once per worker process (reloaded when its fixture.json changes)."""
-    root = Path(path).resolve()
-    st = (root / FIXTURE_FILE).stat()
-    stamp = (st.st_mtime_ns, st.st_size)
-    cached = _BUNDLES.get(root)
-    if cached is None or cached[0] != stamp:
-        cached = (stamp, load_bundle(root))
-        _BUNDLES[root] = cached
-    return cached[1]
-
-
-def evaluate_task(task: Task) -> None:
-    """Evaluate one capture and write its result folder (the default work of a worker).
-
-    Raises
-    ------
-    DepthfixError
-        Whatever the evaluation raises for this capture.
-    """
-    from depthfix.evaluator import evaluate, load, write_result
-
-    result = evaluate(load(task.capture.path, _bundle(task.capture.bundle)), options=task.options)
-    result.data[CAMPAIGN_KEY] = task.campaign_json()
-    write_result(result, task.out, force=True)
-
-
-def _write_error(task: Task, kind: str, exc: BaseException | None, message: str) -> str:
-    """Write the capture's ``error.json``; return ``""``, or why it could not be written."""
-    err: dict[str, Any] = {"kind": kind, "type": type(exc).__name__ if exc is not None else "WorkerDied",
-                           "message": message}
-    if isinstance(exc, DepthfixError):
-        err.update(message=exc.message, hint=exc.hint, problems=exc.problems)
-    elif exc is not None:
-        err["traceback"] = "".join(traceback.format_exception(exc))
-    data = {"schema": ERROR_SCHEMA, "fixture": task.capture.groups["fixture"], CAMPAIGN_KEY: task.campaign_json(),
-            "inputs": task.inputs, "parameters": task.options.to_json(), "error": err}
-    inputs = [v["path"] for v in task.inputs.values() if isinstance(v, dict) and "path" in v]
-    try:
-        with atomic_directory(task.out, force=True, inputs=inputs) as tmp:
-            atomic_write_json(tmp / ERROR_FILE, data)
-    except DepthfixError as why:
-        return f" (nothing written: {why.message})"
-    except OSError as why:
-        return f" (nothing written: {why})"
-    return ""
-
-
-def run_task(task: Task, evaluate: Callable[[Task], None] = evaluate_task) -> Outcome:
-    """Evaluate one capture and write its result or its error (runs in a worker).
-
-    Parameters
-    ----------
-    task : Task
-    evaluate : callable
-        Does the work: ``evaluate(task)`` writes the result folder or raises
-        (default :func:`evaluate_task`; a module-level function, so that
-        workers can import it).
-
-    Returns
-    -------
-    Outcome
-        ``ok`` or ``failed``; an exception never escapes.
-    """
-    t0 = time.perf_counter()
-    try:
-        evaluate(task)
-        return Outcome(task.rel, "ok", seconds=time.perf_counter() - t0)
-    except DepthfixError as exc:
-        note = _write_error(task, "depthfix", exc, exc.message)
-        return Outcome(task.rel, "failed", exc.message.splitlines()[0] + note, seconds=time.perf_counter() - t0)
-    except Exception as exc:  # a crash in one capture must not stop the batch; it is recorded in full
-        note = _write_error(task, "exception", exc, f"{type(exc).__name__}: {exc}")
-        return Outcome(task.rel, "failed", f"{type(exc).__name__}: {exc}{note}", seconds=time.perf_counter() - t0)
-
-
-def _record_lost(task: Task, exc: BaseException | None, message: str) -> Outcome:
-    """The outcome of a capture whose worker was lost, with its ``error.json`` written."""
-    return Outcome(task.rel, "failed", message + _write_error(task, "worker", exc, message))
-
-
 def _run_local(tasks: Sequence[Task], workers: int, done: Callable[[Outcome], None],
                work: Callable[[Task], Outcome]) -> None:
     from depthfix.campaign.workers import run_isolated
@@ -394,7 +230,7 @@ def _run_local(tasks: Sequence[Task], workers: int, done: Callable[[Outcome], No
     by_rel = {t.rel: t for t in tasks}
 
     def lost(rel: str, why: str) -> None:
-        done(_record_lost(by_rel[rel], None, why.splitlines()[0]))
+        done(record_lost(by_rel[rel], None, why.splitlines()[0]))
 
     run_isolated([(t.rel, t) for t in tasks], work, lambda rel, outcome: done(outcome), lost, workers=workers)
 
@@ -472,10 +308,12 @@ def evaluate_batch(root: str | Path, fixtures: str | Path, out: str | Path, opti
     campaign : Campaign, optional
         Already discovered captures (default: :func:`discover` ``root``).
     on_outcome : callable, optional
-        Called in this process with each :class:`Outcome` as it arrives.
+        Called in this process with each :class:`~depthfix.campaign.task.Outcome`
+        as it arrives.
     evaluate : callable, optional
-        What a worker does per capture (default :func:`evaluate_task`); a
-        module-level function, imported by name in the workers.
+        What a worker does per capture (default
+        :func:`~depthfix.campaign.task.evaluate_task`); a module-level
+        function, imported by name in the workers.
 
     Returns
     -------
@@ -493,24 +331,18 @@ def evaluate_batch(root: str | Path, fixtures: str | Path, out: str | Path, opti
     """
     opt = options or BatchOptions()
     out, t0 = Path(out), time.perf_counter()
-    _check_out(out, Path(root), Path(fixtures))
-    if opt.executor == "dask" and opt.scheduler:
-        from depthfix.campaign.cluster import check_scheduler, connect_scheduler
-
-        check_scheduler(opt.scheduler)
-        connect_scheduler(opt.scheduler).close()  # reachable, before anything is written
+    _preflight(out, Path(root), Path(fixtures), opt)
     camp = campaign or discover(root, fixtures, exclude=out)
     references = _reference_inputs(camp, opt.evaluate)  # bad reference files stop the batch before it writes
     make_folder(out, "the results folder")
     work = run_task if evaluate is None else functools.partial(run_task, evaluate=evaluate)
-    interrupted, signum, started_ns = False, int(signal.SIGINT), time.time_ns()
+    started_ns = time.time_ns()
     with batch_lock(out):
         clean_temporaries(out)
         todo, outcomes = _plan(camp, out, opt, references)
         _write_index(out, camp, fixtures, outcomes, "running")
-        for o in outcomes.values():
-            if on_outcome:
-                on_outcome(o)
+        for o in outcomes.values() if on_outcome else ():
+            on_outcome(o)
         workers = max(1, min(opt.n_workers, len(todo))) if todo else 1
         bar = _progress(len(todo), opt.progress, len(camp.captures) - len(todo))
 
@@ -523,30 +355,53 @@ def evaluate_batch(root: str | Path, fixtures: str | Path, out: str | Path, opti
                 on_outcome(o)
 
         try:
-            with termination_as_interrupt():
-                if todo and opt.executor == "dask":
-                    from depthfix.campaign.cluster import run_dask
-
-                    run_dask(todo, opt.n_workers, opt.scheduler, done, work, _record_lost)
-                elif todo:
-                    _run_local(todo, workers, done, work)
-        except KeyboardInterrupt as exc:
-            interrupted, signum = True, describe(exc).signum
+            signum = _execute(todo, opt, workers, done, work)
         finally:
             bar.close()
         clean_temporaries(out)  # left by workers stopped mid-write
-        if interrupted:  # results a stopped worker finished before this process heard of them
+        if signum is not None:  # results a stopped worker finished before this process heard of them
             outcomes.update({t.rel: o for t in todo if t.rel not in outcomes
                              and (o := _written_since(t, opt, started_ns)) is not None})
-        summary = BatchSummary(
-            results=out, outcomes=tuple(outcomes[str(c.rel)] for c in camp.captures if str(c.rel) in outcomes),
-            seconds=time.perf_counter() - t0, workers=opt.n_workers if opt.executor == "dask" else workers,
-            executor=opt.executor, ignored=tuple((str(p), why) for p, why in camp.ignored),
-            pending=tuple(t.rel for t in todo if t.rel not in outcomes), interrupted=interrupted)
-        _write_index(out, camp, fixtures, outcomes, "interrupted" if interrupted else "finished")
-    if interrupted:
+        summary = _summary(out, camp, todo, outcomes, opt.executor, opt.n_workers if opt.executor == "dask"
+                           else workers, time.perf_counter() - t0, signum is not None)
+        _write_index(out, camp, fixtures, outcomes, "finished" if signum is None else "interrupted")
+    if signum is not None:
         raise BatchInterrupted(summary, signum) from None
     return summary
+
+
+def _summary(out: Path, camp: Campaign, todo: Sequence[Task], outcomes: Mapping[str, Outcome], executor: str,
+             workers: int, seconds: float, interrupted: bool) -> BatchSummary:
+    return BatchSummary(
+        results=out, outcomes=tuple(outcomes[str(c.rel)] for c in camp.captures if str(c.rel) in outcomes),
+        seconds=seconds, workers=workers, executor=executor, ignored=tuple((str(p), why) for p, why in camp.ignored),
+        pending=tuple(t.rel for t in todo if t.rel not in outcomes), interrupted=interrupted)
+
+
+def _preflight(out: Path, root: Path, fixtures: Path, opt: BatchOptions) -> None:
+    """Refuse a bad ``out`` or an unreachable scheduler, before anything is written."""
+    _check_out(out, root, fixtures)
+    if opt.executor == "dask" and opt.scheduler:
+        from depthfix.campaign.cluster import check_scheduler, connect_scheduler
+
+        check_scheduler(opt.scheduler)
+        connect_scheduler(opt.scheduler).close()  # reachable, before anything is written
+
+
+def _execute(todo: Sequence[Task], opt: BatchOptions, workers: int, done: Callable[[Outcome], None],
+             work: Callable[[Task], Outcome]) -> int | None:
+    """Run the tasks on the executor; ``None``, or the number of the signal that stopped them."""
+    try:
+        with termination_as_interrupt():
+            if todo and opt.executor == "dask":
+                from depthfix.campaign.cluster import run_dask
+
+                run_dask(todo, opt.n_workers, opt.scheduler, done, work, record_lost)
+            elif todo:
+                _run_local(todo, workers, done, work)
+    except KeyboardInterrupt as exc:
+        return describe(exc).signum
+    return None
 
 
 def _progress(total: int, progress: ProgressLike, skipped: int) -> Bar:
@@ -569,3 +424,4 @@ def _write_index(out: Path, camp: Campaign, fixtures: str | Path, outcomes: Mapp
         "ignored": [{"path": str(p), "reason": why} for p, why in camp.ignored],
         "counts": {s: sum(c["status"] == s for c in captures) for s in ("ok", "skipped", "failed", "pending")},
     })
+

@@ -8,7 +8,7 @@ at most :data:`CHUNK_MAX` captures each), which spreads Dask's per-task cost
 (scheduling, serialisation, a worker thread's hand-over) over the chunk; each
 worker process keeps the bundles it loaded (:mod:`depthfix.bundlecache`) for
 every later chunk. Each capture of a chunk is evaluated by itself
-(:func:`~depthfix.campaign.batch.run_task` never raises: a capture's error is
+(:func:`~depthfix.campaign.task.run_task` never raises: a capture's error is
 its own outcome). A chunk whose Dask task fails (its worker killed, by a crash
 in native code or from outside) is sent again one capture to a task, so that
 Dask charges a capture that keeps killing its workers to that capture alone
@@ -60,7 +60,7 @@ def run_chunk(work: Callable[[Any], Any], chunk: Sequence[Any]) -> list[Any]:
     Parameters
     ----------
     work : callable
-        Must not raise for one task (:func:`~depthfix.campaign.batch.run_task`).
+        Must not raise for one task (:func:`~depthfix.campaign.task.run_task`).
     chunk : sequence of Task
 
     Returns
@@ -128,7 +128,7 @@ def run_dask(tasks: Sequence[Any], workers: int, scheduler: str | None, done: Ca
         A running scheduler's address.
     done : callable
     work : callable
-        Returns the task's :class:`~depthfix.campaign.batch.Outcome`; a task
+        Returns the task's :class:`~depthfix.campaign.task.Outcome`; a task
         that fails on the cluster (a killed worker) is recorded with
         ``record(task, exc, message)``.
     record : callable

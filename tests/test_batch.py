@@ -209,7 +209,7 @@ def test_results_into_the_campaign_root_are_refused(small_campaign):
 
 def poisoned(task):
     """Evaluate normally, except that a capture whose sample is ``poison-abort`` / ``poison-segv`` crashes natively."""
-    from depthfix.campaign.batch import evaluate_task
+    from depthfix.campaign.task import evaluate_task
 
     sample = task.capture.groups["sample"]
     if sample == "poison-abort":
@@ -225,7 +225,7 @@ class FixtureMismatch(DepthfixError):
 
 def mismatched(task):
     """Refuse the angled plates the way a fixture-mismatch check does; evaluate the rest."""
-    from depthfix.campaign.batch import evaluate_task
+    from depthfix.campaign.task import evaluate_task
 
     if task.capture.groups["fixture"] == "angled-plates":
         raise FixtureMismatch(f"{task.capture.path} does not show the pattern of {task.capture.bundle.name}",

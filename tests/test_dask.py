@@ -46,7 +46,7 @@ def test_dask_matches_local(small_campaign: tuple[Path, Path], tmp_path: Path, j
 
 def poisoned(task):
     """Evaluate normally, except that the capture whose sample is ``poison-segv`` crashes its worker natively."""
-    from depthfix.campaign.batch import evaluate_task
+    from depthfix.campaign.task import evaluate_task
 
     if task.capture.groups["sample"] == "poison-segv":
         os.kill(os.getpid(), signal.SIGSEGV)

@@ -18,7 +18,6 @@ ALLOWED = {
     "sources/align/splat.py::splat_nearest",
     # deferred to the session that groups evaluator/ by domain; other helpers edit these now
     "evaluator/metrology/dqt.py::dqt_plane_metrics",
-    "campaign/batch.py::evaluate_batch",
 }
 
 
