@@ -10,7 +10,8 @@ and bundle cache warm after the first run.
 
 Then, for ``--dask-workers`` (default 2) worker processes, it compares the
 local executor with the Dask one on a ``distributed.LocalCluster``
-(``processes=True``, ``threads_per_worker=1``) started once and reached by
+(``processes=True``, ``threads_per_worker=1``, with the settings of
+``depthfix.campaign.cluster.LOCAL_CLUSTER_CONFIG``) started once and reached by
 its address, as a running cluster is (those runs exclude the workers'
 start-up, and the first loads the bundles into them), and with a LocalCluster
 that the batch starts itself (``--executor dask`` without ``--scheduler``),
@@ -33,6 +34,16 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from machine import describe_machine
+
+
+def as_demo():
+    """The demo's evaluation options: its window-model horizontal cylinders fail the pattern check (README).
+
+    Imported here, not at the top: Dask's spawned workers re-run this script's top level.
+    """
+    from depthfix.evaluator import EvaluateOptions
+
+    return EvaluateOptions(allow_mismatch=True)
 
 
 def main() -> int:
@@ -58,7 +69,7 @@ def main() -> int:
         for _ in range(args.runs):
             t = time.perf_counter()
             s = evaluate_batch(root, fixtures, base / f"results-{w}", BatchOptions(workers=w, force=True,
-                                                                                  progress=False))
+                                                                                  progress=False, evaluate=as_demo()))
             times.append(time.perf_counter() - t)
             assert s.count("ok") == 36, s.text()
         med = statistics.median(times)
@@ -76,19 +87,23 @@ def compare_dask(root: Path, fixtures: Path, base: Path, workers: int, runs: int
     """Local executor against Dask on a LocalCluster, the same worker processes, median of ``runs``."""
     import logging
 
+    import dask
     from distributed import LocalCluster
 
     from depthfix.campaign.batch import BatchOptions, evaluate_batch
+    from depthfix.campaign.cluster import LOCAL_CLUSTER_CONFIG
 
     n = 36
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=logging.ERROR)
+    with dask.config.set(LOCAL_CLUSTER_CONFIG):  # as the batch starts its own (and Dask's default would leave
+        # MALLOC_TRIM_THRESHOLD_ in this process's environment, where every later worker inherits it)
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=logging.ERROR)
     try:
         walls: dict[str, list[float]] = {"local": [], "dask": [], "dask-new": []}
         for _ in range(runs):  # alternated, so that all see the same load
             for ex in walls:
                 opts = BatchOptions(workers=workers, executor=ex.removesuffix("-new"), force=True, progress=False,
-                                    scheduler=cluster.scheduler_address if ex == "dask" else None)
+                                    scheduler=cluster.scheduler_address if ex == "dask" else None, evaluate=as_demo())
                 t = time.perf_counter()
                 s = evaluate_batch(root, fixtures, base / f"results-{ex}", opts)
                 walls[ex].append(time.perf_counter() - t)

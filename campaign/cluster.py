@@ -15,7 +15,11 @@ Dask charges a capture that keeps killing its workers to that capture alone
 (``KilledWorker``; on the LocalCluster started here each worker holds only the
 task it runs, so a death is charged to that task alone; a running scheduler
 should be started with ``distributed.scheduler.worker-saturation: 1.0`` for
-the same). On an interruption the tasks still queued are cancelled.
+the same). The LocalCluster started here runs its workers as local workers
+run (:data:`LOCAL_CLUSTER_CONFIG`: glibc's default allocator tuning, no
+profiler); workers of a running cluster gain the same from
+``distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_: null``. On an
+interruption the tasks still queued are cancelled.
 
 >>> check_scheduler("tcp://10.0.0.5:8786")
 >>> check_scheduler("not a url")  # doctest: +ELLIPSIS
@@ -34,8 +38,8 @@ from typing import Any
 
 from depthfix.errors import DepthfixError
 
-__all__ = ["CHUNKS_PER_WORKER", "CHUNK_MAX", "DASK_CONNECT_TIMEOUT_S", "check_scheduler", "chunk_size",
-           "connect_scheduler", "run_chunk", "run_dask"]
+__all__ = ["CHUNKS_PER_WORKER", "CHUNK_MAX", "DASK_CONNECT_TIMEOUT_S", "LOCAL_CLUSTER_CONFIG", "check_scheduler",
+           "chunk_size", "connect_scheduler", "run_chunk", "run_dask"]
 
 DASK_CONNECT_TIMEOUT_S = 10.0
 """How long to wait for a Dask scheduler to answer, s."""
@@ -43,6 +47,15 @@ CHUNKS_PER_WORKER = 4
 """Chunks a worker gets, about (several, so that a slow chunk does not leave the others idle at the end)."""
 CHUNK_MAX = 16
 """The most captures in one Dask task (results arrive, and progress shows, a chunk at a time)."""
+LOCAL_CLUSTER_CONFIG: dict[str, Any] = {
+    # Dask's nanny starts each worker with MALLOC_TRIM_THRESHOLD_=65536, which also turns off glibc's
+    # dynamic mmap threshold: every array over 128 KiB is then a fresh mmap, page-faulted and zeroed, and
+    # an evaluation (MB-sized temporaries) spent 2.5x the system CPU of a local worker. None unsets it.
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+    # the statistical profiler samples the worker thread every 10 ms for a dashboard this cluster does not have
+    "distributed.worker.profile.enabled": False,
+}
+"""Dask settings of the LocalCluster a batch starts itself (``benchmarks/campaign.py`` measures them)."""
 
 
 def chunk_size(tasks: int, workers: int) -> int:
@@ -155,9 +168,9 @@ def run_dask(tasks: Sequence[Any], workers: int, scheduler: str | None, done: Ca
 
             # a task is run as often as a local worker runs one (a one-off kill is survived); a worker holds only
             # the task it runs, so that a worker's death is charged to that task and no other (Dask counts it
-            # against every task a dead worker held)
+            # against every task a dead worker held); and the workers run as local ones do (LOCAL_CLUSTER_CONFIG)
             with dask.config.set({"distributed.scheduler.allowed-failures": DEFAULT_ATTEMPTS - 1,
-                                  "distributed.scheduler.worker-saturation": 1.0}):
+                                  "distributed.scheduler.worker-saturation": 1.0, **LOCAL_CLUSTER_CONFIG}):
                 cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                        dashboard_address=None, silence_logs=logging.ERROR)
             client = Client(cluster)

@@ -126,3 +126,30 @@ def test_malformed_scheduler_is_one_error_line_before_anything_runs(small_campai
     assert lines[0].startswith(f"error: --scheduler {address!r} is not a Dask scheduler address") and why in lines[0]
     assert lines[1].startswith("  hint:") and len(lines) == 2
     assert not (tmp_path / "r").exists()  # refused before the results folder was made
+
+
+def worker_settings(task):
+    """Record, in the capture's result folder, what the Dask worker that runs it was started with."""
+    import dask
+
+    task.out.mkdir(parents=True, exist_ok=True)
+    (task.out / "worker.json").write_text(json.dumps({
+        "MALLOC_TRIM_THRESHOLD_": os.environ.get("MALLOC_TRIM_THRESHOLD_"),
+        "profile": dask.config.get("distributed.worker.profile.enabled"),
+        "pid": os.getpid()}), encoding="utf-8")
+
+
+@pytest.mark.slow
+def test_the_batch_s_own_cluster_runs_its_workers_as_local_ones_run(small_campaign: tuple[Path, Path],
+                                                                     tmp_path: Path) -> None:
+    # Dask's default MALLOC_TRIM_THRESHOLD_ turns off glibc's dynamic mmap threshold (2.5x the system CPU of an
+    # evaluation); the worker inherits this process's environment instead, as a local worker does
+    root, fixtures = small_campaign
+    ours = os.environ.get("MALLOC_TRIM_THRESHOLD_")  # before: Dask's nanny writes its settings into this process
+    s = evaluate_batch(root, fixtures, tmp_path / "out", BatchOptions(workers=2, executor="dask", progress=False),
+                       evaluate=worker_settings)
+    assert s.count("ok") == 4
+    seen = [json.loads(p.read_text(encoding="utf-8")) for p in (tmp_path / "out").rglob("worker.json")]
+    assert len(seen) == 4 and all(w["pid"] != os.getpid() for w in seen)  # in worker processes
+    assert {(w["MALLOC_TRIM_THRESHOLD_"], w["profile"]) for w in seen} == {(ours, False)}
+    assert os.environ.get("MALLOC_TRIM_THRESHOLD_") == ours
