@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import sys
 import tempfile
@@ -83,6 +84,12 @@ def main() -> int:
     return 0
 
 
+def _cpu_s() -> float:
+    """CPU time of this process and of its children that have ended (the batch's workers), s."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def compare_dask(root: Path, fixtures: Path, base: Path, workers: int, runs: int) -> None:
     """Local executor against Dask on a LocalCluster, the same worker processes, median of ``runs``."""
     import logging
@@ -90,23 +97,28 @@ def compare_dask(root: Path, fixtures: Path, base: Path, workers: int, runs: int
     import dask
     from distributed import LocalCluster
 
+    import depthfix.campaign.cluster as cluster_module
     from depthfix.campaign.batch import BatchOptions, evaluate_batch
-    from depthfix.campaign.cluster import LOCAL_CLUSTER_CONFIG
 
     n = 36
-    with dask.config.set(LOCAL_CLUSTER_CONFIG):  # as the batch starts its own (and Dask's default would leave
-        # MALLOC_TRIM_THRESHOLD_ in this process's environment, where every later worker inherits it)
+    # as the batch starts its own; without these, Dask's default MALLOC_TRIM_THRESHOLD_ would stay in this
+    # process's environment, where every later worker, local ones too, inherits it (the fallback: older trees)
+    settings = getattr(cluster_module, "LOCAL_CLUSTER_CONFIG",
+                       {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None})
+    with dask.config.set(settings):
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                                silence_logs=logging.ERROR)
     try:
         walls: dict[str, list[float]] = {"local": [], "dask": [], "dask-new": []}
+        cpus: dict[str, list[float]] = {ex: [] for ex in walls}
         for _ in range(runs):  # alternated, so that all see the same load
             for ex in walls:
                 opts = BatchOptions(workers=workers, executor=ex.removesuffix("-new"), force=True, progress=False,
                                     scheduler=cluster.scheduler_address if ex == "dask" else None, evaluate=as_demo())
-                t = time.perf_counter()
+                t, c = time.perf_counter(), _cpu_s()
                 s = evaluate_batch(root, fixtures, base / f"results-{ex}", opts)
                 walls[ex].append(time.perf_counter() - t)
+                cpus[ex].append(_cpu_s() - c)
                 assert s.count("ok") == n, s.text()
     finally:
         cluster.close()
@@ -115,12 +127,13 @@ def compare_dask(root: Path, fixtures: Path, base: Path, workers: int, runs: int
             "dask": "Dask, a running LocalCluster",
             "dask-new": "Dask, a LocalCluster started by the batch (evaluate-batch --executor dask)"}
     for ex, v in walls.items():
+        cpu = (f"; CPU {statistics.median(cpus[ex]):.2f} s median (this process and the workers it started)"
+               if ex != "dask" else "; its workers' CPU is not counted: they outlive the batch")
         print(f"{what[ex]}, {workers} workers: {med[ex]:6.2f} s median for {n} captures "
-              f"({1000 * med[ex] / n:5.0f} ms a capture); runs " + ", ".join(f"{x:.2f}" for x in v))
+              f"({1000 * med[ex] / n:5.0f} ms a capture){cpu}; runs " + ", ".join(f"{x:.2f}" for x in v))
     for ex in ("dask", "dask-new"):
         print(f"{what[ex]}: overhead over local workers {med[ex] / med['local'] - 1:+.0%} "
               f"({1000 * (med[ex] - med['local']) / n:+.0f} ms a capture, wall)")
-
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -30,7 +30,9 @@ is stopped from outside with SIGKILL. Death with the parent: on Linux the
 kernel kills a worker when its parent goes (``prctl(PR_SET_PDEATHSIG,
 SIGKILL)``), and on every system a thread in the worker waits on a lifeline
 pipe whose other end only the parent holds, and ends the worker when it
-closes.
+closes. (Linux sends the death signal when the *thread* that started the
+worker ends: use a pool from a thread that outlives it, as the main thread
+does.)
 
 >>> import math
 >>> with WorkerPool([WorkerSpec.of(math.sqrt)]) as pool:
