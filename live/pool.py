@@ -18,7 +18,9 @@ that unlinks the segment when that process exits.
 The numbers are those of one evaluator: each worker tracks the markers from
 the last frame it saw (two frames back with two workers, a few pixels), and a
 windowed search finds the full-frame search's corners (see
-:mod:`depthfix.evaluator.tracking`). Workers ignore Ctrl-C, which the parent
+:mod:`depthfix.evaluator.tracking`). Frame ``k`` goes to worker ``k mod
+workers``, so that each worker sees the same frames in every run and a
+recording gives the same bytes every time (a frame waits for its worker). Workers ignore Ctrl-C, which the parent
 handles: it stops them and releases the shared memory however the run ends;
 they die with it. A worker that dies while it evaluates a frame (a crash in
 native code, a ``kill -9``) costs that frame alone: it is refused at stage
@@ -252,27 +254,29 @@ class EvaluatorPool:
     def outcomes(self, feed: FrameFeed) -> Iterator[Outcome]:
         """Evaluate the feed's frames; yield each frame's outcome in the order the frames were taken."""
         assert self._pool is not None
-        idle = list(range(len(self._slots)))
+        n = len(self._slots)
+        idle = set(range(n))
         inflight: dict[int, tuple[Frame, FeedTimes | None, float]] = {}
         done: dict[int, Outcome] = {}
         taken = emitted = 0
         exhausted = False
         while True:
-            while idle and not exhausted:
+            while taken % n in idle and not exhausted:  # frame k to worker k mod n: each tracks the same frames
                 frame = feed.get(timeout=None if not inflight else 0.002)
                 if frame is None:
                     exhausted = feed.exhausted
                     break
-                self._send(idle.pop(0), taken, frame)
+                self._send(taken % n, taken, frame)
+                idle.discard(taken % n)
                 inflight[taken] = (frame, feed.last_times, time.perf_counter())
                 taken += 1
             if not inflight:
                 if exhausted:
                     return
                 continue
-            for item in self._pool.wait(timeout=0.002 if idle and not exhausted else 0.1):
+            for item in self._pool.wait(timeout=0.002 if taken % n in idle and not exhausted else 0.1):
                 frame, read, t0 = inflight.pop(item.key)
-                idle.append(item.slot)
+                idle.add(item.slot)
                 done[item.key] = self._outcome(item, frame, read, time.perf_counter() - t0)
             while emitted in done:
                 yield done.pop(emitted)

@@ -31,11 +31,13 @@ def recording(tmp_path_factory, vertical_cylinders_bundle):
 def test_two_workers_give_one_evaluators_numbers_in_order(recording):
     bundle, folder = recording
     runs = {}
-    for workers in (1, 2):
+    for name, workers in (("one", 1), ("two", 2), ("two again", 2)):
         with open_recording(folder) as source:
             run = run_live(source, bundle, LiveOptions(workers=workers))
-            runs[workers] = (list(run), run.summary)
-    (one, s1), (two, s2) = runs[1], runs[2]
+            runs[name] = (list(run), run.summary)
+    (one, s1), (two, s2) = runs["one"], runs["two"]
+    again = runs["two again"][0]  # frame k goes to worker k mod 2 in every run: the same bytes, whatever the timing
+    assert [f.to_json() for f in again] == [f.to_json() for f in two]
     assert [f.frame.index for f in two] == [f.frame.index for f in one] == list(range(6))
     assert [f.ok for f in two] == [f.ok for f in one] == [True, True, True, False, True, True]
     assert two[3].refused.stage == one[3].refused.stage == "markers" and two[3].lost_markers == one[3].lost_markers
