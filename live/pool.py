@@ -4,28 +4,29 @@ One evaluation runs on one core (NumPy, libigl and Embree here are single
 threaded, and the GIL serialises the rest), so on a machine with two cores
 :class:`EvaluatorPool` runs ``workers`` processes, each with its own
 :class:`~depthfix.evaluator.session.FrameEvaluator` (bundle loaded and
-verified once per worker), and gives each frame to the next idle one. Frames
-travel through one shared-memory slot per worker (a copy, no pickling of the
-images: an anonymous ``memfd`` on Linux, elsewhere an unlinked temporary
-file, mapped by both processes and freed with the last of them, however they
-end); the frame's header and the results go pickled over the worker's pipes
-(:mod:`depthfix.workerprocess`, the worker core the campaign's workers use
-too), and are yielded in the order the frames were taken, whichever worker
-finished first. ``multiprocessing.shared_memory`` is not used: on Python 3.11
-a process that attaches a segment it did not create starts a resource tracker
-that unlinks the segment when that process exits.
+verified once per worker), and gives frame ``k`` to worker ``k mod
+workers``. Frames travel through one shared-memory slot per worker (a copy,
+no pickling of the images: an anonymous ``memfd`` on Linux, elsewhere an
+unlinked temporary file, mapped by both processes and freed with the last of
+them, however they end); the frame's header and the results go pickled over
+the worker's pipes (:mod:`depthfix.workerprocess`, the worker core the
+campaign's workers use too), and are yielded in the order the frames were
+taken, whichever worker finished first. ``multiprocessing.shared_memory`` is
+not used: on Python 3.11 a process that attaches a segment it did not create
+starts a resource tracker that unlinks the segment when that process exits.
 
 The numbers are those of one evaluator: each worker tracks the markers from
 the last frame it saw (two frames back with two workers, a few pixels), and a
 windowed search finds the full-frame search's corners (see
-:mod:`depthfix.evaluator.tracking`). Frame ``k`` goes to worker ``k mod
-workers``, so that each worker sees the same frames in every run and a
-recording gives the same bytes every time (a frame waits for its worker). Workers ignore Ctrl-C, which the parent
-handles: it stops them and releases the shared memory however the run ends;
-they die with it. A worker that dies while it evaluates a frame (a crash in
-native code, a ``kill -9``) costs that frame alone: it is refused at stage
-``worker``, the message naming the frame and how the worker ended, a new
-worker takes the slot (loading the bundle again) and the run goes on.
+:mod:`depthfix.evaluator.tracking`). Each worker sees the same frames in
+every run, so a recording gives the same bytes every time (a frame waits for
+its worker rather than go to another that is idle). Workers ignore Ctrl-C,
+which the parent handles: it stops them and releases the shared memory
+however the run ends; they die with it. A worker that dies while it
+evaluates a frame (a crash in native code, a ``kill -9``) costs that frame
+alone: it is refused at stage ``worker``, the message naming the frame and
+how the worker ended, a new worker takes the slot (loading the bundle again)
+and the run goes on.
 
 Workers help only where cores are free: two workers and the parent's feed
 thread need about two cores, and on a shared machine they only add start-up
@@ -71,6 +72,7 @@ Outcome = tuple[Frame, FeedTimes | None, FrameResult | None, FrameRefused | None
 
 _START_TIMEOUT_S = 120.0
 WORKER_STAGE = "worker"
+"""The stage a frame is refused at when its worker died while evaluating it (the run goes on)."""
 
 AUTO_WORKERS = 2
 """Workers ``auto`` starts when the cores are free (more than two only add start-up: one process keeps pace
