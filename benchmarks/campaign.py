@@ -10,7 +10,8 @@ and bundle cache warm after the first run.
 
 Then, for ``--dask-workers`` (default 2) worker processes, it compares the
 local executor with the Dask one on a ``distributed.LocalCluster``
-(``processes=True``, ``threads_per_worker=1``) started once and reached by
+(``processes=True``, ``threads_per_worker=1``, with the settings of
+``depthfix.campaign.cluster.LOCAL_CLUSTER_CONFIG``) started once and reached by
 its address, as a running cluster is (those runs exclude the workers'
 start-up, and the first loads the bundles into them), and with a LocalCluster
 that the batch starts itself (``--executor dask`` without ``--scheduler``),
@@ -25,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import sys
 import tempfile
@@ -33,6 +35,16 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from machine import describe_machine
+
+
+def as_demo():
+    """The demo's evaluation options: its window-model horizontal cylinders fail the pattern check (README).
+
+    Imported here, not at the top: Dask's spawned workers re-run this script's top level.
+    """
+    from depthfix.evaluator import EvaluateOptions
+
+    return EvaluateOptions(allow_mismatch=True)
 
 
 def main() -> int:
@@ -58,7 +70,7 @@ def main() -> int:
         for _ in range(args.runs):
             t = time.perf_counter()
             s = evaluate_batch(root, fixtures, base / f"results-{w}", BatchOptions(workers=w, force=True,
-                                                                                  progress=False))
+                                                                                  progress=False, evaluate=as_demo()))
             times.append(time.perf_counter() - t)
             assert s.count("ok") == 36, s.text()
         med = statistics.median(times)
@@ -72,26 +84,41 @@ def main() -> int:
     return 0
 
 
+def _cpu_s() -> float:
+    """CPU time of this process and of its children that have ended (the batch's workers), s."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def compare_dask(root: Path, fixtures: Path, base: Path, workers: int, runs: int) -> None:
     """Local executor against Dask on a LocalCluster, the same worker processes, median of ``runs``."""
     import logging
 
+    import dask
     from distributed import LocalCluster
 
+    import depthfix.campaign.cluster as cluster_module
     from depthfix.campaign.batch import BatchOptions, evaluate_batch
 
     n = 36
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=logging.ERROR)
+    # as the batch starts its own; without these, Dask's default MALLOC_TRIM_THRESHOLD_ would stay in this
+    # process's environment, where every later worker, local ones too, inherits it (the fallback: older trees)
+    settings = getattr(cluster_module, "LOCAL_CLUSTER_CONFIG",
+                       {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None})
+    with dask.config.set(settings):
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=logging.ERROR)
     try:
         walls: dict[str, list[float]] = {"local": [], "dask": [], "dask-new": []}
+        cpus: dict[str, list[float]] = {ex: [] for ex in walls}
         for _ in range(runs):  # alternated, so that all see the same load
             for ex in walls:
                 opts = BatchOptions(workers=workers, executor=ex.removesuffix("-new"), force=True, progress=False,
-                                    scheduler=cluster.scheduler_address if ex == "dask" else None)
-                t = time.perf_counter()
+                                    scheduler=cluster.scheduler_address if ex == "dask" else None, evaluate=as_demo())
+                t, c = time.perf_counter(), _cpu_s()
                 s = evaluate_batch(root, fixtures, base / f"results-{ex}", opts)
                 walls[ex].append(time.perf_counter() - t)
+                cpus[ex].append(_cpu_s() - c)
                 assert s.count("ok") == n, s.text()
     finally:
         cluster.close()
@@ -100,12 +127,13 @@ def compare_dask(root: Path, fixtures: Path, base: Path, workers: int, runs: int
             "dask": "Dask, a running LocalCluster",
             "dask-new": "Dask, a LocalCluster started by the batch (evaluate-batch --executor dask)"}
     for ex, v in walls.items():
+        cpu = (f"; CPU {statistics.median(cpus[ex]):.2f} s median (this process and the workers it started)"
+               if ex != "dask" else "; its workers' CPU is not counted: they outlive the batch")
         print(f"{what[ex]}, {workers} workers: {med[ex]:6.2f} s median for {n} captures "
-              f"({1000 * med[ex] / n:5.0f} ms a capture); runs " + ", ".join(f"{x:.2f}" for x in v))
+              f"({1000 * med[ex] / n:5.0f} ms a capture){cpu}; runs " + ", ".join(f"{x:.2f}" for x in v))
     for ex in ("dask", "dask-new"):
         print(f"{what[ex]}: overhead over local workers {med[ex] / med['local'] - 1:+.0%} "
               f"({1000 * (med[ex] - med['local']) / n:+.0f} ms a capture, wall)")
-
 
 if __name__ == "__main__":
     sys.exit(main())

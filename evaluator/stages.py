@@ -122,7 +122,8 @@ class FrameRefused(DepthfixError):
     Parameters
     ----------
     stage : str
-        One of :data:`STAGES`: where it was refused.
+        One of :data:`STAGES`: where it was refused (or ``"worker"``, which
+        live's worker pool gives a frame whose worker process died).
     error : DepthfixError
         The evaluation's own error; its message, hint and problems are kept
         (and it is :attr:`error`, which ``depthfix evaluate`` reports).

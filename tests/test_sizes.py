@@ -16,8 +16,6 @@ MAX_FUNCTION_LINES = 80  # from `def` to the last line, docstring included
 ALLOWED = {
     # a numba kernel: one loop nest the compiler sees whole (splitting it costs a call per pixel)
     "sources/align/splat.py::splat_nearest",
-    # deferred to the session that groups evaluator/ by domain; other helpers edit these now
-    "campaign/batch.py::evaluate_batch",
 }
 
 
