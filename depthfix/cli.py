@@ -17,9 +17,11 @@ Start-up and shut-down are part of what a user waits for (``benchmarks/startup.p
 A command that computes on one BLAS thread anyway (:mod:`depthfix.blas`) declares
 ``set_defaults(one_blas_thread=True)``: OpenBLAS then starts with one thread
 (``OPENBLAS_NUM_THREADS=1`` unless the user set it), not a pool it would never
-use (0.05-0.08 s of CPU). Once the process's own command has ended, the objects
-it made are frozen (:func:`gc.freeze`), so the interpreter's exit does not walk
-every one of them for reference cycles (about 0.08 s of CPU after an evaluate).
+use (0.05-0.08 s of CPU). The objects a command made are not frozen
+(:func:`gc.freeze`) to spare the interpreter's exit its search for cycles (about
+0.08 s of CPU after an evaluate): libigl's objects that a cycle still holds then
+outlive the exit, and nanobind prints a leak report on stderr (a live run stopped
+by Ctrl-C did).
 """
 
 from __future__ import annotations
@@ -27,7 +29,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import errno
-import gc
 import importlib
 import os
 import sys
@@ -125,8 +126,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     if argv is None:
         exit_on_signal(outcome)
     outcome.append(_main(argv))
-    if argv is None:  # the process ends now: its exit need not search what it made for cycles
-        gc.freeze()
     return outcome[0]
 
 

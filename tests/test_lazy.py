@@ -80,14 +80,14 @@ def test_no_exported_name_is_also_a_module_of_its_package(folder):
     assert not set(_stub_exports(folder)) & modules
 
 
-_MODULES_AT_EXIT = ("import atexit, gc, json, os, sys\n"
+_MODULES_AT_EXIT = ("import atexit, json, os, sys\n"
                     "def _report():\n"
                     "    blas = []\n"
                     "    if 'numpy' in sys.modules:\n"
                     "        from threadpoolctl import threadpool_info\n"
                     "        blas = [i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas']\n"
                     "    print('MODULES ' + json.dumps(sorted(sys.modules)), file=sys.stderr)\n"
-                    "    print('EXIT ' + json.dumps({{'frozen': gc.get_freeze_count(), 'blas_threads': blas, "
+                    "    print('EXIT ' + json.dumps({{'blas_threads': blas, "
                     "'env': os.environ.get('OPENBLAS_NUM_THREADS')}}), file=sys.stderr)\n"
                     "atexit.register(_report)\n"
                     "sys.argv = ['depthfix', *{argv!r}]\n"
@@ -98,7 +98,7 @@ _MODULES_AT_EXIT = ("import atexit, gc, json, os, sys\n"
 def _run_a_command(argv: list[str], env: dict[str, str] | None = None) -> tuple[set[str], dict]:
     """Every module a ``depthfix`` command has imported when its process exits, and the state it exits in.
 
-    The state: objects frozen (``gc.get_freeze_count()``), the threads of each BLAS loaded and
+    The state: the threads of each BLAS loaded and
     ``OPENBLAS_NUM_THREADS``. The process runs without the caller's ``OPENBLAS_NUM_THREADS``
     unless ``env`` gives one.
     """
@@ -139,9 +139,8 @@ def test_an_evaluate_of_a_built_in_fixture_imports_neither_trimesh_nor_networkx_
     assert "depthfix.evaluator.metrology.dqt" in modules  # it ran in full
     assert not _tops(modules) & {"trimesh", "networkx", "numba", "PIL", "shapely", "rtree", "manifold3d", "lxml"}
     assert "depthfix.pngwriter" not in modules  # a sequence writer's thread pool: reading needs none
-    # OpenBLAS started with one thread (no pool: evaluate computes on one), and the exit freezes what it made
+    # OpenBLAS started with one thread (no pool: evaluate computes on one)
     assert state["env"] == "1" and state["blas_threads"] and set(state["blas_threads"]) == {1}
-    assert state["frozen"] > 0
     # libigl's compiled core imports scipy.sparse itself; nothing else of SciPy loads
     scipy = {m.split(".")[1] for m in modules if m.startswith("scipy.") and not m.split(".")[1].startswith("_")}
     assert scipy <= {"sparse", "version"}
@@ -166,26 +165,15 @@ def test_a_users_openblas_threads_win_and_other_commands_keep_the_default(tmp_pa
     # evaluate fails at once here (no capture): what matters is the environment the command ran with
     missing = str(tmp_path / "nothing")
     code = ("import sys\nfrom depthfix.cli import main\nsys.argv = ['depthfix', 'evaluate', {missing!r}, "
-            "'--fixture', {missing!r}]\nmain()\nimport os, gc\nprint(os.environ.get('OPENBLAS_NUM_THREADS'), "
-            "gc.get_freeze_count() > 0)\n")
+            "'--fixture', {missing!r}]\nmain()\nimport os\nprint(os.environ.get('OPENBLAS_NUM_THREADS'))\n")
     import os
 
     base = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
     for env, expected in (({"OPENBLAS_NUM_THREADS": "2"}, "2"), ({}, "1")):
         out = subprocess.run([sys.executable, "-c", code.format(missing=missing)], capture_output=True,
                              encoding="utf-8", cwd="/", env={**base, **env}, check=True)
-        assert out.stdout.split() == [expected, "True"]
+        assert out.stdout.split() == [expected]
     _, state = _run_a_command(["--help"])
     assert state["env"] is None  # only a command that declares it starts BLAS with one thread
 
 
-def test_main_called_in_a_process_that_goes_on_freezes_nothing(capsys):
-    import gc
-
-    from depthfix.cli import main
-
-    before = gc.get_freeze_count()
-    with pytest.raises(SystemExit):
-        main(["--version"])
-    assert main(["evaluate", "/nonexistent-capture", "--fixture", "/nonexistent-bundle"]) == 2
-    assert gc.get_freeze_count() == before
