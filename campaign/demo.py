@@ -456,7 +456,6 @@ def run_demo(out: str | Path = "out/demo", options: DemoOptions | None = None, *
     """
     from depthfix.campaign.batch import BatchOptions, evaluate_batch
     from depthfix.campaign.report import REPORT_FILE, ReportOptions, campaign_report_html
-    from depthfix.evaluator import EvaluateOptions
 
     opt = options or DemoOptions()
     plan = demo_plan(out, opt)
@@ -466,9 +465,7 @@ def run_demo(out: str | Path = "out/demo", options: DemoOptions | None = None, *
     t0 = time.perf_counter()
     built, simulated = _prepare(plan, opt, force, workers, seconds)
     t2 = time.perf_counter()
-    # its captures are of their own bundles; the pattern check refuses the window model's horizontal cylinders (README)
-    batch_options = BatchOptions(workers=workers, progress=opt.progress, force=force,
-                                 evaluate=EvaluateOptions(allow_mismatch=True))
+    batch_options = BatchOptions(workers=workers, progress=opt.progress, force=force)
     summary = evaluate_batch(plan.captures_root, plan.fixtures_root, plan.results_root, batch_options)
     study_summary = (evaluate_batch(plan.study_captures, plan.fixtures_root, plan.study_results, batch_options)
                      if plan.study else None)

@@ -23,7 +23,8 @@ from depthfix.bounds import check_int, check_number
 from depthfix.errors import ParameterError
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
-__all__ = ["CORNER_METHODS", "MAX_CROP_TOLERANCE_MM", "REGISTER_METHODS", "EvaluateOptions", "MatchLimits"]
+__all__ = ["CORNER_METHODS", "DEFAULT_FOOTPRINTS_PX", "MAX_CROP_TOLERANCE_MM", "REGISTER_METHODS", "EvaluateOptions",
+           "MatchLimits"]
 
 CORNER_METHODS = ("default", "joint", "paper")
 """The 3D corner methods (:mod:`depthfix.evaluator.corners`)."""
@@ -40,6 +41,17 @@ window in x and y, and 25 mm in z stays inside the backplate's depth range
 plus a margin, well in front of a wall (the simulator's is 150 mm behind).
 """
 
+DEFAULT_FOOTPRINTS_PX = ((0, 0), (1, 1), (2, 2), (3, 3), (5, 5), (8, 8), (3, 12), (3, 24), (3, 48))
+"""The pattern check's footprints, ``(rx, ry)`` half-widths in pixels (:mod:`depthfix.evaluator.alternatives`).
+
+Squares up to 17 px wide (a 3 px Gaussian's reach; box, median and bilateral
+filters; a 7-11 px matching window); and 7 px wide boxes up to 97 px tall, the
+lock of a horizontal-baseline matcher along the column on horizontal
+structure (the ``window`` noise model's 90 px feature spacing lands within
+48 px of most pixels; the largest was preferred on its horizontal cylinders).
+"""
+
+
 @dataclass(frozen=True)
 class MatchLimits:
     """Thresholds of the pattern check (:mod:`depthfix.evaluator.matching` gives the measurements).
@@ -55,9 +67,15 @@ class MatchLimits:
         ...plus this floor, so sub-millimetre geometry (a mesh's sag, depth
         quantisation) is never evidence against a bundle.
     max_unexplained_fraction : float
-        Refuse when more than this share of the cropped points is unexplained.
-        15 % is 1.4 times the worst right bundle simulated (10.7 %) and 1/1.46
-        of the least wrong bundle under ``none``/``stereo`` noise (21.9 %).
+        With the alternatives weighed: refuse when more than this share of the
+        cropped points is unexplained however the claimed bundle compares
+        (nothing explains the capture). 0.75: the worst right bundle measured
+        leaves 55 % (the calibrated ``window`` model's horizontal cylinders).
+    max_unexplained_fraction_alone : float
+        Without them (a point cloud, no depth image): refuse beyond this share.
+        15 % is 1.4 times the worst right bundle simulated under the sharp
+        check (10.7 %) and 1/1.46 of the least wrong bundle under
+        ``none``/``stereo`` noise (21.9 %).
     min_control_pixels : int
         Fewer backplate pixels with depth than this and the check is skipped
         (and says so): the camera's error cannot be measured.
@@ -73,26 +91,77 @@ class MatchLimits:
         Step of that search.
     spread_cap_factor : float
         The search stops at this many times the filter width the backplate's
-        noise correlation shows (:func:`~depthfix.evaluator.matching.spatial_spread_px`),
+        noise correlation shows (:func:`~depthfix.evaluator.backplate.spatial_spread_px`),
         when the camera's median error exceeds a tenth of ``floor_mm``.
+    weigh_alternatives : bool
+        Score the capture against the other built-in patterns and a flat
+        plate too, and refuse when one explains it about as well as the
+        claimed bundle or better (:mod:`depthfix.evaluator.alternatives`).
+    footprints_px : tuple of (int, int), pixels
+        The footprints searched (:data:`DEFAULT_FOOTPRINTS_PX`).
+    noise_floor_mm : float, mm
+        Added in quadrature to the backplate's noise in the likelihood (a
+        mesh's sag, depth quantisation, a noise-free capture).
+    cost_cap_nats : float, nats
+        The most one point can cost (4: a misfit beyond 2.8 standard deviations).
+    min_margin_nats : float, nats per point
+        The claimed bundle must score at least this much better than every
+        alternative. 0.05: a quarter of the closest separation measured (0.21,
+        horizontal cylinders under the D435 ``window`` model against vertical
+        ones); every wrong pairing measured scores at least 0.21 worse than the
+        right alternative.
+    weigh_margin_mm : float, mm
+        The points weighed: those over the pattern's box, grown by this in x
+        and y, from this behind the front face to this above the highest
+        reference (the same points whichever bundle is claimed).
+    fill_cost_nats : float, nats
+        What a point costs beyond its misfit where the reference has an
+        opening and the camera reports a surface in front of the back face
+        (a stereo matcher's fill of a gap, a hole-filling filter).
     """
 
     control_quantile: float = 0.5
     control_factor: float = 5.0
     floor_mm: float = 0.5
-    max_unexplained_fraction: float = 0.15
+    max_unexplained_fraction: float = 0.75
+    max_unexplained_fraction_alone: float = 0.15
     min_control_pixels: int = 200
     max_rays: int = 4000
     max_edge_spread_px: float = 4.0
     edge_spread_step_px: float = 0.25
     spread_cap_factor: float = 1.5
+    weigh_alternatives: bool = True
+    footprints_px: tuple[tuple[int, int], ...] = DEFAULT_FOOTPRINTS_PX
+    noise_floor_mm: float = 0.25
+    cost_cap_nats: float = 4.0
+    min_margin_nats: float = 0.05
+    weigh_margin_mm: float = 3.0
+    fill_cost_nats: float = 1.0
 
     def __post_init__(self) -> None:
-        """Check the edge-spread search at the boundary."""
+        """Check the edge-spread search, the footprints and the likelihood's numbers at the boundary."""
         object.__setattr__(self, "max_edge_spread_px", check_number(
             "max_edge_spread_px", self.max_edge_spread_px, low=0.0, high=20.0))
         object.__setattr__(self, "edge_spread_step_px", check_number(
             "edge_spread_step_px", self.edge_spread_step_px, low=0.05, high=20.0))
+        for name in ("max_unexplained_fraction", "max_unexplained_fraction_alone"):
+            object.__setattr__(self, name, check_number(name, getattr(self, name), low=0.0, high=1.0))
+        object.__setattr__(self, "noise_floor_mm", check_number("noise_floor_mm", self.noise_floor_mm,
+                                                                low=1e-3, high=100.0))
+        object.__setattr__(self, "cost_cap_nats", check_number("cost_cap_nats", self.cost_cap_nats,
+                                                               low=0.1, high=100.0))
+        object.__setattr__(self, "min_margin_nats", check_number("min_margin_nats", self.min_margin_nats,
+                                                                 low=0.0, high=100.0))
+        object.__setattr__(self, "fill_cost_nats", check_number("fill_cost_nats", self.fill_cost_nats,
+                                                                low=0.0, high=100.0))
+        object.__setattr__(self, "weigh_margin_mm", check_number("weigh_margin_mm", self.weigh_margin_mm,
+                                                                 low=0.0, high=25.0))
+        feet = tuple((check_int("footprints_px", rx, low=0, high=200), check_int("footprints_px", ry, low=0, high=200))
+                     for rx, ry in self.footprints_px)
+        if not feet:
+            raise ParameterError("footprints_px", self.footprints_px, "must name at least one footprint",
+                                 hint="e.g. ((0, 0),), the sharp reference only")
+        object.__setattr__(self, "footprints_px", feet)
 
 
 @dataclass(frozen=True)

@@ -10,8 +10,9 @@ import pytest
 
 from depthfix.cli import main
 from depthfix.evaluator import EvaluateOptions, PatternMismatchError, evaluate, load
+from depthfix.evaluator.backplate import backplate_errors
 from depthfix.evaluator.cloud import PixelCloud
-from depthfix.evaluator.matching import backplate_errors, check_pattern
+from depthfix.evaluator.matching import check_pattern
 from depthfix.evaluator.options import MatchLimits
 
 BUILTINS = ("vertical-cylinders", "horizontal-cylinders", "angled-plates", "spheres")
@@ -49,7 +50,7 @@ def test_every_pairing_of_the_builtins_is_told_apart(capture_dir, bundle_dir):
     matching = [chk.unexplained_fraction for _, c, b, chk in rows if c == b]
     wrong = [chk.unexplained_fraction for _, c, b, chk in rows if c != b]
     print(f"matching: at most {100 * max(matching):.2f} %; wrong: at least {100 * min(wrong):.1f} %; "
-          f"limit {100 * LIMITS.max_unexplained_fraction:g} %")
+          f"limits {100 * LIMITS.max_unexplained_fraction_alone:g} % alone, {100 * LIMITS.max_unexplained_fraction:g} % weighed")
     assert all(chk.skipped is None for *_, chk in rows)
     assert max(matching) <= MATCH_MAX_FRACTION
     assert min(wrong) >= MISMATCH_MIN_FRACTION
@@ -97,7 +98,8 @@ def test_noisy_sgbm_captures_of_the_right_fixture_pass(tmp_path, bundle_dir):
         r = evaluate(cap, bundle_dir("horizontal-cylinders"), EvaluateOptions(corners=corners))
         print(f"horizontal cylinders, D415 SGBM, corners {corners}: {r.pattern_check.describe()}")
         assert not r.pattern_check.mismatch
-        assert r.pattern_check.unexplained_fraction < LIMITS.max_unexplained_fraction / 2
+        assert r.pattern_check.unexplained_fraction < LIMITS.max_unexplained_fraction_alone / 2
+        assert r.pattern_check.margin_nats >= LIMITS.min_margin_nats
 
 
 @pytest.mark.slow
@@ -151,7 +153,7 @@ def test_the_threshold_follows_the_backplate_and_the_limit(capture_dir, vertical
     np.testing.assert_allclose(chk.control_mm, half_normal_median, rtol=0.1)
     np.testing.assert_allclose(chk.threshold_mm, 5 * chk.control_mm + 0.5, rtol=1e-12)
     assert chk.unexplained_fraction == pytest.approx(fraction) and not chk.mismatch
-    assert check_pattern(inp.bundle, pose, cloud, errors, MatchLimits(max_unexplained_fraction=0.1)).mismatch
+    assert check_pattern(inp.bundle, pose, cloud, errors, MatchLimits(max_unexplained_fraction_alone=0.1)).mismatch
 
 
 # --- A camera that smooths its edges (issue 17 item 4): the capture blurred laterally by a Gaussian after its
@@ -223,7 +225,7 @@ def test_every_wrong_pairing_is_refused_and_the_right_one_accepted_under_blur(lo
 
 def test_the_room_seen_through_a_solid_bundle_is_counted(capture_dir, vertical_cylinders_bundle, bundle_dir):
     from depthfix.bundle import load_bundle
-    from depthfix.evaluator.matching import see_through_pixels
+    from depthfix.evaluator.smoothing import see_through_pixels
 
     inp = load(capture_dir("vertical-cylinders"), vertical_cylinders_bundle)
     cloud = PixelCloud.from_depth(inp.capture.depth_mm, inp.capture.intrinsics)
@@ -236,11 +238,11 @@ def test_the_room_seen_through_a_solid_bundle_is_counted(capture_dir, vertical_c
                          np.arange(int(uv[:, 1].min()), int(uv[:, 1].max())))
     pixels = np.column_stack((uu.ravel(), vv.ravel()))
     # its own bundle has its openings where the wall is seen: nothing is seen through a solid part
-    assert see_through_pixels(inp.bundle, pose, cloud, pixels, 4.0, 0.5) == 0
+    assert see_through_pixels(inp.bundle.mesh, pose, cloud, pixels, 4.0, 0.5) == 0
     # the star's base closes the window: every opening pixel farther than the blur's reach from a cylinder
     # edge sees the wall (150 mm behind) through it
     star = load_bundle(bundle_dir("siemens-star"))
-    through = see_through_pixels(star, pose, cloud, pixels, 0.0, 0.5)
+    through = see_through_pixels(star.mesh, pose, cloud, pixels, 0.0, 0.5)
     wall = np.count_nonzero(inp.capture.depth_mm[pixels[:, 1], pixels[:, 0]] > 700.0)
     assert wall > 1000 and through == wall
 
@@ -250,7 +252,7 @@ def test_the_blur_and_max_filter_are_scipys(rng, sigma_px):
     """Oracle: scipy.ndimage (the evaluator uses OpenCV's filters so that it does not import it)."""
     from scipy import ndimage
 
-    from depthfix.evaluator.matching import max_filter
+    from depthfix.evaluator.smoothing import max_filter
     from depthfix.simulator.blur import gaussian_blur
 
     image = rng.normal(size=(61, 47))
