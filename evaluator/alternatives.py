@@ -108,9 +108,9 @@ def _footprint_costs(ref: np.ndarray, hit: np.ndarray, at: tuple[np.ndarray, np.
     The footprint's moments are taken over the pixels where the reference has
     a surface (a camera fills an opening from the surfaces around it, or sees
     the room beyond the points weighed); a footprint that meets none gives the
-    back face's depth (``ref`` there). Each footprint also takes the median
-    misfit as an offset along z (a registration or depth-scale error moves a
-    pattern's depth as a whole). A point measured where the reference has an
+    back face's depth (``ref`` there). The median misfit of the points on the
+    reference's surface is taken out as an offset along z (a registration or
+    depth-scale error moves a pattern's depth as a whole). A point measured where the reference has an
     opening, in front of the back face, is a surface the camera made up (a
     fill): it costs ``fill_cost_nats`` more.
     """
@@ -118,7 +118,9 @@ def _footprint_costs(ref: np.ndarray, hit: np.ndarray, at: tuple[np.ndarray, np.
     r = ref - centre  # moments about the mean: no cancellation in the variance
     w = hit.astype(np.float64)
     rw, r2w = r * w, r * r * w
-    fill = float(np.count_nonzero(~hit[at])) * lim.fill_cost_nats  # points where the reference has an opening
+    own = hit[at]
+    fill = float(np.count_nonzero(~own)) * lim.fill_cost_nats  # points where the reference has an opening
+    offset = float(np.median((z - ref[at])[own])) if own.any() else 0.0
     out = np.empty(len(lim.footprints_px))
     for i, (rx, ry) in enumerate(lim.footprints_px):
         size = (2 * rx + 1, 2 * ry + 1)  # OpenCV's (width, height)
@@ -132,8 +134,7 @@ def _footprint_costs(ref: np.ndarray, hit: np.ndarray, at: tuple[np.ndarray, np.
             m = np.where(some, s1 / n, r[at])
             v = np.where(some, np.maximum(s2 / n - m * m, 0.0), 0.0)
         total = v + var0
-        e = z - centre - m
-        e -= np.median(e)
+        e = z - centre - m - offset
         out[i] = fill + float(np.sum(0.5 * np.log(total / var0) + np.minimum(e * e / (2 * total), lim.cost_cap_nats)))
     return out
 
@@ -180,9 +181,9 @@ def explain(name: str, mesh: trimesh.Trimesh, pose: Pose, cloud: PixelCloud, pix
     """
     assert cloud.depth_mm is not None
     pix = np.asarray(pixels, dtype=np.int64).reshape(-1, 2)
-    reach = through_reach_px(lim.max_edge_spread_px)
-    pad = (max(reach, *(rx for rx, _ in lim.footprints_px)), max(reach, *(ry for _, ry in lim.footprints_px)))
-    (v0, u0), hit, surface, back = reference_depth(mesh, pose, cloud, pix, pad)
+    # The rectangle grows by the blur's reach (the see-through count needs it); a taller footprint meets the
+    # backplate around the pattern there, and the border's replica beyond it (its flat face again).
+    (v0, u0), hit, surface, back = reference_depth(mesh, pose, cloud, pix, through_reach_px(lim.max_edge_spread_px))
     ref = np.where(hit, surface, back)  # a miss sees the room: the back face's plane bounds it
     if not np.isfinite(ref).all():
         ref = np.where(np.isfinite(ref), ref, float(np.nanmax(ref)) if np.isfinite(ref).any() else 0.0)

@@ -152,7 +152,9 @@ def _parts_mesh(bundle: Bundle) -> trimesh.Trimesh:
     """The bundle's faces that belong to no feature: backplate, markers, pattern plate."""
     keep = np.isin(bundle.face_labels, sorted(set(bundle.parts.values())))
     mesh = bundle.mesh
-    return trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.faces)[keep], process=False)
+    parts = trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.faces)[keep], process=False)
+    parts.remove_unreferenced_vertices()
+    return parts
 
 
 def _flat_plate(bundle: Bundle) -> trimesh.Trimesh:
