@@ -50,7 +50,8 @@ def test_every_pairing_of_the_builtins_is_told_apart(capture_dir, bundle_dir):
     matching = [chk.unexplained_fraction for _, c, b, chk in rows if c == b]
     wrong = [chk.unexplained_fraction for _, c, b, chk in rows if c != b]
     print(f"matching: at most {100 * max(matching):.2f} %; wrong: at least {100 * min(wrong):.1f} %; "
-          f"limits {100 * LIMITS.max_unexplained_fraction_alone:g} % alone, {100 * LIMITS.max_unexplained_fraction:g} % weighed")
+          f"limits {100 * LIMITS.max_unexplained_fraction_alone:g} % alone, "
+          f"{100 * LIMITS.max_unexplained_fraction:g} % weighed")
     assert all(chk.skipped is None for *_, chk in rows)
     assert max(matching) <= MATCH_MAX_FRACTION
     assert min(wrong) >= MISMATCH_MIN_FRACTION
@@ -264,3 +265,133 @@ def test_the_blur_and_max_filter_are_scipys(rng, sigma_px):
     mask = rng.random(image.shape) < 0.05
     np.testing.assert_array_equal(max_filter(mask.astype(np.uint8), size).astype(bool),
                                   ndimage.maximum_filter(mask, size=size, mode="nearest"))
+
+
+# --- Weighed against the alternatives (issue 17 item 4): the claimed bundle must explain the capture better than
+# every other built-in pattern and a flat plate, by min_margin_nats (0.05 nats per point). Measured with
+# evaluator/matching.py's model over: the calibrated presets (D415, D435, ZEDM, `window` noise) x the five built-ins
+# x tilt 0/10 deg x seeds 1-3 (450 checks); blur 0.5/1.5/3 px x noise 0/1 mm x tilt 0/10 (D415, 300 checks);
+# OpenCV's box, Gaussian, bilateral and median filters on D415 `stereo` depth (200 checks); D415 `sgbm`, D435
+# `stereo`. The margins below are what the checks here must show; the measured figures are beside each.
+WINDOW_RIGHT_MIN_NATS = 0.15  # a right bundle under the window model: measured 0.30 at least (the star, D435)
+WINDOW_WRONG_MAX_NATS = -0.15  # a wrong one: measured -0.38 at most (horizontal cylinders read as angled plates)
+FILTER_RIGHT_MIN_NATS = 0.5  # OpenCV filters on stereo depth: a right bundle measured 1.66 at least
+FILTER_WRONG_MAX_NATS = -0.5  # and a wrong one -1.74 at most
+PRESETS = ("D415", "D435", "ZEDM")
+ALL = (*BUILTINS, "siemens-star")
+
+
+def _weighed(rows):
+    """The rows' right and wrong claims, each (margin, decision, unexplained share), printed."""
+    for cam, c, g, chk in rows:
+        print(f"{cam:<5} {c:<21} as {g:<21} {chk.decision:<36} margin {chk.margin_nats:+.3f} "
+              f"(best alternative {chk.alternatives[0].name}), {100 * chk.unexplained_fraction:.1f} % unexplained")
+    right = [chk for _, c, g, chk in rows if c == g]
+    wrong = [chk for _, c, g, chk in rows if c != g]
+    assert all(chk.weighed for chk in right + wrong)
+    return right, wrong
+
+
+@pytest.mark.slow
+def test_every_calibrated_preset_is_accepted_on_its_bundle_and_refused_on_every_other(loaded_builtins):
+    """Each built-in under the D435 (the closest margins) and the D415 or the ZED Mini in turn, seeds 1-3, tilt 0/10.
+
+    Checked against all five built-ins. (The whole grid, every preset x built-in x tilt x three seeds, is the
+    measurement quoted above; this is a third of it, to keep the suite fast.)
+    """
+    from depthfix.simulator.pipeline import render_capture
+
+    rows = []
+    for j, captured in enumerate(ALL):
+        for i, cam in enumerate(("D435", PRESETS[0] if j % 2 == 0 else PRESETS[2])):
+            cap = render_capture(loaded_builtins[captured], camera=cam, noise="window", seed=1 + (i + j) % 3,
+                                 tilt_y_deg=10.0 * ((i + j) % 2))
+            rows += [(cam, captured, given, _check_of(cap, loaded_builtins[given], given)) for given in ALL]
+    right, wrong = _weighed(rows)
+    assert not any(chk.mismatch for chk in right)
+    assert min(chk.margin_nats for chk in right) >= WINDOW_RIGHT_MIN_NATS
+    assert max(chk.unexplained_fraction for chk in right) <= LIMITS.max_unexplained_fraction
+    assert all(chk.mismatch for chk in wrong)
+    assert max(chk.margin_nats for chk in wrong) <= WINDOW_WRONG_MAX_NATS
+    # the old absolute check alone (15 %) refused the right bundle here: the relative one is what accepts it
+    assert max(chk.unexplained_fraction for chk in right) > LIMITS.max_unexplained_fraction_alone
+
+
+def _filtered(depth_mm: np.ndarray, kind: str) -> np.ndarray:
+    """The depth through one of OpenCV's filters, holes (NaN) kept out of the average (normalised convolution)."""
+    import cv2
+
+    d = np.nan_to_num(depth_mm, nan=0.0).astype(np.float32)
+    valid = (d > 0).astype(np.float32)
+    if kind == "median":
+        out = cv2.medianBlur(d, 5)
+        return np.where(out > 0, out, np.nan).astype(float)
+    if kind == "bilateral":  # edge-preserving: 7 px, 5 mm in range, 3 px in space
+        return np.where(valid > 0, cv2.bilateralFilter(d, 7, 5.0, 3.0), np.nan).astype(float)
+    num, den = (cv2.blur(d, (5, 5)), cv2.blur(valid, (5, 5))) if kind == "box" else \
+        (cv2.GaussianBlur(d, (0, 0), 2.0), cv2.GaussianBlur(valid, (0, 0), 2.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0.5, num / den, np.nan).astype(float)
+
+
+@pytest.mark.slow
+def test_a_camera_filtering_its_depth_is_no_mismatch_and_a_wrong_bundle_still_is(loaded_builtins):
+    """Stereo depth through OpenCV's box (5 px), Gaussian (2 px), bilateral and median (5 px) filters."""
+    import dataclasses
+
+    from depthfix.simulator.pipeline import render_capture
+
+    rows = []
+    for kind, captured, tilt in (("box", "vertical-cylinders", 0.0), ("gaussian", "horizontal-cylinders", 10.0),
+                                 ("bilateral", "angled-plates", 10.0), ("median", "siemens-star", 0.0)):
+        cap = render_capture(loaded_builtins[captured], noise="stereo", seed=3, tilt_y_deg=tilt)
+        cap = dataclasses.replace(cap, depth_mm=_filtered(cap.depth_mm, kind))
+        rows += [(kind, captured, given, _check_of(cap, loaded_builtins[given], given)) for given in ALL]
+    right, wrong = _weighed(rows)
+    assert not any(chk.mismatch for chk in right) and all(chk.mismatch for chk in wrong)
+    assert min(chk.margin_nats for chk in right) >= FILTER_RIGHT_MIN_NATS
+    assert max(chk.margin_nats for chk in wrong) <= FILTER_WRONG_MAX_NATS
+
+
+def test_result_json_records_what_the_check_weighed(capture_dir, vertical_cylinders_bundle):
+    """result.json's pattern_check: the claimed bundle's score, every alternative's, the margin and the decision."""
+    from depthfix.generator import builtin_names
+
+    chk = evaluate(capture_dir("vertical-cylinders", "stereo"), vertical_cylinders_bundle).pattern_check
+    data = json.loads(json.dumps(chk.to_json()))
+    assert data["decision"] == "accepted" and data["mismatch"] is False
+    names = [a["name"] for a in data["alternatives"]]
+    assert sorted(names) == sorted({*builtin_names(), "flat-plate"} - {"vertical-cylinders"})
+    scores = [a["score_nats"] for a in data["alternatives"]]
+    assert scores == sorted(scores)  # best first
+    assert data["own"]["name"] == "vertical-cylinders"
+    np.testing.assert_allclose(data["margin_nats"], scores[0] - data["own"]["score_nats"], atol=2e-6)
+    assert data["margin_nats"] >= LIMITS.min_margin_nats
+    assert data["limits"]["min_margin_nats"] == LIMITS.min_margin_nats
+
+
+def test_the_footprint_costs_are_the_likelihood_of_the_windows_moments(rng):
+    """Oracle: the footprint's mean and variance over the surface's pixels, summed by explicit loops."""
+    from depthfix.evaluator.alternatives import _footprint_costs
+
+    h, w = 23, 31
+    ref = 600.0 + rng.normal(0, 3.0, (h, w))
+    hit = rng.random((h, w)) > 0.2
+    vv, uu = np.mgrid[2:h - 2:3, 3:w - 3:4]
+    at = (vv.ravel(), uu.ravel())
+    z = ref[at] + rng.normal(0, 1.0, len(at[0])) + 0.7
+    var0, lim = 1.3, MatchLimits(footprints_px=((0, 0), (1, 2), (3, 1)), cost_cap_nats=3.0, fill_cost_nats=0.4)
+    got = _footprint_costs(ref, hit, at, z, var0, lim)
+    own = hit[at]
+    offset = np.median((z - ref[at])[own])
+    padded_ref = np.pad(ref, 3, mode="edge")  # OpenCV's BORDER_REPLICATE
+    padded_hit = np.pad(hit, 3, mode="edge")
+    for k, (rx, ry) in enumerate(lim.footprints_px):
+        total = 0.4 * np.count_nonzero(~own)
+        for v, u, zz in zip(*at, z, strict=True):
+            win = padded_ref[v + 3 - ry:v + 4 + ry, u + 3 - rx:u + 4 + rx]
+            sel = padded_hit[v + 3 - ry:v + 4 + ry, u + 3 - rx:u + 4 + rx]
+            m, var = (win[sel].mean(), win[sel].var()) if sel.any() else (ref[v, u], 0.0)
+            t = var + var0
+            total += 0.5 * np.log(t / var0) + min((zz - m - offset) ** 2 / (2 * t), 3.0)
+        np.testing.assert_allclose(got[k], total, rtol=1e-9)
