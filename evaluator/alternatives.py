@@ -46,7 +46,7 @@ from depthfix.evaluator.options import MatchLimits
 from depthfix.evaluator.smoothing import reference_depth, through_count, through_reach_px
 from depthfix.pose import Pose
 
-__all__ = ["Explanation", "explain", "noise_variance_mm2"]
+__all__ = ["Explanation", "explain", "footprint_costs", "noise_variance_mm2"]
 
 
 @dataclass(frozen=True)
@@ -95,15 +95,15 @@ def noise_variance_mm2(control_mm: float, lim: MatchLimits) -> float:
 
     Examples
     --------
-    >>> round(noise_variance_mm2(0.6745, MatchLimits(noise_floor_mm=0.0)), 4)
+    >>> round(noise_variance_mm2(0.6745, MatchLimits(noise_floor_mm=0.001)), 4)
     1.0
     """
     return (control_mm / 0.6745) ** 2 + lim.noise_floor_mm ** 2
 
 
-def _footprint_costs(ref: np.ndarray, hit: np.ndarray, at: tuple[np.ndarray, np.ndarray], z: np.ndarray,
+def footprint_costs(ref: np.ndarray, hit: np.ndarray, at: tuple[np.ndarray, np.ndarray], z: np.ndarray,
                      var0: float, lim: MatchLimits) -> np.ndarray:
-    """(k,) float, nats: the summed cost of the points ``z`` at each footprint of ``lim.footprints_px``.
+    """The summed cost of the points at each footprint of ``lim.footprints_px`` (the module docstring's model).
 
     The footprint's moments are taken over the pixels where the reference has
     a surface (a camera fills an opening from the surfaces around it, or sees
@@ -113,6 +113,26 @@ def _footprint_costs(ref: np.ndarray, hit: np.ndarray, at: tuple[np.ndarray, np.
     depth-scale error moves a pattern's depth as a whole). A point measured where the reference has an
     opening, in front of the back face, is a surface the camera made up (a
     fill): it costs ``fill_cost_nats`` more.
+
+    Parameters
+    ----------
+    ref : (h, w) float, mm
+        The reference's depth over a rectangle (the back face's where it has
+        no surface).
+    hit : (h, w) bool
+        Where it has a surface.
+    at : ((n,) int, (n,) int)
+        The points' rows and columns in the rectangle.
+    z : (n,) float, mm
+        Their measured depths.
+    var0 : float, mm²
+        The camera's noise variance.
+    lim : MatchLimits
+
+    Returns
+    -------
+    (k,) float, nats
+        Summed over the points, one per footprint.
     """
     centre = float(np.mean(ref[hit])) if hit.any() else float(np.mean(ref))
     r = ref - centre  # moments about the mean: no cancellation in the variance
@@ -167,17 +187,22 @@ def explain(name: str, mesh: trimesh.Trimesh, pose: Pose, cloud: PixelCloud, pix
 
     Examples
     --------
-    A noise-free capture is explained by its own bundle at the sharp footprint:
+    A noise-free capture is explained by its own bundle at the sharp footprint,
+    and far better than by a flat plate:
 
     >>> from depthfix.bundle import load_bundle
     >>> from depthfix.capture import read_capture
+    >>> from depthfix.evaluator.patternmeshes import alternative_meshes
     >>> bundle, capture = load_bundle(bundle_path), read_capture(capture_path)
     >>> cloud = PixelCloud.from_depth(capture.depth_mm, capture.intrinsics)
     >>> vv, uu = np.mgrid[330:390, 610:670]
     >>> pix = np.column_stack((uu.ravel(), vv.ravel()))
-    >>> e = explain("own", bundle.mesh, capture.truth.pose, cloud, pix, 0.01, 1.0, MatchLimits())
-    >>> e.footprint_px, e.score_nats < 0.01
-    ((0, 0), True)
+    >>> pix = pix[capture.depth_mm[pix[:, 1], pix[:, 0]] < 620]  # the pattern, not the room behind it
+    >>> own = explain("own", bundle.mesh, capture.truth.pose, cloud, pix, 0.01, 1.0, MatchLimits())
+    >>> flat = explain("flat", alternative_meshes(bundle)["flat-plate"], capture.truth.pose, cloud, pix, 0.01, 1.0,
+    ...                MatchLimits())
+    >>> own.footprint_px, own.score_nats < 0.1, flat.score_nats > own.score_nats + 1  # depth steps of 0.1 mm
+    ((0, 0), True, True)
     """
     assert cloud.depth_mm is not None
     pix = np.asarray(pixels, dtype=np.int64).reshape(-1, 2)
@@ -188,7 +213,7 @@ def explain(name: str, mesh: trimesh.Trimesh, pose: Pose, cloud: PixelCloud, pix
     if not np.isfinite(ref).all():
         ref = np.where(np.isfinite(ref), ref, float(np.nanmax(ref)) if np.isfinite(ref).any() else 0.0)
     z = cloud.depth_mm[pix[:, 1], pix[:, 0]]
-    costs = _footprint_costs(ref, hit, (pix[:, 1] - v0, pix[:, 0] - u0), z, var0_mm2, lim)
+    costs = footprint_costs(ref, hit, (pix[:, 1] - v0, pix[:, 0] - u0), z, var0_mm2, lim)
     z_seen = cloud.depth_mm[v0:v0 + hit.shape[0], u0:u0 + hit.shape[1]]
     through = through_count(z_seen, hit, surface, back, lim.max_edge_spread_px, beyond_mm)
     scores = (costs + through * lim.cost_cap_nats) / (len(pix) + through)

@@ -15,6 +15,7 @@ all a ray cast needs.
 One more alternative is *no pattern*: a flat plate flush with the front face
 that closes the window (``flat-plate``).
 
+>>> from depthfix.bundle import load_bundle
 >>> meshes = alternative_meshes(load_bundle(bundle_path))
 >>> sorted(meshes)
 ['angled-plates', 'flat-plate', 'horizontal-cylinders', 'siemens-star', 'spheres']

@@ -372,7 +372,7 @@ def test_result_json_records_what_the_check_weighed(capture_dir, vertical_cylind
 
 def test_the_footprint_costs_are_the_likelihood_of_the_windows_moments(rng):
     """Oracle: the footprint's mean and variance over the surface's pixels, summed by explicit loops."""
-    from depthfix.evaluator.alternatives import _footprint_costs
+    from depthfix.evaluator.alternatives import footprint_costs
 
     h, w = 23, 31
     ref = 600.0 + rng.normal(0, 3.0, (h, w))
@@ -381,7 +381,7 @@ def test_the_footprint_costs_are_the_likelihood_of_the_windows_moments(rng):
     at = (vv.ravel(), uu.ravel())
     z = ref[at] + rng.normal(0, 1.0, len(at[0])) + 0.7
     var0, lim = 1.3, MatchLimits(footprints_px=((0, 0), (1, 2), (3, 1)), cost_cap_nats=3.0, fill_cost_nats=0.4)
-    got = _footprint_costs(ref, hit, at, z, var0, lim)
+    got = footprint_costs(ref, hit, at, z, var0, lim)
     own = hit[at]
     offset = np.median((z - ref[at])[own])
     padded_ref = np.pad(ref, 3, mode="edge")  # OpenCV's BORDER_REPLICATE
