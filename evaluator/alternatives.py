@@ -35,16 +35,18 @@ features along the column on horizontal structure).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
-import trimesh
 
 from depthfix.evaluator.cloud import PixelCloud
 from depthfix.evaluator.options import MatchLimits
 from depthfix.evaluator.smoothing import reference_depth, through_count, through_reach_px
 from depthfix.pose import Pose
+
+if TYPE_CHECKING:
+    from depthfix.raycast import Mesh
 
 __all__ = ["Explanation", "explain", "footprint_costs", "noise_variance_mm2"]
 
@@ -159,7 +161,7 @@ def footprint_costs(ref: np.ndarray, hit: np.ndarray, at: tuple[np.ndarray, np.n
     return out
 
 
-def explain(name: str, mesh: trimesh.Trimesh, pose: Pose, cloud: PixelCloud, pixels: np.ndarray, var0_mm2: float,
+def explain(name: str, mesh: Mesh, pose: Pose, cloud: PixelCloud, pixels: np.ndarray, var0_mm2: float,
             beyond_mm: float, lim: MatchLimits) -> Explanation:
     """Score one reference against the capture (see the module docstring).
 
@@ -167,7 +169,7 @@ def explain(name: str, mesh: trimesh.Trimesh, pose: Pose, cloud: PixelCloud, pix
     ----------
     name : str
         What to call the reference.
-    mesh : trimesh.Trimesh
+    mesh : trimesh.Trimesh or MeshRecord
         The reference, fixture frame, mm.
     pose : Pose
         The registration.

@@ -6,7 +6,8 @@ same registration. Building a built-in bundle needs the CAD kernel and
 seconds; the check needs only the surface a camera sees. So each built-in's
 features, as ``fixture.json`` describes them (``builtin_patterns.json``, the
 built bundles' own ``features``; a test compares it with a fresh build), are
-meshed here with :mod:`trimesh`'s primitives, one closed mesh per solid, and
+tessellated here (NumPy: surfaces of revolution, boxes, the star's wedges; no
+trimesh, which an evaluation does not import), one closed mesh per solid, and
 set in the claimed bundle's own backplate, markers and pattern plate (its
 faces that are no feature). The meshes are not fused: the first surface a
 ray meets on overlapping closed solids is the surface of their union, which is
@@ -30,10 +31,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import trimesh
 
 from depthfix.bundle import Bundle
 from depthfix.evaluator.references.analytic import Box, Revolved, Sphere, Torus, solid_from_params
+from depthfix.meshrecord import MeshRecord
 
 __all__ = ["FLAT_PLATE", "alternative_meshes", "builtin_patterns", "feature_mesh"]
 
@@ -41,10 +42,10 @@ FLAT_PLATE = "flat-plate"
 """The alternative without a pattern: a plate flush with the front face over the window."""
 
 _PATTERNS_FILE = Path(__file__).with_name("builtin_patterns.json")
-_SECTIONS = 96  # segments of a circle: a sag of r (1 - cos(pi / 96)), 0.01 mm at r = 19 mm
-_SPHERE_SUBDIVISIONS = 4  # an icosphere's: a sag under 0.001 r
+_SECTIONS = 96  # segments of a circle: a sag of r (1 - cos(pi / 96)), 0.01 mm at r = 19 mm; a sphere's meridian 48
 _FLAT_THICKNESS_MM = 1.0
 _SAME_MM = 1e-6
+_Mesh = tuple[np.ndarray, np.ndarray]  # (v, 3) float vertices, mm, and (f, 3) int faces
 
 
 @functools.cache
@@ -54,60 +55,88 @@ def builtin_patterns() -> dict[str, tuple[dict[str, Any], ...]]:
     return {name: tuple(features) for name, features in data["patterns"].items()}
 
 
-def _frame(z: np.ndarray, origin: np.ndarray) -> np.ndarray:
-    """(4, 4): a transform taking +z to the unit vector ``z`` and the origin to ``origin``."""
-    m = np.eye(4)
-    m[:3, :3] = trimesh.geometry.align_vectors([0.0, 0.0, 1.0], z)[:3, :3]
-    m[:3, 3] = origin
-    return m
+def _rotation(z: np.ndarray) -> np.ndarray:
+    """(3, 3): a rotation taking +z to the unit vector ``z`` (Rodrigues)."""
+    z = np.asarray(z, dtype=float) / np.linalg.norm(z)
+    c = float(z[2])
+    if c < -1 + 1e-12:
+        return np.diag([1.0, -1.0, -1.0])
+    k = np.array([[0.0, 0.0, z[0]], [0.0, 0.0, z[1]], [-z[0], -z[1], 0.0]])  # [axis x] for axis = z0 x z
+    return np.eye(3) + k + k @ k / (1 + c)
 
 
-def _revolved(s: Revolved) -> trimesh.Trimesh:
-    """A cylinder or cone from its profile ``(rho, t)``: the profile turned about the axis."""
-    prof = np.asarray(s.profile_mm, dtype=float)
-    mesh = trimesh.creation.revolve(prof, sections=_SECTIONS)
-    mesh.apply_transform(_frame(np.asarray(s.axis, float), np.asarray(s.origin_mm, float)))
-    return mesh
+def _placed(mesh: _Mesh, axis: np.ndarray, origin: np.ndarray) -> _Mesh:
+    """The mesh built about +z through the origin, turned to ``axis`` and moved to ``origin``."""
+    verts, faces = mesh
+    return verts @ _rotation(axis).T + np.asarray(origin, dtype=float), faces
 
 
-def _star(p: dict[str, Any]) -> trimesh.Trimesh:
+def _revolve(profile: np.ndarray, closed: bool = False) -> _Mesh:
+    """The surface of revolution of a ``(rho, t)`` profile (k, 2) about +z, in ``_SECTIONS`` steps.
+
+    An open profile runs from the axis to the axis (a solid of revolution);
+    a closed one is a ring (a torus's circle).
+    """
+    prof = np.asarray(profile, dtype=float)
+    k = len(prof)
+    a = np.linspace(0.0, 2 * math.pi, _SECTIONS, endpoint=False)
+    verts = np.stack((prof[:, 0, None] * np.cos(a), prof[:, 0, None] * np.sin(a),
+                      np.broadcast_to(prof[:, 1, None], (k, _SECTIONS))), axis=-1).reshape(-1, 3)
+    i, j = np.meshgrid(np.arange(k if closed else k - 1), np.arange(_SECTIONS), indexing="ij")
+    i2, j2 = (i + 1) % k, (j + 1) % _SECTIONS
+    p00, p01, p10, p11 = i * _SECTIONS + j, i * _SECTIONS + j2, i2 * _SECTIONS + j, i2 * _SECTIONS + j2
+    faces = np.concatenate((np.stack((p00, p10, p11), -1).reshape(-1, 3), np.stack((p00, p11, p01), -1).reshape(-1, 3)))
+    return verts, faces
+
+
+def _box(center: np.ndarray, axes: np.ndarray, half: np.ndarray) -> _Mesh:
+    """A box: ``axes`` rows are its own x, y, z; ``half`` its half sizes."""
+    corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
+    verts = (corners * half) @ np.asarray(axes, dtype=float) + center
+    quads = ((0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3))
+    faces = np.array([f for a, b, c, d in quads for f in ((a, b, c), (a, c, d))])
+    return verts, faces
+
+
+def _star(p: dict[str, Any]) -> _Mesh:
     """A Siemens star: the central disc and the raised sectors (annular wedges from half the disc's radius)."""
     n, h = int(p["sectors"]), float(p["step_height_mm"])
     r_in, r_out = float(p["inner_radius_mm"]), float(p["outer_radius_mm"])
     phase, half = math.radians(float(p["phase_deg"])), math.pi / (2 * n)
-    parts = [trimesh.creation.cylinder(r_in, h, sections=_SECTIONS,
-                                       transform=_frame(np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, h / 2])))]
+    parts = [_revolve(np.array([[0.0, 0.0], [r_in, 0.0], [r_in, h], [0.0, h]]))]
     for k in range(n):
         c = phase + 2 * math.pi * k / n
         parts.append(_wedge(r_in / 2, r_out, c - half, c + half, h))
-    mesh = trimesh.util.concatenate(parts)
-    mesh.apply_transform(_frame(np.asarray(p["axis"], float), np.asarray(p["center_mm"], float)))
-    return mesh
+    return _placed(_join(parts), np.asarray(p["axis"], float), np.asarray(p["center_mm"], float))
 
 
-def _wedge(r0: float, r1: float, a0: float, a1: float, h: float) -> trimesh.Trimesh:
+def _wedge(r0: float, r1: float, a0: float, a1: float, h: float) -> _Mesh:
     """The closed annular wedge ``r0 <= r <= r1``, ``a0 <= angle <= a1``, ``0 <= z <= h``."""
     a = np.linspace(a0, a1, max(2, math.ceil(_SECTIONS * (a1 - a0) / (2 * math.pi))) + 1)
     k = len(a)
     ring = np.r_[np.c_[r1 * np.cos(a), r1 * np.sin(a)], np.c_[r0 * np.cos(a), r0 * np.sin(a)]]  # outer, inner
     verts = np.r_[np.c_[ring, np.zeros(2 * k)], np.c_[ring, np.full(2 * k, h)]]
-    o, i = np.arange(k), np.arange(k, 2 * k)
-    top = 2 * k
+    o, i, top = np.arange(k), np.arange(k, 2 * k), 2 * k
     faces = []
     for j in range(k - 1):
-        faces += [(o[j], i[j], o[j + 1]), (o[j + 1], i[j], i[j + 1])]  # bottom
-        faces += [(o[j] + top, o[j + 1] + top, i[j] + top), (o[j + 1] + top, i[j + 1] + top, i[j] + top)]  # top
-        faces += [(o[j], o[j + 1], o[j + 1] + top), (o[j], o[j + 1] + top, o[j] + top)]  # outer side
-        faces += [(i[j], i[j] + top, i[j + 1] + top), (i[j], i[j + 1] + top, i[j + 1])]  # inner side
+        for lift in (0, top):  # bottom and top
+            faces += [(o[j] + lift, i[j] + lift, o[j + 1] + lift), (o[j + 1] + lift, i[j] + lift, i[j + 1] + lift)]
+        for ring_ in (o, i):  # the outer and the inner side
+            faces += [(ring_[j], ring_[j + 1], ring_[j + 1] + top), (ring_[j], ring_[j + 1] + top, ring_[j] + top)]
     for e in (0, k - 1):  # the two radial sides
         faces += [(o[e], o[e] + top, i[e] + top), (o[e], i[e] + top, i[e])]
-    mesh = trimesh.Trimesh(verts, np.asarray(faces), process=True)
-    mesh.fix_normals()
-    return mesh
+    return verts, np.asarray(faces)
 
 
-def feature_mesh(kind: str, params: dict[str, Any]) -> trimesh.Trimesh | None:
-    """A closed mesh of one feature, from its ``fixture.json`` params, fixture frame, mm.
+def _join(parts: list[_Mesh]) -> _Mesh:
+    """One vertex and face array of several meshes."""
+    offsets = np.cumsum([0] + [len(v) for v, _ in parts[:-1]])
+    return (np.concatenate([v for v, _ in parts]),
+            np.concatenate([f + o for (_, f), o in zip(parts, offsets, strict=True)]))
+
+
+def feature_mesh(kind: str, params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray] | None:
+    """A closed triangle mesh of one feature, from its ``fixture.json`` params, fixture frame, mm.
 
     Parameters
     ----------
@@ -119,50 +148,48 @@ def feature_mesh(kind: str, params: dict[str, Any]) -> trimesh.Trimesh | None:
 
     Returns
     -------
-    trimesh.Trimesh or None
-        None for a kind without a closed form (``mesh``).
+    ((v, 3) float, (f, 3) int) or None
+        Vertices (mm) and faces; None for a kind without a closed form (``mesh``).
 
     Examples
     --------
-    >>> m = feature_mesh("sphere", {"center_mm": [0, 0, 10], "radius_mm": 5.0})
-    >>> bool(abs(m.bounds[1][2] - 15.0) < 0.01)
-    True
+    >>> verts, faces = feature_mesh("sphere", {"center_mm": [0, 0, 10], "radius_mm": 5.0})
+    >>> round(float(verts[:, 2].max()), 6), round(float(verts[:, 2].min()), 6)
+    (15.0, 5.0)
     """
     if kind == "siemens-star":
         return _star(params)
     solid = solid_from_params(kind, "", 0, params)
     if isinstance(solid, Sphere):
-        mesh = trimesh.creation.icosphere(_SPHERE_SUBDIVISIONS, solid.radius_mm)
-        mesh.apply_translation(solid.center_mm)
-        return mesh
+        t = np.linspace(0.0, math.pi, _SECTIONS // 2 + 1)
+        arc = np.c_[solid.radius_mm * np.sin(t), -solid.radius_mm * np.cos(t)]  # south pole to north pole
+        return _placed(_revolve(arc), np.array([0.0, 0.0, 1.0]), solid.center_mm)
     if isinstance(solid, Revolved):
-        return _revolved(solid)
+        return _placed(_revolve(solid.profile_mm), solid.axis, solid.origin_mm)
     if isinstance(solid, Torus):
-        return trimesh.creation.torus(solid.major_radius_mm, solid.minor_radius_mm, major_sections=_SECTIONS,
-                                      minor_sections=_SECTIONS // 2,
-                                      transform=_frame(solid.axis, solid.center_mm))
+        t = np.linspace(0.0, 2 * math.pi, _SECTIONS // 2, endpoint=False)
+        circle = np.c_[solid.major_radius_mm + solid.minor_radius_mm * np.cos(t), solid.minor_radius_mm * np.sin(t)]
+        return _placed(_revolve(circle, closed=True), solid.axis, solid.center_mm)
     if isinstance(solid, Box):
-        m = np.eye(4)
-        m[:3, :3] = solid.axes.T
-        m[:3, 3] = solid.center_mm
-        return trimesh.creation.box(2 * solid.half_mm, transform=m)
+        return _box(solid.center_mm, solid.axes, solid.half_mm)
     return None
 
 
-def _parts_mesh(bundle: Bundle) -> trimesh.Trimesh:
+def _parts_mesh(bundle: Bundle) -> _Mesh:
     """The bundle's faces that belong to no feature: backplate, markers, pattern plate."""
     keep = np.isin(bundle.face_labels, sorted(set(bundle.parts.values())))
-    mesh = bundle.mesh
-    parts = trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.faces)[keep], process=False)
-    parts.remove_unreferenced_vertices()
-    return parts
+    return np.asarray(bundle.mesh.vertices, dtype=float), np.asarray(bundle.mesh.faces)[keep]
 
 
-def _flat_plate(bundle: Bundle) -> trimesh.Trimesh:
+def _flat_plate(bundle: Bundle) -> _Mesh:
     (x0, y0), (x1, y1) = bundle.window_mm
-    m = np.eye(4)
-    m[:3, 3] = [(x0 + x1) / 2, (y0 + y1) / 2, bundle.front_z_mm - _FLAT_THICKNESS_MM / 2]
-    return trimesh.creation.box([x1 - x0, y1 - y0, _FLAT_THICKNESS_MM], transform=m)
+    centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2, bundle.front_z_mm - _FLAT_THICKNESS_MM / 2])
+    return _box(centre, np.eye(3), np.array([(x1 - x0) / 2, (y1 - y0) / 2, _FLAT_THICKNESS_MM / 2]))
+
+
+def _record(parts: list[_Mesh]) -> MeshRecord:
+    verts, faces = _join(parts)
+    return MeshRecord(verts, faces.astype(np.int64), np.zeros(len(faces), dtype=np.int64))
 
 
 def _same(a: tuple[dict[str, Any], ...] | list[dict[str, Any]], b: tuple[dict[str, Any], ...]) -> bool:
@@ -181,7 +208,7 @@ def _same(a: tuple[dict[str, Any], ...] | list[dict[str, Any]], b: tuple[dict[st
 
 
 @functools.lru_cache(maxsize=8)  # per bundle object (compared by identity): their ray-cast scenes are kept
-def alternative_meshes(bundle: Bundle) -> dict[str, trimesh.Trimesh]:
+def alternative_meshes(bundle: Bundle) -> dict[str, MeshRecord]:
     """The patterns a capture registered on ``bundle`` could show instead, each in ``bundle``'s own frame.
 
     Parameters
@@ -193,19 +220,18 @@ def alternative_meshes(bundle: Bundle) -> dict[str, trimesh.Trimesh]:
     Returns
     -------
     dict
-        ``{name: mesh}``: each built-in pattern whose features differ from
+        ``{name: MeshRecord}`` (face labels 0): each built-in pattern whose features differ from
         ``bundle``'s (a built-in that has a mesh feature is left out), and
         :data:`FLAT_PLATE`.
     """
     parts = _parts_mesh(bundle)
     own = [{"kind": f.kind, "params": f.params} for f in bundle.features]
-    out: dict[str, trimesh.Trimesh] = {}
+    out: dict[str, MeshRecord] = {}
     for name, features in builtin_patterns().items():
         if _same(own, features):
             continue
         meshes = [feature_mesh(f["kind"], f["params"]) for f in features]
-        if any(m is None for m in meshes):
-            continue
-        out[name] = trimesh.util.concatenate([parts, *meshes])
-    out[FLAT_PLATE] = trimesh.util.concatenate([parts, _flat_plate(bundle)])
+        if all(m is not None for m in meshes):
+            out[name] = _record([parts, *meshes])  # type: ignore[list-item]
+    out[FLAT_PLATE] = _record([parts, _flat_plate(bundle)])
     return out

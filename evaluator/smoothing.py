@@ -15,21 +15,24 @@ a capture sees the room through a part the reference says is solid.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
-import trimesh
 
 from depthfix.evaluator.cloud import PixelCloud
 from depthfix.pose import Pose
 from depthfix.raycast import cast_rays, pixel_rays
 from depthfix.simulator.blur import gaussian_blur
 
+if TYPE_CHECKING:
+    from depthfix.raycast import Mesh
+
 __all__ = ["blurred_depth_residuals", "max_filter", "reference_depth", "see_through_pixels", "through_count",
            "through_reach_px"]
 
 
-def blurred_depth_residuals(mesh: trimesh.Trimesh, pose: Pose, cloud: PixelCloud, pixels: np.ndarray,
+def blurred_depth_residuals(mesh: Mesh, pose: Pose, cloud: PixelCloud, pixels: np.ndarray,
                             spreads_px: np.ndarray) -> np.ndarray | None:
     """How far each measured depth lies outside what the reference, blurred laterally by each spread, allows.
 
@@ -46,7 +49,7 @@ def blurred_depth_residuals(mesh: trimesh.Trimesh, pose: Pose, cloud: PixelCloud
 
     Parameters
     ----------
-    mesh : trimesh.Trimesh
+    mesh : trimesh.Trimesh or MeshRecord
         The reference (a bundle's ``mesh``), fixture frame, mm.
     pose : Pose
         The registration.
@@ -102,13 +105,13 @@ def blurred_depth_residuals(mesh: trimesh.Trimesh, pose: Pose, cloud: PixelCloud
     return out
 
 
-def reference_depth(mesh: trimesh.Trimesh, pose: Pose, cloud: PixelCloud, pix: np.ndarray,
+def reference_depth(mesh: Mesh, pose: Pose, cloud: PixelCloud, pix: np.ndarray,
                     pad: int | tuple[int, int]) -> tuple[tuple[int, int], np.ndarray, np.ndarray, np.ndarray]:
     """The reference ray-cast over the pixels' rectangle grown by ``pad``.
 
     Parameters
     ----------
-    mesh : trimesh.Trimesh
+    mesh : trimesh.Trimesh or MeshRecord
         The reference, in the fixture frame, mm.
     pose : Pose
         The registration.
@@ -145,13 +148,13 @@ def reference_depth(mesh: trimesh.Trimesh, pose: Pose, cloud: PixelCloud, pix: n
     return (v0, u0), hit, np.where(hit, hits.t.reshape(vv.shape), 0.0), back
 
 
-def see_through_pixels(mesh: trimesh.Trimesh, pose: Pose, cloud: PixelCloud, pixels: np.ndarray, reach_px: float,
+def see_through_pixels(mesh: Mesh, pose: Pose, cloud: PixelCloud, pixels: np.ndarray, reach_px: float,
                        beyond_mm: float) -> int:
     """Pixels where the camera sees through a solid part of the pattern, farther than any blur explains.
 
     Parameters
     ----------
-    mesh : trimesh.Trimesh
+    mesh : trimesh.Trimesh or MeshRecord
         The reference (a bundle's ``mesh``), fixture frame, mm.
     pose : Pose
         The registration.

@@ -1,4 +1,4 @@
-"""The pattern check's alternatives: the built-in patterns as trimesh primitives, against the generator's own."""
+"""The pattern check's alternatives: the built-in patterns tessellated from their features, against the generator's."""
 
 from __future__ import annotations
 
@@ -12,10 +12,10 @@ from depthfix.evaluator.patternmeshes import FLAT_PLATE, alternative_meshes, bui
 from depthfix.evaluator.smoothing import reference_depth
 from depthfix.generator import builtin_names
 
-# The primitives' tessellation (96 segments a circle: a sag of 0.01 mm at 19 mm; icospheres of 5120 faces: about
-# 0.03 mm, more along a grazing ray near a sphere's outline) against the generator's (0.004 mm deflection). Over a
-# tilted view of each built-in the 99th percentile measured 0.06 mm (spheres), under 0.01 mm elsewhere; the pattern
-# check's noise floor is 0.25 mm. Pixels whose rays straddle an edge differ by a whole step.
+# The alternatives' tessellation (96 segments a circle: a sag of 0.01 mm at 19 mm; a sphere's meridian in 48: 0.05 mm
+# at 19 mm, more along a grazing ray near its outline) against the generator's (0.004 mm deflection). Over a tilted
+# view of each built-in the 99th percentile measured 0.057 mm (spheres), under 0.01 mm elsewhere; the pattern check's
+# noise floor is 0.25 mm. Pixels whose rays straddle an edge differ by a whole step.
 DEPTH_P99_MM = 0.1
 HIT_AGREEMENT = 0.998  # share of the pixels whose rays hit (or miss) both meshes alike
 
