@@ -4,87 +4,66 @@ Every built-in fixture carries the same four marker ids (the published ones,
 which people own printed copies of), so the markers cannot tell a capture of
 the angled plates from one of the vertical cylinders: evaluated against the
 wrong bundle, a capture registers perfectly and returns an RMSE of a few
-millimetres that looks like a bad camera. This module catches that.
+millimetres that looks like a bad camera. This module catches that, in two
+parts.
 
-The test compares the pattern with a control that every fixture shares: the
-backplate's flat front face, whose place the markers fix. Rays are cast from
-the registered camera over the backplate; where a ray first meets its front
-face, the measured point's distance from that face is this camera's error
-here, registration included. Let ``c`` be the median of those ``|errors|``.
-A cropped pattern point is *unexplained* when its ``|error|`` exceeds
-``control_factor * c + floor_mm`` (5 c + 0.5 mm), and the bundle is refused
-when more than ``max_unexplained_fraction`` (15 %) of the cropped points are
-unexplained.
+**The camera's error on the backplate** (:mod:`depthfix.evaluator.backplate`).
+Rays are cast from the registered camera over the backplate's flat front face,
+which every fixture shares and the markers place; the measured points'
+distances from it are this camera's error, registration included. Let ``c``
+be their median ``|error|``. A cropped pattern point is *unexplained* when its
+``|error|`` exceeds ``control_factor * c + floor_mm`` (5 c + 0.5 mm) and the
+reference blurred by the capture's measured edge spread
+(:mod:`depthfix.evaluator.smoothing`: a Gaussian of 0 to 4 px, capped by the
+correlation of neighbouring backplate errors, ``edge_spread_px`` in
+``result.json``) does not explain it either; a pixel that sees the room
+through a part the bundle says is solid counts as unexplained too.
 
-Measured on simulated captures (see :class:`MatchLimits` for the margins):
+**Weighed against the alternatives** (:mod:`depthfix.evaluator.alternatives`,
+:mod:`depthfix.evaluator.patternmeshes`). That share alone cannot tell a wrong
+fixture from a camera that measures edges badly: the calibrated ``window``
+model (a stereo matcher's window locking on to features up to 48 px away along
+the column on horizontal structure) leaves up to 55 % of the right horizontal
+cylinders' points unexplained, and a real D415 with the paper's 3.43 mm RMSE
+there would too. So the claimed bundle is scored against every other built-in
+pattern and a flat plate, set in the same backplate at the same registration,
+on the same points, with the same model of a smoothing camera (the depth at a
+pixel is a value of the reference over a footprint, plus the backplate's
+noise; a capped Gaussian likelihood, in nats per point, the footprint that
+fits best), and the capture is refused when
 
-- the right bundle, 260 evaluations (the four built-ins; D415, D435 and ZED
-  Mini; noise ``none``, ``stereo`` and ``sgbm`` at three seeds; 610 mm and
-  1 m; corners ``default``, ``joint`` and ``paper``; ``umeyama`` and ``pnp``):
-  at most 10.7 % unexplained (spheres, D415 SGBM, paper corners); under
-  ``none`` and ``stereo`` noise at 610 mm at most 0.01 %;
-- a wrong bundle, each of the 12 wrong pairings of the built-ins under
-  ``none`` and ``stereo`` noise at 610 mm (D415 and D435): at least 21.9 %
-  (angled plates against horizontal cylinders, D435; 40 % with the D415),
-  so every one is refused; through SGBM or ZED Mini noise or at 1 m, 76 % of
-  the 132 wrong evaluations are.
+- another pattern scores within ``min_margin_nats`` (0.05) of the claimed
+  bundle or better (``another pattern explains it better``), or
+- more than ``max_unexplained_fraction`` (75 %) of its points are
+  unexplained however it compares (``nothing explains it``: a wrong reference
+  still gives no confident wrong answer).
 
-The backplate sees noise and a wrong depth scale but not a sideways
-registration error, which moves a pattern's edges and not a flat face; SGBM's
-edge fattening does the same. Those inflate a right bundle's unexplained share
-(the 10.7 %) and set how far the limit must stay from it.
+Without a depth image (a point cloud) or the points' pixels the alternatives
+cannot be weighed, and the share alone decides, at
+``max_unexplained_fraction_alone`` (15 %: 1.4 times the worst right bundle of
+260 simulated evaluations under ``none``, ``stereo`` and ``sgbm`` noise, 10.7 %,
+and 1/1.46 of the least wrong one, 21.9 %). ``result.json``'s ``pattern_check``
+records the claimed bundle's score (``own``), every alternative's
+(``alternatives``, best first, each with its footprint and see-through
+pixels), ``margin_nats`` and the ``decision``.
 
-**A camera that smooths its edges.** A spatial or hole-filling filter blurs
-depth laterally: near a step each pixel reads a mix of the near and the far
-surface, a depth no point of the mesh has, so a filtered capture of the right
-fixture left 21-85 % of its points unexplained under 0.7-2.5 px of blur. The
-check therefore models the camera as the reference seen through a lateral
-point-spread function, measured from the capture itself: the reference's depth
-is ray-cast from the registered camera over the pattern, blurred by a Gaussian
-of ``s`` pixels (normalised over the pixels the mesh covers, the convolution
-:mod:`depthfix.simulator.blur` applies), for ``s`` from 0 to
-``max_edge_spread_px``; a point is explained when its distance to the mesh, or
-its depth's difference from the blurred reference, is within the threshold, and
-the spread that explains the most points is the measured edge spread
-(``edge_spread_px`` in ``result.json``). A blur cannot make a pattern that is
-not there: a wrong bundle's reference, blurred by any spread, still differs
-from the capture wherever the two patterns differ.
-
-**The spread a camera can have.** A spatial filter that spreads a camera's
-edges also correlates its noise: white noise through a Gaussian of ``s`` px
-has a correlation ``exp(-1 / (4 s^2))`` between neighbouring pixels. The
-backplate's errors at neighbouring pixels give that correlation (robust
-variances of the errors and of their differences, a depth unit's rounding
-``q^2 / 12`` taken out), and the spreads searched stop at
-``spread_cap_factor`` (1.5) times the width it implies
-(:func:`spatial_spread_px`), when noise rather than rounding dominates the
-backplate (median error above a tenth of ``floor_mm``). A sharp camera with
-noise is thus not credited with a blur it does not have.
-
-**Seeing through a solid pattern.** A capture can also contradict a bundle
-where the bundle has no point to compare: a pixel whose ray meets the
-reference's surface, with no opening of the mesh within four widest spreads
-(so no blur of the room behind an opening reaches it), where the capture sees
-more than the threshold behind the backplate's back face, sees the room
-through a pattern the bundle says is solid. Each such pixel counts as an
-unexplained point (:func:`see_through_pixels`): any capture with openings read
-as the ``siemens-star`` bundle, whose base plate closes the window, is refused.
-
-Measured over the five built-ins' 25 pairings, D415 at 610 mm, blur 0.5, 1.5
-and 3 px, Gaussian noise 0 and 1 mm, tilt 0 and 10 deg about y (300
-evaluations): a right bundle leaves at most 6.6 % unexplained (angled plates,
-3 px, noise-free; the sharp check left up to 85 %), a wrong one at least
-18.5 % (the star read as horizontal cylinders, 0.5 px and 1 mm: its relief
-lies within the 3.9 mm that 1 mm of noise allows of the cylinders' surfaces),
-so every one is refused; among the four other built-ins at least 35.6 %
-(angled plates as vertical cylinders, 0.5 px, 1 mm, 10 deg; the sharp check
-left 29.3 % in the closest case), any other read as the star at least 32.6 %.
-Without blur, D415 SGBM at 610 mm (seed 1): right bundles 0.4-7.6 % (the
-sharp check 7.6-14.9 %), but vertical cylinders read as horizontal ones leave
-14.9 % and are accepted (the sharp check 23.1 %): SGBM's correlated errors let
-the search model its edge fattening as a blur, which also smooths a wrong
-reference; D435 stereo noise is white, the cap leaves the sharp check
-(18.5 % or more wrong, 3.4 % right).
+Measured (1,000 checks, every capture read as each of the five built-ins):
+the calibrated presets D415, D435 and ZED Mini under ``window`` noise, tilt 0
+and 10 deg, seeds 1-3 (450): every right bundle accepted, by at least 0.21
+nats per point (the Siemens star under the ZED Mini against the flat plate),
+every wrong one refused, the closest 0.38 worse than the right alternative
+(horizontal cylinders read as angled plates, D435) -- where the 15 % band
+alone refused 56 of the 90 right bundles and accepted 64 of the 360 wrong
+ones; Gaussian blur 0.5, 1.5 and 3 px with 0 and 1 mm of noise at 0
+and 10 deg (D415, 300): right at least +0.53, at most 6.6 % unexplained,
+wrong at most -0.43; OpenCV's box (5 px), Gaussian (2 px), bilateral and
+median (5 px) filters on D415 ``stereo`` depth (200): right at least +1.33,
+wrong at most -1.51; D415 ``sgbm`` and D435 ``stereo`` (50): right at least
++0.30 (SGBM's vertical cylinders, whose gaps it fills, against the star; the
+sharp check's known miss, these read as horizontal cylinders, is now refused
+at -0.79), wrong at most -0.33. A check costs about 70 ms of CPU on a
+1280 x 720 D415 frame, against 6 ms for the sharp check alone
+(``benchmarks/patterncheck.py``).
 """
 
 from __future__ import annotations

@@ -70,7 +70,8 @@ class MatchLimits:
         With the alternatives weighed: refuse when more than this share of the
         cropped points is unexplained however the claimed bundle compares
         (nothing explains the capture). 0.75: the worst right bundle measured
-        leaves 55 % (the calibrated ``window`` model's horizontal cylinders).
+        leaves 55 % (the calibrated ``window`` model's horizontal cylinders,
+        D415), which the sharp check's 15 % refused.
     max_unexplained_fraction_alone : float
         Without them (a point cloud, no depth image): refuse beyond this share.
         15 % is 1.4 times the worst right bundle simulated under the sharp
@@ -106,10 +107,11 @@ class MatchLimits:
         The most one point can cost (4: a misfit beyond 2.8 standard deviations).
     min_margin_nats : float, nats per point
         The claimed bundle must score at least this much better than every
-        alternative. 0.05: a quarter of the closest separation measured (0.21,
-        horizontal cylinders under the D435 ``window`` model against vertical
-        ones); every wrong pairing measured scores at least 0.21 worse than the
-        right alternative.
+        alternative. 0.05: a quarter of the closest separation of a right
+        bundle measured (0.21: the Siemens star under the ZED Mini's
+        ``window`` model against the flat plate); every wrong bundle measured
+        scored at least 0.33 worse than its best alternative (the D415 SGBM
+        vertical cylinders read as the star).
     weigh_margin_mm : float, mm
         The points weighed: those over the pattern's box, grown by this in x
         and y, from this behind the front face to this above the highest
