@@ -189,11 +189,13 @@ class PatternCheck:
         if not self.weighed:
             return text
         assert self.own is not None
-        best = self.alternatives[0]
-        return (f"{text}; it scores {self.own.score_nats:.3f} nats per point, "
-                f"{best.name!r} {best.score_nats:.3f} (the best of {len(self.alternatives)} alternatives: "
-                f"{'lower' if self.margin_nats < 0 else 'higher'} by {abs(self.margin_nats):.3f}; the claimed "
-                f"bundle must be lower by {self.limits.min_margin_nats:g})")
+        best, need = self.alternatives[0], self.limits.min_margin_nats
+        if self.margin_nats < need:
+            return (f"{text}; the pattern {best.name!r} explains it {'better' if self.margin_nats < 0 else 'as well'}:"
+                    f" {best.score_nats:.3f} nats per point against this bundle's {self.own.score_nats:.3f} (the "
+                    f"claimed bundle must score {need:g} lower than each of the {len(self.alternatives)} alternatives)")
+        return (f"{text}; it scores {self.own.score_nats:.3f} nats per point, {self.margin_nats:.3f} lower than the "
+                f"best of {len(self.alternatives)} alternatives, {best.name!r} (at least {need:g} needed)")
 
     def _spread_text(self) -> str:
         return (f" blurred by {self.edge_spread_px:g} px, the capture's measured edge spread,"
