@@ -61,9 +61,10 @@ median (5 px) filters on D415 ``stereo`` depth (200): right at least +1.33,
 wrong at most -1.51; D415 ``sgbm`` and D435 ``stereo`` (50): right at least
 +0.30 (SGBM's vertical cylinders, whose gaps it fills, against the star; the
 sharp check's known miss, these read as horizontal cylinders, is now refused
-at -0.79), wrong at most -0.33. A check costs about 70 ms of CPU on a
-1280 x 720 D415 frame, against 6 ms for the sharp check alone
-(``benchmarks/patterncheck.py``).
+at -0.79), wrong at most -0.33. A check costs about 60 ms of CPU on a
+1280 x 720 D415 frame (half of a frame's evaluation), against 5-7 ms for the
+sharp check alone (``benchmarks/patterncheck.py``, medians of 7, a 2-core
+EPYC under a load average of 5-9).
 """
 
 from __future__ import annotations

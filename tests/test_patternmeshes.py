@@ -12,8 +12,8 @@ from depthfix.evaluator.patternmeshes import FLAT_PLATE, alternative_meshes, bui
 from depthfix.evaluator.smoothing import reference_depth
 from depthfix.generator import builtin_names
 
-# The alternatives' tessellation (96 segments a circle: a sag of 0.01 mm at 19 mm; a sphere's meridian in 48 steps: the same
-# at 19 mm, more along a grazing ray near its outline) against the generator's (0.004 mm deflection). Over a tilted
+# The alternatives' tessellation (96 segments a circle, 48 a sphere's meridian: a sag of 0.01 mm at 19 mm, more
+# along a grazing ray near a sphere's outline) against the generator's (0.004 mm deflection). Over a tilted
 # view of each built-in the 99th percentile measured 0.057 mm (spheres), under 0.01 mm elsewhere; the pattern check's
 # noise floor is 0.25 mm. Pixels whose rays straddle an edge differ by a whole step.
 DEPTH_P99_MM = 0.1
