@@ -32,11 +32,16 @@ pixel is a value of the reference over a footprint, plus the backplate's
 noise; a capped Gaussian likelihood, in nats per point, the footprint that
 fits best), and the capture is refused when
 
-- another pattern scores within ``min_margin_nats`` (0.05) of the claimed
-  bundle or better (``another pattern explains it better``), or
+- another built-in pattern scores within ``min_margin_nats`` (0.05) of the
+  claimed bundle or better (``another pattern explains it better``), or
 - more than ``max_unexplained_fraction`` (75 %) of its points are
   unexplained however it compares (``nothing explains it``: a wrong reference
   still gives no confident wrong answer).
+
+A flat plate that explains the capture as well is said (the capture barely
+resolves the pattern's relief: a D435 with SGBM matching, whose backplate
+errors reach 2.25 mm, on the vertical cylinders), not refused: the figures of
+a camera that resolves no relief are what it is measured for.
 
 Without a depth image (a point cloud) or the points' pixels the alternatives
 cannot be weighed, and the share alone decides, at
@@ -82,7 +87,7 @@ from depthfix.evaluator.alternatives import Explanation, explain, noise_variance
 from depthfix.evaluator.backplate import backplate_errors, spatial_spread_px
 from depthfix.evaluator.cloud import PixelCloud
 from depthfix.evaluator.options import MatchLimits
-from depthfix.evaluator.patternmeshes import alternative_meshes
+from depthfix.evaluator.patternmeshes import FLAT_PLATE, alternative_meshes
 from depthfix.evaluator.smoothing import blurred_depth_residuals, see_through_pixels
 from depthfix.pose import Pose
 
@@ -146,12 +151,30 @@ class PatternCheck:
         return self.own is not None and bool(self.alternatives)
 
     @property
+    def rival(self) -> Explanation | None:
+        """The best-scoring alternative *pattern* (the flat plate aside); None when unweighed."""
+        return next((e for e in self.alternatives if e.name != FLAT_PLATE), None)
+
+    @property
     def margin_nats(self) -> float:
-        """How much better the claimed bundle scores than the best alternative, nats per point (NaN: unweighed)."""
-        if not self.weighed:
+        """How much better the claimed bundle scores than the best other pattern, nats per point (NaN: unweighed)."""
+        if not self.weighed or self.rival is None:
             return float("nan")
         assert self.own is not None
-        return self.alternatives[0].score_nats - self.own.score_nats
+        return self.rival.score_nats - self.own.score_nats
+
+    @property
+    def flat_margin_nats(self) -> float:
+        """How much better the claimed bundle scores than a flat plate, nats per point (NaN: unweighed).
+
+        Below ``min_margin_nats`` the capture barely resolves the pattern's
+        relief: said in :meth:`describe`, not refused (a camera that resolves
+        no relief is measured, and its figures say so).
+        """
+        flat = next((e for e in self.alternatives if e.name == FLAT_PLATE), None)
+        if self.own is None or flat is None:
+            return float("nan")
+        return flat.score_nats - self.own.score_nats
 
     @property
     def max_fraction(self) -> float:
@@ -166,7 +189,7 @@ class PatternCheck:
             return "skipped"
         if self.unexplained_fraction > self.max_fraction:
             return "nothing explains it"
-        if self.weighed and not self.margin_nats >= self.limits.min_margin_nats:
+        if self.weighed and self.rival is not None and not self.margin_nats >= -self.limits.min_margin_nats:
             return "another pattern explains it better"
         return "accepted"
 
@@ -190,13 +213,20 @@ class PatternCheck:
         if not self.weighed:
             return text
         assert self.own is not None
-        best, need = self.alternatives[0], self.limits.min_margin_nats
+        best, need = self.rival, self.limits.min_margin_nats
+        if best is None:
+            return text
+        if self.margin_nats < -need:
+            return (f"{text}; the pattern {best.name!r} explains it better: {best.score_nats:.3f} nats per point "
+                    f"against this bundle's {self.own.score_nats:.3f} (refused when another pattern scores more than "
+                    f"{need:g} lower)")
         if self.margin_nats < need:
-            return (f"{text}; the pattern {best.name!r} explains it {'better' if self.margin_nats < 0 else 'as well'}:"
-                    f" {best.score_nats:.3f} nats per point against this bundle's {self.own.score_nats:.3f} (the "
-                    f"claimed bundle must score {need:g} lower than each of the {len(self.alternatives)} alternatives)")
+            return (f"{text}; the capture does not tell this pattern from {best.name!r} ({best.score_nats:.3f} nats "
+                    f"per point against {self.own.score_nats:.3f}, within {need:g}): accepted, not confirmed")
+        flat = (f"; a flat plate explains it about as well ({self.flat_margin_nats:+.3f}): the capture barely "
+                f"resolves the pattern's relief" if self.flat_margin_nats < need else "")
         return (f"{text}; it scores {self.own.score_nats:.3f} nats per point, {self.margin_nats:.3f} lower than the "
-                f"best of {len(self.alternatives)} alternatives, {best.name!r} (at least {need:g} needed)")
+                f"best other pattern, {best.name!r} (at least {need:g} needed){flat}")
 
     def _spread_text(self) -> str:
         return (f" blurred by {self.edge_spread_px:g} px, the capture's measured edge spread,"
@@ -213,7 +243,8 @@ class PatternCheck:
                 "mismatch": self.mismatch, "decision": self.decision, "allowed_mismatch": self.allowed,
                 "limits": asdict(self.limits), "edge_spread_px": self.edge_spread_px,
                 "own": self.own.to_json() if self.own is not None else None,
-                "alternatives": [e.to_json() for e in self.alternatives], "margin_nats": r(self.margin_nats)}
+                "alternatives": [e.to_json() for e in self.alternatives], "margin_nats": r(self.margin_nats),
+                "flat_plate_margin_nats": r(self.flat_margin_nats)}
 
 
 def _quantile_name(q: float) -> str:

@@ -106,20 +106,25 @@ class MatchLimits:
     cost_cap_nats : float, nats
         The most one point can cost (4: a misfit beyond 2.8 standard deviations).
     min_margin_nats : float, nats per point
-        The claimed bundle must score at least this much better than every
-        alternative. 0.05: a quarter of the closest separation of a right
-        bundle measured (0.21: the Siemens star under the ZED Mini's
-        ``window`` model against the flat plate); every wrong bundle measured
-        scored at least 0.33 worse than its best alternative (the D415 SGBM
-        vertical cylinders read as the star).
+        Refuse when another built-in pattern scores more than this below the
+        claimed bundle (explains the capture better); within it either way
+        the capture cannot tell the two apart, which is said, not refused.
+        0.05: a quarter of the closest separations measured (see
+        :mod:`depthfix.evaluator.matching`).
     weigh_margin_mm : float, mm
         The points weighed: those over the pattern's box, grown by this in x
         and y, from this behind the front face to this above the highest
         reference (the same points whichever bundle is claimed).
     fill_cost_nats : float, nats
         What a point costs beyond its misfit where the reference has an
-        opening and the camera reports a surface in front of the back face
-        (a stereo matcher's fill of a gap, a hole-filling filter).
+        opening and the camera reports a surface in front of the back face (a
+        stereo matcher's fill of a gap, a hole-filling filter). 0.15: a solid
+        pattern (the star's base plate) then explains a capture of it clearly
+        better than the horizontal cylinders with their gaps do under the
+        D435's ``window`` model (+0.12 and -0.13 nats, 0.06 without), while a
+        D435 whose SGBM fills every gap of the vertical cylinders (backplate
+        errors of 2.25 mm) is not refused for it (-0.01 against the star,
+        -0.46 with a cost of 1).
     """
 
     control_quantile: float = 0.5
@@ -138,7 +143,7 @@ class MatchLimits:
     cost_cap_nats: float = 4.0
     min_margin_nats: float = 0.05
     weigh_margin_mm: float = 3.0
-    fill_cost_nats: float = 1.0
+    fill_cost_nats: float = 0.15
 
     def __post_init__(self) -> None:
         """Check the edge-spread search, the footprints and the likelihood's numbers at the boundary."""

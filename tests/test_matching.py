@@ -368,7 +368,10 @@ def test_result_json_records_what_the_check_weighed(capture_dir, vertical_cylind
     scores = [a["score_nats"] for a in data["alternatives"]]
     assert scores == sorted(scores)  # best first
     assert data["own"]["name"] == "vertical-cylinders"
-    np.testing.assert_allclose(data["margin_nats"], scores[0] - data["own"]["score_nats"], atol=2e-6)
+    rival = next(a["score_nats"] for a in data["alternatives"] if a["name"] != "flat-plate")
+    np.testing.assert_allclose(data["margin_nats"], rival - data["own"]["score_nats"], atol=2e-6)
+    flat = next(a["score_nats"] for a in data["alternatives"] if a["name"] == "flat-plate")
+    np.testing.assert_allclose(data["flat_plate_margin_nats"], flat - data["own"]["score_nats"], atol=2e-6)
     assert data["margin_nats"] >= LIMITS.min_margin_nats
     assert data["limits"]["min_margin_nats"] == LIMITS.min_margin_nats
 
