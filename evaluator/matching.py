@@ -32,16 +32,16 @@ pixel is a value of the reference over a footprint, plus the backplate's
 noise; a capped Gaussian likelihood, in nats per point, the footprint that
 fits best), and the capture is refused when
 
-- another built-in pattern scores within ``min_margin_nats`` (0.05) of the
-  claimed bundle or better (``another pattern explains it better``), or
+- another built-in pattern scores more than ``min_margin_nats`` (0.05) below
+  the claimed bundle (``another pattern explains it better``), or
 - more than ``max_unexplained_fraction`` (75 %) of its points are
   unexplained however it compares (``nothing explains it``: a wrong reference
   still gives no confident wrong answer).
 
-A flat plate that explains the capture as well is said (the capture barely
-resolves the pattern's relief: a D435 with SGBM matching, whose backplate
-errors reach 2.25 mm, on the vertical cylinders), not refused: the figures of
-a camera that resolves no relief are what it is measured for.
+Within 0.05 either way the capture cannot tell the two patterns apart, and a
+flat plate that explains it as well means it barely resolves any relief: both
+are said in :meth:`PatternCheck.describe`, not refused (the figures of a
+camera that resolves little are what it is measured for).
 
 Without a depth image (a point cloud) or the points' pixels the alternatives
 cannot be weighed, and the share alone decides, at
@@ -52,21 +52,23 @@ records the claimed bundle's score (``own``), every alternative's
 (``alternatives``, best first, each with its footprint and see-through
 pixels), ``margin_nats`` and the ``decision``.
 
-Measured (1,000 checks, every capture read as each of the five built-ins):
-the calibrated presets D415, D435 and ZED Mini under ``window`` noise, tilt 0
-and 10 deg, seeds 1-3 (450): every right bundle accepted, by at least 0.21
-nats per point (the Siemens star under the ZED Mini against the flat plate),
-every wrong one refused, the closest 0.38 worse than the right alternative
-(horizontal cylinders read as angled plates, D435) -- where the 15 % band
-alone refused 56 of the 90 right bundles and accepted 64 of the 360 wrong
-ones; Gaussian blur 0.5, 1.5 and 3 px with 0 and 1 mm of noise at 0
-and 10 deg (D415, 300): right at least +0.53, at most 6.6 % unexplained,
-wrong at most -0.43; OpenCV's box (5 px), Gaussian (2 px), bilateral and
-median (5 px) filters on D415 ``stereo`` depth (200): right at least +1.33,
-wrong at most -1.51; D415 ``sgbm`` and D435 ``stereo`` (50): right at least
-+0.30 (SGBM's vertical cylinders, whose gaps it fills, against the star; the
-sharp check's known miss, these read as horizontal cylinders, is now refused
-at -0.79), wrong at most -0.33. A check costs about 60 ms of CPU on a
+Measured (1,000 checks, every capture read as each of the five built-ins;
+margins against the best other pattern): the calibrated presets D415, D435
+and ZED Mini under ``window`` noise, tilt 0 and 10 deg, seeds 1-3 (450): every
+right bundle accepted, by at least +0.119 nats per point (the Siemens star
+under the D435 against the horizontal cylinders), every wrong one refused, at
+-0.125 at most (the converse) -- where the 15 % band alone refused 56 of the
+90 right bundles and accepted 64 of the 360 wrong ones; Gaussian blur 0.5, 1.5
+and 3 px with 0 and 1 mm of noise at 0 and 10 deg (D415, 300): right at least
++0.32, at most 6.6 % unexplained, wrong at most -0.25; OpenCV's box (5 px),
+Gaussian (2 px), bilateral and median (5 px) filters on D415 ``stereo`` depth
+(200): right at least +1.22, wrong at most -1.15; D415 ``sgbm`` and D435
+``stereo`` (50): right at least +0.59 (SGBM's vertical cylinders, whose gaps it
+fills, against the star), wrong at most -0.61 (the sharp check's known miss,
+those cylinders read as horizontal ones, at -0.73). No margin fell within
++-0.05. One outside these grids does: a D435 with SGBM on the vertical
+cylinders (seed 3, joint corners; backplate errors of 2.25 mm), -0.01 against
+the star, accepted, not confirmed. A check costs about 60 ms of CPU on a
 1280 x 720 D415 frame (half of a frame's evaluation), against 5-7 ms for the
 sharp check alone (``benchmarks/patterncheck.py``, medians of 7, a 2-core
 EPYC under a load average of 5-9).

@@ -267,19 +267,19 @@ def test_the_blur_and_max_filter_are_scipys(rng, sigma_px):
                                   ndimage.maximum_filter(mask, size=size, mode="nearest"))
 
 
-# --- Weighed against the alternatives (issue 17 item 4): the claimed bundle must explain the capture better than
-# every other built-in pattern and a flat plate, by min_margin_nats (0.05 nats per point). Measured with
+# --- Weighed against the alternatives (issue 17 item 4): refused when another built-in pattern explains the capture
+# better than the claimed bundle by more than min_margin_nats (0.05 nats per point). Measured with
 # evaluator/alternatives.py's model over: the calibrated presets (D415, D435, ZEDM, `window` noise) x the five
 # built-ins read as each of the five x tilt 0/10 deg x seeds 1-3 (450 checks); blur 0.5/1.5/3 px x noise 0/1 mm x
-# tilt 0/10 (D415, 300 checks; right at least +0.53, wrong at most -0.43); OpenCV's box, Gaussian, bilateral and
+# tilt 0/10 (D415, 300 checks; right at least +0.32, wrong at most -0.25); OpenCV's box, Gaussian, bilateral and
 # median filters on D415 `stereo` depth (200 checks); D415 `sgbm` and D435 `stereo` (50 checks; right at least
-# +0.30, the SGBM vertical cylinders against the star; wrong at most -0.33). Every right bundle was accepted and
-# every wrong one refused. The margins below are what the checks here must show; the measured figures beside each.
-WINDOW_RIGHT_MIN_NATS = 0.15  # a right bundle under the window model: measured 0.21 at least (the star, ZED Mini,
-# against the flat plate); 55 % of its points unexplained at most (horizontal cylinders, D415)
-WINDOW_WRONG_MAX_NATS = -0.15  # a wrong one: measured -0.38 at most (horizontal cylinders read as angled plates, D435)
-FILTER_RIGHT_MIN_NATS = 0.5  # OpenCV's filters on stereo depth: a right bundle measured 1.33 at least
-FILTER_WRONG_MAX_NATS = -0.5  # and a wrong one -1.51 at most
+# +0.59, wrong at most -0.61). Every right bundle was accepted and every wrong one refused, none within 0.05.
+# The margins below are what the checks here must show; the measured figures beside each.
+WINDOW_RIGHT_MIN_NATS = 0.06  # a right bundle under the window model: measured +0.119 at least (the star, D435,
+# against the horizontal cylinders); 55 % of its points unexplained at most (horizontal cylinders, D415)
+WINDOW_WRONG_MAX_NATS = -0.06  # a wrong one: measured -0.125 at most (the star read as horizontal cylinders, D435)
+FILTER_RIGHT_MIN_NATS = 0.5  # OpenCV's filters on stereo depth: a right bundle measured +1.22 at least
+FILTER_WRONG_MAX_NATS = -0.5  # and a wrong one -1.15 at most
 PRESETS = ("D415", "D435", "ZEDM")
 ALL = (*BUILTINS, "siemens-star")
 
