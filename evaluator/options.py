@@ -109,7 +109,9 @@ class MatchLimits:
         Refuse when another built-in pattern scores more than this below the
         claimed bundle (explains the capture better); within it either way
         the capture cannot tell the two apart, which is said, not refused.
-        0.05: a quarter of the closest separations measured (see
+        0.05: under half of the closest separations measured, +0.119 for a
+        right bundle and -0.125 for a wrong one (the Siemens star and the
+        horizontal cylinders under the D435's ``window`` model; see
         :mod:`depthfix.evaluator.matching`).
     weigh_margin_mm : float, mm
         The points weighed: those over the pattern's box, grown by this in x
