@@ -38,13 +38,13 @@ from machine import describe_machine
 
 
 def as_demo():
-    """The demo's evaluation options: its window-model horizontal cylinders fail the pattern check (README).
+    """The demo's evaluation options (the defaults: the pattern check accepts every demo capture).
 
     Imported here, not at the top: Dask's spawned workers re-run this script's top level.
     """
     from depthfix.evaluator import EvaluateOptions
 
-    return EvaluateOptions(allow_mismatch=True)
+    return EvaluateOptions()
 
 
 def main() -> int:

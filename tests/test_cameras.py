@@ -162,7 +162,7 @@ def paper_cells(bundle_dir):
             if fixture == "horizontal-cylinders" and camera != "D415":
                 continue
             cap = render_capture(bundle, camera=camera, noise="window", seed=3)
-            r = evaluate(cap, bundle, EvaluateOptions(allow_mismatch=True), files={})  # the right bundle
+            r = evaluate(cap, bundle, EvaluateOptions(), files={})  # the right bundle, which the check accepts
             cells[camera, fixture] = (r.totals["rmse_mm"], r.totals["density_px_per_mm2"])
     return cells
 

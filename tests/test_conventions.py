@@ -11,7 +11,7 @@ from sourcetree import folders, modules, unlisted_packages
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ["depthfix", "generator", "simulator", "evaluator", "campaign", "sources", "live"]
-MAX_LINES = 600  # "no 3,000-line files": a module past this wants splitting by role
+MAX_LINES = 500  # the brief: no module over 500 lines; a module past this wants splitting by role
 MODULES = sorted(p for name, p in modules().items() if not name.startswith("depthfix.fixtures"))
 
 

@@ -126,7 +126,7 @@ def test_deterministic_bytes(tmp_path, kerf_mm):
     assert "{00000000-0000-0000-0000-000000000000}" in text  # pinned GUIDs
 
 
-HASH_SEEDS = range(8)  # ezdxf iterates a set of type names: before the fix, seeds 4 and 7 of these wrote another order
+HASH_SEEDS = (0, 4, 7)  # ezdxf iterates a set of type names: before the fix, seeds 4 and 7 wrote another order than 0
 
 
 def test_the_bytes_do_not_depend_on_the_hash_seed(tmp_path):
