@@ -45,8 +45,8 @@ def main() -> int:
 
     from depthfix.bundle import load_bundle
     from depthfix.evaluator import EvaluateOptions, stages
+    from depthfix.evaluator.engine import Clock, shape_stages
     from depthfix.evaluator.references.loading import load_references
-    from depthfix.evaluator.stages import Clock, shape_stages
     from depthfix.generator import build_bundle
     from depthfix.simulator.pipeline import render_capture
 

@@ -75,7 +75,7 @@ if stages:
                 cpu[name] = cpu.get(name, 0.0) + time.thread_time() - t0
         return run
     Q.Sequence.frame = timed("read (PNG decode, checks)", Q.Sequence.frame)
-    from depthfix.evaluator.stages import FrameEvaluator
+    from depthfix.evaluator.engine import FrameEvaluator
 
     FrameEvaluator.stages = timed("shape stages", FrameEvaluator.stages)
     FrameEvaluator.evaluate = timed("temporal-median frame, in full", FrameEvaluator.evaluate)

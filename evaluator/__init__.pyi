@@ -7,6 +7,8 @@ from .cropping import Crop as Crop
 from .cropping import CropBox as CropBox
 from .cropping import crop as crop
 from .cropping import crop_box as crop_box
+from .engine import FrameEvaluator as FrameEvaluator
+from .engine import FrameRefused as FrameRefused
 from .errorsply import ERROR_COLOUR_LIMIT_MM as ERROR_COLOUR_LIMIT_MM
 from .errorsply import read_errors_ply as read_errors_ply
 from .markers import DetectedMarker as DetectedMarker
@@ -41,8 +43,6 @@ from .registration import register as register
 from .result import Result as Result
 from .result import write_result as write_result
 from .sequences import SequenceEvaluation as SequenceEvaluation
-from .stages import FrameEvaluator as FrameEvaluator
-from .stages import FrameRefused as FrameRefused
 from .tracking import MarkerTracker as MarkerTracker
 from .verdict import Acceptance as Acceptance
 from .verdict import Verdict as Verdict

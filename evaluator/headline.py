@@ -40,9 +40,9 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # the module is light: compare and report read old results through it
     from depthfix.bundle import Bundle
+    from depthfix.evaluator.engine import FrameStages
     from depthfix.evaluator.options import EvaluateOptions
     from depthfix.evaluator.references.loading import References
-    from depthfix.evaluator.stages import FrameStages
 
 __all__ = ["OLD_SCHEMAS", "frame_metrics", "medians_over_frames", "metrology_figures", "sequence_headline",
            "upgrade_headline"]

@@ -25,7 +25,6 @@ that closes the window (``flat-plate``).
 from __future__ import annotations
 
 import functools
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -34,6 +33,7 @@ import numpy as np
 
 from depthfix.bundle import Bundle
 from depthfix.evaluator.references.analytic import Box, Revolved, Sphere, Torus, solid_from_params
+from depthfix.jsonio import read_object
 from depthfix.meshrecord import MeshRecord
 
 __all__ = ["FLAT_PLATE", "alternative_meshes", "builtin_patterns", "feature_mesh"]
@@ -51,7 +51,7 @@ _Mesh = tuple[np.ndarray, np.ndarray]  # (v, 3) float vertices, mm, and (f, 3) i
 @functools.cache
 def builtin_patterns() -> dict[str, tuple[dict[str, Any], ...]]:
     """``{built-in name: its features}``, as each built bundle's ``fixture.json`` lists them."""
-    data = json.loads(_PATTERNS_FILE.read_text(encoding="utf-8"))
+    data = read_object(_PATTERNS_FILE, "the built-in patterns file", required=("patterns",))
     return {name: tuple(features) for name, features in data["patterns"].items()}
 
 

@@ -7,7 +7,7 @@
 >>> evaluate(inputs, options=EvaluateOptions(corners="paper")).registration.corners.method
 'paper'
 
-:func:`evaluate` runs the frame engine (:class:`~depthfix.evaluator.stages.FrameEvaluator`):
+:func:`evaluate` runs the frame engine (:class:`~depthfix.evaluator.engine.FrameEvaluator`):
 detection, 3D corners, registration, crop, distances, the pattern check and
 the metrics, then the colour-only pose, absolute accuracy, the DQT's plane
 metrics and the feature fits (:mod:`depthfix.evaluator.metrology.stage`); a sequence capture is
@@ -33,11 +33,11 @@ from depthfix.blas import one_blas_thread
 from depthfix.bundle import FIXTURE_FILE, Bundle, load_bundle
 from depthfix.capture import CAPTURE_FILE, FRAMES_DIR, Capture, capture_files, capture_kind, hash_inputs, read_found
 from depthfix.errors import DepthfixError, ParameterError
+from depthfix.evaluator.engine import Clock, FrameEvaluator, FrameRefused
 from depthfix.evaluator.options import EvaluateOptions
 from depthfix.evaluator.provenance import provenance
 from depthfix.evaluator.references.loading import load_references
 from depthfix.evaluator.result import Result
-from depthfix.evaluator.stages import Clock, FrameEvaluator, FrameRefused
 from depthfix.jsonio import read_object
 from depthfix.progress import ProgressLike
 from depthfix.sequence import Sequence, open_sequence

@@ -105,7 +105,7 @@ class Result:
     """An evaluation's outcome: each stage's typed result, at full precision.
 
     The one result of every evaluation of a frame
-    (:class:`~depthfix.evaluator.stages.FrameEvaluator`): ``depthfix
+    (:class:`~depthfix.evaluator.engine.FrameEvaluator`): ``depthfix
     evaluate``'s, a batch item's, a sequence's and each frame of ``depthfix
     live``.
 

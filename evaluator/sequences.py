@@ -4,7 +4,7 @@ A sequence (``frames/NNNNNN/``, :mod:`depthfix.sequence`) of one static pose
 is evaluated in three parts (:func:`evaluate_sequence`):
 
 1. **Every frame** goes through the shape stages of the sequence's frame engine
-   (:meth:`~depthfix.evaluator.stages.FrameEvaluator.stages`: markers, corners,
+   (:meth:`~depthfix.evaluator.engine.FrameEvaluator.stages`: markers, corners,
    registration, crop, distances, shape metrics; no pattern check) and the
    feature fits. Its
    figures are summarised over the frames as median, 5th and 95th percentile
@@ -69,6 +69,7 @@ import numpy as np
 from depthfix.bundle import Bundle
 from depthfix.capture import Capture
 from depthfix.errors import DepthfixError
+from depthfix.evaluator.engine import FrameEvaluator
 from depthfix.evaluator.framestack import FrameStack
 from depthfix.evaluator.headline import frame_metrics, sequence_headline
 from depthfix.evaluator.metrology.absolute import absolute_accuracy
@@ -84,7 +85,6 @@ from depthfix.evaluator.options import EvaluateOptions
 from depthfix.evaluator.references.loading import References
 from depthfix.evaluator.result import Result
 from depthfix.evaluator.sigmaimage import SIGMA_FILE, SIGMA_NONE, SIGMA_PICTURE, sigma_um
-from depthfix.evaluator.stages import FrameEvaluator
 from depthfix.limits import DEFAULT_LIMITS, Limits
 from depthfix.pose import Pose
 from depthfix.progress import Bar, ProgressLike, progress_bar

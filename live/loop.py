@@ -3,7 +3,7 @@
 :func:`run_live` takes an opened :class:`~depthfix.sources.base.Source` (a
 camera or any recording ``depthfix import`` reads) and a bundle, and yields
 one :class:`LiveFrame` per frame it takes from the source: evaluated by the
-frame engine of ``depthfix evaluate`` (:class:`~depthfix.evaluator.stages.FrameEvaluator`,
+frame engine of ``depthfix evaluate`` (:class:`~depthfix.evaluator.engine.FrameEvaluator`,
 into its :class:`~depthfix.evaluator.result.Result`; the metrology stage only
 with ``LiveOptions.metrology``), or refused with the stage and reason (too
 few markers, a refused registration), after which the loop goes on. Frames are read in a
@@ -40,11 +40,11 @@ from depthfix.bounds import check_int
 from depthfix.bundle import Bundle, load_bundle
 from depthfix.camera import Intrinsics
 from depthfix.errors import DepthfixError
+from depthfix.evaluator.engine import FrameEvaluator, FrameRefused
 from depthfix.evaluator.headline import metrology_figures
 from depthfix.evaluator.metrology.temporal import TemporalNoise, summarize_frames
 from depthfix.evaluator.options import EvaluateOptions
 from depthfix.evaluator.result import Result
-from depthfix.evaluator.stages import FrameEvaluator, FrameRefused
 from depthfix.interrupts import describe, held_interrupts
 from depthfix.jsonio import plain
 from depthfix.live.feed import FeedTimes, FrameFeed

@@ -3,7 +3,7 @@
 One evaluation runs on one core (NumPy, libigl and Embree here are single
 threaded, and the GIL serialises the rest), so on a machine with two cores
 :class:`EvaluatorPool` runs ``workers`` processes, each with its own
-:class:`~depthfix.evaluator.stages.FrameEvaluator` (bundle loaded and
+:class:`~depthfix.evaluator.engine.FrameEvaluator` (bundle loaded and
 verified once per worker), and gives frame ``k`` to worker ``k mod
 workers``. Frames travel through one shared-memory slot per worker (a copy,
 no pickling of the images: an anonymous ``memfd`` on Linux, elsewhere an
@@ -58,9 +58,9 @@ import numpy as np
 
 from depthfix.camera import Intrinsics
 from depthfix.errors import DepthfixError
+from depthfix.evaluator.engine import FrameEvaluator, FrameRefused
 from depthfix.evaluator.options import EvaluateOptions
 from depthfix.evaluator.result import Result
-from depthfix.evaluator.stages import FrameEvaluator, FrameRefused
 from depthfix.live.feed import FeedTimes, FrameFeed
 from depthfix.sequence import Frame
 from depthfix.workerprocess import Finished, WorkerPool, WorkerSpec

@@ -14,12 +14,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from depthfix.simulator.noise import Rendering, StereoNoise, WindowNoise
+    from depthfix.simulator.noise import Rendering, StereoNoise
 
 __all__ = ["apply_stereo"]
 
 
-def apply_stereo(rendering: Rendering, model: StereoNoise | WindowNoise, rng: np.random.Generator, *,
+def apply_stereo(rendering: Rendering, model: StereoNoise, rng: np.random.Generator, *,
                  sigma_px: float | np.ndarray | None = None, disparity_px: np.ndarray | None = None,
                  drop: np.ndarray | None = None) -> np.ndarray:
     """The analytic stereo model (see :mod:`depthfix.simulator.noise`).
@@ -28,8 +28,8 @@ def apply_stereo(rendering: Rendering, model: StereoNoise | WindowNoise, rng: np
     ----------
     rendering : Rendering
         Of a stereo camera.
-    model : StereoNoise or WindowNoise
-        Its grazing-angle ramp and occlusion switch.
+    model : StereoNoise
+        Its grazing-angle ramp and occlusion switch (a ``WindowNoise`` is one).
     rng : numpy.random.Generator
     sigma_px : float or (n,) float, px, optional
         Disparity noise (of each hit pixel); the rig's ``subpixel_sigma_px`` by default.

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -54,14 +53,14 @@ JSON_LOADS_ALLOWED = {
 def test_every_json_object_is_read_through_jsonio():
     import ast
 
-    root = Path(__file__).resolve().parents[1]
+    from sourcetree import ROOT, modules
+
     found: dict[str, int] = {}
-    for folder in ("depthfix", "generator", "simulator", "evaluator", "campaign", "sources", "live", "fixtures"):
-        for path in sorted((root / folder).glob("*.py")):
-            rel = path.relative_to(root).as_posix()
-            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-                if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
-                        and node.func.attr in ("load", "loads") and isinstance(node.func.value, ast.Name)
-                        and node.func.value.id == "json" and rel != "depthfix/jsonio.py"):
-                    found[rel] = found.get(rel, 0) + 1
+    for path in sorted(modules().values()):  # every installed module, subpackages included
+        rel = path.relative_to(ROOT).as_posix()
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+                    and node.func.attr in ("load", "loads") and isinstance(node.func.value, ast.Name)
+                    and node.func.value.id == "json" and rel != "depthfix/jsonio.py"):
+                found[rel] = found.get(rel, 0) + 1
     assert found == JSON_LOADS_ALLOWED

@@ -168,8 +168,8 @@ SPREAD_TOL_PX = 0.5  # the measured edge spread against the blur applied (a step
 
 
 def _check_of(capture, bundle, bundle_name: str):
+    from depthfix.evaluator.engine import Clock, shape_stages
     from depthfix.evaluator.references.loading import load_references
-    from depthfix.evaluator.stages import Clock, shape_stages
 
     opt = EvaluateOptions(allow_mismatch=True)
     return shape_stages(capture, bundle, load_references(bundle, opt), opt, Clock(), check=True).pattern_check

@@ -12,9 +12,9 @@ from depthfix.bundle import FeatureSpec, load_bundle
 from depthfix.camera import Intrinsics
 from depthfix.cli import main
 from depthfix.evaluator import EvaluateOptions
+from depthfix.evaluator.engine import Clock, shape_stages
 from depthfix.evaluator.metrology.resolution import measure_resolution
 from depthfix.evaluator.references.loading import load_references
-from depthfix.evaluator.stages import Clock, shape_stages
 from depthfix.pose import Pose
 from depthfix.simulator.pipeline import render_capture
 

@@ -6,7 +6,7 @@ only: inside the markers (for the 3D corners) and inside the crop's pixel
 rectangle. :class:`RawDepth` converts just those rectangles, into one buffer
 reused from frame to frame (NaN elsewhere), with the arithmetic of
 :func:`depthfix.capture.depth_to_mm`, so the millimetres are the same. The
-engine, :class:`~depthfix.evaluator.stages.FrameEvaluator`, uses it for raw
+engine, :class:`~depthfix.evaluator.engine.FrameEvaluator`, uses it for raw
 frames when no stage needs the whole frame (the metrology stage does).
 
 >>> import numpy as np

@@ -8,7 +8,7 @@ from depthfix import load_bundle
 from depthfix.atomic import atomic_directory
 from depthfix.errors import DepthfixError
 from depthfix.evaluator import evaluate, load
-from depthfix.evaluator.stages import FrameEvaluator, FrameRefused
+from depthfix.evaluator.engine import FrameEvaluator, FrameRefused
 from depthfix.sequence import CaptureInfo, Frame, SequenceWriter
 from depthfix.sources.folder import FolderSource
 

@@ -29,7 +29,7 @@ frames is paid once per evaluator:
   searched near the last frame's, the whole frame only when one is lost;
 - a raw 16-bit depth frame (:class:`~depthfix.sequence.Frame`) is turned
   into millimetres only where the shape stages read it
-  (:class:`~depthfix.evaluator.session.RawDepth`), unless the metrology stage
+  (:class:`~depthfix.evaluator.rawdepth.RawDepth`), unless the metrology stage
   runs, which reads the whole frame;
 - the pattern check (does the capture show this bundle's pattern, or is it
   the wrong ``--fixture``?) runs on the first frame evaluated, whose check
@@ -69,11 +69,11 @@ from depthfix.evaluator.metrics import Metrics, expected_pixels, measure
 from depthfix.evaluator.metrology.resolution import Resolution, measure_resolution
 from depthfix.evaluator.metrology.stage import Metrology, measure_metrology
 from depthfix.evaluator.options import EvaluateOptions
+from depthfix.evaluator.rawdepth import RawDepth, marker_rect
 from depthfix.evaluator.references.distance import DISTANCE_METHODS, Distances, signed_distances
 from depthfix.evaluator.references.loading import References, load_references
 from depthfix.evaluator.registration import RegistrationResult, register
 from depthfix.evaluator.result import Result
-from depthfix.evaluator.session import RawDepth, marker_rect
 from depthfix.evaluator.tracking import MarkerTracker, TrackingStep
 from depthfix.sequence import Frame
 
