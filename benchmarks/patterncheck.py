@@ -44,14 +44,14 @@ def main() -> int:
     args = ap.parse_args()
 
     from depthfix.bundle import load_bundle
-    from depthfix.evaluator import EvaluateOptions, stages
-    from depthfix.evaluator.engine import Clock, shape_stages
+    from depthfix.evaluator import EvaluateOptions
+    from depthfix.evaluator.engine import Clock, FrameEvaluator, shape_stages
     from depthfix.evaluator.references.loading import load_references
     from depthfix.generator import build_bundle
     from depthfix.simulator.pipeline import render_capture
 
     print(describe_machine())
-    opt = EvaluateOptions(allow_mismatch=True)  # an older check refuses the window model's horizontal cylinders
+    opt = EvaluateOptions()
     with tempfile.TemporaryDirectory() as tmp:
         for fixture, noise in CASES:
             bundle = load_bundle(build_bundle(fixture, Path(tmp)))
@@ -64,9 +64,10 @@ def main() -> int:
                     f"{with_check[0]:.3f} s wall / {with_check[1]:.3f} s CPU, without {without[0]:.3f} / "
                     f"{without[1]:.3f}; the check {with_check[0] - without[0]:.3f} s wall / "
                     f"{with_check[1] - without[1]:.3f} s CPU")
-            if hasattr(stages, "evaluate_frame"):  # the whole frame, metrology included
-                frame = _timed(lambda a=args_: stages.evaluate_frame(*a, {}), args.runs)
-                line += f"; a whole frame {frame[0]:.3f} s wall / {frame[1]:.3f} s CPU"
+            # the whole frame, metrology included; a new engine each time, so the check runs in each
+            frame = _timed(lambda b=bundle, r=refs, c=cap: FrameEvaluator(b, options=opt, references=r,
+                                                                          track=False).evaluate(c), args.runs)
+            line += f"; a whole frame {frame[0]:.3f} s wall / {frame[1]:.3f} s CPU"
             print(line)
     return 0
 
