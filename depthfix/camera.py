@@ -309,8 +309,18 @@ class Intrinsics:
 
 @functools.lru_cache(maxsize=2)
 def _ray_map(intr: Intrinsics) -> np.ndarray:
-    v, u = np.mgrid[0:intr.height, 0:intr.width]
-    rays = intr.rays(np.column_stack((u.ravel(), v.ravel())).astype(float)).reshape(intr.height, intr.width, 3)
+    """:meth:`Intrinsics.rays` of every pixel, written into one array (the same numbers, no (n, 2) pixel list)."""
+    rays = np.empty((intr.height, intr.width, 3))
+    xd = (np.arange(intr.width, dtype=float) - intr.ppx) / intr.fx
+    yd = (np.arange(intr.height, dtype=float) - intr.ppy) / intr.fy
+    if intr.distorted:
+        shape = (intr.height, intr.width)
+        x, y = intr.lens.undistort(intr.coeffs, np.broadcast_to(xd[None, :], shape).ravel(),
+                                   np.broadcast_to(yd[:, None], shape).ravel())
+        rays[..., 0], rays[..., 1] = x.reshape(shape), y.reshape(shape)
+        rays[..., 2] = np.where(np.isfinite(rays[..., 0]), 1.0, np.nan)
+    else:
+        rays[..., 0], rays[..., 1], rays[..., 2] = xd[None, :], yd[:, None], 1.0
     rays.setflags(write=False)
     return rays
 

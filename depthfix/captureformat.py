@@ -9,9 +9,11 @@ here, so no layout imports the registry that lists it.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -173,6 +175,36 @@ def depth_to_mm(raw: np.ndarray, depth_scale: float) -> np.ndarray:
     return np.where(raw > 0, raw.astype(np.float64) * (depth_scale * 1000.0), np.nan)
 
 
+def _both(first: Callable[[], np.ndarray], second: Callable[[], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """``(first(), second())``, ``first`` in a thread of its own meanwhile (decoding a PNG releases the GIL).
+
+    ``first``'s error is raised before ``second``'s, as if they had run one after the other.
+    """
+    box: dict[str, Any] = {}
+
+    def run() -> None:
+        try:
+            box["value"] = first()
+        except BaseException as exc:  # raised below, in the caller's thread
+            box["error"] = exc
+
+    thread = threading.Thread(target=run, name="depthfix-decode")
+    thread.start()
+    try:
+        second_value: np.ndarray | None = second()
+        second_error: BaseException | None = None
+    except Exception as exc:  # raised below, after first's
+        second_value, second_error = None, exc
+    finally:
+        thread.join()
+    if "error" in box:
+        raise box["error"]
+    if second_error is not None:
+        raise second_error
+    assert second_value is not None
+    return box["value"], second_value
+
+
 def read_frame_folder(folder: Path, intrinsics: Intrinsics, name: str | None = None,
                       timestamp_s: float | None = None) -> Capture:
     """Read ``color.png``, ``depth.png`` (and ``truth.json``) of one frame, checked against ``intrinsics``.
@@ -188,8 +220,8 @@ def read_frame_folder(folder: Path, intrinsics: Intrinsics, name: str | None = N
         Recorded on the capture.
     """
     what = name or str(folder)
-    color = read_image_file(folder / COLOR_FILE, depth=8)
-    raw = read_image_file(folder / DEPTH_FILE, depth=16)
+    color, raw = _both(lambda: read_image_file(folder / COLOR_FILE, depth=8),
+                       lambda: read_image_file(folder / DEPTH_FILE, depth=16))
     if color.shape[:2] != raw.shape:
         raise DepthfixError(f"{what}: color.png is {color.shape[1]}x{color.shape[0]} but depth.png is "
                             f"{raw.shape[1]}x{raw.shape[0]}", hint="depth must be aligned to the colour frame")

@@ -24,6 +24,7 @@ occlusion), the evaluator (occlusion-aware completeness) and the generator
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -40,7 +41,8 @@ if TYPE_CHECKING:
 
     Mesh = trimesh.Trimesh | MeshRecord
 
-__all__ = ["PixelCast", "RayHits", "cast_pixels", "cast_rays", "hit_window", "pixel_rays", "render_depth"]
+__all__ = ["PixelCast", "RayHits", "Spheres", "cast_pixels", "cast_rays", "cast_spheres", "hit_window", "pixel_rays",
+           "render_depth"]
 
 
 @dataclass(frozen=True)
@@ -345,3 +347,69 @@ def render_depth(mesh: Mesh, intrinsics: Intrinsics, pose: Pose) -> tuple[np.nda
         raise TypeError(f"render_depth needs a depthfix.pose.Pose, not {type(pose).__name__}")
     cast = cast_pixels(mesh, intrinsics, pose)
     return cast.depth_mm, cast.face
+
+
+@dataclass(frozen=True, eq=False)
+class Spheres:
+    """Spheres, ray-cast in closed form (:func:`cast_spheres`): exact, with no tessellation to build or search.
+
+    Attributes
+    ----------
+    centers_mm : (k, 3) float, mm
+    radii_mm : (k,) float, mm
+    """
+
+    centers_mm: np.ndarray
+    radii_mm: np.ndarray
+
+    @property
+    def top_z_mm(self) -> float:
+        """The highest z of any sphere, mm (``-inf`` for none)."""
+        return float((self.centers_mm[:, 2] + self.radii_mm).max()) if len(self.radii_mm) else -math.inf
+
+
+def cast_spheres(spheres: Spheres, origin: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """The ray parameter of each ray's first hit on any of the spheres, from one origin outside them all.
+
+    The nearer root of ``|o + t d - c|² = r²``, in the form that does not
+    cancel (``q = -(b + sign(b) sqrt(b² - 4ac)) / 2``, roots ``q / a`` and
+    ``c / q``), for each sphere; the least positive one over the spheres.
+
+    Parameters
+    ----------
+    spheres : Spheres
+    origin : (3,) float, mm
+        The rays' common origin (a camera centre), outside every sphere.
+    directions : (n, 3) float
+        Need not be unit length: ``t`` is in their units (a camera ray scaled
+        to z = 1 gives the depth).
+
+    Returns
+    -------
+    (n,) float
+        ``t`` of the first hit; ``inf`` where a ray meets no sphere.
+
+    Examples
+    --------
+    A ray through the centre meets the sphere a radius short of it; one
+    that passes it by, never:
+
+    >>> s = Spheres(np.array([[0.0, 0.0, 10.0]]), np.array([2.0]))
+    >>> cast_spheres(s, np.zeros(3), np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0]])).tolist()
+    [8.0, inf]
+    """
+    d = np.asarray(directions, dtype=np.float64)
+    best = np.full(len(d), np.inf)
+    a = np.einsum("ij,ij->i", d, d)
+    for c, r in zip(np.asarray(spheres.centers_mm, dtype=float), np.asarray(spheres.radii_mm, dtype=float),
+                    strict=True):
+        oc = np.asarray(origin, dtype=float) - c
+        b = 2.0 * (d @ oc)
+        cc = float(oc @ oc) - r * r
+        disc = b * b - 4.0 * a * cc
+        meets = disc >= 0
+        with np.errstate(invalid="ignore", divide="ignore"):
+            q = -0.5 * (b + np.copysign(np.sqrt(np.where(meets, disc, 0.0)), b))
+            t = np.minimum(np.where(q != 0, cc / q, np.inf), q / a)  # both roots are positive from outside
+        best = np.where(meets & (t > 0) & (t < best), t, best)
+    return best

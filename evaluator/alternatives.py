@@ -42,13 +42,15 @@ import numpy as np
 
 from depthfix.evaluator.cloud import PixelCloud
 from depthfix.evaluator.options import MatchLimits
-from depthfix.evaluator.smoothing import reference_depth, through_count, through_reach_px
+from depthfix.evaluator.smoothing import reference_depths, through_count, through_reach_px
 from depthfix.pose import Pose
 
 if TYPE_CHECKING:
-    from depthfix.raycast import Mesh
+    from collections.abc import Mapping
 
-__all__ = ["Explanation", "explain", "footprint_costs", "noise_variance_mm2"]
+    from depthfix.evaluator.smoothing import RayImage, Reference
+
+__all__ = ["Explanation", "explain", "explain_all", "footprint_costs", "noise_variance_mm2"]
 
 
 @dataclass(frozen=True)
@@ -161,7 +163,7 @@ def footprint_costs(ref: np.ndarray, hit: np.ndarray, at: tuple[np.ndarray, np.n
     return out
 
 
-def explain(name: str, mesh: Mesh, pose: Pose, cloud: PixelCloud, pixels: np.ndarray, var0_mm2: float,
+def explain(name: str, mesh: Reference, pose: Pose, cloud: PixelCloud, pixels: np.ndarray, var0_mm2: float,
             beyond_mm: float, lim: MatchLimits) -> Explanation:
     """Score one reference against the capture (see the module docstring).
 
@@ -169,8 +171,8 @@ def explain(name: str, mesh: Mesh, pose: Pose, cloud: PixelCloud, pixels: np.nda
     ----------
     name : str
         What to call the reference.
-    mesh : trimesh.Trimesh or MeshRecord
-        The reference, fixture frame, mm.
+    mesh : trimesh.Trimesh, MeshRecord or tuple of them
+        The reference, fixture frame, mm (a tuple: layers whose union it is, :func:`explain_all`).
     pose : Pose
         The registration.
     cloud : PixelCloud
@@ -194,27 +196,59 @@ def explain(name: str, mesh: Mesh, pose: Pose, cloud: PixelCloud, pixels: np.nda
 
     >>> from depthfix.bundle import load_bundle
     >>> from depthfix.capture import read_capture
-    >>> from depthfix.evaluator.patternmeshes import alternative_meshes
+    >>> from depthfix.evaluator.patternmeshes import alternative_layers
     >>> bundle, capture = load_bundle(bundle_path), read_capture(capture_path)
     >>> cloud = PixelCloud.from_depth(capture.depth_mm, capture.intrinsics)
     >>> vv, uu = np.mgrid[330:390, 610:670]
     >>> pix = np.column_stack((uu.ravel(), vv.ravel()))
     >>> pix = pix[capture.depth_mm[pix[:, 1], pix[:, 0]] < 620]  # the pattern, not the room behind it
     >>> own = explain("own", bundle.mesh, capture.truth.pose, cloud, pix, 0.01, 1.0, MatchLimits())
-    >>> flat = explain("flat", alternative_meshes(bundle)["flat-plate"], capture.truth.pose, cloud, pix, 0.01, 1.0,
+    >>> flat = explain("flat", alternative_layers(bundle)["flat-plate"], capture.truth.pose, cloud, pix, 0.01, 1.0,
     ...                MatchLimits())
     >>> own.footprint_px, own.score_nats < 0.1, flat.score_nats > own.score_nats + 1  # depth steps of 0.1 mm
     ((0, 0), True, True)
+    """
+    return explain_all({name: mesh}, pose, cloud, pixels, var0_mm2, beyond_mm, lim)[0]
+
+
+def explain_all(references: Mapping[str, Reference], pose: Pose, cloud: PixelCloud, pixels: np.ndarray,
+                var0_mm2: float, beyond_mm: float, lim: MatchLimits) -> list[Explanation]:
+    """:func:`explain` for several references at once, over the same pixels, in their order.
+
+    The rays are cast once over the rectangle; a reference given as layers (a
+    tuple of meshes: the claimed bundle's backplate shared by every
+    alternative, and the alternative's features) is their union, each shared
+    layer cast once (:func:`~depthfix.evaluator.smoothing.reference_depths`).
+
+    Parameters
+    ----------
+    references : mapping of str to mesh or tuple of meshes
+        ``{name: reference}``, fixture frame, mm.
+    pose, cloud, pixels, var0_mm2, beyond_mm, lim
+        As :func:`explain`.
+
+    Returns
+    -------
+    list of Explanation
+        One per reference, in ``references``' order.
     """
     assert cloud.depth_mm is not None
     pix = np.asarray(pixels, dtype=np.int64).reshape(-1, 2)
     # The rectangle grows by the blur's reach (the see-through count needs it); a taller footprint meets the
     # backplate around the pattern there, and the border's replica beyond it (its flat face again).
-    (v0, u0), hit, surface, back = reference_depth(mesh, pose, cloud, pix, through_reach_px(lim.max_edge_spread_px))
+    images = reference_depths(references, pose, cloud, pix, through_reach_px(lim.max_edge_spread_px))
+    z = cloud.depth_mm[pix[:, 1], pix[:, 0]]
+    return [_explained(name, image, cloud, pix, z, var0_mm2, beyond_mm, lim) for name, image in images.items()]
+
+
+def _explained(name: str, image: RayImage, cloud: PixelCloud,
+               pix: np.ndarray, z: np.ndarray, var0_mm2: float, beyond_mm: float, lim: MatchLimits) -> Explanation:
+    """One reference's :class:`Explanation` from its ray-cast ``image`` (:func:`reference_depths`'s)."""
+    assert cloud.depth_mm is not None
+    (v0, u0), hit, surface, back = image
     ref = np.where(hit, surface, back)  # a miss sees the room: the back face's plane bounds it
     if not np.isfinite(ref).all():
         ref = np.where(np.isfinite(ref), ref, float(np.nanmax(ref)) if np.isfinite(ref).any() else 0.0)
-    z = cloud.depth_mm[pix[:, 1], pix[:, 0]]
     costs = footprint_costs(ref, hit, (pix[:, 1] - v0, pix[:, 0] - u0), z, var0_mm2, lim)
     z_seen = cloud.depth_mm[v0:v0 + hit.shape[0], u0:u0 + hit.shape[1]]
     through = through_count(z_seen, hit, surface, back, lim.max_edge_spread_px, beyond_mm)

@@ -79,19 +79,23 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from depthfix.bundle import Bundle
 from depthfix.errors import DepthfixError
-from depthfix.evaluator.alternatives import Explanation, explain, noise_variance_mm2
+from depthfix.evaluator.alternatives import Explanation, explain_all, noise_variance_mm2
 from depthfix.evaluator.backplate import backplate_errors, spatial_spread_px
 from depthfix.evaluator.cloud import PixelCloud
 from depthfix.evaluator.options import MatchLimits
-from depthfix.evaluator.patternmeshes import FLAT_PLATE, alternative_meshes
+from depthfix.evaluator.patternmeshes import FLAT_PLATE, alternative_layers
 from depthfix.evaluator.smoothing import blurred_depth_residuals, see_through_pixels
 from depthfix.pose import Pose
+from depthfix.raycast import Spheres
+
+if TYPE_CHECKING:
+    from depthfix.evaluator.smoothing import Reference
 
 __all__ = ["PatternCheck", "PatternMismatchError", "check_pattern"]
 
@@ -370,12 +374,13 @@ def _weigh(bundle: Bundle, pose: Pose, cloud: PixelCloud, pixels: np.ndarray, c:
     pix = np.asarray(pixels, dtype=np.int64).reshape(-1, 2)
     if not lim.weigh_alternatives or cloud.depth_mm is None or len(pix) == 0:
         return None, ()
-    meshes = {bundle.name: bundle.mesh, **alternative_meshes(bundle)}
-    common = _common_pixels(bundle, pose, cloud, meshes.values(), lim.weigh_margin_mm)
+    references: dict[str, Reference] = {bundle.name: bundle.mesh, **alternative_layers(bundle)}
+    layers = [bundle.mesh, *(layer for ref in alternative_layers(bundle).values() for layer in ref[1:])]
+    common = _common_pixels(bundle, pose, cloud, layers, lim.weigh_margin_mm)
     if len(common) == 0:
         return None, ()
     var0 = noise_variance_mm2(c, lim)
-    own, *others = (explain(name, mesh, pose, cloud, common, var0, threshold, lim) for name, mesh in meshes.items())
+    own, *others = explain_all(references, pose, cloud, common, var0, threshold, lim)
     return own, tuple(sorted(others, key=lambda e: (e.score_nats, e.name)))
 
 
@@ -388,7 +393,8 @@ def _common_pixels(bundle: Bundle, pose: Pose, cloud: PixelCloud, meshes: Any, m
     would leave out what a taller pattern puts above it.
     """
     lo, hi = (np.array(v, dtype=float) for v in bundle.roi_mm)
-    top = max(float(hi[2]), *(float(np.asarray(m.vertices)[:, 2].max()) for m in meshes))
+    top = max(float(hi[2]), *(m.top_z_mm if isinstance(m, Spheres) else float(np.asarray(m.vertices)[:, 2].max())
+                              for m in meshes))
     lo = np.array([lo[0] - margin_mm, lo[1] - margin_mm, bundle.front_z_mm - margin_mm])
     hi = np.array([hi[0] + margin_mm, hi[1] + margin_mm, top + margin_mm])
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])

@@ -1,4 +1,4 @@
-"""The built-in patterns as ray-castable meshes: the alternatives the pattern check weighs a capture against.
+"""The built-in patterns as ray-castable references: the alternatives the pattern check weighs a capture against.
 
 :mod:`depthfix.evaluator.matching` asks whether the claimed bundle explains a
 capture clearly better than every other built-in pattern would, seen at the
@@ -7,18 +7,19 @@ seconds; the check needs only the surface a camera sees. So each built-in's
 features, as ``fixture.json`` describes them (``builtin_patterns.json``, the
 built bundles' own ``features``; a test compares it with a fresh build), are
 tessellated here (NumPy: surfaces of revolution, boxes, the star's wedges; no
-trimesh, which an evaluation does not import), one closed mesh per solid, and
-set in the claimed bundle's own backplate, markers and pattern plate (its
-faces that are no feature). The meshes are not fused: the first surface a
-ray meets on overlapping closed solids is the surface of their union, which is
-all a ray cast needs.
+trimesh, which an evaluation does not import), one closed mesh per solid, its
+circles within ``_MAX_SAG_MM``; spheres are kept as spheres and cast in closed
+form. They are set in the claimed bundle's own backplate, markers and pattern
+plate (its faces that are no feature), as layers cast apart. Nothing is fused:
+the first surface a ray meets on overlapping closed solids is the surface of
+their union, which is all a ray cast needs.
 
 One more alternative is *no pattern*: a flat plate flush with the front face
 that closes the window (``flat-plate``).
 
 >>> from depthfix.bundle import load_bundle
->>> meshes = alternative_meshes(load_bundle(bundle_path))
->>> sorted(meshes)
+>>> layers = alternative_layers(load_bundle(bundle_path))
+>>> sorted(layers)
 ['angled-plates', 'flat-plate', 'horizontal-cylinders', 'siemens-star', 'spheres']
 """
 
@@ -35,14 +36,19 @@ from depthfix.bundle import Bundle
 from depthfix.evaluator.references.analytic import Box, Revolved, Sphere, Torus, solid_from_params
 from depthfix.jsonio import read_object
 from depthfix.meshrecord import MeshRecord
+from depthfix.raycast import Spheres
 
-__all__ = ["FLAT_PLATE", "alternative_meshes", "builtin_patterns", "feature_mesh"]
+__all__ = ["FLAT_PLATE", "alternative_layers", "builtin_patterns", "feature_mesh"]
 
 FLAT_PLATE = "flat-plate"
 """The alternative without a pattern: a plate flush with the front face over the window."""
 
 _PATTERNS_FILE = Path(__file__).with_name("builtin_patterns.json")
-_SECTIONS = 96  # segments of a circle: a sag of r (1 - cos(pi / 96)), 0.01 mm at r = 19 mm; a sphere's meridian 48
+_MAX_SAG_MM = 0.01
+"""How far a chord of a tessellated circle may fall inside it: under a tenth of the likelihood's noise floor
+(:attr:`~depthfix.evaluator.options.MatchLimits.noise_floor_mm`, 0.25 mm), so the check cannot tell the polygon
+from the circle."""
+_MIN_SECTIONS = 12
 _FLAT_THICKNESS_MM = 1.0
 _SAME_MM = 1e-6
 _Mesh = tuple[np.ndarray, np.ndarray]  # (v, 3) float vertices, mm, and (f, 3) int faces
@@ -71,20 +77,35 @@ def _placed(mesh: _Mesh, axis: np.ndarray, origin: np.ndarray) -> _Mesh:
     return verts @ _rotation(axis).T + np.asarray(origin, dtype=float), faces
 
 
+def _sections(radius_mm: float) -> int:
+    """The segments of a circle of this radius whose chords fall at most ``_MAX_SAG_MM`` inside it (even, >= 12).
+
+    >>> _sections(19.0), _sections(3.0), _sections(1.0)
+    (98, 40, 24)
+    """
+    r = abs(float(radius_mm))
+    if r <= _MAX_SAG_MM:
+        return _MIN_SECTIONS
+    n = math.ceil(math.pi / math.acos(1.0 - _MAX_SAG_MM / r))
+    return max(_MIN_SECTIONS, n + n % 2)
+
+
 def _revolve(profile: np.ndarray, closed: bool = False) -> _Mesh:
-    """The surface of revolution of a ``(rho, t)`` profile (k, 2) about +z, in ``_SECTIONS`` steps.
+    """The surface of revolution of a ``(rho, t)`` profile (k, 2) about +z.
 
     An open profile runs from the axis to the axis (a solid of revolution);
-    a closed one is a ring (a torus's circle).
+    a closed one is a ring (a torus's circle). The circles have the
+    :func:`_sections` of the profile's largest radius.
     """
     prof = np.asarray(profile, dtype=float)
     k = len(prof)
-    a = np.linspace(0.0, 2 * math.pi, _SECTIONS, endpoint=False)
+    sections = _sections(float(np.abs(prof[:, 0]).max()))
+    a = np.linspace(0.0, 2 * math.pi, sections, endpoint=False)
     verts = np.stack((prof[:, 0, None] * np.cos(a), prof[:, 0, None] * np.sin(a),
-                      np.broadcast_to(prof[:, 1, None], (k, _SECTIONS))), axis=-1).reshape(-1, 3)
-    i, j = np.meshgrid(np.arange(k if closed else k - 1), np.arange(_SECTIONS), indexing="ij")
-    i2, j2 = (i + 1) % k, (j + 1) % _SECTIONS
-    p00, p01, p10, p11 = i * _SECTIONS + j, i * _SECTIONS + j2, i2 * _SECTIONS + j, i2 * _SECTIONS + j2
+                      np.broadcast_to(prof[:, 1, None], (k, sections))), axis=-1).reshape(-1, 3)
+    i, j = np.meshgrid(np.arange(k if closed else k - 1), np.arange(sections), indexing="ij")
+    i2, j2 = (i + 1) % k, (j + 1) % sections
+    p00, p01, p10, p11 = i * sections + j, i * sections + j2, i2 * sections + j, i2 * sections + j2
     faces = np.concatenate((np.stack((p00, p10, p11), -1).reshape(-1, 3), np.stack((p00, p11, p01), -1).reshape(-1, 3)))
     return verts, faces
 
@@ -112,7 +133,7 @@ def _star(p: dict[str, Any]) -> _Mesh:
 
 def _wedge(r0: float, r1: float, a0: float, a1: float, h: float) -> _Mesh:
     """The closed annular wedge ``r0 <= r <= r1``, ``a0 <= angle <= a1``, ``0 <= z <= h``."""
-    a = np.linspace(a0, a1, max(2, math.ceil(_SECTIONS * (a1 - a0) / (2 * math.pi))) + 1)
+    a = np.linspace(a0, a1, max(2, math.ceil(_sections(r1) * (a1 - a0) / (2 * math.pi))) + 1)
     k = len(a)
     ring = np.r_[np.c_[r1 * np.cos(a), r1 * np.sin(a)], np.c_[r0 * np.cos(a), r0 * np.sin(a)]]  # outer, inner
     verts = np.r_[np.c_[ring, np.zeros(2 * k)], np.c_[ring, np.full(2 * k, h)]]
@@ -161,13 +182,13 @@ def feature_mesh(kind: str, params: dict[str, Any]) -> tuple[np.ndarray, np.ndar
         return _star(params)
     solid = solid_from_params(kind, "", 0, params)
     if isinstance(solid, Sphere):
-        t = np.linspace(0.0, math.pi, _SECTIONS // 2 + 1)
+        t = np.linspace(0.0, math.pi, _sections(solid.radius_mm) // 2 + 1)
         arc = np.c_[solid.radius_mm * np.sin(t), -solid.radius_mm * np.cos(t)]  # south pole to north pole
         return _placed(_revolve(arc), np.array([0.0, 0.0, 1.0]), solid.center_mm)
     if isinstance(solid, Revolved):
         return _placed(_revolve(solid.profile_mm), solid.axis, solid.origin_mm)
     if isinstance(solid, Torus):
-        t = np.linspace(0.0, 2 * math.pi, _SECTIONS // 2, endpoint=False)
+        t = np.linspace(0.0, 2 * math.pi, _sections(solid.minor_radius_mm), endpoint=False)
         circle = np.c_[solid.major_radius_mm + solid.minor_radius_mm * np.cos(t), solid.minor_radius_mm * np.sin(t)]
         return _placed(_revolve(circle, closed=True), solid.axis, solid.center_mm)
     if isinstance(solid, Box):
@@ -208,8 +229,17 @@ def _same(a: tuple[dict[str, Any], ...] | list[dict[str, Any]], b: tuple[dict[st
 
 
 @functools.lru_cache(maxsize=8)  # per bundle object (compared by identity): their ray-cast scenes are kept
-def alternative_meshes(bundle: Bundle) -> dict[str, MeshRecord]:
+def alternative_layers(bundle: Bundle) -> dict[str, tuple[MeshRecord | Spheres, ...]]:
     """The patterns a capture registered on ``bundle`` could show instead, each in ``bundle``'s own frame.
+
+    Each is a reference in layers, whose union it is: a ray's first hit is
+    the nearest of its hits on the layers
+    (:func:`~depthfix.evaluator.smoothing.reference_depths`). The first layer
+    is the claimed bundle's backplate, markers and pattern plate, the same
+    object in every alternative, so it is cast once for them all; then the
+    pattern's tessellated features, and its spheres, cast in closed form
+    (:class:`~depthfix.raycast.Spheres`: exact, and no 10⁴ triangles to
+    build a tree over).
 
     Parameters
     ----------
@@ -220,18 +250,35 @@ def alternative_meshes(bundle: Bundle) -> dict[str, MeshRecord]:
     Returns
     -------
     dict
-        ``{name: MeshRecord}`` (face labels 0): each built-in pattern whose features differ from
-        ``bundle``'s (a built-in that has a mesh feature is left out), and
-        :data:`FLAT_PLATE`.
+        ``{name: (parts, pattern[, spheres])}``: each built-in pattern whose
+        features differ from ``bundle``'s (a built-in that has a mesh feature
+        is left out), and :data:`FLAT_PLATE`.
+
+    Examples
+    --------
+    >>> from depthfix.bundle import load_bundle
+    >>> layers = alternative_layers(load_bundle(bundle_path))
+    >>> len({id(ref[0]) for ref in layers.values()}), len(layers["flat-plate"][1].faces)  # one parts layer; a box
+    (1, 12)
+    >>> [type(layer).__name__ for layer in layers["spheres"]]  # parts, the two rods, six spheres
+    ['MeshRecord', 'MeshRecord', 'Spheres']
     """
-    parts = _parts_mesh(bundle)
+    parts = _record([_parts_mesh(bundle)])
     own = [{"kind": f.kind, "params": f.params} for f in bundle.features]
-    out: dict[str, MeshRecord] = {}
+    out: dict[str, tuple[MeshRecord | Spheres, ...]] = {}
     for name, features in builtin_patterns().items():
         if _same(own, features):
             continue
-        meshes = [feature_mesh(f["kind"], f["params"]) for f in features]
-        if all(m is not None for m in meshes):
-            out[name] = _record([parts, *meshes])  # type: ignore[list-item]
-    out[FLAT_PLATE] = _record([parts, _flat_plate(bundle)])
+        spheres = [solid_from_params(f["kind"], "", 0, f["params"]) for f in features if f["kind"] == "sphere"]
+        meshes = [feature_mesh(f["kind"], f["params"]) for f in features if f["kind"] != "sphere"]
+        if any(m is None for m in meshes):
+            continue
+        layers: list[MeshRecord | Spheres] = [parts]
+        if meshes:
+            layers.append(_record(meshes))  # type: ignore[arg-type]
+        if spheres:
+            layers.append(Spheres(np.array([sp.center_mm for sp in spheres], dtype=float),
+                                  np.array([sp.radius_mm for sp in spheres], dtype=float)))
+        out[name] = tuple(layers)
+    out[FLAT_PLATE] = (parts, _record([_flat_plate(bundle)]))
     return out

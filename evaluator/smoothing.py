@@ -22,14 +22,19 @@ import numpy as np
 
 from depthfix.evaluator.cloud import PixelCloud
 from depthfix.pose import Pose
-from depthfix.raycast import cast_rays, pixel_rays
+from depthfix.raycast import Spheres, cast_rays, cast_spheres, pixel_rays
 from depthfix.simulator.blur import gaussian_blur
 
 if TYPE_CHECKING:
+    from collections.abc import Mapping
+
     from depthfix.raycast import Mesh
 
-__all__ = ["blurred_depth_residuals", "max_filter", "reference_depth", "see_through_pixels", "through_count",
-           "through_reach_px"]
+    Reference = Mesh | Spheres | tuple[Mesh | Spheres, ...]
+    RayImage = tuple[tuple[int, int], np.ndarray, np.ndarray, np.ndarray]  # reference_depth's
+
+__all__ = ["blurred_depth_residuals", "max_filter", "reference_depth", "reference_depths", "see_through_pixels",
+           "through_count", "through_reach_px"]
 
 
 def blurred_depth_residuals(mesh: Mesh, pose: Pose, cloud: PixelCloud, pixels: np.ndarray,
@@ -105,14 +110,15 @@ def blurred_depth_residuals(mesh: Mesh, pose: Pose, cloud: PixelCloud, pixels: n
     return out
 
 
-def reference_depth(mesh: Mesh, pose: Pose, cloud: PixelCloud, pix: np.ndarray,
-                    pad: int | tuple[int, int]) -> tuple[tuple[int, int], np.ndarray, np.ndarray, np.ndarray]:
+def reference_depth(mesh: Reference, pose: Pose, cloud: PixelCloud, pix: np.ndarray,
+                    pad: int | tuple[int, int]) -> RayImage:
     """The reference ray-cast over the pixels' rectangle grown by ``pad``.
 
     Parameters
     ----------
-    mesh : trimesh.Trimesh or MeshRecord
-        The reference, in the fixture frame, mm.
+    mesh : trimesh.Trimesh, MeshRecord or tuple of them
+        The reference, in the fixture frame, mm: one mesh, or layers cast
+        apart whose nearest hit is the reference's (:func:`reference_depths`).
     pose : Pose
         The registration.
     cloud : PixelCloud
@@ -134,6 +140,33 @@ def reference_depth(mesh: Mesh, pose: Pose, cloud: PixelCloud, pix: np.ndarray,
         The depth of the back face's plane (fixture z = 0; NaN where the ray
         does not go toward it).
     """
+    return reference_depths({"": mesh}, pose, cloud, pix, pad)[""]
+
+
+def reference_depths(references: Mapping[str, Reference], pose: Pose, cloud: PixelCloud, pix: np.ndarray,
+                     pad: int | tuple[int, int]) -> dict[str, RayImage]:
+    """:func:`reference_depth` of several references over one rectangle, each mesh cast once.
+
+    A reference given as layers (a tuple of meshes and
+    :class:`~depthfix.raycast.Spheres`, e.g. the claimed bundle's backplate
+    and an alternative pattern's features) is the union of their surfaces:
+    a ray's first hit is the nearest of its hits on the layers, which is the
+    hit on the joined mesh. A layer shared by several references
+    (the same object) is cast once, so weighing alternatives that differ only
+    in their features pays for the backplate once.
+
+    Parameters
+    ----------
+    references : mapping of str to a mesh, Spheres or a tuple of them
+        The references, fixture frame, mm.
+    pose, cloud, pix, pad
+        As :func:`reference_depth`.
+
+    Returns
+    -------
+    dict
+        ``{name: (corner, hit, surface, back)}``, :func:`reference_depth`'s for each.
+    """
     px, py = (pad, pad) if isinstance(pad, int) else pad
     u0, v0, u1, v1 = cloud.clip((int(pix[:, 0].min()) - px, int(pix[:, 1].min()) - py,
                                  int(pix[:, 0].max()) + px + 1, int(pix[:, 1].max()) + py + 1))
@@ -141,11 +174,22 @@ def reference_depth(mesh: Mesh, pose: Pose, cloud: PixelCloud, pix: np.ndarray,
     uv = np.column_stack((uu.ravel(), vv.ravel())).astype(float)
     d = pixel_rays(cloud.intrinsics, uv) @ pose.R_camera_from_fixture  # z = 1 in the camera: t is the depth
     origin = pose.camera_center_mm
-    hits = cast_rays(mesh, origin, d)
-    hit = hits.hit.reshape(vv.shape)
     with np.errstate(divide="ignore", invalid="ignore"):
         back = np.where(d[:, 2] < 0, -origin[2] / d[:, 2], np.nan).reshape(vv.shape)
-    return (v0, u0), hit, np.where(hit, hits.t.reshape(vv.shape), 0.0), back
+    cast: dict[int, np.ndarray] = {}  # id of a layer -> its hit depths (inf: a miss); the layers outlive the loop
+    out = {}
+    for name, reference in references.items():
+        t = np.full(len(d), np.inf)
+        for layer in reference if isinstance(reference, tuple) else (reference,):
+            if id(layer) not in cast and isinstance(layer, Spheres):
+                cast[id(layer)] = cast_spheres(layer, origin, d)
+            elif id(layer) not in cast:
+                hits = cast_rays(layer, origin, d)
+                cast[id(layer)] = np.where(hits.hit, hits.t, np.inf)
+            t = np.minimum(t, cast[id(layer)])
+        hit = np.isfinite(t).reshape(vv.shape)
+        out[name] = ((v0, u0), hit, np.where(hit, t.reshape(vv.shape), 0.0), back)
+    return out
 
 
 def see_through_pixels(mesh: Mesh, pose: Pose, cloud: PixelCloud, pixels: np.ndarray, reach_px: float,

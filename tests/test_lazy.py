@@ -146,6 +146,15 @@ def test_an_evaluate_of_a_built_in_fixture_imports_neither_trimesh_nor_networkx_
     assert scipy <= {"sparse", "version"}
 
 
+def test_loading_the_evaluator_leaves_libigl_and_scipy_until_a_distance_is_measured():
+    """libigl (and the scipy.sparse its core imports, ~0.1 s) loads when a distance tree is built, not on import."""
+    code = ("import sys, depthfix.evaluator.pipeline, depthfix.evaluator.references.loading\n"
+            "print(sorted({m.split('.')[0] for m in sys.modules} & {'igl', 'scipy', 'cv2'}))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, encoding="utf-8", cwd="/")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "['cv2']"  # OpenCV, which reading a capture needs, is the only heavy one
+
+
 def test_the_help_texts_made_when_printed_list_every_registry_entry(capsys):
     from depthfix.cli import main
     from depthfix.simulator.cameras import PRESETS

@@ -222,3 +222,24 @@ def test_simulated_capture_through_each_lens_registers_at_the_floor(model, tmp_p
     assert r["truth"]["pose_error_mm"] < E2E_POSE_MM
     assert r["truth"]["pose_error_deg"] < E2E_POSE_DEG
     np.testing.assert_allclose(r["metrics"]["totals"]["rmse_mm"], floor, atol=E2E_RMSE_MARGIN_MM, rtol=0)
+
+
+@pytest.mark.parametrize("model", sorted(LENS_MODELS))
+@pytest.mark.parametrize("strong", [False, True])
+def test_the_ray_map_holds_every_pixel_centre_s_ray(model, strong):
+    """``ray_map()`` (the whole image, written at once) is ``rays()`` of each pixel centre, NaN rows included.
+
+    Oracle: the per-pixel ``rays()``, which the tests above hold to OpenCV and librealsense; for the pinhole
+    also the closed form ``((u - ppx) / fx, (v - ppy) / fy, 1)``. ``strong``: a k1 of -0.6 on a wide view,
+    so that the lens has no inverse toward the corners (2817 and 9375 of the 14400 pixels).
+    """
+    base = {"none": (0.0,) * 5, "kannala_brandt4": KB4}.get(model, BC5)
+    coeffs = (-0.6, *(0.0,) * (len(base) - 1)) if strong and model != "none" else base
+    k = Intrinsics(width=160, height=90, fx=80.0, fy=81.0, ppx=79.3, ppy=44.6, model=model, coeffs=coeffs)
+    v, u = np.mgrid[0:90, 0:160]
+    per_pixel = k.rays(np.column_stack((u.ravel(), v.ravel())).astype(float)).reshape(90, 160, 3)
+    np.testing.assert_array_equal(k.ray_map(), per_pixel)  # NaN where NaN, else the same float64 bits
+    assert np.isnan(per_pixel[..., 0]).any() == (strong and model != "none")
+    if model == "none":
+        closed = np.dstack(((u - 79.3) / 80.0, (v - 44.6) / 81.0, np.ones((90, 160))))
+        np.testing.assert_allclose(k.ray_map(), closed, rtol=0, atol=1e-15)

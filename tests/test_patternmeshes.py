@@ -8,14 +8,15 @@ import numpy as np
 import pytest
 
 from depthfix.evaluator.cloud import PixelCloud
-from depthfix.evaluator.patternmeshes import FLAT_PLATE, alternative_meshes, builtin_patterns
+from depthfix.evaluator.patternmeshes import FLAT_PLATE, alternative_layers, builtin_patterns
 from depthfix.evaluator.smoothing import reference_depth
 from depthfix.generator import builtin_names
+from depthfix.raycast import Spheres, cast_rays, cast_spheres
 
-# The alternatives' tessellation (96 segments a circle, 48 a sphere's meridian: a sag of 0.01 mm at 19 mm, more
-# along a grazing ray near a sphere's outline) against the generator's (0.004 mm deflection). Over a tilted
-# view of each built-in the 99th percentile measured 0.057 mm (spheres), under 0.01 mm elsewhere; the pattern check's
-# noise floor is 0.25 mm. Pixels whose rays straddle an edge differ by a whole step.
+# The alternatives' tessellation (circles within a sag of 0.01 mm; spheres exact, in closed form) against the
+# generator's (0.004 mm deflection, more along a grazing ray near a sphere's outline). Over a tilted view of each
+# built-in the 99th percentile measured 0.028 mm (horizontal cylinders), 0.015 (spheres), 0.000 (plates, star); the
+# pattern check's noise floor is 0.25 mm. Pixels whose rays straddle an edge differ by a whole step.
 DEPTH_P99_MM = 0.1
 HIT_AGREEMENT = 0.998  # share of the pixels whose rays hit (or miss) both meshes alike
 
@@ -47,7 +48,7 @@ def test_an_alternative_ray_casts_as_the_built_bundle(name, bundle_dir, vertical
     from depthfix.bundle import load_bundle
 
     pose, cloud, pix = tilted_view
-    alt = alternative_meshes(load_bundle(vertical_cylinders_bundle))[name]  # in the cylinders' backplate
+    alt = alternative_layers(load_bundle(vertical_cylinders_bundle))[name]  # in the cylinders' backplate
     built = load_bundle(bundle_dir(name))
     _, hit, surface, _ = reference_depth(built.mesh, pose, cloud, pix, 0)
     _, hit2, surface2, _ = reference_depth(alt, pose, cloud, pix, 0)
@@ -62,14 +63,38 @@ def test_the_claimed_pattern_is_no_alternative_and_a_flat_plate_is(vertical_cyli
     from depthfix.bundle import load_bundle
 
     b = load_bundle(vertical_cylinders_bundle)
-    meshes = alternative_meshes(b)
-    assert sorted(meshes) == sorted({*builtin_names(), FLAT_PLATE} - {"vertical-cylinders"})
+    layers = alternative_layers(b)
+    assert sorted(layers) == sorted({*builtin_names(), FLAT_PLATE} - {"vertical-cylinders"})
     # the flat plate closes the window flush with the front face: rays across the window meet it there
-    from depthfix.raycast import cast_rays
-
     xy = np.array([[x, y] for x in (-40.0, 0.0, 40.0) for y in (-40.0, 0.0, 40.0)])
-    hits = cast_rays(meshes[FLAT_PLATE], np.c_[xy, np.full(len(xy), 600.0)], np.tile([0.0, 0.0, -1.0], (len(xy), 1)))
+    hits = cast_rays(layers[FLAT_PLATE][1], np.c_[xy, np.full(len(xy), 600.0)],
+                     np.tile([0.0, 0.0, -1.0], (len(xy), 1)))
     np.testing.assert_allclose(600.0 - hits.t, b.front_z_mm, atol=1e-6)
     # where the cylinders' own mesh has its gaps, rays go through to the room
     own = cast_rays(b.mesh, np.c_[xy, np.full(len(xy), 600.0)], np.tile([0.0, 0.0, -1.0], (len(xy), 1)))
     assert not own.hit.all()
+
+
+def test_spheres_cast_in_closed_form_where_a_fine_mesh_of_them_is_hit(rng):
+    """Oracle: trimesh's icosphere (subdivided 6 times: a sag under 0.002 mm at r = 19 mm) through Embree, and
+    the closed form of a ray through a sphere's centre (it meets the sphere one radius before the centre)."""
+    import trimesh
+
+    centers, radii = np.array([[-20.0, 19.0, 28.35], [12.0, -22.0, 14.35]]), np.array([19.0, 5.0])
+    spheres = Spheres(centers, radii)
+    mesh = trimesh.util.concatenate([trimesh.creation.icosphere(6, r).apply_translation(c)
+                                     for c, r in zip(centers, radii, strict=True)])
+    origin = np.array([30.0, -40.0, 620.0])
+    targets = np.column_stack((rng.uniform(-45, 45, 4000), rng.uniform(-45, 45, 4000), np.zeros(4000)))
+    d = targets - origin
+    t = cast_spheres(spheres, origin, d)
+    hits = cast_rays(mesh, origin, d)
+    agree = np.isfinite(t) == hits.hit
+    assert agree.mean() >= 0.998 and np.isfinite(t).sum() > 500  # rays straddling an outline may differ
+    both = np.isfinite(t) & hits.hit
+    sag = np.abs(t[both] - hits.t[both]) * np.linalg.norm(d[both], axis=1)  # mm along the ray
+    assert np.percentile(sag, 99) < 0.05 and np.median(sag) < 0.002
+    toward = centers - origin
+    np.testing.assert_allclose(cast_spheres(spheres, origin, toward),
+                               1.0 - radii / np.linalg.norm(toward, axis=1), rtol=1e-12)
+    assert cast_spheres(spheres, origin, -toward).tolist() == [np.inf, np.inf]  # pointing away

@@ -44,7 +44,6 @@ import weakref
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-import igl
 import numpy as np
 
 from depthfix.bundle import Bundle
@@ -108,6 +107,8 @@ class _FaceIndex:
         self.vertices = vertices
         self.face_ids = np.asarray(face_ids, dtype=np.int64)
         self.faces = np.ascontiguousarray(faces[self.face_ids])
+        import igl  # when a tree is built, not when the module is imported: only an evaluation needs it
+
         self.tree = igl.AABB()
         if len(self.faces):
             self.tree.init(self.vertices, self.faces)
@@ -204,12 +205,16 @@ class ReferenceSurfaces:
 
     @functools.cached_property
     def _edge_normals(self) -> tuple[np.ndarray, np.ndarray]:
+        import igl
+
         normals, _, emap = igl.per_edge_normals(self._vertices, self._faces,
                                                 igl.PER_EDGE_NORMALS_WEIGHTING_TYPE_UNIFORM)
         return np.asarray(normals), np.asarray(emap)
 
     @functools.cached_property
     def _vertex_normals(self) -> np.ndarray:
+        import igl
+
         return np.asarray(igl.per_vertex_normals(self._vertices, self._faces,
                                                  igl.PER_VERTEX_NORMALS_WEIGHTING_TYPE_ANGLE))
 

@@ -41,7 +41,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import igl
 import numpy as np
 
 from depthfix.bundle import Bundle
@@ -245,7 +244,8 @@ def _coverage(moved: trimesh.Trimesh, part: trimesh.Trimesh, samples: int, seed:
         the scan covers the part yet differs from its size by more than
         ``scan_size_tolerance_pct``.
     """
-    import trimesh  # a scan is rare: its library is imported when one is read
+    import igl
+    import trimesh  # a scan is rare: its libraries are imported when one is read
 
     limit, min_coverage = tolerances.scan_max_residual_mm, tolerances.scan_min_coverage
     pts, face = trimesh.sample.sample_surface(part, samples, seed=seed + 2)
@@ -328,6 +328,8 @@ class _ScanFit:
         self.vy = np.ascontiguousarray(part.vertices, dtype=np.float64)
         self.fy = np.ascontiguousarray(part.faces, dtype=np.int64)
         self.normals_y = np.asarray(part.face_normals, dtype=np.float64)
+        import igl
+
         self.tree = igl.AABB()
         self.tree.init(self.vy, self.fy)
         import trimesh
@@ -351,6 +353,8 @@ class _ScanFit:
 
     def icp(self, m: np.ndarray, on_datum: bool = False) -> tuple[np.ndarray, int]:
         """Point-to-plane ICP from ``m`` (on the datum alone: offsets only); the transform and its steps."""
+        import igl
+
         steps = 0
         for _ in range(_ICP_STEPS):
             steps += 1
