@@ -271,6 +271,29 @@ class Intrinsics:
         """(height, width, 3) float: :meth:`rays` of every pixel centre, computed once and cached (read-only)."""
         return _ray_map(self)
 
+    def ray_window(self, rows: slice, cols: slice) -> np.ndarray:
+        """(h, w, 3) float: :meth:`ray_map` over ``rows`` x ``cols`` (slices with steps of 1), the same numbers.
+
+        A pinhole camera's rays are written for the window alone (a single
+        frame that needs a pattern's window does not pay for the whole
+        image's: 22 MB at 1280 x 720, mostly page faults); through a lens,
+        the cached whole map is sliced (its inverse is computed once per
+        intrinsics).
+
+        >>> k = Intrinsics(width=8, height=6, fx=4.0, fy=4.0, ppx=3.5, ppy=2.5)
+        >>> bool((k.ray_window(slice(1, 4), slice(2, 7)) == k.ray_map()[1:4, 2:7]).all())
+        True
+        """
+        if self.distorted:
+            return self.ray_map()[rows, cols]
+        v0, v1, _ = rows.indices(self.height)
+        u0, u1, _ = cols.indices(self.width)
+        out = np.empty((max(v1 - v0, 0), max(u1 - u0, 0), 3))
+        out[..., 0] = ((np.arange(u0, u1, dtype=float) - self.ppx) / self.fx)[None, :]
+        out[..., 1] = ((np.arange(v0, v1, dtype=float) - self.ppy) / self.fy)[:, None]
+        out[..., 2] = 1.0
+        return out
+
     def deproject(self, depth_mm: np.ndarray) -> np.ndarray:
         """Deproject a whole depth image (paper Eq. 4), through the lens.
 

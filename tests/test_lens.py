@@ -227,7 +227,7 @@ def test_simulated_capture_through_each_lens_registers_at_the_floor(model, tmp_p
 @pytest.mark.parametrize("model", sorted(LENS_MODELS))
 @pytest.mark.parametrize("strong", [False, True])
 def test_the_ray_map_holds_every_pixel_centre_s_ray(model, strong):
-    """``ray_map()`` (the whole image, written at once) is ``rays()`` of each pixel centre, NaN rows included.
+    """``ray_map()`` (the whole image, written at once) and ``ray_window()`` are ``rays()`` of each pixel centre.
 
     Oracle: the per-pixel ``rays()``, which the tests above hold to OpenCV and librealsense; for the pinhole
     also the closed form ``((u - ppx) / fx, (v - ppy) / fy, 1)``. ``strong``: a k1 of -0.6 on a wide view,
@@ -239,6 +239,7 @@ def test_the_ray_map_holds_every_pixel_centre_s_ray(model, strong):
     v, u = np.mgrid[0:90, 0:160]
     per_pixel = k.rays(np.column_stack((u.ravel(), v.ravel())).astype(float)).reshape(90, 160, 3)
     np.testing.assert_array_equal(k.ray_map(), per_pixel)  # NaN where NaN, else the same float64 bits
+    np.testing.assert_array_equal(k.ray_window(slice(3, 50), slice(7, 121)), per_pixel[3:50, 7:121])  # a window
     assert np.isnan(per_pixel[..., 0]).any() == (strong and model != "none")
     if model == "none":
         closed = np.dstack(((u - 79.3) / 80.0, (v - 44.6) / 81.0, np.ones((90, 160))))

@@ -395,7 +395,7 @@ def dqt_regions(bundle: Bundle, pose: Pose, intrinsics: Intrinsics, *,
     labels[hit] = bundle.face_labels[face[hit]]
     normals = np.zeros((*face.shape, 3))
     normals[hit] = np.asarray(bundle.mesh.face_normals)[face[hit]]
-    cam = intrinsics.ray_map()[sub] * np.where(hit, true_z, np.nan)[..., None]
+    cam = intrinsics.ray_window(*sub) * np.where(hit, true_z, np.nan)[..., None]
     fix = np.full(cam.shape, np.nan)
     fix[hit] = pose.to_fixture(cam[hit])
     parts = bundle.parts
