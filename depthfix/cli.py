@@ -17,21 +17,30 @@ Start-up and shut-down are part of what a user waits for (``benchmarks/startup.p
 A command that computes on one BLAS thread anyway (:mod:`depthfix.blas`) declares
 ``set_defaults(one_blas_thread=True)``: OpenBLAS then starts with one thread
 (``OPENBLAS_NUM_THREADS=1`` unless the user set it), not a pool it would never
-use (0.05-0.08 s of CPU). The objects a command made are not frozen
-(:func:`gc.freeze`) to spare the interpreter's exit its search for cycles (about
-0.08 s of CPU after an evaluate): libigl's objects that a cycle still holds then
-outlive the exit, and nanobind prints a leak report on stderr (a live run stopped
-by Ctrl-C did).
+use (0.05-0.08 s of CPU). A command whose process has nothing left to do once
+it returns declares ``set_defaults(hard_exit=True)`` (``evaluate`` does): the
+``depthfix`` process then ends without tearing the interpreter down (freeing
+NumPy's, OpenCV's and libigl's objects one by one, about 0.03 s after an
+evaluate), as mypy's ``hard_exit`` does: the exit functions run
+(:mod:`atexit`: a temporary folder is still removed), standard output and error
+are flushed, then :func:`os._exit` with the command's code. Only when every
+other thread has ended (else the usual exit waits for them), and only for the
+process's own command line: :func:`main` called with ``argv`` returns. (The
+objects are not frozen, :func:`gc.freeze`, instead: libigl's objects that a
+cycle still holds then outlive the exit, and nanobind prints a leak report on
+stderr.)
 """
 
 from __future__ import annotations
 
 import argparse
+import atexit
 import contextlib
 import errno
 import importlib
 import os
 import sys
+import threading
 import warnings
 from collections.abc import Sequence
 from typing import Any, NoReturn
@@ -120,16 +129,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; return the process exit code.
 
     Without ``argv`` (the process's own command line) a signal that comes once
-    the command has ended ends the process at once with that exit code.
+    the command has ended ends the process at once with that exit code, and a
+    command that declares ``hard_exit`` ends the process when it returns (see
+    the module docstring); given ``argv``, it always returns.
     """
     outcome: list[int] = []
     if argv is None:
         exit_on_signal(outcome)
-    outcome.append(_main(argv))
+    hard: list[bool] = []
+    outcome.append(_main(argv, hard))
+    if argv is None and hard and all(t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
+        _hard_exit(outcome[0])
     return outcome[0]
 
 
-def _main(argv: Sequence[str] | None) -> int:
+def _hard_exit(code: int) -> NoReturn:
+    """End the process now: the exit functions, the standard streams flushed, no interpreter teardown."""
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):  # a reader that went away (head) is no error: the command is done
+            stream.flush()
+    os._exit(code)
+
+
+def _main(argv: Sequence[str] | None, hard_exit: list[bool]) -> int:
     os.environ.setdefault("OPENCV_LOG_LEVEL", "SILENT")  # before OpenCV loads: one error: line, no warnings
     code: int | None = None
     try:
@@ -143,6 +166,8 @@ def _main(argv: Sequence[str] | None) -> int:
                 warnings.simplefilter("ignore")  # standard error holds errors only
             if getattr(args, "one_blas_thread", False):
                 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before NumPy loads: no pool it would not use
+            if getattr(args, "hard_exit", False):
+                hard_exit.append(True)
             code = _run(parser, args)
         return code
     except KeyboardInterrupt as exc:  # also one held until an import ended, or raised as the block closed

@@ -138,3 +138,49 @@ def test_the_readmes_command_table_lists_every_command():
     documented = set(re.findall(r"^\| `depthfix ([a-z-]+)", table, re.M))
     sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
     assert documented == set(sub.choices) and len(documented) >= 15
+
+
+_HARD_EXIT_SCRIPT = """\
+import atexit, os, sys, threading, time
+from pathlib import Path
+class Canary:  # freed only when the interpreter tears its modules down (what it needs bound as defaults)
+    def __del__(self, _write=os.write, _fd=os.open({teardown!r}, os.O_WRONLY | os.O_CREAT)):
+        _write(_fd, b"torn down")
+canary = Canary()
+atexit.register(lambda: sys.stderr.write("exit functions ran\\n"))
+def straggle():  # still running when the command returns: it waits for the result, then a while more
+    while not Path({result!r}).exists():
+        time.sleep(0.01)
+    time.sleep(0.5)
+    Path({marker!r}).write_text("done")
+if {straggler}:
+    threading.Thread(target=straggle).start()
+sys.argv = ["depthfix", *{argv!r}]
+from depthfix.cli import main
+sys.exit(main())
+"""
+
+
+@pytest.mark.parametrize("straggler", [False, True])
+def test_an_evaluate_process_ends_without_tearing_the_interpreter_down(capture_dir, bundle_dir, tmp_path, straggler):
+    """``evaluate`` declares hard_exit: its exit functions run, its output is whole, its objects are never freed;
+    with another (non-daemon) thread still running the process exits as usual, waiting for it."""
+    cap, out, marker = capture_dir("vertical-cylinders", "gaussian:0.5"), tmp_path / "out", tmp_path / "straggler"
+    teardown = tmp_path / "teardown"
+    argv = ["evaluate", str(cap), "--fixture", str(bundle_dir("vertical-cylinders")), "--out", str(out)]
+    script = _HARD_EXIT_SCRIPT.format(straggler=straggler, marker=str(marker), teardown=str(teardown), argv=argv,
+                                      result=str(out / "result.json"))
+    proc = subprocess.run([sys.executable, "-c", script],
+                          capture_output=True, encoding="utf-8", cwd="/")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.rstrip().endswith(f"wrote {out}/result.json, {out}/errors.ply")  # flushed whole
+    assert json.loads((out / "result.json").read_text(encoding="utf-8"))["metrics"]["totals"]["rmse_mm"] > 0
+    assert "exit functions ran" in proc.stderr
+    assert (teardown.read_text() == "torn down") == straggler  # the usual exit only when a thread still runs
+    assert marker.exists() == straggler
+
+
+def test_main_called_with_argv_returns_its_code_and_never_exits_the_caller(capture_dir, bundle_dir, tmp_path):
+    cap = capture_dir("vertical-cylinders", "gaussian:0.5")
+    code = main(["evaluate", str(cap), "--fixture", str(bundle_dir("vertical-cylinders")), "--quiet"])
+    assert code == 0  # reached: the in-process call returned

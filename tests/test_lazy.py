@@ -171,10 +171,11 @@ def test_the_help_texts_made_when_printed_list_every_registry_entry(capsys):
 
 
 def test_a_users_openblas_threads_win_and_other_commands_keep_the_default(tmp_path):
-    # evaluate fails at once here (no capture): what matters is the environment the command ran with
+    # evaluate fails at once here (no capture): what matters is the environment the command ran with (main is
+    # given its argv, so it returns: on the process's own command line an evaluate ends the process, depthfix.cli)
     missing = str(tmp_path / "nothing")
     code = ("import sys\nfrom depthfix.cli import main\nsys.argv = ['depthfix', 'evaluate', {missing!r}, "
-            "'--fixture', {missing!r}]\nmain()\nimport os\nprint(os.environ.get('OPENBLAS_NUM_THREADS'))\n")
+            "'--fixture', {missing!r}]\nmain(sys.argv[1:])\nimport os\nprint(os.environ.get('OPENBLAS_NUM_THREADS'))\n")
     import os
 
     base = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
