@@ -122,3 +122,35 @@ def test_a_16_bit_rgb_png_is_still_refused_as_not_8_bit():
     assert data[24:26] == b"\x10\x02"
     with pytest.raises(DepthfixError, match="not 8-bit"):
         decode_image(data, "color.png")
+
+
+def test_threads_share_the_silence_and_the_last_to_leave_restores_stderr(tmp_path):
+    """Two threads inside quiet_native_stderr at once: what fd 2 gets inside is dropped, what it gets after is
+    kept, and each thread's own corrupt-PNG decode still gives its error (in a process whose fd 2 is a file)."""
+    good = encode_png(np.arange(10000, dtype=np.uint16).reshape(100, 100))
+    (tmp_path / "bad.png").write_bytes(good[:60])
+    code = f"""
+import os, sys, threading
+from depthfix.images import quiet_native_stderr, read_image_file
+from depthfix.errors import DepthfixError
+inside, errors = threading.Barrier(2), []
+def work(tag):
+    with quiet_native_stderr():
+        inside.wait(timeout=10)            # both threads are in the silence now (serialised: it breaks)
+        os.write(2, b"lost " + tag + b"\\n")
+        inside.wait(timeout=10)
+    try:
+        read_image_file({str(tmp_path / "bad.png")!r}, depth=16)
+    except DepthfixError as exc:
+        errors.append(str(exc).splitlines()[0])
+threads = [threading.Thread(target=work, args=(t,)) for t in (b"a", b"b")]
+for t in threads: t.start()
+for t in threads: t.join()
+os.write(2, b"kept\\n")
+print(len(errors), file=sys.stderr)
+"""
+    err = tmp_path / "stderr.txt"
+    with err.open("w") as fd2:
+        proc = subprocess.run([sys.executable, "-c", code], stderr=fd2, cwd="/")
+    assert proc.returncode == 0
+    assert err.read_text().split() == ["kept", "2"]  # nothing from inside, nothing from libpng
