@@ -171,8 +171,16 @@ def depth_to_mm(raw: np.ndarray, depth_scale: float) -> np.ndarray:
     Returns
     -------
     (h, w) float, mm
+
+    Examples
+    --------
+    >>> depth_to_mm(np.array([[0, 1000, 65535]], dtype=np.uint16), 0.0001).tolist()
+    [[nan, 100.0, 6553.5]]
     """
-    return np.where(raw > 0, raw.astype(np.float64) * (depth_scale * 1000.0), np.nan)
+    out = raw.astype(np.float64)  # one array, scaled in place: the same numbers as np.where(raw > 0, raw * s, nan)
+    out *= depth_scale * 1000.0
+    out[raw == 0] = np.nan
+    return out
 
 
 def _both(first: Callable[[], np.ndarray], second: Callable[[], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
