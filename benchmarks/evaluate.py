@@ -96,7 +96,7 @@ def main() -> int:
             print(f"  {k:<20} {statistics.median(v):8.4f}")
     print(f"  {'total (evaluate)':<20} {statistics.median(totals):8.4f}")
     print(f"  {'total incl. I/O':<20} {statistics.median(totals_io):8.4f}")
-    print(f"  {'CPU (evaluate)':<20} {statistics.median(cpus):8.4f}   (one BLAS thread: depthfix.blas)")
+    print(f"  {'CPU (evaluate)':<20} {statistics.median(cpus):8.4f}   (one BLAS thread: depthfix.threadpools)")
     print(f"  points in crop: {r.totals['points']}, rmse {r.totals['rmse_mm']:.4f} mm")
 
     # CLI wall and CPU time, and its start-up

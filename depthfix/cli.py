@@ -14,7 +14,7 @@ declares with ``set_defaults(param_flags={...})``. A failure to write an
 output (no permission, a read-only or full disk) is an error too.
 
 Start-up and shut-down are part of what a user waits for (``benchmarks/startup.py``).
-A command that computes on one BLAS thread anyway (:mod:`depthfix.blas`) declares
+A command that computes on one BLAS thread anyway (:mod:`depthfix.threadpools`) declares
 ``set_defaults(one_blas_thread=True)``: OpenBLAS then starts with one thread
 (``OPENBLAS_NUM_THREADS=1`` unless the user set it), not a pool it would never
 use (0.05-0.08 s of CPU). A command whose process has nothing left to do once

@@ -88,7 +88,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--min-density", type=float, metavar="D",
                    help="pass only with the headline density_px_per_mm2 at least this, 1/mm² (points within t "
                         "per mm²); exits 1 on a fail")
-    p.set_defaults(func=_evaluate, one_blas_thread=True, hard_exit=True)  # one BLAS thread (depthfix.blas)
+    p.set_defaults(func=_evaluate, one_blas_thread=True, hard_exit=True)  # one BLAS thread (depthfix.threadpools)
 
     d = subparsers.add_parser(
         "detect", help="detect a fixture's markers in an image and print a PnP pose as JSON",

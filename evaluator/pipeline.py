@@ -15,7 +15,7 @@ evaluated frame by frame and through its temporal-median frame
 (:mod:`depthfix.evaluator.sequences`). It takes paths, an :class:`Inputs` or
 loaded objects, and always records the input files (and the as-built and
 scan files of :mod:`depthfix.evaluator.references.loading`). It computes on one
-BLAS thread (:mod:`depthfix.blas`). Computing ends with a
+BLAS thread and one OpenCV thread (:mod:`depthfix.threadpools`). Computing ends with a
 :class:`~depthfix.evaluator.result.Result`; serialising is the result's
 (:meth:`~depthfix.evaluator.result.Result.to_json`,
 :func:`~depthfix.evaluator.result.write_result`).
@@ -29,7 +29,6 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from depthfix.blas import one_blas_thread
 from depthfix.bundle import FIXTURE_FILE, Bundle, load_bundle
 from depthfix.capture import CAPTURE_FILE, FRAMES_DIR, Capture, capture_files, capture_kind, hash_inputs, read_found
 from depthfix.errors import DepthfixError, ParameterError
@@ -41,6 +40,7 @@ from depthfix.evaluator.result import Result
 from depthfix.jsonio import read_object
 from depthfix.progress import ProgressLike
 from depthfix.sequence import Sequence, open_sequence
+from depthfix.threadpools import one_thread_each
 
 __all__ = ["Inputs", "as_inputs", "evaluate", "load"]
 
@@ -218,7 +218,7 @@ def evaluate(capture: Inputs | Capture | str | os.PathLike[str], bundle: Bundle 
     """
     inp = as_inputs(capture, bundle, files)
     opt = options or EvaluateOptions()
-    with one_blas_thread():  # small products: a BLAS thread pool costs more than it saves
+    with one_thread_each():  # small products and images: the libraries' pools cost more than they save
         clock = Clock()
         refs = load_references(inp.bundle, opt)
         inputs = hash_inputs({**inp.files, **refs.files()})

@@ -102,11 +102,11 @@ def test_a_campaign_at_400_600_800_mm_reads_one_percent(vertical_cylinders_bundl
 
     (``tests/test_absolute.py`` runs the same figures through ``evaluate``.)
     """
-    from depthfix.blas import one_blas_thread
     from depthfix.bundle import load_bundle
     from depthfix.evaluator.markers import detect_markers
     from depthfix.evaluator.metrology.absolute import absolute_from_detection
     from depthfix.simulator.pipeline import render_capture
+    from depthfix.threadpools import one_blas_thread
 
     bundle = load_bundle(vertical_cylinders_bundle)
     for d in (400.0, 600.0, 800.0):

@@ -463,3 +463,29 @@ def test_a_result_names_the_camera_that_made_it(capture_dir, vertical_cylinders_
         assert (st["resolution"], st["fps"], st["preset"]) == ("848x480", 15, "3")  # the depth stream's
         assert st["filters"] == [{"name": "spatial", "options": {"alpha": 0.5}}]
         assert st["alignment"] == {"method": "rs2.align"} and st["options"]["Stereo Module"]["laser_power"] == 150.0
+
+
+def test_an_evaluation_computes_on_one_blas_and_one_opencv_thread_and_restores_both(capture_dir,
+                                                                                    vertical_cylinders_bundle,
+                                                                                    monkeypatch):
+    """Inside evaluate (seen from its marker search) BLAS and OpenCV run one thread each; after it, as before."""
+    from threadpoolctl import threadpool_info
+
+    import depthfix.evaluator.engine as engine
+
+    seen = []
+    search = engine.detect_markers
+
+    def spy(*args, **kwargs):
+        seen.append((cv2.getNumThreads(), sorted({i["num_threads"] for i in threadpool_info()
+                                                  if i["user_api"] == "blas"})))
+        return search(*args, **kwargs)
+
+    monkeypatch.setattr(engine, "detect_markers", spy)
+    cv2.setNumThreads(2)
+    try:
+        evaluate(capture_dir("vertical-cylinders", "gaussian:0.5"), vertical_cylinders_bundle)
+        assert seen and seen[0] == (1, [1])
+        assert cv2.getNumThreads() == 2
+    finally:
+        cv2.setNumThreads(-1)  # OpenCV's default again
