@@ -75,18 +75,43 @@ def _points(points_mm: Any, minimum: int) -> np.ndarray:
     return p
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``numpy.cross`` of two 3-vectors, without its per-call overhead (the same arithmetic)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+def _basis(a: np.ndarray) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """:func:`orthonormal_basis` in Python floats (a 3-vector's cross products cost less so than in NumPy)."""
+    ax, ay, az = (float(v) for v in a)
+    hx, hy = (1.0, 0.0) if abs(ax) < 0.9 else (0.0, 1.0)
+    ux, uy, uz = -az * hy, az * hx, ax * hy - ay * hx  # a x (hx, hy, 0)
+    norm = math.sqrt(ux * ux + uy * uy + uz * uz)
+    ux, uy, uz = ux / norm, uy / norm, uz / norm
+    return (ux, uy, uz), (ay * uz - az * uy, az * ux - ax * uz, ax * uy - ay * ux)
 
 
 def orthonormal_basis(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit vectors that complete unit ``a`` to a right-handed orthonormal basis ``(e1, e2, a)``."""
-    a = np.asarray(a, dtype=float)
-    helper = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = _cross(a, helper)
-    e1 /= math.sqrt(float(e1 @ e1))
-    return e1, _cross(a, e1)
+    e1, e2 = _basis(np.asarray(a, dtype=float))
+    return np.array(e1), np.array(e2)
+
+
+def _percentile_1(values: np.ndarray) -> float:
+    """``np.percentile(values, 1)`` (its linear interpolation, NaN last) bit for bit, by one partition."""
+    n = len(values)
+    virtual = (n - 1) * 0.01
+    lo = math.floor(virtual)
+    hi = min(lo + 1, n - 1)
+    part = np.partition(values, sorted({lo, hi, n - 1}))
+    if math.isnan(part[-1]):
+        return float("nan")
+    a, b, t = float(part[lo]), float(part[hi]), virtual - lo
+    return b - (b - a) * (1 - t) if t >= 0.5 else a + (b - a) * t
+
+
+def _arc_deg(u: np.ndarray) -> float:
+    """:func:`arc_half_angle_deg` of unit directions ``u`` (n, d)."""
+    m = u.mean(axis=0)
+    norm = float(np.linalg.norm(m))
+    if norm < 1e-9:
+        return 180.0
+    cos = np.clip(u @ (m / norm), -1.0, 1.0)
+    return float(np.degrees(np.arccos(_percentile_1(cos))))
 
 
 def arc_half_angle_deg(radial: np.ndarray) -> float:
@@ -98,13 +123,7 @@ def arc_half_angle_deg(radial: np.ndarray) -> float:
         Directions from the centre (or axis) to the points; need not be unit.
     """
     u = np.asarray(radial, dtype=float)
-    u = u / np.linalg.norm(u, axis=1, keepdims=True)
-    m = u.mean(axis=0)
-    norm = float(np.linalg.norm(m))
-    if norm < 1e-9:
-        return 180.0
-    cos = np.clip(u @ (m / norm), -1.0, 1.0)
-    return float(np.degrees(np.arccos(np.percentile(cos, 1))))
+    return _arc_deg(u / np.linalg.norm(u, axis=1, keepdims=True))
 
 
 def form_range(residuals_mm: np.ndarray, exclusion_fraction: float) -> tuple[np.ndarray, int]:
@@ -193,7 +212,7 @@ def _sphere_model(p: np.ndarray) -> Model:
         w = f / np.maximum(rho, 1e-300)  # Hess |p - c| = (I - u u^T) / rho
         s2 = np.zeros((4, 4))
         s2[:3, :3] = float(w.sum()) * np.eye(3) - (u * w[:, None]).T @ u
-        return f, j, s2
+        return f, j.T @ j, j.T @ f, s2
     return model
 
 
@@ -227,7 +246,7 @@ def fit_sphere(points_mm: Any, start: tuple[np.ndarray, float] | None = None) ->
     ok = bool(sol.converged and np.isfinite(sol.state).all())
     resid = np.linalg.norm(p - c, axis=1) - r
     return SphereFit(center_mm=c, radius_mm=r, residuals_mm=resid, converged=ok, message=sol.message,
-                     evaluations=sol.evaluations, radius_se_mm=standard_error(sol.jac, sol.residuals, 3),
+                     evaluations=sol.evaluations, radius_se_mm=standard_error(sol.jtj, sol.residuals, 3),
                      arc_half_angle_deg=arc_half_angle_deg(p - c))
 
 
@@ -262,12 +281,15 @@ def _radial(p: np.ndarray, p0: np.ndarray, a: np.ndarray) -> np.ndarray:
 
 def _axis_frame(a: np.ndarray) -> np.ndarray:
     """``(3, 3)``: columns e1, e2, a (:func:`orthonormal_basis`)."""
-    e1, e2 = orthonormal_basis(a)
-    return np.column_stack((e1, e2, a))
+    (e1x, e1y, e1z), (e2x, e2y, e2z) = _basis(a)
+    return np.array([[e1x, e2x, a[0]], [e1y, e2y, a[1]], [e1z, e2z, a[2]]])
+
+
+_CylinderState = tuple[np.ndarray, np.ndarray, float, np.ndarray]  # axis point, unit axis, radius, _axis_frame(axis)
 
 
 def _cylinder_model(p: np.ndarray) -> Model:
-    """The cylinder's residuals about a state ``(p0, a, r)``, in its local parameters.
+    """The cylinder's residuals about a state ``(p0, a, r, frame)``, in its local parameters.
 
     The parameters are ``(alpha, beta, s, t, r)``: the axis turned to
     ``a + alpha e1 + beta e2`` (normalised), its point moved to
@@ -275,40 +297,45 @@ def _cylinder_model(p: np.ndarray) -> Model:
     coordinates ``(X, Y, Z)``, and at zero parameters the distance to the axis
     is ``rho = hypot(X, Y)`` with gradient ``-(Z X, Z Y, X, Y) / rho`` and
     ``Hess(rho^2) / 2`` of entries ``Z^2 - X^2, Z^2 - Y^2, -X Y`` (turns),
-    ``Z`` (turn with its shift) and ``1`` (shifts).
+    ``Z`` (turn with its shift) and ``1`` (shifts). The sums over the points
+    are two matrix products: ``J^T (J, f, w J_4)`` (``w = f / rho``, J_4 the
+    turns and shifts) and the w-weighted moments of ``(X, Y, Z, 1)``.
     """
-    def model(state: tuple[np.ndarray, np.ndarray, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        p0, a, r = state
-        xyz = (p - p0) @ _axis_frame(a)
-        x, y, z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
-        rho = np.hypot(x, y)
-        inv = 1.0 / np.maximum(rho, 1e-300)
+    n = len(p)
+
+    def model(state: _CylinderState) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        p0, _, r, frame = state
+        t = np.empty((4, n))  # rows X, Y, Z, 1: every sum below runs along contiguous rows
+        np.matmul(frame.T, (p - p0).T, out=t[:3])
+        t[3] = 1.0
+        x, y, z = t[0], t[1], t[2]
+        rho = np.sqrt(x * x + y * y)
+        minv = -1.0 / np.maximum(rho, 1e-300)
         f = rho - r
-        j = np.empty((len(p), 5))
-        j[:, 0] = -z * x * inv
-        j[:, 1] = -z * y * inv
-        j[:, 2] = -x * inv
-        j[:, 3] = -y * inv
-        j[:, 4] = -1.0
-        w = f * inv  # sum f Hess(rho) = sum w (Hess(rho^2) / 2 - grad rho grad rho^T)
-        zz, wz, ws = float(w @ (z * z)), float(w @ z), float(w.sum())
-        half = np.array([[zz - float(w @ (x * x)), -float(w @ (x * y)), wz, 0.0],
-                         [-float(w @ (x * y)), zz - float(w @ (y * y)), 0.0, wz],
-                         [wz, 0.0, ws, 0.0],
-                         [0.0, wz, 0.0, ws]])
-        j4 = j[:, :4]
+        w = -f * minv  # f / rho: sum f Hess(rho) = sum w (Hess(rho^2) / 2 - grad rho grad rho^T)
+        k = np.empty((10, n))  # rows: J (5), f, w J_4 (4)
+        zm = z * minv
+        np.multiply(x, zm, out=k[0])
+        np.multiply(y, zm, out=k[1])
+        np.multiply(x, minv, out=k[2])
+        np.multiply(y, minv, out=k[3])
+        k[4] = -1.0
+        k[5] = f
+        np.multiply(k[:4], w, out=k[6:])
+        big = k[:5] @ k.T
+        (xx, xy, _, _), (_, yy, _, _), (_, _, zz, wz), (_, _, _, ws) = ((t * w) @ t.T).tolist()
         s2 = np.zeros((5, 5))
-        s2[:4, :4] = half - (j4 * w[:, None]).T @ j4
-        return f, j, s2
+        s2[:4, :4] = np.array([[zz - xx, -xy, wz, 0.0], [-xy, zz - yy, 0.0, wz], [wz, 0.0, ws, 0.0],
+                               [0.0, wz, 0.0, ws]]) - big[:4, 6:]
+        return f, big[:, :5], big[:, 5], s2
     return model
 
 
-def _cylinder_retract(state: tuple[np.ndarray, np.ndarray, float], dx: np.ndarray
-                      ) -> tuple[np.ndarray, np.ndarray, float]:
-    p0, a, r = state
-    e = _axis_frame(a)
+def _cylinder_retract(state: _CylinderState, dx: np.ndarray) -> _CylinderState:
+    p0, a, r, e = state
     m = a + dx[0] * e[:, 0] + dx[1] * e[:, 1]
-    return p0 + dx[2] * e[:, 0] + dx[3] * e[:, 1], m / math.sqrt(float(m @ m)), r + float(dx[4])
+    a = m / math.sqrt(float(m @ m))
+    return p0 + dx[2] * e[:, 0] + dx[3] * e[:, 1], a, r + float(dx[4]), _axis_frame(a)
 
 
 def fit_cylinder(points_mm: Any, start: tuple[np.ndarray, np.ndarray, float] | None = None) -> CylinderFit:
@@ -346,18 +373,18 @@ def fit_cylinder(points_mm: Any, start: tuple[np.ndarray, np.ndarray, float] | N
     else:
         p0, a0, r0 = np.asarray(start[0], float), np.asarray(start[1], float), float(start[2])
         a0 = a0 / np.linalg.norm(a0)
-    sol = minimise(_cylinder_model(p), (p0, a0, r0), _cylinder_retract, lambda st: abs(st[2]))
-    q0, a, r = sol.state
+    sol = minimise(_cylinder_model(p), (p0, a0, r0, _axis_frame(a0)), _cylinder_retract, lambda st: abs(st[2]))
+    q0, a, r, _ = sol.state
     r = abs(r)
     q0 = q0 + ((centroid - q0) @ a) * a  # the axis point nearest the centroid
     if a @ a0 < 0:
         a = -a
     ok = bool(sol.converged and np.isfinite(q0).all() and np.isfinite(a).all() and math.isfinite(r))
     radial = _radial(p, q0, a)
-    resid = np.linalg.norm(radial, axis=1) - r
-    return CylinderFit(point_mm=q0, axis=a, radius_mm=r, residuals_mm=resid, converged=ok, message=sol.message,
-                       evaluations=sol.evaluations, radius_se_mm=standard_error(sol.jac, sol.residuals, 4),
-                       arc_half_angle_deg=arc_half_angle_deg(radial))
+    dist = np.linalg.norm(radial, axis=1)
+    return CylinderFit(point_mm=q0, axis=a, radius_mm=r, residuals_mm=dist - r, converged=ok, message=sol.message,
+                       evaluations=sol.evaluations, radius_se_mm=standard_error(sol.jtj, sol.residuals, 4),
+                       arc_half_angle_deg=_arc_deg(radial / dist[:, None]))
 
 
 @dataclass(frozen=True, eq=False)
