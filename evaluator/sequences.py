@@ -72,7 +72,7 @@ from depthfix.errors import DepthfixError
 from depthfix.evaluator.engine import FrameEvaluator
 from depthfix.evaluator.framestack import FrameStack
 from depthfix.evaluator.headline import frame_metrics, sequence_headline
-from depthfix.evaluator.metrology.absolute import absolute_accuracy
+from depthfix.evaluator.metrology.absolute import absolute_accuracy, range_geometry
 from depthfix.evaluator.metrology.dqt import dqt_plane_metrics, dqt_regions
 from depthfix.evaluator.metrology.stage import render_fixture
 from depthfix.evaluator.metrology.temporal import (
@@ -301,6 +301,7 @@ def _per_frame_planes(stack: FrameStack, outcomes: list[FrameOutcome], result: R
     for reg in regions:
         vv, uu = reg.pixels()
         pixels[reg.name] = (np.column_stack((uu, vv)), vv, uu, reg.ground_truth_mm(pose, intr))
+    geometry = range_geometry(intr, bundle, pose, met.rendered)  # one pose for every frame
     out = []
     for o in outcomes:
         if not o.ok:
@@ -313,8 +314,8 @@ def _per_frame_planes(stack: FrameStack, outcomes: list[FrameOutcome], result: R
                                       baseline_mm=intr.baseline_mm, focal_px=intr.stereo_focal_px, tolerances=tol)
             dqt[name] = {k: v for k, v in plane.to_json().items() if isinstance(v, int | float) or v is None}
         cov = met.absolute.pose_covariance if met.absolute is not None else None
-        a = absolute_accuracy(depth, intr, bundle, pose, pose_covariance=cov, rendered=met.rendered,
-                              tolerances=tol).to_json()
+        a = absolute_accuracy(depth, intr, bundle, pose, pose_covariance=cov, tolerances=tol,
+                              geometry=geometry).to_json()
         absolute = {k: v for k, v in a.items() if k != "pose" and (isinstance(v, int | float) or v is None)}
         out.append(replace(o, metrics={**o.metrics, "dqt": dqt, "absolute": absolute}))
     return out

@@ -57,6 +57,7 @@ depth-to-colour extrinsic calibration enters as described in
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -74,7 +75,8 @@ from depthfix.pose import Pose
 from depthfix.raycast import hit_window, render_depth
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
-__all__ = ["AbsoluteAccuracy", "absolute_accuracy", "absolute_from_detection", "line_fit", "range_fit"]
+__all__ = ["AbsoluteAccuracy", "RangeGeometry", "absolute_accuracy", "absolute_from_detection", "line_fit",
+           "range_fit", "range_geometry"]
 
 _MAD_SCALE = 1.4826
 _MAX_ROUNDS = 10
@@ -281,14 +283,19 @@ def _pose_se(r_true: np.ndarray, r_meas: np.ndarray, jac: np.ndarray, cov: PoseC
 
     Central differences one standard deviation along each principal axis of
     the pose covariance, with the kept points' true ranges (n,) moved by the
-    range Jacobian ``jac`` (n, 6) and their median and fit recomputed. The
-    outlier gate is held: a one-sd move (0.1 to 0.5 mm at 600 mm) lies
-    inside its 1 mm floor.
+    range Jacobian ``jac`` (n, 6) and their median and fit recomputed (the
+    twelve medians of each kind in one call). The outlier gate is held: a
+    one-sd move (0.1 to 0.5 mm at 600 mm) lies inside its 1 mm floor.
     """
+    dr = np.array([jac @ step for step in cov.steps().T])
+    moved = np.concatenate((r_true + dr, r_true - dr))  # (12, n): each step forth, then each back
+    e = r_meas - moved
+    fits = np.array([line_fit(t, r_meas)[:2] for t in moved])
+    figs = np.column_stack((np.median(e, axis=1), 100.0 * np.median(e / moved, axis=1), 100.0 * (fits[:, 0] - 1.0),
+                            fits[:, 1]))
     var = np.zeros(4)
-    for step in cov.steps().T:
-        dr = jac @ step
-        var += ((_figures(r_true + dr, r_meas) - _figures(r_true - dr, r_meas)) / 2.0) ** 2
+    for k in range(len(dr)):
+        var += ((figs[k] - figs[len(dr) + k]) / 2.0) ** 2
     return np.sqrt(var)
 
 
@@ -299,44 +306,97 @@ def _withheld(value: float, se: float, bound: float, name: str, unit: str) -> tu
                   f"{bound:g}{unit} (it would read {value:+.3g}{unit})"]
 
 
-def _candidates(d: np.ndarray, intrinsics: Intrinsics, bundle: Bundle, pose: Pose,
-                rendered: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, ...]:
-    """The pattern and sticker pixels with depth, in row-major order (see :func:`absolute_accuracy`).
+@dataclass(frozen=True, eq=False)
+class RangeGeometry:
+    """The pattern and sticker pixels under one pose: what :func:`absolute_accuracy` needs that depth does not enter.
+
+    A sequence's frames share one colour pose: :func:`range_geometry` once, then each frame's
+    ``absolute_accuracy(..., geometry=)``.
+
+    Attributes
+    ----------
+    window : (v0, v1, u0, u1) int
+        The rectangle that holds every hit.
+    vv, uu : (m,) int
+        The pixels whose ray hits a feature or a sticker, inside the window, row-major.
+    faces : (m,) int
+        The face each one's ray hits.
+    units : (m, 3) float
+        Their unit ray directions, camera frame.
+    length : (m,) float
+        The length of their ray ``(x, y, 1)``.
+    true_range_mm : (m,) float, mm
+    pattern, sticker : (m,) bool
+        On a pattern feature; on a marker sticker.
+    normals : (m, 3) float
+        The faces' unit normals, camera frame.
+    """
+
+    window: tuple[int, int, int, int]
+    vv: np.ndarray
+    uu: np.ndarray
+    faces: np.ndarray
+    units: np.ndarray
+    length: np.ndarray
+    true_range_mm: np.ndarray
+    pattern: np.ndarray
+    sticker: np.ndarray
+    normals: np.ndarray
+
+    @functools.cached_property
+    def jacobian(self) -> np.ndarray:
+        """(m, 6) float: each true range's derivative under the pose (:func:`range_jacobian`)."""
+        return range_jacobian(self.units * self.true_range_mm[:, None], self.normals)
+
+
+def range_geometry(intrinsics: Intrinsics, bundle: Bundle, pose: Pose,
+                   rendered: tuple[np.ndarray, np.ndarray] | None = None) -> RangeGeometry:
+    """The pixels :func:`absolute_accuracy` compares under ``pose`` (``rendered`` as there).
+
+    Parameters
+    ----------
+    intrinsics : Intrinsics
+    bundle : Bundle
+    pose : Pose
+    rendered : ((h, w) float, (h, w) int), optional
 
     Returns
     -------
-    faces : (n,) int
-        The face each pixel's ray hits under ``pose``.
-    units : (n, 3) float
-        The pixels' unit ray directions (camera frame).
-    r_true, r_meas : (n,) float, mm
-        The true and the measured range along each ray.
-    pattern, sticker : (n,) bool
-        On a pattern feature; on a marker sticker.
+    RangeGeometry
     """
     true_z, face = rendered if rendered is not None else render_depth(bundle.mesh, intrinsics, pose)
     # only the rectangle that holds every hit can hold a candidate (row-major order, as over the image)
     v0, v1, u0, u1 = hit_window(face)
-    face, true_z, d = face[v0:v1, u0:u1], true_z[v0:v1, u0:u1], d[v0:v1, u0:u1]
+    face, true_z = face[v0:v1, u0:u1], true_z[v0:v1, u0:u1]
     hit = face >= 0
     labels = np.full(face.shape, -1, dtype=np.int64)
     labels[hit] = bundle.face_labels[face[hit]]
     stickers = [v for k, v in bundle.parts.items() if k.startswith("marker-")]
     on_pattern = np.isin(labels, bundle.feature_face_labels)
     on_sticker = np.isin(labels, stickers)
-    sel = (on_pattern | on_sticker) & np.isfinite(d) & (d > 0)
-    vv, uu = np.nonzero(sel)
+    vv, uu = np.nonzero(on_pattern | on_sticker)
     rays = intrinsics.rays(np.column_stack((uu + u0, vv + v0)).astype(float))
     length = np.linalg.norm(rays, axis=1)
-    return (face[vv, uu], rays / length[:, None], true_z[vv, uu] * length, d[vv, uu] * length, on_pattern[vv, uu],
-            on_sticker[vv, uu])
+    faces = face[vv, uu]
+    normals = np.asarray(bundle.mesh.face_normals)[faces] @ pose.R_camera_from_fixture.T
+    return RangeGeometry((v0, v1, u0, u1), vv, uu, faces, rays / length[:, None], length, true_z[vv, uu] * length,
+                         on_pattern[vv, uu], on_sticker[vv, uu], normals)
+
+
+def _candidates(d: np.ndarray, g: RangeGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """Which of ``g``'s pixels have depth (indices into them, row-major), and their measured range, mm."""
+    v0, v1, u0, u1 = g.window
+    dv = d[v0:v1, u0:u1][g.vv, g.uu]
+    idx = np.flatnonzero(np.isfinite(dv) & (dv > 0))
+    return idx, dv[idx] * g.length[idx]
 
 
 def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bundle, pose: Pose, *,
                       pose_covariance: PoseCovariance | None,
                       reprojection_rms_px: float | None = None,
                       rendered: tuple[np.ndarray, np.ndarray] | None = None,
-                      tolerances: Tolerances = DEFAULT_TOLERANCES) -> AbsoluteAccuracy:
+                      tolerances: Tolerances = DEFAULT_TOLERANCES,
+                      geometry: RangeGeometry | None = None) -> AbsoluteAccuracy:
     """Range errors of the pattern and sticker pixels under a colour-only pose.
 
     Parameters
@@ -360,6 +420,9 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
         the same rendering); rendered here otherwise.
     tolerances : Tolerances
         ``fit_min_points``, the outlier gate and ``absolute_max_se_pct``.
+    geometry : RangeGeometry, optional
+        :func:`range_geometry` of ``pose`` (and ``rendered``), when the caller
+        has it already (a sequence's frames share the colour pose).
 
     Returns
     -------
@@ -370,7 +433,9 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
     d = np.asarray(depth_mm, dtype=float)
     if d.shape != (intrinsics.height, intrinsics.width):
         raise ValueError(f"depth_mm must have shape {(intrinsics.height, intrinsics.width)}, got {d.shape}")
-    faces, units, r_true, r_meas, pattern, sticker = _candidates(d, intrinsics, bundle, pose, rendered)
+    g = geometry if geometry is not None else range_geometry(intrinsics, bundle, pose, rendered)
+    idx, r_meas = _candidates(d, g)
+    r_true, pattern, sticker = g.true_range_mm[idx], g.pattern[idx], g.sticker[idx]
     need = max(int(tolerances.fit_min_points), 3)
     empty = np.zeros(0)
     none6 = (None,) * 6
@@ -390,9 +455,7 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
     if pose_covariance is None:
         notes.append("the standard errors leave out the pose's own uncertainty: the pose was given as exact")
     else:
-        normals = np.asarray(bundle.mesh.face_normals)[faces[kept]] @ pose.R_camera_from_fixture.T
-        jac = range_jacobian(units[kept] * rt[:, None], normals)
-        se = np.hypot(se, _pose_se(rt, r_meas[kept], jac, pose_covariance))
+        se = np.hypot(se, _pose_se(rt, r_meas[kept], g.jacobian[idx[kept]], pose_covariance))
     range_mm = float(np.median(rt))
     bound = float(tolerances.absolute_max_se_pct)
     scale_out, why_scale = _withheld(scale, float(se[2]), bound, "depth_scale_error_pct", " %")
