@@ -72,8 +72,9 @@ from depthfix.errors import DepthfixError
 from depthfix.evaluator.engine import FrameEvaluator
 from depthfix.evaluator.framestack import FrameStack
 from depthfix.evaluator.headline import frame_metrics, sequence_headline
-from depthfix.evaluator.metrology.absolute import absolute_accuracy, range_geometry
+from depthfix.evaluator.metrology.absolute import absolute_accuracy
 from depthfix.evaluator.metrology.dqt import dqt_plane_metrics, dqt_regions
+from depthfix.evaluator.metrology.rangegeometry import range_geometry
 from depthfix.evaluator.metrology.stage import render_fixture
 from depthfix.evaluator.metrology.temporal import (
     TemporalNoise,

@@ -13,7 +13,13 @@ from depthfix.bundle import load_bundle
 from depthfix.errors import DepthfixError
 from depthfix.evaluator import evaluate, signed_distances
 from depthfix.evaluator.markers import detect_markers
-from depthfix.evaluator.metrology.absolute import absolute_accuracy, absolute_from_detection, line_fit, range_fit
+from depthfix.evaluator.metrology.absolute import (
+    absolute_accuracy,
+    absolute_from_detection,
+    line_fit,
+    medians_near,
+    range_fit,
+)
 from depthfix.tolerances import DEFAULT_TOLERANCES
 
 SCALE_PCT = 0.15  # issue 10: depth_scale_error_pct +1.00 +- 0.15
@@ -164,6 +170,39 @@ def test_the_hit_window_selects_what_the_whole_image_does(scene):
     assert a.candidates == len(r_true) > 5000
     np.testing.assert_array_equal(a.true_range_mm, r_true[kept])
     np.testing.assert_array_equal(a.error_mm, (r_meas - r_true)[kept])
+
+
+def test_one_pose_geometry_serves_every_frame_bit_for_bit(scene, rng):
+    """A sequence's frames share the colour pose: its RangeGeometry made once gives each frame what its own does."""
+    from depthfix.evaluator.metrology.poseuncertainty import pnp_covariance
+    from depthfix.evaluator.metrology.rangegeometry import range_geometry
+    from depthfix.evaluator.registration import pnp_pose
+
+    bundle, cap, det = scene
+    pose, _ = pnp_pose(det, bundle, cap.intrinsics)
+    cov = pnp_covariance(det, bundle, cap.intrinsics, pose)
+    geometry = range_geometry(cap.intrinsics, bundle, pose)
+    for _ in range(2):  # two frames: noise, and holes in different places
+        d = cap.depth_mm + rng.normal(0.0, 0.5, cap.depth_mm.shape)
+        d[rng.random(d.shape) < 0.2] = 0.0
+        own = absolute_accuracy(d, cap.intrinsics, bundle, pose, pose_covariance=cov, tolerances=UNBOUNDED)
+        shared = absolute_accuracy(d, cap.intrinsics, bundle, pose, pose_covariance=cov, tolerances=UNBOUNDED,
+                                   geometry=geometry)
+        assert own.points > 5000
+        assert own.to_json() == shared.to_json()
+        np.testing.assert_array_equal(own.error_mm, shared.error_mm)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 101, 2000])
+def test_the_pose_steps_medians_are_numpys_bit_for_bit(rng, n):
+    """Oracle: np.median of each row, for rows near a base (the pose's moves), far from it, with ties and NaN."""
+    for trial in range(20):
+        base = rng.normal(0.0, 0.5, n)
+        rows = base + rng.normal(0.0, [[1e-4], [0.3], [5.0], [0.0]]) + rng.normal(0.0, 1e-3 * trial, (4, n))
+        rows[1] = np.round(rows[1], 1)  # ties
+        if trial % 3 == 0:
+            rows[2, n // 2] = np.nan
+        np.testing.assert_array_equal(medians_near(base, rows), np.median(rows, axis=1))
 
 
 FEW = 6  # points: n - 2 = 4 and n - 1 = 5 degrees of freedom give standard errors 11 % apart

@@ -57,7 +57,6 @@ depth-to-colour extrinsic calibration enters as described in
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -69,14 +68,13 @@ from depthfix.camera import Intrinsics
 from depthfix.capture import Capture
 from depthfix.errors import DepthfixError
 from depthfix.evaluator.markers import Detection
-from depthfix.evaluator.metrology.poseuncertainty import PoseCovariance, pnp_covariance, range_jacobian
+from depthfix.evaluator.metrology.poseuncertainty import PoseCovariance, pnp_covariance
+from depthfix.evaluator.metrology.rangegeometry import RangeGeometry, range_geometry
 from depthfix.evaluator.registration import pnp_pose
 from depthfix.pose import Pose
-from depthfix.raycast import hit_window, render_depth
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
-__all__ = ["AbsoluteAccuracy", "RangeGeometry", "absolute_accuracy", "absolute_from_detection", "line_fit",
-           "range_fit", "range_geometry"]
+__all__ = ["AbsoluteAccuracy", "absolute_accuracy", "absolute_from_detection", "line_fit", "medians_near", "range_fit"]
 
 _MAD_SCALE = 1.4826
 _MAX_ROUNDS = 10
@@ -278,21 +276,51 @@ def _fit_se(r_true: np.ndarray, r_meas: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(out), out, np.inf)
 
 
+def medians_near(base: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """``np.median(rows, axis=1)`` bit for bit, for rows (k, n) that each lie near ``base`` (n,).
+
+    A row is ``base + diff`` with ``min diff <= diff <= max diff``, so each of its order statistics
+    lies within those of ``base`` moved by the two bounds (and a round-off slack): the values
+    below that band are counted, and only those inside it are partitioned.
+    """
+    n = base.shape[0]
+    lo, hi = (n - 1) // 2, n // 2
+    part = np.partition(base, (lo, hi))
+    diff = rows - base
+    dmin, dmax = diff.min(axis=1), diff.max(axis=1)
+    slack = 1e-9 * (np.abs(dmin) + np.abs(dmax) + abs(part[lo]) + abs(part[hi]))
+    low, high = (part[lo] + dmin - slack)[:, None], (part[hi] + dmax + slack)[:, None]
+    below = rows < low
+    band = ~below & (rows <= high)
+    counts = below.sum(axis=1)
+    out = np.empty(len(rows))
+    for k, row in enumerate(rows):
+        b = row[band[k]]
+        i, j = lo - counts[k], hi - counts[k]
+        if i < 0 or j >= len(b):  # NaN (no band), never otherwise
+            out[k] = np.median(row)
+            continue
+        pb = np.partition(b, (i, j))
+        out[k] = pb[j] if i == j else (pb[i] + pb[j]) / 2.0
+    return out
+
+
 def _pose_se(r_true: np.ndarray, r_meas: np.ndarray, jac: np.ndarray, cov: PoseCovariance) -> np.ndarray:
     """(4,) float: the pose's standard errors of the four figures of :func:`_figures`.
 
     Central differences one standard deviation along each principal axis of
     the pose covariance, with the kept points' true ranges (n,) moved by the
     range Jacobian ``jac`` (n, 6) and their median and fit recomputed (the
-    twelve medians of each kind in one call). The outlier gate is held: a
-    one-sd move (0.1 to 0.5 mm at 600 mm) lies inside its 1 mm floor.
+    medians through :func:`medians_near`: a move shifts the errors nearly
+    uniformly). The outlier gate is held: a one-sd move (0.1 to 0.5 mm at
+    600 mm) lies inside its 1 mm floor.
     """
     dr = np.array([jac @ step for step in cov.steps().T])
     moved = np.concatenate((r_true + dr, r_true - dr))  # (12, n): each step forth, then each back
-    e = r_meas - moved
+    e, e0 = r_meas - moved, r_meas - r_true
     fits = np.array([line_fit(t, r_meas)[:2] for t in moved])
-    figs = np.column_stack((np.median(e, axis=1), 100.0 * np.median(e / moved, axis=1), 100.0 * (fits[:, 0] - 1.0),
-                            fits[:, 1]))
+    figs = np.column_stack((medians_near(e0, e), 100.0 * medians_near(e0 / r_true, e / moved),
+                            100.0 * (fits[:, 0] - 1.0), fits[:, 1]))
     var = np.zeros(4)
     for k in range(len(dr)):
         var += ((figs[k] - figs[len(dr) + k]) / 2.0) ** 2
@@ -304,83 +332,6 @@ def _withheld(value: float, se: float, bound: float, name: str, unit: str) -> tu
         return value, []
     return None, [f"{name} withheld: its standard error, the colour pose's included, is {se:.3g}{unit}, above "
                   f"{bound:g}{unit} (it would read {value:+.3g}{unit})"]
-
-
-@dataclass(frozen=True, eq=False)
-class RangeGeometry:
-    """The pattern and sticker pixels under one pose: what :func:`absolute_accuracy` needs that depth does not enter.
-
-    A sequence's frames share one colour pose: :func:`range_geometry` once, then each frame's
-    ``absolute_accuracy(..., geometry=)``.
-
-    Attributes
-    ----------
-    window : (v0, v1, u0, u1) int
-        The rectangle that holds every hit.
-    vv, uu : (m,) int
-        The pixels whose ray hits a feature or a sticker, inside the window, row-major.
-    faces : (m,) int
-        The face each one's ray hits.
-    units : (m, 3) float
-        Their unit ray directions, camera frame.
-    length : (m,) float
-        The length of their ray ``(x, y, 1)``.
-    true_range_mm : (m,) float, mm
-    pattern, sticker : (m,) bool
-        On a pattern feature; on a marker sticker.
-    normals : (m, 3) float
-        The faces' unit normals, camera frame.
-    """
-
-    window: tuple[int, int, int, int]
-    vv: np.ndarray
-    uu: np.ndarray
-    faces: np.ndarray
-    units: np.ndarray
-    length: np.ndarray
-    true_range_mm: np.ndarray
-    pattern: np.ndarray
-    sticker: np.ndarray
-    normals: np.ndarray
-
-    @functools.cached_property
-    def jacobian(self) -> np.ndarray:
-        """(m, 6) float: each true range's derivative under the pose (:func:`range_jacobian`)."""
-        return range_jacobian(self.units * self.true_range_mm[:, None], self.normals)
-
-
-def range_geometry(intrinsics: Intrinsics, bundle: Bundle, pose: Pose,
-                   rendered: tuple[np.ndarray, np.ndarray] | None = None) -> RangeGeometry:
-    """The pixels :func:`absolute_accuracy` compares under ``pose`` (``rendered`` as there).
-
-    Parameters
-    ----------
-    intrinsics : Intrinsics
-    bundle : Bundle
-    pose : Pose
-    rendered : ((h, w) float, (h, w) int), optional
-
-    Returns
-    -------
-    RangeGeometry
-    """
-    true_z, face = rendered if rendered is not None else render_depth(bundle.mesh, intrinsics, pose)
-    # only the rectangle that holds every hit can hold a candidate (row-major order, as over the image)
-    v0, v1, u0, u1 = hit_window(face)
-    face, true_z = face[v0:v1, u0:u1], true_z[v0:v1, u0:u1]
-    hit = face >= 0
-    labels = np.full(face.shape, -1, dtype=np.int64)
-    labels[hit] = bundle.face_labels[face[hit]]
-    stickers = [v for k, v in bundle.parts.items() if k.startswith("marker-")]
-    on_pattern = np.isin(labels, bundle.feature_face_labels)
-    on_sticker = np.isin(labels, stickers)
-    vv, uu = np.nonzero(on_pattern | on_sticker)
-    rays = intrinsics.rays(np.column_stack((uu + u0, vv + v0)).astype(float))
-    length = np.linalg.norm(rays, axis=1)
-    faces = face[vv, uu]
-    normals = np.asarray(bundle.mesh.face_normals)[faces] @ pose.R_camera_from_fixture.T
-    return RangeGeometry((v0, v1, u0, u1), vv, uu, faces, rays / length[:, None], length, true_z[vv, uu] * length,
-                         on_pattern[vv, uu], on_sticker[vv, uu], normals)
 
 
 def _candidates(d: np.ndarray, g: RangeGeometry) -> tuple[np.ndarray, np.ndarray]:
@@ -421,8 +372,8 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
     tolerances : Tolerances
         ``fit_min_points``, the outlier gate and ``absolute_max_se_pct``.
     geometry : RangeGeometry, optional
-        :func:`range_geometry` of ``pose`` (and ``rendered``), when the caller
-        has it already (a sequence's frames share the colour pose).
+        ``range_geometry(intrinsics, bundle, pose, rendered)`` (:mod:`~depthfix.evaluator.metrology.rangegeometry`),
+        when the caller has it already (a sequence's frames share the colour pose).
 
     Returns
     -------
@@ -435,7 +386,7 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
         raise ValueError(f"depth_mm must have shape {(intrinsics.height, intrinsics.width)}, got {d.shape}")
     g = geometry if geometry is not None else range_geometry(intrinsics, bundle, pose, rendered)
     idx, r_meas = _candidates(d, g)
-    r_true, pattern, sticker = g.true_range_mm[idx], g.pattern[idx], g.sticker[idx]
+    r_true = g.true_range_mm[idx]
     need = max(int(tolerances.fit_min_points), 3)
     empty = np.zeros(0)
     none6 = (None,) * 6
@@ -464,7 +415,7 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
     p5, p95 = np.percentile(rt, [5, 95])
     return AbsoluteAccuracy(
         pose=pose, reprojection_rms_px=reprojection_rms_px, candidates=len(r_true), points=int(kept.sum()),
-        pattern_points=int((pattern & kept).sum()), sticker_points=int((sticker & kept).sum()),
+        pattern_points=int((g.pattern[idx] & kept).sum()), sticker_points=int((g.sticker[idx] & kept).sum()),
         bias_mm=bias_out, z_accuracy_pct=z_out, depth_scale_error_pct=scale_out,
         depth_scale_error_se_pct=_finite(se[2]), offset_mm=offset if scale_out is not None else None,
         range_span_mm=float(p95 - p5), error_mm=err, true_range_mm=rt,
