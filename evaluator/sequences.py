@@ -443,8 +443,9 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
     u0, v0, u1, v1 = stack.rect
     if len(stack.kept) >= 2:
         mask = _pattern_mask(result, median, bundle)[v0:v1, u0:u1]
-        temporal = temporal_noise(stack.kept_raw, mask, options.tolerances, scale_mm=stack.scale_mm)
-        sigma = temporal_noise(stack.kept_raw, None, options.tolerances, scale_mm=stack.scale_mm).sigma_mm
+        temporal = temporal_noise(stack.kept_raw, mask, options.tolerances, scale_mm=stack.scale_mm,
+                                  sigma_everywhere=True)
+        sigma = temporal.sigma_all_mm
     else:
         extra.append("only one frame was evaluated: no temporal metrics")
     frames = tuple(_per_frame_planes(stack, outcomes, result, bundle, options))

@@ -121,6 +121,27 @@ def test_mask_limits_the_pixels(rng):
     assert np.isfinite(t.median_mm).all()  # the median frame covers every pixel, not only the mask
 
 
+@pytest.mark.parametrize("raw", [False, True])
+def test_the_sigma_map_of_every_pixel_comes_in_the_same_pass(rng, raw):
+    """Oracle: numpy.nanstd (ddof = 1) of each pixel's valid frames; the mask's figures are the maskless call's."""
+    stack = 7000.0 + rng.normal(0.0, 10.0, size=(9, 30, 40))
+    stack[rng.random(stack.shape) < 0.3] = 0.0  # dropouts: some pixels keep too few frames
+    stack = np.rint(stack).astype(np.uint16) if raw else stack
+    scale = 0.1 if raw else None
+    mask = rng.random((30, 40)) < 0.4
+    both = temporal_noise(stack, mask, scale_mm=scale, sigma_everywhere=True)
+    alone = temporal_noise(stack, mask, scale_mm=scale)
+    everywhere = temporal_noise(stack, None, scale_mm=scale).sigma_mm
+    np.testing.assert_array_equal(both.sigma_all_mm, everywhere)
+    assert both.to_json() == alone.to_json() and alone.sigma_all_mm is None
+    np.testing.assert_array_equal(both.sigma_mm, alone.sigma_mm)
+    mm = np.where(stack > 0, stack * (scale or 1.0), np.nan)
+    enough = np.isfinite(mm).sum(axis=0) >= both.min_valid_frames
+    assert 0 < enough.sum() < enough.size
+    np.testing.assert_allclose(both.sigma_all_mm[enough], np.nanstd(mm, axis=0, ddof=1)[enough], rtol=1e-12)
+    assert np.isnan(both.sigma_all_mm[~enough]).all()
+
+
 def test_too_few_frames_is_an_error():
     with pytest.raises(DepthfixError, match="at least 2 frames"):
         temporal_noise(np.full((1, 4, 4), 500.0))

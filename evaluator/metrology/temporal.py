@@ -202,6 +202,10 @@ class TemporalNoise:
         (not only the mask); NaN elsewhere.
     count : (h, w) int
         Frames with depth per pixel.
+    sigma_all_mm : (h, w) float or None, mm
+        With ``sigma_everywhere``: the per-pixel sample standard deviation
+        over every pixel with enough frames (the mask's and the rest), what
+        ``temporal_noise(depth, None).sigma_mm`` gives; else None.
     """
 
     frames: int
@@ -214,6 +218,7 @@ class TemporalNoise:
     sigma_mm: np.ndarray = field(repr=False)
     median_mm: np.ndarray = field(repr=False)
     count: np.ndarray = field(repr=False)
+    sigma_all_mm: np.ndarray | None = field(default=None, repr=False)
 
     def to_json(self) -> dict[str, Any]:
         """The ``metrics.temporal`` object."""
@@ -255,7 +260,8 @@ def temporal_median(depth_mm: np.ndarray, min_frames: int = 1, *, scale_mm: floa
 
 
 def temporal_noise(depth_mm: np.ndarray, mask: np.ndarray | None = None,
-                   tolerances: Tolerances = DEFAULT_TOLERANCES, *, scale_mm: float | None = None) -> TemporalNoise:
+                   tolerances: Tolerances = DEFAULT_TOLERANCES, *, scale_mm: float | None = None,
+                   sigma_everywhere: bool = False) -> TemporalNoise:
     """Temporal noise of a static sequence (see the module docstring).
 
     Computed in blocks of rows (:data:`BLOCK_VALUES`), so its memory does
@@ -272,6 +278,9 @@ def temporal_noise(depth_mm: np.ndarray, mask: np.ndarray | None = None,
         ``temporal_min_valid_frames`` and ``temporal_min_valid_fraction``.
     scale_mm : float, optional
         Millimetres per raw unit (see :func:`temporal_median`).
+    sigma_everywhere : bool
+        Also :attr:`TemporalNoise.sigma_all_mm`, in the same pass over the
+        stack (a sequence's sigma map besides its pattern's noise).
 
     Returns
     -------
@@ -289,12 +298,16 @@ def temporal_noise(depth_mm: np.ndarray, mask: np.ndarray | None = None,
     count = np.zeros(d.shape[1:], dtype=np.intp)
     sigma = np.full(d.shape[1:], np.nan)
     median = np.full(d.shape[1:], np.nan)
+    every = np.full(d.shape[1:], np.nan) if sigma_everywhere else None
     s1s, rels = [], []
     for r, e in _blocks(d):
         block = _block_mm(d, r, e, scale_mm)
         count[r:e] = np.count_nonzero(np.isfinite(block), axis=0)
         median[r:e] = _median_block(block, need, None)
         sel = m[r:e] & (count[r:e] >= need)
+        if every is not None:  # each column's sums run down its own frames: the values of the maskless call
+            enough = count[r:e] >= need
+            every[r:e][enough] = np.nanstd(block[:, enough], axis=0, ddof=1)
         pix = block[:, sel]  # (N, k) of this block's rows
         if pix.shape[1]:
             s1 = np.nanstd(pix, axis=0, ddof=1)
@@ -311,7 +324,7 @@ def temporal_noise(depth_mm: np.ndarray, mask: np.ndarray | None = None,
     return TemporalNoise(frames=n, pixels=p, pixels_measured=int(sel.sum()), min_valid_frames=need,
                          noise_median_mm=noise, noise_relative_pct=relative,
                          valid_fraction=float(count[m].sum() / (p * n)) if p else None,
-                         sigma_mm=sigma, median_mm=median, count=count)
+                         sigma_mm=sigma, median_mm=median, count=count, sigma_all_mm=every)
 
 
 def median_capture(frames: Sequence[Capture], tolerances: Tolerances = DEFAULT_TOLERANCES) -> Capture:
