@@ -122,6 +122,19 @@ def test_form_range_excludes_the_worst_and_counts_them():
     assert form_range(np.zeros(300), 0.003)[1] == 0  # fewer than 334 points: none may go
 
 
+@pytest.mark.parametrize("fraction", [0.003, 0.05, 0.5])
+def test_form_range_breaks_ties_by_the_lowest_index(rng, fraction):
+    """Oracle: the first k of a stable descending sort of |r|; residuals with many ties, and with NaN."""
+    for trial in range(30):
+        r = np.round(rng.normal(0.0, 1.0, int(rng.integers(1, 3000))), 1 if trial % 2 else 3)
+        if trial % 7 == 0:
+            r[rng.integers(0, len(r))] = np.nan
+        keep, k = form_range(r, fraction)
+        expected = np.ones(len(r), dtype=bool)
+        expected[np.argsort(-np.abs(r), kind="stable")[:k]] = False
+        np.testing.assert_array_equal(keep, expected)
+
+
 def test_orthonormal_basis_is_right_handed(rng):
     for a in rng.normal(size=(20, 3)):
         a /= np.linalg.norm(a)

@@ -77,7 +77,7 @@ def _points(points_mm: Any, minimum: int) -> np.ndarray:
 
 def _basis(a: np.ndarray) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """:func:`orthonormal_basis` in Python floats (a 3-vector's cross products cost less so than in NumPy)."""
-    ax, ay, az = (float(v) for v in a)
+    ax, ay, az = a.tolist()
     hx, hy = (1.0, 0.0) if abs(ax) < 0.9 else (0.0, 1.0)
     ux, uy, uz = -az * hy, az * hx, ax * hy - ay * hx  # a x (hx, hy, 0)
     norm = math.sqrt(ux * ux + uy * uy + uz * uz)
@@ -145,10 +145,16 @@ def form_range(residuals_mm: np.ndarray, exclusion_fraction: float) -> tuple[np.
     (3, False, False)
     """
     r = np.abs(np.asarray(residuals_mm, dtype=float))
-    k = math.floor(exclusion_fraction * len(r) + 1e-9)
-    keep = np.ones(len(r), dtype=bool)
-    if k:
+    n = len(r)
+    k = math.floor(exclusion_fraction * n + 1e-9)
+    keep = np.ones(n, dtype=bool)
+    if k and not np.isfinite(r).all():
         keep[np.argsort(-r, kind="stable")[:k]] = False
+    elif k:  # the k largest, ties to the lowest index (a stable sort's order), by one partition
+        kth = np.partition(r, n - k)[n - k]
+        above = r > kth
+        keep[above] = False
+        keep[np.flatnonzero(r == kth)[:k - int(np.count_nonzero(above))]] = False
     return keep, k
 
 
@@ -266,23 +272,40 @@ class CylinderFit(RadialFit):
     axis: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
 
 
-def _circle_fit(xy: np.ndarray) -> tuple[np.ndarray, float]:
-    """Algebraic (Kasa) circle: ``x^2 + y^2 = 2 c . x + (r^2 - |c|^2)``."""
-    a = np.column_stack((2.0 * xy, np.ones(len(xy))))
-    sol, *_ = np.linalg.lstsq(a, np.einsum("ij,ij->i", xy, xy), rcond=None)
-    c = sol[:2]
-    return c, math.sqrt(max(float(sol[2] + c @ c), 1e-12))
+def _circle_fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
+    """Algebraic (Kasa) circle ``x^2 + y^2 = 2 c . x + (r^2 - |c|^2)`` of centred points: ``(cx, cy, r)``.
+
+    By its 3 x 3 normal equations (the points centred on their centroid keep them well conditioned;
+    least squares where they are singular).
+    """
+    a = np.empty((3, len(x)))
+    np.multiply(x, 2.0, out=a[0])
+    np.multiply(y, 2.0, out=a[1])
+    a[2] = 1.0
+    b = x * x + y * y
+    try:
+        sol = np.linalg.solve(a @ a.T, a @ b)
+    except np.linalg.LinAlgError:
+        sol = np.linalg.lstsq(a.T, b, rcond=None)[0]
+    cx, cy = float(sol[0]), float(sol[1])
+    return cx, cy, math.sqrt(max(float(sol[2]) + cx * cx + cy * cy, 1e-12))
 
 
-def _radial(p: np.ndarray, p0: np.ndarray, a: np.ndarray) -> np.ndarray:
-    d = p - p0
-    return d - np.outer(d @ a, a)
+def _arc_rows_deg(u: np.ndarray) -> float:
+    """:func:`arc_half_angle_deg` of unit directions given as rows ``u`` (d, n) (contiguous sums)."""
+    m = u.mean(axis=1)
+    norm = float(np.linalg.norm(m))
+    if norm < 1e-9:
+        return 180.0
+    cos = np.clip((m / norm) @ u, -1.0, 1.0)
+    return float(np.degrees(np.arccos(_percentile_1(cos))))
 
 
 def _axis_frame(a: np.ndarray) -> np.ndarray:
     """``(3, 3)``: columns e1, e2, a (:func:`orthonormal_basis`)."""
+    ax, ay, az = a.tolist()
     (e1x, e1y, e1z), (e2x, e2y, e2z) = _basis(a)
-    return np.array([[e1x, e2x, a[0]], [e1y, e2y, a[1]], [e1z, e2z, a[2]]])
+    return np.array([[e1x, e2x, ax], [e1y, e2y, ay], [e1z, e2z, az]])
 
 
 _CylinderState = tuple[np.ndarray, np.ndarray, float, np.ndarray]  # axis point, unit axis, radius, _axis_frame(axis)
@@ -332,10 +355,16 @@ def _cylinder_model(p: np.ndarray) -> Model:
 
 
 def _cylinder_retract(state: _CylinderState, dx: np.ndarray) -> _CylinderState:
+    """The axis turned to ``a + dx0 e1 + dx1 e2`` (normalised), its point moved by ``dx2 e1 + dx3 e2``."""
     p0, a, r, e = state
-    m = a + dx[0] * e[:, 0] + dx[1] * e[:, 1]
-    a = m / math.sqrt(float(m @ m))
-    return p0 + dx[2] * e[:, 0] + dx[3] * e[:, 1], a, r + float(dx[4]), _axis_frame(a)
+    d0, d1, d2, d3, d4 = dx.tolist()
+    (e1x, e2x, _), (e1y, e2y, _), (e1z, e2z, _) = e.tolist()
+    (ax, ay, az), (px, py, pz) = a.tolist(), p0.tolist()
+    mx, my, mz = ax + d0 * e1x + d1 * e2x, ay + d0 * e1y + d1 * e2y, az + d0 * e1z + d1 * e2z
+    norm = math.sqrt(mx * mx + my * my + mz * mz)
+    turned = np.array([mx / norm, my / norm, mz / norm])
+    moved = np.array([px + d2 * e1x + d3 * e2x, py + d2 * e1y + d3 * e2y, pz + d2 * e1z + d3 * e2z])
+    return moved, turned, r + d4, _axis_frame(turned)
 
 
 def fit_cylinder(points_mm: Any, start: tuple[np.ndarray, np.ndarray, float] | None = None) -> CylinderFit:
@@ -362,14 +391,14 @@ def fit_cylinder(points_mm: Any, start: tuple[np.ndarray, np.ndarray, float] | N
     (True, 2.0, [0.0, 1.0, 0.0])
     """
     p = _points(points_mm, 5)
-    centroid = p.mean(axis=0)
+    centroid = (np.ones(len(p)) @ p) / len(p)  # a product: a mean down the short axis costs ten times more
     if start is None:
-        _, _, vt = np.linalg.svd(p - centroid, full_matrices=False)
+        q = p - centroid
+        _, _, vt = np.linalg.svd(q, full_matrices=False)
         a0 = vt[0]
         e1, e2 = orthonormal_basis(a0)
-        q = p - centroid
-        c2, r0 = _circle_fit(np.column_stack((q @ e1, q @ e2)))
-        p0 = centroid + c2[0] * e1 + c2[1] * e2
+        cx, cy, r0 = _circle_fit(q @ e1, q @ e2)
+        p0 = centroid + cx * e1 + cy * e2
     else:
         p0, a0, r0 = np.asarray(start[0], float), np.asarray(start[1], float), float(start[2])
         a0 = a0 / np.linalg.norm(a0)
@@ -380,11 +409,11 @@ def fit_cylinder(points_mm: Any, start: tuple[np.ndarray, np.ndarray, float] | N
     if a @ a0 < 0:
         a = -a
     ok = bool(sol.converged and np.isfinite(q0).all() and np.isfinite(a).all() and math.isfinite(r))
-    radial = _radial(p, q0, a)
-    dist = np.linalg.norm(radial, axis=1)
+    xy = _axis_frame(a)[:, :2].T @ (p - q0).T  # (2, n): each point across the axis
+    dist = np.sqrt(xy[0] * xy[0] + xy[1] * xy[1])
     return CylinderFit(point_mm=q0, axis=a, radius_mm=r, residuals_mm=dist - r, converged=ok, message=sol.message,
                        evaluations=sol.evaluations, radius_se_mm=standard_error(sol.jtj, sol.residuals, 4),
-                       arc_half_angle_deg=_arc_deg(radial / dist[:, None]))
+                       arc_half_angle_deg=_arc_rows_deg(xy / dist))
 
 
 @dataclass(frozen=True, eq=False)
