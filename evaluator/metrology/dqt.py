@@ -188,8 +188,8 @@ def _z_accuracy_pct(z_fit: float, dist: np.ndarray, gt_mm: float) -> float | Non
     """The DQT's Z accuracy: the upper median of ``z_fit - GT + d_i`` over GT, %; None off the centre ray."""
     if not (math.isfinite(z_fit) and gt_mm > 0):
         return None
-    errors = np.sort(z_fit - gt_mm + dist)
-    return 100.0 * float(errors[len(errors) // 2]) / gt_mm
+    errors = z_fit - gt_mm + dist
+    return 100.0 * float(np.partition(errors, len(errors) // 2)[len(errors) // 2]) / gt_mm
 
 
 def _subpixel_rms_px(kept: np.ndarray, dist: np.ndarray, n: np.ndarray, bf: float) -> float:
@@ -200,7 +200,8 @@ def _subpixel_rms_px(kept: np.ndarray, dist: np.ndarray, n: np.ndarray, bf: floa
     focal length, mm px.
     """
     foot = kept - dist[:, None] * n
-    diff = bf / np.linalg.norm(kept, axis=1) - bf / np.linalg.norm(foot, axis=1)
+    (x, y, z), (fx, fy, fz) = kept.T, foot.T  # |p| as np.linalg.norm(axis=1) sums it, (x^2 + y^2) + z^2: the same bits
+    diff = bf / np.sqrt((x * x + y * y) + z * z) - bf / np.sqrt((fx * fx + fy * fy) + fz * fz)
     return float(np.sqrt(np.mean(diff**2)))
 
 
