@@ -33,6 +33,7 @@ from depthfix.errors import ParameterError
 from depthfix.evaluator.cloud import PixelCloud
 from depthfix.evaluator.markers import Detection
 from depthfix.evaluator.options import CORNER_METHODS
+from depthfix.evaluator.quantiles import median
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
 __all__ = ["PAPER_WINDOW_PX", "CornerPoints", "PlaneFit", "corner_points",
@@ -188,7 +189,7 @@ def fit_plane(points_mm: np.ndarray, rng: np.random.Generator,
     threshold = floor
     for _ in range(_REFINE_ROUNDS):
         r = p @ normal - offset
-        sigma = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+        sigma = 1.4826 * median(np.abs(r - median(r)))  # np.median's bits
         threshold = max(floor, 3.0 * sigma)
         new_mask = np.abs(r) < threshold
         if new_mask.sum() < 3:
@@ -205,7 +206,7 @@ def fit_plane(points_mm: np.ndarray, rng: np.random.Generator,
 
 def _quad_mask(quad: np.ndarray, u0: int, v0: int, shape: tuple[int, int], margin_px: float) -> np.ndarray:
     """Pixels whose centres lie inside the convex quad, at least ``margin_px`` from its edges."""
-    vv, uu = np.mgrid[v0:v0 + shape[0], u0:u0 + shape[1]]
+    vv, uu = np.ogrid[v0:v0 + shape[0], u0:u0 + shape[1]]  # broadcast: the same arithmetic per pixel
     inside = np.ones(shape, dtype=bool)
     # orientation of the quad (image y points down; both windings are accepted)
     x, y = quad[:, 0], quad[:, 1]

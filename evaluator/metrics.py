@@ -34,6 +34,7 @@ from depthfix.bundle import Bundle
 from depthfix.camera import Intrinsics
 from depthfix.evaluator.cloud import Rect
 from depthfix.evaluator.cropping import CropBox, projected_rect
+from depthfix.evaluator.quantiles import percentiles
 from depthfix.evaluator.references.distance import Distances
 from depthfix.pose import Pose
 from depthfix.raycast import cast_rays, pixel_rays
@@ -131,7 +132,7 @@ def error_stats(signed_mm: np.ndarray, tolerance_mm: float) -> ErrorStats:
     if n == 0:
         nan = float("nan")
         return ErrorStats(0, 0, nan, nan, nan, nan, nan, nan)
-    p50, p95 = np.percentile(a, [50, 95])
+    p50, p95 = percentiles(a, (50, 95))  # np.percentile's bits
     return ErrorStats(points=n, within_tolerance=int(np.count_nonzero(a < tolerance_mm)),
                       rmse_mm=float(np.sqrt(np.mean(e**2))), bias_mm=float(e.mean()), std_mm=float(e.std()),
                       p50_abs_mm=float(p50), p95_abs_mm=float(p95), max_abs_mm=float(a.max()))

@@ -377,8 +377,7 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
                       limits: Limits = DEFAULT_LIMITS, progress: ProgressLike = False) -> Result:
     """Evaluate every frame of a sequence, its temporal noise and its temporal-median frame.
 
-    The frames are decoded in a thread of their own (:func:`depthfix.readahead.read_ahead`), each
-    while the one before it is evaluated.
+    Each frame is decoded in a thread (:func:`depthfix.readahead.read_ahead`) while the one before is evaluated.
 
     Parameters
     ----------
@@ -439,17 +438,17 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
         extra.append(f"the registered pose moves the pattern's centre up to {motion:.2f} mm between frames (more "
                      f"than {limit:g} mm): the fixture or the camera may have moved, and the temporal noise then "
                      "includes the motion")
-    temporal = sigma = None
+    temporal = None
     u0, v0, u1, v1 = stack.rect
-    if len(stack.kept) >= 2:
+    if len(stack.kept) >= 2:  # the pattern's noise, and the sigma map of every pixel in the same pass
         mask = _pattern_mask(result, median, bundle)[v0:v1, u0:u1]
         temporal = temporal_noise(stack.kept_raw, mask, options.tolerances, scale_mm=stack.scale_mm,
                                   sigma_everywhere=True)
-        sigma = temporal.sigma_all_mm
     else:
         extra.append("only one frame was evaluated: no temporal metrics")
     frames = tuple(_per_frame_planes(stack, outcomes, result, bundle, options))
-    seq = SequenceEvaluation(root=sequence.root, frames=frames, temporal=temporal, sigma_mm=sigma, rect=stack.rect,
+    seq = SequenceEvaluation(root=sequence.root, frames=frames, temporal=temporal, rect=stack.rect,
+                             sigma_mm=None if temporal is None else temporal.sigma_all_mm,
                              max_motion_mm=None if motion is None or not math.isfinite(motion) else motion,
                              notes=tuple(extra))
     return replace(result, notes=(*result.notes, *extra), sequence=seq)

@@ -70,6 +70,7 @@ from depthfix.errors import DepthfixError
 from depthfix.evaluator.markers import Detection
 from depthfix.evaluator.metrology.poseuncertainty import PoseCovariance, pnp_covariance
 from depthfix.evaluator.metrology.rangegeometry import RangeGeometry, range_geometry
+from depthfix.evaluator.quantiles import median, percentiles
 from depthfix.evaluator.registration import pnp_pose
 from depthfix.pose import Pose
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
@@ -190,12 +191,12 @@ def range_fit(true_mm: np.ndarray, measured_mm: np.ndarray, tolerances: Toleranc
     m = np.asarray(measured_mm, dtype=float)
     if t.shape != m.shape or t.ndim != 1 or len(t) < 3:
         raise ValueError("true_mm and measured_mm must be (n >= 3,) arrays of the same length")
-    a, b = 1.0, float(np.median(m - t))
+    a, b = 1.0, median(m - t)
     kept = np.ones(len(t), dtype=bool)
     for _ in range(_MAX_ROUNDS):
         r = m - (a * t + b)
-        med = float(np.median(r[kept]))
-        mad = float(np.median(np.abs(r[kept] - med)))
+        med = median(r[kept])
+        mad = median(np.abs(r[kept] - med))
         gate = max(tolerances.absolute_outlier_mads * _MAD_SCALE * mad, tolerances.absolute_outlier_floor_mm)
         new = np.abs(r - med) <= gate
         if new.sum() < 3:
@@ -257,7 +258,7 @@ def line_fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float, float]:
 
 def _median_se(values: np.ndarray) -> float:
     """Standard error of a median: ``1.2533 * 1.4826 MAD / sqrt(n)`` (normal efficiency)."""
-    mad = float(np.median(np.abs(values - np.median(values))))
+    mad = median(np.abs(values - median(values)))
     return _MEDIAN_EFFICIENCY * _MAD_SCALE * mad / math.sqrt(len(values))
 
 
@@ -265,7 +266,7 @@ def _figures(r_true: np.ndarray, r_meas: np.ndarray) -> np.ndarray:
     """(4,) float: bias_mm, z_accuracy_pct, depth_scale_error_pct and offset_mm of the kept points (n,)."""
     e = r_meas - r_true
     a, b, _, _ = line_fit(r_true, r_meas)
-    return np.array([np.median(e), 100.0 * np.median(e / r_true), 100.0 * (a - 1.0), b])
+    return np.array([median(e), 100.0 * median(e / r_true), 100.0 * (a - 1.0), b])
 
 
 def _fit_se(r_true: np.ndarray, r_meas: np.ndarray) -> np.ndarray:
@@ -298,10 +299,10 @@ def medians_near(base: np.ndarray, rows: np.ndarray) -> np.ndarray:
         b = row[band[k]]
         i, j = lo - counts[k], hi - counts[k]
         if i < 0 or j >= len(b):  # NaN (no band), never otherwise
-            out[k] = np.median(row)
+            out[k] = median(row)
             continue
         pb = np.partition(b, (i, j))
-        out[k] = pb[j] if i == j else (pb[i] + pb[j]) / 2.0
+        out[k] = 0.0 + pb[j] if i == j else (0.0 + pb[i] + pb[j]) / 2.0  # np.median's mean of the middle
     return out
 
 
@@ -407,12 +408,12 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
         notes.append("the standard errors leave out the pose's own uncertainty: the pose was given as exact")
     else:
         se = np.hypot(se, _pose_se(rt, r_meas[kept], g.jacobian[idx[kept]], pose_covariance))
-    range_mm = float(np.median(rt))
+    range_mm = median(rt)
     bound = float(tolerances.absolute_max_se_pct)
     scale_out, why_scale = _withheld(scale, float(se[2]), bound, "depth_scale_error_pct", " %")
     z_out, why_z = _withheld(z_acc, float(se[1]), bound, "z_accuracy_pct", " %")
     bias_out, why_bias = _withheld(bias, float(se[0]), bound * range_mm / 100.0, "bias_mm", " mm")
-    p5, p95 = np.percentile(rt, [5, 95])
+    p5, p95 = percentiles(rt, (5, 95))
     return AbsoluteAccuracy(
         pose=pose, reprojection_rms_px=reprojection_rms_px, candidates=len(r_true), points=int(kept.sum()),
         pattern_points=int((g.pattern[idx] & kept).sum()), sticker_points=int((g.sticker[idx] & kept).sum()),

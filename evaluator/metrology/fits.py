@@ -58,6 +58,7 @@ from typing import Any
 import numpy as np
 
 from depthfix.evaluator.metrology.fitsolver import Model, minimise, standard_error
+from depthfix.evaluator.quantiles import percentiles
 
 __all__ = ["CylinderFit", "PlaneFit", "RadialFit", "SphereFit", "arc_half_angle_deg", "fit_cylinder", "fit_plane",
            "fit_sphere", "form_range", "orthonormal_basis"]
@@ -91,19 +92,6 @@ def orthonormal_basis(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.array(e1), np.array(e2)
 
 
-def _percentile_1(values: np.ndarray) -> float:
-    """``np.percentile(values, 1)`` (its linear interpolation, NaN last) bit for bit, by one partition."""
-    n = len(values)
-    virtual = (n - 1) * 0.01
-    lo = math.floor(virtual)
-    hi = min(lo + 1, n - 1)
-    part = np.partition(values, sorted({lo, hi, n - 1}))
-    if math.isnan(part[-1]):
-        return float("nan")
-    a, b, t = float(part[lo]), float(part[hi]), virtual - lo
-    return b - (b - a) * (1 - t) if t >= 0.5 else a + (b - a) * t
-
-
 def _arc_deg(u: np.ndarray) -> float:
     """:func:`arc_half_angle_deg` of unit directions ``u`` (n, d)."""
     m = u.mean(axis=0)
@@ -111,7 +99,7 @@ def _arc_deg(u: np.ndarray) -> float:
     if norm < 1e-9:
         return 180.0
     cos = np.clip(u @ (m / norm), -1.0, 1.0)
-    return float(np.degrees(np.arccos(_percentile_1(cos))))
+    return float(np.degrees(np.arccos(float(percentiles(cos, (1,))[0]))))
 
 
 def arc_half_angle_deg(radial: np.ndarray) -> float:
@@ -298,7 +286,7 @@ def _arc_rows_deg(u: np.ndarray) -> float:
     if norm < 1e-9:
         return 180.0
     cos = np.clip((m / norm) @ u, -1.0, 1.0)
-    return float(np.degrees(np.arccos(_percentile_1(cos))))
+    return float(np.degrees(np.arccos(float(percentiles(cos, (1,))[0]))))
 
 
 def _axis_frame(a: np.ndarray) -> np.ndarray:
