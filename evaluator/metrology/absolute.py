@@ -319,7 +319,15 @@ def _pose_se(r_true: np.ndarray, r_meas: np.ndarray, jac: np.ndarray, cov: PoseC
     dr = np.array([jac @ step for step in cov.steps().T])
     moved = np.concatenate((r_true + dr, r_true - dr))  # (12, n): each step forth, then each back
     e, e0 = r_meas - moved, r_meas - r_true
-    fits = np.array([line_fit(t, r_meas)[:2] for t in moved])
+    ym = r_meas.mean()
+    dy = r_meas - ym
+    fits = []
+    for t in moved:  # line_fit's slope and intercept, their arithmetic (r_meas's side once)
+        tm = t.mean()
+        dt = t - tm
+        slope = float(dt @ dy / float(dt @ dt))
+        fits.append((slope, float(ym - slope * tm)))
+    fits = np.array(fits)
     figs = np.column_stack((medians_near(e0, e), 100.0 * medians_near(e0 / r_true, e / moved),
                             100.0 * (fits[:, 0] - 1.0), fits[:, 1]))
     var = np.zeros(4)
