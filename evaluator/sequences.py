@@ -301,7 +301,8 @@ def _per_frame_planes(stack: FrameStack, outcomes: list[FrameOutcome], result: R
     pixels = {}
     for reg in regions:
         vv, uu = reg.pixels()
-        pixels[reg.name] = (np.column_stack((uu, vv)), vv, uu, reg.ground_truth_mm(pose, intr))
+        uv = np.column_stack((uu, vv))
+        pixels[reg.name] = (uv, vv, uu, reg.ground_truth_mm(pose, intr), intr.rays(uv.astype(float)))
     geometry = range_geometry(intr, bundle, pose, met.rendered)  # one pose for every frame
     out = []
     for o in outcomes:
@@ -310,8 +311,8 @@ def _per_frame_planes(stack: FrameStack, outcomes: list[FrameOutcome], result: R
             continue
         depth = stack.full_depth(o.index)
         dqt = {}
-        for name, (uv, vv, uu, gt) in pixels.items():
-            plane = dqt_plane_metrics(uv, depth[vv, uu], intr, region=name, ground_truth_mm=gt,
+        for name, (uv, vv, uu, gt, rays) in pixels.items():
+            plane = dqt_plane_metrics(uv, depth[vv, uu], intr, region=name, ground_truth_mm=gt, rays=rays,
                                       baseline_mm=intr.baseline_mm, focal_px=intr.stereo_focal_px, tolerances=tol)
             dqt[name] = {k: v for k, v in plane.to_json().items() if isinstance(v, int | float) or v is None}
         cov = met.absolute.pose_covariance if met.absolute is not None else None

@@ -51,6 +51,17 @@ def test_known_answers():
     np.testing.assert_allclose(q.z_accuracy_pct, -0.5, atol=1e-9)
 
 
+def test_the_rois_rays_given_once_change_no_bit(rng):
+    """A sequence passes each ROI's rays once for every frame: the figures are those of the rays made here."""
+    uv, z = _synthetic_plane(rng, 20.0, 600.0, 0.5, (200, 100, 500, 400), drop=0.2, spikes=0.01)
+    rays = INTR.rays(uv.astype(float))
+    for _ in range(2):  # two frames: their own noise and holes
+        zf = np.where(rng.random(len(z)) < 0.1, 0.0, z + rng.normal(0.0, 0.3, len(z)))
+        own = dqt_plane_metrics(uv, zf, INTR, ground_truth_mm=600.0, baseline_mm=55.0)
+        given = dqt_plane_metrics(uv, zf, INTR, ground_truth_mm=600.0, baseline_mm=55.0, rays=rays)
+        assert own.valid_pixels > 50000 and own.to_json() == given.to_json()
+
+
 def test_steep_planes_keep_their_sign_where_the_dqt_flips(rng):
     # -60 degrees about y: the tool's determinant rule picks x, and its normal (+x) then points toward the camera
     uv, z = _synthetic_plane(rng, -60.0, 300.0, 0.2, (250, 150, 400, 330), drop=0.0, spikes=0.0)

@@ -207,8 +207,8 @@ def _subpixel_rms_px(kept: np.ndarray, dist: np.ndarray, n: np.ndarray, bf: floa
 
 def dqt_plane_metrics(pixels: np.ndarray, depth_mm: np.ndarray, intrinsics: Intrinsics, *, region: str = "roi",
                       ground_truth_mm: float | None = None, baseline_mm: float | None = None,
-                      focal_px: float | None = None,
-                      tolerances: Tolerances = DEFAULT_TOLERANCES) -> DqtPlane:
+                      focal_px: float | None = None, tolerances: Tolerances = DEFAULT_TOLERANCES,
+                      rays: np.ndarray | None = None) -> DqtPlane:
     """The DQT's plane metrics of one ROI.
 
     Parameters
@@ -234,6 +234,8 @@ def dqt_plane_metrics(pixels: np.ndarray, depth_mm: np.ndarray, intrinsics: Intr
         when it is known).
     tolerances : Tolerances
         ``fit_min_points``.
+    rays : (n, 3) float, optional
+        ``intrinsics.rays(pixels)``, when the caller has them (a sequence's frames share the ROIs).
 
     Returns
     -------
@@ -254,7 +256,7 @@ def dqt_plane_metrics(pixels: np.ndarray, depth_mm: np.ndarray, intrinsics: Intr
         return DqtPlane(**base, fill_rate_pct=fill,
                         notes=(f"too few points for a plane: {valid} valid pixels, need "
                                f"{max(int(tolerances.fit_min_points), 3)}",))
-    pts = intrinsics.rays(uv[ok]) * z[ok, None]
+    pts = (intrinsics.rays(uv[ok]) if rays is None else rays[ok]) * z[ok, None]
     plane = plane_from_points(pts)
     if plane is None:
         return DqtPlane(**base, fill_rate_pct=fill, notes=("the region's points span no plane",))
