@@ -57,6 +57,10 @@ class PixelCloud:
     def from_depth(cls, depth_mm: np.ndarray, intrinsics: Intrinsics) -> PixelCloud:
         """Wrap a depth image.
 
+        A float64 image whose pixels are all positive or NaN (what
+        :func:`depthfix.capture.depth_to_mm` gives) is wrapped as it is, not
+        copied: the cloud reads it, and so must every later user.
+
         Parameters
         ----------
         depth_mm : (h, w) float, mm
@@ -67,7 +71,8 @@ class PixelCloud:
         if d.shape != (intrinsics.height, intrinsics.width):
             raise DepthfixError(f"depth image is {d.shape[1]}x{d.shape[0]} but the intrinsics say "
                                 f"{intrinsics.width}x{intrinsics.height}")
-        d = np.where(d > 0, d, np.nan)
+        if not (d.size and np.fmin.reduce(d, axis=None) > 0):  # the NaN-ignoring minimum: a tenth of the where
+            d = np.where(d > 0, d, np.nan)
         return cls(intrinsics=intrinsics, depth_mm=d)
 
     @classmethod

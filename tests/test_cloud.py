@@ -47,3 +47,17 @@ def test_every_access_deprojects_through_the_lens(name, rng):
     # and the lens matters here: a pinhole deprojection is millimetres away at the corners
     pinhole = PixelCloud.from_depth(depth, Intrinsics(**SIZE)).points_in_rect(rect)[0]
     assert np.abs(pinhole - oracle).max() > 1.0
+
+
+@pytest.mark.parametrize("bad", [None, 0.0, -5.0])
+def test_no_depth_is_nan_whether_or_not_the_image_is_clean(rng, bad):
+    """A clean image (positive or NaN) is taken as it is; a zero or negative pixel becomes NaN, the rest kept."""
+    k = Intrinsics(**SIZE)
+    depth = rng.uniform(400.0, 800.0, (k.height, k.width))
+    depth[rng.random(depth.shape) < 0.1] = np.nan
+    if bad is not None:
+        depth[3, 4] = bad
+    d = PixelCloud.from_depth(depth, k).depth_mm
+    expected = np.where(depth > 0, depth, np.nan)
+    np.testing.assert_array_equal(d, expected)
+    assert bad is None or np.isnan(d[3, 4])
