@@ -120,9 +120,10 @@ def minimise(model: Model, state: Any, retract: Callable[[Any, np.ndarray], Any]
     while evaluations < _MAX_EVALUATIONS:
         step = None
         if lam == 0.0:
+            h = jtj + s2
             try:
-                np.linalg.cholesky(jtj + s2)  # Newton only where its model has a minimum
-                step = np.linalg.solve(jtj + s2, -g)
+                np.linalg.cholesky(h)  # Newton only where its model has a minimum
+                step = np.linalg.solve(h, -g)
             except np.linalg.LinAlgError:
                 lam = 1e-6
         if step is None:
