@@ -256,25 +256,28 @@ def line_fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float, float]:
     return a, b, math.sqrt(s2 / sxx), math.sqrt(s2 * (1.0 / len(x) + x.mean() ** 2 / sxx))
 
 
-def _median_se(values: np.ndarray) -> float:
-    """Standard error of a median: ``1.2533 * 1.4826 MAD / sqrt(n)`` (normal efficiency)."""
-    mad = median(np.abs(values - median(values)))
+def _median_se(values: np.ndarray, centre: float) -> float:
+    """Standard error of a median ``centre`` of ``values``: ``1.2533 * 1.4826 MAD / sqrt(n)`` (normal efficiency)."""
+    mad = median(np.abs(values - centre))
     return _MEDIAN_EFFICIENCY * _MAD_SCALE * mad / math.sqrt(len(values))
 
 
-def _figures(r_true: np.ndarray, r_meas: np.ndarray) -> np.ndarray:
-    """(4,) float: bias_mm, z_accuracy_pct, depth_scale_error_pct and offset_mm of the kept points (n,)."""
-    e = r_meas - r_true
-    a, b, _, _ = line_fit(r_true, r_meas)
-    return np.array([median(e), 100.0 * median(e / r_true), 100.0 * (a - 1.0), b])
+def _figures(r_true: np.ndarray, r_meas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The kept points' (n,) four figures and their scatter's standard errors (inf where too few points).
 
-
-def _fit_se(r_true: np.ndarray, r_meas: np.ndarray) -> np.ndarray:
-    """(4,) float: the scatter's standard errors of the four figures (inf where there are too few points)."""
+    Returns
+    -------
+    figures : (4,) float
+        bias_mm, z_accuracy_pct, depth_scale_error_pct and offset_mm.
+    se : (4,) float
+        Their standard errors from the points' scatter (a median's, the line's).
+    """
     e = r_meas - r_true
-    _, _, se_a, se_b = line_fit(r_true, r_meas) if np.ptp(r_true) > 0 else (0.0, 0.0, np.inf, np.inf)
-    out = np.array([_median_se(e), 100.0 * _median_se(e / r_true), 100.0 * se_a, se_b])
-    return np.where(np.isfinite(out), out, np.inf)
+    ratio = e / r_true
+    a, b, se_a, se_b = line_fit(r_true, r_meas)
+    bias, rel = median(e), median(ratio)
+    se = np.array([_median_se(e, bias), 100.0 * _median_se(ratio, rel), 100.0 * se_a, se_b])
+    return np.array([bias, 100.0 * rel, 100.0 * (a - 1.0), b]), np.where(np.isfinite(se), se, np.inf)
 
 
 def medians_near(base: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -410,8 +413,7 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
                                 (f"only {int(kept.sum())} points survive the outlier gate; need {need}",),
                                 pose_covariance)
     notes: list[str] = []
-    bias, z_acc, scale, offset = _figures(rt, r_meas[kept])
-    se = _fit_se(rt, r_meas[kept])
+    (bias, z_acc, scale, offset), se = _figures(rt, r_meas[kept])
     if pose_covariance is None:
         notes.append("the standard errors leave out the pose's own uncertainty: the pose was given as exact")
     else:
