@@ -313,11 +313,12 @@ def _cylinder_model(p: np.ndarray) -> Model:
     turns and shifts) and the w-weighted moments of ``(X, Y, Z, 1)``.
     """
     n = len(p)
+    pt = np.ascontiguousarray(p.T)  # (3, n): a subtraction down a 3-wide axis costs four times a row's
 
     def model(state: _CylinderState) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         p0, _, r, frame = state
         t = np.empty((4, n))  # rows X, Y, Z, 1: every sum below runs along contiguous rows
-        np.matmul(frame.T, (p - p0).T, out=t[:3])
+        np.matmul(frame.T, pt - p0[:, None], out=t[:3])
         t[3] = 1.0
         x, y, z = t[0], t[1], t[2]
         rho = np.sqrt(x * x + y * y)
