@@ -74,6 +74,7 @@ from depthfix.evaluator.framestack import FrameStack
 from depthfix.evaluator.headline import frame_metrics, sequence_headline
 from depthfix.evaluator.metrology.absolute import absolute_accuracy
 from depthfix.evaluator.metrology.dqt import dqt_plane_metrics, dqt_regions
+from depthfix.evaluator.metrology.rangegeometry import range_geometry
 from depthfix.evaluator.metrology.stage import render_fixture
 from depthfix.evaluator.metrology.temporal import (
     TemporalNoise,
@@ -300,7 +301,9 @@ def _per_frame_planes(stack: FrameStack, outcomes: list[FrameOutcome], result: R
     pixels = {}
     for reg in regions:
         vv, uu = reg.pixels()
-        pixels[reg.name] = (np.column_stack((uu, vv)), vv, uu, reg.ground_truth_mm(pose, intr))
+        uv = np.column_stack((uu, vv))
+        pixels[reg.name] = (uv, vv, uu, reg.ground_truth_mm(pose, intr), intr.rays(uv.astype(float)))
+    geometry = range_geometry(intr, bundle, pose, met.rendered)  # one pose for every frame
     out = []
     for o in outcomes:
         if not o.ok:
@@ -308,13 +311,13 @@ def _per_frame_planes(stack: FrameStack, outcomes: list[FrameOutcome], result: R
             continue
         depth = stack.full_depth(o.index)
         dqt = {}
-        for name, (uv, vv, uu, gt) in pixels.items():
-            plane = dqt_plane_metrics(uv, depth[vv, uu], intr, region=name, ground_truth_mm=gt,
+        for name, (uv, vv, uu, gt, rays) in pixels.items():
+            plane = dqt_plane_metrics(uv, depth[vv, uu], intr, region=name, ground_truth_mm=gt, rays=rays,
                                       baseline_mm=intr.baseline_mm, focal_px=intr.stereo_focal_px, tolerances=tol)
             dqt[name] = {k: v for k, v in plane.to_json().items() if isinstance(v, int | float) or v is None}
         cov = met.absolute.pose_covariance if met.absolute is not None else None
-        a = absolute_accuracy(depth, intr, bundle, pose, pose_covariance=cov, rendered=met.rendered,
-                              tolerances=tol).to_json()
+        a = absolute_accuracy(depth, intr, bundle, pose, pose_covariance=cov, tolerances=tol,
+                              geometry=geometry).to_json()
         absolute = {k: v for k, v in a.items() if k != "pose" and (isinstance(v, int | float) or v is None)}
         out.append(replace(o, metrics={**o.metrics, "dqt": dqt, "absolute": absolute}))
     return out
@@ -375,8 +378,7 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
                       limits: Limits = DEFAULT_LIMITS, progress: ProgressLike = False) -> Result:
     """Evaluate every frame of a sequence, its temporal noise and its temporal-median frame.
 
-    The frames are decoded in a thread of their own (:func:`depthfix.readahead.read_ahead`), each
-    while the one before it is evaluated.
+    Each frame is decoded in a thread (:func:`depthfix.readahead.read_ahead`) while the one before is evaluated.
 
     Parameters
     ----------
@@ -437,16 +439,17 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
         extra.append(f"the registered pose moves the pattern's centre up to {motion:.2f} mm between frames (more "
                      f"than {limit:g} mm): the fixture or the camera may have moved, and the temporal noise then "
                      "includes the motion")
-    temporal = sigma = None
+    temporal = None
     u0, v0, u1, v1 = stack.rect
-    if len(stack.kept) >= 2:
+    if len(stack.kept) >= 2:  # the pattern's noise, and the sigma map of every pixel in the same pass
         mask = _pattern_mask(result, median, bundle)[v0:v1, u0:u1]
-        temporal = temporal_noise(stack.kept_raw, mask, options.tolerances, scale_mm=stack.scale_mm)
-        sigma = temporal_noise(stack.kept_raw, None, options.tolerances, scale_mm=stack.scale_mm).sigma_mm
+        temporal = temporal_noise(stack.kept_raw, mask, options.tolerances, scale_mm=stack.scale_mm,
+                                  sigma_everywhere=True)
     else:
         extra.append("only one frame was evaluated: no temporal metrics")
     frames = tuple(_per_frame_planes(stack, outcomes, result, bundle, options))
-    seq = SequenceEvaluation(root=sequence.root, frames=frames, temporal=temporal, sigma_mm=sigma, rect=stack.rect,
+    seq = SequenceEvaluation(root=sequence.root, frames=frames, temporal=temporal, rect=stack.rect,
+                             sigma_mm=None if temporal is None else temporal.sigma_all_mm,
                              max_motion_mm=None if motion is None or not math.isfinite(motion) else motion,
                              notes=tuple(extra))
     return replace(result, notes=(*result.notes, *extra), sequence=seq)

@@ -68,13 +68,14 @@ from depthfix.camera import Intrinsics
 from depthfix.capture import Capture
 from depthfix.errors import DepthfixError
 from depthfix.evaluator.markers import Detection
-from depthfix.evaluator.metrology.poseuncertainty import PoseCovariance, pnp_covariance, range_jacobian
+from depthfix.evaluator.metrology.poseuncertainty import PoseCovariance, pnp_covariance
+from depthfix.evaluator.metrology.rangegeometry import RangeGeometry, range_geometry
+from depthfix.evaluator.quantiles import median, percentiles
 from depthfix.evaluator.registration import pnp_pose
 from depthfix.pose import Pose
-from depthfix.raycast import hit_window, render_depth
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
-__all__ = ["AbsoluteAccuracy", "absolute_accuracy", "absolute_from_detection", "line_fit", "range_fit"]
+__all__ = ["AbsoluteAccuracy", "absolute_accuracy", "absolute_from_detection", "line_fit", "medians_near", "range_fit"]
 
 _MAD_SCALE = 1.4826
 _MAX_ROUNDS = 10
@@ -190,12 +191,12 @@ def range_fit(true_mm: np.ndarray, measured_mm: np.ndarray, tolerances: Toleranc
     m = np.asarray(measured_mm, dtype=float)
     if t.shape != m.shape or t.ndim != 1 or len(t) < 3:
         raise ValueError("true_mm and measured_mm must be (n >= 3,) arrays of the same length")
-    a, b = 1.0, float(np.median(m - t))
+    a, b = 1.0, median(m - t)
     kept = np.ones(len(t), dtype=bool)
     for _ in range(_MAX_ROUNDS):
         r = m - (a * t + b)
-        med = float(np.median(r[kept]))
-        mad = float(np.median(np.abs(r[kept] - med)))
+        med = median(r[kept])
+        mad = median(np.abs(r[kept] - med))
         gate = max(tolerances.absolute_outlier_mads * _MAD_SCALE * mad, tolerances.absolute_outlier_floor_mm)
         new = np.abs(r - med) <= gate
         if new.sum() < 3:
@@ -255,25 +256,57 @@ def line_fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float, float]:
     return a, b, math.sqrt(s2 / sxx), math.sqrt(s2 * (1.0 / len(x) + x.mean() ** 2 / sxx))
 
 
-def _median_se(values: np.ndarray) -> float:
-    """Standard error of a median: ``1.2533 * 1.4826 MAD / sqrt(n)`` (normal efficiency)."""
-    mad = float(np.median(np.abs(values - np.median(values))))
+def _median_se(values: np.ndarray, centre: float) -> float:
+    """Standard error of a median ``centre`` of ``values``: ``1.2533 * 1.4826 MAD / sqrt(n)`` (normal efficiency)."""
+    mad = median(np.abs(values - centre))
     return _MEDIAN_EFFICIENCY * _MAD_SCALE * mad / math.sqrt(len(values))
 
 
-def _figures(r_true: np.ndarray, r_meas: np.ndarray) -> np.ndarray:
-    """(4,) float: bias_mm, z_accuracy_pct, depth_scale_error_pct and offset_mm of the kept points (n,)."""
+def _figures(r_true: np.ndarray, r_meas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The kept points' (n,) four figures and their scatter's standard errors (inf where too few points).
+
+    Returns
+    -------
+    figures : (4,) float
+        bias_mm, z_accuracy_pct, depth_scale_error_pct and offset_mm.
+    se : (4,) float
+        Their standard errors from the points' scatter (a median's, the line's).
+    """
     e = r_meas - r_true
-    a, b, _, _ = line_fit(r_true, r_meas)
-    return np.array([np.median(e), 100.0 * np.median(e / r_true), 100.0 * (a - 1.0), b])
+    ratio = e / r_true
+    a, b, se_a, se_b = line_fit(r_true, r_meas)
+    bias, rel = median(e), median(ratio)
+    se = np.array([_median_se(e, bias), 100.0 * _median_se(ratio, rel), 100.0 * se_a, se_b])
+    return np.array([bias, 100.0 * rel, 100.0 * (a - 1.0), b]), np.where(np.isfinite(se), se, np.inf)
 
 
-def _fit_se(r_true: np.ndarray, r_meas: np.ndarray) -> np.ndarray:
-    """(4,) float: the scatter's standard errors of the four figures (inf where there are too few points)."""
-    e = r_meas - r_true
-    _, _, se_a, se_b = line_fit(r_true, r_meas) if np.ptp(r_true) > 0 else (0.0, 0.0, np.inf, np.inf)
-    out = np.array([_median_se(e), 100.0 * _median_se(e / r_true), 100.0 * se_a, se_b])
-    return np.where(np.isfinite(out), out, np.inf)
+def medians_near(base: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """``np.median(rows, axis=1)`` bit for bit, for rows (k, n) that each lie near ``base`` (n,).
+
+    A row is ``base + diff`` with ``min diff <= diff <= max diff``, so each of its order statistics
+    lies within those of ``base`` moved by the two bounds (and a round-off slack): the values
+    below that band are counted, and only those inside it are partitioned.
+    """
+    n = base.shape[0]
+    lo, hi = (n - 1) // 2, n // 2
+    part = np.partition(base, (lo, hi))
+    diff = rows - base
+    dmin, dmax = diff.min(axis=1), diff.max(axis=1)
+    slack = 1e-9 * (np.abs(dmin) + np.abs(dmax) + abs(part[lo]) + abs(part[hi]))
+    low, high = (part[lo] + dmin - slack)[:, None], (part[hi] + dmax + slack)[:, None]
+    below = rows < low
+    band = ~below & (rows <= high)
+    counts = below.sum(axis=1)
+    out = np.empty(len(rows))
+    for k, row in enumerate(rows):
+        b = row[band[k]]
+        i, j = lo - counts[k], hi - counts[k]
+        if i < 0 or j >= len(b):  # NaN (no band), never otherwise
+            out[k] = median(row)
+            continue
+        pb = np.partition(b, (i, j))
+        out[k] = 0.0 + pb[j] if i == j else (0.0 + pb[i] + pb[j]) / 2.0  # np.median's mean of the middle
+    return out
 
 
 def _pose_se(r_true: np.ndarray, r_meas: np.ndarray, jac: np.ndarray, cov: PoseCovariance) -> np.ndarray:
@@ -281,14 +314,28 @@ def _pose_se(r_true: np.ndarray, r_meas: np.ndarray, jac: np.ndarray, cov: PoseC
 
     Central differences one standard deviation along each principal axis of
     the pose covariance, with the kept points' true ranges (n,) moved by the
-    range Jacobian ``jac`` (n, 6) and their median and fit recomputed. The
-    outlier gate is held: a one-sd move (0.1 to 0.5 mm at 600 mm) lies
-    inside its 1 mm floor.
+    range Jacobian ``jac`` (n, 6) and their median and fit recomputed (the
+    medians through :func:`medians_near`: a move shifts the errors nearly
+    uniformly). The outlier gate is held: a one-sd move (0.1 to 0.5 mm at
+    600 mm) lies inside its 1 mm floor.
     """
+    dr = np.array([jac @ step for step in cov.steps().T])
+    moved = np.concatenate((r_true + dr, r_true - dr))  # (12, n): each step forth, then each back
+    e, e0 = r_meas - moved, r_meas - r_true
+    ym = r_meas.mean()
+    dy = r_meas - ym
+    fits = []
+    for t in moved:  # line_fit's slope and intercept, their arithmetic (r_meas's side once)
+        tm = t.mean()
+        dt = t - tm
+        slope = float(dt @ dy / float(dt @ dt))
+        fits.append((slope, float(ym - slope * tm)))
+    fits = np.array(fits)
+    figs = np.column_stack((medians_near(e0, e), 100.0 * medians_near(e0 / r_true, e / moved),
+                            100.0 * (fits[:, 0] - 1.0), fits[:, 1]))
     var = np.zeros(4)
-    for step in cov.steps().T:
-        dr = jac @ step
-        var += ((_figures(r_true + dr, r_meas) - _figures(r_true - dr, r_meas)) / 2.0) ** 2
+    for k in range(len(dr)):
+        var += ((figs[k] - figs[len(dr) + k]) / 2.0) ** 2
     return np.sqrt(var)
 
 
@@ -299,44 +346,20 @@ def _withheld(value: float, se: float, bound: float, name: str, unit: str) -> tu
                   f"{bound:g}{unit} (it would read {value:+.3g}{unit})"]
 
 
-def _candidates(d: np.ndarray, intrinsics: Intrinsics, bundle: Bundle, pose: Pose,
-                rendered: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, ...]:
-    """The pattern and sticker pixels with depth, in row-major order (see :func:`absolute_accuracy`).
-
-    Returns
-    -------
-    faces : (n,) int
-        The face each pixel's ray hits under ``pose``.
-    units : (n, 3) float
-        The pixels' unit ray directions (camera frame).
-    r_true, r_meas : (n,) float, mm
-        The true and the measured range along each ray.
-    pattern, sticker : (n,) bool
-        On a pattern feature; on a marker sticker.
-    """
-    true_z, face = rendered if rendered is not None else render_depth(bundle.mesh, intrinsics, pose)
-    # only the rectangle that holds every hit can hold a candidate (row-major order, as over the image)
-    v0, v1, u0, u1 = hit_window(face)
-    face, true_z, d = face[v0:v1, u0:u1], true_z[v0:v1, u0:u1], d[v0:v1, u0:u1]
-    hit = face >= 0
-    labels = np.full(face.shape, -1, dtype=np.int64)
-    labels[hit] = bundle.face_labels[face[hit]]
-    stickers = [v for k, v in bundle.parts.items() if k.startswith("marker-")]
-    on_pattern = np.isin(labels, bundle.feature_face_labels)
-    on_sticker = np.isin(labels, stickers)
-    sel = (on_pattern | on_sticker) & np.isfinite(d) & (d > 0)
-    vv, uu = np.nonzero(sel)
-    rays = intrinsics.rays(np.column_stack((uu + u0, vv + v0)).astype(float))
-    length = np.linalg.norm(rays, axis=1)
-    return (face[vv, uu], rays / length[:, None], true_z[vv, uu] * length, d[vv, uu] * length, on_pattern[vv, uu],
-            on_sticker[vv, uu])
+def _candidates(d: np.ndarray, g: RangeGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """Which of ``g``'s pixels have depth (indices into them, row-major), and their measured range, mm."""
+    v0, v1, u0, u1 = g.window
+    dv = d[v0:v1, u0:u1][g.vv, g.uu]
+    idx = np.flatnonzero(np.isfinite(dv) & (dv > 0))
+    return idx, dv[idx] * g.length[idx]
 
 
 def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bundle, pose: Pose, *,
                       pose_covariance: PoseCovariance | None,
                       reprojection_rms_px: float | None = None,
                       rendered: tuple[np.ndarray, np.ndarray] | None = None,
-                      tolerances: Tolerances = DEFAULT_TOLERANCES) -> AbsoluteAccuracy:
+                      tolerances: Tolerances = DEFAULT_TOLERANCES,
+                      geometry: RangeGeometry | None = None) -> AbsoluteAccuracy:
     """Range errors of the pattern and sticker pixels under a colour-only pose.
 
     Parameters
@@ -360,6 +383,9 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
         the same rendering); rendered here otherwise.
     tolerances : Tolerances
         ``fit_min_points``, the outlier gate and ``absolute_max_se_pct``.
+    geometry : RangeGeometry, optional
+        ``range_geometry(intrinsics, bundle, pose, rendered)`` (:mod:`~depthfix.evaluator.metrology.rangegeometry`),
+        when the caller has it already (a sequence's frames share the colour pose).
 
     Returns
     -------
@@ -370,7 +396,9 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
     d = np.asarray(depth_mm, dtype=float)
     if d.shape != (intrinsics.height, intrinsics.width):
         raise ValueError(f"depth_mm must have shape {(intrinsics.height, intrinsics.width)}, got {d.shape}")
-    faces, units, r_true, r_meas, pattern, sticker = _candidates(d, intrinsics, bundle, pose, rendered)
+    g = geometry if geometry is not None else range_geometry(intrinsics, bundle, pose, rendered)
+    idx, r_meas = _candidates(d, g)
+    r_true = g.true_range_mm[idx]
     need = max(int(tolerances.fit_min_points), 3)
     empty = np.zeros(0)
     none6 = (None,) * 6
@@ -385,23 +413,20 @@ def absolute_accuracy(depth_mm: np.ndarray, intrinsics: Intrinsics, bundle: Bund
                                 (f"only {int(kept.sum())} points survive the outlier gate; need {need}",),
                                 pose_covariance)
     notes: list[str] = []
-    bias, z_acc, scale, offset = _figures(rt, r_meas[kept])
-    se = _fit_se(rt, r_meas[kept])
+    (bias, z_acc, scale, offset), se = _figures(rt, r_meas[kept])
     if pose_covariance is None:
         notes.append("the standard errors leave out the pose's own uncertainty: the pose was given as exact")
     else:
-        normals = np.asarray(bundle.mesh.face_normals)[faces[kept]] @ pose.R_camera_from_fixture.T
-        jac = range_jacobian(units[kept] * rt[:, None], normals)
-        se = np.hypot(se, _pose_se(rt, r_meas[kept], jac, pose_covariance))
-    range_mm = float(np.median(rt))
+        se = np.hypot(se, _pose_se(rt, r_meas[kept], g.jacobian[idx[kept]], pose_covariance))
+    range_mm = median(rt)
     bound = float(tolerances.absolute_max_se_pct)
     scale_out, why_scale = _withheld(scale, float(se[2]), bound, "depth_scale_error_pct", " %")
     z_out, why_z = _withheld(z_acc, float(se[1]), bound, "z_accuracy_pct", " %")
     bias_out, why_bias = _withheld(bias, float(se[0]), bound * range_mm / 100.0, "bias_mm", " mm")
-    p5, p95 = np.percentile(rt, [5, 95])
+    p5, p95 = percentiles(rt, (5, 95))
     return AbsoluteAccuracy(
         pose=pose, reprojection_rms_px=reprojection_rms_px, candidates=len(r_true), points=int(kept.sum()),
-        pattern_points=int((pattern & kept).sum()), sticker_points=int((sticker & kept).sum()),
+        pattern_points=int((g.pattern[idx] & kept).sum()), sticker_points=int((g.sticker[idx] & kept).sum()),
         bias_mm=bias_out, z_accuracy_pct=z_out, depth_scale_error_pct=scale_out,
         depth_scale_error_se_pct=_finite(se[2]), offset_mm=offset if scale_out is not None else None,
         range_span_mm=float(p95 - p5), error_mm=err, true_range_mm=rt,

@@ -188,8 +188,8 @@ def _z_accuracy_pct(z_fit: float, dist: np.ndarray, gt_mm: float) -> float | Non
     """The DQT's Z accuracy: the upper median of ``z_fit - GT + d_i`` over GT, %; None off the centre ray."""
     if not (math.isfinite(z_fit) and gt_mm > 0):
         return None
-    errors = np.sort(z_fit - gt_mm + dist)
-    return 100.0 * float(errors[len(errors) // 2]) / gt_mm
+    errors = z_fit - gt_mm + dist
+    return 100.0 * float(np.partition(errors, len(errors) // 2)[len(errors) // 2]) / gt_mm
 
 
 def _subpixel_rms_px(kept: np.ndarray, dist: np.ndarray, n: np.ndarray, bf: float) -> float:
@@ -200,14 +200,15 @@ def _subpixel_rms_px(kept: np.ndarray, dist: np.ndarray, n: np.ndarray, bf: floa
     focal length, mm px.
     """
     foot = kept - dist[:, None] * n
-    diff = bf / np.linalg.norm(kept, axis=1) - bf / np.linalg.norm(foot, axis=1)
+    (x, y, z), (fx, fy, fz) = kept.T, foot.T  # |p| as np.linalg.norm(axis=1) sums it, (x^2 + y^2) + z^2: the same bits
+    diff = bf / np.sqrt((x * x + y * y) + z * z) - bf / np.sqrt((fx * fx + fy * fy) + fz * fz)
     return float(np.sqrt(np.mean(diff**2)))
 
 
 def dqt_plane_metrics(pixels: np.ndarray, depth_mm: np.ndarray, intrinsics: Intrinsics, *, region: str = "roi",
                       ground_truth_mm: float | None = None, baseline_mm: float | None = None,
-                      focal_px: float | None = None,
-                      tolerances: Tolerances = DEFAULT_TOLERANCES) -> DqtPlane:
+                      focal_px: float | None = None, tolerances: Tolerances = DEFAULT_TOLERANCES,
+                      rays: np.ndarray | None = None) -> DqtPlane:
     """The DQT's plane metrics of one ROI.
 
     Parameters
@@ -233,6 +234,8 @@ def dqt_plane_metrics(pixels: np.ndarray, depth_mm: np.ndarray, intrinsics: Intr
         when it is known).
     tolerances : Tolerances
         ``fit_min_points``.
+    rays : (n, 3) float, optional
+        ``intrinsics.rays(pixels)``, when the caller has them (a sequence's frames share the ROIs).
 
     Returns
     -------
@@ -253,7 +256,7 @@ def dqt_plane_metrics(pixels: np.ndarray, depth_mm: np.ndarray, intrinsics: Intr
         return DqtPlane(**base, fill_rate_pct=fill,
                         notes=(f"too few points for a plane: {valid} valid pixels, need "
                                f"{max(int(tolerances.fit_min_points), 3)}",))
-    pts = intrinsics.rays(uv[ok]) * z[ok, None]
+    pts = (intrinsics.rays(uv[ok]) if rays is None else rays[ok]) * z[ok, None]
     plane = plane_from_points(pts)
     if plane is None:
         return DqtPlane(**base, fill_rate_pct=fill, notes=("the region's points span no plane",))

@@ -58,6 +58,7 @@ from typing import Any
 import numpy as np
 
 from depthfix.evaluator.metrology.fitsolver import Model, minimise, standard_error
+from depthfix.evaluator.quantiles import percentiles
 
 __all__ = ["CylinderFit", "PlaneFit", "RadialFit", "SphereFit", "arc_half_angle_deg", "fit_cylinder", "fit_plane",
            "fit_sphere", "form_range", "orthonormal_basis"]
@@ -75,18 +76,30 @@ def _points(points_mm: Any, minimum: int) -> np.ndarray:
     return p
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``numpy.cross`` of two 3-vectors, without its per-call overhead (the same arithmetic)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+def _basis(a: np.ndarray) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """:func:`orthonormal_basis` in Python floats (a 3-vector's cross products cost less so than in NumPy)."""
+    ax, ay, az = a.tolist()
+    hx, hy = (1.0, 0.0) if abs(ax) < 0.9 else (0.0, 1.0)
+    ux, uy, uz = -az * hy, az * hx, ax * hy - ay * hx  # a x (hx, hy, 0)
+    norm = math.sqrt(ux * ux + uy * uy + uz * uz)
+    ux, uy, uz = ux / norm, uy / norm, uz / norm
+    return (ux, uy, uz), (ay * uz - az * uy, az * ux - ax * uz, ax * uy - ay * ux)
 
 
 def orthonormal_basis(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit vectors that complete unit ``a`` to a right-handed orthonormal basis ``(e1, e2, a)``."""
-    a = np.asarray(a, dtype=float)
-    helper = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = _cross(a, helper)
-    e1 /= math.sqrt(float(e1 @ e1))
-    return e1, _cross(a, e1)
+    e1, e2 = _basis(np.asarray(a, dtype=float))
+    return np.array(e1), np.array(e2)
+
+
+def _arc_deg(u: np.ndarray) -> float:
+    """:func:`arc_half_angle_deg` of unit directions ``u`` (n, d)."""
+    m = u.mean(axis=0)
+    norm = float(np.linalg.norm(m))
+    if norm < 1e-9:
+        return 180.0
+    cos = np.clip(u @ (m / norm), -1.0, 1.0)
+    return float(np.degrees(np.arccos(float(percentiles(cos, (1,))[0]))))
 
 
 def arc_half_angle_deg(radial: np.ndarray) -> float:
@@ -98,13 +111,7 @@ def arc_half_angle_deg(radial: np.ndarray) -> float:
         Directions from the centre (or axis) to the points; need not be unit.
     """
     u = np.asarray(radial, dtype=float)
-    u = u / np.linalg.norm(u, axis=1, keepdims=True)
-    m = u.mean(axis=0)
-    norm = float(np.linalg.norm(m))
-    if norm < 1e-9:
-        return 180.0
-    cos = np.clip(u @ (m / norm), -1.0, 1.0)
-    return float(np.degrees(np.arccos(np.percentile(cos, 1))))
+    return _arc_deg(u / np.linalg.norm(u, axis=1, keepdims=True))
 
 
 def form_range(residuals_mm: np.ndarray, exclusion_fraction: float) -> tuple[np.ndarray, int]:
@@ -126,10 +133,16 @@ def form_range(residuals_mm: np.ndarray, exclusion_fraction: float) -> tuple[np.
     (3, False, False)
     """
     r = np.abs(np.asarray(residuals_mm, dtype=float))
-    k = math.floor(exclusion_fraction * len(r) + 1e-9)
-    keep = np.ones(len(r), dtype=bool)
-    if k:
+    n = len(r)
+    k = math.floor(exclusion_fraction * n + 1e-9)
+    keep = np.ones(n, dtype=bool)
+    if k and not np.isfinite(r).all():
         keep[np.argsort(-r, kind="stable")[:k]] = False
+    elif k:  # the k largest, ties to the lowest index (a stable sort's order), by one partition
+        kth = np.partition(r, n - k)[n - k]
+        above = r > kth
+        keep[above] = False
+        keep[np.flatnonzero(r == kth)[:k - int(np.count_nonzero(above))]] = False
     return keep, k
 
 
@@ -193,7 +206,7 @@ def _sphere_model(p: np.ndarray) -> Model:
         w = f / np.maximum(rho, 1e-300)  # Hess |p - c| = (I - u u^T) / rho
         s2 = np.zeros((4, 4))
         s2[:3, :3] = float(w.sum()) * np.eye(3) - (u * w[:, None]).T @ u
-        return f, j, s2
+        return f, j.T @ j, j.T @ f, s2
     return model
 
 
@@ -227,7 +240,7 @@ def fit_sphere(points_mm: Any, start: tuple[np.ndarray, float] | None = None) ->
     ok = bool(sol.converged and np.isfinite(sol.state).all())
     resid = np.linalg.norm(p - c, axis=1) - r
     return SphereFit(center_mm=c, radius_mm=r, residuals_mm=resid, converged=ok, message=sol.message,
-                     evaluations=sol.evaluations, radius_se_mm=standard_error(sol.jac, sol.residuals, 3),
+                     evaluations=sol.evaluations, radius_se_mm=standard_error(sol.jtj, sol.residuals, 3),
                      arc_half_angle_deg=arc_half_angle_deg(p - c))
 
 
@@ -247,27 +260,47 @@ class CylinderFit(RadialFit):
     axis: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
 
 
-def _circle_fit(xy: np.ndarray) -> tuple[np.ndarray, float]:
-    """Algebraic (Kasa) circle: ``x^2 + y^2 = 2 c . x + (r^2 - |c|^2)``."""
-    a = np.column_stack((2.0 * xy, np.ones(len(xy))))
-    sol, *_ = np.linalg.lstsq(a, np.einsum("ij,ij->i", xy, xy), rcond=None)
-    c = sol[:2]
-    return c, math.sqrt(max(float(sol[2] + c @ c), 1e-12))
+def _circle_fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
+    """Algebraic (Kasa) circle ``x^2 + y^2 = 2 c . x + (r^2 - |c|^2)`` of centred points: ``(cx, cy, r)``.
+
+    By its 3 x 3 normal equations (the points centred on their centroid keep them well conditioned;
+    least squares where they are singular).
+    """
+    a = np.empty((3, len(x)))
+    np.multiply(x, 2.0, out=a[0])
+    np.multiply(y, 2.0, out=a[1])
+    a[2] = 1.0
+    b = x * x + y * y
+    try:
+        sol = np.linalg.solve(a @ a.T, a @ b)
+    except np.linalg.LinAlgError:
+        sol = np.linalg.lstsq(a.T, b, rcond=None)[0]
+    cx, cy = float(sol[0]), float(sol[1])
+    return cx, cy, math.sqrt(max(float(sol[2]) + cx * cx + cy * cy, 1e-12))
 
 
-def _radial(p: np.ndarray, p0: np.ndarray, a: np.ndarray) -> np.ndarray:
-    d = p - p0
-    return d - np.outer(d @ a, a)
+def _arc_rows_deg(u: np.ndarray) -> float:
+    """:func:`arc_half_angle_deg` of unit directions given as rows ``u`` (d, n) (contiguous sums)."""
+    m = u.mean(axis=1)
+    norm = float(np.linalg.norm(m))
+    if norm < 1e-9:
+        return 180.0
+    cos = np.clip((m / norm) @ u, -1.0, 1.0)
+    return float(np.degrees(np.arccos(float(percentiles(cos, (1,))[0]))))
 
 
 def _axis_frame(a: np.ndarray) -> np.ndarray:
     """``(3, 3)``: columns e1, e2, a (:func:`orthonormal_basis`)."""
-    e1, e2 = orthonormal_basis(a)
-    return np.column_stack((e1, e2, a))
+    ax, ay, az = a.tolist()
+    (e1x, e1y, e1z), (e2x, e2y, e2z) = _basis(a)
+    return np.array([[e1x, e2x, ax], [e1y, e2y, ay], [e1z, e2z, az]])
+
+
+_CylinderState = tuple[np.ndarray, np.ndarray, float, np.ndarray]  # axis point, unit axis, radius, _axis_frame(axis)
 
 
 def _cylinder_model(p: np.ndarray) -> Model:
-    """The cylinder's residuals about a state ``(p0, a, r)``, in its local parameters.
+    """The cylinder's residuals about a state ``(p0, a, r, frame)``, in its local parameters.
 
     The parameters are ``(alpha, beta, s, t, r)``: the axis turned to
     ``a + alpha e1 + beta e2`` (normalised), its point moved to
@@ -275,40 +308,52 @@ def _cylinder_model(p: np.ndarray) -> Model:
     coordinates ``(X, Y, Z)``, and at zero parameters the distance to the axis
     is ``rho = hypot(X, Y)`` with gradient ``-(Z X, Z Y, X, Y) / rho`` and
     ``Hess(rho^2) / 2`` of entries ``Z^2 - X^2, Z^2 - Y^2, -X Y`` (turns),
-    ``Z`` (turn with its shift) and ``1`` (shifts).
+    ``Z`` (turn with its shift) and ``1`` (shifts). The sums over the points
+    are two matrix products: ``J^T (J, f, w J_4)`` (``w = f / rho``, J_4 the
+    turns and shifts) and the w-weighted moments of ``(X, Y, Z, 1)``.
     """
-    def model(state: tuple[np.ndarray, np.ndarray, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        p0, a, r = state
-        xyz = (p - p0) @ _axis_frame(a)
-        x, y, z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
-        rho = np.hypot(x, y)
-        inv = 1.0 / np.maximum(rho, 1e-300)
+    n = len(p)
+    pt = np.ascontiguousarray(p.T)  # (3, n): a subtraction down a 3-wide axis costs four times a row's
+
+    def model(state: _CylinderState) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        p0, _, r, frame = state
+        t = np.empty((4, n))  # rows X, Y, Z, 1: every sum below runs along contiguous rows
+        np.matmul(frame.T, pt - p0[:, None], out=t[:3])
+        t[3] = 1.0
+        x, y, z = t[0], t[1], t[2]
+        rho = np.sqrt(x * x + y * y)
+        minv = -1.0 / np.maximum(rho, 1e-300)
         f = rho - r
-        j = np.empty((len(p), 5))
-        j[:, 0] = -z * x * inv
-        j[:, 1] = -z * y * inv
-        j[:, 2] = -x * inv
-        j[:, 3] = -y * inv
-        j[:, 4] = -1.0
-        w = f * inv  # sum f Hess(rho) = sum w (Hess(rho^2) / 2 - grad rho grad rho^T)
-        zz, wz, ws = float(w @ (z * z)), float(w @ z), float(w.sum())
-        half = np.array([[zz - float(w @ (x * x)), -float(w @ (x * y)), wz, 0.0],
-                         [-float(w @ (x * y)), zz - float(w @ (y * y)), 0.0, wz],
-                         [wz, 0.0, ws, 0.0],
-                         [0.0, wz, 0.0, ws]])
-        j4 = j[:, :4]
+        w = -f * minv  # f / rho: sum f Hess(rho) = sum w (Hess(rho^2) / 2 - grad rho grad rho^T)
+        k = np.empty((10, n))  # rows: J (5), f, w J_4 (4)
+        zm = z * minv
+        np.multiply(x, zm, out=k[0])
+        np.multiply(y, zm, out=k[1])
+        np.multiply(x, minv, out=k[2])
+        np.multiply(y, minv, out=k[3])
+        k[4] = -1.0
+        k[5] = f
+        np.multiply(k[:4], w, out=k[6:])
+        big = k[:5] @ k.T
+        (xx, xy, _, _), (_, yy, _, _), (_, _, zz, wz), (_, _, _, ws) = ((t * w) @ t.T).tolist()
         s2 = np.zeros((5, 5))
-        s2[:4, :4] = half - (j4 * w[:, None]).T @ j4
-        return f, j, s2
+        s2[:4, :4] = np.array([[zz - xx, -xy, wz, 0.0], [-xy, zz - yy, 0.0, wz], [wz, 0.0, ws, 0.0],
+                               [0.0, wz, 0.0, ws]]) - big[:4, 6:]
+        return f, big[:, :5], big[:, 5], s2
     return model
 
 
-def _cylinder_retract(state: tuple[np.ndarray, np.ndarray, float], dx: np.ndarray
-                      ) -> tuple[np.ndarray, np.ndarray, float]:
-    p0, a, r = state
-    e = _axis_frame(a)
-    m = a + dx[0] * e[:, 0] + dx[1] * e[:, 1]
-    return p0 + dx[2] * e[:, 0] + dx[3] * e[:, 1], m / math.sqrt(float(m @ m)), r + float(dx[4])
+def _cylinder_retract(state: _CylinderState, dx: np.ndarray) -> _CylinderState:
+    """The axis turned to ``a + dx0 e1 + dx1 e2`` (normalised), its point moved by ``dx2 e1 + dx3 e2``."""
+    p0, a, r, e = state
+    d0, d1, d2, d3, d4 = dx.tolist()
+    (e1x, e2x, _), (e1y, e2y, _), (e1z, e2z, _) = e.tolist()
+    (ax, ay, az), (px, py, pz) = a.tolist(), p0.tolist()
+    mx, my, mz = ax + d0 * e1x + d1 * e2x, ay + d0 * e1y + d1 * e2y, az + d0 * e1z + d1 * e2z
+    norm = math.sqrt(mx * mx + my * my + mz * mz)
+    turned = np.array([mx / norm, my / norm, mz / norm])
+    moved = np.array([px + d2 * e1x + d3 * e2x, py + d2 * e1y + d3 * e2y, pz + d2 * e1z + d3 * e2z])
+    return moved, turned, r + d4, _axis_frame(turned)
 
 
 def fit_cylinder(points_mm: Any, start: tuple[np.ndarray, np.ndarray, float] | None = None) -> CylinderFit:
@@ -335,29 +380,29 @@ def fit_cylinder(points_mm: Any, start: tuple[np.ndarray, np.ndarray, float] | N
     (True, 2.0, [0.0, 1.0, 0.0])
     """
     p = _points(points_mm, 5)
-    centroid = p.mean(axis=0)
+    centroid = (np.ones(len(p)) @ p) / len(p)  # a product: a mean down the short axis costs ten times more
     if start is None:
-        _, _, vt = np.linalg.svd(p - centroid, full_matrices=False)
+        q = p - centroid
+        _, _, vt = np.linalg.svd(q, full_matrices=False)
         a0 = vt[0]
         e1, e2 = orthonormal_basis(a0)
-        q = p - centroid
-        c2, r0 = _circle_fit(np.column_stack((q @ e1, q @ e2)))
-        p0 = centroid + c2[0] * e1 + c2[1] * e2
+        cx, cy, r0 = _circle_fit(q @ e1, q @ e2)
+        p0 = centroid + cx * e1 + cy * e2
     else:
         p0, a0, r0 = np.asarray(start[0], float), np.asarray(start[1], float), float(start[2])
         a0 = a0 / np.linalg.norm(a0)
-    sol = minimise(_cylinder_model(p), (p0, a0, r0), _cylinder_retract, lambda st: abs(st[2]))
-    q0, a, r = sol.state
+    sol = minimise(_cylinder_model(p), (p0, a0, r0, _axis_frame(a0)), _cylinder_retract, lambda st: abs(st[2]))
+    q0, a, r, _ = sol.state
     r = abs(r)
     q0 = q0 + ((centroid - q0) @ a) * a  # the axis point nearest the centroid
     if a @ a0 < 0:
         a = -a
     ok = bool(sol.converged and np.isfinite(q0).all() and np.isfinite(a).all() and math.isfinite(r))
-    radial = _radial(p, q0, a)
-    resid = np.linalg.norm(radial, axis=1) - r
-    return CylinderFit(point_mm=q0, axis=a, radius_mm=r, residuals_mm=resid, converged=ok, message=sol.message,
-                       evaluations=sol.evaluations, radius_se_mm=standard_error(sol.jac, sol.residuals, 4),
-                       arc_half_angle_deg=arc_half_angle_deg(radial))
+    xy = _axis_frame(a)[:, :2].T @ (p - q0).T  # (2, n): each point across the axis
+    dist = np.sqrt(xy[0] * xy[0] + xy[1] * xy[1])
+    return CylinderFit(point_mm=q0, axis=a, radius_mm=r, residuals_mm=dist - r, converged=ok, message=sol.message,
+                       evaluations=sol.evaluations, radius_se_mm=standard_error(sol.jtj, sol.residuals, 4),
+                       arc_half_angle_deg=_arc_rows_deg(xy / dist))
 
 
 @dataclass(frozen=True, eq=False)
