@@ -35,6 +35,7 @@ and discovery finds them):
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
@@ -192,10 +193,18 @@ def capture_files(path: str | Path, *, frame: int | None = None, image: str | Pa
                               intrinsics=Path(intrinsics) if intrinsics else None)
 
 
-def hash_inputs(files: Mapping[str, Path]) -> dict[str, dict[str, str]]:
-    """``{role: {path, sha256}}`` of input files, as recorded in ``result.json``."""
-    return {role: {"path": str(Path(p).resolve()), "sha256": sha256_file(Path(p))}
-            for role, p in sorted(files.items())}
+def hash_inputs(files: Mapping[str, Path], stop: threading.Event | None = None) -> dict[str, dict[str, str]]:
+    """``{role: {path, sha256}}`` of input files, as recorded in ``result.json``.
+
+    ``stop``: checked between files; once set, the files not yet hashed are left out (the caller has given
+    up on the result: a sequence hashed in a thread of its own whose evaluation failed or was interrupted).
+    """
+    out = {}
+    for role, p in sorted(files.items()):
+        if stop is not None and stop.is_set():
+            break
+        out[role] = {"path": str(Path(p).resolve()), "sha256": sha256_file(Path(p))}
+    return out
 
 
 def read_found(found: CaptureFiles, depth_scale: float | None = None) -> Capture:

@@ -24,7 +24,9 @@ BLAS thread and one OpenCV thread (:mod:`depthfix.threadpools`). Computing ends 
 from __future__ import annotations
 
 import os
+import threading
 from collections.abc import Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -221,13 +223,21 @@ def evaluate(capture: Inputs | Capture | str | os.PathLike[str], bundle: Bundle 
     with one_thread_each():  # small products and images: the libraries' pools cost more than they save
         clock = Clock()
         refs = load_references(inp.bundle, opt)
-        inputs = hash_inputs({**inp.files, **refs.files()})
-        clock.lap("inputs")
+        files = {**inp.files, **refs.files()}
         if inp.sequence is not None:
             from depthfix.evaluator.sequences import evaluate_sequence  # a single frame never needs it
 
-            result = evaluate_sequence(inp.sequence, inp.bundle, refs, opt, inputs, inp.notes, progress=progress)
+            stop = threading.Event()  # the files are hashed while the frames are evaluated, given up if they fail
+            with ThreadPoolExecutor(1, thread_name_prefix="depthfix-hash") as hasher:
+                hashed = hasher.submit(hash_inputs, files, stop)
+                try:
+                    result = evaluate_sequence(inp.sequence, inp.bundle, refs, opt, hashed, inp.notes,
+                                               progress=progress)
+                finally:
+                    stop.set()  # done by now if it succeeded
         else:
+            inputs = hash_inputs(files)
+            clock.lap("inputs")
             engine = FrameEvaluator(inp.bundle, options=opt, references=refs, track=False)
             try:
                 result = engine.evaluate(inp.capture, inputs=inputs, notes=inp.notes, clock=clock)

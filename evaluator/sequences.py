@@ -374,7 +374,8 @@ def _each_frame(sequence: Sequence, engine: FrameEvaluator, limits: Limits,
 
 
 def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, options: EvaluateOptions,
-                      inputs: Mapping[str, Mapping[str, str]], notes: Seq[str] = (),
+                      inputs: Mapping[str, Mapping[str, str]] | Future[dict[str, dict[str, str]]],
+                      notes: Seq[str] = (),
                       limits: Limits = DEFAULT_LIMITS, progress: ProgressLike = False) -> Result:
     """Evaluate every frame of a sequence, its temporal noise and its temporal-median frame.
 
@@ -386,8 +387,9 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
     bundle : Bundle
     refs : References
     options : EvaluateOptions
-    inputs : mapping
-        ``{role: {path, sha256}}`` recorded in the result (every frame's files).
+    inputs : mapping or Future
+        ``{role: {path, sha256}}`` recorded in the result (every frame's files), or its future: the
+        files are then hashed in another thread while the frames are evaluated.
     notes : sequence of str
         Notes of the loading.
     limits : Limits
@@ -424,7 +426,8 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
                          + "; ".join(f"frame {o.name}: {o.error}" for o in failed[:_MAX_PROBLEMS])
                          + ("; ..." if len(failed) > _MAX_PROBLEMS else ""))
     try:
-        result = engine.evaluate(median, inputs=inputs, notes=(*notes, *seq_notes))
+        hashed = inputs.result() if isinstance(inputs, Future) else inputs
+        result = engine.evaluate(median, inputs=hashed, notes=(*notes, *seq_notes))
     except DepthfixError as exc:
         raise DepthfixError(f"the temporal-median frame of the sequence {sequence.root} failed: {exc.message}",
                             problems=exc.problems, hint=exc.hint) from None

@@ -67,6 +67,20 @@ def test_input_hashes_are_sha256_of_each_file(tmp_path):
     assert rec["color.png"]["path"] == str((tmp_path / "f" / "color.png").resolve())
 
 
+def test_hashing_given_up_leaves_the_files_not_yet_hashed_out(tmp_path):
+    """A sequence's files are hashed in a thread of their own; once its evaluation is given up, so is the rest."""
+    import hashlib
+    import threading
+
+    found = capture_files(_frame(tmp_path / "f"))
+    stop = threading.Event()
+    whole = hash_inputs(found.files, stop)
+    assert sorted(whole) == sorted(found.files)
+    assert whole["depth.png"]["sha256"] == hashlib.sha256((tmp_path / "f" / "depth.png").read_bytes()).hexdigest()
+    stop.set()
+    assert hash_inputs(found.files, stop) == {}
+
+
 def test_read_capture_reads_any_layout(tmp_path):
     np.testing.assert_allclose(read_capture(_frame(tmp_path / "f", 612.3)).depth_mm, 612.3)
     _sequence(tmp_path / "s")
