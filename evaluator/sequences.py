@@ -285,6 +285,23 @@ def _rect(bundle: Bundle, pose: Pose, capture: Capture) -> tuple[int, int, int, 
     return max(0, int(u0)), max(0, int(v0)), min(intr.width, int(u1)), min(intr.height, int(v1))
 
 
+def _motion(outcomes: list[FrameOutcome], result: Result, bundle: Bundle,
+            options: EvaluateOptions) -> tuple[list[FrameOutcome], float | None, list[str]]:
+    """Each frame's motion of the pattern's centre from the temporal-median frame's pose; the largest; its note."""
+    centre = _centre(bundle)
+    at = result.pose.to_camera(centre[None])[0]
+    outcomes = [replace(o, motion_mm=float(np.linalg.norm(o.pose.to_camera(centre[None])[0] - at)))
+                if o.pose is not None else o for o in outcomes]
+    motion = max((o.motion_mm for o in outcomes if o.motion_mm is not None), default=None)
+    extra: list[str] = []
+    limit = options.tolerances.sequence_max_motion_mm
+    if motion is not None and motion > limit:
+        extra.append(f"the registered pose moves the pattern's centre up to {motion:.2f} mm between frames (more "
+                     f"than {limit:g} mm): the fixture or the camera may have moved, and the temporal noise then "
+                     "includes the motion")
+    return outcomes, motion, extra
+
+
 def _centre(bundle: Bundle) -> np.ndarray:
     lo, hi = bundle.roi_mm
     return (np.asarray(lo, float) + np.asarray(hi, float)) / 2
@@ -431,17 +448,7 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
     except DepthfixError as exc:
         raise DepthfixError(f"the temporal-median frame of the sequence {sequence.root} failed: {exc.message}",
                             problems=exc.problems, hint=exc.hint) from None
-    centre = _centre(bundle)
-    at = result.pose.to_camera(centre[None])[0]
-    outcomes = [replace(o, motion_mm=float(np.linalg.norm(o.pose.to_camera(centre[None])[0] - at)))
-                if o.pose is not None else o for o in outcomes]
-    motion = max((o.motion_mm for o in outcomes if o.motion_mm is not None), default=None)
-    extra: list[str] = []
-    limit = options.tolerances.sequence_max_motion_mm
-    if motion is not None and motion > limit:
-        extra.append(f"the registered pose moves the pattern's centre up to {motion:.2f} mm between frames (more "
-                     f"than {limit:g} mm): the fixture or the camera may have moved, and the temporal noise then "
-                     "includes the motion")
+    outcomes, motion, extra = _motion(outcomes, result, bundle, options)
     temporal = None
     u0, v0, u1, v1 = stack.rect
     if len(stack.kept) >= 2:  # the pattern's noise, and the sigma map of every pixel in the same pass
