@@ -49,6 +49,7 @@ from depthfix import __version__
 from depthfix.errors import DepthfixError, ParameterError
 from depthfix.interrupts import describe, exit_on_signal, held_interrupts, termination_as_interrupt
 from depthfix.lazyhelp import HelpFormatter
+from depthfix.nativestderr import stderr_audible
 
 __all__ = ["main"]
 
@@ -120,7 +121,7 @@ def _flag_for(parser: argparse.ArgumentParser, args: argparse.Namespace, param: 
 
 def _error(text: str) -> int:
     """Print the ``error:`` line whole (a signal meanwhile is moot: the command has failed); return 2."""
-    with contextlib.suppress(KeyboardInterrupt), held_interrupts():
+    with contextlib.suppress(KeyboardInterrupt), held_interrupts(), stderr_audible():  # not into a decode's silence
         sys.stderr.write(f"error: {text}\n")
     return 2
 
@@ -174,7 +175,8 @@ def _main(argv: Sequence[str] | None, hard_exit: list[bool]) -> int:
         if code is not None:  # the command had ended (its line printed) when the signal came: its outcome stands
             return code
         stop = describe(exc)
-        sys.stderr.write(f"{stop.reason}\n")
+        with stderr_audible():
+            sys.stderr.write(f"{stop.reason}\n")
         return stop.exit_code
 
 

@@ -18,25 +18,19 @@ silenced during decoding so that a user sees one ``error:`` line.
 
 from __future__ import annotations
 
-import contextlib
-import os
 import struct
-import sys
-import threading
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
 from depthfix.errors import DepthfixError
 from depthfix.limits import DEFAULT_LIMITS, Limits
+from depthfix.nativestderr import quiet_native_stderr
 
-__all__ = ["decode_image", "encode_png", "image_size", "quiet_native_stderr", "read_image_file", "write_png"]
+__all__ = ["decode_image", "encode_png", "image_size", "read_image_file", "write_png"]
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
-_STDERR_LOCK = threading.Lock()
-_SILENCED = [0, -1]  # threads inside quiet_native_stderr, and the saved descriptor 2 (-1: none)
 
 
 def image_size(data: bytes) -> tuple[int, int] | None:
@@ -73,42 +67,6 @@ def image_size(data: bytes) -> tuple[int, int] | None:
             i += 2 + length
         raise ValueError("the JPEG header is truncated (no frame header found)")
     return None
-
-
-@contextlib.contextmanager
-def quiet_native_stderr() -> Iterator[None]:
-    """Silence what native libraries (libpng, libjpeg) write to file descriptor 2 inside the block.
-
-    Python's own ``sys.stderr`` is flushed first and restored after. Threads
-    share the silence: the first to enter points descriptor 2 at the null
-    device and the last to leave restores it, so two threads decode at once
-    (OpenCV releases the GIL) and never swap the descriptor under each other.
-    """
-    with _STDERR_LOCK:
-        if _SILENCED[0] == 0:
-            try:
-                sys.stderr.flush()
-            except (AttributeError, ValueError, OSError):
-                pass
-            try:
-                saved = os.dup(2)
-            except OSError:  # no stderr at all: nothing to silence
-                saved = -1
-            if saved >= 0:
-                null = os.open(os.devnull, os.O_WRONLY)
-                os.dup2(null, 2)
-                os.close(null)
-            _SILENCED[1] = saved
-        _SILENCED[0] += 1
-    try:
-        yield
-    finally:
-        with _STDERR_LOCK:
-            _SILENCED[0] -= 1
-            if _SILENCED[0] == 0 and _SILENCED[1] >= 0:
-                os.dup2(_SILENCED[1], 2)
-                os.close(_SILENCED[1])
-                _SILENCED[1] = -1
 
 
 def _cv2():

@@ -30,6 +30,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import IO, Any
 
+from depthfix.nativestderr import stderr_audible
+
 __all__ = ["Bar", "ProgressCallback", "ProgressLike", "Step", "progress_bar"]
 
 
@@ -191,7 +193,8 @@ class _Lines(Bar):
             text += f", {_seconds(elapsed)}"
         if self.note:
             text += f"; {self.note}"
-        print(text, file=self._stream, flush=True)
+        with stderr_audible():  # not into a PNG decode's silence in another thread
+            print(text, file=self._stream, flush=True)
         self._last = self.done
 
 

@@ -131,7 +131,8 @@ def test_threads_share_the_silence_and_the_last_to_leave_restores_stderr(tmp_pat
     (tmp_path / "bad.png").write_bytes(good[:60])
     code = f"""
 import os, sys, threading
-from depthfix.images import quiet_native_stderr, read_image_file
+from depthfix.images import read_image_file
+from depthfix.nativestderr import quiet_native_stderr
 from depthfix.errors import DepthfixError
 inside, errors = threading.Barrier(2), []
 def work(tag):
@@ -154,3 +155,30 @@ print(len(errors), file=sys.stderr)
         proc = subprocess.run([sys.executable, "-c", code], stderr=fd2, cwd="/")
     assert proc.returncode == 0
     assert err.read_text().split() == ["kept", "2"]  # nothing from inside, nothing from libpng
+
+
+def test_a_line_written_while_another_thread_decodes_is_not_lost(tmp_path):
+    """What depthfix writes to stderr (an error: line, the interruption's line, progress) waits for a silence
+    another thread holds, and a silence started meanwhile waits for the line: before, under load, a Ctrl-C's
+    line was lost into a read-ahead decode's silence (exit 130, nothing on stderr)."""
+    code = """
+import os, sys, threading, time
+from depthfix.nativestderr import quiet_native_stderr, stderr_audible
+inside = threading.Event()
+def decode():
+    with quiet_native_stderr():
+        inside.set()
+        os.write(2, b"libpng noise\\n")
+        time.sleep(0.3)                      # a long decode
+worker = threading.Thread(target=decode)
+worker.start()
+inside.wait()
+with stderr_audible():
+    sys.stderr.write("error: kept\\n")
+worker.join()
+"""
+    err = tmp_path / "stderr.txt"
+    with err.open("w") as fd2:
+        proc = subprocess.run([sys.executable, "-c", code], stderr=fd2, cwd="/")
+    assert proc.returncode == 0
+    assert err.read_text() == "error: kept\n"
