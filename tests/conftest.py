@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+try:
+    import fcntl
+except ImportError:  # no flock (Windows): each worker makes its own, in a folder of its own
+    fcntl = None
 
 BUILTINS = ("vertical-cylinders", "horizontal-cylinders", "angled-plates", "spheres")
 
@@ -16,19 +22,38 @@ def rng() -> np.random.Generator:
     return np.random.default_rng(20261212)
 
 
+def _shared(tmp_path_factory: pytest.TempPathFactory, name: str) -> Path:
+    """A folder of this test run shared by its xdist workers (each worker's base folder is a child of the run's)."""
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") and fcntl is not None else base
+    path = root / f"shared-{name}"
+    path.mkdir(exist_ok=True)
+    return path
+
+
+def _once(path: Path, make) -> Path:
+    """``make()`` unless ``path`` exists, the other workers locked out meanwhile: what one worker made, all read.
+
+    Bundles and captures are made the same, byte for byte, by any worker; tests that change one copy it first.
+    """
+    with open(path.parent / f".{path.name}.lock", "w", encoding="utf-8") as lock:
+        if fcntl is not None:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        if not path.exists():
+            make()
+    return path
+
+
 @pytest.fixture(scope="session")
 def bundles_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A session folder where the built-in bundles are written on first use."""
-    return tmp_path_factory.mktemp("bundles")
+    """A folder where the built-in bundles are written on first use, shared by the run's workers."""
+    return _shared(tmp_path_factory, "bundles")
 
 
 def _bundle(root: Path, name: str) -> Path:
     from depthfix.generator import build_bundle
 
-    path = root / name
-    if not path.exists():
-        build_bundle(name, root)
-    return path
+    return _once(root / name, lambda: build_bundle(name, root))
 
 
 @pytest.fixture(scope="session")
@@ -74,8 +99,8 @@ def built_fixture():
 
 @pytest.fixture(scope="session")
 def captures_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A session folder where simulated captures are written on first use."""
-    return tmp_path_factory.mktemp("captures")
+    """A folder where simulated captures are written on first use, shared by the run's workers."""
+    return _shared(tmp_path_factory, "captures")
 
 
 @pytest.fixture(scope="session")
@@ -89,9 +114,7 @@ def capture_dir(captures_root: Path, bundle_dir):
         from depthfix.simulator.pipeline import simulate
 
         path = captures_root / f"{name}-{noise.replace(':', '_')}-{seed}"
-        if not path.exists():
-            simulate(bundle_dir(name), path, noise=noise, seed=seed)
-        return path
+        return _once(path, lambda: simulate(bundle_dir(name), path, noise=noise, seed=seed))
 
     return get
 
