@@ -301,12 +301,15 @@ def atomic_directory(target: str | os.PathLike[str], force: bool = False,
     inputs = list(inputs)
     check_target(target, force, inputs)
     _check_folder_target(target, force)
-    made, tmp_name = _temporary(target, tempfile.mkdtemp)
-    _clean_stale(target.parent, target.name)
-    tmp = Path(tmp_name)
-    tmp.chmod(0o777 & ~_umask())
+    made: list[Path] = []
+    tmp: Path | None = None
     old = target.with_name(f".{target.name}.{os.getpid()}.old")
     try:
+        with held_interrupts():  # the temporary made and known, or not made: a signal never leaves one behind
+            made, tmp_name = _temporary(target, tempfile.mkdtemp)
+            tmp = Path(tmp_name)
+        _clean_stale(target.parent, target.name)
+        tmp.chmod(0o777 & ~_umask())
         yield tmp
         (tmp / MARKER_FILE).write_text(json.dumps({"written_by": "depthfix", "kind": kind, "files": _written(tmp)},
                                                   indent=2) + "\n", encoding="utf-8")
@@ -323,7 +326,8 @@ def atomic_directory(target: str | os.PathLike[str], force: bool = False,
         else:
             tmp.rename(target)
     except BaseException as exc:
-        shutil.rmtree(tmp, ignore_errors=True)
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
         remove_made(made)
         if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EFBIG):
             raise unwritable(target, exc, target.parent) from None
@@ -341,15 +345,19 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
     path = Path(path)
     if path.is_dir():
         raise DepthfixError(f"{path} is a folder, not a file", hint="name a file for --out")
-    made, (fd, tmp) = _temporary(path, tempfile.mkstemp)
+    made: list[Path] = []
+    tmp: str | None = None
     try:
+        with held_interrupts():  # as atomic_directory: the temporary file is known before a signal can land
+            made, (fd, tmp) = _temporary(path, tempfile.mkstemp)
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
         os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     except BaseException as exc:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
+        if tmp is not None:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
         remove_made(made)
         if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EFBIG):
             raise unwritable(path, exc, path.parent) from None

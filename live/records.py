@@ -83,7 +83,8 @@ class OutSink(Sink):
 
     def close(self, summary: LiveSummary, interrupted: bool) -> None:
         """Write ``summary.json`` and move the folder into place."""
-        if self._tmp is None:
+        if self._tmp is None:  # never started, or a signal came between the folder's making and its naming here
+            self._stack.__exit__(DepthfixError, DepthfixError("not started"), None)
             return
         if summary.frames == 0 and not interrupted:  # a wrong bundle, an empty source: nothing is written
             self._stack.__exit__(DepthfixError, DepthfixError("no frames"), None)

@@ -85,3 +85,40 @@ def test_a_file_output_refuses_a_folder_and_leaves_no_temporary(tmp_path):
         atomic_write_bytes(tmp_path / "d", b"x")
     atomic_write_bytes(tmp_path / "f.html", b"<p>")
     assert sorted(os.listdir(tmp_path)) == ["d", "f.html"]
+
+
+@pytest.mark.parametrize("where", ["directory", "file"])
+def test_a_signal_just_after_the_temporary_is_made_leaves_none_behind(tmp_path, monkeypatch, where):
+    """A real SIGINT the instant mkdtemp/mkstemp returned is held until the temporary is known, then removes it:
+    the temporary used to be made before the block that removes it began (a live run's folder was left once)."""
+    import signal
+
+    import depthfix.atomic as atomic
+
+    made = atomic._temporary
+
+    def then_signalled(target, make):
+        out = made(target, make)
+        os.kill(os.getpid(), signal.SIGINT)  # lands as _temporary returns
+        return out
+
+    monkeypatch.setattr(atomic, "_temporary", then_signalled)
+    with pytest.raises(KeyboardInterrupt):
+        if where == "directory":
+            with atomic_directory(tmp_path / "out"):
+                pass
+        else:
+            atomic_write_bytes(tmp_path / "out.json", b"{}")
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_a_live_output_interrupted_before_it_names_its_folder_removes_it(tmp_path):
+    """The live output sink whose temporary folder is on its stack but not yet its own (a signal between the two)
+    removes it when closed, instead of leaving it behind."""
+    from depthfix.live.records import OutSink
+
+    sink = OutSink(tmp_path / "o")
+    sink._stack.enter_context(atomic_directory(sink.out, False, (), kind="live"))  # made, not yet sink._tmp
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".o.")]
+    sink.close(None, True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
