@@ -288,11 +288,7 @@ class Intrinsics:
             return self.ray_map()[rows, cols]
         v0, v1, _ = rows.indices(self.height)
         u0, u1, _ = cols.indices(self.width)
-        out = np.empty((max(v1 - v0, 0), max(u1 - u0, 0), 3))
-        out[..., 0] = ((np.arange(u0, u1, dtype=float) - self.ppx) / self.fx)[None, :]
-        out[..., 1] = ((np.arange(v0, v1, dtype=float) - self.ppy) / self.fy)[:, None]
-        out[..., 2] = 1.0
-        return out
+        return _pinhole_rays(self, v0, v1, u0, u1)
 
     def deproject(self, depth_mm: np.ndarray) -> np.ndarray:
         """Deproject a whole depth image (paper Eq. 4), through the lens.
@@ -333,19 +329,22 @@ class Intrinsics:
 @functools.lru_cache(maxsize=2)
 def _ray_map(intr: Intrinsics) -> np.ndarray:
     """:meth:`Intrinsics.rays` of every pixel, written into one array (the same numbers, no (n, 2) pixel list)."""
-    rays = np.empty((intr.height, intr.width, 3))
-    xd = (np.arange(intr.width, dtype=float) - intr.ppx) / intr.fx
-    yd = (np.arange(intr.height, dtype=float) - intr.ppy) / intr.fy
+    rays = _pinhole_rays(intr, 0, intr.height, 0, intr.width)  # through a lens: the distorted coordinates
     if intr.distorted:
-        shape = (intr.height, intr.width)
-        x, y = intr.lens.undistort(intr.coeffs, np.broadcast_to(xd[None, :], shape).ravel(),
-                                   np.broadcast_to(yd[:, None], shape).ravel())
-        rays[..., 0], rays[..., 1] = x.reshape(shape), y.reshape(shape)
+        x, y = intr.lens.undistort(intr.coeffs, rays[..., 0].ravel(), rays[..., 1].ravel())
+        rays[..., 0], rays[..., 1] = x.reshape(rays.shape[:2]), y.reshape(rays.shape[:2])
         rays[..., 2] = np.where(np.isfinite(rays[..., 0]), 1.0, np.nan)
-    else:
-        rays[..., 0], rays[..., 1], rays[..., 2] = xd[None, :], yd[:, None], 1.0
     rays.setflags(write=False)
     return rays
+
+
+def _pinhole_rays(intr: Intrinsics, v0: int, v1: int, u0: int, u1: int) -> np.ndarray:
+    """(v1 - v0, u1 - u0, 3) float: ``((u - ppx) / fx, (v - ppy) / fy, 1)`` of the pixel centres of a window."""
+    out = np.empty((max(v1 - v0, 0), max(u1 - u0, 0), 3))
+    out[..., 0] = ((np.arange(u0, u1, dtype=float) - intr.ppx) / intr.fx)[None, :]
+    out[..., 1] = ((np.arange(v0, v1, dtype=float) - intr.ppy) / intr.fy)[:, None]
+    out[..., 2] = 1.0
+    return out
 
 
 def _points(points_mm: np.ndarray) -> np.ndarray:

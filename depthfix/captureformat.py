@@ -9,11 +9,10 @@ here, so no layout imports the registry that lists it.
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -188,29 +187,14 @@ def _both(first: Callable[[], np.ndarray], second: Callable[[], np.ndarray]) -> 
 
     ``first``'s error is raised before ``second``'s, as if they had run one after the other.
     """
-    box: dict[str, Any] = {}
-
-    def run() -> None:
+    with ThreadPoolExecutor(1, thread_name_prefix="depthfix-decode") as pool:
+        done = pool.submit(first)
         try:
-            box["value"] = first()
-        except BaseException as exc:  # raised below, in the caller's thread
-            box["error"] = exc
-
-    thread = threading.Thread(target=run, name="depthfix-decode")
-    thread.start()
-    try:
-        second_value: np.ndarray | None = second()
-        second_error: BaseException | None = None
-    except Exception as exc:  # raised below, after first's
-        second_value, second_error = None, exc
-    finally:
-        thread.join()
-    if "error" in box:
-        raise box["error"]
-    if second_error is not None:
-        raise second_error
-    assert second_value is not None
-    return box["value"], second_value
+            later = second()
+        except Exception:
+            done.result()  # first's error, if any, comes first
+            raise
+        return done.result(), later
 
 
 def read_frame_folder(folder: Path, intrinsics: Intrinsics, name: str | None = None,

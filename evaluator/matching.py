@@ -374,8 +374,9 @@ def _weigh(bundle: Bundle, pose: Pose, cloud: PixelCloud, pixels: np.ndarray, c:
     pix = np.asarray(pixels, dtype=np.int64).reshape(-1, 2)
     if not lim.weigh_alternatives or cloud.depth_mm is None or len(pix) == 0:
         return None, ()
-    references: dict[str, Reference] = {bundle.name: bundle.mesh, **alternative_layers(bundle)}
-    layers = [bundle.mesh, *(layer for ref in alternative_layers(bundle).values() for layer in ref[1:])]
+    alternatives = alternative_layers(bundle)
+    references: dict[str, Reference] = {bundle.name: bundle.mesh, **alternatives}
+    layers = [bundle.mesh, *(layer for ref in alternatives.values() for layer in ref[1:])]
     common = _common_pixels(bundle, pose, cloud, layers, lim.weigh_margin_mm)
     if len(common) == 0:
         return None, ()
