@@ -63,7 +63,7 @@ from depthfix.errors import DepthfixError, ParameterError
 from depthfix.evaluator.cloud import PixelCloud
 from depthfix.evaluator.corners import PAPER_WINDOW_PX, corner_points
 from depthfix.evaluator.cropping import Crop, CropBox, crop, crop_box, projected_rect
-from depthfix.evaluator.markers import detect_markers
+from depthfix.evaluator.markers import MarkerSearch, detect_markers
 from depthfix.evaluator.matching import PatternCheck, PatternMismatchError, check_pattern
 from depthfix.evaluator.metrics import Metrics, expected_pixels, measure
 from depthfix.evaluator.metrology.resolution import Resolution, measure_resolution
@@ -260,9 +260,9 @@ class FrameEvaluator:
             return PixelCloud.from_points(frame.points_mm, intr), False
         raise DepthfixError("the capture has neither a depth image nor a point cloud")
 
-    def _detect(self, frame: Frame | Capture, intr: Intrinsics) -> TrackingStep:
+    def _detect(self, frame: Frame | Capture, intr: Intrinsics, search: MarkerSearch | None) -> TrackingStep:
         if self.tracker is None:
-            det = detect_markers(frame.color, self.bundle, self.options.tolerances, intrinsics=intr)
+            det = detect_markers(frame.color, self.bundle, self.options.tolerances, intrinsics=intr, search=search)
             return TrackingStep(det, full_frame=True, reason="every frame is searched whole (track=False)")
         return self.tracker.track(frame.color, intrinsics=intr)
 
@@ -280,12 +280,12 @@ class FrameEvaluator:
         return check
 
     def _shape(self, frame: Frame | Capture, intr: Intrinsics, check: bool, clock: Clock,
-               stage: list[str]) -> FrameStages:
+               stage: list[str], search: MarkerSearch | None = None) -> FrameStages:
         """The shape stages; ``stage[0]`` names the one running."""
         opt, tol = self.options, self.options.tolerances
         cloud, lazy = self._cloud(frame, intr)
         stage[0] = "markers"
-        step = self._detect(frame, intr)
+        step = self._detect(frame, intr, search)
         detection = step.detection
         clock.lap("detect")
         if lazy:  # the pixels the corner methods read: inside each marker, and +-3 px around its corners
@@ -329,7 +329,8 @@ class FrameEvaluator:
         except DepthfixError as exc:
             raise FrameRefused(stage[0], exc) from exc
 
-    def stages(self, frame: Frame | Capture, *, check: bool = False, clock: Clock | None = None) -> FrameStages:
+    def stages(self, frame: Frame | Capture, *, check: bool = False, clock: Clock | None = None,
+               search: MarkerSearch | None = None) -> FrameStages:
         """The shape stages of one frame, without the metrology stage or a result.
 
         Parameters
@@ -340,6 +341,10 @@ class FrameEvaluator:
             ``options.allow_mismatch``); it is not kept as the session's.
         clock : Clock, optional
             Stages are timed on it.
+        search : MarkerSearch, optional
+            :func:`~depthfix.evaluator.markers.search_markers` of this frame's
+            image, made beforehand (a sequence's read-ahead makes it); used
+            by an evaluator that searches every frame whole (``track=False``).
 
         Raises
         ------
@@ -349,7 +354,7 @@ class FrameEvaluator:
             With ``check``.
         """
         c = clock or Clock()
-        return self._refusing(frame, lambda f, intr, stage: self._shape(f, intr, check, c, stage))
+        return self._refusing(frame, lambda f, intr, stage: self._shape(f, intr, check, c, stage, search))
 
     def evaluate(self, frame: Frame | Capture, *, inputs: Mapping[str, Mapping[str, str]] | None = None,
                  notes: tuple[str, ...] = (), clock: Clock | None = None) -> Result:

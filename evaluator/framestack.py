@@ -82,10 +82,14 @@ class FrameStack:
         """(m, h, w) uint16: the kept frames' raw depth (a view)."""
         return self.raw[:len(self.kept)]
 
-    def full_depth(self, k: int) -> np.ndarray:
-        """(h, w) float, mm: frame ``k``'s depth in the kept rectangle, NaN elsewhere."""
+    def full_depth(self, k: int, out: np.ndarray | None = None) -> np.ndarray:
+        """(h, w) float, mm: frame ``k``'s depth in the kept rectangle, NaN elsewhere.
+
+        ``out``: an array a previous call returned, written over (its NaN outside the rectangle kept).
+        """
         u0, v0, u1, v1 = self.rect
-        out = np.full(self.first.depth_mm.shape, np.nan)  # type: ignore[union-attr]
+        if out is None:
+            out = np.full(self.first.depth_mm.shape, np.nan)  # type: ignore[union-attr]
         raw = self.raw[self._slot[k]]
         out[v0:v1, u0:u1] = np.where(raw > 0, raw * self.scale_mm, np.nan)
         return out

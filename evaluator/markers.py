@@ -28,7 +28,8 @@ from depthfix.errors import DepthfixError
 from depthfix.evaluator.edgerefine import refine_quads
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
-__all__ = ["DetectedMarker", "Detection", "detect_markers", "gray_image", "require_markers"]
+__all__ = ["DetectedMarker", "Detection", "MarkerSearch", "detect_markers", "gray_image", "require_markers",
+           "search_markers"]
 
 
 @dataclass(frozen=True)
@@ -144,17 +145,65 @@ def gray_image(image: np.ndarray) -> np.ndarray:
 
 
 
-def _bundle_quads(gray: np.ndarray, d: cv2.aruco.Dictionary,
-                  wanted: list[int]) -> tuple[dict[int, np.ndarray], set[int], set[int]]:
-    """OpenCV's detection of ``d``'s markers in ``gray``: the wanted ids' quads, the stray and the duplicate ids.
+@dataclass(frozen=True, eq=False)
+class MarkerSearch:
+    """OpenCV's search of one image for a bundle's markers: where :func:`detect_markers` starts.
+
+    Its work is native code that releases the GIL, so a sequence's read-ahead
+    thread searches each frame while the frame before is evaluated.
+
+    Attributes
+    ----------
+    gray : (h, w) uint8
+        The image searched (:func:`gray_image`).
+    dictionary : str
+        The bundle's dictionary.
+    wanted : tuple of int
+        The bundle's marker ids, in its order.
+    quads : dict
+        ``{id: (4, 2) float px}``: each wanted marker's corners before they
+        are refined (the largest of duplicates).
+    stray_ids, duplicate_ids : frozenset of int
+        Ids seen that the bundle lacks; wanted ids seen more than once.
+    """
+
+    gray: np.ndarray = field(repr=False)
+    dictionary: str
+    wanted: tuple[int, ...]
+    quads: dict[int, np.ndarray] = field(repr=False)
+    stray_ids: frozenset[int]
+    duplicate_ids: frozenset[int]
+
+    def serves(self, bundle: Bundle, shape: tuple[int, ...]) -> bool:
+        """Whether this is the search of an image of ``shape`` (h, w, ...) for ``bundle``'s markers."""
+        return (self.dictionary == bundle.dictionary and self.wanted == tuple(m.id for m in bundle.markers)
+                and self.gray.shape == tuple(shape[:2]))
+
+
+def search_markers(image: np.ndarray, bundle: Bundle) -> MarkerSearch:
+    """OpenCV's detection of ``bundle``'s markers in ``image`` (any layout :func:`gray_image` takes).
+
+    Parameters
+    ----------
+    image : (h, w), (h, w, 1), (h, w, 3) or (h, w, 4) uint8
+    bundle : Bundle
 
     Returns
     -------
-    found : dict
-        ``{id: (4, 2) float px}`` of each wanted marker (the largest of duplicates).
-    stray, dup : set of int
-        Ids seen that the bundle lacks; wanted ids seen more than once.
+    MarkerSearch
+
+    Examples
+    --------
+    >>> from depthfix.bundle import load_bundle
+    >>> from depthfix.capture import read_capture
+    >>> bundle, capture = load_bundle(bundle_path), read_capture(capture_path)
+    >>> found = search_markers(capture.color, bundle)
+    >>> sorted(found.quads), sorted(found.stray_ids)
+    ([114, 123, 141, 231], [])
     """
+    gray = gray_image(image)
+    d = dictionary(bundle.dictionary)
+    wanted = tuple(m.id for m in bundle.markers)
     params = cv2.aruco.DetectorParameters()
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
     params.cornerRefinementWinSize = 5
@@ -175,11 +224,12 @@ def _bundle_quads(gray: np.ndarray, d: cv2.aruco.Dictionary,
             if DetectedMarker(mid, quad).area_px2 <= DetectedMarker(mid, found[mid]).area_px2:
                 continue
         found[mid] = quad
-    return found, stray, dup
+    return MarkerSearch(gray, bundle.dictionary, wanted, found, frozenset(stray), frozenset(dup))
 
 
 def detect_markers(image: np.ndarray, bundle: Bundle, tolerances: Tolerances = DEFAULT_TOLERANCES,
-                   require: bool = True, refine: bool = True, *, intrinsics: Intrinsics | None = None) -> Detection:
+                   require: bool = True, refine: bool = True, *, intrinsics: Intrinsics | None = None,
+                   search: MarkerSearch | None = None) -> Detection:
     """Detect the bundle's markers with subpixel corners.
 
     Parameters
@@ -199,6 +249,10 @@ def detect_markers(image: np.ndarray, bundle: Bundle, tolerances: Tolerances = D
         fitted where they are straight, in ideal coordinates; without it they
         are fitted in the image's pixels (biased by the edges' curvature
         under distortion). The corners are observed pixels either way.
+    search : MarkerSearch, optional
+        :func:`search_markers` of this image and bundle, made beforehand
+        (e.g. in another thread): used instead of searching again. One that
+        does not :meth:`~MarkerSearch.serves` them is ignored.
 
     Returns
     -------
@@ -226,12 +280,14 @@ def detect_markers(image: np.ndarray, bundle: Bundle, tolerances: Tolerances = D
     ...
     depthfix.errors.DepthfixError: only 0 of the 4 markers of fixture 'vertical-cylinders' are usable; ...
     """
-    gray = gray_image(image)
+    if search is None or not search.serves(bundle, np.shape(image)):
+        search = search_markers(image, bundle)
+    gray = search.gray
     if intrinsics is not None and (intrinsics.width, intrinsics.height) != (gray.shape[1], gray.shape[0]):
         raise DepthfixError(f"the image is {gray.shape[1]}x{gray.shape[0]} but the intrinsics say "
                             f"{intrinsics.width}x{intrinsics.height}", hint="give the intrinsics of this image")
     d = dictionary(bundle.dictionary)
-    found, stray, dup = _bundle_quads(gray, d, [m.id for m in bundle.markers])
+    found, stray, dup = dict(search.quads), search.stray_ids, search.duplicate_ids
     if refine and found:
         img = gray.astype(np.float32)  # once for every marker
         refined = refine_quads([img] * len(found), list(found.values()), d.markerSize + 2, intrinsics=intrinsics)

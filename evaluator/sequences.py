@@ -46,7 +46,11 @@ and 8-bit colour, 5 bytes a pixel, 0.30 MB a frame for a D415 at 610 mm),
 and the temporal statistics read them in blocks of rows, without a copy. A
 sequence whose kept pixels would exceed ``Limits.max_sequence_bytes`` is
 refused. The frames are decoded in a thread of their own
-(:func:`~depthfix.readahead.read_ahead`) while the one before is evaluated.
+(:func:`~depthfix.readahead.read_ahead`) while the one before is evaluated,
+and their markers searched there (:func:`~depthfix.evaluator.markers.search_markers`:
+OpenCV's work, which releases the GIL). Once every frame is evaluated, the
+temporal noise is measured in a thread while each frame's DQT and absolute
+figures are (NumPy's work over the whole stack, which releases the GIL too).
 
 The fixture must not move during the sequence: each frame's registered pose
 is compared with the median frame's at the pattern's centre
@@ -59,7 +63,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from collections.abc import Sequence as Seq
-from concurrent.futures import Future
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -72,6 +76,7 @@ from depthfix.errors import DepthfixError
 from depthfix.evaluator.engine import FrameEvaluator
 from depthfix.evaluator.framestack import FrameStack
 from depthfix.evaluator.headline import frame_metrics, sequence_headline
+from depthfix.evaluator.markers import MarkerSearch, search_markers
 from depthfix.evaluator.metrology.absolute import absolute_accuracy
 from depthfix.evaluator.metrology.dqt import dqt_plane_metrics, dqt_regions
 from depthfix.evaluator.metrology.rangegeometry import range_geometry
@@ -322,11 +327,12 @@ def _per_frame_planes(stack: FrameStack, outcomes: list[FrameOutcome], result: R
         pixels[reg.name] = (uv, vv, uu, reg.ground_truth_mm(pose, intr), intr.rays(uv.astype(float)))
     geometry = range_geometry(intr, bundle, pose, met.rendered)  # one pose for every frame
     out = []
+    depth = None
     for o in outcomes:
         if not o.ok:
             out.append(o)
             continue
-        depth = stack.full_depth(o.index)
+        depth = stack.full_depth(o.index, out=depth)  # one image for all: only its rectangle changes
         dqt = {}
         for name, (uv, vv, uu, gt, rays) in pixels.items():
             plane = dqt_plane_metrics(uv, depth[vv, uu], intr, region=name, ground_truth_mm=gt, rays=rays,
@@ -340,6 +346,25 @@ def _per_frame_planes(stack: FrameStack, outcomes: list[FrameOutcome], result: R
     return out
 
 
+def _temporal_and_planes(stack: FrameStack, outcomes: list[FrameOutcome], result: Result, median: Capture,
+                         bundle: Bundle,
+                         options: EvaluateOptions) -> tuple[TemporalNoise | None, tuple[FrameOutcome, ...]]:
+    """The temporal noise (with two frames or more) and each frame's DQT and absolute figures.
+
+    The temporal noise runs in a thread meanwhile: its work is NumPy's over whole blocks of the stack, which
+    releases the GIL, so it takes the core the frames' reading has left.
+    """
+    if len(stack.kept) < 2:
+        return None, tuple(_per_frame_planes(stack, outcomes, result, bundle, options))
+    u0, v0, u1, v1 = stack.rect
+    mask = _pattern_mask(result, median, bundle)[v0:v1, u0:u1]  # the pattern's noise, every pixel's sigma map too
+    with ThreadPoolExecutor(1, thread_name_prefix="depthfix-temporal") as pool:
+        temporal = pool.submit(temporal_noise, stack.kept_raw, mask, options.tolerances, scale_mm=stack.scale_mm,
+                               sigma_everywhere=True)
+        frames = tuple(_per_frame_planes(stack, outcomes, result, bundle, options))
+        return temporal.result(), frames
+
+
 def _pattern_mask(result: Result, capture: Capture, bundle: Bundle) -> np.ndarray:
     """(h, w) bool: pixels whose ray under the colour-only pose (else the registration) first hits a feature."""
     met = result.metrology
@@ -351,19 +376,27 @@ def _pattern_mask(result: Result, capture: Capture, bundle: Bundle) -> np.ndarra
     return np.isin(labels, bundle.feature_face_labels) & (face >= 0)
 
 
-def _evaluate_one(k: int, sequence: Sequence, read: Future[Capture], engine: FrameEvaluator) -> FrameOutcome:
-    """Frame ``k``'s shape stages and figures; a frame that fails (its reading included) is charged to it alone."""
+def _read_frame(sequence: Sequence, bundle: Bundle, k: int) -> tuple[Capture, MarkerSearch]:
+    """Frame ``k`` and the search of its image for the markers (in the read-ahead thread)."""
+    cap = sequence.frame(k)
+    return cap, search_markers(cap.color, bundle)
+
+
+def _evaluate_one(k: int, sequence: Sequence, read: Future[tuple[Capture, MarkerSearch]],
+                  engine: FrameEvaluator) -> tuple[FrameOutcome, Capture | None]:
+    """Frame ``k``'s figures and the frame (None if it failed: a failure, its reading's too, is charged to it alone)."""
     name, ts = sequence.names[k], sequence.timestamp_s(k)
+    cap = None
     try:
-        cap = read.result()
-        st = engine.stages(cap, check=False)
+        cap, search = read.result()
+        st = engine.stages(cap, check=False, search=search)
         figures = frame_metrics(st, engine.bundle, engine.references, engine.options)
     except DepthfixError as exc:
-        return FrameOutcome(k, name, ts, error=exc.message.splitlines()[0])
+        return FrameOutcome(k, name, ts, error=exc.message.splitlines()[0]), None
     reg = st.registration
     pose_error = reg.pose.error_to(cap.truth.pose)[0] if cap.truth is not None else None
     return FrameOutcome(k, name, ts, metrics=figures, registration_rms_mm=reg.rms_mm, pose=reg.pose,
-                        pose_error_mm=pose_error)
+                        pose_error_mm=pose_error), cap
 
 
 def _each_frame(sequence: Sequence, engine: FrameEvaluator, limits: Limits,
@@ -372,13 +405,12 @@ def _each_frame(sequence: Sequence, engine: FrameEvaluator, limits: Limits,
     n = len(sequence)
     outcomes: list[FrameOutcome] = []
     stack: FrameStack | None = None
-    frames = read_ahead(sequence.frame, n)  # the next frames are decoded while this one is evaluated
+    frames = read_ahead(lambda k: _read_frame(sequence, engine.bundle, k), n)  # read while the one before is evaluated
     try:
         for k, read in enumerate(frames):
-            outcome = _evaluate_one(k, sequence, read, engine)
+            outcome, cap = _evaluate_one(k, sequence, read, engine)
             outcomes.append(outcome)
-            if outcome.ok:
-                cap = read.result()
+            if cap is not None:
                 if stack is None:
                     stack = FrameStack(n, _rect(engine.bundle, outcome.pose, cap), cap, limits)  # type: ignore[arg-type]
                 stack.add(k, cap)
@@ -449,15 +481,9 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
         raise DepthfixError(f"the temporal-median frame of the sequence {sequence.root} failed: {exc.message}",
                             problems=exc.problems, hint=exc.hint) from None
     outcomes, motion, extra = _motion(outcomes, result, bundle, options)
-    temporal = None
-    u0, v0, u1, v1 = stack.rect
-    if len(stack.kept) >= 2:  # the pattern's noise, and the sigma map of every pixel in the same pass
-        mask = _pattern_mask(result, median, bundle)[v0:v1, u0:u1]
-        temporal = temporal_noise(stack.kept_raw, mask, options.tolerances, scale_mm=stack.scale_mm,
-                                  sigma_everywhere=True)
-    else:
+    if len(stack.kept) < 2:
         extra.append("only one frame was evaluated: no temporal metrics")
-    frames = tuple(_per_frame_planes(stack, outcomes, result, bundle, options))
+    temporal, frames = _temporal_and_planes(stack, outcomes, result, median, bundle, options)
     seq = SequenceEvaluation(root=sequence.root, frames=frames, temporal=temporal, rect=stack.rect,
                              sigma_mm=None if temporal is None else temporal.sigma_all_mm,
                              max_motion_mm=None if motion is None or not math.isfinite(motion) else motion,

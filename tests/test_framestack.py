@@ -147,6 +147,10 @@ def test_the_stack_holds_five_bytes_a_pixel_and_the_statistics_add_no_copy_of_it
     assert np.array_equal(med[v0:v1, u0:u1], want, equal_nan=True)
     assert np.isnan(med[:v0]).all() and np.isnan(med[:, :u0]).all()
     assert np.array_equal(stack40.full_depth(7)[v0:v1, u0:u1], caps[7].depth_mm[v0:v1, u0:u1], equal_nan=True)
+    # an image given back is written over: frame 8 where frame 7 was, NaN still outside the rectangle
+    again = stack40.full_depth(8, out=stack40.full_depth(7))
+    assert np.array_equal(again[v0:v1, u0:u1], caps[8].depth_mm[v0:v1, u0:u1], equal_nan=True)
+    assert np.isnan(again[:v0]).all() and np.isnan(again[:, :u0]).all() and np.isnan(again[v1:]).all()
 
 
 def test_a_depth_that_is_not_whole_depth_units_is_refused(rng):

@@ -1,4 +1,5 @@
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -10,7 +11,7 @@ from depthfix.aruco import dictionary
 from depthfix.capture import read_image
 from depthfix.cli import main
 from depthfix.errors import DepthfixError
-from depthfix.evaluator.markers import detect_markers
+from depthfix.evaluator.markers import detect_markers, search_markers
 
 # two real D415 colour frames of the published fixtures (MIT, from root-ai/depth-quality: see its README)
 ROOTAI_CAPTURES = Path(__file__).resolve().parent / "data" / "rootai-captures"
@@ -46,6 +47,25 @@ def test_detects_bundle_markers_and_ignores_strays(vertical_cylinders_bundle):
     # grayscale and RGB give the same corners
     det_rgb = detect_markers(np.dstack([img] * 3), b)
     np.testing.assert_allclose(det_rgb.markers[0].corners_px, det.markers[0].corners_px, atol=1e-9)
+
+
+def test_a_search_made_beforehand_is_used_and_one_of_another_image_or_bundle_is_not(vertical_cylinders_bundle):
+    # a sequence's read-ahead searches each frame in its own thread; the drawn corners are the oracle
+    b = load_bundle(vertical_cylinders_bundle)
+    ids = [m.id for m in b.markers]
+    img, corners = _sheet([*ids[:3], 7])
+    found = search_markers(np.dstack([img] * 3), b)
+    assert sorted(found.quads) == sorted(ids[:3]) and found.stray_ids == {7} and found.gray.shape == img.shape
+    det = detect_markers(img, b, search=found)
+    assert det.ids == tuple(ids[:3]) and det.stray_ids == (7,)
+    for m in det.markers:
+        np.testing.assert_allclose(m.corners_px, corners[m.id], atol=CORNER_PX)
+    # a search of another image size, or for another bundle's markers, is not this image's: searched again
+    other, _ = _sheet(ids[1:])
+    assert detect_markers(img, b, search=search_markers(other, b)).ids == tuple(ids[:3])
+    for wrong in (replace(found, wanted=(1, 2, 3, 4)), replace(found, dictionary="DICT_5X5_100", quads={})):
+        assert not wrong.serves(b, img.shape)
+        assert detect_markers(img, b, search=wrong).ids == tuple(ids[:3])
 
 
 def test_too_few_markers_lists_what_was_seen(vertical_cylinders_bundle):
