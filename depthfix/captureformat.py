@@ -33,6 +33,7 @@ __all__ = [
     "CaptureFiles",
     "CaptureLayout",
     "depth_to_mm",
+    "read_frame_and_raw",
     "read_frame_folder",
     "read_image",
 ]
@@ -201,6 +202,15 @@ def read_frame_folder(folder: Path, intrinsics: Intrinsics, name: str | None = N
                       timestamp_s: float | None = None) -> Capture:
     """Read ``color.png``, ``depth.png`` (and ``truth.json``) of one frame, checked against ``intrinsics``.
 
+    The parameters are :func:`read_frame_and_raw`'s; this is its capture.
+    """
+    return read_frame_and_raw(folder, intrinsics, name, timestamp_s)[0]
+
+
+def read_frame_and_raw(folder: Path, intrinsics: Intrinsics, name: str | None = None,
+                       timestamp_s: float | None = None) -> tuple[Capture, np.ndarray]:
+    """:func:`read_frame_folder`'s capture, and the 16-bit depth image (h, w) its ``depth_mm`` is scaled from.
+
     Parameters
     ----------
     folder : Path
@@ -233,4 +243,4 @@ def read_frame_folder(folder: Path, intrinsics: Intrinsics, name: str | None = N
             hint="RealSense uses 0.001 m per unit; depthfix's simulator uses 0.0001")
     truth = read_truth(folder / TRUTH_FILE) if (folder / TRUTH_FILE).is_file() else None
     return Capture(color=color, depth_mm=depth_mm, intrinsics=intrinsics, truth=truth, source=folder,
-                   timestamp_s=timestamp_s)
+                   timestamp_s=timestamp_s), raw

@@ -74,7 +74,7 @@ from depthfix.captureformat import (
     CaptureFiles,
     CaptureLayout,
     depth_to_mm,
-    read_frame_folder,
+    read_frame_and_raw,
 )
 from depthfix.capturerecord import disk_disagreement, finite_number, validate_record
 from depthfix.errors import DepthfixError
@@ -326,12 +326,16 @@ class Sequence:
 
     def frame(self, k: int) -> Capture:
         """Frame ``k`` as a :class:`~depthfix.capture.Capture`."""
+        return self.frame_and_raw(k)[0]
+
+    def frame_and_raw(self, k: int) -> tuple[Capture, np.ndarray]:
+        """Frame ``k`` and its 16-bit depth image (:func:`~depthfix.captureformat.read_frame_and_raw`)."""
         if not 0 <= k < len(self.names):
             raise DepthfixError(f"frame {k} is outside the sequence {self.root}, which has {len(self.names)} frames",
                                 hint=f"use 0 to {len(self.names) - 1}")
         name = self.names[k]
-        return read_frame_folder(self.root / FRAMES_DIR / name, self.intrinsics, f"{self.root} frame {name}",
-                                 self.timestamp_s(k))
+        return read_frame_and_raw(self.root / FRAMES_DIR / name, self.intrinsics, f"{self.root} frame {name}",
+                                  self.timestamp_s(k))
 
     def __iter__(self) -> Iterator[Capture]:
         for k in range(len(self.names)):

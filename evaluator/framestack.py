@@ -61,16 +61,24 @@ class FrameStack:
         self.kept: list[int] = []
         self._slot: dict[int, int] = {}
 
-    def add(self, k: int, capture: Capture) -> None:
-        """Keep frame ``k``'s rectangle: its depth back in raw units (exact: it was ``raw x scale_mm``)."""
+    def add(self, k: int, capture: Capture, raw_depth: np.ndarray | None = None) -> None:
+        """Keep frame ``k``'s rectangle: its depth back in raw units (exact: it was ``raw x scale_mm``).
+
+        ``raw_depth`` (h, w) uint16: the image ``capture.depth_mm`` was scaled from
+        (:func:`~depthfix.captureformat.read_frame_and_raw`), kept as it is instead of the depth converted back
+        and checked.
+        """
         u0, v0, u1, v1 = self.rect
         assert capture.depth_mm is not None
-        d = capture.depth_mm[v0:v1, u0:u1]
-        finite = np.isfinite(d)
-        raw = np.rint(np.divide(d, self.scale_mm, where=finite, out=np.zeros(d.shape))).astype(np.uint16)
-        if not np.array_equal(np.where(raw > 0, raw * self.scale_mm, np.nan), d, equal_nan=True):
-            raise DepthfixError(f"frame {k}'s depth is not a whole number of depth units of {self.scale_mm:g} mm",
-                                hint="sequence frames are 16-bit depth images times the depth scale")
+        if raw_depth is not None:
+            raw = raw_depth[v0:v1, u0:u1]
+        else:
+            d = capture.depth_mm[v0:v1, u0:u1]
+            finite = np.isfinite(d)
+            raw = np.rint(np.divide(d, self.scale_mm, where=finite, out=np.zeros(d.shape))).astype(np.uint16)
+            if not np.array_equal(np.where(raw > 0, raw * self.scale_mm, np.nan), d, equal_nan=True):
+                raise DepthfixError(f"frame {k}'s depth is not a whole number of depth units of {self.scale_mm:g} mm",
+                                    hint="sequence frames are 16-bit depth images times the depth scale")
         slot = len(self.kept)
         self.raw[slot] = raw
         self.color[slot] = capture.color[v0:v1, u0:u1]

@@ -156,6 +156,9 @@ class MarkerSearch:
     ----------
     gray : (h, w) uint8
         The image searched (:func:`gray_image`).
+    intensity : (h, w) float32 or None
+        ``gray`` as float32, what the corners are refined on (None when no
+        wanted marker was found).
     dictionary : str
         The bundle's dictionary.
     wanted : tuple of int
@@ -168,6 +171,7 @@ class MarkerSearch:
     """
 
     gray: np.ndarray = field(repr=False)
+    intensity: np.ndarray | None = field(repr=False)
     dictionary: str
     wanted: tuple[int, ...]
     quads: dict[int, np.ndarray] = field(repr=False)
@@ -224,7 +228,8 @@ def search_markers(image: np.ndarray, bundle: Bundle) -> MarkerSearch:
             if DetectedMarker(mid, quad).area_px2 <= DetectedMarker(mid, found[mid]).area_px2:
                 continue
         found[mid] = quad
-    return MarkerSearch(gray, bundle.dictionary, wanted, found, frozenset(stray), frozenset(dup))
+    intensity = gray.astype(np.float32) if found else None  # made here too: a read-ahead thread's search makes it
+    return MarkerSearch(gray, intensity, bundle.dictionary, wanted, found, frozenset(stray), frozenset(dup))
 
 
 def detect_markers(image: np.ndarray, bundle: Bundle, tolerances: Tolerances = DEFAULT_TOLERANCES,
@@ -289,7 +294,7 @@ def detect_markers(image: np.ndarray, bundle: Bundle, tolerances: Tolerances = D
     d = dictionary(bundle.dictionary)
     found, stray, dup = dict(search.quads), search.stray_ids, search.duplicate_ids
     if refine and found:
-        img = gray.astype(np.float32)  # once for every marker
+        img = search.intensity if search.intensity is not None else gray.astype(np.float32)  # once for every marker
         refined = refine_quads([img] * len(found), list(found.values()), d.markerSize + 2, intrinsics=intrinsics)
         found = dict(zip(found, refined, strict=True))
     wanted = [m.id for m in bundle.markers]

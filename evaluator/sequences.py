@@ -376,19 +376,24 @@ def _pattern_mask(result: Result, capture: Capture, bundle: Bundle) -> np.ndarra
     return np.isin(labels, bundle.feature_face_labels) & (face >= 0)
 
 
-def _read_frame(sequence: Sequence, bundle: Bundle, k: int) -> tuple[Capture, MarkerSearch]:
-    """Frame ``k`` and the search of its image for the markers (in the read-ahead thread)."""
-    cap = sequence.frame(k)
-    return cap, search_markers(cap.color, bundle)
+_Read = tuple[Capture, np.ndarray, MarkerSearch]
 
 
-def _evaluate_one(k: int, sequence: Sequence, read: Future[tuple[Capture, MarkerSearch]],
-                  engine: FrameEvaluator) -> tuple[FrameOutcome, Capture | None]:
-    """Frame ``k``'s figures and the frame (None if it failed: a failure, its reading's too, is charged to it alone)."""
+def _read_frame(sequence: Sequence, bundle: Bundle, k: int) -> _Read:
+    """Frame ``k``, its 16-bit depth image and the search of its image for the markers (in the read-ahead thread)."""
+    cap, raw = sequence.frame_and_raw(k)
+    return cap, raw, search_markers(cap.color, bundle)
+
+
+def _evaluate_one(k: int, sequence: Sequence, read: Future[_Read],
+                  engine: FrameEvaluator) -> tuple[FrameOutcome, tuple[Capture, np.ndarray] | None]:
+    """Frame ``k``'s figures, and the frame with its raw depth (None if it failed).
+
+    A failure, its reading's too, is charged to this frame alone.
+    """
     name, ts = sequence.names[k], sequence.timestamp_s(k)
-    cap = None
     try:
-        cap, search = read.result()
+        cap, raw, search = read.result()
         st = engine.stages(cap, check=False, search=search)
         figures = frame_metrics(st, engine.bundle, engine.references, engine.options)
     except DepthfixError as exc:
@@ -396,7 +401,7 @@ def _evaluate_one(k: int, sequence: Sequence, read: Future[tuple[Capture, Marker
     reg = st.registration
     pose_error = reg.pose.error_to(cap.truth.pose)[0] if cap.truth is not None else None
     return FrameOutcome(k, name, ts, metrics=figures, registration_rms_mm=reg.rms_mm, pose=reg.pose,
-                        pose_error_mm=pose_error), cap
+                        pose_error_mm=pose_error), (cap, raw)
 
 
 def _each_frame(sequence: Sequence, engine: FrameEvaluator, limits: Limits,
@@ -408,12 +413,13 @@ def _each_frame(sequence: Sequence, engine: FrameEvaluator, limits: Limits,
     frames = read_ahead(lambda k: _read_frame(sequence, engine.bundle, k), n)  # read while the one before is evaluated
     try:
         for k, read in enumerate(frames):
-            outcome, cap = _evaluate_one(k, sequence, read, engine)
+            outcome, frame = _evaluate_one(k, sequence, read, engine)
             outcomes.append(outcome)
-            if cap is not None:
+            if frame is not None:
+                cap, raw = frame
                 if stack is None:
                     stack = FrameStack(n, _rect(engine.bundle, outcome.pose, cap), cap, limits)  # type: ignore[arg-type]
-                stack.add(k, cap)
+                stack.add(k, cap, raw)
             else:
                 bar.set_note(f"failed {sum(not o.ok for o in outcomes)}")
             bar.update()

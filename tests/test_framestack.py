@@ -199,3 +199,28 @@ def test_closing_read_ahead_early_stops_reading():
     n = len(started)
     time.sleep(0.05)
     assert len(started) == n <= 4
+
+
+def test_a_frame_s_raw_depth_image_is_kept_as_the_depth_converted_back_would_be(rng, tmp_path):
+    # the sequence's reader hands the 16-bit image it decoded: the stack keeps it without converting the depth back
+    from depthfix.captureformat import read_frame_and_raw
+    from depthfix.images import encode_png
+
+    caps, intr = _frames(rng, 3)
+    raws = []
+    for k, cap in enumerate(caps):
+        folder = tmp_path / f"{k}"
+        folder.mkdir()
+        raw = np.rint(np.nan_to_num(cap.depth_mm) / (intr.depth_scale * 1000.0)).astype(np.uint16)
+        (folder / "depth.png").write_bytes(encode_png(raw))
+        (folder / "color.png").write_bytes(encode_png(cap.color))
+        read, raw_read = read_frame_and_raw(folder, intr)
+        assert np.array_equal(raw_read, raw) and np.array_equal(read.depth_mm, cap.depth_mm, equal_nan=True)
+        raws.append(raw_read)
+    rect = (20, 10, 180, 140)
+    converted, given = (FrameStack(3, rect, caps[0], DEFAULT_LIMITS) for _ in range(2))
+    for k, cap in enumerate(caps):
+        converted.add(k, cap)
+        given.add(k, cap, raws[k])
+    assert np.array_equal(given.kept_raw, converted.kept_raw) and np.array_equal(given.color, converted.color)
+    assert np.array_equal(given.kept_raw[2], raws[2][10:140, 20:180])
