@@ -13,26 +13,12 @@ Run: ``.venv/bin/python benchmarks/decode.py [--runs 25]``.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from machine import describe_machine
-
-
-def _timed(fn, runs: int) -> tuple[float, float]:
-    """Median wall and CPU milliseconds of ``fn()`` over ``runs`` calls (after one warm-up)."""
-    fn()
-    wall, cpu = [], []
-    for _ in range(runs):
-        w, c = time.perf_counter(), time.process_time()
-        fn()
-        wall.append(time.perf_counter() - w)
-        cpu.append(time.process_time() - c)
-    return 1000 * statistics.median(wall), 1000 * statistics.median(cpu)
+from machine import describe_machine, timed
 
 
 def main() -> int:
@@ -63,11 +49,11 @@ def main() -> int:
             (folder / name).write_bytes(data)
             buf = np.frombuffer(data, np.uint8)
             same = np.array_equal(cv2.imdecode(buf, flag), decode_image(data, name, depth=depth))
-            ow, oc = _timed(lambda b=buf, f=flag: cv2.imdecode(b, f), args.runs)
-            dw, dc = _timed(lambda d=data, n=name, k=depth: decode_image(d, n, depth=k), args.runs)
+            ow, oc = (1000 * t for t in timed(lambda b=buf, f=flag: cv2.imdecode(b, f), args.runs))
+            dw, dc = (1000 * t for t in timed(lambda d=data, n=name, k=depth: decode_image(d, n, depth=k), args.runs))
             print(f"  {name} ({len(data) / 1e6:.2f} MB): cv2.imdecode {ow:6.2f} wall {oc:6.2f} CPU; "
                   f"decode_image {dw:6.2f} wall {dc:6.2f} CPU ({dw / ow:.2f}x); same pixels: {same}")
-        fw, fc = _timed(lambda: read_frame_and_raw(folder, cap.intrinsics), args.runs)
+        fw, fc = (1000 * t for t in timed(lambda: read_frame_and_raw(folder, cap.intrinsics), args.runs))
         print(f"  read_frame_and_raw (both decoded at once, the checks, depth to mm): {fw:.2f} wall {fc:.2f} CPU")
     return 0
 

@@ -1,11 +1,14 @@
-"""Describe the machine a benchmark ran on (printed at the top of every benchmark)."""
+"""Describe the machine a benchmark ran on (printed at the top of every benchmark), and time a call."""
 
 from __future__ import annotations
 
 import os
 import platform
+import statistics
+import time
+from collections.abc import Callable
 
-__all__ = ["describe_machine"]
+__all__ = ["describe_machine", "timed"]
 
 
 def describe_machine() -> str:
@@ -32,3 +35,15 @@ def describe_machine() -> str:
         pass
     return (f"machine: {cpu}, {os.cpu_count()} cores{mem}; Python {platform.python_version()}; "
             f"{platform.system()} {platform.release()}{load}")
+
+
+def timed(fn: Callable[[], object], runs: int) -> tuple[float, float]:
+    """Median wall and CPU seconds of ``fn()`` over ``runs`` calls (after one warm-up)."""
+    fn()
+    wall, cpu = [], []
+    for _ in range(runs):
+        w, c = time.perf_counter(), time.process_time()
+        fn()
+        wall.append(time.perf_counter() - w)
+        cpu.append(time.process_time() - c)
+    return statistics.median(wall), statistics.median(cpu)

@@ -14,28 +14,15 @@ version of depthfix (compare two checkouts with ``DEPTHFIX_SRC``).
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from machine import describe_machine
+from machine import describe_machine, timed
 
 CASES = (("horizontal-cylinders", "window"), ("vertical-cylinders", "stereo"))
 
-
-def _timed(fn, runs: int) -> tuple[float, float]:
-    """Median wall and CPU seconds of ``fn()`` over ``runs`` calls (after one warm-up)."""
-    fn()
-    wall, cpu = [], []
-    for _ in range(runs):
-        w, c = time.perf_counter(), time.process_time()
-        fn()
-        wall.append(time.perf_counter() - w)
-        cpu.append(time.process_time() - c)
-    return statistics.median(wall), statistics.median(cpu)
 
 
 def main() -> int:
@@ -58,14 +45,14 @@ def main() -> int:
             refs = load_references(bundle, opt)
             cap = render_capture(bundle, camera="D415", noise=noise, seed=1)
             args_ = (cap, bundle, refs, opt)
-            with_check = _timed(lambda a=args_: shape_stages(*a, Clock(), check=True), args.runs)
-            without = _timed(lambda a=args_: shape_stages(*a, Clock(), check=False), args.runs)
+            with_check = timed(lambda a=args_: shape_stages(*a, Clock(), check=True), args.runs)
+            without = timed(lambda a=args_: shape_stages(*a, Clock(), check=False), args.runs)
             line = (f"{fixture}, D415 {noise}, median of {args.runs}: shape stages with the check "
                     f"{with_check[0]:.3f} s wall / {with_check[1]:.3f} s CPU, without {without[0]:.3f} / "
                     f"{without[1]:.3f}; the check {with_check[0] - without[0]:.3f} s wall / "
                     f"{with_check[1] - without[1]:.3f} s CPU")
             # the whole frame, metrology included; a new engine each time, so the check runs in each
-            frame = _timed(lambda b=bundle, r=refs, c=cap: FrameEvaluator(b, options=opt, references=r,
+            frame = timed(lambda b=bundle, r=refs, c=cap: FrameEvaluator(b, options=opt, references=r,
                                                                           track=False).evaluate(c), args.runs)
             line += f"; a whole frame {frame[0]:.3f} s wall / {frame[1]:.3f} s CPU"
             print(line)
