@@ -74,7 +74,10 @@ if stages:
             finally:
                 cpu[name] = cpu.get(name, 0.0) + time.thread_time() - t0
         return run
-    Q.Sequence.frame = timed("read (PNG decode, checks)", Q.Sequence.frame)
+    read = "frame_and_raw" if hasattr(Q.Sequence, "frame_and_raw") else "frame"  # what the read-ahead calls
+    setattr(Q.Sequence, read, timed("read (depth PNG decode, checks; read-ahead)", getattr(Q.Sequence, read)))
+    if hasattr(S, "search_markers"):
+        S.search_markers = timed("marker search (read-ahead)", S.search_markers)
     from depthfix.evaluator.engine import FrameEvaluator
 
     FrameEvaluator.stages = timed("shape stages", FrameEvaluator.stages)

@@ -1,11 +1,7 @@
 """Image files read and written safely: from bytes, size-checked first, quietly.
 
 OpenCV is never handed a path (a path with bytes that are not valid UTF-8
-crashes it): files are read by Python and decoded from bytes. The PNGs a
-camera's frames are stored as (8-bit RGB or gray, 16-bit gray, not interlaced)
-are decoded by imagecodecs' libpng, linked with zlib-ng (a 1280 x 720 RGB frame
-in 30 % less time than ``cv2.imdecode``, the same pixels); every other PNG, and
-JPEG, by ``cv2.imdecode``.
+crashes it): files are read by Python and decoded with ``cv2.imdecode``.
 Before anything is decoded the PNG or JPEG header gives the image's size, and
 an image over :attr:`depthfix.limits.Limits.max_image_pixels` is refused, so a
 small file that decodes to gigabytes (a "PNG bomb") costs nothing. libpng and
@@ -34,8 +30,6 @@ from depthfix.nativestderr import quiet_native_stderr
 __all__ = ["decode_image", "encode_png", "image_size", "read_image_file", "write_png"]
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-_FAST_PNG = {8: ((8, 0), (8, 2)), 16: ((16, 0),)}
-"""Per requested depth, the IHDR ``(bit depth, colour type)`` decoded by :func:`imagecodecs.png_decode`."""
 _JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
 
 
@@ -118,9 +112,6 @@ def decode_image(data: bytes, name: str, *, depth: int = 8, limits: Limits = DEF
     if w == 0 or h == 0 or w * h > limits.max_image_pixels:
         raise DepthfixError(f"image {name} is {w}x{h} px, outside 1 to {limits.max_image_pixels:,} pixels",
                             hint="depthfix reads camera frames; is this the right file?")
-    fast = _fast_png(data, name, depth, (h, w))
-    if fast is not None:
-        return fast
     cv2 = _cv2()
     # an 8-bit RGB PNG (IHDR bit depth 8, colour type 2) is decoded straight to RGB (the same bytes, no swap)
     rgb = depth == 8 and data[:8] == _PNG_SIGNATURE and data[24:26] == b"\x08\x02"
@@ -144,25 +135,6 @@ def decode_image(data: bytes, name: str, *, depth: int = 8, limits: Limits = DEF
         return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
     if img.ndim == 3:
         return np.ascontiguousarray(img[:, :, 0])
-    return img
-
-
-def _fast_png(data: bytes, name: str, depth: int, shape: tuple[int, int]) -> np.ndarray | None:
-    """``data`` decoded by imagecodecs when it is a plain PNG of the requested depth (see the module), else None.
-
-    A PNG whose pixels come out in another layout (a tRNS chunk adds alpha) is left to OpenCV.
-    """
-    if data[:8] != _PNG_SIGNATURE or len(data) < 29 or data[28] != 0 or (data[24], data[25]) not in _FAST_PNG[depth]:
-        return None
-    import imagecodecs
-
-    try:
-        with quiet_native_stderr():
-            img = imagecodecs.png_decode(data)
-    except imagecodecs.PngError:
-        raise DepthfixError(f"cannot decode image {name}", hint="the file is truncated or corrupt") from None
-    if img.shape[:2] != shape or img.ndim != (3 if data[25] == 2 else 2) or img.shape[2:] not in ((), (3,)):
-        return None
     return img
 
 
