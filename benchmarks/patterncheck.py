@@ -24,7 +24,6 @@ from machine import describe_machine, timed
 CASES = (("horizontal-cylinders", "window"), ("vertical-cylinders", "stereo"))
 
 
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=7)
@@ -53,7 +52,7 @@ def main() -> int:
                     f"{with_check[1] - without[1]:.3f} s CPU")
             # the whole frame, metrology included; a new engine each time, so the check runs in each
             frame = timed(lambda b=bundle, r=refs, c=cap: FrameEvaluator(b, options=opt, references=r,
-                                                                          track=False).evaluate(c), args.runs)
+                                                                         track=False).evaluate(c), args.runs)
             line += f"; a whole frame {frame[0]:.3f} s wall / {frame[1]:.3f} s CPU"
             print(line)
     return 0

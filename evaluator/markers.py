@@ -158,7 +158,7 @@ class MarkerSearch:
         The image searched (:func:`gray_image`).
     intensity : (h, w) float32 or None
         ``gray`` as float32, what the corners are refined on (None when no
-        wanted marker was found).
+        wanted marker was found, or the search was made with ``refine=False``).
     dictionary : str
         The bundle's dictionary.
     wanted : tuple of int
@@ -184,13 +184,16 @@ class MarkerSearch:
                 and self.gray.shape == tuple(shape[:2]))
 
 
-def search_markers(image: np.ndarray, bundle: Bundle) -> MarkerSearch:
+def search_markers(image: np.ndarray, bundle: Bundle, *, refine: bool = True) -> MarkerSearch:
     """OpenCV's detection of ``bundle``'s markers in ``image`` (any layout :func:`gray_image` takes).
 
     Parameters
     ----------
     image : (h, w), (h, w, 1), (h, w, 3) or (h, w, 4) uint8
     bundle : Bundle
+    refine : bool
+        Make the float32 image the corners are refined on (``intensity``),
+        for a :func:`detect_markers` that refines them.
 
     Returns
     -------
@@ -228,7 +231,7 @@ def search_markers(image: np.ndarray, bundle: Bundle) -> MarkerSearch:
             if DetectedMarker(mid, quad).area_px2 <= DetectedMarker(mid, found[mid]).area_px2:
                 continue
         found[mid] = quad
-    intensity = gray.astype(np.float32) if found else None  # made here too: a read-ahead thread's search makes it
+    intensity = gray.astype(np.float32) if refine and found else None  # here, so that a read-ahead thread makes it
     return MarkerSearch(gray, intensity, bundle.dictionary, wanted, found, frozenset(stray), frozenset(dup))
 
 
@@ -286,7 +289,7 @@ def detect_markers(image: np.ndarray, bundle: Bundle, tolerances: Tolerances = D
     depthfix.errors.DepthfixError: only 0 of the 4 markers of fixture 'vertical-cylinders' are usable; ...
     """
     if search is None or not search.serves(bundle, np.shape(image)):
-        search = search_markers(image, bundle)
+        search = search_markers(image, bundle, refine=refine)
     gray = search.gray
     if intrinsics is not None and (intrinsics.width, intrinsics.height) != (gray.shape[1], gray.shape[0]):
         raise DepthfixError(f"the image is {gray.shape[1]}x{gray.shape[0]} but the intrinsics say "

@@ -487,9 +487,9 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
         raise DepthfixError(f"the temporal-median frame of the sequence {sequence.root} failed: {exc.message}",
                             problems=exc.problems, hint=exc.hint) from None
     outcomes, motion, extra = _motion(outcomes, result, bundle, options)
-    if len(stack.kept) < 2:
-        extra.append("only one frame was evaluated: no temporal metrics")
     temporal, frames = _temporal_and_planes(stack, outcomes, result, median, bundle, options)
+    if temporal is None:
+        extra.append("only one frame was evaluated: no temporal metrics")
     seq = SequenceEvaluation(root=sequence.root, frames=frames, temporal=temporal, rect=stack.rect,
                              sigma_mm=None if temporal is None else temporal.sigma_all_mm,
                              max_motion_mm=None if motion is None or not math.isfinite(motion) else motion,

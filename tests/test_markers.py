@@ -56,6 +56,8 @@ def test_a_search_made_beforehand_is_used_and_one_of_another_image_or_bundle_is_
     img, corners = _sheet([*ids[:3], 7])
     found = search_markers(np.dstack([img] * 3), b)
     assert sorted(found.quads) == sorted(ids[:3]) and found.stray_ids == {7} and found.gray.shape == img.shape
+    assert np.array_equal(found.intensity, img.astype(np.float32))  # what the corners are refined on
+    assert search_markers(img, b, refine=False).intensity is None  # a windowed search that does not refine
     det = detect_markers(img, b, search=found)
     assert det.ids == tuple(ids[:3]) and det.stray_ids == (7,)
     for m in det.markers:
