@@ -6,9 +6,10 @@ import os
 import platform
 import statistics
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from pathlib import Path
 
-__all__ = ["describe_machine", "timed"]
+__all__ = ["describe_machine", "timed", "tree_env"]
 
 
 def describe_machine() -> str:
@@ -47,3 +48,15 @@ def timed(fn: Callable[[], object], runs: int) -> tuple[float, float]:
         wall.append(time.perf_counter() - w)
         cpu.append(time.process_time() - c)
     return statistics.median(wall), statistics.median(cpu)
+
+
+def tree_env(src: str | os.PathLike[str], env: Mapping[str, str] | None = None) -> dict[str, str]:
+    """An environment whose Python processes import depthfix from the source tree ``src``.
+
+    ``DEPTHFIX_SRC=src`` and ``benchmarks/srctree`` (its ``sitecustomize``) first on ``PYTHONPATH``,
+    over ``env`` (default: this process's environment): works with any install of depthfix.
+    """
+    base = dict(os.environ if env is None else env)
+    hook = str(Path(__file__).resolve().parent / "srctree")
+    path = [hook, *filter(None, base.get("PYTHONPATH", "").split(os.pathsep))]
+    return {**base, "DEPTHFIX_SRC": str(Path(src).resolve()), "PYTHONPATH": os.pathsep.join(path)}

@@ -8,7 +8,7 @@ several runs, wall and CPU time (CPU time moves much less with a shared
 machine's load), caches warm as in a batch. Prints the machine first.
 
 Run: ``.venv/bin/python benchmarks/patterncheck.py [--runs 7]``; it runs on any
-version of depthfix (compare two checkouts with ``DEPTHFIX_SRC``).
+version of depthfix (compare two checkouts: ``PYTHONPATH=benchmarks/srctree DEPTHFIX_SRC=DIR``).
 """
 
 from __future__ import annotations

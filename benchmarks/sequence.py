@@ -23,10 +23,10 @@ read-ahead thread), shape stages, feature fits,
 the DQT and absolute figures under the colour pose, and the sequence's own
 steps. The machine and its load come first.
 
-Run: ``DEPTHFIX_SRC=$PWD .venv/bin/python benchmarks/sequence.py [--frames 10,200,900] [--runs 5]
+Run: ``.venv/bin/python benchmarks/sequence.py [--frames 10,200,900] [--runs 5]
 [--runs-long 3] [--distinct 5] [--stages] [--against DIR]``
 
-``--against DIR`` runs another source tree (``DEPTHFIX_SRC=DIR``) alternately
+``--against DIR`` runs another source tree (``DEPTHFIX_SRC=DIR``, :func:`machine.tree_env`) alternately
 with this one, run for run, so that a before/after comparison sees the same
 load; its lines are marked ``--against``.
 """
@@ -43,7 +43,7 @@ import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from machine import describe_machine
+from machine import describe_machine, tree_env
 
 LONG = 900
 """Sequences of at least this many frames get ``--runs-long`` runs."""
@@ -141,7 +141,7 @@ def distinct_frames(bundle_dir: Path, tmp: Path, count: int) -> tuple[list, obje
 
 def run_child(seq: Path, bundle_dir: Path, stages: bool = False, src: str | None = None) -> dict:
     """One run in a new process; ``src``: the depthfix source tree it imports (``DEPTHFIX_SRC``)."""
-    env = {**os.environ, **({"DEPTHFIX_SRC": src} if src else {})}
+    env = tree_env(src) if src else dict(os.environ)
     out = subprocess.run([sys.executable, "-c", _CHILD, str(seq), str(bundle_dir), "1" if stages else "0"],
                          check=True, capture_output=True, text=True, env=env)
     return json.loads(out.stdout.strip().splitlines()[-1])

@@ -20,7 +20,8 @@ does: ``pip install`` writes the bytecode, and ``PYTHONDONTWRITEBYTECODE`` (set 
 make every run compile depthfix again, about 0.1 s of CPU. ``--no-bytecode-cache`` measures that instead.
 
 With ``--compare-src DIR`` (another checkout of depthfix, e.g. a ``git worktree`` of an older commit) every
-depthfix command is also run from that tree (``DEPTHFIX_SRC=DIR``), side by side: before and after.
+depthfix command is also run from that tree (``DEPTHFIX_SRC=DIR`` through ``benchmarks/srctree``, with any
+install of depthfix), side by side: before and after.
 The heavy modules each command imports are listed too (trimesh, SciPy and which of its subpackages,
 networkx, numba, Pillow, OpenCV, libigl).
 
@@ -42,7 +43,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from machine import describe_machine
+from machine import describe_machine, tree_env
 
 HEAVY = ("trimesh", "scipy", "networkx", "numba", "PIL", "cv2", "igl", "numpy")
 _LIST_MODULES = ("import atexit, sys\n"
@@ -171,10 +172,10 @@ def main() -> int:
     else:
         env["PYTHONPYCACHEPREFIX"] = str(root / "bytecode")
     print("bytecode: " + ("compiled in every run" if args.no_bytecode_cache else f"cached in {root / 'bytecode'}"))
-    trees = {"this tree": os.environ.get("DEPTHFIX_SRC", str(Path(__file__).resolve().parents[1]))}
+    trees = {"this tree": os.environ.get("DEPTHFIX_SRC")}  # None: the installed depthfix, as it is
     if args.compare_src:
         trees = {"compared": str(args.compare_src.resolve()), **trees}
-    cases = {(name, label): (cmd, {**env, "DEPTHFIX_SRC": src})
+    cases = {(name, label): (cmd, tree_env(src, env) if src else dict(env))
              for label, src in trees.items() for name, cmd in commands.items()}
     paper_cmd = [py, str(Path(__file__).resolve()), "--paper-process", str(capture_dir), str(bundle_dir),
                  str(root / "paper")]
