@@ -10,10 +10,11 @@ evaluates the sequence in process (``depthfix.evaluator.evaluate``, which
 decodes the frames, evaluates each with its per-frame headline, the temporal
 statistics and the temporal-median frame). It prints, as the median over the
 runs, frames per second of wall time and of CPU time (all threads of the
-process: on a loaded machine the CPU figure is the one to read, and frames/s
+process and of the child it forks for half the frames' DQT and absolute
+figures: on a loaded machine the CPU figure is the one to read, and frames/s
 on an idle core is about ``frames / CPU time``; the CPU of the evaluating
-thread and of the others, the read-ahead thread, is given apart: on two idle
-cores a frame takes about the larger of the two), and the peak RSS of the
+thread and of the others, the read-ahead thread and the child, is given apart:
+on two idle cores a frame takes about the larger of the two), and the peak RSS of the
 process, whole and per frame: ``(peak RSS - RSS before the evaluation) /
 frames``, where "before" follows a warm-up evaluation of frame 0 alone (lazy
 imports, the ray-tracing structures), and the slope between consecutive
@@ -83,9 +84,16 @@ if stages:
     FrameEvaluator.stages = timed("shape stages", FrameEvaluator.stages)
     FrameEvaluator.evaluate = timed("temporal-median frame, in full", FrameEvaluator.evaluate)
     for name, label in (("frame_metrics", "feature fits and per-frame figures"),
-                        ("_per_frame_planes", "DQT and absolute under the colour pose"),
                         ("temporal_noise", "temporal noise"), ("_pattern_mask", "pattern mask")):
         setattr(S, name, timed(label, getattr(S, name)))  # a name that is gone fails here, not silently
+    planes = "DQT and absolute under the colour pose"
+    try:
+        import depthfix.evaluator.frameplanes as P
+    except ImportError:  # a tree from before the forked child: all frames here
+        S._per_frame_planes = timed(planes, S._per_frame_planes)
+    else:  # this process's frames (the child's CPU is counted apart)
+        P.FramePlanes.__init__ = timed(planes, P.FramePlanes.__init__)
+        P.FramePlanes.__call__ = timed(planes, P.FramePlanes.__call__)
     stack = getattr(S, "FrameStack", None) or getattr(S, "_Stack")
     stack.median_capture = timed("temporal median (depth and colour)", stack.median_capture)
     stack.add = timed("stacking", stack.add)
@@ -93,9 +101,16 @@ from depthfix.capture import read_capture
 evaluate(read_capture(seq, frame=0), bundle)  # warm-up: lazy imports, ray-tracing structures, caches
 cpu.clear()  # the stages' times are the sequence's alone
 before = rss_mib()
-t0, c0, m0 = time.perf_counter(), time.process_time(), time.thread_time()
+def children_s():  # the CPU of child processes ended and reaped (a sequence's forked child)
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+t0, c0, m0, k0 = time.perf_counter(), time.process_time(), time.thread_time(), children_s()
 result = evaluate(seq, bundle)
-wall, cpu_s, main_s = time.perf_counter() - t0, time.process_time() - c0, time.thread_time() - m0
+wall, main_s = time.perf_counter() - t0, time.thread_time() - m0
+child_s = children_s() - k0
+cpu_s = time.process_time() - c0 + child_s
+if stages and child_s:
+    cpu["the forked child (its frames' DQT and absolute)"] = child_s
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 print(json.dumps({"wall_s": wall, "cpu_s": cpu_s, "main_s": main_s, "peak_mib": peak, "before_mib": before,
                   "evaluated": len(result.sequence.evaluated), "stages": cpu,
@@ -161,7 +176,7 @@ def report(label: str, rows: list[dict], n: int) -> float:
           f"{per:5.2f} MiB a frame above the {rows[0]['before_mib']:.0f} MiB before; "
           f"rmse_mm {rows[0]['rmse_mm']:.4f}", flush=True)
     print(f"       CPU a frame: {main_ms:.1f} ms in the evaluating thread, {other_ms:.1f} ms in the others "
-          f"(the read-ahead); on two idle cores about {1000 / max(main_ms, other_ms):.1f} frames/s "
+          f"(the read-ahead and the rest); on two idle cores about {1000 / max(main_ms, other_ms):.1f} frames/s "
           f"(1 / the larger), on one {1000 / (main_ms + other_ms):.1f}")
     return peak
 

@@ -63,8 +63,8 @@ from typing import Any
 
 from depthfix.errors import DepthfixError, ParameterError
 
-__all__ = ["BOOT", "DEFAULT_ATTEMPTS", "PARENT_POLL_S", "START_FAILURES", "Finished", "WorkerPool", "WorkerSpec",
-           "describe_exit", "die_with_parent", "serve", "watch_lifeline"]
+__all__ = ["BOOT", "DEFAULT_ATTEMPTS", "PARENT_POLL_S", "START_FAILURES", "STOP_SIGNALS", "Finished", "WorkerPool",
+           "WorkerSpec", "describe_exit", "die_with_parent", "serve", "stop_signals_blocked", "watch_lifeline"]
 
 DEFAULT_ATTEMPTS = 2
 """Runs of an item whose worker died before it is reported lost (a one-off kill is survived)."""
@@ -73,7 +73,8 @@ PARENT_POLL_S = 0.5
 START_FAILURES = 3
 """Workers of one slot that die before they are ready, running, before the pool gives up."""
 _PR_SET_PDEATHSIG = 1
-_STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
+STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
+"""The signals that stop a command (Ctrl-C, SIGTERM, SIGHUP), where the system has them."""
 BOOT = ("import signal as s; t = [getattr(s, n) for n in ('SIGINT', 'SIGTERM', 'SIGHUP') if hasattr(s, n)]; "
         "[s.signal(n, s.SIG_IGN) for n in t]; hasattr(s, 'pthread_sigmask') and s.pthread_sigmask(s.SIG_UNBLOCK, t); "
         "import sys; from depthfix.workerprocess import serve; serve(*map(int, sys.argv[1:5]))")
@@ -205,7 +206,7 @@ def _send_result(outbox: Connection, status: str, value: Any) -> None:
 def serve(read_fd: int, write_fd: int, lifeline_fd: int, parent_pid: int) -> None:
     """A worker's life: start, then take an item, run it, send the result, until the pipe closes (in the worker)."""
     die_with_parent(parent_pid, lifeline_fd)
-    for signum in _STOP_SIGNALS:
+    for signum in STOP_SIGNALS:
         signal.signal(signum, signal.SIG_IGN)
     inbox, outbox = Connection(read_fd, writable=False), Connection(write_fd, readable=False)
     path, spec = inbox.recv()  # the parent's import path first, so that the spec's module imports here too
@@ -232,12 +233,12 @@ def serve(read_fd: int, write_fd: int, lifeline_fd: int, parent_pid: int) -> Non
 
 
 @contextlib.contextmanager
-def _stop_signals_blocked() -> Iterator[None]:
+def stop_signals_blocked() -> Iterator[None]:
     """Block SIGINT, SIGTERM and SIGHUP in this thread (a process started now inherits the mask)."""
     if not hasattr(signal, "pthread_sigmask"):
         yield
         return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
     try:
         yield
     finally:
@@ -265,7 +266,7 @@ class _Worker:
         life_r, self.lifeline = os.pipe()
         self.outbox, self.inbox = Connection(down_w, readable=False), Connection(up_r, writable=False)
         try:
-            with _stop_signals_blocked():
+            with stop_signals_blocked():
                 self.proc = subprocess.Popen([sys.executable, "-c", BOOT, str(down_r), str(up_w), str(life_r),
                                               str(os.getpid())], pass_fds=(down_r, up_w, life_r, *spec.fds))
         except OSError as exc:

@@ -50,7 +50,9 @@ refused. The frames are decoded in a thread of their own
 and their markers searched there (:func:`~depthfix.evaluator.markers.search_markers`:
 OpenCV's work, which releases the GIL). Once every frame is evaluated, the
 temporal noise is measured in a thread while each frame's DQT and absolute
-figures are (NumPy's work over the whole stack, which releases the GIL too).
+figures are (NumPy's work over the whole stack, which releases the GIL too),
+the second half of the frames' in a forked child
+(:mod:`depthfix.evaluator.frameplanes`).
 
 The fixture must not move during the sequence: each frame's registered pose
 is compared with the median frame's at the pattern's centre
@@ -74,12 +76,10 @@ from depthfix.bundle import Bundle
 from depthfix.capture import Capture
 from depthfix.errors import DepthfixError
 from depthfix.evaluator.engine import FrameEvaluator
+from depthfix.evaluator.frameplanes import per_frame_planes
 from depthfix.evaluator.framestack import FrameStack
 from depthfix.evaluator.headline import frame_metrics, sequence_headline
 from depthfix.evaluator.markers import MarkerSearch, search_markers
-from depthfix.evaluator.metrology.absolute import absolute_accuracy
-from depthfix.evaluator.metrology.dqt import dqt_plane_metrics, dqt_regions
-from depthfix.evaluator.metrology.rangegeometry import range_geometry
 from depthfix.evaluator.metrology.stage import render_fixture
 from depthfix.evaluator.metrology.temporal import (
     TemporalNoise,
@@ -312,57 +312,28 @@ def _centre(bundle: Bundle) -> np.ndarray:
     return (np.asarray(lo, float) + np.asarray(hi, float)) / 2
 
 
-def _per_frame_planes(stack: FrameStack, outcomes: list[FrameOutcome], result: Result, bundle: Bundle,
-                      options: EvaluateOptions) -> list[FrameOutcome]:
-    """Each evaluated frame's DQT and absolute figures under the median frame's colour pose."""
-    met = result.metrology
-    if met is None or met.colour_pose is None or met.rendered is None:
-        return outcomes
-    intr, tol, pose = stack.first.intrinsics, options.tolerances, met.colour_pose
-    regions = dqt_regions(bundle, pose, intr, rendered=met.rendered, tolerances=tol)
-    pixels = {}
-    for reg in regions:
-        vv, uu = reg.pixels()
-        uv = np.column_stack((uu, vv))
-        pixels[reg.name] = (uv, vv, uu, reg.ground_truth_mm(pose, intr), intr.rays(uv.astype(float)))
-    geometry = range_geometry(intr, bundle, pose, met.rendered)  # one pose for every frame
-    out = []
-    depth = None
-    for o in outcomes:
-        if not o.ok:
-            out.append(o)
-            continue
-        depth = stack.full_depth(o.index, out=depth)  # one image for all: only its rectangle changes
-        dqt = {}
-        for name, (uv, vv, uu, gt, rays) in pixels.items():
-            plane = dqt_plane_metrics(uv, depth[vv, uu], intr, region=name, ground_truth_mm=gt, rays=rays,
-                                      baseline_mm=intr.baseline_mm, focal_px=intr.stereo_focal_px, tolerances=tol)
-            dqt[name] = {k: v for k, v in plane.to_json().items() if isinstance(v, int | float) or v is None}
-        cov = met.absolute.pose_covariance if met.absolute is not None else None
-        a = absolute_accuracy(depth, intr, bundle, pose, pose_covariance=cov, tolerances=tol,
-                              geometry=geometry).to_json()
-        absolute = {k: v for k, v in a.items() if k != "pose" and (isinstance(v, int | float) or v is None)}
-        out.append(replace(o, metrics={**o.metrics, "dqt": dqt, "absolute": absolute}))
-    return out
-
-
 def _temporal_and_planes(stack: FrameStack, outcomes: list[FrameOutcome], result: Result, median: Capture,
                          bundle: Bundle,
                          options: EvaluateOptions) -> tuple[TemporalNoise | None, tuple[FrameOutcome, ...]]:
     """The temporal noise (with two frames or more) and each frame's DQT and absolute figures.
 
-    The temporal noise runs in a thread meanwhile: its work is NumPy's over whole blocks of the stack, which
-    releases the GIL, so it takes the core the frames' reading has left.
+    The second half of the frames' figures is measured in a forked child (:func:`per_frame_planes`, started
+    first, before the thread below), and the temporal noise in a thread meanwhile: its work is NumPy's over
+    whole blocks of the stack, which releases the GIL.
     """
-    if len(stack.kept) < 2:
-        return None, tuple(_per_frame_planes(stack, outcomes, result, bundle, options))
-    u0, v0, u1, v1 = stack.rect
-    mask = _pattern_mask(result, median, bundle)[v0:v1, u0:u1]  # the pattern's noise, every pixel's sigma map too
-    with ThreadPoolExecutor(1, thread_name_prefix="depthfix-temporal") as pool:
-        temporal = pool.submit(temporal_noise, stack.kept_raw, mask, options.tolerances, scale_mm=stack.scale_mm,
-                               sigma_everywhere=True)
-        frames = tuple(_per_frame_planes(stack, outcomes, result, bundle, options))
-        return temporal.result(), frames
+    planes = per_frame_planes(stack, outcomes, result, bundle, options)
+    try:
+        if len(stack.kept) < 2:
+            return None, tuple(planes.finish())
+        u0, v0, u1, v1 = stack.rect
+        mask = _pattern_mask(result, median, bundle)[v0:v1, u0:u1]  # the pattern's noise, every pixel's sigma too
+        with ThreadPoolExecutor(1, thread_name_prefix="depthfix-temporal") as pool:
+            temporal = pool.submit(temporal_noise, stack.kept_raw, mask, options.tolerances, scale_mm=stack.scale_mm,
+                                   sigma_everywhere=True)
+            frames = tuple(planes.finish())
+            return temporal.result(), frames
+    finally:
+        planes.close()
 
 
 def _pattern_mask(result: Result, capture: Capture, bundle: Bundle) -> np.ndarray:

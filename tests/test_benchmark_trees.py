@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import importlib.util
 import subprocess
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from machine import tree_env
+# benchmarks/ is not put on sys.path: its scripts' names (rerun.py, import.py) would shadow packages
+_spec = importlib.util.spec_from_file_location("depthfix_benchmarks_machine",
+                                               Path(__file__).resolve().parents[1] / "benchmarks" / "machine.py")
+assert _spec is not None and _spec.loader is not None
+_machine = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_machine)
+tree_env = _machine.tree_env
 
 _PYPROJECT = """[tool.setuptools]
 package-dir = { "depthfix" = "depthfix", "depthfix.evaluator" = "evaluator", "depthfix.fixtures.examples" = "ex" }

@@ -303,3 +303,28 @@ def test_frames_are_read_ahead_in_order_and_an_unreadable_one_is_charged_to_it(c
     for s in data["sequence"]["series"]:
         if s["status"] == "ok":
             np.testing.assert_allclose(s["rmse_mm"], single.totals["rmse_mm"], rtol=1e-12)
+
+
+def test_the_frames_figures_measured_in_a_forked_child_are_those_of_one_process(gaussian_sequence,
+                                                                                 vertical_cylinders_bundle,
+                                                                                 monkeypatch):
+    """The second half of the frames' DQT and absolute figures comes from a forked child: the same numbers, exactly."""
+    import depthfix.evaluator.frameplanes as frameplanes
+    from depthfix.forkhalf import fork_half
+
+    seq, _ = gaussian_sequence
+    bundle = load_bundle(vertical_cylinders_bundle)
+    forked = []
+
+    def every_time(fn, items, **kw):
+        half = fork_half(fn, items, min_items=2)
+        forked.append(half.forked_items)
+        return half
+
+    monkeypatch.setattr(frameplanes, "fork_half", every_time)
+    two = evaluate(seq, bundle).sequence.frames
+    monkeypatch.setattr(frameplanes, "fork_half", lambda fn, items, **kw: fork_half(fn, items, min_items=10**9))
+    one = evaluate(seq, bundle).sequence.frames
+    assert forked == [FRAMES // 2]
+    assert [f.metrics for f in two] == [f.metrics for f in one]
+    assert all(set(f.metrics) >= {"dqt", "absolute"} and f.metrics["absolute"]["bias_mm"] is not None for f in one)
