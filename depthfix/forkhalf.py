@@ -80,7 +80,7 @@ class ForkedHalf(Generic[T, R]):
             mine = [self._fn(x) for x in self._items[:self._split]]
             theirs = self._collect()
         finally:
-            self._end_child()
+            self.close()
         if theirs is None:
             theirs = [self._fn(x) for x in self._items[self._split:]]
         return mine + theirs
@@ -108,15 +108,12 @@ class ForkedHalf(Generic[T, R]):
             return None
         return value
 
-    def close(self) -> None:
-        """Kill and reap the child if it still runs (what :meth:`results` does on its way out); idempotent."""
-        self._end_child()
-
     def __del__(self) -> None:
         with contextlib.suppress(Exception):
-            self._end_child()
+            self.close()
 
-    def _end_child(self) -> None:
+    def close(self) -> None:
+        """Kill and reap the child if it still runs (what :meth:`results` does on its way out); idempotent."""
         if self._fd is not None:
             os.close(self._fd)
             self._fd = None
