@@ -10,16 +10,18 @@ evaluates the sequence in process (``depthfix.evaluator.evaluate``, which
 decodes the frames, evaluates each with its per-frame headline, the temporal
 statistics and the temporal-median frame). It prints, as the median over the
 runs, frames per second of wall time and of CPU time (all threads of the
-process and of the child it forks for half the frames' DQT and absolute
-figures: on a loaded machine the CPU figure is the one to read, and frames/s
-on an idle core is about ``frames / CPU time``; the CPU of the evaluating
-thread and of the others, the read-ahead thread and the child, is given apart:
-on two idle cores a frame takes about the larger of the two), and the peak RSS of the
+process and of the children it forks, for the second half of the frames and
+then for half the frames' DQT and absolute figures: on a loaded machine the
+CPU figure is the one to read, and frames/s on an idle core is about
+``frames / CPU time``; the CPU of the evaluating thread, of the process's
+other threads and of the children is given apart, and two idle cores give at
+most twice the one core's figure), the largest child's peak RSS, and the peak RSS of the
 process, whole and per frame: ``(peak RSS - RSS before the evaluation) /
 frames``, where "before" follows a warm-up evaluation of frame 0 alone (lazy
 imports, the ray-tracing structures), and the slope between consecutive
 lengths, ``(peak RSS(n2) - peak RSS(n1)) / (n2 - n1)``. ``--stages`` adds the
-CPU time of each stage a frame (one run at the middle length): reading (in the
+CPU time of each stage a frame (one run at the middle length, every frame
+evaluated in the process: no child for the frames): reading (in the
 read-ahead thread), shape stages, feature fits,
 the DQT and absolute figures under the colour pose, and the sequence's own
 steps. The machine and its load come first.
@@ -94,6 +96,12 @@ if stages:
     else:  # this process's frames (the child's CPU is counted apart)
         P.FramePlanes.__init__ = timed(planes, P.FramePlanes.__init__)
         P.FramePlanes.__call__ = timed(planes, P.FramePlanes.__call__)
+    try:  # every frame's stages timed here: no child for the frames' second half (its stages would be unseen)
+        import depthfix.evaluator.frameloop as L
+    except ImportError:  # a tree from before the frames' child
+        pass
+    else:
+        L.DEFAULT_MIN_ITEMS = 10**9
     stack = getattr(S, "FrameStack", None) or getattr(S, "_Stack")
     stack.median_capture = timed("temporal median (depth and colour)", stack.median_capture)
     stack.add = timed("stacking", stack.add)
@@ -112,7 +120,9 @@ cpu_s = time.process_time() - c0 + child_s
 if stages and child_s:
     cpu["the forked child (its frames' DQT and absolute)"] = child_s
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-print(json.dumps({"wall_s": wall, "cpu_s": cpu_s, "main_s": main_s, "peak_mib": peak, "before_mib": before,
+child_peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+print(json.dumps({"wall_s": wall, "cpu_s": cpu_s, "main_s": main_s, "child_s": child_s, "peak_mib": peak,
+                  "child_peak_mib": child_peak, "before_mib": before,
                   "evaluated": len(result.sequence.evaluated), "stages": cpu,
                   "rmse_mm": result.to_json()["metrics"]["totals"]["rmse_mm"]}))
 """
@@ -167,7 +177,9 @@ def report(label: str, rows: list[dict], n: int) -> float:
     wall = statistics.median(r["wall_s"] for r in rows)
     cpu = statistics.median(r["cpu_s"] for r in rows)
     main_ms = statistics.median(1000 * r["main_s"] / n for r in rows)
-    other_ms = statistics.median(1000 * (r["cpu_s"] - r["main_s"]) / n for r in rows)
+    child_ms = statistics.median(1000 * r.get("child_s", 0.0) / n for r in rows)
+    other_ms = statistics.median(1000 * (r["cpu_s"] - r["main_s"] - r.get("child_s", 0.0)) / n for r in rows)
+    child_peak = statistics.median(r.get("child_peak_mib", 0.0) for r in rows)
     peak = statistics.median(r["peak_mib"] for r in rows)
     per = statistics.median((r["peak_mib"] - r["before_mib"]) / n for r in rows)
     print(f"  {label}{n:4d} frames ({rows[0]['evaluated']} evaluated), median of {len(rows)}: wall {wall:7.2f} s "
@@ -175,9 +187,12 @@ def report(label: str, rows: list[dict], n: int) -> float:
           f"{n / cpu:5.1f} frames/s ({1000 * cpu / n:5.1f} ms); peak RSS {peak:7.0f} MiB, "
           f"{per:5.2f} MiB a frame above the {rows[0]['before_mib']:.0f} MiB before; "
           f"rmse_mm {rows[0]['rmse_mm']:.4f}", flush=True)
-    print(f"       CPU a frame: {main_ms:.1f} ms in the evaluating thread, {other_ms:.1f} ms in the others "
-          f"(the read-ahead and the rest); on two idle cores about {1000 / max(main_ms, other_ms):.1f} frames/s "
-          f"(1 / the larger), on one {1000 / (main_ms + other_ms):.1f}")
+    total_ms = main_ms + other_ms + child_ms
+    print(f"       CPU a frame: {main_ms:.1f} ms in the evaluating thread, {other_ms:.1f} ms in its other threads "
+          f"(the read-ahead and the rest), {child_ms:.1f} ms in the forked children (the second half of the "
+          f"frames, then of their DQT and absolute figures); on two idle cores at most {2000 / total_ms:.1f} "
+          f"frames/s (both cores' time), on one {1000 / total_ms:.1f}; the largest child's peak RSS "
+          f"{child_peak:.0f} MiB (the pages it shares with the process counted in both)")
     return peak
 
 

@@ -13,8 +13,9 @@ goes wrong in the child is repaired in this process, which computes the
 child's half itself: an exception in ``fn`` (raised here again, as it would be
 without the child), the child's death (a crash, the out-of-memory killer, a
 ``kill -9``), or a child that sends nothing within ``timeout_s`` after this
-process's own half is done (it is killed: a deadlock a fork can leave, in a
-library's thread state, costs time, never a hang).
+process's own half is done, or within ``timeout_s`` of its last sign of
+progress where a ``heartbeat`` tells (it is killed: a deadlock a fork can
+leave, in a library's thread state, costs time, never a hang).
 
 The child is only forked where that is safe and worth it: on Linux, with at
 least ``min_items`` items; elsewhere, and when ``fork`` fails, everything is
@@ -43,12 +44,14 @@ from typing import Generic, TypeVar
 
 from depthfix.errors import ParameterError
 
-__all__ = ["DEFAULT_MIN_ITEMS", "DEFAULT_TIMEOUT_S", "ForkedHalf", "fork_half"]
+__all__ = ["DEFAULT_MIN_ITEMS", "DEFAULT_TIMEOUT_S", "HEARTBEAT_S", "ForkedHalf", "fork_half"]
 
 DEFAULT_MIN_ITEMS = 16
 """Fewest items worth a child: forking a large process takes a few milliseconds."""
 DEFAULT_TIMEOUT_S = 30.0
 """How long the child may still take once this process's half is done, s (then it is killed)."""
+HEARTBEAT_S = 0.25
+"""How often a ``heartbeat`` is read while the child's half is awaited, s."""
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -68,9 +71,9 @@ class ForkedHalf(Generic[T, R]):
     """
 
     def __init__(self, fn: Callable[[T], R], items: Sequence[T], split: int, pid: int | None,
-                 fd: int | None, timeout_s: float) -> None:
+                 fd: int | None, timeout_s: float, heartbeat: Callable[[], object] | None = None) -> None:
         self._fn, self._items, self._split = fn, items, split
-        self.pid, self._fd, self._timeout_s = pid, fd, timeout_s
+        self.pid, self._fd, self._timeout_s, self._heartbeat = pid, fd, timeout_s, heartbeat
         self.forked_items = len(items) - split if pid is not None else 0
         self.repaired: str | None = None
 
@@ -89,11 +92,18 @@ class ForkedHalf(Generic[T, R]):
         if self.pid is None:
             return None
         data, deadline = bytearray(), time.monotonic() + self._timeout_s
+        beat = self._heartbeat() if self._heartbeat is not None else None
         while True:
             left = deadline - time.monotonic()
-            if left <= 0 or not select.select([self._fd], [], [], left)[0]:
-                self.repaired = f"the child sent nothing within {self._timeout_s:g} s"
+            wait = left if self._heartbeat is None else min(left, HEARTBEAT_S)
+            if left <= 0:
+                since = " of its last progress" if self._heartbeat is not None else ""
+                self.repaired = f"the child sent nothing within {self._timeout_s:g} s{since}"
                 return None
+            if not select.select([self._fd], [], [], wait)[0]:
+                if self._heartbeat is not None and (now := self._heartbeat()) != beat:
+                    beat, deadline = now, time.monotonic() + self._timeout_s  # it progresses: not hung
+                continue
             chunk = os.read(self._fd, 1 << 20)  # type: ignore[arg-type]
             if not chunk:
                 break
@@ -126,7 +136,8 @@ class ForkedHalf(Generic[T, R]):
 
 
 def fork_half(fn: Callable[[T], R], items: Sequence[T], *, child_share: float = 0.5,
-              min_items: int = DEFAULT_MIN_ITEMS, timeout_s: float = DEFAULT_TIMEOUT_S) -> ForkedHalf[T, R]:
+              min_items: int = DEFAULT_MIN_ITEMS, timeout_s: float = DEFAULT_TIMEOUT_S,
+              heartbeat: Callable[[], object] | None = None) -> ForkedHalf[T, R]:
     """Start computing ``fn`` over the second half of ``items`` in a forked child.
 
     Call it before starting other threads that run while the map does (a thread busy at the fork
@@ -143,7 +154,12 @@ def fork_half(fn: Callable[[T], R], items: Sequence[T], *, child_share: float = 
     min_items : int
         Fewest items for which a child is forked.
     timeout_s : float
-        How long the child may still take once this process's half is done, s.
+        How long the child may still take once this process's half is done, s; with a ``heartbeat``,
+        how long it may go without progress.
+    heartbeat : callable, optional
+        ``heartbeat()``: a value the child changes as it progresses (a count in shared memory), read every
+        :data:`HEARTBEAT_S` while the child's half is awaited; each change restarts ``timeout_s``. It may
+        also report that progress (a progress bar).
 
     Returns
     -------
@@ -153,6 +169,8 @@ def fork_half(fn: Callable[[T], R], items: Sequence[T], *, child_share: float = 
     """
     if not 0.0 <= child_share <= 1.0:
         raise ParameterError("child_share", child_share, "a fraction in [0, 1]")
+    if not timeout_s > 0:
+        raise ParameterError("timeout_s", timeout_s, "must be more than 0 s")
     items = list(items)
     split = len(items) - int(child_share * len(items))  # the child: the share, rounded down
     forkable = sys.platform.startswith("linux") and hasattr(os, "fork")
@@ -172,7 +190,7 @@ def fork_half(fn: Callable[[T], R], items: Sequence[T], *, child_share: float = 
     if pid == 0:  # the child: never returns
         _child(fn, items[split:], wfd, rfd, parent, STOP_SIGNALS)
     os.close(wfd)
-    return ForkedHalf(fn, items, split, pid, rfd, timeout_s)
+    return ForkedHalf(fn, items, split, pid, rfd, timeout_s, heartbeat)
 
 
 def _child(fn: Callable[[T], R], items: Sequence[T], wfd: int, rfd: int, parent: int,

@@ -11,6 +11,9 @@ colour frames (2 of depth, 3 of colour), where a float64 depth stack held 11.
 
 from __future__ import annotations
 
+import mmap
+from bisect import insort
+
 import numpy as np
 
 from depthfix.capture import Capture
@@ -55,11 +58,12 @@ class FrameStack:
                                      "(depthfix import --frames N)")
         self.rect = rect
         self.scale_mm = first.intrinsics.depth_scale * 1000.0  # as depthfix.capture.depth_to_mm
-        self.raw = np.zeros((n, v1 - v0, u1 - u0), dtype=np.uint16)
-        self.color = np.zeros((n, v1 - v0, u1 - u0, *colour_shape), dtype=np.uint8)
+        self.raw = _shared((n, v1 - v0, u1 - u0), np.uint16)
+        self.color = _shared((n, v1 - v0, u1 - u0, *colour_shape), np.uint8)
         self.first = first
         self.kept: list[int] = []
         self._slot: dict[int, int] = {}
+        self._packed = False
 
     def add(self, k: int, capture: Capture, raw_depth: np.ndarray | None = None) -> None:
         """Keep frame ``k``'s rectangle: its depth back in raw units (exact: it was ``raw x scale_mm``).
@@ -68,6 +72,7 @@ class FrameStack:
         (:func:`~depthfix.captureformat.read_frame_and_raw`), kept as it is instead of the depth converted back
         and checked.
         """
+        self._writable(k)
         u0, v0, u1, v1 = self.rect
         assert capture.depth_mm is not None
         if raw_depth is not None:
@@ -79,15 +84,38 @@ class FrameStack:
             if not np.array_equal(np.where(raw > 0, raw * self.scale_mm, np.nan), d, equal_nan=True):
                 raise DepthfixError(f"frame {k}'s depth is not a whole number of depth units of {self.scale_mm:g} mm",
                                     hint="sequence frames are 16-bit depth images times the depth scale")
-        slot = len(self.kept)
-        self.raw[slot] = raw
-        self.color[slot] = capture.color[v0:v1, u0:u1]
-        self._slot[k] = slot
-        self.kept.append(k)
+        self.raw[k] = raw
+        self.color[k] = capture.color[v0:v1, u0:u1]
+        self.adopt(k)
+
+    def adopt(self, k: int) -> None:
+        """Keep frame ``k``, whose rectangle a forked process sharing this stack wrote (:meth:`add` there)."""
+        self._writable(k)
+        if k not in self._slot:
+            insort(self.kept, k)
+            self._slot[k] = k
+
+    def _writable(self, k: int) -> None:
+        if self._packed:
+            raise RuntimeError("frames are added before the stack is read")
+        if not 0 <= k < len(self.raw):
+            raise IndexError(f"frame {k} of a stack of {len(self.raw)}")
+
+    def _pack(self) -> None:
+        """Move the kept frames into the first slots, in order (once: the stack is read from then on)."""
+        if self._packed:
+            return
+        for slot, k in enumerate(self.kept):  # slot <= k: slot ``slot``'s own frame has moved already
+            if slot != k:
+                self.raw[slot] = self.raw[k]
+                self.color[slot] = self.color[k]
+            self._slot[k] = slot
+        self._packed = True
 
     @property
     def kept_raw(self) -> np.ndarray:
         """(m, h, w) uint16: the kept frames' raw depth (a view)."""
+        self._pack()
         return self.raw[:len(self.kept)]
 
     def full_depth(self, k: int, out: np.ndarray | None = None) -> np.ndarray:
@@ -95,6 +123,7 @@ class FrameStack:
 
         ``out``: an array a previous call returned, written over (its NaN outside the rectangle kept).
         """
+        self._pack()
         u0, v0, u1, v1 = self.rect
         if out is None:
             out = np.full(self.first.depth_mm.shape, np.nan)  # type: ignore[union-attr]
@@ -104,6 +133,7 @@ class FrameStack:
 
     def median_capture(self, options: EvaluateOptions) -> Capture:
         """The temporal-median frame over the kept frames (see the module docstring)."""
+        self._pack()
         u0, v0, u1, _ = self.rect
         m = len(self.kept)
         need = min(min_valid_frames(m, options.tolerances), m)
@@ -118,6 +148,13 @@ class FrameStack:
             color[v0 + r:v0 + e, u0:u1] = np.median(self.color[:m, r:e], axis=0).round().astype(np.uint8)
         return Capture(color=color, depth_mm=depth, intrinsics=self.first.intrinsics, truth=self.first.truth,
                        source=None, timestamp_s=self.first.timestamp_s)
+
+
+def _shared(shape: tuple[int, ...], dtype: type) -> np.ndarray:
+    """Zeros in anonymous shared memory: what a forked child writes there, this process reads."""
+    count = int(np.prod(shape, dtype=np.int64))
+    buffer = mmap.mmap(-1, max(count * np.dtype(dtype).itemsize, 1))
+    return np.frombuffer(buffer, dtype=dtype, count=count).reshape(shape)
 
 
 def stack_bytes_per_frame(rect: tuple[int, int, int, int], color: np.ndarray) -> int:

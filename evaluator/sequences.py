@@ -48,7 +48,9 @@ sequence whose kept pixels would exceed ``Limits.max_sequence_bytes`` is
 refused. The frames are decoded in a thread of their own
 (:func:`~depthfix.readahead.read_ahead`) while the one before is evaluated,
 and their markers searched there (:func:`~depthfix.evaluator.markers.search_markers`:
-OpenCV's work, which releases the GIL). Once every frame is evaluated, the
+OpenCV's work, which releases the GIL); the second half of them is evaluated
+at the same time by a forked child (:mod:`depthfix.evaluator.frameloop`),
+with the same figures. Once every frame is evaluated, the
 temporal noise is measured in a thread while each frame's DQT and absolute
 figures are (NumPy's work over the whole stack, which releases the GIL too),
 the second half of the frames' in a forked child
@@ -76,10 +78,10 @@ from depthfix.bundle import Bundle
 from depthfix.capture import Capture
 from depthfix.errors import DepthfixError
 from depthfix.evaluator.engine import FrameEvaluator
+from depthfix.evaluator.frameloop import RECT_MARGIN, FrameOutcome, each_frame
 from depthfix.evaluator.frameplanes import per_frame_planes
 from depthfix.evaluator.framestack import FrameStack
-from depthfix.evaluator.headline import frame_metrics, sequence_headline
-from depthfix.evaluator.markers import MarkerSearch, search_markers
+from depthfix.evaluator.headline import sequence_headline
 from depthfix.evaluator.metrology.stage import render_fixture
 from depthfix.evaluator.metrology.temporal import (
     TemporalNoise,
@@ -92,9 +94,7 @@ from depthfix.evaluator.references.loading import References
 from depthfix.evaluator.result import Result
 from depthfix.evaluator.sigmaimage import SIGMA_FILE, SIGMA_NONE, SIGMA_PICTURE, sigma_um
 from depthfix.limits import DEFAULT_LIMITS, Limits
-from depthfix.pose import Pose
-from depthfix.progress import Bar, ProgressLike, progress_bar
-from depthfix.readahead import read_ahead
+from depthfix.progress import ProgressLike, progress_bar
 from depthfix.sequence import Sequence
 
 __all__ = ["HEADLINE", "RECT_MARGIN", "SIGMA_FILE", "SIGMA_NONE", "SIGMA_PICTURE", "FrameOutcome",
@@ -106,68 +106,7 @@ HEADLINE = ("what one frame gives: metrics.totals, metrics.features (their fits 
             "systematic error left once temporal noise is averaged away; metrics.temporal is the frames' noise")
 """How a sequence result reads, as ``result.json``'s ``sequence.headline`` says it."""
 
-RECT_MARGIN = 0.1
-"""The kept rectangle is the backplate's projection grown by this share of its size on every side."""
-
-
-_SERIES_KEYS = ("rmse_mm", "bias_mm", "std_mm", "density_px_per_mm2", "completeness", "points")
 _MAX_PROBLEMS = 10
-
-
-@dataclass(frozen=True)
-class FrameOutcome:
-    """One frame of a sequence.
-
-    Attributes
-    ----------
-    index : int
-        Position in the sequence (0-based).
-    name : str
-        Its folder, ``frames/<name>/``.
-    timestamp_s : float or None
-    error : str or None
-        Why it failed; ``None`` when it was evaluated.
-    metrics : dict
-        ``totals``, ``features`` (by label, each with its ``fit``'s numbers)
-        and ``other`` as in ``result.json``, ``spacing``; plus
-        ``dqt`` (by region) and ``absolute`` under the sequence's colour pose.
-    registration_rms_mm : float or None, mm
-    pose : Pose or None
-        Its registration.
-    pose_error_mm : float or None, mm
-        Against its ``truth.json`` (synthetic frames).
-    motion_mm : float or None, mm
-        How far its registered pose puts the pattern's centre from where the
-        median frame's does.
-    """
-
-    index: int
-    name: str
-    timestamp_s: float | None = None
-    error: str | None = None
-    metrics: dict[str, Any] = field(default_factory=dict, repr=False)
-    registration_rms_mm: float | None = None
-    pose: Pose | None = field(default=None, repr=False)
-    pose_error_mm: float | None = None
-    motion_mm: float | None = None
-
-    @property
-    def ok(self) -> bool:
-        """The frame was evaluated."""
-        return self.error is None
-
-    def series_json(self) -> dict[str, Any]:
-        """The frame's entry of ``sequence.series``."""
-        totals = self.metrics.get("totals", {})
-        out: dict[str, Any] = {"index": self.index, "frame": self.name, "timestamp_s": self.timestamp_s,
-                               "status": "ok" if self.ok else "failed"}
-        if self.ok:
-            out.update({k: totals.get(k) for k in _SERIES_KEYS})
-            out.update({"registration_rms_mm": self.registration_rms_mm, "motion_mm": self.motion_mm,
-                        "pose_error_mm": self.pose_error_mm})
-        else:
-            out["error"] = self.error
-        return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -268,28 +207,6 @@ class SequenceEvaluation:
         return None if self.sigma_mm is None else sigma_um(self.sigma_mm)
 
 
-def _rect(bundle: Bundle, pose: Pose, capture: Capture) -> tuple[int, int, int, int]:
-    """The backplate's image rectangle under ``pose``, grown by :data:`RECT_MARGIN`, clipped to the image."""
-    intr = capture.intrinsics
-    params = bundle.meta.get("parameters", {})
-    w, h = float(params.get("plate_width_mm", 0.0)) / 2, float(params.get("plate_height_mm", 0.0)) / 2
-    if not (w > 0 and h > 0):
-        return 0, 0, intr.width, intr.height
-    z = bundle.front_z_mm
-    corners = np.array([[x, y, zz] for x in (-w, w) for y in (-h, h) for zz in (0.0, z)])
-    cam = pose.to_camera(corners)
-    if np.any(cam[:, 2] <= 0):
-        return 0, 0, intr.width, intr.height
-    uv = intr.project(cam)
-    if not np.isfinite(uv).all():
-        return 0, 0, intr.width, intr.height
-    lo, hi = uv.min(axis=0), uv.max(axis=0)
-    grow = RECT_MARGIN * (hi - lo)
-    u0, v0 = np.floor(lo - grow).astype(int)
-    u1, v1 = np.ceil(hi + grow).astype(int) + 1
-    return max(0, int(u0)), max(0, int(v0)), min(intr.width, int(u1)), min(intr.height, int(v1))
-
-
 def _motion(outcomes: list[FrameOutcome], result: Result, bundle: Bundle,
             options: EvaluateOptions) -> tuple[list[FrameOutcome], float | None, list[str]]:
     """Each frame's motion of the pattern's centre from the temporal-median frame's pose; the largest; its note."""
@@ -347,58 +264,6 @@ def _pattern_mask(result: Result, capture: Capture, bundle: Bundle) -> np.ndarra
     return np.isin(labels, bundle.feature_face_labels) & (face >= 0)
 
 
-_Read = tuple[Capture, np.ndarray, MarkerSearch]
-
-
-def _read_frame(sequence: Sequence, bundle: Bundle, k: int) -> _Read:
-    """Frame ``k``, its 16-bit depth image and the search of its image for the markers (in the read-ahead thread)."""
-    cap, raw = sequence.frame_and_raw(k)
-    return cap, raw, search_markers(cap.color, bundle)
-
-
-def _evaluate_one(k: int, sequence: Sequence, read: Future[_Read],
-                  engine: FrameEvaluator) -> tuple[FrameOutcome, tuple[Capture, np.ndarray] | None]:
-    """Frame ``k``'s figures, and the frame with its raw depth (None if it failed).
-
-    A failure, its reading's too, is charged to this frame alone.
-    """
-    name, ts = sequence.names[k], sequence.timestamp_s(k)
-    try:
-        cap, raw, search = read.result()
-        st = engine.stages(cap, check=False, search=search)
-        figures = frame_metrics(st, engine.bundle, engine.references, engine.options)
-    except DepthfixError as exc:
-        return FrameOutcome(k, name, ts, error=exc.message.splitlines()[0]), None
-    reg = st.registration
-    pose_error = reg.pose.error_to(cap.truth.pose)[0] if cap.truth is not None else None
-    return FrameOutcome(k, name, ts, metrics=figures, registration_rms_mm=reg.rms_mm, pose=reg.pose,
-                        pose_error_mm=pose_error), (cap, raw)
-
-
-def _each_frame(sequence: Sequence, engine: FrameEvaluator, limits: Limits,
-                bar: Bar) -> tuple[list[FrameOutcome], FrameStack | None]:
-    """Evaluate each frame alone, decoded ahead in a thread: the outcomes, and the stack of the evaluated frames."""
-    n = len(sequence)
-    outcomes: list[FrameOutcome] = []
-    stack: FrameStack | None = None
-    frames = read_ahead(lambda k: _read_frame(sequence, engine.bundle, k), n)  # read while the one before is evaluated
-    try:
-        for k, read in enumerate(frames):
-            outcome, frame = _evaluate_one(k, sequence, read, engine)
-            outcomes.append(outcome)
-            if frame is not None:
-                cap, raw = frame
-                if stack is None:
-                    stack = FrameStack(n, _rect(engine.bundle, outcome.pose, cap), cap, limits)  # type: ignore[arg-type]
-                stack.add(k, cap, raw)
-            else:
-                bar.set_note(f"failed {sum(not o.ok for o in outcomes)}")
-            bar.update()
-    finally:
-        frames.close()
-    return outcomes, stack
-
-
 def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, options: EvaluateOptions,
                       inputs: Mapping[str, Mapping[str, str]] | Future[dict[str, dict[str, str]]],
                       notes: Seq[str] = (),
@@ -437,7 +302,7 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
     n = len(sequence)
     engine = FrameEvaluator(bundle, options=options, references=refs, track=False)  # each frame detected whole
     with progress_bar(progress, n, "evaluate", "frame") as bar:
-        outcomes, stack = _each_frame(sequence, engine, limits, bar)
+        outcomes, stack = each_frame(sequence, engine, limits, bar)
     failed = [o for o in outcomes if not o.ok]
     if stack is None:
         raise DepthfixError(f"no frame of the {n}-frame sequence {sequence.root} could be evaluated",

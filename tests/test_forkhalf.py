@@ -43,6 +43,8 @@ def test_a_share_sets_how_many_the_child_takes_and_few_items_are_not_forked():
     assert small.results() == [(x * x, os.getpid()) for x in range(3)]
     with pytest.raises(ParameterError, match="child_share"):
         fork_half(_square_and_pid, range(40), child_share=1.5)
+    with pytest.raises(ParameterError, match="timeout_s"):
+        fork_half(_square_and_pid, range(40), timeout_s=0)
 
 
 def _misbehaving_in_the_child(how: str, parent: int):
@@ -114,3 +116,38 @@ def test_a_child_sent_ctrl_c_finishes_its_half():
     half = fork_half(fn, range(40), min_items=4)
     got = half.results()
     assert half.repaired is None and [v for v, _ in got] == list(range(40)) and got[-1][1] != parent
+
+
+STEP_S = 0.15  # the slow child's time an item: its half (10 items) takes 1.5 s, three times the timeout
+
+
+def test_a_child_whose_heartbeat_moves_is_waited_for_and_one_whose_heartbeat_stops_is_not():
+    import mmap
+
+    import numpy as np
+
+    parent = os.getpid()
+    done = np.frombuffer(mmap.mmap(-1, 8), dtype=np.int64)  # shared with the child: its count of items done
+
+    def slow(hang_after: int | None):
+        def fn(x: int) -> int:
+            if os.getpid() != parent:
+                if hang_after is not None and done[0] == hang_after:
+                    time.sleep(600)
+                time.sleep(STEP_S)
+                done[0] += 1
+            return x * x
+        return fn
+
+    beats = []
+    half = fork_half(slow(None), range(20), min_items=4, timeout_s=0.5,
+                     heartbeat=lambda: beats.append(int(done[0])) or int(done[0]))
+    assert half.results() == [x * x for x in range(20)] and half.repaired is None
+    assert beats == sorted(beats) and len(beats) >= 3  # read while it was awaited, seeing it progress
+    done[0] = 0
+    start = time.monotonic()
+    stuck = fork_half(slow(3), range(20), min_items=4, timeout_s=0.5, heartbeat=lambda: int(done[0]))
+    pid = stuck.pid
+    assert stuck.results() == [x * x for x in range(20)]
+    assert "within 0.5 s of its last progress" in stuck.repaired and _gone(pid)
+    assert time.monotonic() - start < 60

@@ -22,8 +22,9 @@ from depthfix.readahead import read_ahead
 SCALES = (1e-4, 1e-3, 1.234567e-4)  # metres per unit: the simulator's, RealSense's, and one with no short binary form
 SMALL_BLOCK = 200  # values per block in the median tests: blocks of 1 to 6 rows of a 23 x 31 stack
 STACK_BLOCK = 20_000  # in the memory test: 19 200 values a block (15 rows at 8 frames, 3 at 40), many blocks
-# tracemalloc's view of the growth from 8 to 40 frames may exceed the 32 frames' stack bytes only by allocator
-# rounding and the Python objects of the added frames' bookkeeping: a few kB, against 32 x 60 kB of stack
+# the stack is shared memory (an mmap), which tracemalloc does not see: its view of the growth from 8 to 40 frames
+# is allocator rounding and the Python objects of the added frames' bookkeeping, a few kB, against 32 x 104 kB of
+# stack and 32 x 166 kB for a float64 copy of the depth stack
 GROWTH_SLACK_BYTES = 64_000
 
 
@@ -132,8 +133,10 @@ def test_the_stack_holds_five_bytes_a_pixel_and_the_statistics_add_no_copy_of_it
     assert stack40.raw.nbytes + stack40.color.nbytes == 40 * per_frame
     growth = many - few
     print(f"tracemalloc peak {few} B at 8 frames, {many} B at 40: {growth / 32:.0f} B a frame, stack {per_frame} B")
-    # a float64 copy of the depth stack (as before) alone would add 8 B a pixel a frame more
-    assert growth <= 32 * per_frame + GROWTH_SLACK_BYTES
+    # a float64 copy of the depth stack (as before) would add 8 B a pixel a frame; every temporary at 40 frames
+    # (the full-size median images, the blocks) is less than half of one such copy
+    assert growth <= GROWTH_SLACK_BYTES
+    assert many < 40 * 160 * 130 * 8 / 2
     # the kept frames are a view of the stack, in the order added
     assert np.shares_memory(stack40.kept_raw, stack40.raw) and stack40.kept == list(range(40))
     # and the median frame read from it is numpy's nanmedian of the frames' depths
@@ -151,6 +154,40 @@ def test_the_stack_holds_five_bytes_a_pixel_and_the_statistics_add_no_copy_of_it
     again = stack40.full_depth(8, out=stack40.full_depth(7))
     assert np.array_equal(again[v0:v1, u0:u1], caps[8].depth_mm[v0:v1, u0:u1], equal_nan=True)
     assert np.isnan(again[:v0]).all() and np.isnan(again[:, :u0]).all() and np.isnan(again[v1:]).all()
+
+
+def test_frames_written_by_a_forked_process_are_read_here_packed_in_the_frames_order(rng):
+    import os
+
+    caps, _ = _frames(rng, 6)
+    raws = [rng.integers(1, 9_000, c.depth_mm.shape, dtype=np.uint16) for c in caps]  # any depth, no hole
+    rect = (20, 10, 180, 140)
+    u0, v0, u1, v1 = rect
+    stack = FrameStack(6, rect, caps[0], DEFAULT_LIMITS)
+    stack.add(2, caps[2], raws[2])  # out of order, and frames 1 and 3 never (failed)
+    stack.add(0, caps[0], raws[0])
+    pid = os.fork()
+    if pid == 0:  # a child writes frames 4 and 5 into the shared stack
+        code = 1
+        try:
+            stack.add(5, caps[5], raws[5])
+            stack.add(4, caps[4], raws[4])
+            code = 0
+        finally:
+            os._exit(code)
+    assert os.waitpid(pid, 0)[1] == 0
+    for k in (5, 4, 4):  # counted here, once each
+        stack.adopt(k)
+    assert stack.kept == [0, 2, 4, 5]
+    want = np.stack([raws[k][v0:v1, u0:u1] for k in (0, 2, 4, 5)])  # the planted frames, in order
+    assert np.array_equal(stack.kept_raw, want)
+    assert np.array_equal(stack.color[:4], np.stack([caps[k].color[v0:v1, u0:u1] for k in (0, 2, 4, 5)]))
+    full = stack.full_depth(4)
+    assert np.array_equal(full[v0:v1, u0:u1], raws[4][v0:v1, u0:u1] * stack.scale_mm)
+    with pytest.raises(RuntimeError, match="before the stack is read"):
+        stack.add(1, caps[1], raws[1])
+    with pytest.raises(IndexError, match="frame 6 of a stack of 6"):
+        FrameStack(6, rect, caps[0], DEFAULT_LIMITS).adopt(6)
 
 
 def test_a_depth_that_is_not_whole_depth_units_is_refused(rng):

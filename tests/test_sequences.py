@@ -328,3 +328,59 @@ def test_the_frames_figures_measured_in_a_forked_child_are_those_of_one_process(
     assert forked == [FRAMES // 2]
     assert [f.metrics for f in two] == [f.metrics for f in one]
     assert all(set(f.metrics) >= {"dqt", "absolute"} and f.metrics["absolute"]["bias_mm"] is not None for f in one)
+
+
+def _evaluate_frames_split(seq: Path, bundle, monkeypatch, *, child: bool, kill_child_at: int | None = None):
+    """``evaluate(seq)`` with the frames after the first split with a forked child (or all here); what was forked."""
+    import os
+    import signal
+
+    import depthfix.evaluator.frameloop as frameloop
+    from depthfix.forkhalf import fork_half
+
+    monkeypatch.setattr(frameloop, "DEFAULT_MIN_ITEMS", 2 if child else 10**9)
+    parent, forked = os.getpid(), []
+    real_evaluate_one = frameloop._evaluate_one
+
+    def evaluate_one(k, *args):
+        if os.getpid() != parent and k == kill_child_at:
+            os.kill(os.getpid(), signal.SIGKILL)  # a crash in the child's half
+        return real_evaluate_one(k, *args)
+
+    def spy(fn, items, **kw):
+        half = fork_half(fn, items, **kw)
+        forked.append(half)
+        return half
+
+    monkeypatch.setattr(frameloop, "_evaluate_one", evaluate_one)
+    monkeypatch.setattr(frameloop, "fork_half", spy)
+    steps = []
+    result = evaluate(seq, bundle, progress=lambda step: steps.append(step.done))
+    return result, forked, steps
+
+
+def test_the_frames_evaluated_in_a_forked_child_give_the_bytes_of_one_process(gaussian_sequence,
+                                                                               vertical_cylinders_bundle, tmp_path,
+                                                                               monkeypatch):
+    """Frames 1-4 here and 5-9 in a child (frame 0 first, alone): the same result, a failed frame in each part too."""
+    import shutil
+
+    seq = tmp_path / "seq"
+    shutil.copytree(gaussian_sequence[0], seq)
+    first = seq / "frames" / "000000" / "color.png"  # no marker in the first frame: frame 1 sets the rectangle
+    first.write_bytes(cv2.imencode(".png", np.full_like(read_image_file(first), 128))[1].tobytes())
+    (seq / "frames" / "000007" / "color.png").write_bytes(b"\x89PNG\r\n\x1a\n truncated")  # one of the child's
+    bundle = load_bundle(vertical_cylinders_bundle)
+    one, none_forked, one_steps = _evaluate_frames_split(seq, bundle, monkeypatch, child=False)
+    two, forked, two_steps = _evaluate_frames_split(seq, bundle, monkeypatch, child=True)
+    assert not none_forked and len(forked) == 1 and forked[0].forked_items == 1 and forked[0].repaired is None
+    a, b = one.to_json(), two.to_json()
+    assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+    assert [f["frame"] for f in b["sequence"]["failed"]] == ["000000", "000007"]
+    assert len(two.sequence.evaluated) == FRAMES - 2
+    # the bar counts every frame, the child's as they are done, and ends at all of them
+    assert two_steps == sorted(two_steps) and two_steps[-1] == FRAMES and one_steps == list(range(1, FRAMES + 1))
+    # a child that dies (SIGKILL at its second frame) has its half evaluated here: the same bytes again
+    crashed, forked, _ = _evaluate_frames_split(seq, bundle, monkeypatch, child=True, kill_child_at=6)
+    assert forked[0].repaired is not None and "ended before" in forked[0].repaired
+    assert json.dumps(crashed.to_json(), sort_keys=True) == json.dumps(a, sort_keys=True)

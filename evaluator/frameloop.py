@@ -1,0 +1,262 @@
+"""Each frame of a sequence evaluated alone: decoded ahead in a thread, the second half in a forked child.
+
+:func:`each_frame` is step 1 of :func:`~depthfix.evaluator.sequences.evaluate_sequence`.
+The frames are evaluated in order until one is (the first evaluated frame's
+registration sets the rectangle of the image the sequence keeps, its
+:class:`~depthfix.evaluator.framestack.FrameStack`); the frames after it are
+then split in two halves evaluated at once, the first here and the second in
+a child forked from this process (:func:`depthfix.forkhalf.fork_half`: the
+evaluation is mostly small NumPy and Python work under the GIL, which a
+thread cannot take to the second core). Each half is decoded ahead in a
+thread of its own process (:func:`~depthfix.readahead.read_ahead`), where
+the frame's markers are searched too. The child writes its frames' depth and
+colour into the stack, which is shared memory, and sends back its frames'
+outcomes; it reports each frame done through a shared tally, which the
+progress bar counts and which tells this process that the child is not hung.
+
+The figures are those of one process evaluating the frames in order: the
+child runs the same code on the same memory (nothing the evaluation of one
+frame leaves behind is read by the next). Whatever goes wrong in the child
+(an exception, a crash, no frame done for ``timeout_s``) is repaired by
+evaluating its half here (:mod:`depthfix.forkhalf`). Below
+:data:`~depthfix.forkhalf.DEFAULT_MIN_ITEMS` frames, and off Linux, every
+frame is evaluated here.
+"""
+
+from __future__ import annotations
+
+import mmap
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from depthfix.bundle import Bundle
+from depthfix.capture import Capture
+from depthfix.errors import DepthfixError
+from depthfix.evaluator.engine import FrameEvaluator
+from depthfix.evaluator.framestack import FrameStack
+from depthfix.evaluator.headline import frame_metrics
+from depthfix.evaluator.markers import MarkerSearch, search_markers
+from depthfix.forkhalf import DEFAULT_MIN_ITEMS, fork_half
+from depthfix.limits import Limits
+from depthfix.pose import Pose
+from depthfix.progress import Bar
+from depthfix.readahead import read_ahead
+from depthfix.sequence import Sequence
+
+__all__ = ["RECT_MARGIN", "FrameOutcome", "each_frame"]
+
+RECT_MARGIN = 0.1
+"""The kept rectangle is the backplate's projection grown by this share of its size on every side."""
+
+_SERIES_KEYS = ("rmse_mm", "bias_mm", "std_mm", "density_px_per_mm2", "completeness", "points")
+
+
+@dataclass(frozen=True)
+class FrameOutcome:
+    """One frame of a sequence.
+
+    Attributes
+    ----------
+    index : int
+        Position in the sequence (0-based).
+    name : str
+        Its folder, ``frames/<name>/``.
+    timestamp_s : float or None
+    error : str or None
+        Why it failed; ``None`` when it was evaluated.
+    metrics : dict
+        ``totals``, ``features`` (by label, each with its ``fit``'s numbers)
+        and ``other`` as in ``result.json``, ``spacing``; plus
+        ``dqt`` (by region) and ``absolute`` under the sequence's colour pose.
+    registration_rms_mm : float or None, mm
+    pose : Pose or None
+        Its registration.
+    pose_error_mm : float or None, mm
+        Against its ``truth.json`` (synthetic frames).
+    motion_mm : float or None, mm
+        How far its registered pose puts the pattern's centre from where the
+        median frame's does.
+    """
+
+    index: int
+    name: str
+    timestamp_s: float | None = None
+    error: str | None = None
+    metrics: dict[str, Any] = field(default_factory=dict, repr=False)
+    registration_rms_mm: float | None = None
+    pose: Pose | None = field(default=None, repr=False)
+    pose_error_mm: float | None = None
+    motion_mm: float | None = None
+
+    @property
+    def ok(self) -> bool:
+        """The frame was evaluated."""
+        return self.error is None
+
+    def series_json(self) -> dict[str, Any]:
+        """The frame's entry of ``sequence.series``."""
+        totals = self.metrics.get("totals", {})
+        out: dict[str, Any] = {"index": self.index, "frame": self.name, "timestamp_s": self.timestamp_s,
+                               "status": "ok" if self.ok else "failed"}
+        if self.ok:
+            out.update({k: totals.get(k) for k in _SERIES_KEYS})
+            out.update({"registration_rms_mm": self.registration_rms_mm, "motion_mm": self.motion_mm,
+                        "pose_error_mm": self.pose_error_mm})
+        else:
+            out["error"] = self.error
+        return out
+
+
+def _rect(bundle: Bundle, pose: Pose, capture: Capture) -> tuple[int, int, int, int]:
+    """The backplate's image rectangle under ``pose``, grown by :data:`RECT_MARGIN`, clipped to the image."""
+    intr = capture.intrinsics
+    params = bundle.meta.get("parameters", {})
+    w, h = float(params.get("plate_width_mm", 0.0)) / 2, float(params.get("plate_height_mm", 0.0)) / 2
+    if not (w > 0 and h > 0):
+        return 0, 0, intr.width, intr.height
+    z = bundle.front_z_mm
+    corners = np.array([[x, y, zz] for x in (-w, w) for y in (-h, h) for zz in (0.0, z)])
+    cam = pose.to_camera(corners)
+    if np.any(cam[:, 2] <= 0):
+        return 0, 0, intr.width, intr.height
+    uv = intr.project(cam)
+    if not np.isfinite(uv).all():
+        return 0, 0, intr.width, intr.height
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    grow = RECT_MARGIN * (hi - lo)
+    u0, v0 = np.floor(lo - grow).astype(int)
+    u1, v1 = np.ceil(hi + grow).astype(int) + 1
+    return max(0, int(u0)), max(0, int(v0)), min(intr.width, int(u1)), min(intr.height, int(v1))
+
+
+_Read = tuple[Capture, np.ndarray, MarkerSearch]
+
+
+def _read_frame(sequence: Sequence, bundle: Bundle, k: int) -> _Read:
+    """Frame ``k``, its 16-bit depth image and the search of its image for the markers (in the read-ahead thread)."""
+    cap, raw = sequence.frame_and_raw(k)
+    return cap, raw, search_markers(cap.color, bundle)
+
+
+def _evaluate_one(k: int, sequence: Sequence, read: Callable[[], _Read],
+                  engine: FrameEvaluator) -> tuple[FrameOutcome, tuple[Capture, np.ndarray] | None]:
+    """Frame ``k``'s figures, and the frame with its raw depth (None if it failed).
+
+    A failure, its reading's too, is charged to this frame alone.
+    """
+    name, ts = sequence.names[k], sequence.timestamp_s(k)
+    try:
+        cap, raw, search = read()
+        st = engine.stages(cap, check=False, search=search)
+        figures = frame_metrics(st, engine.bundle, engine.references, engine.options)
+    except DepthfixError as exc:
+        return FrameOutcome(k, name, ts, error=exc.message.splitlines()[0]), None
+    reg = st.registration
+    pose_error = reg.pose.error_to(cap.truth.pose)[0] if cap.truth is not None else None
+    return FrameOutcome(k, name, ts, metrics=figures, registration_rms_mm=reg.rms_mm, pose=reg.pose,
+                        pose_error_mm=pose_error), (cap, raw)
+
+
+class _Tally:
+    """Frames done and failed by each half, in shared memory: the child's count reaches the progress bar here."""
+
+    def __init__(self, bar: Bar, before: tuple[int, int]) -> None:
+        self._counts = np.frombuffer(mmap.mmap(-1, 4 * 8), dtype=np.int64).reshape(2, 2)  # [half, (done, failed)]
+        self._bar, self._before, self._owner = bar, before, os.getpid()
+        self._failed = before[1]
+
+    def restart(self, half: int) -> None:
+        self._counts[half] = 0  # a half repaired here counts again from its start
+
+    def count(self, half: int, failed: bool) -> None:
+        self._counts[half, 0] += 1  # one writer a half: the process computing it
+        self._counts[half, 1] += failed
+        if os.getpid() == self._owner:
+            self.show()
+
+    def show(self) -> int:
+        """Bring the bar up to the frames done by both halves; that count (the child's heartbeat)."""
+        done = self._before[0] + int(self._counts[:, 0].sum())
+        failed = self._before[1] + int(self._counts[:, 1].sum())
+        if failed != self._failed:
+            self._bar.set_note(f"failed {failed}")
+            self._failed = failed
+        if done > self._bar.done:
+            self._bar.update(done - self._bar.done)
+        return int(self._counts[1, 0])
+
+
+def _half(frames: range, half: int, sequence: Sequence, engine: FrameEvaluator, stack: FrameStack,
+          tally: _Tally) -> list[FrameOutcome]:
+    """Evaluate ``frames`` in order, decoded ahead in a thread, into ``stack``: their outcomes."""
+    tally.restart(half)
+    outcomes: list[FrameOutcome] = []
+    reads = read_ahead(lambda i: _read_frame(sequence, engine.bundle, frames[i]), len(frames))
+    try:
+        for k, read in zip(frames, reads, strict=True):
+            outcome, frame = _evaluate_one(k, sequence, read.result, engine)
+            if frame is not None:
+                stack.add(k, *frame)
+            outcomes.append(outcome)
+            tally.count(half, not outcome.ok)
+    finally:
+        reads.close()
+    return outcomes
+
+
+def each_frame(sequence: Sequence, engine: FrameEvaluator, limits: Limits,
+               bar: Bar) -> tuple[list[FrameOutcome], FrameStack | None]:
+    """Evaluate each frame alone (see the module docstring): the outcomes, and the stack of the evaluated frames.
+
+    Parameters
+    ----------
+    sequence : Sequence
+    engine : FrameEvaluator
+        The sequence's (``track=False``: each frame detected whole).
+    limits : Limits
+        ``max_sequence_bytes``, checked once the first frame sets the kept rectangle.
+    bar : Bar
+        Counts each frame done (the child's too) and notes the frames failed.
+
+    Returns
+    -------
+    outcomes : list of FrameOutcome
+        Every frame's, in order.
+    stack : FrameStack or None
+        The evaluated frames' (None when none was).
+    """
+    n = len(sequence)
+    outcomes: list[FrameOutcome] = []
+    stack: FrameStack | None = None
+    k = 0
+    while stack is None and k < n:  # in order until one is evaluated, no thread yet: its pose sets the rectangle
+        outcome, frame = _evaluate_one(k, sequence, lambda k=k: _read_frame(sequence, engine.bundle, k), engine)
+        outcomes.append(outcome)
+        if frame is not None:
+            stack = FrameStack(n, _rect(engine.bundle, outcome.pose, frame[0]), frame[0], limits)  # type: ignore[arg-type]
+            stack.add(k, *frame)
+        else:
+            bar.set_note(f"failed {k + 1}")
+        bar.update()
+        k += 1
+    if stack is None or k == n:
+        return outcomes, stack
+    tally = _Tally(bar, (bar.done, k - len(stack.kept)))
+    if n - k < DEFAULT_MIN_ITEMS:  # too few to be worth a child
+        outcomes.extend(_half(range(k, n), 0, sequence, engine, stack, tally))
+        return outcomes, stack
+    split = k + (n - k + 1) // 2  # the child: the frames from here on
+    halves = [range(k, split), range(split, n)]
+    forked = fork_half(lambda h: _half(halves[h], h, sequence, engine, stack, tally), [0, 1], min_items=2,
+                       heartbeat=tally.show)
+    for part in forked.results():
+        outcomes.extend(part)
+    for o in outcomes:
+        if o.ok:
+            stack.adopt(o.index)  # the child's frames, written into the shared stack
+    tally.show()
+    return outcomes, stack
