@@ -210,3 +210,46 @@ def test_a_sink_that_cannot_start_leaves_no_temporary_of_the_others(sequence, ve
     with open_recording(sequence) as source, pytest.raises((Interrupted, RuntimeError)):
         list(run_live(source, vertical_cylinders_bundle, sinks=sinks))
     assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+@pytest.fixture(scope="module")
+def long_sequence(tmp_path_factory, vertical_cylinders_bundle):
+    """60 frames (three rendered ones in turn): the frames' second half in a forked child, for a second or more."""
+    bundle = load_bundle(vertical_cylinders_bundle)
+    return write_sequence(tmp_path_factory.mktemp("signals-long") / "seq", bundle, render_frames(bundle, 3) * 20)
+
+
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (from /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:  # gone meanwhile
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the frames' child is forked on Linux only")
+@pytest.mark.parametrize(("sig", "code", "last"), [(signal.SIGINT, 130, "interrupted"),
+                                                   (signal.SIGTERM, 143, "terminated")])
+def test_a_signal_while_a_forked_child_evaluates_frames_ends_both(long_sequence, vertical_cylinders_bundle, tmp_path,
+                                                                  sig, code, last):
+    out = tmp_path / "r"
+    proc = subprocess.Popen([str(CLI), "evaluate", str(long_sequence), "--fixture", str(vertical_cylinders_bundle),
+                             "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, encoding="utf-8",
+                            env={**os.environ, "CI": "1"})
+    lines = [proc.stderr.readline()]  # the first progress line: a few frames done, the child forked after the first
+    children = _children(proc.pid)
+    proc.send_signal(sig)
+    _, rest = proc.communicate(timeout=WAIT_S)
+    err = lines[0] + rest
+    assert lines[0].startswith("evaluate: "), err
+    assert children, "no forked child was running"
+    *progress, final = err.splitlines()
+    assert (proc.returncode, final) == (code, last) and all(x.startswith("evaluate: ") for x in progress), err
+    assert not out.exists() and _leftovers(tmp_path) == []
+    assert [c for c in children if Path(f"/proc/{c}").exists()] == []  # killed and reaped by the parent
