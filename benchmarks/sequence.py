@@ -77,17 +77,23 @@ if stages:
             finally:
                 cpu[name] = cpu.get(name, 0.0) + time.thread_time() - t0
         return run
+    try:  # the frames' loop: every frame's stages timed here, no child for the second half (unseen here)
+        import depthfix.evaluator.frameloop as L
+    except ImportError:  # a tree from before the frames' child: the loop in sequences.py
+        L = S
+    else:
+        L.DEFAULT_MIN_ITEMS = 10**9
     read = "frame_and_raw" if hasattr(Q.Sequence, "frame_and_raw") else "frame"  # what the read-ahead calls
     setattr(Q.Sequence, read, timed("read (depth PNG decode, checks; read-ahead)", getattr(Q.Sequence, read)))
-    if hasattr(S, "search_markers"):
-        S.search_markers = timed("marker search (read-ahead)", S.search_markers)
+    if hasattr(L, "search_markers"):
+        L.search_markers = timed("marker search (read-ahead)", L.search_markers)
     from depthfix.evaluator.engine import FrameEvaluator
 
     FrameEvaluator.stages = timed("shape stages", FrameEvaluator.stages)
     FrameEvaluator.evaluate = timed("temporal-median frame, in full", FrameEvaluator.evaluate)
-    for name, label in (("frame_metrics", "feature fits and per-frame figures"),
-                        ("temporal_noise", "temporal noise"), ("_pattern_mask", "pattern mask")):
-        setattr(S, name, timed(label, getattr(S, name)))  # a name that is gone fails here, not silently
+    L.frame_metrics = timed("feature fits and per-frame figures", L.frame_metrics)  # gone: fails, not silently
+    for name, label in (("temporal_noise", "temporal noise"), ("_pattern_mask", "pattern mask")):
+        setattr(S, name, timed(label, getattr(S, name)))
     planes = "DQT and absolute under the colour pose"
     try:
         import depthfix.evaluator.frameplanes as P
@@ -96,12 +102,6 @@ if stages:
     else:  # this process's frames (the child's CPU is counted apart)
         P.FramePlanes.__init__ = timed(planes, P.FramePlanes.__init__)
         P.FramePlanes.__call__ = timed(planes, P.FramePlanes.__call__)
-    try:  # every frame's stages timed here: no child for the frames' second half (its stages would be unseen)
-        import depthfix.evaluator.frameloop as L
-    except ImportError:  # a tree from before the frames' child
-        pass
-    else:
-        L.DEFAULT_MIN_ITEMS = 10**9
     stack = getattr(S, "FrameStack", None) or getattr(S, "_Stack")
     stack.median_capture = timed("temporal median (depth and colour)", stack.median_capture)
     stack.add = timed("stacking", stack.add)
