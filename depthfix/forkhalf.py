@@ -32,6 +32,7 @@ True
 from __future__ import annotations
 
 import contextlib
+import mmap
 import os
 import pickle
 import select
@@ -40,11 +41,14 @@ import sys
 import time
 import warnings
 from collections.abc import Callable, Sequence
-from typing import Generic, TypeVar
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 from depthfix.errors import ParameterError
 
-__all__ = ["DEFAULT_MIN_ITEMS", "DEFAULT_TIMEOUT_S", "HEARTBEAT_S", "ForkedHalf", "fork_half"]
+if TYPE_CHECKING:
+    import numpy as np
+
+__all__ = ["DEFAULT_MIN_ITEMS", "DEFAULT_TIMEOUT_S", "HEARTBEAT_S", "ForkedHalf", "fork_half", "shared_zeros"]
 
 DEFAULT_MIN_ITEMS = 16
 """Fewest items worth a child: forking a large process takes a few milliseconds."""
@@ -191,6 +195,29 @@ def fork_half(fn: Callable[[T], R], items: Sequence[T], *, child_share: float = 
         _child(fn, items[split:], wfd, rfd, parent, STOP_SIGNALS)
     os.close(wfd)
     return ForkedHalf(fn, items, split, pid, rfd, timeout_s, heartbeat)
+
+
+def shared_zeros(shape: tuple[int, ...], dtype: Any) -> np.ndarray:
+    """Zeros in anonymous shared memory (an ``mmap``): what a child forked later writes there, this process reads.
+
+    Parameters
+    ----------
+    shape : tuple of int
+    dtype : numpy dtype
+
+    Returns
+    -------
+    ndarray
+        ``shape``, ``dtype``, all zero, writable; its pages are taken as they are first written.
+
+    >>> a = shared_zeros((2, 3), "int64")
+    >>> a.shape, int(a.sum())
+    ((2, 3), 0)
+    """
+    import numpy as np
+
+    count, item = int(np.prod(shape, dtype=np.int64)), np.dtype(dtype).itemsize
+    return np.frombuffer(mmap.mmap(-1, max(count * item, 1)), dtype=dtype, count=count).reshape(shape)
 
 
 def _child(fn: Callable[[T], R], items: Sequence[T], wfd: int, rfd: int, parent: int,

@@ -25,7 +25,6 @@ frame is evaluated here.
 
 from __future__ import annotations
 
-import mmap
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -40,7 +39,7 @@ from depthfix.evaluator.engine import FrameEvaluator
 from depthfix.evaluator.framestack import FrameStack
 from depthfix.evaluator.headline import frame_metrics
 from depthfix.evaluator.markers import MarkerSearch, search_markers
-from depthfix.forkhalf import DEFAULT_MIN_ITEMS, fork_half
+from depthfix.forkhalf import DEFAULT_MIN_ITEMS, fork_half, shared_zeros
 from depthfix.limits import Limits
 from depthfix.pose import Pose
 from depthfix.progress import Bar
@@ -165,7 +164,7 @@ class _Tally:
     """Frames done and failed by each half, in shared memory: the child's count reaches the progress bar here."""
 
     def __init__(self, bar: Bar, before: tuple[int, int]) -> None:
-        self._counts = np.frombuffer(mmap.mmap(-1, 4 * 8), dtype=np.int64).reshape(2, 2)  # [half, (done, failed)]
+        self._counts = shared_zeros((2, 2), np.int64)  # [half, (done, failed)]
         self._bar, self._before, self._owner = bar, before, os.getpid()
         self._failed = before[1]
 

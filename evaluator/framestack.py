@@ -11,7 +11,6 @@ colour frames (2 of depth, 3 of colour), where a float64 depth stack held 11.
 
 from __future__ import annotations
 
-import mmap
 from bisect import insort
 
 import numpy as np
@@ -21,6 +20,7 @@ from depthfix.errors import DepthfixError
 from depthfix.evaluator.metrology import temporal
 from depthfix.evaluator.metrology.temporal import min_valid_frames, temporal_median
 from depthfix.evaluator.options import EvaluateOptions
+from depthfix.forkhalf import shared_zeros
 from depthfix.limits import Limits
 
 __all__ = ["FrameStack", "stack_bytes_per_frame"]
@@ -58,8 +58,8 @@ class FrameStack:
                                      "(depthfix import --frames N)")
         self.rect = rect
         self.scale_mm = first.intrinsics.depth_scale * 1000.0  # as depthfix.capture.depth_to_mm
-        self.raw = _shared((n, v1 - v0, u1 - u0), np.uint16)
-        self.color = _shared((n, v1 - v0, u1 - u0, *colour_shape), np.uint8)
+        self.raw = shared_zeros((n, v1 - v0, u1 - u0), np.uint16)
+        self.color = shared_zeros((n, v1 - v0, u1 - u0, *colour_shape), np.uint8)
         self.first = first
         self.kept: list[int] = []
         self._slot: dict[int, int] = {}
@@ -148,13 +148,6 @@ class FrameStack:
             color[v0 + r:v0 + e, u0:u1] = np.median(self.color[:m, r:e], axis=0).round().astype(np.uint8)
         return Capture(color=color, depth_mm=depth, intrinsics=self.first.intrinsics, truth=self.first.truth,
                        source=None, timestamp_s=self.first.timestamp_s)
-
-
-def _shared(shape: tuple[int, ...], dtype: type) -> np.ndarray:
-    """Zeros in anonymous shared memory: what a forked child writes there, this process reads."""
-    count = int(np.prod(shape, dtype=np.int64))
-    buffer = mmap.mmap(-1, max(count * np.dtype(dtype).itemsize, 1))
-    return np.frombuffer(buffer, dtype=dtype, count=count).reshape(shape)
 
 
 def stack_bytes_per_frame(rect: tuple[int, int, int, int], color: np.ndarray) -> int:

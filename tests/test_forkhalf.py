@@ -10,7 +10,7 @@ import time
 import pytest
 
 from depthfix.errors import ParameterError
-from depthfix.forkhalf import fork_half
+from depthfix.forkhalf import fork_half, shared_zeros
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the child is forked on Linux only")
 
@@ -122,12 +122,8 @@ STEP_S = 0.15  # the slow child's time an item: its half (10 items) takes 1.5 s,
 
 
 def test_a_child_whose_heartbeat_moves_is_waited_for_and_one_whose_heartbeat_stops_is_not():
-    import mmap
-
-    import numpy as np
-
     parent = os.getpid()
-    done = np.frombuffer(mmap.mmap(-1, 8), dtype=np.int64)  # shared with the child: its count of items done
+    done = shared_zeros((1,), "int64")  # shared with the child: its count of items done
 
     def slow(hang_after: int | None):
         def fn(x: int) -> int:
