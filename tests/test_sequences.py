@@ -362,7 +362,7 @@ def _evaluate_frames_split(seq: Path, bundle, monkeypatch, *, child: bool, kill_
 def test_the_frames_evaluated_in_a_forked_child_give_the_bytes_of_one_process(gaussian_sequence,
                                                                                vertical_cylinders_bundle, tmp_path,
                                                                                monkeypatch):
-    """Frames 1-4 here and 5-9 in a child (frame 0 first, alone): the same result, a failed frame in each part too."""
+    """Frame 0 first, alone, then 1-5 here and 6-9 in a child: the same result, a failed frame in two of the parts."""
     import shutil
 
     seq = tmp_path / "seq"
@@ -380,7 +380,8 @@ def test_the_frames_evaluated_in_a_forked_child_give_the_bytes_of_one_process(ga
     assert len(two.sequence.evaluated) == FRAMES - 2
     # the bar counts every frame, the child's as they are done, and ends at all of them
     assert two_steps == sorted(two_steps) and two_steps[-1] == FRAMES and one_steps == list(range(1, FRAMES + 1))
-    # a child that dies (SIGKILL at its second frame) has its half evaluated here: the same bytes again
-    crashed, forked, _ = _evaluate_frames_split(seq, bundle, monkeypatch, child=True, kill_child_at=6)
+    # a child that dies (SIGKILL at frame 8, once it has written frame 6 into the stack) has its half evaluated
+    # here: the same bytes again
+    crashed, forked, _ = _evaluate_frames_split(seq, bundle, monkeypatch, child=True, kill_child_at=8)
     assert forked[0].repaired is not None and "ended before" in forked[0].repaired
     assert json.dumps(crashed.to_json(), sort_keys=True) == json.dumps(a, sort_keys=True)
