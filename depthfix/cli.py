@@ -134,14 +134,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     command that declares ``hard_exit`` ends the process when it returns (see
     the module docstring); given ``argv``, it always returns.
     """
-    outcome: list[int] = []
+    outcome: list[int] = []  # the exit code, from the moment it is known: what a signal then leaves standing
     if argv is None:
         exit_on_signal(outcome)
     hard: list[bool] = []
-    outcome.append(_main(argv, hard))
+    code = _main(argv, hard, outcome)
     if argv is None and hard and all(t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
-        _hard_exit(outcome[0])
-    return outcome[0]
+        _hard_exit(code)
+    return code
 
 
 def _hard_exit(code: int) -> NoReturn:
@@ -153,7 +153,8 @@ def _hard_exit(code: int) -> NoReturn:
     os._exit(code)
 
 
-def _main(argv: Sequence[str] | None, hard_exit: list[bool]) -> int:
+def _main(argv: Sequence[str] | None, hard_exit: list[bool], outcome: list[int]) -> int:
+    """Run the command; its exit code goes into ``outcome`` as soon as it is known, before the handlers change."""
     os.environ.setdefault("OPENCV_LOG_LEVEL", "SILENT")  # before OpenCV loads: one error: line, no warnings
     code: int | None = None
     try:
@@ -162,7 +163,9 @@ def _main(argv: Sequence[str] | None, hard_exit: list[bool]) -> int:
             args = parser.parse_args(argv)
             if not getattr(args, "func", None):
                 parser.print_help()
-                return 1
+                code = 1
+                outcome.append(code)
+                return code
             if getattr(args, "quiet", False):
                 warnings.simplefilter("ignore")  # standard error holds errors only
             if getattr(args, "one_blas_thread", False):
@@ -170,11 +173,13 @@ def _main(argv: Sequence[str] | None, hard_exit: list[bool]) -> int:
             if getattr(args, "hard_exit", False):
                 hard_exit.append(True)
             code = _run(parser, args)
+            outcome.append(code)  # inside the block: a signal from here on leaves it standing
         return code
     except KeyboardInterrupt as exc:  # also one held until an import ended, or raised as the block closed
         if code is not None:  # the command had ended (its line printed) when the signal came: its outcome stands
             return code
         stop = describe(exc)
+        outcome.append(stop.exit_code)  # a second signal while the line is written ends the process with it
         with stderr_audible():
             sys.stderr.write(f"{stop.reason}\n")
         return stop.exit_code

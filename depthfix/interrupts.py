@@ -183,7 +183,10 @@ def exit_on_signal(outcome: list[int]) -> None:
     signal in it would otherwise end in Python's default (a traceback, or death
     by the signal) and change the exit code of a command whose outputs are
     complete. The process exits with ``outcome[0]`` (the command's exit code)
-    once it is there, else 128 + the signal's number. The last exit function
+    once it is there. Before it is (a signal in the moment before the
+    command's own handlers are in place), the command has been stopped: the
+    process prints the line naming the signal, as the CLI does, and exits with
+    128 + the signal's number. The last exit function
     to run (registered first) ignores the signals: the interpreter resets
     Python-level handlers to the default before it tears its modules down.
     Main thread only.
@@ -195,7 +198,12 @@ def exit_on_signal(outcome: list[int]) -> None:
         for stream in (sys.stdout, sys.stderr):
             with contextlib.suppress(Exception):
                 stream.flush()
-        os._exit(outcome[0] if outcome else 128 + signum)
+        if outcome:
+            os._exit(outcome[0])
+        stop = Interrupted(signum)
+        with contextlib.suppress(OSError):  # straight to the descriptor: the handler may have cut a write short
+            os.write(2, f"{stop.reason}\n".encode())
+        os._exit(stop.exit_code)
 
     def ignore() -> None:
         for name in _NAMES:

@@ -80,14 +80,17 @@ def test_outside_an_import_the_signal_is_raised_where_it_lands():
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # restored
 
 
-@pytest.mark.parametrize(("outcome", "sig", "code"), [("[2]", "SIGINT", 2), ("[0]", "SIGTERM", 0),
-                                                     ("[]", "SIGHUP", 129)])
-def test_a_signal_once_the_command_has_ended_keeps_its_exit_code(outcome, sig, code):
-    """The CLI's process after its command: a signal while the interpreter shuts down changes nothing."""
+@pytest.mark.parametrize(("outcome", "sig", "code", "line"), [("[2]", "SIGINT", 2, ""), ("[0]", "SIGTERM", 0, ""),
+                                                             ("[]", "SIGHUP", 129, "hung up\n"),
+                                                             ("[]", "SIGINT", 130, "interrupted\n")])
+def test_a_signal_once_the_command_has_ended_keeps_its_exit_code(outcome, sig, code, line):
+    """The CLI's process after its command: a signal while the interpreter shuts down changes nothing. Before the
+    command's outcome is known (``[]``: the moment before its own handlers are in place) it was stopped, and says so
+    in the one line the CLI prints (before: exit 130 and no line, 1 in 25-40 Ctrl-Cs at the CLI's first moment)."""
     script = ("import os, signal, time\nfrom depthfix.interrupts import exit_on_signal\n"
               f"exit_on_signal({outcome})\nos.kill(os.getpid(), signal.{sig})\ntime.sleep(30)\nos._exit(99)\n")
     p = subprocess.run([sys.executable, "-c", script], capture_output=True, encoding="utf-8", timeout=WAIT_S)
-    assert (p.returncode, p.stderr) == (code, "")
+    assert (p.returncode, p.stderr) == (code, line)
 
 
 # --- real processes, signalled at several moments of their first second -------------------------------------------
