@@ -93,8 +93,8 @@ def main() -> int:
         if not np.array_equal(ours(data, depth), _libpng(data, depth)):
             print(f"error: {name}: depthfix's pixels differ from libpng's", file=sys.stderr)
             return 1
-        got = _alternated({"libpng": lambda: _libpng(data, depth), "depthfix": lambda: ours(data, depth)},
-                          args.runs)
+        got = _alternated({"libpng": lambda d=data, k=depth: _libpng(d, k),
+                           "depthfix": lambda d=data, k=depth: ours(d, k)}, args.runs)
         (lw, lc), (dw, dc) = got["libpng"], got["depthfix"]
         print(f"  {name} ({len(data) / 1e6:.2f} MB, {depth}-bit): CPU libpng {1000 * lc:6.2f} ms -> depthfix "
               f"{1000 * dc:6.2f} ms ({lc / dc:.2f}x); wall {1000 * lw:6.2f} -> {1000 * dw:6.2f} ms")

@@ -47,6 +47,8 @@ __all__ = ["decode_plain_png"]
 _SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _PIXELS_SAFE = frozenset({b"tEXt", b"zTXt", b"iTXt", b"tIME", b"pHYs"})
 """Ancillary chunks libpng reads without changing a pixel it returns; any other ancillary chunk declines."""
+_DEFLATE_MAX_RATIO = 1032
+"""The most bytes a byte of deflate stream can inflate to (a 258-byte match in one bit, RFC 1951)."""
 _KINDS = {(16, 0, 16): 1, (8, 2, 8): 3, (8, 0, 8): 1}
 """(bit depth, colour type, depth asked for) -> samples a pixel: 16-bit grey, 8-bit RGB, 8-bit grey."""
 
@@ -115,6 +117,8 @@ def decode_plain_png(data: bytes, depth: int) -> np.ndarray | None:
         return None
     lane = samples * bits // 8
     size = h * (1 + w * lane)
+    if size > _DEFLATE_MAX_RATIO * len(stream) + 1024:
+        return None  # more than any deflate stream of this length can hold: nothing is allocated for it
     try:  # a buffer one byte larger than the image: the inflate ends without growing it (a third faster)
         raw = isal_zlib.decompress(stream, bufsize=size + 1)
     except isal_zlib.error:

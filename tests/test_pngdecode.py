@@ -219,3 +219,19 @@ def test_every_png_of_the_test_data_decodes_to_libpng_pixels():
         np.testing.assert_array_equal(got, ref, err_msg=str(path))
         fast += decode_plain_png(data, depth) is not None
     assert fast >= 4  # depthfix's own files among them take the fast path
+
+
+def test_an_image_larger_than_its_stream_can_hold_is_declined_before_anything_is_allocated():
+    """A 20000 x 20000 RGB header over a 1 kB stream (1.2 GB of pixels): declined, the buffer never made."""
+    import tracemalloc
+
+    stream = zlib.compress(bytes(1000), 9)
+    data = (b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", struct.pack(">IIBBBBB", 20000, 20000, 8, 2, 0, 0, 0))
+            + _chunk(b"IDAT", stream) + _chunk(b"IEND", b""))
+    tracemalloc.start()
+    try:
+        assert decode_plain_png(data, 8) is None
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 1 << 20  # bytes: the 1.2 GB image was never allocated
