@@ -177,6 +177,8 @@ def _main(argv: Sequence[str] | None, hard_exit: list[bool], outcome: list[int])
         return code
     except KeyboardInterrupt as exc:  # also one held until an import ended, or raised as the block closed
         if code is not None:  # the command had ended (its line printed) when the signal came: its outcome stands
+            if not outcome:  # the signal came between the two: what a later one leaves standing too
+                outcome.append(code)
             return code
         stop = describe(exc)
         outcome.append(stop.exit_code)  # a second signal while the line is written ends the process with it

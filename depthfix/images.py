@@ -8,7 +8,7 @@ small file that decodes to gigabytes (a "PNG bomb") costs nothing. libpng and
 libjpeg write warnings straight to the process's standard error; they are
 silenced during decoding so that a user sees one ``error:`` line. The PNGs
 depthfix writes itself are decoded by :mod:`depthfix.pngdecode`, with the same
-pixels, three times faster.
+pixels, in less than half the time.
 
 >>> import numpy as np
 >>> data = encode_png(np.arange(12, dtype=np.uint16).reshape(3, 4))
@@ -116,7 +116,7 @@ def decode_image(data: bytes, name: str, *, depth: int = 8, limits: Limits = DEF
         raise DepthfixError(f"image {name} is {w}x{h} px, outside 1 to {limits.max_image_pixels:,} pixels",
                             hint="depthfix reads camera frames; is this the right file?")
     plain = decode_plain_png(data, depth) if data[:8] == _PNG_SIGNATURE else None
-    if plain is not None:  # the PNGs depthfix writes, three times faster than libpng (depthfix.pngdecode)
+    if plain is not None:  # the PNGs depthfix writes, in under half libpng's time (depthfix.pngdecode)
         return plain
     cv2 = _cv2()
     # an 8-bit RGB PNG (IHDR bit depth 8, colour type 2) is decoded straight to RGB (the same bytes, no swap)

@@ -1,4 +1,4 @@
-"""The PNG files depthfix writes, decoded about three times faster than OpenCV decodes them.
+"""The PNG files depthfix writes, decoded in less than half the time OpenCV takes.
 
 Decoding the depth and colour PNGs of a frame was about 40 % of the CPU a
 frame of a sequence costs (12 ms for a 1280 x 720 depth image and 18 ms for
@@ -15,13 +15,17 @@ libpng's generality. :func:`decode_plain_png` decodes exactly that subset:
 - every chunk's CRC is checked, as libpng does.
 
 Both steps release the GIL, so a read-ahead thread decodes while the
-evaluating thread runs.
+evaluating thread runs. ``benchmarks/decode.py`` measures both decoders on a
+simulated frame (depth 9.7 -> 4.0 ms of CPU, colour 14.0 -> 6.3 ms, on a
+2-core AMD EPYC).
 
 Every other file is declined (``None``) and decoded by OpenCV, as before:
 interlaced images, palettes, alpha or transparency (``tRNS``), colour
 management chunks (``gAMA``, ``sRGB``, ``iCCP``, ``sBIT``, ``cHRM``), rows
-filtered *Up*, *Average* or *Paeth*, a damaged chunk or stream, and any kind
-of image :func:`depthfix.images.decode_image` does not ask for. A file this
+filtered *Up*, *Average* or *Paeth*, a damaged chunk or stream, a header
+claiming more pixels than its stream can inflate to (before any buffer is
+made), and any kind of image :func:`depthfix.images.decode_image` does not
+ask for. A file this
 module decodes gives the pixels libpng gives (tested against ``cv2.imdecode``
 on depthfix's files, Pillow's, hand-built ones and every PNG of the test
 data); a file it declines gives libpng's pixels, or its error, because it is
