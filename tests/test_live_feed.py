@@ -108,9 +108,12 @@ def test_a_paced_recording_through_the_live_loop_keeps_its_timestamps(tmp_path, 
         run = run_live(source, bundle, LiveOptions(realtime=True))
         frames = list(run)
     assert [f.frame.timestamp_s for f in frames] == stamps  # 200 ms apart: evaluated in time, none dropped
-    start = frames[0].read.handed_s
+    # each frame arrives at its recorded time after the first frame's arrival, and is never handed before it
+    # (the first frame itself is handed when the loop asks, which may be after it arrived: the start is its arrival)
+    start = frames[0].read.due_s
     for f in frames:
-        assert f.read.handed_s >= start + (f.frame.timestamp_s - stamps[0])
+        assert f.read.due_s == pytest.approx(start + (f.frame.timestamp_s - stamps[0]), abs=1e-6)
+        assert f.read.handed_s >= f.read.due_s
     assert run.summary.dropped_total == 0 and run.summary.ended == "end of the recording"
 
 
