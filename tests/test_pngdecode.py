@@ -235,3 +235,39 @@ def test_an_image_larger_than_its_stream_can_hold_is_declined_before_anything_is
     finally:
         tracemalloc.stop()
     assert peak < 1 << 20  # bytes: the 1.2 GB image was never allocated
+
+
+def test_random_damage_never_escapes_as_anything_but_libpngs_outcome():
+    """300 seeded mutations (a byte changed, a cut, a chunk's length changed, bytes after the end) of depthfix PNGs: the
+    fast path declines or gives libpng's pixels, and ``decode_image`` gives libpng's pixels or a DepthfixError."""
+    rng = np.random.default_rng(RNG_SEED)
+    originals = [(encode_png(image), depth) for image, depth in _images(rng, 9, 13).values()]
+    outcomes = {"fast": 0, "libpng's pixels": 0, "refused": 0}
+    for k in range(300):
+        data, depth = originals[k % len(originals)]
+        damaged = bytearray(data)
+        where = int(rng.integers(8, len(damaged)))
+        if k % 4 == 0:
+            damaged[where] = int(rng.integers(0, 256))
+        elif k % 4 == 1:
+            damaged = damaged[:where]
+        elif k % 4 == 2:  # the first IDAT's length field, with the rest left as it is
+            at = damaged.index(b"IDAT") - 4
+            damaged[at:at + 4] = struct.pack(">I", int(rng.integers(0, 1 << 32)))
+        else:  # bytes after IEND, which readers ignore
+            damaged += rng.integers(0, 256, int(rng.integers(1, 40)), dtype=np.uint8).tobytes()
+        damaged = bytes(damaged)
+        fast = decode_plain_png(damaged, depth)
+        ref = _libpng(damaged)
+        if fast is not None:
+            np.testing.assert_array_equal(fast, ref, err_msg=f"mutation {k}")
+        try:
+            got = decode_image(damaged, f"mutation {k}", depth=depth)
+        except DepthfixError:
+            outcomes["refused"] += 1
+            continue
+        if ref.ndim == 3 and ref.shape[2] == 4:  # BGRA: decode_image drops the alpha, in RGB order
+            ref = np.ascontiguousarray(ref[:, :, 2::-1])
+        np.testing.assert_array_equal(got, ref, err_msg=f"mutation {k}")
+        outcomes["fast" if fast is not None else "libpng's pixels"] += 1
+    assert outcomes["fast"] >= 50 and outcomes["refused"] >= 100, outcomes  # both paths and the refusal exercised
