@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from inputs import given_or_built
 from machine import describe_machine
 
 
@@ -76,12 +77,7 @@ def main() -> int:
     print(describe_machine())
     with tempfile.TemporaryDirectory(prefix="depthfix-decode-bench-") as t:
         tmp = Path(t)
-        if args.bundle:
-            bundle_dir = Path(args.bundle)
-        else:
-            from depthfix.generator import build_bundle
-
-            bundle_dir = Path(build_bundle("vertical-cylinders", tmp / "bundles"))
+        bundle_dir = given_or_built(args.bundle, tmp / "bundles")
         simulate(bundle_dir, tmp / "seq", noise="stereo", n=1, seed=0, sequence=True)
         frame = next((tmp / "seq" / "frames").iterdir())
         files = {"depth.png": ((frame / "depth.png").read_bytes(), 16),

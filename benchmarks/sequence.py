@@ -46,6 +46,7 @@ import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from inputs import given_or_built
 from machine import describe_machine, tree_env
 
 LONG = 900
@@ -212,12 +213,7 @@ def main() -> int:
     print(describe_machine())
     with tempfile.TemporaryDirectory(prefix="depthfix-seq-bench-") as t:
         tmp = Path(t)
-        if args.bundle:
-            bundle_dir = Path(args.bundle)
-        else:
-            from depthfix.generator import build_bundle
-
-            bundle_dir = Path(build_bundle("vertical-cylinders", tmp / "bundles"))
+        bundle_dir = given_or_built(args.bundle, tmp / "bundles")
         distinct, intr = distinct_frames(bundle_dir, tmp, args.distinct)
         print(f"vertical-cylinders, D415 1280 x 720 at 610 mm, stereo noise; {args.distinct} distinct frames "
               "repeated, each repeat perturbed by -1..+1 raw unit; a new process per run")

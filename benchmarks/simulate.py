@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from inputs import given_or_built
 from machine import describe_machine
 
 
@@ -27,13 +28,7 @@ def main() -> None:
     from depthfix.simulator import render_capture
 
     with tempfile.TemporaryDirectory() as tmp:
-        if args.bundle:
-            bundle_dir = Path(args.bundle)
-        else:
-            from depthfix.generator import build_bundle
-
-            bundle_dir = Path(build_bundle("vertical-cylinders", tmp))
-        bundle = load_bundle(bundle_dir)
+        bundle = load_bundle(given_or_built(args.bundle, Path(tmp)))
         print(describe_machine())
         try:
             print(f"load average: {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
