@@ -115,7 +115,7 @@ def decode_image(data: bytes, name: str, *, depth: int = 8, limits: Limits = DEF
     if w == 0 or h == 0 or w * h > limits.max_image_pixels:
         raise DepthfixError(f"image {name} is {w}x{h} px, outside 1 to {limits.max_image_pixels:,} pixels",
                             hint="depthfix reads camera frames; is this the right file?")
-    plain = decode_plain_png(data, depth) if data[:8] == _PNG_SIGNATURE else None
+    plain = decode_plain_png(data, depth)  # None for any other file, a JPEG too
     if plain is not None:  # the PNGs depthfix writes, in under half libpng's time (depthfix.pngdecode)
         return plain
     cv2 = _cv2()
