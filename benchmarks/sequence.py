@@ -16,7 +16,8 @@ CPU figure is the one to read, and frames/s on an idle core is about
 ``frames / CPU time``; the CPU of the evaluating thread, of the process's
 other threads and of the children is given apart, and two idle cores give at
 most twice the one core's figure), the largest child's peak RSS, and the peak RSS of the
-process, whole and per frame: ``(peak RSS - RSS before the evaluation) /
+process (its ``VmHWM``: ``ru_maxrss`` survives ``exec``, so a new process's starts at the peak of the
+benchmark that spawned it), whole and per frame: ``(peak RSS - RSS before the evaluation) /
 frames``, where "before" follows a warm-up evaluation of frame 0 alone (lazy
 imports, the ray-tracing structures), and the slope between consecutive
 lengths, ``(peak RSS(n2) - peak RSS(n1)) / (n2 - n1)``. ``--stages`` adds the
@@ -56,9 +57,9 @@ _CHILD = r"""
 import json, resource, sys, threading, time
 from pathlib import Path
 
-def rss_mib():
+def status_mib(field):  # VmRSS: now; VmHWM: this process's peak (reset by exec, unlike ru_maxrss)
     for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
+        if line.startswith(field + ":"):
             return int(line.split()[1]) / 1024
     return float("nan")
 
@@ -109,7 +110,7 @@ if stages:
 from depthfix.capture import read_capture
 evaluate(read_capture(seq, frame=0), bundle)  # warm-up: lazy imports, ray-tracing structures, caches
 cpu.clear()  # the stages' times are the sequence's alone
-before = rss_mib()
+before = status_mib("VmRSS")
 def children_s():  # the CPU of child processes ended and reaped (a sequence's forked child)
     r = resource.getrusage(resource.RUSAGE_CHILDREN)
     return r.ru_utime + r.ru_stime
@@ -120,7 +121,7 @@ child_s = children_s() - k0
 cpu_s = time.process_time() - c0 + child_s
 if stages and child_s:
     cpu["the forked child (its frames' DQT and absolute)"] = child_s
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+peak = status_mib("VmHWM")  # not ru_maxrss: after exec it keeps the benchmark's own peak, the parent's
 child_peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
 print(json.dumps({"wall_s": wall, "cpu_s": cpu_s, "main_s": main_s, "child_s": child_s, "peak_mib": peak,
                   "child_peak_mib": child_peak, "before_mib": before,

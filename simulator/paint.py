@@ -1,4 +1,4 @@
-"""Surface colour: materials, procedural texture, ArUco stickers and shading.
+"""Surface colour: ArUco stickers and shading, over the materials of :mod:`depthfix.simulator.materials`.
 
 The colour image is rendered by ray casting. Each pixel is first sampled at its
 centre; pixels whose neighbourhood changes (a face label or a marker sticker)
@@ -25,13 +25,12 @@ from depthfix.bundle import Bundle
 from depthfix.camera import Intrinsics
 from depthfix.pose import Pose
 from depthfix.raycast import PixelCast, RayHits, cast_rays, pixel_rays
-from depthfix.simulator.scene import Material, Scene
+from depthfix.simulator.materials import face_looks, sample_texture
+from depthfix.simulator.scene import Scene
 
 __all__ = [
-    "MATERIALS",
     "Lighting",
     "MarkerSticker",
-    "SurfaceLook",
     "albedo",
     "cast_subpixels",
     "marker_stickers",
@@ -67,31 +66,6 @@ def supersample_offsets(n: int = SUPERSAMPLE) -> np.ndarray:
 _ON_PLANE_MM = 1e-3
 
 
-@dataclass(frozen=True)
-class SurfaceLook:
-    """Albedo and texture of a material.
-
-    Attributes
-    ----------
-    rgb : (3,) float
-        Linear albedo in [0, 1].
-    texture_amplitude : float
-        Relative albedo variation of the procedural texture (0 = uniform).
-    texel_mm : float
-        Size of one texture cell on the surface, mm.
-    """
-
-    rgb: tuple[float, float, float]
-    texture_amplitude: float
-    texel_mm: float
-
-
-MATERIALS: dict[Material, SurfaceLook] = {
-    Material.PRINT: SurfaceLook((0.80, 0.80, 0.78), 0.04, 0.4),
-    Material.PLYWOOD: SurfaceLook((0.72, 0.58, 0.40), 0.12, 1.0),
-    Material.WALL: SurfaceLook((0.85, 0.85, 0.82), 0.06, 3.0),
-    Material.TABLE: SurfaceLook((0.45, 0.35, 0.25), 0.15, 2.0),
-}
 STICKER_WHITE = 0.90
 STICKER_BLACK = 0.04
 
@@ -170,45 +144,6 @@ def marker_stickers(bundle: Bundle) -> list[MarkerSticker]:
     return out
 
 
-def _look_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(k, 3) albedo, (k,) texture amplitude and (k,) 1 / texel_mm, indexed by Material."""
-    k = max(int(m) for m in MATERIALS) + 1
-    rgb, amp, inv = np.zeros((k, 3)), np.zeros(k), np.ones(k)
-    for m, look in MATERIALS.items():
-        rgb[int(m)] = look.rgb
-        amp[int(m)] = look.texture_amplitude
-        inv[int(m)] = 1.0 / look.texel_mm
-    return rgb, amp, inv
-
-
-def _noise_texture(size: int = 512, seed: int = 20240611) -> np.ndarray:
-    """(size, size) float in about [-1, 1]: fixed, tileable, smoothed random texture."""
-    rng = np.random.default_rng(seed)
-    base = rng.standard_normal((size, size))
-    spectrum = np.fft.fft2(base)
-    f = np.fft.fftfreq(size)
-    k2 = f[:, None] ** 2 + f[None, :] ** 2
-    smooth = np.real(np.fft.ifft2(spectrum * np.exp(-k2 / (2 * 0.12**2))))
-    return smooth / (3.0 * smooth.std())
-
-
-_TEXTURE = _noise_texture()
-
-
-def _sample_texture(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Bilinear, wrapped lookup of the texture at texel coordinates (a, b)."""
-    n = _TEXTURE.shape[0]
-    a0 = np.floor(a)
-    b0 = np.floor(b)
-    fa, fb = a - a0, b - b0
-    i0 = a0.astype(np.int64) % n
-    j0 = b0.astype(np.int64) % n
-    i1, j1 = (i0 + 1) % n, (j0 + 1) % n
-    t = _TEXTURE
-    return ((t[j0, i0] * (1 - fa) + t[j0, i1] * fa) * (1 - fb)
-            + (t[j1, i0] * (1 - fa) + t[j1, i1] * fa) * fb)
-
-
 def albedo(scene: Scene, stickers: list[MarkerSticker], points_mm: np.ndarray,
            faces: np.ndarray) -> np.ndarray:
     """Return the linear albedo of surface points, texture and stickers included.
@@ -227,23 +162,21 @@ def albedo(scene: Scene, stickers: list[MarkerSticker], points_mm: np.ndarray,
     (n, 3) float
         Linear RGB albedo in about [0, 1].
     """
-    mats = scene.materials[faces]
-    normals = scene.mesh.face_normals[faces]
-    rgb_table, amp_table, inv_texel_table = _look_tables()
+    look = face_looks(scene)
     p = points_mm
-    axis = np.argmax(np.abs(normals), axis=1)  # texture on the plane the face is closest to
+    axis = look.axis[faces]  # texture on the plane the face is closest to
     ua = np.where(axis == 0, p[:, 1], p[:, 0])
     ub = np.where(axis == 2, p[:, 1], p[:, 2])
-    inv_texel = inv_texel_table[mats]
-    tex = _sample_texture(ua * inv_texel, ub * inv_texel)
-    rgb = rgb_table[mats] * (1.0 + amp_table[mats] * tex)[:, None]
-    on_front = ((np.abs(points_mm[:, 2] - scene.front_z_mm) < _ON_PLANE_MM) & (normals[:, 2] > 0.999)
-                & (faces < scene.n_fixture_faces))
+    inv_texel = look.inv_texel[faces]
+    tex = sample_texture(ua * inv_texel, ub * inv_texel)
+    rgb = look.rgb[faces] * (1.0 + look.amplitude[faces] * tex)[:, None]
+    on_front = (np.abs(points_mm[:, 2] - scene.front_z_mm) < _ON_PLANE_MM) & look.front[faces]
     idx = np.flatnonzero(on_front)
+    front = points_mm[idx]
     for st in stickers:
         if len(idx) == 0:
             break
-        rel = points_mm[idx] - st.origin_mm
+        rel = front - st.origin_mm
         s = rel @ st.ex / st.size_mm
         t = rel @ st.ey / st.size_mm
         k = len(st.cells)
@@ -287,7 +220,7 @@ def shade(scene: Scene, stickers: list[MarkerSticker], points_mm: np.ndarray, fa
         Linear radiance in about [0, 1].
     """
     rgb = albedo(scene, stickers, points_mm, faces) if surface_albedo is None else surface_albedo
-    normals = scene.mesh.face_normals[faces]
+    normals = face_looks(scene).normals[faces]
     facing = np.where(np.einsum("ij,ij->i", normals, directions) > 0, -1.0, 1.0)
     to_light = light_mm - points_mm
     inv_len = 1.0 / np.sqrt(np.einsum("ij,ij->i", to_light, to_light))
