@@ -16,10 +16,10 @@ CPU figure is the one to read, and frames/s on an idle core is about
 ``frames / CPU time``; the CPU of the evaluating thread, of the process's
 other threads and of the children is given apart, and two idle cores give at
 most twice the one core's figure), the largest child's peak RSS, and the peak RSS of the
-process (its ``VmHWM``: ``ru_maxrss`` survives ``exec``, so a new process's starts at the peak of the
-benchmark that spawned it), whole and per frame: ``(peak RSS - RSS before the evaluation) /
-frames``, where "before" follows a warm-up evaluation of frame 0 alone (lazy
-imports, the ray-tracing structures), and the slope between consecutive
+process during the evaluation (its ``VmHWM``, reset after the warm-up: ``ru_maxrss`` survives
+``exec``, so a new process's starts at the peak of the benchmark that spawned it), whole and per
+frame: ``(peak RSS - RSS before the evaluation) / frames``, where "before" follows a warm-up
+evaluation of frame 0 alone (lazy imports, the ray-tracing structures), and the slope between consecutive
 lengths, ``(peak RSS(n2) - peak RSS(n1)) / (n2 - n1)``. ``--stages`` adds the
 CPU time of each stage a frame (one run at the middle length, every frame
 evaluated in the process: no child for the frames): reading (in the
@@ -111,6 +111,10 @@ from depthfix.capture import read_capture
 evaluate(read_capture(seq, frame=0), bundle)  # warm-up: lazy imports, ray-tracing structures, caches
 cpu.clear()  # the stages' times are the sequence's alone
 before = status_mib("VmRSS")
+try:  # the peak from here on, the warm-up's left out (Linux: "5" resets VmHWM to the RSS now)
+    Path("/proc/self/clear_refs").write_text("5")
+except OSError:
+    pass
 def children_s():  # the CPU of child processes ended and reaped (a sequence's forked child)
     r = resource.getrusage(resource.RUSAGE_CHILDREN)
     return r.ru_utime + r.ru_stime
