@@ -29,15 +29,17 @@ def test_the_texture_at_a_texel_is_that_texel_wrapped_with_its_period():
 
 
 def test_the_texture_between_texels_is_their_bilinear_mean_across_the_wrap():
-    """Half-way between columns n - 1 and 0 (and rows), the lookup is the mean of the texels either side."""
+    """Half-way between columns n - 1 and 0 (and rows), the lookup is the mean of the texels either side.
+
+    Exact: the weights 1/2, 1/4 and 3/4 are exact, a product with 0 or 1 adds nothing, so the lookup and
+    the expectation round the same sum once.
+    """
     i = np.array([N - 1, -1, 3, 2 * N - 1])
     j = np.array([7, N - 1, -1, 0])
     half = sample_texture(i + 0.5, j.astype(float))
-    expect = (TEXTURE[j % N, i % N] + TEXTURE[j % N, (i + 1) % N]) / 2
-    np.testing.assert_allclose(half, expect, rtol=0, atol=4e-16)  # two products of 0.5: round-off of one ulp
+    np.testing.assert_array_equal(half, (TEXTURE[j % N, i % N] + TEXTURE[j % N, (i + 1) % N]) / 2)
     quarter = sample_texture(i.astype(float), j + 0.25)
-    expect = 0.75 * TEXTURE[j % N, i % N] + 0.25 * TEXTURE[(j + 1) % N, i % N]
-    np.testing.assert_allclose(quarter, expect, rtol=0, atol=4e-16)
+    np.testing.assert_array_equal(quarter, 0.75 * TEXTURE[j % N, i % N] + 0.25 * TEXTURE[(j + 1) % N, i % N])
 
 
 @pytest.fixture(scope="module")
@@ -61,6 +63,8 @@ def test_a_face_takes_its_materials_albedo_and_texture(scene_and_stickers):
         axis = int(np.argmax(np.abs(normals[k])))  # textured on the plane across it: (y, z), (x, z) or (x, y)
         ua, ub = (1, 2) if axis == 0 else ((0, 1) if axis == 2 else (0, 2))
         tex = sample_texture(points[k:k + 1, ua] / look.texel_mm, points[k:k + 1, ub] / look.texel_mm)[0]
+        # rtol: the oracle divides by texel_mm where the code multiplies by its inverse, an ulp apart in a
+        # coordinate of up to 1e4 texels (1e-12 texel), times the texture's slope (under 1 a texel)
         np.testing.assert_allclose(got[k], np.array(look.rgb) * (1 + look.texture_amplitude * tex), rtol=1e-12)
     assert {Material(int(m)) for m in scene.materials[faces]} >= {Material.PRINT, Material.PLYWOOD}
 
