@@ -18,10 +18,8 @@ Run: ``.venv/bin/python benchmarks/decode.py [--runs 60] [--bundle DIR]``
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import tempfile
-import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -30,7 +28,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from inputs import given_or_built
-from machine import describe_machine
+from machine import alternated, describe_machine
 
 
 def _libpng(data: bytes, depth: int) -> np.ndarray:
@@ -39,20 +37,6 @@ def _libpng(data: bytes, depth: int) -> np.ndarray:
 
     flag = cv2.IMREAD_COLOR_RGB if depth == 8 else cv2.IMREAD_UNCHANGED
     return cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flag)
-
-
-def _alternated(calls: dict[str, Callable[[], object]], runs: int) -> dict[str, tuple[float, float]]:
-    """``{name: (median wall s, median CPU s)}``, the calls taking turns (one warm-up each)."""
-    for fn in calls.values():
-        fn()
-    times: dict[str, tuple[list[float], list[float]]] = {k: ([], []) for k in calls}
-    for _ in range(runs):
-        for name, fn in calls.items():
-            w, c = time.perf_counter(), time.process_time()
-            fn()
-            times[name][0].append(time.perf_counter() - w)
-            times[name][1].append(time.process_time() - c)
-    return {k: (statistics.median(w), statistics.median(c)) for k, (w, c) in times.items()}
 
 
 def _pair(decode: Callable[[bytes, int], object], color: bytes, depth: bytes) -> Callable[[], object]:
@@ -89,13 +73,13 @@ def main() -> int:
         if not np.array_equal(ours(data, depth), _libpng(data, depth)):
             print(f"error: {name}: depthfix's pixels differ from libpng's", file=sys.stderr)
             return 1
-        got = _alternated({"libpng": lambda d=data, k=depth: _libpng(d, k),
+        got = alternated({"libpng": lambda d=data, k=depth: _libpng(d, k),
                            "depthfix": lambda d=data, k=depth: ours(d, k)}, args.runs)
         (lw, lc), (dw, dc) = got["libpng"], got["depthfix"]
         print(f"  {name} ({len(data) / 1e6:.2f} MB, {depth}-bit): CPU libpng {1000 * lc:6.2f} ms -> depthfix "
               f"{1000 * dc:6.2f} ms ({lc / dc:.2f}x); wall {1000 * lw:6.2f} -> {1000 * dw:6.2f} ms")
     (color, _), (depth16, _) = files["color.png"], files["depth.png"]
-    got = _alternated({"libpng": _pair(_libpng, color, depth16), "depthfix": _pair(ours, color, depth16)},
+    got = alternated({"libpng": _pair(_libpng, color, depth16), "depthfix": _pair(ours, color, depth16)},
                       args.runs)
     (lw, lc), (dw, dc) = got["libpng"], got["depthfix"]
     print(f"  both at once, two threads: wall libpng {1000 * lw:6.2f} ms -> depthfix {1000 * dw:6.2f} ms "

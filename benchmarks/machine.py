@@ -9,7 +9,7 @@ import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
-__all__ = ["describe_machine", "timed", "tree_env"]
+__all__ = ["alternated", "describe_machine", "timed", "tree_env"]
 
 
 def describe_machine() -> str:
@@ -38,16 +38,27 @@ def describe_machine() -> str:
             f"{platform.system()} {platform.release()}{load}")
 
 
+def alternated(calls: Mapping[str, Callable[[], object]], runs: int) -> dict[str, tuple[float, float]]:
+    """``{name: (median wall s, median CPU s)}`` of each call over ``runs`` rounds, the calls taking turns.
+
+    Each call runs once first as a warm-up; then every round runs each call
+    once, in order, so that a before/after comparison sees the same load.
+    """
+    for fn in calls.values():
+        fn()
+    times: dict[str, tuple[list[float], list[float]]] = {k: ([], []) for k in calls}
+    for _ in range(runs):
+        for name, fn in calls.items():
+            w, c = time.perf_counter(), time.process_time()
+            fn()
+            times[name][0].append(time.perf_counter() - w)
+            times[name][1].append(time.process_time() - c)
+    return {k: (statistics.median(w), statistics.median(c)) for k, (w, c) in times.items()}
+
+
 def timed(fn: Callable[[], object], runs: int) -> tuple[float, float]:
     """Median wall and CPU seconds of ``fn()`` over ``runs`` calls (after one warm-up)."""
-    fn()
-    wall, cpu = [], []
-    for _ in range(runs):
-        w, c = time.perf_counter(), time.process_time()
-        fn()
-        wall.append(time.perf_counter() - w)
-        cpu.append(time.process_time() - c)
-    return statistics.median(wall), statistics.median(cpu)
+    return alternated({"": fn}, runs)[""]
 
 
 def tree_env(src: str | os.PathLike[str], env: Mapping[str, str] | None = None) -> dict[str, str]:

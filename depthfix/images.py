@@ -28,11 +28,10 @@ import numpy as np
 from depthfix.errors import DepthfixError
 from depthfix.limits import DEFAULT_LIMITS, Limits
 from depthfix.nativestderr import quiet_native_stderr
-from depthfix.pngdecode import decode_plain_png
+from depthfix.pngdecode import PNG_SIGNATURE, decode_plain_png
 
 __all__ = ["decode_image", "encode_png", "image_size", "read_image_file", "write_png"]
 
-_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
 
 
@@ -44,7 +43,7 @@ def image_size(data: bytes) -> tuple[int, int] | None:
     ValueError
         A PNG or JPEG whose header is truncated or malformed.
     """
-    if data[:8] == _PNG_SIGNATURE:
+    if data[:8] == PNG_SIGNATURE:
         if len(data) < 24 or data[12:16] != b"IHDR":
             raise ValueError("the PNG header is truncated or has no IHDR chunk")
         width, height = struct.unpack(">II", data[16:24])
@@ -120,7 +119,7 @@ def decode_image(data: bytes, name: str, *, depth: int = 8, limits: Limits = DEF
         return plain
     cv2 = _cv2()
     # an 8-bit RGB PNG (IHDR bit depth 8, colour type 2) is decoded straight to RGB (the same bytes, no swap)
-    rgb = depth == 8 and data[:8] == _PNG_SIGNATURE and data[24:26] == b"\x08\x02"
+    rgb = depth == 8 and data[:8] == PNG_SIGNATURE and data[24:26] == b"\x08\x02"
     with quiet_native_stderr():
         img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR_RGB if rgb else cv2.IMREAD_UNCHANGED)
     if img is None:

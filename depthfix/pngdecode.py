@@ -46,9 +46,10 @@ import struct
 
 import numpy as np
 
-__all__ = ["decode_plain_png"]
+__all__ = ["PNG_SIGNATURE", "decode_plain_png"]
 
-_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+"""The eight bytes every PNG file begins with."""
 _PIXELS_SAFE = frozenset({b"tEXt", b"zTXt", b"iTXt", b"tIME", b"pHYs"})
 """Ancillary chunks libpng reads without changing a pixel it returns; any other ancillary chunk declines."""
 _DEFLATE_MAX_RATIO = 1032
@@ -61,7 +62,7 @@ def _chunks(data: bytes) -> list[tuple[bytes, memoryview]] | None:
     """The chunks up to ``IEND``, each CRC-checked; None for a truncated or damaged file."""
     from isal import isal_zlib
 
-    view, i, out = memoryview(data), len(_SIGNATURE), []
+    view, i, out = memoryview(data), len(PNG_SIGNATURE), []
     while i + 12 <= len(data):
         (length,) = struct.unpack_from(">I", data, i)
         end = i + 12 + length
@@ -80,7 +81,7 @@ def _chunks(data: bytes) -> list[tuple[bytes, memoryview]] | None:
 
 def _image_data(data: bytes) -> tuple[tuple[int, int, int, int], bytes] | None:
     """``((width, height, bit depth, colour type), the IDAT chunks' stream)``; None outside the subset."""
-    chunks = _chunks(data) if data[:8] == _SIGNATURE else None
+    chunks = _chunks(data) if data[:8] == PNG_SIGNATURE else None
     if not chunks or chunks[0][0] != b"IHDR" or len(chunks[0][1]) != 13:
         return None
     w, h, bits, colour, compression, filtering, interlace = struct.unpack(">IIBBBBB", chunks[0][1])
