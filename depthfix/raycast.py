@@ -165,33 +165,40 @@ def cast_rays(mesh: Mesh, origins: np.ndarray, directions: np.ndarray,
     normals, offsets = _planes(mesh)
     eps = 1e-6 * max(float(mesh.scale), 1.0)  # above Embree's float32 resolution
     d32 = d.astype(np.float32)
-    o32 = (np.broadcast_to(o, d.shape) - centre).astype(np.float32)
+    if single:  # every row is the same (o - centre) in float32: computed once, copied down
+        o32 = np.empty(d.shape, dtype=np.float32)
+        o32[:] = (o - centre).astype(np.float32)
+    else:
+        o32 = (o - centre).astype(np.float32)
     todo: np.ndarray | None = None  # None: all rays, in order
     # Embree is float32; a shadow ray from a surface may re-hit its own face, so
     # rays whose hit lies at or below t_min are restarted just past it.
+    # Rows are gathered with np.take (the same values as fancy indexing, about 3.5 times faster).
     for _ in range(8):
         if todo is None:
             f = np.asarray(scene.run(o32, d32), dtype=np.int64)
             rays = np.flatnonzero(f >= 0)
             faces = f[rays]
         else:
-            f = np.asarray(scene.run(o32[todo], d32[todo]), dtype=np.int64)
+            f = np.asarray(scene.run(np.take(o32, todo, axis=0), np.take(d32, todo, axis=0)), dtype=np.int64)
             got = f >= 0
             rays, faces = todo[got], f[got]
-        nf = normals[faces]
-        o_dot = nf @ o if single else np.einsum("ij,ij->i", nf, o[rays])
+        nf = np.take(normals, faces, axis=0)
+        o_dot = nf @ o if single else np.einsum("ij,ij->i", nf, np.take(o, rays, axis=0))
+        d_rays = d if len(rays) == n else np.take(d, rays, axis=0)
         with np.errstate(divide="ignore", invalid="ignore"):
-            tt = (offsets[faces] - o_dot) / np.einsum("ij,ij->i", nf, d[rays])
+            tt = (np.take(offsets, faces) - o_dot) / np.einsum("ij,ij->i", nf, d_rays)
         ok = np.isfinite(tt) & (tt > t_min)
         face[rays[ok]] = faces[ok]
         t[rays[ok]] = tt[ok]
         retry = rays[~ok]
         if len(retry) == 0:
             break
-        length = np.linalg.norm(d[retry], axis=1)
+        d_retry = np.take(d, retry, axis=0)
+        length = np.linalg.norm(d_retry, axis=1)
         step = np.where(np.isfinite(tt[~ok]), np.maximum(tt[~ok], t_min), t_min)
-        o_retry = o if single else o[retry]
-        o32[retry] = (o_retry + (step + eps / length)[:, None] * d[retry] - centre).astype(np.float32)
+        o_retry = o if single else np.take(o, retry, axis=0)
+        o32[retry] = (o_retry + (step + eps / length)[:, None] * d_retry - centre).astype(np.float32)
         todo = retry
     return RayHits(hit=face >= 0, t=t, face=face)
 
@@ -270,10 +277,19 @@ class PixelCast:
         return self.hits.face.reshape(self.intrinsics.height, self.intrinsics.width)
 
     def points_mm(self, index: np.ndarray | None = None) -> np.ndarray:
-        """(n, 3) float, mm: hit points in the fixture frame (of rays ``index``, default all); NaN for misses."""
-        idx = slice(None) if index is None else index
-        t = np.where(self.hits.hit[idx], self.hits.t[idx], np.nan)
-        return self.origin_mm + t[:, None] * self.rays_fixture[idx]
+        """(n, 3) float, mm: hit points in the fixture frame (of rays ``index``, default all); NaN for misses.
+
+        ``index``: (n,) int, ray numbers (a boolean mask is refused).
+        """
+        if index is None:
+            t, rays = np.where(self.hits.hit, self.hits.t, np.nan), self.rays_fixture
+        else:
+            index = np.asarray(index)
+            if index.dtype == bool:
+                raise TypeError("index must be ray numbers (np.flatnonzero of a mask), not a boolean mask")
+            t = np.where(self.hits.hit[index], self.hits.t[index], np.nan)
+            rays = np.take(self.rays_fixture, index, axis=0)
+        return self.origin_mm + t[:, None] * rays
 
 
 def cast_pixels(mesh: Mesh, intrinsics: Intrinsics, pose: Pose) -> PixelCast:

@@ -206,11 +206,11 @@ class PixelCloud:
         u0, v0, u1, v1 = rect
         pu, pv = self.pixels[:, 0], self.pixels[:, 1]
         m = (pu >= u0) & (pu < u1) & (pv >= v0) & (pv < v1)
-        return self.points_mm[m], self.pixels[m]
+        return np.compress(m, self.points_mm, axis=0), np.compress(m, self.pixels, axis=0)
 
 
 def _deproject(k: Intrinsics, u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
     """(n, 3) camera-frame points of pixel centres ``u, v`` at depth ``z`` (mm), through the lens."""
     if k.distorted:
-        return k.ray_map()[v, u] * z[:, None]
+        return np.take(k.ray_map().reshape(-1, 3), v * k.width + u, axis=0) * z[:, None]  # rows, fast
     return np.column_stack(((u - k.ppx) / k.fx * z, (v - k.ppy) / k.fy * z, z))

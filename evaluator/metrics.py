@@ -351,10 +351,10 @@ def expected_pixels(bundle: Bundle, pose: Pose, intrinsics: Intrinsics, box: Cro
     hits = cast_rays(bundle.mesh, origin, d)
     rays = np.flatnonzero(hits.hit)  # hit points and the box test only where a ray hits
     ok = np.zeros(len(uv), dtype=bool)
-    ok[rays[box.contains(origin + hits.t[rays, None] * d[rays])]] = True
+    ok[rays[box.contains(origin + hits.t[rays, None] * np.take(d, rays, axis=0))]] = True  # take: rows, fast
     labels = bundle.face_labels[hits.face[ok]]
     uniq, counts = np.unique(labels, return_counts=True)
-    return int(ok.sum()), {int(k): int(v) for k, v in zip(uniq, counts, strict=True)}, uv[ok]
+    return int(ok.sum()), {int(k): int(v) for k, v in zip(uniq, counts, strict=True)}, np.compress(ok, uv, axis=0)
 
 
 def measure(distances: Distances, bundle: Bundle, pose: Pose, expected_per_label: dict[int, int],

@@ -22,6 +22,7 @@ import hashlib
 import re
 import uuid
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -103,6 +104,24 @@ def write_stl(mesh: trimesh.Trimesh, path: Path) -> None:
     path.write_bytes(trimesh.exchange.stl.export_stl(mesh))
 
 
+def _set_geometry(wrapper: Any, obj: Any, verts: np.ndarray, tris: np.ndarray) -> None:
+    """``obj.SetGeometry`` of (n, 3) float32 vertices and (m, 3) uint32 triangles, without a Python object each.
+
+    lib3mf's ``SetGeometry`` takes lists of ``Position`` and ``Triangle`` structures and copies them
+    into ctypes arrays one by one: ``write_3mf`` of the spheres pattern (69 255 vertices) took 1.05 s of
+    CPU that way, and takes 0.12 s this way. Both structures are packed (``_pack_ = 1``: 12 bytes,
+    three float32 or three uint32), so the C call that ``SetGeometry`` makes is given the arrays' own
+    memory instead: the same bytes (the files are byte-identical), checked by lib3mf's own error check.
+    A lib3mf whose structures were of another size would fail in ``from_buffer``, not write a wrong file.
+    """
+    import lib3mf
+
+    positions = (lib3mf.Position * len(verts)).from_buffer(verts)
+    triangles = (lib3mf.Triangle * len(tris)).from_buffer(tris)
+    wrapper.checkError(obj, wrapper.lib.lib3mf_meshobject_setgeometry(
+        obj._handle, ctypes.c_uint64(len(verts)), positions, ctypes.c_uint64(len(tris)), triangles))
+
+
 def write_3mf(mesh: trimesh.Trimesh, path: Path, name: str) -> None:
     """Write a single-object 3MF, unit millimetre, reproducibly.
 
@@ -121,12 +140,10 @@ def write_3mf(mesh: trimesh.Trimesh, path: Path, name: str) -> None:
     model.SetUnit(lib3mf.ModelUnit.MilliMeter)
     obj = model.AddMeshObject()
     obj.SetName(name)
-    verts = np.ascontiguousarray(mesh.vertices, dtype=np.float32)
-    tris = np.ascontiguousarray(mesh.faces, dtype=np.uint32)
+    verts = np.array(mesh.vertices, dtype=np.float32, order="C")  # copies: lib3mf is handed their memory
+    tris = np.array(mesh.faces, dtype=np.uint32, order="C")
     digest = uuid.uuid5(_UUID_NAMESPACE, name + hashlib.sha256(verts.tobytes() + tris.tobytes()).hexdigest())
-    positions = [lib3mf.Position((ctypes.c_float * 3)(*v)) for v in verts.tolist()]
-    triangles = [lib3mf.Triangle((ctypes.c_uint32 * 3)(*t)) for t in tris.tolist()]
-    obj.SetGeometry(positions, triangles)
+    _set_geometry(wrapper, obj, verts, tris)
     obj.SetUUID(str(uuid.uuid5(digest, "object")))
     item = model.AddBuildItem(obj, wrapper.GetIdentityTransform())
     item.SetUUID(str(uuid.uuid5(digest, "item")))

@@ -169,10 +169,10 @@ def albedo(scene: Scene, stickers: list[MarkerSticker], points_mm: np.ndarray,
     ub = np.where(axis == 2, p[:, 1], p[:, 2])
     inv_texel = look.inv_texel[faces]
     tex = sample_texture(ua * inv_texel, ub * inv_texel)
-    rgb = look.rgb[faces] * (1.0 + look.amplitude[faces] * tex)[:, None]
+    rgb = np.take(look.rgb, faces, axis=0) * (1.0 + look.amplitude[faces] * tex)[:, None]  # take: rows, fast
     on_front = (np.abs(points_mm[:, 2] - scene.front_z_mm) < _ON_PLANE_MM) & look.front[faces]
     idx = np.flatnonzero(on_front)
-    front = points_mm[idx]
+    front = np.take(points_mm, idx, axis=0)
     for st in stickers:
         if len(idx) == 0:
             break
@@ -220,7 +220,7 @@ def shade(scene: Scene, stickers: list[MarkerSticker], points_mm: np.ndarray, fa
         Linear radiance in about [0, 1].
     """
     rgb = albedo(scene, stickers, points_mm, faces) if surface_albedo is None else surface_albedo
-    normals = face_looks(scene).normals[faces]
+    normals = np.take(face_looks(scene).normals, faces, axis=0)
     facing = np.where(np.einsum("ij,ij->i", normals, directions) > 0, -1.0, 1.0)
     to_light = light_mm - points_mm
     inv_len = 1.0 / np.sqrt(np.einsum("ij,ij->i", to_light, to_light))
@@ -315,7 +315,8 @@ def render_image(scene: Scene, cast: PixelCast, radiance: Callable[[np.ndarray, 
     idx = np.flatnonzero(hit)
     for start in range(0, len(idx), _CHUNK_POINTS):  # in blocks: shading's temporaries stay small
         k = idx[start:start + _CHUNK_POINTS]
-        img[k] = radiance(origin + cast.hits.t[k, None] * d_fix[k], centre_face[k], d_fix[k])
+        dk = np.take(d_fix, k, axis=0)  # rows by np.take: the same values as d_fix[k], several times faster
+        img[k] = radiance(origin + cast.hits.t[k, None] * dk, centre_face[k], dk)
     labels = np.where(hit, scene.labels[np.maximum(centre_face, 0)], -(10**9)).reshape(h, w)
     need = _edge_mask(labels)
     if extra_mask is not None:
@@ -327,7 +328,8 @@ def render_image(scene: Scene, cast: PixelCast, radiance: Callable[[np.ndarray, 
         ok = np.flatnonzero(hits.hit)
         for start in range(0, len(ok), _CHUNK_POINTS):
             k = ok[start:start + _CHUNK_POINTS]
-            sub[k] = radiance(origin + hits.t[k, None] * d[k], hits.face[k], d[k])
+            dk = np.take(d, k, axis=0)
+            sub[k] = radiance(origin + hits.t[k, None] * dk, hits.face[k], dk)
         img[v * w + u] = sub.reshape(len(v), SUPERSAMPLE * SUPERSAMPLE, channels).mean(axis=1)
     return img.reshape(h, w, channels)
 

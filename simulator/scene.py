@@ -172,9 +172,10 @@ def visible_from(scene: Scene, points_mm: np.ndarray, target_mm: np.ndarray) -> 
     cand = np.flatnonzero(s_lo <= s_hi)
     visible = np.ones(len(p), dtype=bool)
     if len(cand):
-        d = target[None, :] - p[cand]
+        p_cand = np.take(p, cand, axis=0)  # rows by np.take: the same values as p[cand], several times faster
+        d = target[None, :] - p_cand
         length = np.sqrt(np.einsum("ij,ij->i", d, d))
         u = d / np.maximum(length, 1e-12)[:, None]
-        hits = cast_rays(scene.fixture_mesh, p[cand], u, t_min=_SHADOW_T_MIN_MM)
+        hits = cast_rays(scene.fixture_mesh, p_cand, u, t_min=_SHADOW_T_MIN_MM)
         visible[cand] = ~(hits.hit & (hits.t < length - _SHADOW_T_MIN_MM))
     return visible

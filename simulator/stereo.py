@@ -68,7 +68,7 @@ def apply_stereo(rendering: Rendering, model: StereoNoise, rng: np.random.Genera
     with np.errstate(divide="ignore"):
         z_noisy = z_mm * (fb / disparity) / z_left
     view = left_fix[None, :] - points_mm
-    cos_angle = np.abs(np.einsum("ij,ij->i", scene.mesh.face_normals[faces], view))
+    cos_angle = np.abs(np.einsum("ij,ij->i", np.take(scene.mesh.face_normals, faces, axis=0), view))
     cos_angle /= np.sqrt(np.einsum("ij,ij->i", view, view))
     angle_deg = np.degrees(np.arccos(np.clip(cos_angle, 0.0, 1.0)))
     span = max(model.grazing_end_deg - model.grazing_start_deg, 1e-9)
@@ -80,7 +80,7 @@ def apply_stereo(rendering: Rendering, model: StereoNoise, rng: np.random.Genera
         targets = [camera.left_mm, camera.right_mm] + ([camera.projector] if camera.active else [])
         for target in targets:
             idx = np.flatnonzero(keep)
-            keep[idx] = visible_from(scene, points_mm[idx], pose.to_fixture(target[None, :])[0])
+            keep[idx] = visible_from(scene, np.take(points_mm, idx, axis=0), pose.to_fixture(target[None, :])[0])
     depth = np.full(cast.hits.t.shape, np.nan)
     depth[ok] = np.where(keep, z_noisy, np.nan)
     return depth.reshape(cast.depth_mm.shape)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import os
 from pathlib import Path
 
@@ -279,3 +280,29 @@ def _live_auto_is_one_process(request: pytest.FixtureRequest, monkeypatch: pytes
     """
     if request.module.__name__.startswith("test_live"):
         monkeypatch.setattr("depthfix.live.pool.AUTO_FREE_CORES", float("inf"))
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _heap_unfrozen_at_the_end():
+    """Whatever :func:`_frozen_heap` froze is given back to the collector once the session's tests are done.
+
+    (Frozen objects are never collected, so without this, extension modules that count their live instances
+    at exit, nanobind's among them, would report leaks that are not there.)
+    """
+    yield
+    gc.unfreeze()
+    gc.collect()
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _frozen_heap(_heap_unfrozen_at_the_end) -> None:
+    """Each test module starts with what earlier modules left alive moved out of the cyclic collector's sight.
+
+    ``gc.freeze`` (after a collection): a full collection then walks only what this module made. A worker that
+    has imported cadquery, OCP, trimesh and pyrealsense2 holds over half a million objects, and a full
+    collection of them takes about 0.2 s; the library collects at each RealSense close and recording, and the
+    interpreter on its own schedule. Results are not touched: only when the collector looks. (Measured over a
+    whole run: the full collections of the run's three pytest processes took 36.2 s without this, 10.2 s with it.)
+    """
+    gc.collect()
+    gc.freeze()

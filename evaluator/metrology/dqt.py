@@ -256,7 +256,8 @@ def dqt_plane_metrics(pixels: np.ndarray, depth_mm: np.ndarray, intrinsics: Intr
         return DqtPlane(**base, fill_rate_pct=fill,
                         notes=(f"too few points for a plane: {valid} valid pixels, need "
                                f"{max(int(tolerances.fit_min_points), 3)}",))
-    pts = (intrinsics.rays(uv[ok]) if rays is None else rays[ok]) * z[ok, None]
+    pts = (intrinsics.rays(np.compress(ok, uv, axis=0)) if rays is None else np.compress(ok, rays, axis=0)) \
+        * z[ok, None]
     plane = plane_from_points(pts)
     if plane is None:
         return DqtPlane(**base, fill_rate_pct=fill, notes=("the region's points span no plane",))

@@ -220,7 +220,7 @@ def select_points(points_mm: np.ndarray, distances: Distances, bundle: Bundle, f
         idx = np.flatnonzero(sel & (np.abs((points_mm - c) @ n) < tolerance_mm))
         if hull is None or not len(idx):
             return idx[:0]
-        uv = (points_mm[idx] - c) @ basis.T
+        uv = (np.take(points_mm, idx, axis=0) - c) @ basis.T
         depth = uv @ hull[:, :2].T + hull[:, 2]  # <= 0 inside, in mm (unit normals)
         return idx[np.all(depth <= -tolerances.fit_edge_margin_mm, axis=1)]
     return np.flatnonzero(sel & (np.abs(distances.signed_mm) < tolerance_mm))
@@ -493,7 +493,7 @@ def fit_features(points_mm: np.ndarray, distances: Distances, bundle: Bundle, *,
             continue
         idx = select_points(p, distances, bundle, f, tolerance_mm=tolerance_mm, tolerances=tolerances)
         expected = None if expected_per_label is None else int(expected_per_label.get(f.face_label, 0))
-        fits[f.label] = fit_feature(p[idx], ref, expected_pixels=expected, camera_mm=camera_mm,
+        fits[f.label] = fit_feature(np.take(p, idx, axis=0), ref, expected_pixels=expected, camera_mm=camera_mm,
                                     tolerances=tolerances)
     return FeatureFits(fits=fits, spacing=_spacings(fits, as_built),
                        resolved=_resolved(fits, tolerances.resolved_size_error_fraction))
