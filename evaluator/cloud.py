@@ -99,7 +99,7 @@ class PixelCloud:
             flat = pix[idx, 1] * w + pix[idx, 0]
             # nearest point per pixel: sort by z descending so the nearest is written last
             order = np.argsort(-p[idx, 2], kind="stable")
-            raster.reshape(-1, 3)[flat[order]] = p[idx[order]]
+            raster.reshape(-1, 3)[flat[order]] = np.take(p, idx[order], axis=0)
         return cls(intrinsics=intrinsics, points_mm=p, pixels=pix, raster_mm=raster)
 
     @property

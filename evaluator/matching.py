@@ -411,6 +411,6 @@ def _common_pixels(bundle: Bundle, pose: Pose, cloud: PixelCloud, meshes: Any, m
     pix = np.column_stack((uu.ravel(), vv.ravel()))
     points = cloud.points_at(pix)
     good = np.isfinite(points).all(axis=1)
-    pix, points = pix[good], pose.to_fixture(points[good])
+    pix, points = np.compress(good, pix, axis=0), pose.to_fixture(np.compress(good, points, axis=0))
     inside = np.all((points >= lo) & (points <= hi), axis=1)
-    return pix[inside]
+    return np.compress(inside, pix, axis=0)  # compress: the rows pix[inside] selects, faster

@@ -190,7 +190,7 @@ class GaussianNoise(NoiseModel):
         cast = rendering.cast
         depth = cast.depth_mm.reshape(-1).copy()
         ok = np.flatnonzero(cast.hits.hit)
-        rays = cast.rays_camera[ok]
+        rays = np.take(cast.rays_camera, ok, axis=0)  # take: rows, fast
         along_mm = rng.normal(0.0, self.sigma_mm, size=len(ok))
         depth[ok] += along_mm / np.sqrt(np.einsum("ij,ij->i", rays, rays))
         return depth.reshape(cast.depth_mm.shape)

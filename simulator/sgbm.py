@@ -131,7 +131,7 @@ def render_ir_pair(rendering: Rendering, model: SgbmNoise, rng: np.random.Genera
                   + projector_pose.t_camera_from_fixture_mm)
             front = pc[:, 2] > 1e-6
             uv = np.full((len(p), 2), -1.0)
-            uv[front] = proj_intr.project(pc[front])
+            uv[front] = proj_intr.project(np.compress(front, pc, axis=0))  # compress: pc[front], faster
             dots = _sample(pattern, uv)
             lit = np.flatnonzero(dots > 1e-3)
             if len(lit):
@@ -185,11 +185,11 @@ def disparity_to_output_depth(disparity_px: np.ndarray, camera: CameraModel,
     u, v, z_left = u[keep], v[keep], z_left[keep]
     p = pixel_rays(ir, np.column_stack((u, v)).astype(float)) * z_left[:, None] + camera.left_mm
     out = np.full((intrinsics.height, intrinsics.width), np.nan)
-    p = p[p[:, 2] > 0]
+    p = np.compress(p[:, 2] > 0, p, axis=0)  # compress: the rows a mask selects, faster than p[mask]
     uv = intrinsics.project(p)
     good = np.isfinite(uv).all(axis=1)
-    uv = np.rint(uv[good]).astype(np.int64)
-    p = p[good]
+    uv = np.rint(np.compress(good, uv, axis=0)).astype(np.int64)
+    p = np.compress(good, p, axis=0)
     inside = (uv[:, 0] >= 0) & (uv[:, 0] < intrinsics.width) & (uv[:, 1] >= 0) & (uv[:, 1] < intrinsics.height)
     lin = uv[inside, 1] * intrinsics.width + uv[inside, 0]
     z = p[inside, 2]

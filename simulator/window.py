@@ -164,7 +164,7 @@ def window_depth(rendering: Rendering, model: WindowNoise, rng: np.random.Genera
     reach: np.ndarray | float = 0.0
     if rig.feature_spacing_px > 0:
         normals = np.full((hit.size, 3), np.nan)
-        normals[hit] = rendering.scene.mesh.face_normals[cast.hits.face[hit]]
+        normals[hit] = np.take(rendering.scene.mesh.face_normals, cast.hits.face[hit], axis=0)  # take: rows, fast
         gx, gy = epipolar_texture(normals.reshape(*shape, 3), rig.window_px)
         least = texture_threshold(rig.window_px)
         starved = (gx < least) & (gy >= least)  # horizontal structure: texture along y only
