@@ -173,7 +173,6 @@ def cast_rays(mesh: Mesh, origins: np.ndarray, directions: np.ndarray,
     todo: np.ndarray | None = None  # None: all rays, in order
     # Embree is float32; a shadow ray from a surface may re-hit its own face, so
     # rays whose hit lies at or below t_min are restarted just past it.
-    # Rows are gathered with np.take (the same values as fancy indexing, about 3.5 times faster).
     for _ in range(8):
         if todo is None:
             f = np.asarray(scene.run(o32, d32), dtype=np.int64)
@@ -183,11 +182,7 @@ def cast_rays(mesh: Mesh, origins: np.ndarray, directions: np.ndarray,
             f = np.asarray(scene.run(np.take(o32, todo, axis=0), np.take(d32, todo, axis=0)), dtype=np.int64)
             got = f >= 0
             rays, faces = todo[got], f[got]
-        nf = np.take(normals, faces, axis=0)
-        o_dot = nf @ o if single else np.einsum("ij,ij->i", nf, np.take(o, rays, axis=0))
-        d_rays = d if len(rays) == n else np.take(d, rays, axis=0)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            tt = (np.take(offsets, faces) - o_dot) / np.einsum("ij,ij->i", nf, d_rays)
+        tt = _plane_t(normals, offsets, faces, rays, o, d)
         ok = np.isfinite(tt) & (tt > t_min)
         face[rays[ok]] = faces[ok]
         t[rays[ok]] = tt[ok]
@@ -201,6 +196,20 @@ def cast_rays(mesh: Mesh, origins: np.ndarray, directions: np.ndarray,
         o32[retry] = (o_retry + (step + eps / length)[:, None] * d_retry - centre).astype(np.float32)
         todo = retry
     return RayHits(hit=face >= 0, t=t, face=face)
+
+
+def _plane_t(normals: np.ndarray, offsets: np.ndarray, faces: np.ndarray, rays: np.ndarray, o: np.ndarray,
+             d: np.ndarray) -> np.ndarray:
+    """(k,) float: ``t`` where rays ``rays`` (sorted numbers) meet the planes of ``faces``; inf or NaN where parallel.
+
+    ``o`` is (3,), one origin, or (n, 3); ``d`` is (n, 3). Rows are gathered with ``np.take`` (the same values as
+    fancy indexing, several times faster), and not at all where every ray hit.
+    """
+    nf = np.take(normals, faces, axis=0)
+    o_dot = nf @ o if o.ndim == 1 else np.einsum("ij,ij->i", nf, np.take(o, rays, axis=0))
+    d_rays = d if len(rays) == len(d) else np.take(d, rays, axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (np.take(offsets, faces) - o_dot) / np.einsum("ij,ij->i", nf, d_rays)
 
 
 def _planes(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
