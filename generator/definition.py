@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import hashlib
 import importlib
+import importlib.machinery
 import importlib.resources
 import importlib.util
 import math
@@ -163,10 +164,23 @@ def _bounds(table: dict[str, Any], parameters: dict[str, Any], path: Path) -> di
     return out
 
 
+class _ScriptLoader(importlib.machinery.SourceFileLoader):
+    """Python's source loader, less the bytecode cache: loading a script writes nothing beside it.
+
+    (``SourceFileLoader`` writes ``__pycache__/NAME.cpython-*.pyc`` next to the file it loads, unless
+    ``PYTHONDONTWRITEBYTECODE`` is set: into the user's folder of definitions, an input. A loader without
+    ``set_data`` writes no bytecode: see :class:`importlib.abc.SourceLoader`.)
+    """
+
+    def set_data(self, path: str, data: bytes, *, _mode: int = 0o666) -> None:
+        """Write nothing: the bytecode cache the loader would write beside the script."""
+        return None
+
+
 def _import_script(path: Path) -> Any:
     digest = hashlib.sha256(str(path.resolve()).encode()).hexdigest()[:12]
     mod_name = f"depthfix_definition_{path.stem}_{digest}"
-    spec = importlib.util.spec_from_file_location(mod_name, path)
+    spec = importlib.util.spec_from_file_location(mod_name, path, loader=_ScriptLoader(mod_name, str(path)))
     if spec is None or spec.loader is None:
         raise DepthfixError(f"cannot load definition {path}")
     module = importlib.util.module_from_spec(spec)

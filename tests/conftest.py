@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gc
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,24 @@ except ImportError:  # no flock (Windows): each worker makes its own, in a folde
     fcntl = None
 
 BUILTINS = ("vertical-cylinders", "horizontal-cylinders", "angled-plates", "spheres")
+
+
+def _bytecode_cached() -> None:
+    """Where ``PYTHONDONTWRITEBYTECODE`` is set, the run lets Python cache bytecode after all.
+
+    Without a cache every Python process the suite starts (the xdist workers, about 300 CLI and worker
+    processes) compiles depthfix's modules from source: about 0.2 s of CPU each (0.80 s against 0.61 s for
+    the imports of an evaluation, measured). The cache is Python's own ``__pycache__`` folders, which git
+    ignores; the installed packages keep the bytecode their installation wrote. (``PYTHONPYCACHEPREFIX``
+    would keep the tree clean, but Python then looks for no bytecode elsewhere and compiles every installed
+    package again: 15.1 s against 7.1 s of CPU for the first import of what the suite uses, measured.)
+    Set here, at the conftest's import, so that the xdist workers and every process they start inherit it.
+    """
+    if os.environ.pop("PYTHONDONTWRITEBYTECODE", None) is not None:
+        sys.dont_write_bytecode = False
+
+
+_bytecode_cached()
 
 
 @pytest.fixture

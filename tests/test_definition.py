@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 
@@ -108,3 +110,16 @@ def test_a_script_within_its_bounds_builds_and_set_is_held_to_them(tmp_path, cap
         assert main(["check", str(path), "--set", f"r={value}"]) == 2
         err = capsys.readouterr().err
         assert err.startswith(f"error: --set r={value}: must be"), err
+
+
+def test_loading_a_script_writes_nothing_beside_it(tmp_path, monkeypatch):
+    """A definition's folder is an input: Python's bytecode cache (``__pycache__``) is not written into it.
+
+    Oracle: the folder's listing, before and after, with bytecode writing switched on as Python's default is.
+    """
+    monkeypatch.setattr(sys, "dont_write_bytecode", False)
+    path = _script(tmp_path, "plain", "def build(ctx):\n    return _cylinder(ctx)\n")
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    d = load_definition(path)
+    assert callable(d.build)
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before == [Path("plain.py")]
