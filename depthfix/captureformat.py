@@ -9,6 +9,7 @@ here, so no layout imports the registry that lists it.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -177,10 +178,37 @@ def depth_to_mm(raw: np.ndarray, depth_scale: float) -> np.ndarray:
     >>> depth_to_mm(np.array([[0, 1000, 65535]], dtype=np.uint16), 0.0001).tolist()
     [[nan, 100.0, 6553.5]]
     """
-    out = raw.astype(np.float64)  # one array, scaled in place: the same numbers as np.where(raw > 0, raw * s, nan)
-    out *= depth_scale * 1000.0
-    out[raw == 0] = np.nan
+    out = np.multiply(raw, depth_scale * 1000.0, dtype=np.float64)  # np.where(raw > 0, raw * s, nan)'s numbers
+    np.copyto(out, np.nan, where=raw == 0)
     return out
+
+
+def _median_mm(raw: np.ndarray, depth_scale: float) -> float:
+    """The median of the valid (non-zero) raw units, in mm: ``np.median(raw[raw > 0]) * depth_scale * 1000``."""
+    return float(np.median(raw[raw > 0])) * depth_scale * 1000.0
+
+
+def _median_inside(raw: np.ndarray, valid: int, depth_scale: float, lo_mm: float, hi_mm: float) -> bool:
+    """Whether :func:`_median_mm` lies inside ``[lo_mm, hi_mm]`` for sure, told by counts alone.
+
+    True when both middle order statistics of the ``valid`` non-zero units lie
+    a whole unit inside the bounds (so the median does, with room to spare for
+    the scaling's round-off); False means "not known", and the caller computes
+    the median. Three counts over the image cost a fifth of the median's partition.
+
+    >>> raw = np.array([[0, 6000, 6100], [6200, 0, 6300]], dtype=np.uint16)
+    >>> _median_inside(raw, 4, 0.0001, 50.0, 20_000.0), _median_inside(raw, 4, 0.0001, 700.0, 20_000.0)
+    (True, False)
+    """
+    unit_mm = depth_scale * 1000.0
+    a = max(1, math.ceil(lo_mm / unit_mm) + 1)  # units safely inside, within the 16 bits
+    b = min(65535, math.floor(hi_mm / unit_mm) - 1)
+    if not a <= b:
+        return False
+    lower, upper = (valid - 1) // 2, valid // 2  # the middle order statistics' ranks among the valid units
+    below = int(np.count_nonzero(raw < a)) - (raw.size - valid)  # valid units under a
+    above = int(np.count_nonzero(raw > b))
+    return below <= lower and above <= valid - 1 - upper
 
 
 def _both(first: Callable[[], np.ndarray], second: Callable[[], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -230,14 +258,16 @@ def read_frame_and_raw(folder: Path, intrinsics: Intrinsics, name: str | None = 
     if (intrinsics.height, intrinsics.width) != raw.shape:
         raise DepthfixError(f"{what}: intrinsics say {intrinsics.width}x{intrinsics.height} but the images are "
                             f"{raw.shape[1]}x{raw.shape[0]}", hint="use the intrinsics of the aligned stream")
-    if not (raw > 0).any():
+    valid = int(np.count_nonzero(raw))
+    if not valid:
         raise DepthfixError(f"depth image {folder / DEPTH_FILE} is all zero (no data)",
                             hint="was the depth stream enabled and aligned?")
     depth_mm = depth_to_mm(raw, intrinsics.depth_scale)
-    # the median of the valid raw units, scaled (that of the mm values to round-off): 0.4 ms, not nanmedian's 7
-    median_mm = float(np.median(raw[raw > 0])) * intrinsics.depth_scale * 1000.0
+    # the median of the valid raw units, scaled (that of the mm values to round-off), computed only when
+    # counts cannot tell it plausible: 3 ms of a sequence's frame in the read-ahead, not nanmedian's 7
     lo, hi = _PLAUSIBLE_MEDIAN_MM
-    if not lo <= median_mm <= hi:
+    if not (_median_inside(raw, valid, intrinsics.depth_scale, lo, hi)
+            or lo <= (median_mm := _median_mm(raw, intrinsics.depth_scale)) <= hi):
         raise DepthfixError(
             f"depth_scale {intrinsics.depth_scale} puts the median depth at {median_mm:.1f} mm, which is implausible",
             hint="RealSense uses 0.001 m per unit; depthfix's simulator uses 0.0001")

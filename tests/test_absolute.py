@@ -17,8 +17,8 @@ from depthfix.evaluator.metrology.absolute import (
     absolute_accuracy,
     absolute_from_detection,
     line_fit,
-    medians_near,
     range_fit,
+    row_medians,
 )
 from depthfix.tolerances import DEFAULT_TOLERANCES
 
@@ -193,16 +193,21 @@ def test_one_pose_geometry_serves_every_frame_bit_for_bit(scene, rng):
         np.testing.assert_array_equal(own.error_mm, shared.error_mm)
 
 
-@pytest.mark.parametrize("n", [1, 2, 3, 4, 101, 2000])
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 101, 2000, 11746])
 def test_the_pose_steps_medians_are_numpys_bit_for_bit(rng, n):
-    """Oracle: np.median of each row, for rows near a base (the pose's moves), far from it, with ties and NaN."""
+    """Oracle: np.median of each row, for rows near a base (the pose's moves), far from it, with ties and NaN.
+
+    Row 3 puts every 16th value far above the others: the strided sample's bracket misses the middle,
+    and the row's whole median is taken.
+    """
     for trial in range(20):
         base = rng.normal(0.0, 0.5, n)
         rows = base + rng.normal(0.0, [[1e-4], [0.3], [5.0], [0.0]]) + rng.normal(0.0, 1e-3 * trial, (4, n))
         rows[1] = np.round(rows[1], 1)  # ties
         if trial % 3 == 0:
             rows[2, n // 2] = np.nan
-        np.testing.assert_array_equal(medians_near(base, rows), np.median(rows, axis=1))
+        rows[3, ::16] += 100.0
+        np.testing.assert_array_equal(row_medians(rows), np.median(rows, axis=1))
 
 
 FEW = 6  # points: n - 2 = 4 and n - 1 = 5 degrees of freedom give standard errors 11 % apart

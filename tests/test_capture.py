@@ -148,3 +148,29 @@ def test_evaluate_finds_the_layout_once(tmp_path, monkeypatch, capture_dir, vert
     result = evaluate(folder, vertical_cylinders_bundle)
     assert calls == [folder] and sorted(result.inputs) == ["color.png", "depth.png", "fixture.json",
                                                                "intrinsics.json", "truth.json"]
+
+
+@pytest.mark.parametrize("units, scale", [
+    ([0, 499, 500, 500, 501], 0.0001),  # median exactly 50 mm: the bound is kept
+    ([499, 499, 500, 500], 0.0001),  # 49.95 mm: just out
+    ([0, 0, 0, 499, 501, 502], 0.0001),  # 50.0 mm from two middle values, zeros ignored
+    ([20000, 20000, 20001], 0.001),  # 20 000 mm, the upper bound: kept
+    ([19999, 20001, 20001, 20001], 0.001),  # 20 001 mm: out
+    ([6000] * 47 + [0], 0.0001),  # far inside: told by counts alone
+    ([60000] * 3 + [1] * 2, 0.00001),  # 0.01 mm a unit: a median of 600 mm
+])
+def test_the_median_depth_rule_is_the_exact_median(tmp_path, units, scale):
+    """Oracle: np.median of the non-zero units, scaled, against the documented 50 mm to 20 000 mm."""
+    raw = np.zeros(48, np.uint16)
+    raw[:len(units)] = units
+    raw = raw.reshape(6, 8)
+    k = Intrinsics(width=8, height=6, fx=500.0, fy=500.0, ppx=3.5, ppy=2.5, depth_scale=scale)
+    folder = tmp_path / "cap"
+    folder.mkdir()
+    write_capture(folder, np.full((6, 8), 128, np.uint8), raw * (scale * 1000.0), k)
+    median_mm = float(np.median(raw[raw > 0])) * scale * 1000.0
+    if 50.0 <= median_mm <= 20_000.0:
+        assert read_capture(folder).depth_mm.shape == (6, 8)
+    else:
+        with pytest.raises(DepthfixError, match=f"median depth at {median_mm:.1f} mm"):
+            read_capture(folder)

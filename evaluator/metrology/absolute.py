@@ -75,11 +75,15 @@ from depthfix.evaluator.registration import pnp_pose
 from depthfix.pose import Pose
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
-__all__ = ["AbsoluteAccuracy", "absolute_accuracy", "absolute_from_detection", "line_fit", "medians_near", "range_fit"]
+__all__ = ["AbsoluteAccuracy", "absolute_accuracy", "absolute_from_detection", "line_fit", "range_fit", "row_medians"]
 
 _MAD_SCALE = 1.4826
 _MAX_ROUNDS = 10
 _MEDIAN_EFFICIENCY = math.sqrt(math.pi / 2.0)  # a median's standard error over the mean's, normal errors
+_SAMPLE_STRIDE = 16
+""":func:`row_medians` brackets each row's median by the quantiles of every 16th of its values..."""
+_SAMPLE_MARGIN = 5.0
+"""... widened by this many standard deviations of a sample median's rank (a miss costs time, not bits)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -280,31 +284,39 @@ def _figures(r_true: np.ndarray, r_meas: np.ndarray) -> tuple[np.ndarray, np.nda
     return np.array([bias, 100.0 * rel, 100.0 * (a - 1.0), b]), np.where(np.isfinite(se), se, np.inf)
 
 
-def medians_near(base: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """``np.median(rows, axis=1)`` bit for bit, for rows (k, n) that each lie near ``base`` (n,).
+def row_medians(rows: np.ndarray) -> np.ndarray:
+    """``np.median(rows, axis=1)`` bit for bit, for rows (k, n), in a third of its time for long rows.
 
-    A row is ``base + diff`` with ``min diff <= diff <= max diff``, so each of its order statistics
-    lies within those of ``base`` moved by the two bounds (and a round-off slack): the values
-    below that band are counted, and only those inside it are partitioned.
+    Each row's middle order statistics are bracketed by those of every
+    :data:`_SAMPLE_STRIDE`-th value of it, widened by :data:`_SAMPLE_MARGIN`
+    sampling deviations; the values below the bracket are counted, and only
+    those inside it are partitioned. A bracket the counts do not confirm (the
+    middle is not inside it, or the row holds NaN) gives way to the row's
+    whole median.
+
+    >>> rows = np.array([[3.0, 1.0, 2.0, 5.0], [0.5, np.nan, 0.1, 0.2]])
+    >>> row_medians(rows).tolist()
+    [2.5, nan]
     """
-    n = base.shape[0]
+    n = rows.shape[1]
     lo, hi = (n - 1) // 2, n // 2
-    part = np.partition(base, (lo, hi))
-    diff = rows - base
-    dmin, dmax = diff.min(axis=1), diff.max(axis=1)
-    slack = 1e-9 * (np.abs(dmin) + np.abs(dmax) + abs(part[lo]) + abs(part[hi]))
-    low, high = (part[lo] + dmin - slack)[:, None], (part[hi] + dmax + slack)[:, None]
+    sample = rows[:, ::_SAMPLE_STRIDE]
+    m = sample.shape[1]
+    reach = math.ceil(_SAMPLE_MARGIN * math.sqrt(m) / 2.0) + 1  # a median's rank sd in m samples: sqrt(m) / 2
+    ends = (max(0, (m - 1) // 2 - reach), min(m - 1, m // 2 + reach))
+    part = np.partition(sample, ends, axis=1)
+    low, high = part[:, ends[0], None], part[:, ends[1], None]
     below = rows < low
     band = ~below & (rows <= high)
-    counts = below.sum(axis=1)
+    counts, inside = below.sum(axis=1), band.sum(axis=1)
+    bad = np.isnan(rows).any(axis=1) | (counts > lo) | (counts + inside <= hi)
     out = np.empty(len(rows))
     for k, row in enumerate(rows):
-        b = row[band[k]]
-        i, j = lo - counts[k], hi - counts[k]
-        if i < 0 or j >= len(b):  # NaN (no band), never otherwise
-            out[k] = median(row)
+        if bad[k]:
+            out[k] = median(row)  # NaN, or a bracket that missed the middle
             continue
-        pb = np.partition(b, (i, j))
+        i, j = lo - counts[k], hi - counts[k]
+        pb = np.partition(np.compress(band[k], row), (i, j))
         out[k] = 0.0 + pb[j] if i == j else (0.0 + pb[i] + pb[j]) / 2.0  # np.median's mean of the middle
     return out
 
@@ -315,13 +327,12 @@ def _pose_se(r_true: np.ndarray, r_meas: np.ndarray, jac: np.ndarray, cov: PoseC
     Central differences one standard deviation along each principal axis of
     the pose covariance, with the kept points' true ranges (n,) moved by the
     range Jacobian ``jac`` (n, 6) and their median and fit recomputed (the
-    medians through :func:`medians_near`: a move shifts the errors nearly
-    uniformly). The outlier gate is held: a one-sd move (0.1 to 0.5 mm at
-    600 mm) lies inside its 1 mm floor.
+    medians through :func:`row_medians`). The outlier gate is held: a one-sd
+    move (0.1 to 0.5 mm at 600 mm) lies inside its 1 mm floor.
     """
     dr = np.array([jac @ step for step in cov.steps().T])
     moved = np.concatenate((r_true + dr, r_true - dr))  # (12, n): each step forth, then each back
-    e, e0 = r_meas - moved, r_meas - r_true
+    e = r_meas - moved
     ym = r_meas.mean()
     dy = r_meas - ym
     fits = []
@@ -331,7 +342,7 @@ def _pose_se(r_true: np.ndarray, r_meas: np.ndarray, jac: np.ndarray, cov: PoseC
         slope = float(dt @ dy / float(dt @ dt))
         fits.append((slope, float(ym - slope * tm)))
     fits = np.array(fits)
-    figs = np.column_stack((medians_near(e0, e), 100.0 * medians_near(e0 / r_true, e / moved),
+    figs = np.column_stack((row_medians(e), 100.0 * row_medians(e / moved),
                             100.0 * (fits[:, 0] - 1.0), fits[:, 1]))
     var = np.zeros(4)
     for k in range(len(dr)):
