@@ -85,7 +85,7 @@ if stages:
         L = S
     else:
         L.DEFAULT_MIN_ITEMS = 10**9
-    read = "frame_and_raw" if hasattr(Q.Sequence, "frame_and_raw") else "frame"  # what the read-ahead calls
+    read = next(r for r in ("raw_frame", "frame_and_raw", "frame") if hasattr(Q.Sequence, r))  # the read-ahead's
     setattr(Q.Sequence, read, timed("read (depth PNG decode, checks; read-ahead)", getattr(Q.Sequence, read)))
     if hasattr(L, "search_markers"):
         L.search_markers = timed("marker search (read-ahead)", L.search_markers)

@@ -36,6 +36,7 @@ __all__ = [
     "depth_to_mm",
     "read_frame_and_raw",
     "read_frame_folder",
+    "read_frame_images",
     "read_image",
 ]
 
@@ -235,9 +236,9 @@ def read_frame_folder(folder: Path, intrinsics: Intrinsics, name: str | None = N
     return read_frame_and_raw(folder, intrinsics, name, timestamp_s)[0]
 
 
-def read_frame_and_raw(folder: Path, intrinsics: Intrinsics, name: str | None = None,
-                       timestamp_s: float | None = None) -> tuple[Capture, np.ndarray]:
-    """:func:`read_frame_folder`'s capture, and the 16-bit depth image (h, w) its ``depth_mm`` is scaled from.
+def read_frame_images(folder: Path, intrinsics: Intrinsics,
+                      name: str | None = None) -> tuple[np.ndarray, np.ndarray, Truth | None]:
+    """One frame's ``color.png``, ``depth.png`` in its 16-bit units and ``truth.json``, checked against ``intrinsics``.
 
     Parameters
     ----------
@@ -246,8 +247,20 @@ def read_frame_and_raw(folder: Path, intrinsics: Intrinsics, name: str | None = 
     intrinsics : Intrinsics
     name : str, optional
         How the frame is named in errors (default: the folder).
-    timestamp_s : float, optional
-        Recorded on the capture.
+
+    Returns
+    -------
+    color : (h, w, 3) uint8 RGB or (h, w) uint8
+    raw : (h, w) uint16
+        Depth units, 0 for none.
+    truth : Truth or None
+
+    Raises
+    ------
+    DepthfixError
+        Images of different sizes or of another size than ``intrinsics``',
+        a depth image without data, or one whose median depth under
+        ``intrinsics.depth_scale`` is implausible.
     """
     what = name or str(folder)
     color, raw = _both(lambda: read_image_file(folder / COLOR_FILE, depth=8),
@@ -262,7 +275,6 @@ def read_frame_and_raw(folder: Path, intrinsics: Intrinsics, name: str | None = 
     if not valid:
         raise DepthfixError(f"depth image {folder / DEPTH_FILE} is all zero (no data)",
                             hint="was the depth stream enabled and aligned?")
-    depth_mm = depth_to_mm(raw, intrinsics.depth_scale)
     # the median of the valid raw units, scaled (that of the mm values to round-off), computed only when
     # counts cannot tell it plausible: 3 ms of a sequence's frame in the read-ahead, not nanmedian's 7
     lo, hi = _PLAUSIBLE_MEDIAN_MM
@@ -272,5 +284,16 @@ def read_frame_and_raw(folder: Path, intrinsics: Intrinsics, name: str | None = 
             f"depth_scale {intrinsics.depth_scale} puts the median depth at {median_mm:.1f} mm, which is implausible",
             hint="RealSense uses 0.001 m per unit; depthfix's simulator uses 0.0001")
     truth = read_truth(folder / TRUTH_FILE) if (folder / TRUTH_FILE).is_file() else None
-    return Capture(color=color, depth_mm=depth_mm, intrinsics=intrinsics, truth=truth, source=folder,
-                   timestamp_s=timestamp_s), raw
+    return color, raw, truth
+
+
+def read_frame_and_raw(folder: Path, intrinsics: Intrinsics, name: str | None = None,
+                       timestamp_s: float | None = None) -> tuple[Capture, np.ndarray]:
+    """:func:`read_frame_folder`'s capture, and the 16-bit depth image (h, w) its ``depth_mm`` is scaled from.
+
+    ``folder``, ``intrinsics`` and ``name`` are :func:`read_frame_images`'s (and so are the checks);
+    ``timestamp_s`` is recorded on the capture.
+    """
+    color, raw, truth = read_frame_images(folder, intrinsics, name)
+    return Capture(color=color, depth_mm=depth_to_mm(raw, intrinsics.depth_scale), intrinsics=intrinsics,
+                   truth=truth, source=folder, timestamp_s=timestamp_s), raw

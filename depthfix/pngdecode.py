@@ -11,7 +11,9 @@ libpng's generality. :func:`decode_plain_png` decodes exactly that subset:
 - the inflate is `ISA-L <https://github.com/intel/isa-l>`_'s (through
   ``isal``), 2-3 times zlib's speed, with the stream's Adler-32 checked;
 - the rows' *Sub* filter is undone by a cumulative sum modulo 256 along each
-  byte lane (NumPy), and rows filtered *None* are taken as they are;
+  byte lane (NumPy), and rows filtered *None* are taken as they are; a 16-bit
+  image's two lanes are summed, low byte first, straight into a native
+  ``uint16`` image on a little-endian machine (no byte swap after);
 - every chunk's CRC is checked, as libpng does.
 
 Both steps release the GIL, so a read-ahead thread decodes while the
@@ -43,6 +45,7 @@ True
 from __future__ import annotations
 
 import struct
+import sys
 
 import numpy as np
 
@@ -135,12 +138,20 @@ def decode_plain_png(data: bytes, depth: int) -> np.ndarray | None:
     if int(filters.max()) > 1:
         return None  # Up, Average or Paeth (or an invalid filter): libpng's
     px = rows[:, 1:].reshape(h, w, lane)
-    sub = filters == 1
-    if sub.all():
-        out = np.cumsum(px, axis=1, dtype=np.uint8)  # Sub: each byte adds the byte one pixel before, mod 256
-    else:
-        out = px.copy()
-        out[sub] = np.cumsum(px[sub], axis=1, dtype=np.uint8)
+    if bits == 16 and sys.byteorder == "little":  # the bytes unfiltered into a native image, low byte first
+        image = np.empty((h, w), dtype=np.uint16)
+        _unfilter(px[:, :, ::-1], filters == 1, image.view(np.uint8).reshape(h, w, 2))
+        return image
+    out = _unfilter(px, filters == 1, np.empty(px.shape, dtype=np.uint8))
     if bits == 16:
         return out.view(">u2").reshape(h, w).astype(np.uint16)
     return out if samples == 3 else out.reshape(h, w)
+
+
+def _unfilter(px: np.ndarray, sub: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """``out`` (h, w, lane) uint8: the rows of ``px`` (h, w, lane), *Sub* undone on rows ``sub`` (h,), the rest kept."""
+    if sub.all():
+        return np.cumsum(px, axis=1, dtype=np.uint8, out=out)  # Sub: each byte adds the byte one pixel before, mod 256
+    out[...] = px
+    out[sub] = np.cumsum(px[sub], axis=1, dtype=np.uint8)
+    return out

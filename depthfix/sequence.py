@@ -75,6 +75,7 @@ from depthfix.captureformat import (
     CaptureLayout,
     depth_to_mm,
     read_frame_and_raw,
+    read_frame_images,
 )
 from depthfix.capturerecord import disk_disagreement, finite_number, validate_record
 from depthfix.errors import DepthfixError
@@ -330,12 +331,25 @@ class Sequence:
 
     def frame_and_raw(self, k: int) -> tuple[Capture, np.ndarray]:
         """Frame ``k`` and its 16-bit depth image (:func:`~depthfix.captureformat.read_frame_and_raw`)."""
+        folder, name = self._frame_folder(k)
+        return read_frame_and_raw(folder, self.intrinsics, name, self.timestamp_s(k))
+
+    def raw_frame(self, k: int) -> Frame:
+        """Frame ``k`` as decoded, its depth in 16-bit units (:func:`~depthfix.captureformat.read_frame_images`).
+
+        The same checks as :meth:`frame`, without converting the depth to millimetres.
+        """
+        folder, name = self._frame_folder(k)
+        color, raw, truth = read_frame_images(folder, self.intrinsics, name)
+        return Frame(color=color, depth=raw, timestamp_s=self.timestamp_s(k), truth=truth)
+
+    def _frame_folder(self, k: int) -> tuple[Path, str]:
+        """Frame ``k``'s folder, and how errors name it."""
         if not 0 <= k < len(self.names):
             raise DepthfixError(f"frame {k} is outside the sequence {self.root}, which has {len(self.names)} frames",
                                 hint=f"use 0 to {len(self.names) - 1}")
         name = self.names[k]
-        return read_frame_and_raw(self.root / FRAMES_DIR / name, self.intrinsics, f"{self.root} frame {name}",
-                                  self.timestamp_s(k))
+        return self.root / FRAMES_DIR / name, f"{self.root} frame {name}"
 
     def __iter__(self) -> Iterator[Capture]:
         for k in range(len(self.names)):

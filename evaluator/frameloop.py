@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from depthfix.bundle import Bundle
-from depthfix.capture import Capture
+from depthfix.camera import Intrinsics
 from depthfix.errors import DepthfixError
 from depthfix.evaluator.engine import FrameEvaluator
 from depthfix.evaluator.framestack import FrameStack
@@ -44,7 +44,7 @@ from depthfix.limits import Limits
 from depthfix.pose import Pose
 from depthfix.progress import Bar
 from depthfix.readahead import read_ahead
-from depthfix.sequence import Sequence
+from depthfix.sequence import Frame, Sequence
 
 __all__ = ["RECT_MARGIN", "FrameOutcome", "each_frame"]
 
@@ -110,9 +110,8 @@ class FrameOutcome:
         return out
 
 
-def _rect(bundle: Bundle, pose: Pose, capture: Capture) -> tuple[int, int, int, int]:
+def _rect(bundle: Bundle, pose: Pose, intr: Intrinsics) -> tuple[int, int, int, int]:
     """The backplate's image rectangle under ``pose``, grown by :data:`RECT_MARGIN`, clipped to the image."""
-    intr = capture.intrinsics
     params = bundle.meta.get("parameters", {})
     w, h = float(params.get("plate_width_mm", 0.0)) / 2, float(params.get("plate_height_mm", 0.0)) / 2
     if not (w > 0 and h > 0):
@@ -132,32 +131,36 @@ def _rect(bundle: Bundle, pose: Pose, capture: Capture) -> tuple[int, int, int, 
     return max(0, int(u0)), max(0, int(v0)), min(intr.width, int(u1)), min(intr.height, int(v1))
 
 
-_Read = tuple[Capture, np.ndarray, MarkerSearch]
+_Read = tuple[Frame, MarkerSearch]
 
 
 def _read_frame(sequence: Sequence, bundle: Bundle, k: int) -> _Read:
-    """Frame ``k``, its 16-bit depth image and the search of its image for the markers (in the read-ahead thread)."""
-    cap, raw = sequence.frame_and_raw(k)
-    return cap, raw, search_markers(cap.color, bundle)
+    """Frame ``k``, its depth in 16-bit units, and the search of its image for the markers (in the read-ahead thread).
+
+    The engine converts the depth to millimetres only where the shape stages read it
+    (:mod:`depthfix.evaluator.rawdepth`), with the arithmetic of a whole frame's conversion.
+    """
+    frame = sequence.raw_frame(k)
+    return frame, search_markers(frame.color, bundle)
 
 
 def _evaluate_one(k: int, sequence: Sequence, read: Callable[[], _Read],
-                  engine: FrameEvaluator) -> tuple[FrameOutcome, tuple[Capture, np.ndarray] | None]:
-    """Frame ``k``'s figures, and the frame with its raw depth (None if it failed).
+                  engine: FrameEvaluator) -> tuple[FrameOutcome, Frame | None]:
+    """Frame ``k``'s figures, and the frame (None if it failed).
 
     A failure, its reading's too, is charged to this frame alone.
     """
     name, ts = sequence.names[k], sequence.timestamp_s(k)
     try:
-        cap, raw, search = read()
-        st = engine.stages(cap, check=False, search=search)
+        frame, search = read()
+        st = engine.stages(frame, check=False, search=search)
         figures = frame_metrics(st, engine.bundle, engine.references, engine.options)
     except DepthfixError as exc:
         return FrameOutcome(k, name, ts, error=exc.message.splitlines()[0]), None
     reg = st.registration
-    pose_error = reg.pose.error_to(cap.truth.pose)[0] if cap.truth is not None else None
+    pose_error = reg.pose.error_to(frame.truth.pose)[0] if frame.truth is not None else None
     return FrameOutcome(k, name, ts, metrics=figures, registration_rms_mm=reg.rms_mm, pose=reg.pose,
-                        pose_error_mm=pose_error), (cap, raw)
+                        pose_error_mm=pose_error), frame
 
 
 class _Tally:
@@ -199,7 +202,7 @@ def _half(frames: range, half: int, sequence: Sequence, engine: FrameEvaluator, 
         for k, read in zip(frames, reads, strict=True):
             outcome, frame = _evaluate_one(k, sequence, read.result, engine)
             if frame is not None:
-                stack.add(k, *frame)
+                stack.add(k, frame)
             outcomes.append(outcome)
             tally.count(half, not outcome.ok)
     finally:
@@ -215,7 +218,8 @@ def each_frame(sequence: Sequence, engine: FrameEvaluator, limits: Limits,
     ----------
     sequence : Sequence
     engine : FrameEvaluator
-        The sequence's (``track=False``: each frame detected whole).
+        The sequence's (``track=False``: each frame detected whole; ``intrinsics``: the sequence's, for its raw
+        frames).
     limits : Limits
         ``max_sequence_bytes``, checked once the first frame sets the kept rectangle.
     bar : Bar
@@ -236,8 +240,10 @@ def each_frame(sequence: Sequence, engine: FrameEvaluator, limits: Limits,
         outcome, frame = _evaluate_one(k, sequence, lambda k=k: _read_frame(sequence, engine.bundle, k), engine)
         outcomes.append(outcome)
         if frame is not None:
-            stack = FrameStack(n, _rect(engine.bundle, outcome.pose, frame[0]), frame[0], limits)  # type: ignore[arg-type]
-            stack.add(k, *frame)
+            intr = sequence.intrinsics
+            stack = FrameStack(n, _rect(engine.bundle, outcome.pose, intr),  # type: ignore[arg-type]
+                               frame.to_capture(intr), limits)
+            stack.add(k, frame)
         else:
             bar.set_note(f"failed {k + 1}")
         bar.update()

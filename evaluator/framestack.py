@@ -22,6 +22,7 @@ from depthfix.evaluator.metrology.temporal import min_valid_frames, temporal_med
 from depthfix.evaluator.options import EvaluateOptions
 from depthfix.forkhalf import shared_zeros
 from depthfix.limits import Limits
+from depthfix.sequence import Frame
 
 __all__ = ["FrameStack", "stack_bytes_per_frame"]
 
@@ -65,19 +66,21 @@ class FrameStack:
         self._slot: dict[int, int] = {}
         self._packed = False
 
-    def add(self, k: int, capture: Capture, raw_depth: np.ndarray | None = None) -> None:
+    def add(self, k: int, capture: Capture | Frame, raw_depth: np.ndarray | None = None) -> None:
         """Keep frame ``k``'s rectangle: its depth back in raw units (exact: it was ``raw x scale_mm``).
 
-        ``raw_depth`` (h, w) uint16: the image ``capture.depth_mm`` was scaled from
-        (:func:`~depthfix.captureformat.read_frame_and_raw`), kept as it is instead of the depth converted back
-        and checked.
+        A :class:`~depthfix.sequence.Frame` (:meth:`~depthfix.sequence.Sequence.raw_frame`) is kept as
+        it is; so is ``raw_depth`` (h, w) uint16, the image a capture's ``depth_mm`` was scaled from
+        (:func:`~depthfix.captureformat.read_frame_and_raw`), instead of the depth converted back and checked.
         """
         self._writable(k)
         u0, v0, u1, v1 = self.rect
-        assert capture.depth_mm is not None
-        if raw_depth is not None:
+        if isinstance(capture, Frame):
+            raw = capture.depth[v0:v1, u0:u1]
+        elif raw_depth is not None:
             raw = raw_depth[v0:v1, u0:u1]
         else:
+            assert capture.depth_mm is not None
             d = capture.depth_mm[v0:v1, u0:u1]
             finite = np.isfinite(d)
             raw = np.rint(np.divide(d, self.scale_mm, where=finite, out=np.zeros(d.shape))).astype(np.uint16)

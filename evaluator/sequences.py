@@ -300,7 +300,8 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
         kept pixels exceed the limit, or the temporal-median frame fails.
     """
     n = len(sequence)
-    engine = FrameEvaluator(bundle, options=options, references=refs, track=False)  # each frame detected whole
+    engine = FrameEvaluator(bundle, sequence.intrinsics, options, references=refs,
+                            track=False)  # each frame detected whole, from its raw depth
     with progress_bar(progress, n, "evaluate", "frame") as bar:
         outcomes, stack = each_frame(sequence, engine, limits, bar)
     failed = [o for o in outcomes if not o.ok]

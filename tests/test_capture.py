@@ -12,7 +12,7 @@ from depthfix.capture import capture_files, capture_kind, hash_inputs, read_capt
 from depthfix.errors import DepthfixError
 from depthfix.hashing import sha256_file
 from depthfix.pose import Pose, Truth
-from depthfix.sequence import CaptureInfo, Frame, SequenceWriter
+from depthfix.sequence import CaptureInfo, Frame, SequenceWriter, read_sequence
 
 K = Intrinsics(width=8, height=6, fx=500.0, fy=500.0, ppx=3.5, ppy=2.5, depth_scale=0.0001)
 
@@ -174,3 +174,14 @@ def test_the_median_depth_rule_is_the_exact_median(tmp_path, units, scale):
     else:
         with pytest.raises(DepthfixError, match=f"median depth at {median_mm:.1f} mm"):
             read_capture(folder)
+
+
+def test_a_sequence_frame_read_raw_is_the_units_written(tmp_path):
+    """Oracle: the planted units (6000 + k) and colour (k) of _sequence; frame() is those units times the scale."""
+    seq = read_sequence(_sequence(tmp_path / "seq"))
+    raw = seq.raw_frame(1)
+    assert raw.depth.dtype == np.uint16 and (raw.depth == 6001).all() and (raw.color == 1).all()
+    assert raw.timestamp_s == pytest.approx(1 / 30, abs=1e-9) and raw.truth is None
+    np.testing.assert_array_equal(seq.frame(1).depth_mm, raw.depth * (K.depth_scale * 1000.0))
+    with pytest.raises(DepthfixError, match="frame 3 is outside the sequence"):
+        seq.raw_frame(3)

@@ -385,3 +385,20 @@ def test_the_frames_evaluated_in_a_forked_child_give_the_bytes_of_one_process(ga
     crashed, forked, _ = _evaluate_frames_split(seq, bundle, monkeypatch, child=True, kill_child_at=8)
     assert forked[0].repaired is not None and "ended before" in forked[0].repaired
     assert json.dumps(crashed.to_json(), sort_keys=True) == json.dumps(a, sort_keys=True)
+
+
+def test_each_frame_of_a_sequence_reads_as_the_frame_evaluated_alone(gaussian_sequence, vertical_cylinders_bundle):
+    """Oracle: ``evaluate(read_capture(seq, frame=k))``, the single-frame path, whose depth is converted whole.
+
+    A sequence's frames are evaluated from their 16-bit depth, converted only where the shape stages read
+    it (``Sequence.raw_frame``); each frame's series entry must be the single frame's figures exactly.
+    """
+    seq, out = gaussian_sequence
+    series = _data(out)["sequence"]["series"]
+    bundle = load_bundle(vertical_cylinders_bundle)
+    for k in (0, 4, 9):
+        alone = evaluate(read_capture(seq, frame=k), bundle)
+        entry = series[k]
+        for key in ("rmse_mm", "bias_mm", "std_mm", "density_px_per_mm2", "completeness", "points"):
+            assert entry[key] == alone.totals[key], (k, key)
+        assert entry["registration_rms_mm"] == alone.registration_json()["rms_mm"]  # both rounded as result.json
