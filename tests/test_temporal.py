@@ -140,6 +140,11 @@ def test_the_sigma_map_of_every_pixel_comes_in_the_same_pass(rng, raw):
     assert 0 < enough.sum() < enough.size
     np.testing.assert_allclose(both.sigma_all_mm[enough], np.nanstd(mm, axis=0, ddof=1)[enough], rtol=1e-12)
     assert np.isnan(both.sigma_all_mm[~enough]).all()
+    sel = mask & enough  # the DQT's relative form: each pixel's ddof = 0 deviation over its median, bit for bit
+    with np.errstate(all="ignore"):
+        rel = np.nanstd(mm[:, sel], axis=0, ddof=0) / np.nanmedian(mm[:, sel], axis=0)
+    assert both.noise_relative_pct == float(np.median(rel) * 100.0)
+    assert both.noise_median_mm == float(np.median(np.nanstd(mm[:, sel], axis=0, ddof=1)))
 
 
 def test_too_few_frames_is_an_error():

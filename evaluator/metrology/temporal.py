@@ -152,6 +152,28 @@ def _block_mm(depth: np.ndarray, r: int, e: int, scale_mm: float | None) -> np.n
     return np.where(raw > 0, raw.astype(np.float64) * scale_mm, np.nan)  # as depthfix.capture.depth_to_mm
 
 
+def _nan_sum_squares(pix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each column's sum of squared deviations from its mean and its count, NaN left out: (k,) float, (k,) int.
+
+    The steps of :func:`numpy.nanvar` up to its division, so that ``sqrt(ss / (count - ddof))`` is
+    ``np.nanstd(pix, axis=0, ddof=ddof)`` bit for bit, both ``ddof`` from one pass.
+
+    Parameters
+    ----------
+    pix : (N, k) float
+    """
+    mask = np.isnan(pix)
+    arr = np.array(pix, copy=True)
+    np.copyto(arr, 0, where=mask)
+    count = np.sum(~mask, axis=0, dtype=np.intp, keepdims=True)
+    avg = np.sum(arr, axis=0, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        avg = np.divide(avg, count, out=avg, casting="unsafe")
+    np.subtract(arr, avg, out=arr, casting="unsafe")
+    np.copyto(arr, 0, where=mask)
+    return np.sum(np.multiply(arr, arr, out=arr), axis=0), count[0]
+
+
 def _median_block(block: np.ndarray, min_frames: int, scale_mm: float | None) -> np.ndarray:
     """The per-pixel median of one block, as :func:`numpy.nanmedian` gives it (see :func:`temporal_median`)."""
     n = block.shape[0]
@@ -303,17 +325,22 @@ def temporal_noise(depth_mm: np.ndarray, mask: np.ndarray | None = None,
     for r, e in _blocks(d):
         block = _block_mm(d, r, e, scale_mm)
         count[r:e] = np.count_nonzero(np.isfinite(block), axis=0)
-        median[r:e] = _median_block(block, need, None)
-        sel = m[r:e] & (count[r:e] >= need)
-        if every is not None:  # each column's sums run down its own frames: the values of the maskless call
-            enough = count[r:e] >= need
-            every[r:e][enough] = np.nanstd(block[:, enough], axis=0, ddof=1)
-        pix = block[:, sel]  # (N, k) of this block's rows
-        if pix.shape[1]:
-            s1 = np.nanstd(pix, axis=0, ddof=1)
+        # the median of the raw units, scaled: the bits of the millimetres' (each unit scales alike)
+        median[r:e] = _median_block(block, need, None) if scale_mm is None else _median_block(d[:, r:e], need,
+                                                                                                 scale_mm)
+        enough = count[r:e] >= need
+        sel = m[r:e] & enough
+        # each column's sums run down its own frames: a column's figures do not depend on the others taken
+        ss, k = _nan_sum_squares(block[:, enough if every is not None else sel])
+        if every is not None:
+            every[r:e][enough] = np.sqrt(ss / (k - 1))
+            inside = sel[enough]
+            ss, k = ss[inside], k[inside]
+        if len(ss):
+            s1 = np.sqrt(ss / (k - 1))  # np.nanstd(ddof=1)'s bits
             sigma[r:e][sel] = s1
             s1s.append(s1)
-            rels.append(np.nanstd(pix, axis=0, ddof=0) / median[r:e][sel])
+            rels.append(np.sqrt(ss / k) / median[r:e][sel])  # np.nanstd(ddof=0)'s
     sel = m & (count >= need)
     if s1s:
         noise = float(np.median(np.concatenate(s1s)))
