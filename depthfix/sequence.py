@@ -74,7 +74,7 @@ from depthfix.captureformat import (
     CaptureFiles,
     CaptureLayout,
     depth_to_mm,
-    read_frame_and_raw,
+    read_frame_folder,
     read_frame_images,
 )
 from depthfix.capturerecord import disk_disagreement, finite_number, validate_record
@@ -326,13 +326,9 @@ class Sequence:
         return {f.get("name"): f.get("timestamp_s") for f in self.record.get("frames") or [] if isinstance(f, Mapping)}
 
     def frame(self, k: int) -> Capture:
-        """Frame ``k`` as a :class:`~depthfix.capture.Capture`."""
-        return self.frame_and_raw(k)[0]
-
-    def frame_and_raw(self, k: int) -> tuple[Capture, np.ndarray]:
-        """Frame ``k`` and its 16-bit depth image (:func:`~depthfix.captureformat.read_frame_and_raw`)."""
+        """Frame ``k`` as a :class:`~depthfix.capture.Capture` (:func:`~depthfix.captureformat.read_frame_folder`)."""
         folder, name = self._frame_folder(k)
-        return read_frame_and_raw(folder, self.intrinsics, name, self.timestamp_s(k))
+        return read_frame_folder(folder, self.intrinsics, name, self.timestamp_s(k))
 
     def raw_frame(self, k: int) -> Frame:
         """Frame ``k`` as decoded, its depth in 16-bit units (:func:`~depthfix.captureformat.read_frame_images`).
