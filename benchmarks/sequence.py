@@ -28,11 +28,15 @@ the DQT and absolute figures under the colour pose, and the sequence's own
 steps. The machine and its load come first.
 
 Run: ``.venv/bin/python benchmarks/sequence.py [--frames 10,200,900] [--runs 5]
-[--runs-long 3] [--distinct 5] [--stages] [--against DIR]``
+[--runs-long 3] [--distinct 5] [--stages] [--against DIR [--together]]``
 
 ``--against DIR`` runs another source tree (``DEPTHFIX_SRC=DIR``, :func:`machine.tree_env`) alternately
 with this one, run for run, so that a before/after comparison sees the same
-load; its lines are marked ``--against``.
+load; its lines are marked ``--against``. With ``--together`` each run of one
+tree starts at the same moment as a run of the other, so both meet the same
+machine speed, which on a shared machine can move by 2x between runs a minute
+apart: compare their CPU a frame (their wall times are those of two
+evaluations sharing the cores).
 """
 
 from __future__ import annotations
@@ -170,12 +174,30 @@ def distinct_frames(bundle_dir: Path, tmp: Path, count: int) -> tuple[list, obje
     return frames, seq.intrinsics
 
 
+def _child_args(seq: Path, bundle_dir: Path, stages: bool, src: str | None) -> tuple[list[str], dict[str, str]]:
+    """The command line of one run and its environment; ``src``: the source tree it imports (``DEPTHFIX_SRC``)."""
+    env = tree_env(src) if src else dict(os.environ)
+    return [sys.executable, "-c", _CHILD, str(seq), str(bundle_dir), "1" if stages else "0"], env
+
+
 def run_child(seq: Path, bundle_dir: Path, stages: bool = False, src: str | None = None) -> dict:
     """One run in a new process; ``src``: the depthfix source tree it imports (``DEPTHFIX_SRC``)."""
-    env = tree_env(src) if src else dict(os.environ)
-    out = subprocess.run([sys.executable, "-c", _CHILD, str(seq), str(bundle_dir), "1" if stages else "0"],
-                         check=True, capture_output=True, text=True, env=env)
+    cmd, env = _child_args(seq, bundle_dir, stages, src)
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env)
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def run_together(seq: Path, bundle_dir: Path, srcs: list[str | None]) -> list[dict]:
+    """One run of each tree of ``srcs`` (None: this one), all started at once, so they meet the same load."""
+    procs = []
+    for src in srcs:
+        cmd, env = _child_args(seq, bundle_dir, False, src)
+        procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env))
+    outs = [p.communicate() for p in procs]
+    for p, (out, err) in zip(procs, outs, strict=True):
+        if p.returncode:
+            raise subprocess.CalledProcessError(p.returncode, p.args, out, err)
+    return [json.loads(out.strip().splitlines()[-1]) for out, _ in outs]
 
 
 def report(label: str, rows: list[dict], n: int) -> float:
@@ -212,7 +234,11 @@ def main() -> int:
     ap.add_argument("--stages", action="store_true", help="CPU time of each stage a frame")
     ap.add_argument("--against", metavar="DIR", help="another depthfix source tree (e.g. a git archive of the "
                     "commit before a change), run alternately with this one")
+    ap.add_argument("--together", action="store_true", help="with --against, run the two trees at the same time "
+                    "(both runs' CPU meets the same machine speed; their wall is that of two sharing the cores)")
     args = ap.parse_args()
+    if args.together and not args.against:
+        ap.error("--together needs --against DIR")
     lengths = [int(x) for x in args.frames.split(",")]
 
     print(describe_machine())
@@ -229,7 +255,12 @@ def main() -> int:
             runs = args.runs if n < LONG else args.runs_long
             rows: list[dict] = []
             against: list[dict] = []
-            for _ in range(runs):  # with --against, the two trees' runs alternate, under the same load
+            for _ in range(runs):  # with --against, the two trees' runs alternate (or run together), under one load
+                if args.together:
+                    mine, theirs = run_together(seq, bundle_dir, [None, args.against])
+                    rows.append(mine)
+                    against.append(theirs)
+                    continue
                 rows.append(run_child(seq, bundle_dir))
                 if args.against:
                     against.append(run_child(seq, bundle_dir, src=args.against))

@@ -18,7 +18,7 @@ libpng's generality. :func:`decode_plain_png` decodes exactly that subset:
 
 Both steps release the GIL, so a read-ahead thread decodes while the
 evaluating thread runs. ``benchmarks/decode.py`` measures both decoders on a
-simulated frame (depth 9.7 -> 4.0 ms of CPU, colour 14.0 -> 6.3 ms, on a
+simulated frame (depth 9.1 -> 3.6 ms of CPU, colour 13.2 -> 6.1 ms, on a
 2-core AMD EPYC).
 
 Every other file is declined (``None``) and decoded by OpenCV, as before:
