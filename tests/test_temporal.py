@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import warnings
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -145,6 +147,20 @@ def test_the_sigma_map_of_every_pixel_comes_in_the_same_pass(rng, raw):
         rel = np.nanstd(mm[:, sel], axis=0, ddof=0) / np.nanmedian(mm[:, sel], axis=0)
     assert both.noise_relative_pct == float(np.median(rel) * 100.0)
     assert both.noise_median_mm == float(np.median(np.nanstd(mm[:, sel], axis=0, ddof=1)))
+
+
+def test_a_pixel_with_one_frame_of_depth_has_no_deviation_and_raises_no_warning():
+    """Oracle: np.nanstd (ddof = 1) of one reading is NaN; of 600, 601, 602 mm exactly 1 mm. Tolerances that let one
+    frame count (a user's) must not turn the deviation's missing degree of freedom into a warning or a number."""
+    tol = replace(DEFAULT_TOLERANCES, temporal_min_valid_frames=1, temporal_min_valid_fraction=0.0)
+    stack = np.full((3, 2, 2), np.nan)
+    stack[0] = 600.0
+    stack[:, 1, 1] = [600.0, 601.0, 602.0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        t = temporal_noise(stack, tolerances=tol, sigma_everywhere=True)
+    assert np.isnan(t.sigma_mm[0, 0]) and np.isnan(t.sigma_all_mm[0, 0]) and t.sigma_mm[1, 1] == 1.0
+    assert t.median_mm[0, 0] == 600.0 and t.median_mm[1, 1] == 601.0
 
 
 def test_too_few_frames_is_an_error():

@@ -174,6 +174,12 @@ def _nan_sum_squares(pix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.sum(np.multiply(arr, arr, out=arr), axis=0), count[0]
 
 
+def _std(ss: np.ndarray, count: np.ndarray, ddof: int) -> np.ndarray:
+    """``np.nanstd(pix, axis=0, ddof=ddof)`` from :func:`_nan_sum_squares`' ``(ss, count)``; NaN with no dof left."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > ddof, np.sqrt(ss / (count - ddof)), np.nan)
+
+
 def _median_block(block: np.ndarray, min_frames: int, scale_mm: float | None) -> np.ndarray:
     """The per-pixel median of one block, as :func:`numpy.nanmedian` gives it (see :func:`temporal_median`)."""
     n = block.shape[0]
@@ -333,14 +339,14 @@ def temporal_noise(depth_mm: np.ndarray, mask: np.ndarray | None = None,
         # each column's sums run down its own frames: a column's figures do not depend on the others taken
         ss, k = _nan_sum_squares(block[:, enough if every is not None else sel])
         if every is not None:
-            every[r:e][enough] = np.sqrt(ss / (k - 1))
+            every[r:e][enough] = _std(ss, k, 1)
             inside = sel[enough]
             ss, k = ss[inside], k[inside]
         if len(ss):
-            s1 = np.sqrt(ss / (k - 1))  # np.nanstd(ddof=1)'s bits
+            s1 = _std(ss, k, 1)
             sigma[r:e][sel] = s1
             s1s.append(s1)
-            rels.append(np.sqrt(ss / k) / median[r:e][sel])  # np.nanstd(ddof=0)'s
+            rels.append(_std(ss, k, 0) / median[r:e][sel])
     sel = m & (count >= need)
     if s1s:
         noise = float(np.median(np.concatenate(s1s)))
