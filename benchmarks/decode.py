@@ -9,7 +9,7 @@ before :mod:`depthfix.pngdecode`) and by :func:`depthfix.images.decode_image`
 the medians of CPU and wall time are printed, with the file sizes. The
 decoded pixels are checked equal first. Then both PNGs of the frame decoded
 at once in two threads, as a sequence's read-ahead does
-(:func:`depthfix.captureformat.read_frame_and_raw`): the wall time of the
+(:func:`depthfix.captureformat.read_frame_images`): the wall time of the
 pair, one decoder against the other. The machine and its load come first.
 
 Run: ``.venv/bin/python benchmarks/decode.py [--runs 60] [--bundle DIR]``
@@ -40,7 +40,7 @@ def _libpng(data: bytes, depth: int) -> np.ndarray:
 
 
 def _pair(decode: Callable[[bytes, int], object], color: bytes, depth: bytes) -> Callable[[], object]:
-    """Both PNGs at once: the colour in a thread, the depth here, as ``read_frame_and_raw`` does."""
+    """Both PNGs at once: the colour in a thread, the depth here, as ``read_frame_images`` does."""
     pool = ThreadPoolExecutor(1)
 
     def run() -> object:

@@ -34,7 +34,6 @@ __all__ = [
     "CaptureFiles",
     "CaptureLayout",
     "depth_to_mm",
-    "read_frame_and_raw",
     "read_frame_folder",
     "read_frame_images",
     "read_image",
@@ -227,15 +226,6 @@ def _both(first: Callable[[], np.ndarray], second: Callable[[], np.ndarray]) -> 
         return done.result(), later
 
 
-def read_frame_folder(folder: Path, intrinsics: Intrinsics, name: str | None = None,
-                      timestamp_s: float | None = None) -> Capture:
-    """Read ``color.png``, ``depth.png`` (and ``truth.json``) of one frame, checked against ``intrinsics``.
-
-    The parameters are :func:`read_frame_and_raw`'s; this is its capture.
-    """
-    return read_frame_and_raw(folder, intrinsics, name, timestamp_s)[0]
-
-
 def read_frame_images(folder: Path, intrinsics: Intrinsics,
                       name: str | None = None) -> tuple[np.ndarray, np.ndarray, Truth | None]:
     """One frame's ``color.png``, ``depth.png`` in its 16-bit units and ``truth.json``, checked against ``intrinsics``.
@@ -287,13 +277,13 @@ def read_frame_images(folder: Path, intrinsics: Intrinsics,
     return color, raw, truth
 
 
-def read_frame_and_raw(folder: Path, intrinsics: Intrinsics, name: str | None = None,
-                       timestamp_s: float | None = None) -> tuple[Capture, np.ndarray]:
-    """:func:`read_frame_folder`'s capture, and the 16-bit depth image (h, w) its ``depth_mm`` is scaled from.
+def read_frame_folder(folder: Path, intrinsics: Intrinsics, name: str | None = None,
+                      timestamp_s: float | None = None) -> Capture:
+    """One frame read as a :class:`Capture`, its depth converted to millimetres (:func:`depth_to_mm`).
 
     ``folder``, ``intrinsics`` and ``name`` are :func:`read_frame_images`'s (and so are the checks);
     ``timestamp_s`` is recorded on the capture.
     """
     color, raw, truth = read_frame_images(folder, intrinsics, name)
     return Capture(color=color, depth_mm=depth_to_mm(raw, intrinsics.depth_scale), intrinsics=intrinsics,
-                   truth=truth, source=folder, timestamp_s=timestamp_s), raw
+                   truth=truth, source=folder, timestamp_s=timestamp_s)

@@ -66,19 +66,16 @@ class FrameStack:
         self._slot: dict[int, int] = {}
         self._packed = False
 
-    def add(self, k: int, capture: Capture | Frame, raw_depth: np.ndarray | None = None) -> None:
-        """Keep frame ``k``'s rectangle: its depth back in raw units (exact: it was ``raw x scale_mm``).
+    def add(self, k: int, capture: Capture | Frame) -> None:
+        """Keep frame ``k``'s rectangle: its depth in raw units.
 
-        A :class:`~depthfix.sequence.Frame` (:meth:`~depthfix.sequence.Sequence.raw_frame`) is kept as
-        it is; so is ``raw_depth`` (h, w) uint16, the image a capture's ``depth_mm`` was scaled from
-        (:func:`~depthfix.captureformat.read_frame_and_raw`), instead of the depth converted back and checked.
+        A :class:`~depthfix.sequence.Frame` (:meth:`~depthfix.sequence.Sequence.raw_frame`) is kept as it
+        is; a capture's depth is converted back and checked (exact: it was ``raw x scale_mm``).
         """
         self._writable(k)
         u0, v0, u1, v1 = self.rect
         if isinstance(capture, Frame):
             raw = capture.depth[v0:v1, u0:u1]
-        elif raw_depth is not None:
-            raw = raw_depth[v0:v1, u0:u1]
         else:
             assert capture.depth_mm is not None
             d = capture.depth_mm[v0:v1, u0:u1]

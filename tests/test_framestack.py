@@ -18,6 +18,7 @@ from depthfix.evaluator.metrology.temporal import temporal_median, temporal_nois
 from depthfix.evaluator.options import EvaluateOptions
 from depthfix.limits import DEFAULT_LIMITS
 from depthfix.readahead import read_ahead
+from depthfix.sequence import Frame
 
 SCALES = (1e-4, 1e-3, 1.234567e-4)  # metres per unit: the simulator's, RealSense's, and one with no short binary form
 SMALL_BLOCK = 200  # values per block in the median tests: blocks of 1 to 6 rows of a 23 x 31 stack
@@ -164,14 +165,14 @@ def test_frames_written_by_a_forked_process_are_read_here_packed_in_the_frames_o
     rect = (20, 10, 180, 140)
     u0, v0, u1, v1 = rect
     stack = FrameStack(6, rect, caps[0], DEFAULT_LIMITS)
-    stack.add(2, caps[2], raws[2])  # out of order, and frames 1 and 3 never (failed)
-    stack.add(0, caps[0], raws[0])
+    stack.add(2, Frame(caps[2].color, raws[2]))  # out of order, and frames 1 and 3 never (failed)
+    stack.add(0, Frame(caps[0].color, raws[0]))
     pid = os.fork()
     if pid == 0:  # a child writes frames 4 and 5 into the shared stack
         code = 1
         try:
-            stack.add(5, caps[5], raws[5])
-            stack.add(4, caps[4], raws[4])
+            stack.add(5, Frame(caps[5].color, raws[5]))
+            stack.add(4, Frame(caps[4].color, raws[4]))
             code = 0
         finally:
             os._exit(code)
@@ -185,7 +186,7 @@ def test_frames_written_by_a_forked_process_are_read_here_packed_in_the_frames_o
     full = stack.full_depth(4)
     assert np.array_equal(full[v0:v1, u0:u1], raws[4][v0:v1, u0:u1] * stack.scale_mm)
     with pytest.raises(RuntimeError, match="before the stack is read"):
-        stack.add(1, caps[1], raws[1])
+        stack.add(1, Frame(caps[1].color, raws[1]))
     with pytest.raises(IndexError, match="frame 6 of a stack of 6"):
         FrameStack(6, rect, caps[0], DEFAULT_LIMITS).adopt(6)
 
@@ -240,7 +241,7 @@ def test_closing_read_ahead_early_stops_reading():
 
 def test_a_frame_s_raw_depth_image_is_kept_as_the_depth_converted_back_would_be(rng, tmp_path):
     # the sequence's reader hands the 16-bit image it decoded: the stack keeps it without converting the depth back
-    from depthfix.captureformat import read_frame_and_raw
+    from depthfix.captureformat import read_frame_folder, read_frame_images
     from depthfix.images import encode_png
 
     caps, intr = _frames(rng, 3)
@@ -251,13 +252,14 @@ def test_a_frame_s_raw_depth_image_is_kept_as_the_depth_converted_back_would_be(
         raw = np.rint(np.nan_to_num(cap.depth_mm) / (intr.depth_scale * 1000.0)).astype(np.uint16)
         (folder / "depth.png").write_bytes(encode_png(raw))
         (folder / "color.png").write_bytes(encode_png(cap.color))
-        read, raw_read = read_frame_and_raw(folder, intr)
+        _, raw_read, _ = read_frame_images(folder, intr)
+        read = read_frame_folder(folder, intr)
         assert np.array_equal(raw_read, raw) and np.array_equal(read.depth_mm, cap.depth_mm, equal_nan=True)
         raws.append(raw_read)
     rect = (20, 10, 180, 140)
     converted, given = (FrameStack(3, rect, caps[0], DEFAULT_LIMITS) for _ in range(2))
     for k, cap in enumerate(caps):
         converted.add(k, cap)
-        given.add(k, cap, raws[k])
+        given.add(k, Frame(cap.color, raws[k]))
     assert np.array_equal(given.kept_raw, converted.kept_raw) and np.array_equal(given.color, converted.color)
     assert np.array_equal(given.kept_raw[2], raws[2][10:140, 20:180])
