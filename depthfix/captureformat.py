@@ -211,11 +211,15 @@ def _median_inside(raw: np.ndarray, valid: int, depth_scale: float, lo_mm: float
     return below <= lower and above <= valid - 1 - upper
 
 
-def _both(first: Callable[[], np.ndarray], second: Callable[[], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """``(first(), second())``, ``first`` in a thread of its own meanwhile (decoding a PNG releases the GIL).
+def _both(first: Callable[[], np.ndarray], second: Callable[[], np.ndarray],
+          overlap: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """``(first(), second())``; with ``overlap``, ``first`` in a thread meanwhile (a PNG's decoding releases the GIL).
 
     ``first``'s error is raised before ``second``'s, as if they had run one after the other.
     """
+    if not overlap:
+        done = first()
+        return done, second()
     with ThreadPoolExecutor(1, thread_name_prefix="depthfix-decode") as pool:
         done = pool.submit(first)
         try:
@@ -226,8 +230,8 @@ def _both(first: Callable[[], np.ndarray], second: Callable[[], np.ndarray]) -> 
         return done.result(), later
 
 
-def read_frame_images(folder: Path, intrinsics: Intrinsics,
-                      name: str | None = None) -> tuple[np.ndarray, np.ndarray, Truth | None]:
+def read_frame_images(folder: Path, intrinsics: Intrinsics, name: str | None = None, *,
+                      overlap: bool = True) -> tuple[np.ndarray, np.ndarray, Truth | None]:
     """One frame's ``color.png``, ``depth.png`` in its 16-bit units and ``truth.json``, checked against ``intrinsics``.
 
     Parameters
@@ -237,6 +241,12 @@ def read_frame_images(folder: Path, intrinsics: Intrinsics,
     intrinsics : Intrinsics
     name : str, optional
         How the frame is named in errors (default: the folder).
+    overlap : bool
+        Decode the colour PNG in a thread while the depth PNG is decoded (both
+        release the GIL): less wall time for one frame. ``False`` decodes one
+        after the other, for a caller whose cores are busy already (a
+        sequence's frames in two processes), where the thread's hand-offs
+        cost CPU and save no time.
 
     Returns
     -------
@@ -254,7 +264,7 @@ def read_frame_images(folder: Path, intrinsics: Intrinsics,
     """
     what = name or str(folder)
     color, raw = _both(lambda: read_image_file(folder / COLOR_FILE, depth=8),
-                       lambda: read_image_file(folder / DEPTH_FILE, depth=16))
+                       lambda: read_image_file(folder / DEPTH_FILE, depth=16), overlap)
     if color.shape[:2] != raw.shape:
         raise DepthfixError(f"{what}: color.png is {color.shape[1]}x{color.shape[0]} but depth.png is "
                             f"{raw.shape[1]}x{raw.shape[0]}", hint="depth must be aligned to the colour frame")

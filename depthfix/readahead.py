@@ -4,8 +4,10 @@
 thread (a :class:`concurrent.futures.ThreadPoolExecutor` of one worker) a
 few items ahead of the consumer, and hands out their futures in order. A
 sequence's frames are decoded this way while the previous frame is
-evaluated: PNG decoding (``cv2.imdecode``) and file reads release the GIL,
-so they overlap the evaluation on another core. The live command's feed
+evaluated, where one process evaluates them all: PNG decoding and file
+reads release the GIL, so they overlap the evaluation on another core
+(where a forked child evaluates frames too, both cores are busy already and
+each process reads in line, :mod:`depthfix.evaluator.frameloop`). The live command's feed
 (:mod:`depthfix.live.feed`) does the same for a recording or a camera, with
 pacing and dropping; this is its plain form for files on disk, where every
 item is read and none is dropped.

@@ -330,13 +330,14 @@ class Sequence:
         folder, name = self._frame_folder(k)
         return read_frame_folder(folder, self.intrinsics, name, self.timestamp_s(k))
 
-    def raw_frame(self, k: int) -> Frame:
+    def raw_frame(self, k: int, *, overlap: bool = True) -> Frame:
         """Frame ``k`` as decoded, its depth in 16-bit units (:func:`~depthfix.captureformat.read_frame_images`).
 
-        The same checks as :meth:`frame`, without converting the depth to millimetres.
+        The same checks as :meth:`frame`, without converting the depth to millimetres; ``overlap``: the
+        colour PNG decoded in a thread meanwhile (see :func:`~depthfix.captureformat.read_frame_images`).
         """
         folder, name = self._frame_folder(k)
-        color, raw, truth = read_frame_images(folder, self.intrinsics, name)
+        color, raw, truth = read_frame_images(folder, self.intrinsics, name, overlap=overlap)
         return Frame(color=color, depth=raw, timestamp_s=self.timestamp_s(k), truth=truth)
 
     def _frame_folder(self, k: int) -> tuple[Path, str]:

@@ -1,24 +1,35 @@
-"""Each frame of a sequence evaluated alone: decoded ahead in a thread, the second half in a forked child.
+"""Each frame of a sequence evaluated alone, by this process and a forked child, whichever is free.
 
 :func:`each_frame` is step 1 of :func:`~depthfix.evaluator.sequences.evaluate_sequence`.
 The frames are evaluated in order until one is (the first evaluated frame's
 registration sets the rectangle of the image the sequence keeps, its
 :class:`~depthfix.evaluator.framestack.FrameStack`); the frames after it are
-then split in two halves evaluated at once, the first here and the second in
-a child forked from this process (:func:`depthfix.forkhalf.fork_half`: the
-evaluation is mostly small NumPy and Python work under the GIL, which a
-thread cannot take to the second core). Each half is decoded ahead in a
-thread of its own process (:func:`~depthfix.readahead.read_ahead`), where
-the frame's markers are searched too. The child writes its frames' depth and
-colour into the stack, which is shared memory, and sends back its frames'
-outcomes; it reports each frame done through a shared tally, which the
-progress bar counts and which tells this process that the child is not hung.
+then shared between this process and a child forked from it
+(:func:`depthfix.forkhalf.fork_half`: the evaluation is mostly small NumPy
+and Python work under the GIL, which a thread cannot take to the second
+core). Each takes the next frame not yet taken as soon as it is free
+(:class:`depthfix.claims.Claims`), so both end together although this
+process has more to do meanwhile (it hashes the inputs and draws the
+progress bar; fixed halves left the child idle for a tenth of the loop).
+
+Each process reads its frames in line, one after the other: the two
+processes keep both cores busy, and a read-ahead thread beside each would
+only add the GIL's hand-offs between three threads on two cores (a tenth
+more CPU a frame, for no less wall time). Where one process evaluates every
+frame (too few frames for a child, or no fork), they are decoded ahead in a
+thread (:func:`~depthfix.readahead.read_ahead`), which then has a core of its
+own, and the frame's markers are searched there too.
+
+The child writes its frames' depth and colour into the stack, which is
+shared memory, and sends back its frames' outcomes; it reports each frame
+done through a shared tally, which the progress bar counts and which tells
+this process that the child is not hung.
 
 The figures are those of one process evaluating the frames in order: the
 child runs the same code on the same memory (nothing the evaluation of one
 frame leaves behind is read by the next). Whatever goes wrong in the child
 (an exception, a crash, no frame done for ``timeout_s``) is repaired by
-evaluating its half here (:mod:`depthfix.forkhalf`). Below
+evaluating the frames it took here (:mod:`depthfix.forkhalf`). Below
 :data:`~depthfix.forkhalf.DEFAULT_MIN_ITEMS` frames, and off Linux, every
 frame is evaluated here.
 """
@@ -26,7 +37,7 @@ frame is evaluated here.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -34,6 +45,7 @@ import numpy as np
 
 from depthfix.bundle import Bundle
 from depthfix.camera import Intrinsics
+from depthfix.claims import Claims
 from depthfix.errors import DepthfixError
 from depthfix.evaluator.engine import FrameEvaluator
 from depthfix.evaluator.framestack import FrameStack
@@ -134,13 +146,14 @@ def _rect(bundle: Bundle, pose: Pose, intr: Intrinsics) -> tuple[int, int, int, 
 _Read = tuple[Frame, MarkerSearch]
 
 
-def _read_frame(sequence: Sequence, bundle: Bundle, k: int) -> _Read:
-    """Frame ``k``, its depth in 16-bit units, and the search of its image for the markers (in the read-ahead thread).
+def _read_frame(sequence: Sequence, bundle: Bundle, k: int, overlap: bool = True) -> _Read:
+    """Frame ``k``, its depth in 16-bit units, and the search of its image for the markers.
 
     The engine converts the depth to millimetres only where the shape stages read it
     (:mod:`depthfix.evaluator.rawdepth`), with the arithmetic of a whole frame's conversion.
+    ``overlap``: its two PNGs decoded at once (:meth:`~depthfix.sequence.Sequence.raw_frame`).
     """
-    frame = sequence.raw_frame(k)
+    frame = sequence.raw_frame(k, overlap=overlap)
     return frame, search_markers(frame.color, bundle)
 
 
@@ -192,15 +205,31 @@ class _Tally:
         return int(self._counts[1, 0])
 
 
-def _half(frames: range, half: int, sequence: Sequence, engine: FrameEvaluator, stack: FrameStack,
-          tally: _Tally) -> list[FrameOutcome]:
-    """Evaluate ``frames`` in order, decoded ahead in a thread, into ``stack``: their outcomes."""
+def _reads(frames: Iterable[int], sequence: Sequence, bundle: Bundle,
+           ahead: bool) -> Iterator[tuple[int, Callable[[], _Read]]]:
+    """Each frame and its read, in order: its future's ``result`` when decoded ahead in a thread, else the read."""
+    if not ahead:
+        for k in frames:  # taken as the one before is done (a Claims' take)
+            yield k, lambda k=k: _read_frame(sequence, bundle, k, overlap=False)
+        return
+    ks = list(frames)
+    futures = read_ahead(lambda i: _read_frame(sequence, bundle, ks[i]), len(ks))
+    try:
+        for k, future in zip(ks, futures, strict=True):
+            yield k, future.result
+    finally:
+        futures.close()  # the frames not started are cancelled, the one being read is waited for
+
+
+def _half(frames: Iterable[int], half: int, sequence: Sequence, engine: FrameEvaluator, stack: FrameStack,
+          tally: _Tally, ahead: bool) -> list[FrameOutcome]:
+    """Evaluate ``frames`` in order into ``stack``: their outcomes (``ahead``: decoded ahead in a thread)."""
     tally.restart(half)
     outcomes: list[FrameOutcome] = []
-    reads = read_ahead(lambda i: _read_frame(sequence, engine.bundle, frames[i]), len(frames))
+    reads = _reads(frames, sequence, engine.bundle, ahead)
     try:
-        for k, read in zip(frames, reads, strict=True):
-            outcome, frame = _evaluate_one(k, sequence, read.result, engine)
+        for k, read in reads:
+            outcome, frame = _evaluate_one(k, sequence, read, engine)
             if frame is not None:
                 stack.add(k, frame)
             outcomes.append(outcome)
@@ -208,6 +237,27 @@ def _half(frames: range, half: int, sequence: Sequence, engine: FrameEvaluator, 
     finally:
         reads.close()
     return outcomes
+
+
+def _shared(frames: range, sequence: Sequence, engine: FrameEvaluator, stack: FrameStack,
+            tally: _Tally) -> list[FrameOutcome]:
+    """Evaluate ``frames`` here and in a forked child, each taking the next frame when free: the outcomes, in order."""
+    claims = Claims(len(frames))
+    alone = [False]  # the child reads in line; so does this process, unless the fork failed
+
+    def work(worker: int) -> list[FrameOutcome]:
+        taken = (frames[i] for i in claims.take(worker))
+        if alone[0]:  # no child: every frame here, decoded ahead in a thread, which has a core of its own
+            return _half(list(taken), worker, sequence, engine, stack, tally, ahead=True)
+        return _half(taken, worker, sequence, engine, stack, tally, ahead=False)
+
+    try:
+        forked = fork_half(work, [0, 1], min_items=2, heartbeat=tally.show)
+        alone[0] = forked.pid is None
+        parts = forked.results()
+    finally:
+        claims.close()
+    return sorted((o for part in parts for o in part), key=lambda o: o.index)
 
 
 def each_frame(sequence: Sequence, engine: FrameEvaluator, limits: Limits,
@@ -252,14 +302,9 @@ def each_frame(sequence: Sequence, engine: FrameEvaluator, limits: Limits,
         return outcomes, stack
     tally = _Tally(bar, (bar.done, k - len(stack.kept)))
     if n - k < DEFAULT_MIN_ITEMS:  # too few to be worth a child
-        outcomes.extend(_half(range(k, n), 0, sequence, engine, stack, tally))
+        outcomes.extend(_half(range(k, n), 0, sequence, engine, stack, tally, ahead=True))
         return outcomes, stack
-    split = k + (n - k + 1) // 2  # the child: the frames from here on
-    halves = [range(k, split), range(split, n)]
-    forked = fork_half(lambda h: _half(halves[h], h, sequence, engine, stack, tally), [0, 1], min_items=2,
-                       heartbeat=tally.show)
-    for part in forked.results():
-        outcomes.extend(part)
+    outcomes.extend(_shared(range(k, n), sequence, engine, stack, tally))
     for o in outcomes:
         if o.ok:
             stack.adopt(o.index)  # the child's frames, written into the shared stack

@@ -45,16 +45,16 @@ colour and no depth. They are kept compact
 and 8-bit colour, 5 bytes a pixel, 0.30 MB a frame for a D415 at 610 mm),
 and the temporal statistics read them in blocks of rows, without a copy. A
 sequence whose kept pixels would exceed ``Limits.max_sequence_bytes`` is
-refused. The frames are decoded in a thread of their own
-(:func:`~depthfix.readahead.read_ahead`) while the one before is evaluated,
-and their markers searched there (:func:`~depthfix.evaluator.markers.search_markers`:
-OpenCV's work, which releases the GIL); the second half of them is evaluated
-at the same time by a forked child (:mod:`depthfix.evaluator.frameloop`),
-with the same figures. Once every frame is evaluated, the
-temporal noise is measured in a thread while each frame's DQT and absolute
-figures are (NumPy's work over the whole stack, which releases the GIL too),
-the second half of the frames' in a forked child
-(:mod:`depthfix.evaluator.frameplanes`).
+refused. The frames are shared between this process and a forked child,
+each taking the next frame when it is free (:mod:`depthfix.evaluator.frameloop`),
+with the same figures. Once every frame is evaluated, a second child takes
+the temporal noise's pass over the whole stack
+(:func:`~depthfix.evaluator.metrology.temporal.temporal_spread`) while this
+process takes the temporal-median frame and evaluates it, work for one core;
+then each frame's DQT and absolute figures are measured, the second half of
+the frames' in a third child (:mod:`depthfix.evaluator.frameplanes`), and
+the temporal noise is summarised over the pattern's pixels from the spread
+and the median frame's depth (the stack's median, taken once).
 
 The fixture must not move during the sequence: each frame's registered pose
 is compared with the median frame's at the pattern's centre
@@ -67,7 +67,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from collections.abc import Sequence as Seq
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -85,14 +85,17 @@ from depthfix.evaluator.headline import sequence_headline
 from depthfix.evaluator.metrology.stage import render_fixture
 from depthfix.evaluator.metrology.temporal import (
     TemporalNoise,
+    TemporalSpread,
     summarize,
     summarize_frames,
     temporal_noise,
+    temporal_spread,
 )
 from depthfix.evaluator.options import EvaluateOptions
 from depthfix.evaluator.references.loading import References
 from depthfix.evaluator.result import Result
 from depthfix.evaluator.sigmaimage import SIGMA_FILE, SIGMA_NONE, SIGMA_PICTURE, sigma_um
+from depthfix.forkhalf import DEFAULT_TIMEOUT_S, ForkedHalf, fork_half
 from depthfix.limits import DEFAULT_LIMITS, Limits
 from depthfix.progress import ProgressLike, progress_bar
 from depthfix.sequence import Sequence
@@ -229,28 +232,44 @@ def _centre(bundle: Bundle) -> np.ndarray:
     return (np.asarray(lo, float) + np.asarray(hi, float)) / 2
 
 
+def _spread_meanwhile(stack: FrameStack, options: EvaluateOptions) -> ForkedHalf[None, TemporalSpread] | None:
+    """Start the temporal noise's pass over the whole stack in a forked child; None with fewer than two frames.
+
+    The child computes :func:`temporal_spread` (every pixel's count and deviations) while this process
+    takes the temporal-median frame and evaluates it, which uses one core; its figures are those of one
+    process (:mod:`depthfix.forkhalf`), and without a fork they are computed when they are asked for.
+    """
+    if len(stack.kept) < 2:
+        return None
+    raw = stack.kept_raw  # the stack packed before the fork: both processes read it so
+    return fork_half(lambda _: temporal_spread(raw, options.tolerances, scale_mm=stack.scale_mm), [None],
+                     child_share=1.0, min_items=1, timeout_s=max(DEFAULT_TIMEOUT_S, 0.01 * len(raw)))
+
+
 def _temporal_and_planes(stack: FrameStack, outcomes: list[FrameOutcome], result: Result, median: Capture,
-                         bundle: Bundle,
-                         options: EvaluateOptions) -> tuple[TemporalNoise | None, tuple[FrameOutcome, ...]]:
+                         bundle: Bundle, options: EvaluateOptions,
+                         spread: ForkedHalf[None, TemporalSpread] | None
+                         ) -> tuple[TemporalNoise | None, tuple[FrameOutcome, ...]]:
     """The temporal noise (with two frames or more) and each frame's DQT and absolute figures.
 
-    The second half of the frames' figures is measured in a forked child (:func:`per_frame_planes`, started
-    first, before the thread below), and the temporal noise in a thread meanwhile: its work is NumPy's over
-    whole blocks of the stack, which releases the GIL.
+    The second half of the frames' figures is measured in a forked child (:func:`per_frame_planes`), the
+    first half here; then the temporal noise is summarised over the pattern's pixels from ``spread``
+    (:func:`_spread_meanwhile`) and the temporal-median frame's depth, which is the stack's median.
     """
     planes = per_frame_planes(stack, outcomes, result, bundle, options)
     try:
-        if len(stack.kept) < 2:
-            return None, tuple(planes.finish())
-        u0, v0, u1, v1 = stack.rect
-        mask = _pattern_mask(result, median, bundle)[v0:v1, u0:u1]  # the pattern's noise, every pixel's sigma too
-        with ThreadPoolExecutor(1, thread_name_prefix="depthfix-temporal") as pool:
-            temporal = pool.submit(temporal_noise, stack.kept_raw, mask, options.tolerances, scale_mm=stack.scale_mm,
-                                   sigma_everywhere=True)
-            frames = tuple(planes.finish())
-            return temporal.result(), frames
+        frames = tuple(planes.finish())
     finally:
         planes.close()
+    if spread is None:
+        return None, frames
+    u0, v0, u1, v1 = stack.rect
+    mask = _pattern_mask(result, median, bundle)[v0:v1, u0:u1]  # the pattern's noise, every pixel's sigma too
+    assert median.depth_mm is not None
+    temporal = temporal_noise(stack.kept_raw, mask, options.tolerances, scale_mm=stack.scale_mm,
+                              sigma_everywhere=True, spread=spread.results()[0],
+                              median_mm=median.depth_mm[v0:v1, u0:u1])
+    return temporal, frames
 
 
 def _pattern_mask(result: Result, capture: Capture, bundle: Bundle) -> np.ndarray:
@@ -270,7 +289,7 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
                       limits: Limits = DEFAULT_LIMITS, progress: ProgressLike = False) -> Result:
     """Evaluate every frame of a sequence, its temporal noise and its temporal-median frame.
 
-    Each frame is decoded in a thread (:func:`depthfix.readahead.read_ahead`) while the one before is evaluated.
+    The work is shared with forked children where that is possible (see the module docstring).
 
     Parameters
     ----------
@@ -309,6 +328,21 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
         raise DepthfixError(f"no frame of the {n}-frame sequence {sequence.root} could be evaluated",
                             problems=[f"frame {o.name}: {o.error}" for o in failed[:_MAX_PROBLEMS]],
                             hint="check that the fixture is in view in every frame; --frame K evaluates one frame")
+    spread = _spread_meanwhile(stack, options)
+    try:
+        return _median_and_after(sequence, bundle, engine, options, inputs, notes, stack, outcomes, spread)
+    finally:
+        if spread is not None:
+            spread.close()
+
+
+def _median_and_after(sequence: Sequence, bundle: Bundle, engine: FrameEvaluator, options: EvaluateOptions,
+                      inputs: Mapping[str, Mapping[str, str]] | Future[dict[str, dict[str, str]]], notes: Seq[str],
+                      stack: FrameStack, outcomes: list[FrameOutcome],
+                      spread: ForkedHalf[None, TemporalSpread] | None) -> Result:
+    """Steps 2 and 3 of :func:`evaluate_sequence`, once every frame is evaluated."""
+    n = len(sequence)
+    failed = [o for o in outcomes if not o.ok]
     median = stack.median_capture(options)
     seq_notes = [f"sequence of {n} frames: {len(stack.kept)} evaluated one by one, their temporal-median frame in "
                  "full; the headline metrics are each figure's median over the frames, the temporal-median frame's are "
@@ -324,7 +358,7 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
         raise DepthfixError(f"the temporal-median frame of the sequence {sequence.root} failed: {exc.message}",
                             problems=exc.problems, hint=exc.hint) from None
     outcomes, motion, extra = _motion(outcomes, result, bundle, options)
-    temporal, frames = _temporal_and_planes(stack, outcomes, result, median, bundle, options)
+    temporal, frames = _temporal_and_planes(stack, outcomes, result, median, bundle, options, spread)
     if temporal is None:
         extra.append("only one frame was evaluated: no temporal metrics")
     seq = SequenceEvaluation(root=sequence.root, frames=frames, temporal=temporal, rect=stack.rect,

@@ -331,20 +331,41 @@ def test_the_frames_figures_measured_in_a_forked_child_are_those_of_one_process(
 
 
 def _evaluate_frames_split(seq: Path, bundle, monkeypatch, *, child: bool, kill_child_at: int | None = None):
-    """``evaluate(seq)`` with the frames after the first split with a forked child (or all here); what was forked."""
+    """``evaluate(seq)`` with the frames after the first shared with a forked child (or all here).
+
+    Returns the result, what was forked, the progress steps and the names of the threads this process ran
+    while it evaluated its frames. ``kill_child_at``: the child kills itself as it starts its frame of this
+    rank (0-based), and this process waits, frame by frame, until the child has taken that many and one more.
+    """
     import os
     import signal
+    import threading
+    import time
 
     import depthfix.evaluator.frameloop as frameloop
+    from depthfix.claims import Claims
     from depthfix.forkhalf import fork_half
 
     monkeypatch.setattr(frameloop, "DEFAULT_MIN_ITEMS", 2 if child else 10**9)
-    parent, forked = os.getpid(), []
+    parent, forked, made, threads, started = os.getpid(), [], [], set(), [0]
     real_evaluate_one = frameloop._evaluate_one
 
+    class SeenClaims(Claims):
+        def __init__(self, count):
+            super().__init__(count)
+            made.append(self)
+
     def evaluate_one(k, *args):
-        if os.getpid() != parent and k == kill_child_at:
-            os.kill(os.getpid(), signal.SIGKILL)  # a crash in the child's half
+        if os.getpid() != parent:
+            if started[0] == kill_child_at:
+                os.kill(os.getpid(), signal.SIGKILL)  # a crash in the child, once it has done a frame
+            started[0] += 1
+        else:
+            threads.update(t.name for t in threading.enumerate())
+            deadline = time.monotonic() + 60.0  # only a guard: the child takes a frame in well under a second
+            while (kill_child_at is not None and made and len(made[0].taken_by(1)) <= kill_child_at
+                   and time.monotonic() < deadline):
+                time.sleep(0.01)
         return real_evaluate_one(k, *args)
 
     def spy(fn, items, **kw):
@@ -354,25 +375,26 @@ def _evaluate_frames_split(seq: Path, bundle, monkeypatch, *, child: bool, kill_
 
     monkeypatch.setattr(frameloop, "_evaluate_one", evaluate_one)
     monkeypatch.setattr(frameloop, "fork_half", spy)
+    monkeypatch.setattr(frameloop, "Claims", SeenClaims)
     steps = []
     result = evaluate(seq, bundle, progress=lambda step: steps.append(step.done))
-    return result, forked, steps
+    return result, forked, steps, threads
 
 
 def test_the_frames_evaluated_in_a_forked_child_give_the_bytes_of_one_process(gaussian_sequence,
                                                                                vertical_cylinders_bundle, tmp_path,
                                                                                monkeypatch):
-    """Frame 0 first, alone, then 1-5 here and 6-9 in a child: the same result, a failed frame in two of the parts."""
+    """Frame 0 first, alone, then 1-9 shared with a child: the same result, a failed frame among them."""
     import shutil
 
     seq = tmp_path / "seq"
     shutil.copytree(gaussian_sequence[0], seq)
     first = seq / "frames" / "000000" / "color.png"  # no marker in the first frame: frame 1 sets the rectangle
     first.write_bytes(cv2.imencode(".png", np.full_like(read_image_file(first), 128))[1].tobytes())
-    (seq / "frames" / "000007" / "color.png").write_bytes(b"\x89PNG\r\n\x1a\n truncated")  # one of the child's
+    (seq / "frames" / "000007" / "color.png").write_bytes(b"\x89PNG\r\n\x1a\n truncated")
     bundle = load_bundle(vertical_cylinders_bundle)
-    one, none_forked, one_steps = _evaluate_frames_split(seq, bundle, monkeypatch, child=False)
-    two, forked, two_steps = _evaluate_frames_split(seq, bundle, monkeypatch, child=True)
+    one, none_forked, one_steps, one_threads = _evaluate_frames_split(seq, bundle, monkeypatch, child=False)
+    two, forked, two_steps, two_threads = _evaluate_frames_split(seq, bundle, monkeypatch, child=True)
     assert not none_forked and len(forked) == 1 and forked[0].forked_items == 1 and forked[0].repaired is None
     a, b = one.to_json(), two.to_json()
     assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
@@ -380,9 +402,12 @@ def test_the_frames_evaluated_in_a_forked_child_give_the_bytes_of_one_process(ga
     assert len(two.sequence.evaluated) == FRAMES - 2
     # the bar counts every frame, the child's as they are done, and ends at all of them
     assert two_steps == sorted(two_steps) and two_steps[-1] == FRAMES and one_steps == list(range(1, FRAMES + 1))
-    # a child that dies (SIGKILL at frame 8, once it has written frame 6 into the stack) has its half evaluated
-    # here: the same bytes again
-    crashed, forked, _ = _evaluate_frames_split(seq, bundle, monkeypatch, child=True, kill_child_at=8)
+    # alone, the frames are decoded ahead in a thread; beside a child, each process reads in line
+    assert "depthfix-read-ahead_0" in one_threads
+    assert not any(name.startswith(("depthfix-read-ahead", "depthfix-decode")) for name in two_threads)
+    # a child that dies (SIGKILL as it starts its second frame, once it has written its first into the
+    # stack) has the frames it took evaluated here: the same bytes again
+    crashed, forked, _, _ = _evaluate_frames_split(seq, bundle, monkeypatch, child=True, kill_child_at=1)
     assert forked[0].repaired is not None and "ended before" in forked[0].repaired
     assert json.dumps(crashed.to_json(), sort_keys=True) == json.dumps(a, sort_keys=True)
 

@@ -21,6 +21,7 @@ from depthfix.evaluator.metrology.temporal import (
     summarize_frames,
     temporal_median,
     temporal_noise,
+    temporal_spread,
 )
 from depthfix.tolerances import DEFAULT_TOLERANCES
 
@@ -147,6 +148,38 @@ def test_the_sigma_map_of_every_pixel_comes_in_the_same_pass(rng, raw):
         rel = np.nanstd(mm[:, sel], axis=0, ddof=0) / np.nanmedian(mm[:, sel], axis=0)
     assert both.noise_relative_pct == float(np.median(rel) * 100.0)
     assert both.noise_median_mm == float(np.median(np.nanstd(mm[:, sel], axis=0, ddof=1)))
+
+
+@pytest.mark.parametrize("raw", [False, True])
+def test_a_spread_computed_first_gives_the_deviations_and_figures_of_one_call(rng, raw):
+    """Oracle: np.nanstd (ddof = 1 and 0) of each pixel's valid frames. A sequence computes the spread while its
+    median frame is evaluated and hands it over with that frame's depth: the figures must be one call's, exactly."""
+    stack = 7000.0 + rng.normal(0.0, 10.0, size=(8, 20, 30))
+    stack[rng.random(stack.shape) < 0.3] = 0.0
+    stack = np.rint(stack).astype(np.uint16) if raw else stack
+    scale = 0.1 if raw else None
+    mask = rng.random((20, 30)) < 0.5
+    spread = temporal_spread(stack, scale_mm=scale)
+    mm = np.where(stack > 0, stack * (scale or 1.0), np.nan)
+    enough = np.isfinite(mm).sum(axis=0) >= spread.min_valid_frames
+    assert 0 < enough.sum() < enough.size
+    np.testing.assert_array_equal(spread.count, np.isfinite(mm).sum(axis=0))
+    for got, ddof in ((spread.sd_mm, 1), (spread.sd0_mm, 0)):
+        np.testing.assert_allclose(got[enough], np.nanstd(mm[:, enough], axis=0, ddof=ddof), rtol=1e-12)
+        assert np.isnan(got[~enough]).all()
+    masked = temporal_spread(stack, scale_mm=scale, where=mask)  # only the mask's pixels
+    assert np.isnan(masked.sd_mm[~mask]).all()
+    np.testing.assert_array_equal(masked.sd_mm[mask], spread.sd_mm[mask])
+    median = temporal_median(stack, spread.min_valid_frames, scale_mm=scale)
+    handed = temporal_noise(stack, mask, scale_mm=scale, sigma_everywhere=True, spread=spread, median_mm=median)
+    one = temporal_noise(stack, mask, scale_mm=scale, sigma_everywhere=True)
+    assert handed.to_json() == one.to_json()
+    for name in ("sigma_mm", "median_mm", "count", "sigma_all_mm"):
+        np.testing.assert_array_equal(getattr(handed, name), getattr(one, name))
+    with pytest.raises(ValueError, match="spread"):
+        temporal_noise(stack[:, :10], mask[:10], scale_mm=scale, spread=spread)
+    with pytest.raises(ValueError, match="where"):
+        temporal_spread(stack, scale_mm=scale, where=mask[:10])
 
 
 def test_a_pixel_with_one_frame_of_depth_has_no_deviation_and_raises_no_warning():

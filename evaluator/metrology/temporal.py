@@ -60,8 +60,8 @@ from depthfix.capture import Capture
 from depthfix.errors import DepthfixError
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
-__all__ = ["TemporalNoise", "median_capture", "median_sd_factor", "min_valid_frames", "stack_depth",
-           "summarize", "summarize_frames", "temporal_median", "temporal_noise"]
+__all__ = ["TemporalNoise", "TemporalSpread", "median_capture", "median_sd_factor", "min_valid_frames", "stack_depth",
+           "summarize", "summarize_frames", "temporal_median", "temporal_noise", "temporal_spread"]
 
 
 def median_sd_factor(n: int) -> float:
@@ -287,9 +287,82 @@ def temporal_median(depth_mm: np.ndarray, min_frames: int = 1, *, scale_mm: floa
     return out
 
 
+@dataclass(frozen=True, eq=False)
+class TemporalSpread:
+    """Each pixel's frames with depth and its deviations over them: the per-pixel part of :func:`temporal_noise`.
+
+    Attributes
+    ----------
+    min_valid_frames : int
+        Frames a pixel needs (:func:`min_valid_frames`, at most N).
+    count : (h, w) int
+        Frames with depth per pixel.
+    sd_mm : (h, w) float, mm
+        Sample standard deviation (ddof = 1) of the pixels asked for with enough frames; NaN elsewhere.
+    sd0_mm : (h, w) float, mm
+        Their population standard deviation (ddof = 0), the DQT's.
+    """
+
+    min_valid_frames: int
+    count: np.ndarray = field(repr=False)
+    sd_mm: np.ndarray = field(repr=False)
+    sd0_mm: np.ndarray = field(repr=False)
+
+
+def _stack_and_pixels(depth: np.ndarray, scale_mm: float | None, mask: np.ndarray | None,
+                      name: str) -> tuple[np.ndarray, int, np.ndarray]:
+    """The checked stack, its frames (at least 2) and the (h, w) bool pixels ``mask`` (``name``) asks for."""
+    d = _check_stack(depth, scale_mm)
+    if d.shape[0] < 2:
+        raise DepthfixError(f"temporal noise needs at least 2 frames, got {d.shape[0]}",
+                            hint="record a sequence of several frames of one pose")
+    m = np.ones(d.shape[1:], dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+    if m.shape != d.shape[1:]:
+        raise ValueError(f"{name} must have shape {d.shape[1:]}, got {m.shape}")
+    return d, d.shape[0], m
+
+
+def temporal_spread(depth_mm: np.ndarray, tolerances: Tolerances = DEFAULT_TOLERANCES, *,
+                    scale_mm: float | None = None, where: np.ndarray | None = None) -> TemporalSpread:
+    """Each pixel's count and deviations over a stack, in blocks of rows (:data:`BLOCK_VALUES`).
+
+    The part of :func:`temporal_noise` that reads the whole stack; a sequence computes it while its
+    temporal-median frame is evaluated (:mod:`depthfix.evaluator.sequences`) and hands it over.
+
+    Parameters
+    ----------
+    depth_mm : (N, h, w) float, mm, or (N, h, w) uint16, raw depth units
+        As :func:`temporal_noise`'s; N >= 2.
+    tolerances : Tolerances
+        ``temporal_min_valid_frames`` and ``temporal_min_valid_fraction``.
+    scale_mm : float, optional
+        Millimetres per raw unit (see :func:`temporal_median`).
+    where : (h, w) bool, optional
+        The pixels whose deviations are computed (default every pixel).
+
+    Returns
+    -------
+    TemporalSpread
+    """
+    d, n, m = _stack_and_pixels(depth_mm, scale_mm, where, "where")
+    need = min(min_valid_frames(n, tolerances), n)
+    count = np.zeros(d.shape[1:], dtype=np.intp)
+    sd, sd0 = np.full(d.shape[1:], np.nan), np.full(d.shape[1:], np.nan)
+    for r, e in _blocks(d):
+        block = _block_mm(d, r, e, scale_mm)
+        count[r:e] = np.count_nonzero(np.isfinite(block), axis=0)
+        sel = m[r:e] & (count[r:e] >= need)
+        # each column's sums run down its own frames: a column's figures do not depend on the others taken
+        ss, k = _nan_sum_squares(block[:, sel])
+        sd[r:e][sel] = _std(ss, k, 1)
+        sd0[r:e][sel] = _std(ss, k, 0)
+    return TemporalSpread(min_valid_frames=need, count=count, sd_mm=sd, sd0_mm=sd0)
+
+
 def temporal_noise(depth_mm: np.ndarray, mask: np.ndarray | None = None,
                    tolerances: Tolerances = DEFAULT_TOLERANCES, *, scale_mm: float | None = None,
-                   sigma_everywhere: bool = False) -> TemporalNoise:
+                   sigma_everywhere: bool = False, spread: TemporalSpread | None = None,
+                   median_mm: np.ndarray | None = None) -> TemporalNoise:
     """Temporal noise of a static sequence (see the module docstring).
 
     Computed in blocks of rows (:data:`BLOCK_VALUES`), so its memory does
@@ -309,55 +382,35 @@ def temporal_noise(depth_mm: np.ndarray, mask: np.ndarray | None = None,
     sigma_everywhere : bool
         Also :attr:`TemporalNoise.sigma_all_mm`, in the same pass over the
         stack (a sequence's sigma map besides its pattern's noise).
+    spread : TemporalSpread, optional
+        ``temporal_spread(depth_mm, tolerances, scale_mm=scale_mm, where=...)`` computed already, over
+        every pixel with ``sigma_everywhere``, else over ``mask`` or more.
+    median_mm : (h, w) float, mm, optional
+        ``temporal_median(depth_mm, spread.min_valid_frames, scale_mm=scale_mm)`` computed already (a
+        sequence's temporal-median frame).
 
     Returns
     -------
     TemporalNoise
     """
-    d = _check_stack(depth_mm, scale_mm)
-    n = d.shape[0]
-    if n < 2:
-        raise DepthfixError(f"temporal noise needs at least 2 frames, got {n}",
-                            hint="record a sequence of several frames of one pose")
-    m = np.ones(d.shape[1:], dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
-    if m.shape != d.shape[1:]:
-        raise ValueError(f"mask must have shape {d.shape[1:]}, got {m.shape}")
-    need = min(min_valid_frames(n, tolerances), n)
-    count = np.zeros(d.shape[1:], dtype=np.intp)
-    sigma = np.full(d.shape[1:], np.nan)
-    median = np.full(d.shape[1:], np.nan)
-    every = np.full(d.shape[1:], np.nan) if sigma_everywhere else None
-    s1s, rels = [], []
-    for r, e in _blocks(d):
-        block = _block_mm(d, r, e, scale_mm)
-        count[r:e] = np.count_nonzero(np.isfinite(block), axis=0)
-        # the median of the raw units, scaled: the bits of the millimetres' (each unit scales alike)
-        median[r:e] = _median_block(block, need, None) if scale_mm is None else _median_block(d[:, r:e], need,
-                                                                                                 scale_mm)
-        enough = count[r:e] >= need
-        sel = m[r:e] & enough
-        # each column's sums run down its own frames: a column's figures do not depend on the others taken
-        ss, k = _nan_sum_squares(block[:, enough if every is not None else sel])
-        if every is not None:
-            every[r:e][enough] = _std(ss, k, 1)
-            inside = sel[enough]
-            ss, k = ss[inside], k[inside]
-        if len(ss):
-            s1 = _std(ss, k, 1)
-            sigma[r:e][sel] = s1
-            s1s.append(s1)
-            rels.append(_std(ss, k, 0) / median[r:e][sel])
+    d, n, m = _stack_and_pixels(depth_mm, scale_mm, mask, "mask")
+    if spread is None:
+        spread = temporal_spread(d, tolerances, scale_mm=scale_mm, where=None if sigma_everywhere else m)
+    if spread.count.shape != d.shape[1:]:
+        raise ValueError(f"spread must be of a stack of {d.shape[1:]} pixels, got {spread.count.shape}")
+    need, count = spread.min_valid_frames, spread.count
+    median = (temporal_median(d, need, scale_mm=scale_mm) if median_mm is None
+              else np.asarray(median_mm, dtype=float))
     sel = m & (count >= need)
-    if s1s:
-        noise = float(np.median(np.concatenate(s1s)))
-        relative = float(np.median(np.concatenate(rels)) * 100.0)
-    else:
-        noise = relative = None
+    s1 = spread.sd_mm[sel]
+    noise = float(np.median(s1)) if len(s1) else None
+    relative = float(np.median(spread.sd0_mm[sel] / median[sel]) * 100.0) if len(s1) else None
     p = int(m.sum())
     return TemporalNoise(frames=n, pixels=p, pixels_measured=int(sel.sum()), min_valid_frames=need,
                          noise_median_mm=noise, noise_relative_pct=relative,
                          valid_fraction=float(count[m].sum() / (p * n)) if p else None,
-                         sigma_mm=sigma, median_mm=median, count=count, sigma_all_mm=every)
+                         sigma_mm=np.where(sel, spread.sd_mm, np.nan), median_mm=median, count=count,
+                         sigma_all_mm=spread.sd_mm if sigma_everywhere else None)
 
 
 def median_capture(frames: Sequence[Capture], tolerances: Tolerances = DEFAULT_TOLERANCES) -> Capture:
