@@ -18,6 +18,7 @@ import numpy as np
 from depthfix.capture import Capture
 from depthfix.errors import DepthfixError
 from depthfix.evaluator.metrology import temporal
+from depthfix.evaluator.metrology.colourmedian import colour_median
 from depthfix.evaluator.metrology.temporal import min_valid_frames, temporal_median
 from depthfix.evaluator.options import EvaluateOptions
 from depthfix.forkhalf import shared_zeros
@@ -145,7 +146,7 @@ class FrameStack:
         step = max(1, temporal.BLOCK_VALUES // max(1, values))  # blocks as the depth's
         for r in range(0, rows, step):
             e = min(r + step, rows)
-            color[v0 + r:v0 + e, u0:u1] = np.median(self.color[:m, r:e], axis=0).round().astype(np.uint8)
+            color[v0 + r:v0 + e, u0:u1] = colour_median(self.color[:m, r:e])
         return Capture(color=color, depth_mm=depth, intrinsics=self.first.intrinsics, truth=self.first.truth,
                        source=None, timestamp_s=self.first.timestamp_s)
 

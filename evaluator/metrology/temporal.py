@@ -58,6 +58,7 @@ import numpy as np
 
 from depthfix.capture import Capture
 from depthfix.errors import DepthfixError
+from depthfix.evaluator.metrology.colourmedian import colour_median
 from depthfix.tolerances import DEFAULT_TOLERANCES, Tolerances
 
 __all__ = ["TemporalNoise", "TemporalSpread", "median_capture", "median_sd_factor", "min_valid_frames", "stack_depth",
@@ -434,7 +435,7 @@ def median_capture(frames: Sequence[Capture], tolerances: Tolerances = DEFAULT_T
     stack = stack_depth(frames)
     need = min(min_valid_frames(len(stack), tolerances), len(stack))
     colors = np.stack([np.asarray(f.color) for f in frames])
-    color = np.median(colors, axis=0).round().astype(np.uint8) if len(frames) > 1 else colors[0]
+    color = colour_median(colors) if len(frames) > 1 else colors[0]
     first = frames[0]
     return Capture(color=color, depth_mm=temporal_median(stack, need), intrinsics=first.intrinsics,
                    truth=first.truth, source=first.source, timestamp_s=first.timestamp_s)
