@@ -178,7 +178,7 @@ def fork_half(fn: Callable[[T], R], items: Sequence[T], *, child_share: float = 
     items = list(items)
     split = len(items) - int(child_share * len(items))  # the child: the share, rounded down
     forkable = sys.platform.startswith("linux") and hasattr(os, "fork")
-    if not forkable or len(items) < max(1, min_items) or split == len(items):
+    if not forkable or len(items) < max(2, min_items) or split == len(items):
         return ForkedHalf(fn, items, len(items), None, None, timeout_s)
     from depthfix.workerprocess import STOP_SIGNALS, stop_signals_blocked
 

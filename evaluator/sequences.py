@@ -47,14 +47,15 @@ and the temporal statistics read them in blocks of rows, without a copy. A
 sequence whose kept pixels would exceed ``Limits.max_sequence_bytes`` is
 refused. The frames are shared between this process and a forked child,
 each taking the next frame when it is free (:mod:`depthfix.evaluator.frameloop`),
-with the same figures. Once every frame is evaluated, a second child takes
-the temporal noise's pass over the whole stack
-(:func:`~depthfix.evaluator.metrology.temporal.temporal_spread`) while this
-process takes the temporal-median frame and evaluates it, work for one core;
-then each frame's DQT and absolute figures are measured, the second half of
-the frames' in a third child (:mod:`depthfix.evaluator.frameplanes`), and
-the temporal noise is summarised over the pattern's pixels from the spread
-and the median frame's depth (the stack's median, taken once).
+with the same figures. Once every frame is evaluated, a thread takes the
+temporal noise's pass over the whole stack
+(:func:`~depthfix.evaluator.metrology.temporal.temporal_spread`: NumPy's
+work, which releases the GIL) while this process takes the temporal-median
+frame and evaluates it, work for one core; then each frame's DQT and
+absolute figures are measured, the second half of the frames' in a forked
+child (:mod:`depthfix.evaluator.frameplanes`), and the temporal noise is
+summarised over the pattern's pixels from the spread and the median frame's
+depth (the stack's median, taken once).
 
 The fixture must not move during the sequence: each frame's registered pose
 is compared with the median frame's at the pattern's centre
@@ -67,7 +68,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from collections.abc import Sequence as Seq
-from concurrent.futures import Future
+from concurrent.futures import Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -95,7 +96,6 @@ from depthfix.evaluator.options import EvaluateOptions
 from depthfix.evaluator.references.loading import References
 from depthfix.evaluator.result import Result
 from depthfix.evaluator.sigmaimage import SIGMA_FILE, SIGMA_NONE, SIGMA_PICTURE, sigma_um
-from depthfix.forkhalf import DEFAULT_TIMEOUT_S, ForkedHalf, fork_half
 from depthfix.limits import DEFAULT_LIMITS, Limits
 from depthfix.progress import ProgressLike, progress_bar
 from depthfix.sequence import Sequence
@@ -232,42 +232,47 @@ def _centre(bundle: Bundle) -> np.ndarray:
     return (np.asarray(lo, float) + np.asarray(hi, float)) / 2
 
 
-def _spread_meanwhile(stack: FrameStack, options: EvaluateOptions) -> ForkedHalf[None, TemporalSpread] | None:
-    """Start the temporal noise's pass over the whole stack in a forked child; None with fewer than two frames.
+def _spread_meanwhile(stack: FrameStack, options: EvaluateOptions) -> Future[TemporalSpread] | None:
+    """Start the temporal noise's pass over the whole stack in a thread; None with fewer than two frames.
 
-    The child computes :func:`temporal_spread` (every pixel's count and deviations) while this process
-    takes the temporal-median frame and evaluates it, which uses one core; its figures are those of one
-    process (:mod:`depthfix.forkhalf`), and without a fork they are computed when they are asked for.
+    The thread computes :func:`temporal_spread` (every pixel's count and deviations: NumPy's work over
+    blocks of the stack, which releases the GIL) while this process takes the temporal-median frame and
+    evaluates it, which uses one core. A thread, not a forked child: a fork's copy-on-write faults on the
+    pages this process writes meanwhile cost more than the child would save (18 ms a frame at 10 frames).
     """
     if len(stack.kept) < 2:
         return None
-    raw = stack.kept_raw  # the stack packed before the fork: both processes read it so
-    return fork_half(lambda _: temporal_spread(raw, options.tolerances, scale_mm=stack.scale_mm), [None],
-                     child_share=1.0, min_items=1, timeout_s=max(DEFAULT_TIMEOUT_S, 0.01 * len(raw)))
+    raw = stack.kept_raw  # the stack packed first, in this thread: it is only read from here on
+    pool = ThreadPoolExecutor(1, thread_name_prefix="depthfix-temporal")
+    try:
+        return pool.submit(temporal_spread, raw, options.tolerances, scale_mm=stack.scale_mm)
+    finally:
+        pool.shutdown(wait=False)
 
 
 def _temporal_and_planes(stack: FrameStack, outcomes: list[FrameOutcome], result: Result, median: Capture,
-                         bundle: Bundle, options: EvaluateOptions,
-                         spread: ForkedHalf[None, TemporalSpread] | None
+                         bundle: Bundle, options: EvaluateOptions, spread: Future[TemporalSpread] | None
                          ) -> tuple[TemporalNoise | None, tuple[FrameOutcome, ...]]:
     """The temporal noise (with two frames or more) and each frame's DQT and absolute figures.
 
-    The second half of the frames' figures is measured in a forked child (:func:`per_frame_planes`), the
-    first half here; then the temporal noise is summarised over the pattern's pixels from ``spread``
-    (:func:`_spread_meanwhile`) and the temporal-median frame's depth, which is the stack's median.
+    ``spread`` (:func:`_spread_meanwhile`) is awaited first: no thread may run across the fork of the
+    child that measures the second half of the frames' figures (:func:`per_frame_planes`; the first half
+    here). The temporal noise is summarised over the pattern's pixels from the spread and the
+    temporal-median frame's depth, which is the stack's median.
     """
+    spread_done = spread.result() if spread is not None else None
     planes = per_frame_planes(stack, outcomes, result, bundle, options)
     try:
         frames = tuple(planes.finish())
     finally:
         planes.close()
-    if spread is None:
+    if spread_done is None:
         return None, frames
     u0, v0, u1, v1 = stack.rect
     mask = _pattern_mask(result, median, bundle)[v0:v1, u0:u1]  # the pattern's noise, every pixel's sigma too
     assert median.depth_mm is not None
     temporal = temporal_noise(stack.kept_raw, mask, options.tolerances, scale_mm=stack.scale_mm,
-                              sigma_everywhere=True, spread=spread.results()[0],
+                              sigma_everywhere=True, spread=spread_done,
                               median_mm=median.depth_mm[v0:v1, u0:u1])
     return temporal, frames
 
@@ -333,13 +338,13 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
         return _median_and_after(sequence, bundle, engine, options, inputs, notes, stack, outcomes, spread)
     finally:
         if spread is not None:
-            spread.close()
+            wait([spread])  # raised or not, the thread is done with the stack before it is given up
 
 
 def _median_and_after(sequence: Sequence, bundle: Bundle, engine: FrameEvaluator, options: EvaluateOptions,
                       inputs: Mapping[str, Mapping[str, str]] | Future[dict[str, dict[str, str]]], notes: Seq[str],
                       stack: FrameStack, outcomes: list[FrameOutcome],
-                      spread: ForkedHalf[None, TemporalSpread] | None) -> Result:
+                      spread: Future[TemporalSpread] | None) -> Result:
     """Steps 2 and 3 of :func:`evaluate_sequence`, once every frame is evaluated."""
     n = len(sequence)
     failed = [o for o in outcomes if not o.ok]

@@ -47,17 +47,6 @@ def test_a_share_sets_how_many_the_child_takes_and_few_items_are_not_forked():
         fork_half(_square_and_pid, range(40), timeout_s=0)
 
 
-def test_one_item_can_go_to_the_child_alone_while_this_process_does_something_else():
-    """``child_share=1``: the child computes everything, this process nothing (a job started to run meanwhile)."""
-    half = fork_half(_square_and_pid, [7], child_share=1.0, min_items=1)
-    pid = half.pid
-    assert pid is not None and half.forked_items == 1
-    assert half.results() == [(49, pid)] and half.repaired is None and _gone(pid)
-    kept = fork_half(_square_and_pid, [7], min_items=1)  # half of one item rounds down to none: nothing forked
-    assert kept.pid is None and kept.results() == [(49, os.getpid())]
-    assert fork_half(_square_and_pid, [], child_share=1.0, min_items=0).results() == []
-
-
 def _misbehaving_in_the_child(how: str, parent: int):
     def fn(x: int) -> int:
         if os.getpid() != parent and x == 30:
