@@ -66,9 +66,10 @@ is compared with the median frame's at the pattern's centre
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Mapping
 from collections.abc import Sequence as Seq
-from concurrent.futures import Future, ThreadPoolExecutor, wait
+from concurrent.futures import Future
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -232,30 +233,44 @@ def _centre(bundle: Bundle) -> np.ndarray:
     return (np.asarray(lo, float) + np.asarray(hi, float)) / 2
 
 
-def _spread_meanwhile(stack: FrameStack, options: EvaluateOptions) -> Future[TemporalSpread] | None:
-    """Start the temporal noise's pass over the whole stack in a thread; None with fewer than two frames.
+class _SpreadMeanwhile:
+    """The temporal noise's pass over the whole stack, in a thread while this process goes on.
 
     The thread computes :func:`temporal_spread` (every pixel's count and deviations: NumPy's work over
     blocks of the stack, which releases the GIL) while this process takes the temporal-median frame and
     evaluates it, which uses one core. A thread, not a forked child: a fork's copy-on-write faults on the
     pages this process writes meanwhile cost more than the child would save (18 ms a frame at 10 frames).
+    It is a daemon: abandoned (the median frame failed), it never holds the process's exit.
     """
-    if len(stack.kept) < 2:
-        return None
-    raw = stack.kept_raw  # the stack packed first, in this thread: it is only read from here on
-    pool = ThreadPoolExecutor(1, thread_name_prefix="depthfix-temporal")
-    try:
-        return pool.submit(temporal_spread, raw, options.tolerances, scale_mm=stack.scale_mm)
-    finally:
-        pool.shutdown(wait=False)
+
+    def __init__(self, stack: FrameStack, options: EvaluateOptions) -> None:
+        raw = stack.kept_raw  # the stack packed first, here: it is only read from now on
+        self._out: list[TemporalSpread] = []
+        self._error: list[BaseException] = []
+        self._thread = threading.Thread(target=self._run, args=(raw, options, stack.scale_mm),
+                                        name="depthfix-temporal", daemon=True)
+        self._thread.start()
+
+    def _run(self, raw: np.ndarray, options: EvaluateOptions, scale_mm: float) -> None:
+        try:
+            self._out.append(temporal_spread(raw, options.tolerances, scale_mm=scale_mm))
+        except BaseException as exc:  # raised where the spread is asked for
+            self._error.append(exc)
+
+    def result(self) -> TemporalSpread:
+        """The spread, once the thread has ended (so that no thread runs across a fork after)."""
+        self._thread.join()
+        if self._error:
+            raise self._error[0]
+        return self._out[0]
 
 
 def _temporal_and_planes(stack: FrameStack, outcomes: list[FrameOutcome], result: Result, median: Capture,
-                         bundle: Bundle, options: EvaluateOptions, spread: Future[TemporalSpread] | None
+                         bundle: Bundle, options: EvaluateOptions, spread: _SpreadMeanwhile | None
                          ) -> tuple[TemporalNoise | None, tuple[FrameOutcome, ...]]:
     """The temporal noise (with two frames or more) and each frame's DQT and absolute figures.
 
-    ``spread`` (:func:`_spread_meanwhile`) is awaited first: no thread may run across the fork of the
+    ``spread`` (:class:`_SpreadMeanwhile`) is awaited first: no thread may run across the fork of the
     child that measures the second half of the frames' figures (:func:`per_frame_planes`; the first half
     here). The temporal noise is summarised over the pattern's pixels from the spread and the
     temporal-median frame's depth, which is the stack's median.
@@ -333,18 +348,14 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
         raise DepthfixError(f"no frame of the {n}-frame sequence {sequence.root} could be evaluated",
                             problems=[f"frame {o.name}: {o.error}" for o in failed[:_MAX_PROBLEMS]],
                             hint="check that the fixture is in view in every frame; --frame K evaluates one frame")
-    spread = _spread_meanwhile(stack, options)
-    try:
-        return _median_and_after(sequence, bundle, engine, options, inputs, notes, stack, outcomes, spread)
-    finally:
-        if spread is not None:
-            wait([spread])  # raised or not, the thread is done with the stack before it is given up
+    spread = _SpreadMeanwhile(stack, options) if len(stack.kept) >= 2 else None
+    return _median_and_after(sequence, bundle, engine, options, inputs, notes, stack, outcomes, spread)
 
 
 def _median_and_after(sequence: Sequence, bundle: Bundle, engine: FrameEvaluator, options: EvaluateOptions,
                       inputs: Mapping[str, Mapping[str, str]] | Future[dict[str, dict[str, str]]], notes: Seq[str],
                       stack: FrameStack, outcomes: list[FrameOutcome],
-                      spread: Future[TemporalSpread] | None) -> Result:
+                      spread: _SpreadMeanwhile | None) -> Result:
     """Steps 2 and 3 of :func:`evaluate_sequence`, once every frame is evaluated."""
     n = len(sequence)
     failed = [o for o in outcomes if not o.ok]
