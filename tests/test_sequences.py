@@ -412,6 +412,37 @@ def test_the_frames_evaluated_in_a_forked_child_give_the_bytes_of_one_process(ga
     assert json.dumps(crashed.to_json(), sort_keys=True) == json.dumps(a, sort_keys=True)
 
 
+def test_a_fork_that_fails_leaves_every_frame_to_this_process_decoded_ahead(gaussian_sequence,
+                                                                             vertical_cylinders_bundle, monkeypatch):
+    """Oracle: the sequence evaluated with no child at all. A fork that fails (``OSError``) must give its bytes,
+    with the frames decoded ahead in a thread, since this process then has the second core to itself."""
+    import os
+    import threading
+
+    import depthfix.evaluator.frameloop as frameloop
+
+    bundle = load_bundle(vertical_cylinders_bundle)
+    monkeypatch.setattr(frameloop, "DEFAULT_MIN_ITEMS", 10**9)
+    alone = evaluate(gaussian_sequence[0], bundle).to_json()
+    monkeypatch.setattr(frameloop, "DEFAULT_MIN_ITEMS", 2)
+
+    def no_fork():
+        raise OSError("fork refused")
+
+    threads: set[str] = set()
+    real_evaluate_one = frameloop._evaluate_one
+
+    def evaluate_one(k, *args):
+        threads.update(t.name for t in threading.enumerate())
+        return real_evaluate_one(k, *args)
+
+    monkeypatch.setattr(os, "fork", no_fork)
+    monkeypatch.setattr(frameloop, "_evaluate_one", evaluate_one)
+    refused = evaluate(gaussian_sequence[0], bundle).to_json()
+    assert json.dumps(refused, sort_keys=True) == json.dumps(alone, sort_keys=True)
+    assert "depthfix-read-ahead_0" in threads
+
+
 def test_each_frame_of_a_sequence_reads_as_the_frame_evaluated_alone(gaussian_sequence, vertical_cylinders_bundle):
     """Oracle: ``evaluate(read_capture(seq, frame=k))``, the single-frame path, whose depth is converted whole.
 
