@@ -238,8 +238,9 @@ class _SpreadMeanwhile:
 
     The thread computes :func:`temporal_spread` (every pixel's count and deviations: NumPy's work over
     blocks of the stack, which releases the GIL) while this process takes the temporal-median frame and
-    evaluates it, which uses one core. A thread, not a forked child: a fork's copy-on-write faults on the
-    pages this process writes meanwhile cost more than the child would save (18 ms a frame at 10 frames).
+    evaluates it, which uses one core. A thread, not a forked child: at 10 frames a child cost more than
+    it saved (4.5 ms of CPU a frame against this thread, both run at once), the copy-on-write faults on
+    the pages this process writes after a fork the likely cause.
     It is a daemon: abandoned (the median frame failed), it never holds the process's exit.
     """
 
