@@ -276,7 +276,7 @@ def read_frame_images(folder: Path, intrinsics: Intrinsics, name: str | None = N
         raise DepthfixError(f"depth image {folder / DEPTH_FILE} is all zero (no data)",
                             hint="was the depth stream enabled and aligned?")
     # the median of the valid raw units, scaled (that of the mm values to round-off), computed only when
-    # counts cannot tell it plausible: 3 ms of a sequence's frame in the read-ahead, not nanmedian's 7
+    # counts cannot tell it plausible: the median cost 3 ms of a sequence's frame, nanmedian's 7
     lo, hi = _PLAUSIBLE_MEDIAN_MM
     if not (_median_inside(raw, valid, intrinsics.depth_scale, lo, hi)
             or lo <= (median_mm := _median_mm(raw, intrinsics.depth_scale)) <= hi):

@@ -246,24 +246,21 @@ class _SpreadMeanwhile:
 
     def __init__(self, stack: FrameStack, options: EvaluateOptions) -> None:
         raw = stack.kept_raw  # the stack packed first, here: it is only read from now on
-        self._out: list[TemporalSpread] = []
-        self._error: list[BaseException] = []
+        self._future: Future[TemporalSpread] = Future()
         self._thread = threading.Thread(target=self._run, args=(raw, options, stack.scale_mm),
                                         name="depthfix-temporal", daemon=True)
         self._thread.start()
 
     def _run(self, raw: np.ndarray, options: EvaluateOptions, scale_mm: float) -> None:
         try:
-            self._out.append(temporal_spread(raw, options.tolerances, scale_mm=scale_mm))
+            self._future.set_result(temporal_spread(raw, options.tolerances, scale_mm=scale_mm))
         except BaseException as exc:  # raised where the spread is asked for
-            self._error.append(exc)
+            self._future.set_exception(exc)
 
     def result(self) -> TemporalSpread:
         """The spread, once the thread has ended (so that no thread runs across a fork after)."""
         self._thread.join()
-        if self._error:
-            raise self._error[0]
-        return self._out[0]
+        return self._future.result()
 
 
 def _temporal_and_planes(stack: FrameStack, outcomes: list[FrameOutcome], result: Result, median: Capture,
@@ -350,16 +347,6 @@ def evaluate_sequence(sequence: Sequence, bundle: Bundle, refs: References, opti
                             problems=[f"frame {o.name}: {o.error}" for o in failed[:_MAX_PROBLEMS]],
                             hint="check that the fixture is in view in every frame; --frame K evaluates one frame")
     spread = _SpreadMeanwhile(stack, options) if len(stack.kept) >= 2 else None
-    return _median_and_after(sequence, bundle, engine, options, inputs, notes, stack, outcomes, spread)
-
-
-def _median_and_after(sequence: Sequence, bundle: Bundle, engine: FrameEvaluator, options: EvaluateOptions,
-                      inputs: Mapping[str, Mapping[str, str]] | Future[dict[str, dict[str, str]]], notes: Seq[str],
-                      stack: FrameStack, outcomes: list[FrameOutcome],
-                      spread: _SpreadMeanwhile | None) -> Result:
-    """Steps 2 and 3 of :func:`evaluate_sequence`, once every frame is evaluated."""
-    n = len(sequence)
-    failed = [o for o in outcomes if not o.ok]
     median = stack.median_capture(options)
     seq_notes = [f"sequence of {n} frames: {len(stack.kept)} evaluated one by one, their temporal-median frame in "
                  "full; the headline metrics are each figure's median over the frames, the temporal-median frame's are "
