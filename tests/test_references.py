@@ -92,17 +92,20 @@ def test_a_scan_of_the_print_becomes_the_reference(built_spheres, spheres_bundle
 @pytest.mark.slow
 def test_a_scan_that_does_not_register_is_refused_with_its_residual(vertical_cylinders_bundle, spheres_bundle,
                                                                     tmp_path):
-    b = load_bundle(vertical_cylinders_bundle)
+    """The spheres' plate given as a scan of the cylinders: ICP against the cylinders' 4k faces (the other way
+    round, against the spheres' 140k, took 12-18 s of the suite for the same refusal)."""
+    b = load_bundle(spheres_bundle)
     sel = np.isin(b.face_labels, printed_part_labels(b))
     part = b.reference.submesh([np.flatnonzero(sel)], append=True, repair=False)
     part.merge_vertices()
-    wrong = tmp_path / "cylinders.stl"
-    part.export(wrong)  # the cylinders' plate, given as a scan of the spheres
+    wrong = tmp_path / "spheres.stl"
+    part.export(wrong)
     from depthfix.simulator.pipeline import render_capture
 
-    with pytest.raises(DepthfixError, match=r"does not register to fixture 'spheres': residual RMS [0-9.]+ mm"):
-        evaluate(render_capture(load_bundle(spheres_bundle), noise="none", seed=1), spheres_bundle,
-                 EvaluateOptions(reference=(str(wrong),)))
+    with pytest.raises(DepthfixError, match=r"does not register to fixture 'vertical-cylinders': residual RMS "
+                                            r"[0-9.]+ mm after ICP exceeds"):
+        evaluate(render_capture(load_bundle(vertical_cylinders_bundle), noise="none", seed=1),
+                 vertical_cylinders_bundle, EvaluateOptions(reference=(str(wrong),)))
 
 
 def test_a_missing_scan_is_one_error_line_and_writes_nothing(vertical_cylinders_bundle, tmp_path, capsys,
