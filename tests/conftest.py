@@ -15,6 +15,26 @@ try:
 except ImportError:  # no flock (Windows): each worker makes its own, in a folder of its own
     fcntl = None
 
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Run the heaviest test files first, so that the last file a worker starts is a short one.
+
+    A worker runs a whole test file (``--dist loadfile``) and takes the next when it is free, in this
+    order (``--no-loadscope-reorder``: xdist's own order, by test count, put files of one or two slow
+    tests last and left the other worker idle for their length). A file's weight is how many of its
+    tests are marked ``slow``, then how many tests it has; the order within a file is kept.
+    """
+    files: dict[str, list[pytest.Item]] = {}
+    for item in items:
+        files.setdefault(item.nodeid.split("::", 1)[0], []).append(item)
+
+    def weight(name: str) -> tuple[int, int, str]:
+        tests = files[name]
+        return -sum(t.get_closest_marker("slow") is not None for t in tests), -len(tests), name
+
+    items[:] = [t for name in sorted(files, key=weight) for t in files[name]]
+
+
 BUILTINS = ("vertical-cylinders", "horizontal-cylinders", "angled-plates", "spheres")
 
 
