@@ -89,7 +89,6 @@ def test_a_scan_of_the_print_becomes_the_reference(built_spheres, spheres_bundle
     np.testing.assert_allclose(_feature(scanned.data, "sphere-d38")["fit"]["size_error_mm"], 0.2, atol=SIZE_MM)
 
 
-@pytest.mark.slow
 def test_a_scan_that_does_not_register_is_refused_with_its_residual(vertical_cylinders_bundle, spheres_bundle,
                                                                     tmp_path):
     """The spheres' plate given as a scan of the cylinders: ICP against the cylinders' 4k faces (the other way
