@@ -13,11 +13,15 @@ local executor with the Dask one on a ``distributed.LocalCluster``
 (``processes=True``, ``threads_per_worker=1``, with the settings of
 ``depthfix.campaign.cluster.LOCAL_CLUSTER_CONFIG``) started once and reached by
 its address, as a running cluster is (those runs exclude the workers'
-start-up, and the first loads the bundles into them), and with a LocalCluster
-that the batch starts itself (``--executor dask`` without ``--scheduler``),
-which, like the local executor, pays its workers' start-up in every run. The
-three alternate, so that they see the same load; the overhead printed is the
-ratio of medians of wall times, Dask over local.
+start-up, and the first loads the bundles into them); and, as a user runs
+them, the two commands ``depthfix evaluate-batch --workers N`` and the same
+with ``--executor dask`` (a LocalCluster that the batch starts and closes
+itself), each a new process, timed whole: start-up, imports, the workers'
+start and close. The four alternate, so that they see the same load; the
+overhead printed is the ratio of medians of wall times, Dask over local.
+(The commands' CPU is not given: Dask's workers are children of the
+multiprocessing forkserver, which outlives the command's process and is not
+waited for by it.)
 
 Run: ``.venv/bin/python benchmarks/campaign.py [--runs 5] [--workers 1,2,4] [--dask-workers 2]``
 """
@@ -28,6 +32,7 @@ import argparse
 import os
 import resource
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -90,6 +95,17 @@ def _cpu_s() -> float:
     return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
+def _command(root: Path, fixtures: Path, out: Path, workers: int, executor: str) -> float:
+    """Wall time of ``depthfix evaluate-batch --force`` as a whole process (start-up, imports, cluster), s."""
+    cmd = [sys.executable, "-m", "depthfix.cli", "evaluate-batch", str(root), "--fixtures", str(fixtures),
+           "--out", str(out), "--workers", str(workers), "--executor", executor, "--force", "--quiet"]
+    t = time.perf_counter()
+    p = subprocess.run(cmd, capture_output=True, encoding="utf-8", check=False)
+    wall = time.perf_counter() - t
+    assert p.returncode == 0, p.stderr
+    return wall
+
+
 def compare_dask(root: Path, fixtures: Path, base: Path, workers: int, runs: int) -> None:
     """Local executor against Dask on a LocalCluster, the same worker processes, median of ``runs``."""
     import logging
@@ -109,31 +125,36 @@ def compare_dask(root: Path, fixtures: Path, base: Path, workers: int, runs: int
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                                silence_logs=logging.ERROR)
     try:
-        walls: dict[str, list[float]] = {"local": [], "dask": [], "dask-new": []}
-        cpus: dict[str, list[float]] = {ex: [] for ex in walls}
+        walls: dict[str, list[float]] = {"local": [], "dask": [], "local-cmd": [], "dask-cmd": []}
+        cpus: dict[str, list[float]] = {"local": []}
         for _ in range(runs):  # alternated, so that all see the same load
-            for ex in walls:
-                opts = BatchOptions(workers=workers, executor=ex.removesuffix("-new"), force=True, progress=False,
+            for ex in ("local", "dask"):
+                opts = BatchOptions(workers=workers, executor=ex, force=True, progress=False,
                                     scheduler=cluster.scheduler_address if ex == "dask" else None, evaluate=as_demo())
                 t, c = time.perf_counter(), _cpu_s()
                 s = evaluate_batch(root, fixtures, base / f"results-{ex}", opts)
                 walls[ex].append(time.perf_counter() - t)
-                cpus[ex].append(_cpu_s() - c)
+                if ex == "local":
+                    cpus[ex].append(_cpu_s() - c)
                 assert s.count("ok") == n, s.text()
+            for ex in ("local", "dask"):  # the commands, each a new process: the cluster's whole start-up and close
+                walls[f"{ex}-cmd"].append(_command(root, fixtures, base / f"results-{ex}-cmd", workers, ex))
     finally:
         cluster.close()
     med = {ex: statistics.median(v) for ex, v in walls.items()}
     what = {"local": "local executor (workers started by the batch)",
             "dask": "Dask, a running LocalCluster",
-            "dask-new": "Dask, a LocalCluster started by the batch (evaluate-batch --executor dask)"}
+            "local-cmd": "`depthfix evaluate-batch` as a process, local workers",
+            "dask-cmd": "`depthfix evaluate-batch --executor dask` as a process (its own LocalCluster)"}
     for ex, v in walls.items():
-        cpu = (f"; CPU {statistics.median(cpus[ex]):.2f} s median (this process and the workers it started)"
-               if ex != "dask" else "; its workers' CPU is not counted: they outlive the batch")
+        cpu = {"local": f"; CPU {statistics.median(cpus['local']):.2f} s median (this process and its workers)",
+               "dask": "; its workers' CPU is not counted: they outlive the batch"}.get(ex, "")
         print(f"{what[ex]}, {workers} workers: {med[ex]:6.2f} s median for {n} captures "
               f"({1000 * med[ex] / n:5.0f} ms a capture){cpu}; runs " + ", ".join(f"{x:.2f}" for x in v))
-    for ex in ("dask", "dask-new"):
-        print(f"{what[ex]}: overhead over local workers {med[ex] / med['local'] - 1:+.0%} "
-              f"({1000 * (med[ex] - med['local']) / n:+.0f} ms a capture, wall)")
+    for ex, against in (("dask", "local"), ("dask-cmd", "local-cmd")):
+        print(f"{what[ex]}: overhead over {what[against]} {med[ex] / med[against] - 1:+.0%} "
+              f"({med[ex] - med[against]:+.2f} s, {1000 * (med[ex] - med[against]) / n:+.0f} ms a capture, wall)")
+
 
 if __name__ == "__main__":
     sys.exit(main())

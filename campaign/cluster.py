@@ -17,7 +17,9 @@ task it runs, so a death is charged to that task alone; a running scheduler
 should be started with ``distributed.scheduler.worker-saturation: 1.0`` for
 the same). The LocalCluster started here runs its workers as local workers
 run (:data:`LOCAL_CLUSTER_CONFIG`: glibc's default allocator tuning, no
-profiler); workers of a running cluster gain the same from
+profiler), forked from a ``multiprocessing`` forkserver where the system has
+one (it imports Dask once, and stays for the next cluster of this process);
+workers of a running cluster gain the allocator's tuning from
 ``distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_: null``. On an
 interruption the tasks still queued are cancelled.
 
@@ -31,6 +33,7 @@ depthfix.errors.DepthfixError: --scheduler 'not a url' is not a Dask scheduler a
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -54,6 +57,10 @@ LOCAL_CLUSTER_CONFIG: dict[str, Any] = {
     "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
     # the statistical profiler samples the worker thread every 10 ms for a dashboard this cluster does not have
     "distributed.worker.profile.enabled": False,
+    # workers forked from one server process that has imported Dask once (spawn imports it in each worker, about
+    # 0.7 s of CPU apiece, and each leaves through the interpreter's whole shutdown, about 0.4 s at close)
+    "distributed.worker.multiprocessing-method": (
+        "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"),
 }
 """Dask settings of the LocalCluster a batch starts itself (``benchmarks/campaign.py`` measures them)."""
 

@@ -136,7 +136,8 @@ def worker_settings(task):
     (task.out / "worker.json").write_text(json.dumps({
         "MALLOC_TRIM_THRESHOLD_": os.environ.get("MALLOC_TRIM_THRESHOLD_"),
         "profile": dask.config.get("distributed.worker.profile.enabled"),
-        "pid": os.getpid()}), encoding="utf-8")
+        "pid": os.getpid(), "parent": Path(f"/proc/{os.getppid()}/cmdline").read_bytes().decode("utf-8", "replace")
+        if sys.platform == "linux" else None}), encoding="utf-8")
 
 
 @pytest.mark.slow
@@ -151,5 +152,7 @@ def test_the_batch_s_own_cluster_runs_its_workers_as_local_ones_run(small_campai
     assert s.count("ok") == 4
     seen = [json.loads(p.read_text(encoding="utf-8")) for p in (tmp_path / "out").rglob("worker.json")]
     assert len(seen) == 4 and all(w["pid"] != os.getpid() for w in seen)  # in worker processes
+    if sys.platform == "linux":  # forked from multiprocessing's server process (Dask imported once), not spawned
+        assert all("multiprocessing.forkserver" in w["parent"] for w in seen), seen
     assert {(w["MALLOC_TRIM_THRESHOLD_"], w["profile"]) for w in seen} == {(ours, False)}
     assert os.environ.get("MALLOC_TRIM_THRESHOLD_") == ours
