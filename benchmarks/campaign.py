@@ -39,7 +39,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from machine import describe_machine
+from machine import cached_bytecode, describe_machine
 
 
 def as_demo():
@@ -63,6 +63,7 @@ def main() -> int:
     from depthfix.campaign.demo import DemoOptions, run_demo
 
     print(describe_machine())
+    print(cached_bytecode())  # before any child starts
     base = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="depthfix-bench-"))
     t0 = time.perf_counter()
     run_demo(base / "demo", DemoOptions(progress=False), echo=lambda s: None)

@@ -25,7 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np
-from machine import describe_machine
+from machine import cached_bytecode, describe_machine
 
 
 def published_corner_loop(points_m: np.ndarray, fx: float, fy: float, ppx: float, ppy: float,
@@ -59,6 +59,7 @@ def main() -> int:
     from depthfix.simulator.pipeline import simulate
 
     print(describe_machine() + f"; numpy {np.__version__}, OpenCV {cv2.__version__}")
+    print(cached_bytecode())  # before any child starts
     tmp = Path(tempfile.mkdtemp(prefix="depthfix-bench-"))
     bundle_dir = build_bundle("vertical-cylinders", tmp / "bundles")
     cap_dir = tmp / "capture"

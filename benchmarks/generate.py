@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from machine import describe_machine
+from machine import cached_bytecode, describe_machine
 
 CLI = Path(sys.executable).with_name("depthfix")
 BUILTINS = ("vertical-cylinders", "horizontal-cylinders", "angled-plates", "spheres")
@@ -38,6 +38,7 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=3)
     args = parser.parse_args()
     print(describe_machine())
+    print(cached_bytecode())  # before any child starts
     print(f"median of {args.runs} runs, wall time of `depthfix generate` in a new process (cold import)")
     for name in BUILTINS:
         print(f"  {name:<22} {_time([name], args.runs):6.2f} s")

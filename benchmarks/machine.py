@@ -5,11 +5,12 @@ from __future__ import annotations
 import os
 import platform
 import statistics
+import tempfile
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
-__all__ = ["alternated", "describe_machine", "timed", "tree_env"]
+__all__ = ["alternated", "cached_bytecode", "describe_machine", "timed", "tree_env"]
 
 
 def describe_machine() -> str:
@@ -36,6 +37,32 @@ def describe_machine() -> str:
         pass
     return (f"machine: {cpu}, {os.cpu_count()} cores{mem}; Python {platform.python_version()}; "
             f"{platform.system()} {platform.release()}{load}")
+
+
+def cached_bytecode() -> str:
+    """Let the Python processes a benchmark starts keep their bytecode, as an installed depthfix's do; say where.
+
+    A child compiles every module it imports, in every run, where
+    ``PYTHONDONTWRITEBYTECODE`` is set (some machines set it for every
+    process) and the modules have no cache beside them or under
+    ``PYTHONPYCACHEPREFIX``: a depthfix source tree, or a prefix folder that
+    holds none. That is seconds more a process (about 2 s for one that
+    imports Dask), which a user's installed depthfix does not pay. This
+    points ``PYTHONPYCACHEPREFIX`` at one folder kept between benchmarks
+    (``DEPTHFIX_BENCH_BYTECODE``, by default ``depthfix-bench-bytecode`` in
+    the temporary folder) and lets the children write it, so that only the
+    first start compiles. Call it before any child starts: children inherit
+    this process's environment.
+
+    Returns
+    -------
+    str
+        One line for the benchmark's printout.
+    """
+    folder = Path(os.environ.get("DEPTHFIX_BENCH_BYTECODE") or Path(tempfile.gettempdir()) / "depthfix-bench-bytecode")
+    os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+    os.environ["PYTHONPYCACHEPREFIX"] = str(folder)
+    return f"bytecode: the processes started here cache it in {folder} (PYTHONPYCACHEPREFIX)"
 
 
 def alternated(calls: Mapping[str, Callable[[], object]], runs: int) -> dict[str, tuple[float, float]]:

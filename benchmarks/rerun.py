@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from machine import describe_machine
+from machine import cached_bytecode, describe_machine
 
 
 def _timed(cmd: list[str]) -> tuple[float, float]:
@@ -74,6 +74,7 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=None, help="the demo's folder (default: a temporary one)")
     args = ap.parse_args()
     print(describe_machine())
+    print(cached_bytecode())  # before any child starts
     with tempfile.TemporaryDirectory() as tmp:
         demo_rerun(args.out or Path(tmp) / "demo", args.runs)
         notebook_load(Path(tmp), args.runs)

@@ -52,7 +52,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from inputs import given_or_built
-from machine import describe_machine, tree_env
+from machine import cached_bytecode, describe_machine, tree_env
 
 LONG = 900
 """Sequences of at least this many frames get ``--runs-long`` runs."""
@@ -242,6 +242,7 @@ def main() -> int:
     lengths = [int(x) for x in args.frames.split(",")]
 
     print(describe_machine())
+    print(cached_bytecode())  # before any child starts
     with tempfile.TemporaryDirectory(prefix="depthfix-seq-bench-") as t:
         tmp = Path(t)
         bundle_dir = given_or_built(args.bundle, tmp / "bundles")

@@ -18,7 +18,8 @@ should be started with ``distributed.scheduler.worker-saturation: 1.0`` for
 the same). The LocalCluster started here runs its workers as local workers
 run (:data:`LOCAL_CLUSTER_CONFIG`: glibc's default allocator tuning, no
 profiler), forked from a ``multiprocessing`` forkserver where the system has
-one (it imports Dask once, and stays for the next cluster of this process);
+one (it imports Dask once, stays for the next cluster of this process, and
+keeps a terminal's Ctrl-C from its workers: :func:`_start_forkserver`);
 workers of a running cluster gain the allocator's tuning from
 ``distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_: null``. On an
 interruption the tasks still queued are cancelled.
@@ -178,6 +179,7 @@ def run_dask(tasks: Sequence[Any], workers: int, scheduler: str | None, done: Ca
             # against every task a dead worker held); and the workers run as local ones do (LOCAL_CLUSTER_CONFIG)
             with dask.config.set({"distributed.scheduler.allowed-failures": DEFAULT_ATTEMPTS - 1,
                                   "distributed.scheduler.worker-saturation": 1.0, **LOCAL_CLUSTER_CONFIG}):
+                _start_forkserver()
                 cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                        dashboard_address=None, silence_logs=logging.ERROR)
             client = Client(cluster)
@@ -189,6 +191,39 @@ def run_dask(tasks: Sequence[Any], workers: int, scheduler: str | None, done: Ca
     finally:
         if cluster is not None:
             cluster.close()
+
+
+def _start_forkserver() -> None:
+    """Start the forkserver of :data:`LOCAL_CLUSTER_CONFIG`, whose workers ignore a terminal's Ctrl-C.
+
+    The server imports Dask (``distributed``) and
+    :mod:`~depthfix.campaign.forkserverhook`, which ignores SIGINT in it and so
+    in every worker it forks (a Ctrl-C at a terminal reaches the whole process
+    group; this process handles it). Dask's
+    ``distributed.nanny.pre-spawn-environ`` is written into this process's
+    environment first, as the nanny writes it before it starts a worker, so
+    that the server and its workers have it. A server already running (this
+    process's earlier batch's) is kept. Runs inside the cluster's
+    ``dask.config.set``.
+    """
+    if LOCAL_CLUSTER_CONFIG["distributed.worker.multiprocessing-method"] != "forkserver":
+        return
+    from multiprocessing import forkserver
+
+    import dask
+
+    from depthfix.campaign.forkserverhook import SERVER_FLAG
+
+    for name, value in (dask.config.get("distributed.nanny.pre-spawn-environ") or {}).items():
+        if value is not None:
+            os.environ.setdefault(name, str(value))  # the nanny's rule: a variable already set is kept
+    multiprocessing.get_context("forkserver").set_forkserver_preload(["distributed",
+                                                                      "depthfix.campaign.forkserverhook"])
+    os.environ[SERVER_FLAG] = "1"  # in the environment the server starts with, not in this process's after
+    try:
+        forkserver.ensure_running()
+    finally:
+        os.environ.pop(SERVER_FLAG, None)
 
 
 def _worker_count(client: Any, workers: int) -> int:

@@ -8,6 +8,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,7 @@ from depthfix.campaign.batch import BatchOptions, evaluate_batch
 from depthfix.errors import DepthfixError
 
 SAME = 1e-12  # the same computation on the same inputs: equal to rounding
+WAIT_S = 120.0  # bound of the polling loops, not a timed assertion
 
 
 @pytest.mark.slow
@@ -156,3 +158,45 @@ def test_the_batch_s_own_cluster_runs_its_workers_as_local_ones_run(small_campai
         assert all("multiprocessing.forkserver" in w["parent"] for w in seen), seen
     assert {(w["MALLOC_TRIM_THRESHOLD_"], w["profile"]) for w in seen} == {(ours, False)}
     assert os.environ.get("MALLOC_TRIM_THRESHOLD_") == ours
+
+
+def _in_session(sid: int) -> list[int]:
+    """The live processes of session ``sid`` (Linux: ``/proc/PID/stat``'s sixth field; zombies excluded)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text(encoding="utf-8").rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[3]) == sid and fields[0] != "Z":
+            found.append(int(stat.parent.name))
+    return found
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(sys.platform != "linux", reason="reads the session's processes from /proc")
+def test_a_terminal_s_ctrl_c_stops_a_dask_batch_with_no_traceback_and_no_process_left(
+        small_campaign: tuple[Path, Path], tmp_path: Path) -> None:
+    root = tmp_path / "campaign"
+    shutil.copytree(small_campaign[0], root)
+    for cap in [p for p in root.glob("*/*/*") if p.is_dir()]:  # 4 captures -> 24: the batch outlasts the signal
+        for k in range(5):
+            shutil.copytree(cap, cap.parent / f"copy{k}-{cap.name}")
+    out = tmp_path / "results"
+    proc = subprocess.Popen([sys.executable, "-m", "depthfix.cli", "evaluate-batch", str(root), "--fixtures",
+                             str(small_campaign[1]), "--out", str(out), "--workers", "2", "--executor", "dask",
+                             "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, encoding="utf-8",
+                            start_new_session=True)
+    deadline = time.monotonic() + WAIT_S
+    while not [p for p in out.glob("*/*/*/result.json") if not any(s.startswith(".") for s in p.parts)]:
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "no result appeared"
+        time.sleep(0.02)
+    assert len(_in_session(proc.pid)) >= 4  # the batch, the forkserver and the two Dask workers at least
+    os.killpg(proc.pid, signal.SIGINT)  # what a terminal does: the whole foreground group
+    _, stderr = proc.communicate(timeout=WAIT_S)
+    assert proc.returncode == 130 and "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
+    assert stderr.rstrip().endswith("interrupted") and "captures not evaluated" in stderr, stderr
+    while _in_session(proc.pid):  # the server and its workers end with the batch
+        assert time.monotonic() < deadline, _in_session(proc.pid)
+        time.sleep(0.05)
