@@ -188,7 +188,8 @@ def test_a_terminal_s_ctrl_c_stops_a_dask_batch_with_no_traceback_and_no_process
                              "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, encoding="utf-8",
                             start_new_session=True)
     deadline = time.monotonic() + WAIT_S
-    while not [p for p in out.glob("*/*/*/result.json") if not any(s.startswith(".") for s in p.parts)]:
+    while not [p for p in out.glob("*/*/*/result.json")  # not yet renamed into place: a ".NAME.PID.tmp" folder
+               if not any(s.startswith(".") for s in p.relative_to(out).parts)]:
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() < deadline, "no result appeared"
         time.sleep(0.02)
