@@ -180,8 +180,11 @@ def run_dask(tasks: Sequence[Any], workers: int, scheduler: str | None, done: Ca
             with dask.config.set({"distributed.scheduler.allowed-failures": DEFAULT_ATTEMPTS - 1,
                                   "distributed.scheduler.worker-saturation": 1.0, **LOCAL_CLUSTER_CONFIG}):
                 _start_forkserver()
+                # Dask's own log lines stay out of the batch's output: every capture's failure is recorded and
+                # summarised by the batch, and a worker that outlives the scheduler by a heartbeat on a Ctrl-C
+                # would log a traceback at ERROR
                 cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                       dashboard_address=None, silence_logs=logging.ERROR)
+                                       dashboard_address=None, silence_logs=logging.CRITICAL)
             client = Client(cluster)
         try:
             _run_chunks(client, tasks, chunk_size(len(tasks), _worker_count(client, workers)), done, work, record,
