@@ -127,7 +127,7 @@ def compare_dask(root: Path, fixtures: Path, base: Path, workers: int, runs: int
                                silence_logs=logging.ERROR)
     try:
         walls: dict[str, list[float]] = {"local": [], "dask": [], "local-cmd": [], "dask-cmd": []}
-        cpus: dict[str, list[float]] = {"local": []}
+        local_cpus: list[float] = []  # the in-process local runs' (Dask's workers outlive the batch)
         for _ in range(runs):  # alternated, so that all see the same load
             for ex in ("local", "dask"):
                 opts = BatchOptions(workers=workers, executor=ex, force=True, progress=False,
@@ -136,7 +136,7 @@ def compare_dask(root: Path, fixtures: Path, base: Path, workers: int, runs: int
                 s = evaluate_batch(root, fixtures, base / f"results-{ex}", opts)
                 walls[ex].append(time.perf_counter() - t)
                 if ex == "local":
-                    cpus[ex].append(_cpu_s() - c)
+                    local_cpus.append(_cpu_s() - c)
                 assert s.count("ok") == n, s.text()
             for ex in ("local", "dask"):  # the commands, each a new process: the cluster's whole start-up and close
                 walls[f"{ex}-cmd"].append(_command(root, fixtures, base / f"results-{ex}-cmd", workers, ex))
@@ -148,7 +148,7 @@ def compare_dask(root: Path, fixtures: Path, base: Path, workers: int, runs: int
             "local-cmd": "`depthfix evaluate-batch` as a process, local workers",
             "dask-cmd": "`depthfix evaluate-batch --executor dask` as a process (its own LocalCluster)"}
     for ex, v in walls.items():
-        cpu = {"local": f"; CPU {statistics.median(cpus['local']):.2f} s median (this process and its workers)",
+        cpu = {"local": f"; CPU {statistics.median(local_cpus):.2f} s median (this process and its workers)",
                "dask": "; its workers' CPU is not counted: they outlive the batch"}.get(ex, "")
         print(f"{what[ex]}, {workers} workers: {med[ex]:6.2f} s median for {n} captures "
               f"({1000 * med[ex] / n:5.0f} ms a capture){cpu}; runs " + ", ".join(f"{x:.2f}" for x in v))
