@@ -34,12 +34,11 @@ import resource
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from machine import cached_bytecode, describe_machine
+from machine import cached_bytecode, describe_machine, scratch
 
 
 def as_demo():
@@ -64,7 +63,7 @@ def main() -> int:
 
     print(describe_machine())
     print(cached_bytecode())  # before any child starts
-    base = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="depthfix-bench-"))
+    base = scratch("depthfix-bench-", args.keep)
     t0 = time.perf_counter()
     run_demo(base / "demo", DemoOptions(progress=False), echo=lambda s: None)
     print(f"campaign: 36 captures in {base / 'demo' / 'captures'} (prepared in {time.perf_counter() - t0:.0f} s)")

@@ -19,13 +19,12 @@ import resource
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np
-from machine import cached_bytecode, describe_machine
+from machine import cached_bytecode, describe_machine, scratch
 
 
 def published_corner_loop(points_m: np.ndarray, fx: float, fy: float, ppx: float, ppy: float,
@@ -60,7 +59,7 @@ def main() -> int:
 
     print(describe_machine() + f"; numpy {np.__version__}, OpenCV {cv2.__version__}")
     print(cached_bytecode())  # before any child starts
-    tmp = Path(tempfile.mkdtemp(prefix="depthfix-bench-"))
+    tmp = scratch("depthfix-bench-")
     bundle_dir = build_bundle("vertical-cylinders", tmp / "bundles")
     cap_dir = tmp / "capture"
     simulate(bundle_dir, cap_dir, noise="none", seed=1)

@@ -69,7 +69,6 @@ import argparse
 import os
 import statistics
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -77,7 +76,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # ros_recordings writes genuine bags
 import numpy as np
 from evaluate import published_corner_loop
-from machine import cached_bytecode, describe_machine
+from machine import cached_bytecode, describe_machine, scratch
 
 FPS = 30.0
 DEPTH_SCALE_M = 0.001  # realsense-ros publishes 16UC1 depth in the camera's units, 1 mm by default
@@ -245,7 +244,7 @@ def main() -> int:
     print(describe_machine() + f"; numpy {np.__version__}, OpenCV {cv2.__version__}; "
           f"load average {load1:.1f} (1 min), {load5:.1f} (5 min) at the start")
     print(cached_bytecode())  # before any child starts
-    data = args.data or Path(tempfile.mkdtemp(prefix="depthfix-live-"))
+    data = scratch("depthfix-live-", args.data)
     bundle_dir = data / "bundles" / "vertical-cylinders"
     if not (bundle_dir / "fixture.json").is_file():
         build_bundle("vertical-cylinders", data / "bundles")

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import atexit
 import os
 import platform
+import shutil
 import statistics
 import tempfile
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
-__all__ = ["alternated", "cached_bytecode", "describe_machine", "timed", "tree_env"]
+__all__ = ["alternated", "cached_bytecode", "describe_machine", "scratch", "timed", "tree_env"]
 
 
 def describe_machine() -> str:
@@ -63,6 +65,35 @@ def cached_bytecode() -> str:
     os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
     os.environ["PYTHONPYCACHEPREFIX"] = str(folder)
     return f"bytecode: the processes started here cache it in {folder} (PYTHONPYCACHEPREFIX)"
+
+
+def scratch(prefix: str, keep: str | os.PathLike[str] | None = None) -> Path:
+    """A folder for a benchmark's bundles, captures and results: ``keep``, or a new one removed at exit.
+
+    A benchmark writes hundreds of megabytes (``live.py`` about 500 MB, a
+    900-frame sequence 1.4 GB). A temporary folder left behind by each run
+    fills the disk over a day of runs, and then an install on the same disk
+    fails. The new folder is removed when the interpreter exits, after an
+    exception or a Ctrl-C too; only a killed process leaves it.
+
+    Parameters
+    ----------
+    prefix : str
+        Start of the new folder's name, such as ``"depthfix-live-"``.
+    keep : str or os.PathLike or None
+        A folder to use and keep (created if missing), as ``--keep DIR`` gives.
+
+    Returns
+    -------
+    pathlib.Path
+        The folder.
+    """
+    if keep is not None:
+        Path(keep).mkdir(parents=True, exist_ok=True)
+        return Path(keep)
+    folder = Path(tempfile.mkdtemp(prefix=prefix))
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    return folder
 
 
 def alternated(calls: Mapping[str, Callable[[], object]], runs: int) -> dict[str, tuple[float, float]]:

@@ -17,13 +17,12 @@ import argparse
 import json
 import statistics
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np
-from machine import describe_machine
+from machine import describe_machine, scratch
 
 LENSES = {"none": ("none", [0.0] * 5),
           "brown_conrady": ("brown_conrady", [0.08, -0.1, 0.0, 0.0, 0.0]),
@@ -48,7 +47,7 @@ def main() -> int:
     from depthfix.simulator.pipeline import simulate
 
     print(describe_machine() + f"; numpy {np.__version__}, OpenCV {cv2.__version__}")
-    tmp = Path(tempfile.mkdtemp(prefix="depthfix-bench-refine-"))
+    tmp = scratch("depthfix-bench-refine-")
     bundle_dir = build_bundle("vertical-cylinders", tmp / "bundles")
     bundle = load_bundle(bundle_dir)
     cells = dictionary(bundle.dictionary).markerSize + 2

@@ -38,12 +38,11 @@ import resource
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from machine import describe_machine, tree_env
+from machine import describe_machine, scratch, tree_env
 
 HEAVY = ("trimesh", "scipy", "networkx", "numba", "PIL", "cv2", "igl", "numpy")
 _LIST_MODULES = ("import atexit, sys\n"
@@ -154,7 +153,7 @@ def main() -> int:
         paper_process(*args.paper_process)
         return 0
     print(describe_machine())
-    root = args.keep or Path(tempfile.mkdtemp(prefix="depthfix-startup-"))
+    root = scratch("depthfix-startup-", args.keep)
     bundle_dir, capture_dir = _prepare(root)
     print(f"capture: {capture_dir} (vertical-cylinders, 1280x720, gaussian:0.5); runs: {args.runs}")
     py, exe = sys.executable, str(Path(sys.executable).with_name("depthfix"))

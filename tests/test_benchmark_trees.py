@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -37,3 +38,31 @@ def test_a_child_given_a_tree_imports_every_level_of_depthfix_from_it(tmp_path: 
     here = subprocess.run([sys.executable, "-c", "import depthfix.evaluator.markers as m; print(m.__file__)"],
                           capture_output=True, text=True, check=True, cwd=tmp_path.parent).stdout.strip()
     assert here == str(Path(__file__).resolve().parents[1] / "evaluator" / "markers.py")
+
+
+_SCRATCH_CHILD = """import importlib.util, sys
+spec = importlib.util.spec_from_file_location("m", {machine!r})
+m = importlib.util.module_from_spec(spec); spec.loader.exec_module(m)
+folder = m.scratch("depthfix-test-scratch-", {keep!r})
+(folder / "capture.bin").write_bytes(bytes(1000))
+print(folder, flush=True)
+if {end!r} == "ctrl-c":
+    raise KeyboardInterrupt
+"""
+
+
+def test_a_benchmark_s_scratch_folder_is_removed_at_exit_even_after_ctrl_c_and_a_kept_one_stays(
+        tmp_path: Path) -> None:
+    machine = str(Path(__file__).resolve().parents[1] / "benchmarks" / "machine.py")
+    env = {"TMPDIR": str(tmp_path)}
+    for end in ("normal", "ctrl-c"):
+        code = _SCRATCH_CHILD.format(machine=machine, keep=None, end=end)
+        run = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+        folder = Path(run.stdout.strip())
+        assert folder.parent == tmp_path and folder.name.startswith("depthfix-test-scratch-"), run.stderr
+        assert run.returncode == (0 if end == "normal" else -signal.SIGINT), run.stderr  # Python dies of the SIGINT
+        assert not folder.exists(), f"{end}: {folder} left behind"
+    kept = tmp_path / "kept" / "campaign"
+    run = subprocess.run([sys.executable, "-c", _SCRATCH_CHILD.format(machine=machine, keep=str(kept), end="ctrl-c")],
+                         env=env, capture_output=True, text=True)
+    assert run.stdout.strip() == str(kept) and (kept / "capture.bin").stat().st_size == 1000
