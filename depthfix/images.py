@@ -7,8 +7,9 @@ an image over :attr:`depthfix.limits.Limits.max_image_pixels` is refused, so a
 small file that decodes to gigabytes (a "PNG bomb") costs nothing. libpng and
 libjpeg write warnings straight to the process's standard error; they are
 silenced during decoding so that a user sees one ``error:`` line. The PNGs
-depthfix writes itself are decoded by :mod:`depthfix.pngdecode`, with the same
-pixels, in less than half the time.
+depthfix writes are encoded by :mod:`depthfix.pngencode` and decoded by
+:mod:`depthfix.pngdecode`, with the same pixels as libpng's, in a fraction of
+OpenCV's time.
 
 >>> import numpy as np
 >>> data = encode_png(np.arange(12, dtype=np.uint16).reshape(3, 4))
@@ -29,6 +30,7 @@ from depthfix.errors import DepthfixError
 from depthfix.limits import DEFAULT_LIMITS, Limits
 from depthfix.nativestderr import quiet_native_stderr
 from depthfix.pngdecode import PNG_SIGNATURE, decode_plain_png
+from depthfix.pngencode import encode_plain_png
 
 __all__ = ["decode_image", "encode_png", "image_size", "read_image_file", "write_png"]
 
@@ -165,20 +167,18 @@ def read_image_file(path: str | Path, *, depth: int = 8, limits: Limits = DEFAUL
 
 
 def encode_png(image: np.ndarray) -> bytes:
-    """PNG bytes of an 8-bit RGB or grayscale, or a 16-bit grayscale, image.
+    """PNG bytes of an 8- or 16-bit grey or RGB image (:func:`depthfix.pngencode.encode_plain_png`).
 
     Parameters
     ----------
-    image : (h, w, 3) uint8 RGB, (h, w) uint8 or (h, w) uint16
+    image : (h, w, 3) RGB or (h, w) grey, uint8 or uint16
+
+    Raises
+    ------
+    ValueError
+        Another dtype or shape, or an empty image.
     """
-    cv2 = _cv2()
-    img = np.asarray(image)
-    if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
-    ok, buf = cv2.imencode(".png", img)
-    if not ok:
-        raise ValueError(f"cannot encode a {img.dtype} image of shape {img.shape} as PNG")
-    return buf.tobytes()
+    return encode_plain_png(image)
 
 
 def write_png(path: str | Path, image: np.ndarray) -> None:

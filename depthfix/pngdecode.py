@@ -3,10 +3,11 @@
 Decoding the depth and colour PNGs of a frame was about 40 % of the CPU a
 frame of a sequence costs (12 ms for a 1280 x 720 depth image and 18 ms for
 its colour image, in ``cv2.imdecode``), nearly all of it libpng's zlib
-inflating the data. The PNGs depthfix writes (:func:`depthfix.images.encode_png`:
-OpenCV's libpng, which filters every row with *Sub*) are the frames of every
-sequence depthfix records, imports or simulates, and they need none of
-libpng's generality. :func:`decode_plain_png` decodes exactly that subset:
+inflating the data. The PNGs depthfix writes (:func:`depthfix.images.encode_png`,
+:mod:`depthfix.pngencode`: every row filtered *Sub*, as OpenCV's libpng wrote
+them before) are the frames of every sequence depthfix records, imports or
+simulates, and they need none of libpng's generality. :func:`decode_plain_png`
+decodes exactly that subset, which older depthfix files (OpenCV's) share:
 
 - the inflate is `ISA-L <https://github.com/intel/isa-l>`_'s (through
   ``isal``), 2-3 times zlib's speed, with the stream's Adler-32 checked;

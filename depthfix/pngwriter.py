@@ -1,12 +1,12 @@
 """PNG files encoded in a thread pool and written in order, by the thread that asked for them.
 
-PNG encoding is most of the cost of saving a frame (about 16 ms for a
-1280 x 720 colour image and 13 ms for its depth, one core), and
-``cv2.imencode`` releases the GIL, so :class:`PngWriter` hands each image to
-a small pool of threads and goes on reading the next frame. The bytes are
-those of :func:`depthfix.images.encode_png` (the same OpenCV call with the
-same settings), so a file written this way is byte for byte the file a
-synchronous write gives.
+PNG encoding is most of the cost of saving a frame (3-12 ms for a
+1280 x 720 colour image and about 4 ms for its depth, one core, with
+:mod:`depthfix.pngencode`), and it releases the GIL, so :class:`PngWriter`
+hands each image to a small pool of threads and goes on reading the next
+frame. The bytes are those of :func:`depthfix.images.encode_png` (the same
+call), so a file written this way is byte for byte the file a synchronous
+write gives.
 
 Only the encoding runs in the pool. Files are written by the caller's thread,
 in the order they were submitted, when a later :meth:`PngWriter.submit` finds
