@@ -1,4 +1,4 @@
-"""The PNG files depthfix writes, encoded in a seventh to two fifths of the time OpenCV takes.
+"""The PNG files depthfix writes, encoded in a sixth to two fifths of the time OpenCV takes.
 
 Encoding a frame's colour and depth PNGs was most of the CPU a saved frame
 costs: 20-29 ms for a 1280 x 720 colour image and 15-20 ms for its depth, in
@@ -6,11 +6,12 @@ costs: 20-29 ms for a 1280 x 720 colour image and 15-20 ms for its depth, in
 saved by every import, recording, live ``--out`` and simulated capture, so an
 import that aligns depth spent a third of its CPU on it. This module writes
 the same kind of file with `ISA-L <https://github.com/intel/isa-l>`_'s
-deflate (through ``isal``, level :data:`DEFLATE_LEVEL`), at 2.5-7 times the
-speed of zlib's level 1 (``benchmarks/encode.py``): a real D415 colour frame
-in 10 ms instead of 25, 4 % smaller; a simulated depth image in 4 ms instead
-of 18, 4 % smaller; a simulated colour image in 8 ms instead of 28, 17 %
-larger (its synthetic texture has repeats zlib's match finder takes better).
+deflate (through ``isal``, level :data:`DEFLATE_LEVEL`), at 2.4-6.8 times the
+speed of zlib's level 1 (``benchmarks/encode.py``, 2026-12-25): a real D415
+colour frame in 11 ms instead of 27, 3.5 % smaller; a simulated depth image
+in 3.9 ms instead of 18, 4 % smaller; a simulated colour image in 8.5 ms
+instead of 29, 17 % larger (its synthetic texture has repeats that zlib's
+match finder takes better).
 
 - one ``IHDR`` (8 or 16 bits a sample, grey or RGB, no interlace), one
   ``IDAT`` and ``IEND``; no other chunk, so no colour management that a reader
@@ -52,8 +53,8 @@ import numpy as np
 __all__ = ["DEFLATE_LEVEL", "encode_plain_png"]
 
 DEFLATE_LEVEL = 2
-"""ISA-L's deflate level (0-3; 2 is its default): 3-7 times zlib level 1's speed here, and as fast as ISA-L's 1
-with files 1-2 % smaller; 3 is slower."""
+"""ISA-L's deflate level (0-3; 2 is its default): as fast as its level 1 here, with files 0-1 % smaller;
+3 is slower."""
 
 _SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _COLOUR_TYPE = {1: 0, 3: 2}

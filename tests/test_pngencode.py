@@ -23,9 +23,11 @@ from depthfix.pngencode import encode_plain_png
 
 DATA = Path(__file__).parent / "data"
 RNG_SEED = 20261225
-SIZE_MARGIN = 0.10
-"""How far the file's size may be from zlib level 1's (OpenCV's) on a real frame: ISA-L's level 2 is another
-match finder with the same Huffman stage, measured 3.5 % smaller on the D415 colour frame."""
+README_SIZE_RATIOS = {"real": 0.965, "simulated": 1.17}
+"""The README's sizes against OpenCV's file: a real D415 colour frame 3.5 % smaller, a simulated one 17 % larger."""
+SIZE_MARGIN = 0.03
+"""How far a size ratio may move: it is fixed for one image and the pinned ``isal`` and zlib, and moves with the
+image's content (1.1691 for the simulated colour of three noise models and seeds)."""
 
 
 def _images(rng: np.random.Generator) -> dict[str, np.ndarray]:
@@ -88,14 +90,20 @@ def test_the_file_is_one_header_one_stream_and_the_end_with_every_row_filtered_s
     np.testing.assert_array_equal(raw[:, 0::2] * 256 + raw[:, 1::2], img)
 
 
-def test_a_real_d415_frame_round_trips_at_about_zlib_s_size() -> None:
-    path = DATA / "rootai-captures" / "vert_cylinders" / "1.png"
-    rgb = read_image_file(path)
+def _size_ratio(rgb: np.ndarray) -> float:
     ours = encode_png(rgb)
     np.testing.assert_array_equal(_libpng(ours), rgb)
-    ok, theirs = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    ok, theirs = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))  # what encode_png called before
     assert ok
-    assert abs(len(ours) / len(theirs) - 1) < SIZE_MARGIN, (len(ours), len(theirs))
+    return len(ours) / len(theirs)
+
+
+def test_a_real_d415_frame_is_smaller_and_a_simulated_one_larger_than_opencv_s_file_as_the_readme_says(
+        capture_dir) -> None:
+    real = read_image_file(DATA / "rootai-captures" / "vert_cylinders" / "1.png")
+    simulated = read_image_file(capture_dir("vertical-cylinders") / "color.png")
+    for kind, rgb in (("real", real), ("simulated", simulated)):
+        assert _size_ratio(rgb) == pytest.approx(README_SIZE_RATIOS[kind], abs=SIZE_MARGIN), kind
 
 
 @pytest.mark.parametrize("bad", [np.zeros((4, 4), np.float32), np.zeros((4, 4, 4), np.uint8),
