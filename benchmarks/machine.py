@@ -88,7 +88,7 @@ def scratch(prefix: str, keep: str | os.PathLike[str] | None = None) -> Path:
     pathlib.Path
         The folder.
     """
-    if keep is not None:
+    if keep:  # a path given (an empty --keep is none)
         Path(keep).mkdir(parents=True, exist_ok=True)
         return Path(keep)
     folder = Path(tempfile.mkdtemp(prefix=prefix))
