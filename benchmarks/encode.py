@@ -64,7 +64,8 @@ def main() -> int:
     print(describe_machine())
     print(f"medians of {args.runs} encodes, the encoders alternated; sizes in MB")
     for name, image in _images(args.bundle).items():
-        for data in (_opencv(image), encode_png(image)):
+        files = {"opencv": _opencv(image), "depthfix": encode_png(image)}
+        for data in files.values():
             back = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
             back = back[:, :, ::-1] if back.ndim == 3 else back
             if not np.array_equal(back, image):
@@ -72,7 +73,7 @@ def main() -> int:
                 return 1
         got = alternated({"opencv": lambda i=image: _opencv(i), "depthfix": lambda i=image: encode_png(i)}, args.runs)
         (ow, oc), (dw, dc) = got["opencv"], got["depthfix"]
-        size_o, size_d = len(_opencv(image)) / 1e6, len(encode_png(image)) / 1e6
+        size_o, size_d = (len(files[k]) / 1e6 for k in ("opencv", "depthfix"))
         print(f"  {name:26s} CPU OpenCV {1000 * oc:6.2f} ms -> depthfix {1000 * dc:6.2f} ms ({oc / dc:.2f}x); "
               f"wall {1000 * ow:6.2f} -> {1000 * dw:6.2f} ms; size {size_o:.3f} -> {size_d:.3f}")
     print(describe_machine())

@@ -50,13 +50,14 @@ import struct
 
 import numpy as np
 
+from depthfix.pngdecode import PNG_SIGNATURE
+
 __all__ = ["DEFLATE_LEVEL", "encode_plain_png"]
 
 DEFLATE_LEVEL = 2
 """ISA-L's deflate level (0-3; 2 is its default): as fast as its level 1 here, with files 0-1 % smaller;
 3 is slower."""
 
-_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _COLOUR_TYPE = {1: 0, 3: 2}
 """Samples a pixel -> PNG colour type: grey, RGB."""
 
@@ -68,10 +69,9 @@ def _chunk(kind: bytes, body: bytes | memoryview) -> bytes:
     return b"".join((struct.pack(">I", len(body)), kind, body, struct.pack(">I", crc)))
 
 
-def _sub_rows(image: np.ndarray) -> tuple[np.ndarray, int]:
-    """The PNG rows of ``image``, each a filter-type byte (1, *Sub*) and its filtered bytes; and the bit depth."""
+def _sub_rows(image: np.ndarray, samples: int) -> tuple[np.ndarray, int]:
+    """Each PNG row of ``image`` (``samples`` a pixel): filter byte 1 (*Sub*), its filtered bytes; the bit depth."""
     h, w = image.shape[:2]
-    samples = 1 if image.ndim == 2 else image.shape[2]
     if image.dtype == np.uint16:
         raw = image.astype(">u2", copy=False).view(np.uint8).reshape(h, w * 2 * samples)
         bits = 16
@@ -111,8 +111,8 @@ def encode_plain_png(image: np.ndarray) -> bytes:
     if img.dtype not in (np.uint8, np.uint16) or samples not in _COLOUR_TYPE or img.size == 0:
         raise ValueError(f"image: cannot encode a {img.dtype} array of shape {img.shape} as PNG "
                          "(expected (h, w) or (h, w, 3) uint8 or uint16, at least one pixel)")
-    rows, bits = _sub_rows(np.ascontiguousarray(img))
+    rows, bits = _sub_rows(np.ascontiguousarray(img), samples)
     h, w = img.shape[:2]
     header = struct.pack(">IIBBBBB", w, h, bits, _COLOUR_TYPE[samples], 0, 0, 0)
     stream = isal_zlib.compress(rows, DEFLATE_LEVEL)
-    return b"".join((_SIGNATURE, _chunk(b"IHDR", header), _chunk(b"IDAT", stream), _chunk(b"IEND", b"")))
+    return b"".join((PNG_SIGNATURE, _chunk(b"IHDR", header), _chunk(b"IDAT", stream), _chunk(b"IEND", b"")))
